@@ -1,0 +1,1 @@
+"""formup coordinator: the formation law, MAVLink links, the Zenoh bus and the agents' runtime."""
