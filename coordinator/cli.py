@@ -42,7 +42,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from coordinator.errors import FormupError
 
     args_list = list(sys.argv[1:] if argv is None else argv)
-    parser, chosen = build_parser(args_list)
+    parser, _ = build_parser(args_list)
     args = parser.parse_args(args_list)
     if args.command is None:
         parser.print_help()

@@ -1,0 +1,31 @@
+"""Run every benchmark module (``bench_*.py``), or those named on the command line.
+
+Each module exposes ``main() -> None`` that prints its figures and the baseline measured in the
+same run (medians and ratios, since the machines are noisy).
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+import sys
+import time
+
+import bench
+
+
+def main(argv: list[str]) -> int:
+    names = sorted(
+        m.name for m in pkgutil.iter_modules(bench.__path__) if m.name.startswith("bench_")
+    )
+    chosen = [n for n in names if not argv or any(a in n for a in argv)]
+    for name in chosen:
+        print(f"\n=== {name} ===", flush=True)
+        t0 = time.perf_counter()
+        importlib.import_module(f"bench.{name}").main()
+        print(f"({name}: {time.perf_counter() - t0:.1f} s)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
