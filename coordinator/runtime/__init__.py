@@ -1,0 +1,1 @@
+"""The runtime: the only layer that owns asyncio tasks (agents, supervisor, recorder)."""
