@@ -1,0 +1,50 @@
+"""The coordinator's MAVLink link to each vehicle.
+
+connection  parse connection strings (udpin/udpout/tcp/serial)
+codec       pymavlink codec with robust parsing, counters, a fixed-layout fast path
+transport   UDP (small receive buffer), TCP, serial (reader thread)
+vehicle     VehicleLink: heartbeat, streams, commands with ACK, params, health
+translate   messages -> frozen VehicleState
+profiles    PX4 / ArduPilot behind one flight interface (Autopilot)
+"""
+
+from coordinator.link.connection import ConnectionSpec, parse_connection
+from coordinator.link.profiles import (
+    ArduPilotAutopilot,
+    AttitudeTarget,
+    Autopilot,
+    FlightConfig,
+    Px4Autopilot,
+    autopilot_for,
+    connect_vehicle,
+)
+from coordinator.link.translate import VehicleState
+from coordinator.link.vehicle import (
+    CommandRejected,
+    CommandTimeout,
+    LinkConfig,
+    LinkHealth,
+    LinkTimeout,
+    VehicleLink,
+    VehicleLost,
+)
+
+__all__ = [
+    "ArduPilotAutopilot",
+    "AttitudeTarget",
+    "Autopilot",
+    "CommandRejected",
+    "CommandTimeout",
+    "ConnectionSpec",
+    "FlightConfig",
+    "LinkConfig",
+    "LinkHealth",
+    "LinkTimeout",
+    "Px4Autopilot",
+    "VehicleLink",
+    "VehicleLost",
+    "VehicleState",
+    "autopilot_for",
+    "connect_vehicle",
+    "parse_connection",
+]

@@ -1,0 +1,224 @@
+"""MAVLink link costs: codec per message, datagram receive, vehicles per core at 50 Hz.
+
+Figures (medians over repeats, microseconds unless said; baselines measured in the same run):
+1. pymavlink encode/decode per message vs the fixed-layout fast path (ratio).
+2. Datagram receive cost on the loop thread: asyncio's ``create_datagram_endpoint`` (256 KiB
+   ``recvfrom`` buffer per datagram) vs :class:`UdpTransport` (2 KiB, batched drain), ratio.
+3. Vehicles one core carries at 50 Hz: N VehicleLinks on loopback, a feeder *process* sends
+   ATTITUDE + LOCAL_POSITION_NED to each at 50 Hz, the loop sends SET_ATTITUDE_TARGET to each at
+   50 Hz; loop-thread CPU per vehicle-tick -> vehicles/core = 1 / (50 Hz x cost). pymavlink
+   codec vs the fast path.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import statistics
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from coordinator.link.codec import Codec, fast_decode_frame
+from coordinator.link.connection import ConnectionSpec
+from coordinator.link.transport import UdpTransport
+from coordinator.link.vehicle import LinkConfig, VehicleLink
+
+
+def _per_call_us(fn: object, n: int = 20000, repeats: int = 5) -> float:
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()  # type: ignore[operator]
+        out.append((time.perf_counter() - t0) / n * 1e6)
+    return statistics.median(out)
+
+
+def bench_codec() -> None:
+    peer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    att = mavlink.MAVLink_attitude_message(1234, 0.1, -0.2, 0.3, 0.01, 0.02, 0.03)
+    frame = att.pack(peer)
+    slow = Codec(fast=False)
+    fast = Codec(fast=True)
+    q = (0.99, 0.01, -0.02, 0.1)
+    enc_pm = _per_call_us(
+        lambda: slow.encode(
+            mavlink.MAVLink_set_attitude_target_message(1, 1, 1, 7, list(q), 0, 0, 0, 0.5)
+        )
+    )
+    enc_fast = _per_call_us(
+        lambda: fast.encode_set_attitude_target(1, 1, 1, 7, q, (0.0, 0.0, 0.0), 0.5)
+    )
+    dec_pm = _per_call_us(lambda: slow.feed_datagram(frame))
+    dec_fast = _per_call_us(lambda: fast.feed_datagram(frame))
+    dec_raw = _per_call_us(lambda: fast_decode_frame(frame))
+    print(f"encode SET_ATTITUDE_TARGET: pymavlink {enc_pm:.2f} us, fast {enc_fast:.2f} us, "
+          f"ratio {enc_pm / enc_fast:.1f}")  # fmt: skip
+    print(f"decode ATTITUDE datagram:   pymavlink {dec_pm:.2f} us, fast {dec_fast:.2f} us "
+          f"(frame only {dec_raw:.2f} us), ratio {dec_pm / dec_fast:.1f}")  # fmt: skip
+
+
+class _Count(asyncio.DatagramProtocol):
+    def __init__(self) -> None:
+        self.n = 0
+
+    def datagram_received(self, data: bytes, addr: object) -> None:
+        self.n += 1
+
+
+def _blast(port: int, count: int, stop: threading.Event) -> None:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    data = b"\xfd" + bytes(40)
+    sent = 0
+    while sent < count and not stop.is_set():
+        for _ in range(100):
+            s.sendto(data, ("127.0.0.1", port))
+        sent += 100
+        time.sleep(0.0005)
+    s.close()
+
+
+async def _recv_cost(kind: str, count: int) -> float:
+    loop = asyncio.get_running_loop()
+    if kind == "asyncio":
+        proto = _Count()
+        tr, _ = await loop.create_datagram_endpoint(lambda: proto, local_addr=("127.0.0.1", 0))
+        port = tr.get_extra_info("sockname")[1]
+        tr.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+
+        def received() -> int:
+            return proto.n
+
+        close = tr.close
+    else:
+        cnt = [0]
+
+        def on_data(data: bytes, dg: bool) -> None:
+            cnt[0] += 1
+
+        ut = UdpTransport(ConnectionSpec("udpin", "127.0.0.1", 0), on_data, rcvbuf_bytes=1 << 22)
+        await ut.open()
+        port = ut.local_address[1]  # type: ignore[index]
+
+        def received() -> int:
+            return cnt[0]
+
+        close = ut.close
+    stop = threading.Event()
+    th = threading.Thread(target=_blast, args=(port, count, stop), daemon=True)
+    c0 = time.thread_time()
+    th.start()
+    t_end = time.monotonic() + 10.0
+    while received() < count * 0.98 and time.monotonic() < t_end:
+        await asyncio.sleep(0.005)
+        if not th.is_alive() and received() < count * 0.98:
+            await asyncio.sleep(0.05)
+            break
+    cpu = time.thread_time() - c0
+    stop.set()
+    th.join()
+    n = received()
+    close()
+    return cpu / max(n, 1) * 1e6
+
+
+def bench_receive() -> None:
+    res: dict[str, list[float]] = {"asyncio": [], "small": []}
+    for _ in range(3):
+        for kind in ("asyncio", "small"):
+            res[kind].append(asyncio.run(_recv_cost(kind, 20000)))
+    a, s = statistics.median(res["asyncio"]), statistics.median(res["small"])
+    print(f"datagram receive (loop thread CPU): asyncio default {a:.2f} us, small buffer "
+          f"{s:.2f} us, ratio {a / s:.1f}")  # fmt: skip
+
+
+_FEEDER = textwrap.dedent(
+    """
+    import socket, sys, time
+    from pymavlink.dialects.v20 import common as mavlink
+    ports = [int(p) for p in sys.argv[1].split(",")]
+    dur = float(sys.argv[2])
+    socks, frames = [], []
+    for i, port in enumerate(ports):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.setblocking(False)
+        mav = mavlink.MAVLink(None, srcSystem=(i % 250) + 1, srcComponent=1)
+        hb = mavlink.MAVLink_heartbeat_message(2, 12, 0x59, 6 << 16, 3, 3).pack(mav)
+        s.sendto(hb, ("127.0.0.1", port))
+        socks.append((s, port, mav))
+    t0 = time.monotonic(); k = 0
+    while time.monotonic() - t0 < dur:
+        ms = int((time.monotonic() - t0) * 1000)
+        for s, port, mav in socks:
+            a = mavlink.MAVLink_attitude_message(ms, 0.01, 0.02, 0.3, 0, 0, 0).pack(mav)
+            mav.seq = (mav.seq + 1) % 256
+            p = mavlink.MAVLink_local_position_ned_message(ms, 1, 2, -3, 0, 0, 0).pack(mav)
+            mav.seq = (mav.seq + 1) % 256
+            try:
+                s.sendto(a, ("127.0.0.1", port)); s.sendto(p, ("127.0.0.1", port))
+            except BlockingIOError:
+                pass
+            if k % 50 == 0:
+                hb = mavlink.MAVLink_heartbeat_message(2, 12, 0x59, 6 << 16, 3, 3).pack(mav)
+                s.sendto(hb, ("127.0.0.1", port))
+        k += 1
+        time.sleep(max(0.0, t0 + k * 0.02 - time.monotonic()))
+    """
+)
+
+
+async def _fleet_cost(n: int, fast: bool, dur_s: float = 3.0) -> tuple[float, float]:
+    cfg = LinkConfig(fast_codec=fast, lost_timeout_s=5.0)
+    links = [VehicleLink(ConnectionSpec("udpin", "127.0.0.1", 0), cfg) for _ in range(n)]
+    for lk in links:
+        await lk.open()
+    ports = ",".join(str(lk.transport.local_address[1]) for lk in links)  # type: ignore[index]
+    feeder = subprocess.Popen([sys.executable, "-c", _FEEDER, ports, str(dur_s + 1.5)])
+    try:
+        await asyncio.wait_for(asyncio.gather(*(lk.wait_heartbeat(5.0) for lk in links)), 8.0)
+        await asyncio.sleep(0.3)
+        q = (1.0, 0.0, 0.0, 0.0)
+        in0 = sum(lk.codec.counters.frames_in for lk in links)
+        c0, t0 = time.thread_time(), time.monotonic()
+        k = 0
+        while time.monotonic() - t0 < dur_s:
+            for lk in links:
+                s = lk.state  # the agent reads the snapshot
+                lk.send_attitude_target(q, 0.5 + 0.0 * s.time_boot_ms)
+            k += 1
+            await asyncio.sleep(max(0.0, t0 + k * 0.02 - time.monotonic()))
+        cpu, wall = time.thread_time() - c0, time.monotonic() - t0
+        frames = sum(lk.codec.counters.frames_in for lk in links) - in0
+        in_rate = frames / wall / n
+    finally:
+        feeder.wait(timeout=10)
+        for lk in links:
+            await lk.close()
+    ticks = k * n
+    return cpu / ticks * 1e6, in_rate
+
+
+def bench_fleet() -> None:
+    n = 200
+    for fast in (False, True):
+        cost_us, in_rate = asyncio.run(_fleet_cost(n, fast))
+        per_core = 1e6 / (50.0 * cost_us)
+        label = "fast path" if fast else "pymavlink"
+        print(
+            f"fleet {n} vehicles, {label}: {cost_us:.1f} us per vehicle-tick (2 in + 1 out), "
+            f"in {in_rate:.1f} msg/s/vehicle -> {per_core:.0f} vehicles/core at 50 Hz"
+        )
+
+
+def main() -> None:
+    bench_codec()
+    bench_receive()
+    bench_fleet()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,303 @@
+"""MAVLink 2 codec: pymavlink's ``MAVLink`` object, robust parsing, counters, a fast path.
+
+Receive path
+------------
+:meth:`Codec.feed_datagram` parses one UDP datagram; :meth:`Codec.feed_stream` one chunk of a byte
+stream (TCP, serial). pymavlink runs with ``robust_parsing = True``: garbage, a bad CRC or an
+invalid header becomes a ``MAVLink_bad_data`` that is counted in :attr:`CodecCounters.bad_data`
+and dropped, never an exception. A datagram that ends inside a frame is counted in
+:attr:`CodecCounters.truncated` and the parser is reset, so it cannot poison the next datagram
+(on a stream the tail is kept for the next chunk).
+
+Sequence numbers per source (system id, component id) give :attr:`CodecCounters.lost_frames`:
+a jump of ``1 <= gap < 128`` frames counts ``gap`` losses; larger jumps are taken as a restart or
+reordering and not counted.
+
+Fast path
+---------
+With ``fast=True`` the hot messages (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED) are decoded
+by :func:`fast_decode_frame` from their fixed layout (MAVLink 2, unsigned) into small named tuples
+with pymavlink's field names and ``get_type()``/``get_srcSystem()``/``get_srcComponent()``, and
+SET_ATTITUDE_TARGET is encoded by :meth:`Codec.encode_set_attitude_target` without building a
+pymavlink message. Both are byte-for-byte equal to pymavlink (tests/link/test_codec.py), including
+MAVLink 2's truncation of trailing zero bytes of the payload (kept >= 1 byte) on encode and the
+zero re-extension on decode. Everything else goes through pymavlink.
+
+CRC is CRC-16/MCRF4XX seeded 0xFFFF over header[1:] + payload + crc_extra; ``fastcrc`` when
+installed, else ``binascii.crc_hqx`` on bit-reversed bytes (the reflected CRC identity).
+"""
+
+from __future__ import annotations
+
+import binascii
+import struct
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+from pymavlink.dialects.v20 import common as mavlink
+
+MAVLinkMessage = Any  # pymavlink's MAVLink_message or a fast-path tuple (duck-typed)
+
+_STX2 = 0xFD
+_HDR2 = struct.Struct("<BBBBBBBHB")  # stx len incompat compat seq sys comp msgid_lo16 msgid_hi8
+_CRC = struct.Struct("<H")
+
+try:  # pragma: no cover - depends on the environment
+    import fastcrc
+
+    _mcrf4xx = fastcrc.crc16.mcrf4xx
+
+    def crc_mcrf4xx(data: bytes | bytearray | memoryview) -> int:
+        """CRC-16/MCRF4XX with seed 0xFFFF (MAVLink's X.25 checksum)."""
+        return _mcrf4xx(bytes(data), 0xFFFF)
+
+except ImportError:  # pragma: no cover
+    _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+
+    def crc_mcrf4xx(data: bytes | bytearray | memoryview) -> int:
+        """CRC-16/MCRF4XX = bit-reversed CRC-16/CCITT over bit-reversed bytes (seed 0xFFFF)."""
+        c = binascii.crc_hqx(bytes(data).translate(_REV8), 0xFFFF)
+        return (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
+
+
+@dataclass
+class CodecCounters:
+    """Receive and send counters of one link (all monotonically increasing)."""
+
+    datagrams_in: int = 0
+    bytes_in: int = 0
+    frames_in: int = 0
+    fast_frames_in: int = 0
+    bad_data: int = 0
+    truncated: int = 0
+    lost_frames: int = 0
+    frames_out: int = 0
+    bytes_out: int = 0
+    last_seq: dict[tuple[int, int], int] = field(default_factory=dict)
+
+    def note_seq(self, src: tuple[int, int], seq: int) -> None:
+        """Account one received sequence number for ``src`` (losses from the gap)."""
+        last = self.last_seq.get(src)
+        self.last_seq[src] = seq
+        if last is not None:
+            gap = (seq - last - 1) & 0xFF
+            if 0 < gap < 128:
+                self.lost_frames += gap
+
+
+class FastAttitude(NamedTuple):
+    """ATTITUDE (30): ZYX Euler angles of FRD in NED (rad) and body rates (rad/s)."""
+
+    time_boot_ms: int
+    roll: float
+    pitch: float
+    yaw: float
+    rollspeed: float
+    pitchspeed: float
+    yawspeed: float
+    srcSystem: int
+    srcComponent: int
+
+    def get_type(self) -> str:
+        return "ATTITUDE"
+
+    def get_srcSystem(self) -> int:
+        return self.srcSystem
+
+    def get_srcComponent(self) -> int:
+        return self.srcComponent
+
+
+class FastAttitudeQuaternion(NamedTuple):
+    """ATTITUDE_QUATERNION (31): q1..q4 = w, x, y, z (FRD -> NED), body rates (rad/s)."""
+
+    time_boot_ms: int
+    q1: float
+    q2: float
+    q3: float
+    q4: float
+    rollspeed: float
+    pitchspeed: float
+    yawspeed: float
+    srcSystem: int
+    srcComponent: int
+
+    def get_type(self) -> str:
+        return "ATTITUDE_QUATERNION"
+
+    def get_srcSystem(self) -> int:
+        return self.srcSystem
+
+    def get_srcComponent(self) -> int:
+        return self.srcComponent
+
+
+class FastLocalPositionNed(NamedTuple):
+    """LOCAL_POSITION_NED (32): position (m) and velocity (m/s) in the local NED frame."""
+
+    time_boot_ms: int
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+    vz: float
+    srcSystem: int
+    srcComponent: int
+
+    def get_type(self) -> str:
+        return "LOCAL_POSITION_NED"
+
+    def get_srcSystem(self) -> int:
+        return self.srcSystem
+
+    def get_srcComponent(self) -> int:
+        return self.srcComponent
+
+
+# msgid -> (payload struct, crc_extra, tuple type, number of payload values used)
+_FAST: dict[int, tuple[struct.Struct, int, type, int]] = {
+    30: (struct.Struct("<Iffffff"), mavlink.MAVLink_attitude_message.crc_extra, FastAttitude, 7),
+    31: (
+        struct.Struct("<Ifffffff"),
+        mavlink.MAVLink_attitude_quaternion_message.crc_extra,
+        FastAttitudeQuaternion,
+        8,
+    ),
+    32: (
+        struct.Struct("<Iffffff"),
+        mavlink.MAVLink_local_position_ned_message.crc_extra,
+        FastLocalPositionNed,
+        7,
+    ),
+}
+_SAT_ID = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+_SAT = struct.Struct("<IffffffffBBB")
+_SAT_CRC_EXTRA = bytes((mavlink.MAVLink_set_attitude_target_message.crc_extra,))
+
+
+def fast_decode_frame(frame: bytes | bytearray | memoryview) -> MAVLinkMessage | None:
+    """Decode one complete unsigned MAVLink 2 frame of a hot message, or ``None`` if not one.
+
+    ``None`` also for a bad CRC or a length mismatch: the caller then hands the bytes to pymavlink,
+    which counts them as bad data.
+    """
+    if len(frame) < 12 or frame[0] != _STX2 or frame[2] != 0:
+        return None
+    plen = frame[1]
+    msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    spec = _FAST.get(msgid)
+    if spec is None or len(frame) != plen + 12:
+        return None
+    unpacker, crc_extra, cls, _n = spec
+    crc = crc_mcrf4xx(bytes(frame[1 : 10 + plen]) + bytes((crc_extra,)))
+    if crc != (frame[10 + plen] | (frame[11 + plen] << 8)):
+        return None
+    payload = bytes(frame[10 : 10 + plen])
+    size = unpacker.size
+    payload = payload + bytes(size - plen) if plen < size else payload[:size]
+    return cls(*unpacker.unpack(payload), frame[5], frame[6])
+
+
+class Codec:
+    """One link's MAVLink 2 parser and encoder (pymavlink ``MAVLink`` object inside).
+
+    ``src_system``/``src_component`` are our ids (255/190: a GCS, MAV_COMP_ID_MISSIONPLANNER).
+    """
+
+    def __init__(self, src_system: int = 255, src_component: int = 190, fast: bool = True) -> None:
+        self.mav = mavlink.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
+        self.mav.robust_parsing = True
+        self.fast = fast
+        self.counters = CodecCounters()
+
+    # ---- receive -------------------------------------------------------------------------
+    def feed_datagram(self, data: bytes) -> list[MAVLinkMessage]:
+        """Parse one datagram; bad frames are counted, a truncated tail is counted and dropped."""
+        c = self.counters
+        c.datagrams_in += 1
+        c.bytes_in += len(data)
+        if self.fast and len(data) >= 12 and data[0] == _STX2 and len(data) == data[1] + 12:
+            m = fast_decode_frame(data)
+            if m is not None:
+                c.frames_in += 1
+                c.fast_frames_in += 1
+                c.note_seq((data[5], data[6]), data[4])
+                return [m]
+        out = self._parse(data)
+        mav = self.mav
+        if mav.buf_len() > 0:
+            c.truncated += 1
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        return out
+
+    def feed_stream(self, data: bytes) -> list[MAVLinkMessage]:
+        """Parse one chunk of a byte stream; an incomplete trailing frame waits for more bytes."""
+        self.counters.bytes_in += len(data)
+        return self._parse(data)
+
+    def _parse(self, data: bytes) -> list[MAVLinkMessage]:
+        c = self.counters
+        try:
+            msgs = self.mav.parse_buffer(data)
+        except Exception:  # defensive: robust parsing should never raise
+            c.bad_data += 1
+            self.mav.buf = bytearray()
+            self.mav.buf_index = 0
+            return []
+        if not msgs:
+            return []
+        out: list[MAVLinkMessage] = []
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                c.bad_data += 1
+                continue
+            c.frames_in += 1
+            hdr = m.get_header()
+            c.note_seq((hdr.srcSystem, hdr.srcComponent), hdr.seq)
+            out.append(m)
+        return out
+
+    # ---- send ----------------------------------------------------------------------------
+    def encode(self, msg: MAVLinkMessage) -> bytes:
+        """Pack a pymavlink message with our ids and the next sequence number."""
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) & 0xFF
+        self.counters.frames_out += 1
+        self.counters.bytes_out += len(buf)
+        return buf
+
+    def encode_set_attitude_target(
+        self,
+        time_boot_ms: int,
+        target_system: int,
+        target_component: int,
+        type_mask: int,
+        q_wxyz: tuple[float, float, float, float],
+        body_rates_radps: tuple[float, float, float],
+        thrust: float,
+    ) -> bytes:
+        """SET_ATTITUDE_TARGET (82), byte for byte what pymavlink's ``pack`` gives (MAVLink 2)."""
+        mav = self.mav
+        if not self.fast:
+            msg = mav.set_attitude_target_encode(
+                time_boot_ms, target_system, target_component, type_mask, list(q_wxyz),
+                *body_rates_radps, thrust,
+            )  # fmt: skip
+            return self.encode(msg)
+        payload = _SAT.pack(
+            time_boot_ms & 0xFFFFFFFF, *q_wxyz, *body_rates_radps, thrust,
+            target_system, target_component, type_mask,
+        ).rstrip(b"\x00") or b"\x00"  # fmt: skip
+        head = _HDR2.pack(
+            _STX2, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, _SAT_ID, 0
+        )
+        body = head + payload
+        crc = crc_mcrf4xx(body[1:] + _SAT_CRC_EXTRA)
+        buf = body + _CRC.pack(crc)
+        mav.seq = (mav.seq + 1) & 0xFF
+        self.counters.frames_out += 1
+        self.counters.bytes_out += len(buf)
+        return buf

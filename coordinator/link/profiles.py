@@ -1,0 +1,487 @@
+"""Autopilot profiles: one interface that flies PX4 and ArduPilot Copter alike.
+
+The agent code calls, whatever the autopilot::
+
+    ap = await connect_vehicle("udpin:0.0.0.0:14540", FlightConfig())
+    await ap.request_streams()                 # ATTITUDE, LOCAL_POSITION_NED at >= 50 Hz
+    await ap.prepare_offboard(AttitudeTarget())  # setpoints first, then OFFBOARD / GUIDED_NOGPS
+    await ap.arm()
+    await ap.takeoff(2.0)                      # attitude-target climb (no AUTO takeoff)
+    ap.send_attitude_target(q_wxyz, thrust_norm)   # the law, at 50 Hz
+    await ap.hold(); await ap.land(); await ap.disarm()
+
+Thrust semantics
+----------------
+The law commands ``thrust_norm``: collective thrust in units of the hover thrust (1 = hover,
+i.e. vertical acceleration (thrust_norm cos(roll) cos(pitch) - 1) g). The profile maps it to the
+autopilot's ``thrust`` field:
+
+- PX4: raw normalised thrust, applied as is in OFFBOARD attitude mode (MPC_THR_HOVER is *not*
+  applied), so ``thrust = thrust_norm * hover_thrust``. ``hover_thrust`` is configured; with
+  ``estimate_hover`` it is refined online by :class:`HoverThrustEstimator` from the climb
+  response (see there).
+- ArduPilot, ``ardupilot_thrust = "raw"`` (default): GUID_OPTIONS bit 3 (8) is set and read back
+  (PARAM read) before the mode switch; then thrust is raw collective and mapped as on PX4, with
+  ``hover_thrust`` from the configuration or, when 0, from MOT_THST_HOVER.
+- ArduPilot, ``ardupilot_thrust = "climb_rate"``: ArduPilot's default semantics, 0.5 holds
+  altitude, ``t = 0.5 + climb_gain * (thrust_norm - 1)`` (approximate: a climb-rate command, not a
+  thrust; the altitude loop of the law then acts through ArduPilot's own).
+
+Keep-alive
+----------
+After :meth:`Autopilot.prepare_offboard` a pump task re-sends the last attitude target whenever
+the agent has not sent one for one period of ``setpoint_rate_hz`` (50 Hz: 20 ms, well inside
+PX4's COM_OF_LOSS_T of 1 s and ArduPilot's GUID_TIMEOUT of 3 s). On PX4 setpoints stream for
+``prefeed_s`` before OFFBOARD is requested; after arming the vehicle must leave the ground within
+COM_DISARM_PRFLT (10 s), which :meth:`takeoff` does.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from coordinator.errors import ConfigError, FormupError
+from coordinator.link.codec import MAVLinkMessage
+from coordinator.link.connection import ConnectionSpec
+from coordinator.link.translate import euler_to_q_wxyz
+from coordinator.link.vehicle import LinkConfig, LinkTimeout, VehicleLink
+
+G_MPS2 = 9.80665
+FORCE_ARM_MAGIC = 21196
+
+# ---- mode encodings ----------------------------------------------------------------------
+
+PX4_MAIN_MODES = {
+    1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED",
+    8: "RATTITUDE", 9: "ACRO", 10: "TERMINATION",
+}  # fmt: skip
+PX4_AUTO_SUB_MODES = {
+    1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET",
+    9: "PRECLAND",
+}  # fmt: skip
+PX4_OFFBOARD = 6
+PX4_AUTO = 4
+PX4_AUTO_LOITER = 3
+PX4_AUTO_LAND = 6
+
+ARDUCOPTER_MODES = {
+    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
+    7: "CIRCLE", 9: "LAND", 16: "POSHOLD", 17: "BRAKE", 20: "GUIDED_NOGPS", 21: "SMART_RTL",
+}  # fmt: skip
+ARDU_GUIDED_NOGPS = 20
+ARDU_LAND = 9
+GUID_OPTIONS_RAW_THRUST = 8
+
+
+def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
+    """PX4's custom_mode: main mode in bits 16-23, sub mode in bits 24-31."""
+    return ((main_mode & 0xFF) << 16) | ((sub_mode & 0xFF) << 24)
+
+
+def px4_mode_name(custom_mode: int, base_mode: int = 0) -> str:
+    """Name of a PX4 custom_mode, e.g. ``OFFBOARD`` or ``AUTO.LOITER``."""
+    main = (custom_mode >> 16) & 0xFF
+    sub = (custom_mode >> 24) & 0xFF
+    name = PX4_MAIN_MODES.get(main, f"MAIN{main}")
+    if main == PX4_AUTO:
+        return f"AUTO.{PX4_AUTO_SUB_MODES.get(sub, f'SUB{sub}')}"
+    return name
+
+
+def ardupilot_mode_name(custom_mode: int, base_mode: int = 0) -> str:
+    """Name of an ArduCopter mode number."""
+    return ARDUCOPTER_MODES.get(custom_mode, f"MODE{custom_mode}")
+
+
+# ---- configuration and targets -----------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """How to fly one vehicle (see the module docstring for the thrust semantics)."""
+
+    autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
+    hover_thrust: float = 0.5  # raw thrust at hover; 0 on ArduPilot raw: read MOT_THST_HOVER
+    estimate_hover: bool = True
+    stream_rate_hz: float = 50.0
+    setpoint_rate_hz: float = 50.0
+    prefeed_s: float = 0.3
+    mode_timeout_s: float = 3.0
+    ardupilot_thrust: Literal["raw", "climb_rate"] = "raw"
+    climb_gain: float = 0.5
+    takeoff_kp_per_m: float = 0.5
+    takeoff_kd_s_per_m: float = 0.6
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.hover_thrust < 1.0:
+            raise ConfigError("<input>", "hover_thrust", f"{self.hover_thrust} not in [0, 1)")
+        if self.autopilot not in ("auto", "px4", "ardupilot"):
+            raise ConfigError("<input>", "autopilot", f"unknown autopilot {self.autopilot!r}")
+        if self.ardupilot_thrust not in ("raw", "climb_rate"):
+            raise ConfigError("<input>", "ardupilot_thrust", f"{self.ardupilot_thrust!r}")
+        if self.setpoint_rate_hz < 2.0:
+            raise ConfigError("<input>", "setpoint_rate_hz", "must be >= 2 Hz (keep-alive)")
+
+
+@dataclass(frozen=True)
+class AttitudeTarget:
+    """An attitude target: FRD -> NED quaternion, thrust in hover units, optional body rates."""
+
+    q_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    thrust_norm: float = 0.0
+    body_rates_radps: tuple[float, float, float] | None = None
+
+
+class ModeTimeout(LinkTimeout):
+    """The heartbeat did not show the requested mode (or arming state) in time."""
+
+
+class HoverThrustEstimator:
+    """Online estimate of the raw thrust that hovers, from the climb response.
+
+    Model: vertical acceleration ``a_up = g (T cos(roll) cos(pitch) / h - 1)`` for raw thrust T and
+    hover thrust h, so each sample gives ``h_k = T cos(roll) cos(pitch) g / (g + a_up)``.
+    ``a_up`` is the finite difference of the up velocity between samples. Samples are used only
+    in flight (``airborne``), nearly level (cos tilt > 0.85), with 0.05 < T and |a_up| < 0.3 g;
+    the estimate is low-passed with time constant ``tau_s`` and clamped to [h_min, h_max].
+    """
+
+    def __init__(
+        self, initial: float, tau_s: float = 2.0, h_min: float = 0.1, h_max: float = 0.9
+    ) -> None:
+        self.hover_thrust = initial
+        self.tau_s = tau_s
+        self.h_min, self.h_max = h_min, h_max
+        self._prev: tuple[float, float] | None = None  # (t_s, vel_up_mps)
+        self.samples = 0
+
+    def update(
+        self, t_s: float, vel_up_mps: float, thrust_raw: float, cos_tilt: float, airborne: bool
+    ) -> float:
+        prev, self._prev = self._prev, (t_s, vel_up_mps)
+        if prev is None or not airborne:
+            return self.hover_thrust
+        dt = t_s - prev[0]
+        if not 0.005 < dt < 0.5:
+            return self.hover_thrust
+        a_up = (vel_up_mps - prev[1]) / dt
+        if cos_tilt < 0.85 or thrust_raw <= 0.05 or abs(a_up) > 0.3 * G_MPS2:
+            return self.hover_thrust
+        h_k = thrust_raw * cos_tilt * G_MPS2 / (G_MPS2 + a_up)
+        alpha = min(1.0, dt / self.tau_s)
+        h = self.hover_thrust + alpha * (h_k - self.hover_thrust)
+        self.hover_thrust = min(max(h, self.h_min), self.h_max)
+        self.samples += 1
+        return self.hover_thrust
+
+
+# ---- the common interface ----------------------------------------------------------------
+
+
+class Autopilot:
+    """Common flight interface over a :class:`VehicleLink`; subclasses encode the autopilot."""
+
+    name = "generic"
+
+    def __init__(self, link: VehicleLink, config: FlightConfig | None = None) -> None:
+        self.link = link
+        self.config = config or FlightConfig()
+        self.hover = HoverThrustEstimator(self.config.hover_thrust or 0.5)
+        self._target: AttitudeTarget | None = None
+        self._t_sent_s = -math.inf
+        self._pump_task: asyncio.Task[None] | None = None
+        self._state_t_used_s = math.nan
+        link.tracker.mode_name = self.mode_name
+
+    # -- encodings (subclasses) --
+    def mode_name(self, custom_mode: int, base_mode: int = 0) -> str:
+        return str(custom_mode)
+
+    def thrust_raw(self, thrust_norm: float) -> float:
+        """The autopilot's thrust field for ``thrust_norm`` (1 = hover), clipped to [0, 1]."""
+        return min(max(thrust_norm * self.hover.hover_thrust, 0.0), 1.0)
+
+    # -- connection --
+    async def connect(self, timeout_s: float = 10.0) -> MAVLinkMessage:
+        return await self.link.connect(timeout_s)
+
+    async def wait_heartbeat(self, timeout_s: float = 10.0) -> MAVLinkMessage:
+        return await self.link.wait_heartbeat(timeout_s)
+
+    async def request_streams(self, rate_hz: float | None = None) -> None:
+        """ATTITUDE and LOCAL_POSITION_NED at ``rate_hz`` (>= 50), status messages slower."""
+        rate = rate_hz or self.config.stream_rate_hz
+        for msg_id, r in (
+            (mavlink.MAVLINK_MSG_ID_ATTITUDE, rate),
+            (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate),
+            (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0),
+            (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
+        ):
+            await self.link.set_message_interval(msg_id, r)
+
+    # -- setpoints --
+    def send_attitude_target(
+        self,
+        q_wxyz: tuple[float, float, float, float],
+        thrust_norm: float,
+        body_rates: tuple[float, float, float] | None = None,
+    ) -> None:
+        """Send one attitude target (thrust in hover units) and make it the keep-alive target."""
+        self._feed_hover_estimate()
+        self._target = AttitudeTarget(tuple(q_wxyz), float(thrust_norm), body_rates)  # type: ignore[arg-type]
+        self.link.send_attitude_target(q_wxyz, self.thrust_raw(thrust_norm), body_rates)
+        self._t_sent_s = self.link.clock()
+
+    def _feed_hover_estimate(self) -> None:
+        if not self.config.estimate_hover or self._target is None:
+            return
+        s = self.link.state
+        if s.t_position_s == self._state_t_used_s or not s.has_position or not s.has_attitude:
+            return
+        self._state_t_used_s = s.t_position_s
+        roll, pitch, _ = s.euler_rad
+        airborne = s.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR or (
+            s.landed_state == 0 and -s.pos_ned_m[2] > 0.5
+        )
+        self.hover.update(
+            s.t_position_s, -s.vel_ned_mps[2], self.thrust_raw(self._target.thrust_norm),
+            math.cos(roll) * math.cos(pitch), airborne,
+        )  # fmt: skip
+
+    def start_keepalive(self, target: AttitudeTarget) -> None:
+        """Start (or retarget) the pump that re-sends the last target at ``setpoint_rate_hz``."""
+        self.send_attitude_target(target.q_wxyz, target.thrust_norm, target.body_rates_radps)
+        if self._pump_task is None or self._pump_task.done():
+            self._pump_task = asyncio.get_running_loop().create_task(self._pump())
+
+    async def stop_keepalive(self) -> None:
+        task, self._pump_task = self._pump_task, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await asyncio.wait_for(task, 1.0)
+
+    async def _pump(self) -> None:
+        period = 1.0 / self.config.setpoint_rate_hz
+        while True:
+            await asyncio.sleep(period * 0.5)
+            t = self._target
+            if t is not None and self.link.clock() - self._t_sent_s >= period:
+                self.send_attitude_target(t.q_wxyz, t.thrust_norm, t.body_rates_radps)
+
+    # -- modes and arming --
+    async def wait_heartbeat_where(self, pred: object, what: str, timeout_s: float) -> None:
+        """Wait for a HEARTBEAT satisfying ``pred`` (ModeTimeout otherwise)."""
+        t0 = self.link.clock()
+        hb = self.link.heartbeat
+        if hb is not None and pred(hb):  # type: ignore[operator]
+            return
+        fut = self.link.expect("HEARTBEAT", pred)  # type: ignore[arg-type]
+        try:
+            await asyncio.wait_for(fut, timeout_s)
+        except TimeoutError:
+            raise ModeTimeout(self.link.name, self.link.clock() - t0, what) from None
+
+    async def arm(self) -> None:
+        """MAV_CMD_COMPONENT_ARM_DISARM(1); returns when the heartbeat shows armed."""
+        await self.link.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+        await self.wait_heartbeat_where(
+            lambda m: bool(m.base_mode & 128), "armed HEARTBEAT", self.config.mode_timeout_s
+        )
+
+    async def disarm(self, force: bool = False) -> None:
+        """MAV_CMD_COMPONENT_ARM_DISARM(0[, 21196 to force]); returns when shown disarmed."""
+        await self.link.command_long(
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, FORCE_ARM_MAGIC if force else 0.0)
+        )
+        await self.stop_keepalive()
+        await self.wait_heartbeat_where(
+            lambda m: not (m.base_mode & 128), "disarmed HEARTBEAT", self.config.mode_timeout_s
+        )
+
+    async def set_mode(self, custom_mode: int, params: tuple[float, ...]) -> None:
+        """MAV_CMD_DO_SET_MODE(params) and wait for the heartbeat's custom_mode."""
+        await self.link.command_long(mavlink.MAV_CMD_DO_SET_MODE, params)
+        await self.wait_heartbeat_where(
+            lambda m: m.custom_mode == custom_mode,
+            f"mode {self.mode_name(custom_mode)}",
+            self.config.mode_timeout_s,
+        )
+
+    async def prepare_offboard(self, initial_target: AttitudeTarget | None = None) -> None:
+        raise NotImplementedError
+
+    async def hold(self) -> None:
+        raise NotImplementedError
+
+    async def land(self) -> None:
+        raise NotImplementedError
+
+    def level_target(self, thrust_norm: float) -> AttitudeTarget:
+        """Level attitude at the current yaw (north if unknown)."""
+        yaw = self.link.state.euler_rad[2]
+        return AttitudeTarget(euler_to_q_wxyz(0.0, 0.0, 0.0 if math.isnan(yaw) else yaw),
+                              thrust_norm)  # fmt: skip
+
+    async def takeoff(
+        self,
+        alt_m: float,
+        climb_rate_mps: float = 1.0,
+        tol_m: float = 0.15,
+        timeout_s: float = 20.0,
+    ) -> float:
+        """Attitude-target climb to ``alt_m`` above the EKF origin; returns the altitude reached.
+
+        PD on altitude around hover: ``thrust_norm = 1 + kp (z_ref - z) + kd (w_ref - w)`` (z, w
+        up), clipped to [0.6, 1.4], ``z_ref`` ramping at ``climb_rate_mps``; level at the current
+        yaw. Done when |z - alt_m| < ``tol_m`` and |w| < 0.3 m/s.
+        """
+        cfg = self.config
+        link = self.link
+        period = 1.0 / cfg.setpoint_rate_hz
+        t0 = link.clock()
+        s = link.state
+        if not s.has_position:
+            raise LinkTimeout(link.name, 0.0, "LOCAL_POSITION_NED before takeoff")
+        z0 = -s.pos_ned_m[2]
+        level = self.level_target(1.0)
+        while True:
+            now = link.clock()
+            if now - t0 > timeout_s:
+                raise LinkTimeout(link.name, now - t0, f"altitude {alt_m} m")
+            s = link.state
+            z, w = -s.pos_ned_m[2], -s.vel_ned_mps[2]
+            z_ref = min(alt_m, z0 + climb_rate_mps * (now - t0))
+            w_ref = climb_rate_mps if z_ref < alt_m else 0.0
+            if abs(z - alt_m) < tol_m and abs(w) < 0.3:
+                return z
+            u = 1.0 + cfg.takeoff_kp_per_m * (z_ref - z) + cfg.takeoff_kd_s_per_m * (w_ref - w)
+            self.send_attitude_target(level.q_wxyz, min(max(u, 0.6), 1.4))
+            await asyncio.sleep(period)
+
+    async def close(self) -> None:
+        await self.stop_keepalive()
+        await self.link.close()
+
+
+class Px4Autopilot(Autopilot):
+    """PX4: OFFBOARD = main mode 6; setpoints before the switch; raw thrust x hover thrust."""
+
+    name = "px4"
+
+    def mode_name(self, custom_mode: int, base_mode: int = 0) -> str:
+        return px4_mode_name(custom_mode, base_mode)
+
+    async def prepare_offboard(self, initial_target: AttitudeTarget | None = None) -> None:
+        """Stream the initial target for ``prefeed_s``, then DO_SET_MODE(1, 6, 0)."""
+        self.start_keepalive(initial_target or AttitudeTarget())
+        await asyncio.sleep(self.config.prefeed_s)
+        await self.set_mode(px4_custom_mode(PX4_OFFBOARD), (1.0, PX4_OFFBOARD, 0.0))
+
+    async def hold(self) -> None:
+        """AUTO.LOITER (PX4 holds position itself); the keep-alive stops."""
+        await self.set_mode(
+            px4_custom_mode(PX4_AUTO, PX4_AUTO_LOITER), (1.0, PX4_AUTO, PX4_AUTO_LOITER)
+        )
+        await self.stop_keepalive()
+
+    async def land(self) -> None:
+        """AUTO.LAND; the keep-alive stops."""
+        await self.set_mode(
+            px4_custom_mode(PX4_AUTO, PX4_AUTO_LAND), (1.0, PX4_AUTO, PX4_AUTO_LAND)
+        )
+        await self.stop_keepalive()
+
+
+class ArduPilotAutopilot(Autopilot):
+    """ArduCopter: GUIDED_NOGPS (20) with SET_ATTITUDE_TARGET; thrust raw (GUID_OPTIONS 8)."""
+
+    name = "ardupilot"
+
+    def mode_name(self, custom_mode: int, base_mode: int = 0) -> str:
+        return ardupilot_mode_name(custom_mode, base_mode)
+
+    def thrust_raw(self, thrust_norm: float) -> float:
+        if self.config.ardupilot_thrust == "climb_rate":
+            return min(max(0.5 + self.config.climb_gain * (thrust_norm - 1.0), 0.0), 1.0)
+        return super().thrust_raw(thrust_norm)
+
+    async def request_streams(self, rate_hz: float | None = None) -> None:
+        """SET_MESSAGE_INTERVAL; on rejection or silence REQUEST_DATA_STREAM (POSITION, EXTRA1)."""
+        try:
+            await super().request_streams(rate_hz)
+        except (FormupError, LinkTimeout):
+            rate = int(rate_hz or self.config.stream_rate_hz)
+            self.link.request_data_stream(mavlink.MAV_DATA_STREAM_POSITION, rate)
+            self.link.request_data_stream(mavlink.MAV_DATA_STREAM_EXTRA1, rate)
+            self.link.request_data_stream(mavlink.MAV_DATA_STREAM_EXTENDED_STATUS, 2)
+
+    async def configure_thrust(self) -> None:
+        """Raw thrust: set GUID_OPTIONS bit 3 and check it by reading it back; hover thrust."""
+        if self.config.ardupilot_thrust != "raw":
+            return
+        link = self.link
+        opts = int(await link.param_get("GUID_OPTIONS"))
+        if not opts & GUID_OPTIONS_RAW_THRUST:
+            await link.param_set("GUID_OPTIONS", opts | GUID_OPTIONS_RAW_THRUST, 2)
+        check = int(await link.param_get("GUID_OPTIONS"))
+        if not check & GUID_OPTIONS_RAW_THRUST:
+            raise ConfigError(link.name, "GUID_OPTIONS", f"bit 3 not set after PARAM_SET ({check})")
+        if self.config.hover_thrust == 0.0:
+            self.hover.hover_thrust = float(await link.param_get("MOT_THST_HOVER"))
+
+    async def prepare_offboard(self, initial_target: AttitudeTarget | None = None) -> None:
+        """Thrust semantics, then GUIDED_NOGPS (DO_SET_MODE(1, 20)), then the keep-alive."""
+        await self.configure_thrust()
+        await self.set_mode(ARDU_GUIDED_NOGPS, (1.0, ARDU_GUIDED_NOGPS))
+        self.start_keepalive(initial_target or AttitudeTarget(thrust_norm=0.0))
+
+    async def hold(self) -> None:
+        """Level at the current yaw, hover thrust, kept alive (GUIDED_NOGPS: no position hold)."""
+        self.start_keepalive(self.level_target(1.0))
+
+    async def land(self) -> None:
+        """LAND mode (9); the keep-alive stops."""
+        await self.set_mode(ARDU_LAND, (1.0, ARDU_LAND))
+        await self.stop_keepalive()
+
+
+def autopilot_for(link: VehicleLink, config: FlightConfig | None = None) -> Autopilot:
+    """The profile named by the configuration, else by the heartbeat's autopilot field."""
+    cfg = config or FlightConfig()
+    kind = cfg.autopilot
+    if kind == "auto":
+        hb = link.heartbeat
+        if hb is None:
+            raise ConfigError(link.name, "autopilot", "auto needs a heartbeat first")
+        if hb.autopilot == mavlink.MAV_AUTOPILOT_PX4:
+            kind = "px4"
+        elif hb.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            kind = "ardupilot"
+        else:
+            raise ConfigError(link.name, "autopilot", f"unsupported autopilot {hb.autopilot}")
+    return Px4Autopilot(link, cfg) if kind == "px4" else ArduPilotAutopilot(link, cfg)
+
+
+async def connect_vehicle(
+    connection: str | ConnectionSpec,
+    config: FlightConfig | None = None,
+    link_config: LinkConfig | None = None,
+    name: str | None = None,
+    timeout_s: float = 10.0,
+) -> Autopilot:
+    """Open a link, wait for the heartbeat and return the matching profile."""
+    link = VehicleLink(connection, link_config, name=name, clock=time.monotonic)
+    try:
+        await link.connect(timeout_s)
+    except BaseException:
+        await link.close()
+        raise
+    return autopilot_for(link, config)

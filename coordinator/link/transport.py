@@ -1,0 +1,309 @@
+"""Byte transports owned by asyncio: UDP (small receive buffer), TCP (streams), serial (thread).
+
+Every transport delivers received bytes to ``on_data(data, is_datagram)`` on the event loop thread
+and offers ``send(data)`` (non-blocking; a send that would block is dropped and counted) and
+``close()``.
+
+UDP
+    One fixed socket per vehicle: PX4 answers only the first address that spoke to it. We do not
+    use ``loop.create_datagram_endpoint``: its transport calls ``recvfrom(256 KiB)`` for every
+    datagram, and allocating that buffer costs 18-40 us per datagram against 3-4 us for a small one
+    (bench/bench_link.py measures both in the same run). :class:`UdpTransport` registers the socket
+    with ``loop.add_reader`` and drains up to ``max_batch`` datagrams of at most ``RECV_SIZE`` bytes
+    per wake-up. ``udpin`` binds HOST:PORT and replies to the address that sent the last datagram
+    (pymavlink's behaviour); ``udpout`` binds an ephemeral port and sends to HOST:PORT.
+TCP
+    ``asyncio.open_connection`` and a reader task.
+Serial
+    The tty is put in raw mode at the configured baud with ``termios`` (stdlib only); a reader
+    thread blocks in ``select``/``os.read`` and hands the bytes to the loop with
+    ``loop.call_soon_threadsafe``. Writes go straight to the non-blocking descriptor.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import select
+import socket
+import termios
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from coordinator.errors import ConfigError
+from coordinator.link.connection import ConnectionSpec
+
+OnData = Callable[[bytes, bool], None]
+
+RECV_SIZE = 2048  # > the largest MAVLink 2 frame (280 bytes); PX4 bundles frames up to ~1500 bytes
+
+
+@dataclass
+class TransportCounters:
+    """Counters: datagrams/chunks in, sends, sends dropped (would block, no peer), errors."""
+
+    reads: int = 0
+    sends: int = 0
+    send_dropped: int = 0
+    send_errors: int = 0
+
+
+class Transport:
+    """Base class: ``on_data`` receives bytes on the loop thread, ``send`` never blocks."""
+
+    def __init__(self, spec: ConnectionSpec, on_data: OnData) -> None:
+        self.spec = spec
+        self.on_data = on_data
+        self.counters = TransportCounters()
+        self.closed = False
+
+    async def open(self) -> None:
+        raise NotImplementedError
+
+    def send(self, data: bytes) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        self.closed = True
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        return None
+
+
+class UdpTransport(Transport):
+    """One UDP socket per vehicle with a small per-datagram receive buffer (see module doc)."""
+
+    def __init__(
+        self,
+        spec: ConnectionSpec,
+        on_data: OnData,
+        max_batch: int = 64,
+        rcvbuf_bytes: int = 1 << 20,
+    ) -> None:
+        super().__init__(spec, on_data)
+        self.max_batch = max_batch
+        self.rcvbuf_bytes = rcvbuf_bytes
+        self.sock: socket.socket | None = None
+        self.peer: tuple[str, int] | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    async def open(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        host = self.spec.host
+        try:
+            infos = socket.getaddrinfo(host, self.spec.port, type=socket.SOCK_DGRAM)
+        except OSError as e:
+            raise ConfigError("<input>", "connection", f"{self.spec}: {e}") from None
+        family, _, _, _, addr = infos[0]
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        sock.setblocking(False)
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.rcvbuf_bytes)
+        if self.spec.kind == "udpin":
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind(addr)
+        else:
+            sock.bind(("::", 0) if family == socket.AF_INET6 else ("0.0.0.0", 0))
+            self.peer = addr[:2]
+        self.sock = sock
+        self._loop.add_reader(sock.fileno(), self._read_ready)
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        return self.sock.getsockname()[:2] if self.sock is not None else None
+
+    def _read_ready(self) -> None:
+        sock = self.sock
+        if sock is None:
+            return
+        on_data = self.on_data
+        udpin = self.spec.kind == "udpin"
+        for _ in range(self.max_batch):
+            try:
+                data, addr = sock.recvfrom(RECV_SIZE)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP port unreachable surfaces here on Linux
+                self.counters.send_errors += 1
+                return
+            self.counters.reads += 1
+            if udpin:
+                self.peer = addr[:2]
+            on_data(data, True)
+
+    def send(self, data: bytes) -> None:
+        if self.sock is None or self.peer is None:
+            self.counters.send_dropped += 1
+            return
+        try:
+            self.sock.sendto(data, self.peer)
+            self.counters.sends += 1
+        except (BlockingIOError, InterruptedError):
+            self.counters.send_dropped += 1
+        except OSError:
+            self.counters.send_errors += 1
+
+    def close(self) -> None:
+        super().close()
+        if self.sock is not None:
+            if self._loop is not None and not self._loop.is_closed():
+                self._loop.remove_reader(self.sock.fileno())
+            self.sock.close()
+            self.sock = None
+
+
+class TcpTransport(Transport):
+    """A TCP client (e.g. ArduPilot SITL on 5760 + 10 i) with a reader task."""
+
+    def __init__(self, spec: ConnectionSpec, on_data: OnData, connect_timeout_s: float = 5.0):
+        super().__init__(spec, on_data)
+        self.connect_timeout_s = connect_timeout_s
+        self._reader: asyncio.StreamReader | None = None
+        self._writer: asyncio.StreamWriter | None = None
+        self._task: asyncio.Task[None] | None = None
+
+    async def open(self) -> None:
+        self._reader, self._writer = await asyncio.wait_for(
+            asyncio.open_connection(self.spec.host, self.spec.port), self.connect_timeout_s
+        )
+        sock = self._writer.get_extra_info("socket")
+        if sock is not None:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._task = asyncio.get_running_loop().create_task(self._read_loop())
+
+    async def _read_loop(self) -> None:
+        assert self._reader is not None
+        while not self.closed:
+            data = await self._reader.read(4096)
+            if not data:
+                self.closed = True
+                return
+            self.counters.reads += 1
+            self.on_data(data, False)
+
+    def send(self, data: bytes) -> None:
+        w = self._writer
+        if w is None or w.is_closing():
+            self.counters.send_dropped += 1
+            return
+        if w.transport.get_write_buffer_size() > 65536:
+            self.counters.send_dropped += 1
+            return
+        w.write(data)
+        self.counters.sends += 1
+
+    def close(self) -> None:
+        super().close()
+        if self._task is not None:
+            self._task.cancel()
+        if self._writer is not None:
+            self._writer.close()
+
+
+def _baud_constant(baud: int) -> int:
+    const = getattr(termios, f"B{baud}", None)
+    if const is None:
+        raise ConfigError("<input>", "connection", f"baud {baud} not supported by this termios")
+    return int(const)
+
+
+def configure_tty_raw(fd: int, baud: int) -> None:
+    """Put a tty in raw 8N1 mode at ``baud``, no flow control, reads return what is there."""
+    speed = _baud_constant(baud)
+    iflag, oflag, cflag, lflag, _ispeed, _ospeed, cc = termios.tcgetattr(fd)
+    iflag &= ~(
+        termios.IGNBRK | termios.BRKINT | termios.PARMRK | termios.ISTRIP | termios.INLCR
+        | termios.IGNCR | termios.ICRNL | termios.IXON | termios.IXOFF | termios.IXANY
+    )  # fmt: skip
+    oflag &= ~termios.OPOST
+    lflag &= ~(termios.ECHO | termios.ECHONL | termios.ICANON | termios.ISIG | termios.IEXTEN)
+    cflag &= ~(termios.CSIZE | termios.PARENB | termios.CSTOPB | getattr(termios, "CRTSCTS", 0))
+    cflag |= termios.CS8 | termios.CREAD | termios.CLOCAL
+    cc = list(cc)
+    cc[termios.VMIN] = 0
+    cc[termios.VTIME] = 0
+    termios.tcsetattr(fd, termios.TCSANOW, [iflag, oflag, cflag, lflag, speed, speed, cc])
+
+
+class SerialTransport(Transport):
+    """A serial tty: termios raw mode, a reader thread, ``call_soon_threadsafe`` to the loop."""
+
+    def __init__(self, spec: ConnectionSpec, on_data: OnData) -> None:
+        super().__init__(spec, on_data)
+        self.fd: int | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    async def open(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        try:
+            fd = os.open(self.spec.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as e:
+            reason = f"{self.spec.device}: {e.strerror}"
+            raise ConfigError("<input>", "connection", reason) from None
+        configure_tty_raw(fd, self.spec.baud)
+        self.fd = fd
+        self._thread = threading.Thread(
+            target=self._read_thread, name=f"serial:{self.spec.device}", daemon=True
+        )
+        self._thread.start()
+
+    def _read_thread(self) -> None:
+        fd, loop = self.fd, self._loop
+        assert fd is not None and loop is not None
+        while not self._stop.is_set():
+            try:
+                ready, _, _ = select.select([fd], [], [], 0.1)
+                if not ready:
+                    continue
+                data = os.read(fd, 4096)
+            except (BlockingIOError, InterruptedError):
+                continue
+            except (OSError, ValueError):
+                return
+            if not data:
+                continue
+            try:
+                loop.call_soon_threadsafe(self._deliver, data)
+            except RuntimeError:  # loop closed
+                return
+
+    def _deliver(self, data: bytes) -> None:
+        self.counters.reads += 1
+        self.on_data(data, False)
+
+    def send(self, data: bytes) -> None:
+        if self.fd is None:
+            self.counters.send_dropped += 1
+            return
+        try:
+            n = os.write(self.fd, data)
+            self.counters.sends += 1
+            if n < len(data):
+                self.counters.send_dropped += 1
+        except (BlockingIOError, InterruptedError):
+            self.counters.send_dropped += 1
+        except OSError:
+            self.counters.send_errors += 1
+
+    def close(self) -> None:
+        super().close()
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+
+def make_transport(spec: ConnectionSpec, on_data: OnData) -> Transport:
+    """The transport for a connection spec (not yet opened: ``await t.open()``)."""
+    if spec.kind in ("udpin", "udpout"):
+        return UdpTransport(spec, on_data)
+    if spec.kind == "tcp":
+        return TcpTransport(spec, on_data)
+    return SerialTransport(spec, on_data)

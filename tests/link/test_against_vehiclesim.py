@@ -1,0 +1,134 @@
+"""The link against vehiclesim as a subprocess (the MAVLink wire is the only contract)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import socket
+import subprocess
+import sys
+from collections.abc import Iterator
+
+import pytest
+
+from coordinator.link.profiles import (
+    ArduPilotAutopilot,
+    AttitudeTarget,
+    FlightConfig,
+    Px4Autopilot,
+    autopilot_for,
+)
+from coordinator.link.vehicle import LinkConfig, VehicleLink
+
+pytestmark = pytest.mark.integration
+
+
+def _free_port_run(n: int) -> int:
+    for _ in range(50):
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        probe.bind(("127.0.0.1", 0))
+        base = probe.getsockname()[1]
+        socks = [probe]
+        try:
+            for i in range(1, n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port run")
+
+
+@contextlib.contextmanager
+def vehiclesim(autopilot: str, count: int) -> Iterator[int]:
+    base = _free_port_run(count)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "vehiclesim",
+            "--count",
+            str(count),
+            "--autopilot",
+            autopilot,
+            "--bind-host",
+            "127.0.0.1",
+            "--bind-port-base",
+            str(base),
+            "--listen-only",
+            "--hover-thrust",
+            "0.4",
+            "--param",
+            "ARMING_CHECK=0",
+            "--quiet",
+        ],
+    )
+    try:
+        yield base
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+async def _links(base: int, count: int) -> list[VehicleLink]:
+    links = [VehicleLink(f"udpout:127.0.0.1:{base + i}", LinkConfig()) for i in range(count)]
+    await asyncio.wait_for(asyncio.gather(*(lk.connect(8.0) for lk in links)), 10.0)
+    return links
+
+
+@pytest.mark.timeout(40)
+async def test_px4_personality_streams_at_50_hz_and_flies_the_offboard_choreography() -> None:
+    with vehiclesim("px4", 2) as base:
+        links = await _links(base, 2)
+        aps = [autopilot_for(lk, FlightConfig(hover_thrust=0.4)) for lk in links]
+        try:
+            assert all(isinstance(a, Px4Autopilot) for a in aps)
+            assert sorted(lk.target_system for lk in links) == [1, 2]
+            for a in aps:
+                await asyncio.wait_for(a.request_streams(50.0), 5.0)
+            c0 = [lk.message_counts() for lk in links]
+            await asyncio.sleep(2.0)
+            for lk, c in zip(links, c0, strict=True):
+                c1 = lk.message_counts()
+                for t in ("ATTITUDE", "LOCAL_POSITION_NED"):
+                    rate = (c1.get(t, 0) - c.get(t, 0)) / 2.0
+                    assert rate >= 48.0, (t, rate)
+                assert lk.health().bad_data == 0
+            a = aps[0]
+            await asyncio.wait_for(a.prepare_offboard(AttitudeTarget(thrust_norm=0.0)), 5.0)
+            assert a.link.state.mode == "OFFBOARD"
+            await asyncio.wait_for(a.arm(), 5.0)
+            assert a.link.state.armed
+            z = await asyncio.wait_for(a.takeoff(1.0, climb_rate_mps=1.0, timeout_s=12.0), 15.0)
+            assert abs(z - 1.0) < 0.15
+            await asyncio.wait_for(a.land(), 5.0)
+            assert a.link.state.mode == "AUTO.LAND"
+        finally:
+            for a in aps:
+                await a.close()
+
+
+@pytest.mark.timeout(40)
+async def test_ardupilot_personality_enters_guided_nogps_with_raw_thrust() -> None:
+    with vehiclesim("ardupilot", 1) as base:
+        (link,) = await _links(base, 1)
+        a = autopilot_for(link, FlightConfig(hover_thrust=0.0))
+        try:
+            assert isinstance(a, ArduPilotAutopilot)
+            await asyncio.wait_for(a.request_streams(50.0), 5.0)
+            await asyncio.wait_for(a.prepare_offboard(), 8.0)
+            assert link.state.mode == "GUIDED_NOGPS"
+            assert int(await asyncio.wait_for(link.param_get("GUID_OPTIONS"), 3.0)) & 8
+            await asyncio.wait_for(a.arm(), 5.0)
+            assert link.state.armed
+            z = await asyncio.wait_for(a.takeoff(1.0, timeout_s=12.0), 15.0)
+            assert abs(z - 1.0) < 0.15
+        finally:
+            await a.close()

@@ -1,0 +1,153 @@
+"""Codec: bad frames are counted BAD_DATA (never raised); the fast path equals pymavlink."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from coordinator.link.codec import Codec, crc_mcrf4xx, fast_decode_frame
+
+
+def _peer(sysid: int = 1, compid: int = 1) -> mavlink.MAVLink:
+    return mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+
+
+def _pack(mav: mavlink.MAVLink, msg: object) -> bytes:
+    buf = msg.pack(mav)  # type: ignore[attr-defined]
+    mav.seq = (mav.seq + 1) % 256
+    return buf
+
+
+def test_crc_matches_pymavlink_x25() -> None:
+    rng = np.random.default_rng(7)
+    for n in (1, 9, 40, 255):
+        data = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
+        assert crc_mcrf4xx(data) == mavlink.x25crc(data).crc
+
+
+def test_garbage_bad_crc_and_truncation_are_counted_not_raised() -> None:
+    peer = _peer()
+    good = _pack(peer, mavlink.MAVLink_attitude_message(1000, 0.1, -0.2, 0.3, 0.0, 0.0, 0.0))
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    for fast in (True, False):
+        codec = Codec(fast=fast)
+        assert codec.feed_datagram(b"\x01\x02garbage\x00\xff") == []
+        assert codec.feed_datagram(bytes(bad_crc)) == []
+        assert codec.feed_datagram(good[:-5]) == []  # truncated in the payload
+        assert codec.feed_datagram(good[:3]) == []  # truncated in the header
+        msgs = codec.feed_datagram(good)  # the parser was reset: the next datagram is fine
+        c = codec.counters
+        assert [m.get_type() for m in msgs] == ["ATTITUDE"]
+        assert msgs[0].roll == pytest.approx(0.1, abs=1e-7)
+        assert c.bad_data == 2, fast  # garbage prefix, bad CRC
+        assert c.truncated == 2
+        assert c.frames_in == 1
+        assert c.datagrams_in == 5
+
+
+def test_stream_chunks_reassemble_and_garbage_between_frames_is_counted() -> None:
+    peer = _peer()
+    frames = [
+        _pack(peer, mavlink.MAVLink_local_position_ned_message(i, i, 2.0 * i, -1.0, 0, 0, 0))
+        for i in range(5)
+    ]
+    stream = frames[0] + frames[1] + b"\x00\x11\x22" + frames[2] + frames[3] + frames[4]
+    codec = Codec()
+    got = []
+    for k in range(0, len(stream), 7):  # 7-byte chunks split every frame
+        got += codec.feed_stream(stream[k : k + 7])
+    assert [m.time_boot_ms for m in got] == [0, 1, 2, 3, 4]
+    assert codec.counters.bad_data == 1
+    assert codec.counters.lost_frames == 0
+
+
+def test_sequence_gaps_count_lost_frames() -> None:
+    peer = _peer()
+    codec = Codec()
+    frames = [_pack(peer, mavlink.MAVLink_attitude_message(i, 0, 0, 0, 0, 0, 0)) for i in range(10)]
+    for i in (0, 1, 2, 5, 6, 9):  # drops 3, 4, 7, 8
+        codec.feed_datagram(frames[i])
+    assert codec.counters.lost_frames == 4
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_fast_decode_equals_pymavlink_for_hot_messages(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    peer = _peer(sysid=int(rng.integers(1, 255)), compid=1)
+    ref = mavlink.MAVLink(None)
+    vals = [float(np.float32(v)) for v in rng.normal(size=8)]
+    msgs = [
+        mavlink.MAVLink_attitude_message(123456, *vals[:6]),
+        mavlink.MAVLink_attitude_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # all zero: truncated
+        mavlink.MAVLink_attitude_quaternion_message(77, *vals[:7], [0.0, 0.0, 0.0, 0.0]),
+        mavlink.MAVLink_local_position_ned_message(99, *vals[:3], 0.0, 0.0, 0.0),  # v truncated
+    ]
+    for msg in msgs:
+        frame = _pack(peer, msg)
+        fast = fast_decode_frame(frame)
+        slow = ref.decode(bytearray(frame))
+        assert fast is not None
+        assert fast.get_type() == slow.get_type()
+        assert fast.get_srcSystem() == slow.get_srcSystem()
+        for name in fast._fields:
+            if name in ("srcSystem", "srcComponent"):
+                continue
+            assert getattr(fast, name) == getattr(slow, name), name
+
+
+def test_fast_decode_rejects_bad_crc_and_other_messages() -> None:
+    peer = _peer()
+    frame = bytearray(_pack(peer, mavlink.MAVLink_attitude_message(1, 1, 1, 1, 1, 1, 1)))
+    frame[12] ^= 0x01
+    assert fast_decode_frame(frame) is None
+    hb = _pack(peer, mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3))
+    assert fast_decode_frame(hb) is None
+
+
+@pytest.mark.parametrize(
+    ("q", "rates", "thrust", "mask"),
+    [
+        ((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.5, 7),
+        ((0.9238795, 0.0, 0.0, 0.3826834), (0.0, 0.0, 0.0), 0.61, 7),
+        ((0.99, 0.1, -0.05, 0.02), (0.1, -0.2, 0.3), 0.0, 0),  # trailing zeros: mask 0, thrust 0
+        ((0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0),  # all-zero payload keeps 1 byte
+    ],
+)
+def test_fast_set_attitude_target_is_byte_identical_to_pymavlink(
+    q: tuple[float, float, float, float],
+    rates: tuple[float, float, float],
+    thrust: float,
+    mask: int,
+) -> None:
+    fast, slow = Codec(255, 190, fast=True), Codec(255, 190, fast=False)
+    for k in range(3):  # sequence numbers advance identically
+        a = fast.encode_set_attitude_target(1000 + k, 7, 1, mask, q, rates, thrust)
+        b = slow.encode_set_attitude_target(1000 + k, 7, 1, mask, q, rates, thrust)
+        assert a == b
+    m = mavlink.MAVLink(None).decode(bytearray(a))
+    assert m.get_type() == "SET_ATTITUDE_TARGET"
+    assert m.type_mask == mask
+    assert m.target_system == 7
+    assert m.thrust == pytest.approx(thrust, abs=1e-6)
+    assert len(a) == 12 + a[1]
+    payload = a[10 : 10 + a[1]]
+    assert len(payload) >= 1
+    assert payload == payload.rstrip(b"\x00") or len(payload) == 1
+
+
+def test_mavlink2_header_layout_of_set_attitude_target() -> None:
+    buf = Codec(255, 190).encode_set_attitude_target(
+        5, 3, 1, 7, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.5
+    )
+    stx, plen, incompat, compat, seq, sysid, compid = struct.unpack_from("<7B", buf)
+    assert (stx, incompat, compat, seq, sysid, compid) == (0xFD, 0, 0, 0, 255, 190)
+    assert buf[7] | buf[8] << 8 | buf[9] << 16 == 82
+    assert plen == 39  # 4 + 16 + 12 + 4 + 3 bytes, nothing to truncate (type_mask 7 last)
+    time_boot_ms, w, x, y, z = struct.unpack_from("<I4f", buf, 10)
+    assert (time_boot_ms, w, x, y, z) == (5, 1.0, 0.0, 0.0, 0.0)
+    assert math.isclose(struct.unpack_from("<f", buf, 10 + 32)[0], 0.5)

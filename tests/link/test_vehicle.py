@@ -1,0 +1,452 @@
+"""VehicleLink and the profiles against a scripted pymavlink autopilot on 127.0.0.1 UDP."""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import math
+import select
+import socket
+import struct
+import threading
+import time
+from dataclasses import dataclass, field
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from coordinator.errors import FormupError
+from coordinator.link.profiles import (
+    ArduPilotAutopilot,
+    AttitudeTarget,
+    FlightConfig,
+    HoverThrustEstimator,
+    Px4Autopilot,
+    autopilot_for,
+    px4_custom_mode,
+    px4_mode_name,
+)
+from coordinator.link.vehicle import (
+    CommandDenied,
+    CommandRejected,
+    CommandTemporarilyRejected,
+    CommandTimeout,
+    LinkConfig,
+    LinkTimeout,
+    VehicleLink,
+)
+
+PX4, ARDUPILOT = mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+
+@dataclass
+class Received:
+    t_s: float
+    msg: object
+
+
+@dataclass
+class ScriptedAutopilot:
+    """A small autopilot written with pymavlink: heartbeats, ACKs by script, streams on request.
+
+    ``results``: command -> list of MAV_RESULT per attempt (``None`` = stay silent); the last
+    entry repeats. Commands not listed are accepted. Streams start on SET_MESSAGE_INTERVAL.
+    """
+
+    autopilot: int = PX4
+    sysid: int = 1
+    heartbeat_hz: float = 20.0
+    results: dict[int, list[int | None]] = field(default_factory=dict)
+    params: dict[str, float] = field(default_factory=dict)
+    custom_mode: int = 0
+    armed: bool = False
+    silent: bool = False
+    received: list[Received] = field(default_factory=list)
+    intervals_us: dict[int, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.mav = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=1)
+        self.mav.robust_parsing = True
+        self.gcs: tuple[str, int] | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._attempts: dict[int, int] = {}
+        self._next_stream: dict[int, float] = {}
+        self.t0 = time.monotonic()
+
+    def __enter__(self) -> ScriptedAutopilot:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.sock.close()
+
+    def send(self, msg: object) -> None:
+        if self.gcs is not None and not self.silent:
+            self.sock.sendto(msg.pack(self.mav), self.gcs)  # type: ignore[attr-defined]
+            self.mav.seq = (self.mav.seq + 1) % 256
+
+    def of_type(self, mtype: str) -> list[Received]:
+        return [r for r in self.received if r.msg.get_type() == mtype]  # type: ignore[attr-defined]
+
+    def _run(self) -> None:
+        next_hb = 0.0
+        while not self._stop.is_set():
+            r, _, _ = select.select([self.sock], [], [], 0.002)
+            now = time.monotonic()
+            if r:
+                data, addr = self.sock.recvfrom(2048)
+                if self.gcs is None:
+                    self.gcs = addr  # PX4: answer the first address that spoke
+                for m in self.mav.parse_buffer(data) or []:
+                    if m.get_type() != "BAD_DATA":
+                        self.received.append(Received(now, m))
+                        self._handle(m)
+            if now >= next_hb:
+                next_hb = now + 1.0 / self.heartbeat_hz
+                self.send(
+                    mavlink.MAVLink_heartbeat_message(
+                        2,
+                        self.autopilot,
+                        0x59 | (128 if self.armed else 0),
+                        self.custom_mode,
+                        3,
+                        3,
+                    )
+                )
+            for msg_id, due in list(self._next_stream.items()):
+                if now >= due:
+                    self._next_stream[msg_id] = due + self.intervals_us[msg_id] * 1e-6
+                    self._stream(msg_id, now)
+
+    def _stream(self, msg_id: int, now: float) -> None:
+        ms = int((now - self.t0) * 1000)
+        if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+            self.send(mavlink.MAVLink_attitude_message(ms, 0.01, -0.02, 0.5, 0.0, 0.0, 0.0))
+        elif msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            self.send(mavlink.MAVLink_local_position_ned_message(ms, 1.0, 2.0, -3.0, 0.1, 0, 0))
+
+    def _handle(self, m: object) -> None:
+        t = m.get_type()  # type: ignore[attr-defined]
+        if t == "COMMAND_LONG":
+            script = self.results.get(m.command, [0])  # type: ignore[attr-defined]
+            k = self._attempts.get(m.command, 0)  # type: ignore[attr-defined]
+            self._attempts[m.command] = k + 1  # type: ignore[attr-defined]
+            result = script[min(k, len(script) - 1)]
+            if result is None:
+                return
+            if result == 0:
+                self._apply(m)
+            self.send(mavlink.MAVLink_command_ack_message(m.command, result))  # type: ignore[attr-defined]
+        elif t in ("PARAM_REQUEST_READ", "PARAM_SET"):
+            name = m.param_id  # type: ignore[attr-defined]
+            if t == "PARAM_SET":
+                self.params[name] = m.param_value  # type: ignore[attr-defined]
+            if name in self.params:
+                self.send(
+                    mavlink.MAVLink_param_value_message(
+                        name.encode(), self.params[name], 9, len(self.params), 0
+                    )
+                )
+
+    def _apply(self, m: object) -> None:
+        c = m.command  # type: ignore[attr-defined]
+        if c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self.intervals_us[int(m.param1)] = m.param2  # type: ignore[attr-defined]
+            self._next_stream[int(m.param1)] = time.monotonic()  # type: ignore[attr-defined]
+        elif c == mavlink.MAV_CMD_DO_SET_MODE:
+            if self.autopilot == PX4:
+                self.custom_mode = px4_custom_mode(int(m.param2), int(m.param3))  # type: ignore[attr-defined]
+            else:
+                self.custom_mode = int(m.param2)  # type: ignore[attr-defined]
+        elif c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            self.armed = m.param1 == 1.0  # type: ignore[attr-defined]
+
+
+FAST = LinkConfig(command_timeout_s=0.15, command_attempts=3, lost_timeout_s=1.0)
+
+
+async def _link(ap: ScriptedAutopilot, config: LinkConfig = FAST) -> VehicleLink:
+    link = VehicleLink(f"udpout:127.0.0.1:{ap.port}", config)
+    await asyncio.wait_for(link.connect(3.0), 4.0)
+    return link
+
+
+@pytest.mark.timeout(10)
+async def test_connect_learns_the_system_id_and_sends_gcs_heartbeats() -> None:
+    with ScriptedAutopilot(sysid=42) as ap:
+        link = await _link(ap)
+        try:
+            assert link.target_system == 42
+            assert link.key == (f"udpout:127.0.0.1:{ap.port}", 42)
+            hbs = ap.of_type("HEARTBEAT")
+            assert hbs, "the GCS heartbeat is sent first (it opens the PX4 link)"
+            hb = hbs[0].msg
+            assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID)
+            assert hb.get_srcSystem() == 255
+            assert link.state.system_id == 42
+            assert link.state.autopilot == PX4
+        finally:
+            await link.close()
+
+
+@pytest.mark.timeout(10)
+async def test_gcs_heartbeat_rate_is_one_hz_with_configured_system_id() -> None:
+    with ScriptedAutopilot() as ap:
+        link = await _link(ap, LinkConfig(gcs_system_id=250))
+        try:
+            await asyncio.sleep(2.2)
+            hbs = ap.of_type("HEARTBEAT")
+            assert {r.msg.get_srcSystem() for r in hbs} == {250}
+            gaps = [b.t_s - a.t_s for a, b in itertools.pairwise(hbs)]
+            assert len(hbs) == 3
+            assert all(0.9 < g < 1.1 for g in gaps), gaps
+        finally:
+            await link.close()
+
+
+@pytest.mark.timeout(10)
+async def test_silent_command_retries_with_increasing_confirmation_then_times_out() -> None:
+    with ScriptedAutopilot(results={mavlink.MAV_CMD_COMPONENT_ARM_DISARM: [None]}) as ap:
+        link = await _link(ap)
+        try:
+            t0 = time.monotonic()
+            with pytest.raises(CommandTimeout) as e:
+                await asyncio.wait_for(
+                    link.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,)), 3.0
+                )
+            waited = time.monotonic() - t0
+            assert isinstance(e.value, LinkTimeout) and isinstance(e.value, FormupError)
+            assert e.value.attempts == 3 and e.value.command == 400
+            assert 0.44 < waited < 0.7 and e.value.waited_s == pytest.approx(waited, abs=0.02)
+            sent = [r for r in ap.of_type("COMMAND_LONG")]
+            assert [r.msg.confirmation for r in sent] == [0, 1, 2]
+            gaps = [b.t_s - a.t_s for a, b in itertools.pairwise(sent)]
+            assert all(0.13 < g < 0.25 for g in gaps), gaps
+        finally:
+            await link.close()
+
+
+@pytest.mark.timeout(10)
+async def test_ack_after_two_silent_attempts_is_accepted_on_the_third() -> None:
+    with ScriptedAutopilot(results={400: [None, None, 0]}) as ap:
+        link = await _link(ap)
+        try:
+            ack = await asyncio.wait_for(link.command_long(400, (1.0,)), 3.0)
+            assert ack.result == 0
+            assert [r.msg.confirmation for r in ap.of_type("COMMAND_LONG")] == [0, 1, 2]
+        finally:
+            await link.close()
+
+
+@pytest.mark.timeout(10)
+@pytest.mark.parametrize(
+    ("result", "cls"),
+    [(1, CommandTemporarilyRejected), (2, CommandDenied), (4, CommandRejected)],
+)
+async def test_rejections_map_to_typed_errors(result: int, cls: type[CommandRejected]) -> None:
+    with ScriptedAutopilot(results={176: [result]}) as ap:
+        link = await _link(ap)
+        try:
+            with pytest.raises(cls) as e:
+                await asyncio.wait_for(link.command_long(176, (1.0, 6.0)), 3.0)
+            assert (e.value.command, e.value.result) == (176, result)
+            assert len(ap.of_type("COMMAND_LONG")) == 1  # a rejection is not retried
+        finally:
+            await link.close()
+
+
+@pytest.mark.timeout(10)
+async def test_message_interval_requests_bring_streams_to_50_hz() -> None:
+    with ScriptedAutopilot() as ap:
+        link = await _link(ap)
+        try:
+            ap_profile = autopilot_for(link, FlightConfig(stream_rate_hz=50.0))
+            assert isinstance(ap_profile, Px4Autopilot)
+            await asyncio.wait_for(ap_profile.request_streams(), 3.0)
+            assert ap.intervals_us[30] == pytest.approx(20000.0)
+            assert ap.intervals_us[32] == pytest.approx(20000.0)
+            c0 = link.message_counts()
+            await asyncio.sleep(1.0)
+            c1 = link.message_counts()
+            for t in ("ATTITUDE", "LOCAL_POSITION_NED"):
+                rate = c1[t] - c0.get(t, 0)
+                assert 45 <= rate <= 55, (t, rate)
+            s = link.state
+            assert s.pos_ned_m == pytest.approx((1.0, 2.0, -3.0))
+            assert s.euler_rad == pytest.approx((0.01, -0.02, 0.5), abs=1e-6)
+            assert math.isclose(sum(q * q for q in s.q_wxyz), 1.0, abs_tol=1e-9)
+            assert s.t_position_s <= time.monotonic() and s.time_boot_ms > 0
+            await asyncio.sleep(1.1)  # one full rate window with the streams on
+            assert link.health().rates_hz["ATTITUDE"] > 40
+            assert link.health().bad_data == 0 and link.health().lost_frames == 0
+        finally:
+            await link.close()
+
+
+@pytest.mark.timeout(10)
+async def test_vehicle_lost_within_two_seconds_and_regained() -> None:
+    with ScriptedAutopilot() as ap:
+        link = await _link(ap)
+        events: list[tuple[float, bool]] = []
+        link.lost_callbacks.append(lambda lk, lost: events.append((time.monotonic(), lost)))
+        try:
+            t_silent = time.monotonic()
+            ap.silent = True
+            while not events and time.monotonic() - t_silent < 3.0:
+                await asyncio.sleep(0.02)
+            assert events and events[0][1] is True
+            assert events[0][0] - t_silent < 2.0
+            assert link.health().lost and link.heartbeat_age_s() > 1.0
+            ap.silent = False
+            await asyncio.wait_for(link.wait_heartbeat(2.0), 3.0)
+            await asyncio.sleep(0.05)
+            assert events[-1][1] is False and not link.lost
+        finally:
+            await link.close()
+
+
+@pytest.mark.timeout(10)
+async def test_wait_heartbeat_times_out_with_link_timeout() -> None:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    link = VehicleLink(f"udpout:127.0.0.1:{sock.getsockname()[1]}", FAST, name="v7")
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(LinkTimeout) as e:
+            await asyncio.wait_for(link.connect(0.3), 2.0)
+        assert e.value.vehicle == "v7" and 0.29 < time.monotonic() - t0 < 0.6
+    finally:
+        await link.close()
+        sock.close()
+
+
+@pytest.mark.timeout(10)
+async def test_param_get_and_set_round_trip() -> None:
+    with ScriptedAutopilot(params={"MPC_THR_HOVER": 0.42}) as ap:
+        link = await _link(ap)
+        try:
+            assert await asyncio.wait_for(link.param_get("MPC_THR_HOVER"), 2.0) == pytest.approx(
+                0.42
+            )
+            v = await asyncio.wait_for(link.param_set("MPC_THR_HOVER", 0.5), 2.0)
+            assert v == 0.5 and ap.params["MPC_THR_HOVER"] == 0.5
+            with pytest.raises(LinkTimeout):
+                await asyncio.wait_for(link.param_get("NOPE"), 3.0)
+            assert (
+                len([r for r in ap.of_type("PARAM_REQUEST_READ") if r.msg.param_id == "NOPE"]) == 3
+            )
+        finally:
+            await link.close()
+
+
+@pytest.mark.timeout(15)
+async def test_px4_choreography_streams_setpoints_before_offboard_then_arms() -> None:
+    with ScriptedAutopilot(autopilot=PX4) as ap:
+        link = await _link(ap)
+        try:
+            px4 = autopilot_for(link, FlightConfig(hover_thrust=0.4, prefeed_s=0.3))
+            assert isinstance(px4, Px4Autopilot)
+            await asyncio.wait_for(px4.prepare_offboard(AttitudeTarget(thrust_norm=0.0)), 4.0)
+            assert link.state.mode == "OFFBOARD"
+            assert ap.custom_mode == 6 << 16
+            sats = ap.of_type("SET_ATTITUDE_TARGET")
+            mode_cmd = next(r for r in ap.of_type("COMMAND_LONG") if r.msg.command == 176)
+            before = [r for r in sats if r.t_s < mode_cmd.t_s]
+            assert len(before) >= 10, "setpoints stream before the OFFBOARD request"
+            assert (mode_cmd.msg.param1, mode_cmd.msg.param2, mode_cmd.msg.param3) == (1, 6, 0)
+            await asyncio.wait_for(px4.arm(), 3.0)
+            assert link.state.armed
+            t_arm = time.monotonic()
+            px4.send_attitude_target((1.0, 0.0, 0.0, 0.0), 1.0)
+            await asyncio.sleep(0.5)
+            sats = [r for r in ap.of_type("SET_ATTITUDE_TARGET") if r.t_s > t_arm]
+            assert all(r.msg.type_mask == 7 for r in sats)  # never the thrust-ignore bit
+            assert sats[-1].msg.thrust == pytest.approx(0.4, abs=1e-6)  # 1 x hover thrust
+            gaps = [b.t_s - a.t_s for a, b in itertools.pairwise(sats)]
+            assert len(sats) >= 20 and max(gaps) < 0.1  # keep-alive far inside COM_OF_LOSS_T
+            await asyncio.wait_for(px4.land(), 3.0)
+            assert link.state.mode == "AUTO.LAND"
+            await asyncio.wait_for(px4.disarm(), 3.0)
+            assert not link.state.armed
+        finally:
+            await px4.close()
+
+
+@pytest.mark.timeout(15)
+async def test_ardupilot_sets_raw_thrust_option_checks_it_and_enters_guided_nogps() -> None:
+    ap_params = {"GUID_OPTIONS": 0.0, "MOT_THST_HOVER": 0.39}
+    with ScriptedAutopilot(autopilot=ARDUPILOT, params=ap_params) as ap:
+        link = await _link(ap)
+        try:
+            ardu = autopilot_for(link, FlightConfig(hover_thrust=0.0))
+            assert isinstance(ardu, ArduPilotAutopilot)
+            await asyncio.wait_for(ardu.prepare_offboard(), 5.0)
+            assert ap.params["GUID_OPTIONS"] == 8.0
+            assert ardu.hover.hover_thrust == pytest.approx(0.39)
+            assert link.state.mode == "GUIDED_NOGPS" and ap.custom_mode == 20
+            reads = [r.msg.param_id for r in ap.of_type("PARAM_REQUEST_READ")]
+            assert reads.count("GUID_OPTIONS") == 2  # read, set, read back
+            await asyncio.wait_for(ardu.arm(), 3.0)
+            ardu.send_attitude_target((1.0, 0.0, 0.0, 0.0), 1.0)
+            await asyncio.sleep(0.1)
+            assert ap.of_type("SET_ATTITUDE_TARGET")[-1].msg.thrust == pytest.approx(0.39, 1e-6)
+            await asyncio.wait_for(ardu.land(), 3.0)
+            assert link.state.mode == "LAND"
+        finally:
+            await ardu.close()
+
+
+@pytest.mark.timeout(10)
+async def test_ardupilot_falls_back_to_request_data_stream_when_interval_refused() -> None:
+    with ScriptedAutopilot(autopilot=ARDUPILOT, results={511: [3]}) as ap:
+        link = await _link(ap)
+        try:
+            ardu = autopilot_for(link)
+            await asyncio.wait_for(ardu.request_streams(50.0), 3.0)
+            await asyncio.sleep(0.1)
+            rds = ap.of_type("REQUEST_DATA_STREAM")
+            assert {(r.msg.req_stream_id, r.msg.req_message_rate) for r in rds} >= {
+                (6, 50),
+                (10, 50),
+            }
+        finally:
+            await link.close()
+
+
+def test_px4_mode_encoding() -> None:
+    assert px4_custom_mode(6) == 6 << 16 == 393216
+    assert px4_custom_mode(4, 3) == (3 << 24) | (4 << 16)
+    assert px4_mode_name(6 << 16) == "OFFBOARD"
+    assert px4_mode_name((3 << 24) | (4 << 16)) == "AUTO.LOITER"
+    assert px4_mode_name((5 << 24) | (4 << 16)) == "AUTO.RTL"
+
+
+def test_hover_estimator_converges_on_a_simulated_climb_response() -> None:
+    """Vertical double integrator a = g (T / h_true - 1): the estimate converges to h_true."""
+    h_true, g, dt = 0.33, 9.80665, 0.02
+    est = HoverThrustEstimator(0.5, tau_s=1.0)
+    w, t = 0.0, 0.0
+    for k in range(500):
+        thrust = 0.34 + 0.02 * math.sin(0.05 * k)
+        w += g * (thrust / h_true - 1.0) * dt
+        t += dt
+        est.update(t, w, thrust, 1.0, airborne=True)
+    assert est.hover_thrust == pytest.approx(h_true, abs=0.003)
+    est2 = HoverThrustEstimator(0.5)
+    est2.update(0.0, 0.0, 0.3, 1.0, airborne=False)
+    est2.update(0.02, 1.0, 0.3, 1.0, airborne=False)
+    assert est2.hover_thrust == 0.5  # on the ground nothing is learnt
+
+
+def test_unpacking_px4_bytewise_int_param() -> None:
+    wire = struct.unpack("<f", struct.pack("<i", 3))[0]
+    from coordinator.link.vehicle import _param_value
+
+    m = mavlink.MAVLink_param_value_message(b"COM_OBL_RC_ACT", wire, 6, 1, 0)
+    assert _param_value(m, bytewise_int=True) == 3.0
