@@ -1,0 +1,613 @@
+"""Swarm and mission files (TOML), validated once into frozen dataclasses.
+
+Every problem is a :class:`~coordinator.errors.ConfigError` ``(path, field, reason)`` whose ``str``
+is one line: the file, the dotted field (``graph.kind``, ``vehicle[1].connection``,
+``step[2].reference.period_s``; array indices 0-based) and what is wrong. An unknown key is an
+error, never a silent default.
+
+Swarm file::
+
+    name = "paper-triangle"
+    altitude_m = 2.0            # altitude held by every vehicle (m, up)
+    rate_hz = 50                # law rate (default 50)
+    [graph]                     # kind: chain | directed_cycle | cycle | complete | star | edges
+    kind = "directed_cycle"
+    leader = 1                  # 1-based vehicle id (default 1)
+    # edges = [[1, 2], [2, 3]]  # kind = "edges": pairs (i, j) "i receives from j", 1-based ids
+    # directed = true           # kind = "edges" only (default true)
+    [formation]
+    shape = "triangle"          # triangle | line | v | polygon | circle | grid
+    size_m = 1.0
+    rotation_deg = 0.0
+    [law]
+    kind = "A"                  # "A" (saturated, eqs 23-28) | "B" (xi law, eqs 29-44)
+    [law.a]                     # any LawAGains field
+    [law.b]                     # any LawBGains field
+    [zenoh]
+    config = "../zenoh/loopback.json5"   # relative to this file; must exist
+    [[vehicle]]                 # one per vehicle, ids 1..N in order
+    id = 1
+    system_id = 1
+    connection = "udpin:127.0.0.1:14540"
+    autopilot = "auto"          # auto | px4 | ardupilot
+    initial_pos_ned_m = [0.0, 0.1, 0.0]
+    hover_thrust = 0.5
+
+Mission file::
+
+    name = "paper"
+    swarm = "../swarms/paper-triangle.toml"   # relative to this file
+    [overrides]
+    law = "B"
+    [[step]]
+    kind = "form"               # form | hold | track
+    duration_s = 20
+    centroid_m = [0.0, 0.0]     # form only (default [0, 0])
+    [[step]]
+    kind = "track"
+    duration_s = 10
+    [step.reference]            # constant | ramp | sinusoid | circle
+    kind = "ramp"
+    end_m = [3.0, 0.0]          # start_m defaults to the previous point, duration_s to the step's
+
+References are in the paper's horizontal axes (x north, y east), metres.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coordinator.errors import ConfigError, FormupError, GainError
+from coordinator.law import formation as formation_mod
+from coordinator.law import graph as graph_mod
+from coordinator.law import reference as ref_mod
+from coordinator.law.laws import LawAGains, LawBGains
+
+GRAPH_KINDS = ("chain", "directed_cycle", "cycle", "complete", "star", "edges")
+SHAPES = ("triangle", "line", "v", "polygon", "circle", "grid")
+AUTOPILOTS = ("auto", "px4", "ardupilot")
+LAW_KINDS = ("A", "B")
+STEP_KINDS = ("form", "hold", "track")
+REFERENCE_KINDS = ("constant", "ramp", "sinusoid", "circle")
+
+_REQUIRED = object()
+
+
+# ---------------------------------------------------------------------------------------------
+# dataclasses
+
+
+@dataclass(frozen=True)
+class GraphConfig:
+    """Topology: ``kind``, the 1-based ``leader`` id, and 1-based ``edges`` for kind "edges"."""
+
+    kind: str = "directed_cycle"
+    leader: int = 1
+    edges: tuple[tuple[int, int], ...] = ()
+    directed: bool = True
+
+
+@dataclass(frozen=True)
+class FormationConfig:
+    """Shape name, size (m) and rotation (degrees, yaw sense)."""
+
+    shape: str = "triangle"
+    size_m: float = 1.0
+    rotation_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class LawConfig:
+    """Which law flies, and the gains of both."""
+
+    kind: str = "A"
+    a: LawAGains = field(default_factory=LawAGains)
+    b: LawBGains = field(default_factory=LawBGains)
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """One vehicle: 1-based ``id``, MAVLink ``system_id``, pymavlink-style ``connection``."""
+
+    id: int
+    system_id: int
+    connection: str
+    autopilot: str = "auto"
+    initial_pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    hover_thrust: float = 0.5
+
+
+@dataclass(frozen=True)
+class SwarmConfig:
+    """A validated swarm file (``path`` is the file it came from)."""
+
+    path: str
+    name: str
+    altitude_m: float
+    rate_hz: float
+    graph: GraphConfig
+    formation: FormationConfig
+    law: LawConfig
+    vehicles: tuple[VehicleConfig, ...]
+    zenoh_config: Path | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.vehicles)
+
+    def build_graph(self, kind: str | None = None) -> graph_mod.Graph:
+        """The communication graph (0-based agents); ``kind`` overrides the file's topology."""
+        g = self.graph
+        kind = kind or g.kind
+        leader = g.leader - 1
+        if kind == "edges":
+            edges = [(i - 1, j - 1) for i, j in g.edges]
+            out = graph_mod.from_edges(self.n, edges, leader, g.directed, "edges")
+        else:
+            out = graph_mod.make(kind, self.n, leader)
+        out.validate()
+        return out
+
+    def build_formation(self) -> formation_mod.Formation:
+        """The formation slots (paper axes, m)."""
+        f = self.formation
+        return formation_mod.make(f.shape, self.n, f.size_m, math.radians(f.rotation_deg))
+
+    def initial_pos_ned_m(self) -> np.ndarray:
+        """``(N, 3)`` initial NED positions, in vehicle-id order."""
+        return np.array([v.initial_pos_ned_m for v in self.vehicles], dtype=float)
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """A reference table as read: ``kind`` and its fields (validated when built)."""
+
+    kind: str
+    params: tuple[tuple[str, Any], ...]
+
+
+@dataclass(frozen=True)
+class StepConfig:
+    """One mission step: ``kind`` (form | hold | track), ``duration_s``, and its reference."""
+
+    kind: str
+    duration_s: float
+    centroid_m: tuple[float, float] = (0.0, 0.0)
+    reference: ReferenceSpec | None = None
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """A validated mission file, with its swarm loaded (and overrides applied)."""
+
+    path: str
+    name: str
+    swarm: SwarmConfig
+    steps: tuple[StepConfig, ...]
+    reference: ref_mod.Piecewise = field(repr=False)
+
+    @property
+    def duration_s(self) -> float:
+        return float(sum(s.duration_s for s in self.steps))
+
+    def phases(self) -> list[tuple[str, float, float]]:
+        """``(label, t_start_s, t_end_s)`` of each step, e.g. ``("2 track ramp", 20, 30)``."""
+        out, t = [], 0.0
+        for k, s in enumerate(self.steps):
+            label = f"{k + 1} {s.kind}" + (f" {s.reference.kind}" if s.reference else "")
+            out.append((label, t, t + s.duration_s))
+            t += s.duration_s
+        return out
+
+
+# ---------------------------------------------------------------------------------------------
+# a checked reader over one TOML table
+
+
+def _type_name(v: object) -> str:
+    return {bool: "a boolean", str: "a string", int: "an integer", float: "a number"}.get(
+        type(v), "a table" if isinstance(v, dict) else "an array" if isinstance(v, list) else "?"
+    )
+
+
+class _Table:
+    """Reads keys from one table, recording the field path; :meth:`done` rejects leftovers."""
+
+    def __init__(self, data: Any, path: str, prefix: str = "") -> None:
+        self.path = path
+        self.prefix = prefix
+        if not isinstance(data, dict):
+            raise self.error("", f"expected a table, got {_type_name(data)}")
+        self.data: dict[str, Any] = data
+        self.used: set[str] = set()
+
+    def name(self, key: str) -> str:
+        if not key:
+            return self.prefix or "(top level)"
+        return f"{self.prefix}.{key}" if self.prefix else key
+
+    def error(self, key: str, reason: str) -> ConfigError:
+        return ConfigError(self.path, self.name(key), reason)
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def raw(self, key: str, default: Any = _REQUIRED) -> Any:
+        self.used.add(key)
+        if key not in self.data:
+            if default is _REQUIRED:
+                raise self.error(key, "required key is missing")
+            return default
+        return self.data[key]
+
+    def str(self, key: str, default: Any = _REQUIRED, choices: tuple[str, ...] = ()) -> str:
+        v = self.raw(key, default)
+        if not isinstance(v, str):
+            raise self.error(key, f"expected a string, got {_type_name(v)} {v!r}")
+        if choices and v not in choices:
+            raise self.error(key, f"{v!r} is not one of {', '.join(choices)}")
+        return v
+
+    def num(
+        self,
+        key: str,
+        default: Any = _REQUIRED,
+        *,
+        positive: bool = False,
+        min_value: float | None = None,
+        max_value: float | None = None,
+    ) -> float:
+        v = self.raw(key, default)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise self.error(key, f"expected a finite number, got {_type_name(v)} {v!r}")
+        v = float(v)
+        if positive and not v > 0:
+            raise self.error(key, f"must be positive, got {v:g}")
+        if min_value is not None and v < min_value:
+            raise self.error(key, f"must be >= {min_value:g}, got {v:g}")
+        if max_value is not None and v > max_value:
+            raise self.error(key, f"must be <= {max_value:g}, got {v:g}")
+        return v
+
+    def int(self, key: str, default: Any = _REQUIRED, *, min_value: int | None = None) -> int:
+        v = self.raw(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.error(key, f"expected an integer, got {_type_name(v)} {v!r}")
+        if min_value is not None and v < min_value:
+            raise self.error(key, f"must be >= {min_value}, got {v}")
+        return v
+
+    def bool(self, key: str, default: Any = _REQUIRED) -> bool:
+        v = self.raw(key, default)
+        if not isinstance(v, bool):
+            raise self.error(key, f"expected true or false, got {_type_name(v)} {v!r}")
+        return v
+
+    def vec(self, key: str, n: int, default: Any = _REQUIRED) -> tuple[float, ...]:
+        v = self.raw(key, default)
+        if (
+            not isinstance(v, list | tuple)
+            or len(v) != n
+            or not all(
+                isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+                for x in v
+            )
+        ):
+            raise self.error(key, f"expected an array of {n} finite numbers, got {v!r}")
+        return tuple(float(x) for x in v)
+
+    def table(self, key: str, default: Any = _REQUIRED) -> _Table:
+        v = self.raw(key, default)
+        return _Table(v, self.path, self.name(key))
+
+    def tables(self, key: str) -> list[_Table]:
+        v = self.raw(key, [])
+        if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
+            raise self.error(key, f"expected an array of tables ([[{key}]]), got {_type_name(v)}")
+        return [_Table(x, self.path, f"{self.name(key)}[{k}]") for k, x in enumerate(v)]
+
+    def done(self) -> None:
+        extra = sorted(set(self.data) - self.used)
+        if extra:
+            known = ", ".join(sorted(self.used)) or "none"
+            raise self.error(extra[0], f"unknown key (known keys here: {known})")
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(str(path), "(file)", "no such file") from None
+    except OSError as exc:
+        raise ConfigError(str(path), "(file)", f"cannot read: {exc.strerror or exc}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(str(path), "(syntax)", f"invalid TOML: {exc}") from None
+
+
+def _gains(t: _Table, cls: type, validate: Callable[[Any], None]) -> Any:
+    kwargs = {f.name: t.num(f.name, getattr(cls(), f.name), positive=True) for f in fields(cls)}
+    t.done()
+    gains = cls(**kwargs)
+    try:
+        validate(gains)
+    except GainError as exc:
+        raise t.error(exc.gain, exc.reason) from None
+    return gains
+
+
+# ---------------------------------------------------------------------------------------------
+# swarm
+
+
+def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None) -> SwarmConfig:
+    """Validate a parsed swarm table; ``base_dir`` resolves relative paths (zenoh config)."""
+    top = _Table(dict(data), path)
+    name = top.str("name")
+    altitude_m = top.num("altitude_m", positive=True)
+    rate_hz = top.num("rate_hz", 50.0, positive=True, max_value=1000.0)
+
+    vehicles: list[VehicleConfig] = []
+    seen_sysid: dict[int, int] = {}
+    for k, vt in enumerate(top.tables("vehicle")):
+        vid = vt.int("id", min_value=1)
+        if vid != k + 1:
+            raise vt.error("id", f"vehicle ids must be 1..N in order: expected {k + 1}, got {vid}")
+        sysid = vt.int("system_id", min_value=1)
+        if sysid > 255:
+            raise vt.error("system_id", f"must be in 1..255, got {sysid}")
+        if sysid in seen_sysid:
+            raise vt.error("system_id", f"{sysid} is already used by vehicle {seen_sysid[sysid]}")
+        seen_sysid[sysid] = vid
+        conn = vt.str("connection")
+        if ":" not in conn:
+            raise vt.error(
+                "connection", f"expected a pymavlink string like 'udpin:HOST:PORT', got {conn!r}"
+            )
+        autopilot = vt.str("autopilot", "auto", AUTOPILOTS)
+        pos = vt.vec("initial_pos_ned_m", 3, [0.0, 0.0, 0.0])
+        if pos[2] > 0:
+            raise vt.error("initial_pos_ned_m", f"down must be <= 0 (above ground), got {pos[2]:g}")
+        hover = vt.num("hover_thrust", 0.5, positive=True, max_value=1.0)
+        vt.done()
+        vehicles.append(VehicleConfig(vid, sysid, conn, autopilot, pos, hover))  # type: ignore[arg-type]
+    if not vehicles:
+        raise top.error("vehicle", "at least one [[vehicle]] table is required")
+    n = len(vehicles)
+
+    gt = top.table("graph", {})
+    kind = gt.str("kind", "directed_cycle", GRAPH_KINDS)
+    leader = gt.int("leader", 1, min_value=1)
+    if leader > n:
+        raise gt.error("leader", f"vehicle id {leader} does not exist (ids are 1..{n})")
+    edges: tuple[tuple[int, int], ...] = ()
+    directed = True
+    if kind == "edges":
+        raw = gt.raw("edges")
+        if not isinstance(raw, list) or not raw:
+            raise gt.error("edges", "expected a non-empty array of [i, j] pairs (1-based ids)")
+        pairs = []
+        for e in raw:
+            if (
+                not isinstance(e, list)
+                or len(e) != 2
+                or not all(isinstance(x, int) and not isinstance(x, bool) for x in e)
+            ):
+                raise gt.error("edges", f"expected [i, j] pairs of vehicle ids, got {e!r}")
+            if not all(1 <= x <= n for x in e) or e[0] == e[1]:
+                raise gt.error("edges", f"edge {e} must join two different ids in 1..{n}")
+            pairs.append((int(e[0]), int(e[1])))
+        edges = tuple(pairs)
+        directed = gt.bool("directed", True)
+    elif gt.has("edges") or gt.has("directed"):
+        bad = "edges" if gt.has("edges") else "directed"
+        raise gt.error(bad, f'only allowed with kind = "edges" (kind is {kind!r})')
+    gt.done()
+    graph_cfg = GraphConfig(kind, leader, edges, directed)
+
+    ft = top.table("formation", {})
+    shape = ft.str("shape", "triangle", SHAPES)
+    size_m = ft.num("size_m", 1.0, positive=True)
+    rotation_deg = ft.num("rotation_deg", 0.0)
+    ft.done()
+    formation_cfg = FormationConfig(shape, size_m, rotation_deg)
+
+    lt = top.table("law", {})
+    law_kind = lt.str("kind", "A", LAW_KINDS)
+    a = _gains(lt.table("a", {}), LawAGains, lambda g: g.validate())
+    b = _gains(lt.table("b", {}), LawBGains, lambda g: g.validate())
+    lt.done()
+
+    zenoh_path: Path | None = None
+    if top.has("zenoh"):
+        zt = top.table("zenoh")
+        rel = zt.str("config")
+        zenoh_path = (base_dir or Path(".")) / rel
+        if not zenoh_path.is_file():
+            raise zt.error("config", f"no such file: {zenoh_path}")
+        zt.done()
+    top.done()
+
+    swarm = SwarmConfig(
+        path=path,
+        name=name,
+        altitude_m=altitude_m,
+        rate_hz=rate_hz,
+        graph=graph_cfg,
+        formation=formation_cfg,
+        law=LawConfig(law_kind, a, b),
+        vehicles=tuple(vehicles),
+        zenoh_config=zenoh_path,
+    )
+    check_swarm(swarm)
+    return swarm
+
+
+def check_swarm(swarm: SwarmConfig, graph_kind: str | None = None) -> None:
+    """Build the graph, formation and law once; their errors become ConfigErrors."""
+    from coordinator.law.laws import InnerLoop, check_law_b_stability
+
+    try:
+        g = swarm.build_graph(graph_kind)
+    except FormupError as exc:
+        raise ConfigError(swarm.path, "graph", str(exc)) from None
+    try:
+        swarm.build_formation()
+    except FormupError as exc:
+        raise ConfigError(swarm.path, "formation", str(exc)) from None
+    try:
+        w = g.centroid_weights()
+        if swarm.law.kind == "B":
+            check_law_b_stability(g, swarm.law.b)
+    except FormupError as exc:
+        raise ConfigError(swarm.path, "graph", str(exc)) from None
+    del w
+    try:
+        swarm.law.a.validate(InnerLoop(), laplacian_eigs=np.linalg.eigvals(g.laplacian()))
+    except GainError as exc:
+        raise ConfigError(swarm.path, f"law.a.{exc.gain}", exc.reason) from None
+
+
+def load_swarm(path: str | Path) -> SwarmConfig:
+    """Read and validate a swarm file."""
+    p = Path(path)
+    return parse_swarm(_read_toml(p), str(p), p.parent)
+
+
+# ---------------------------------------------------------------------------------------------
+# mission
+
+
+def _reference(t: _Table, prev_end: np.ndarray, step_duration_s: float) -> ReferenceSpec:
+    kind = t.str("kind", choices=REFERENCE_KINDS)
+    params: dict[str, Any] = {}
+    if kind == "constant":
+        params["point_m"] = t.vec("point_m", 2, list(prev_end))
+    elif kind == "ramp":
+        params["start_m"] = t.vec("start_m", 2, list(prev_end))
+        params["end_m"] = t.vec("end_m", 2)
+        params["duration_s"] = t.num("duration_s", step_duration_s, positive=True)
+        params["smooth"] = t.bool("smooth", True)
+    elif kind == "sinusoid":
+        params["centre_m"] = t.vec("centre_m", 2, list(prev_end))
+        params["amplitude_m"] = t.vec("amplitude_m", 2)
+        params["period_s"] = t.num("period_s", positive=True)
+        params["phase_rad"] = t.vec("phase_rad", 2, [0.0, 0.0])
+        params["drift_mps"] = t.vec("drift_mps", 2, [0.0, 0.0])
+    else:  # circle
+        params["centre_m"] = t.vec("centre_m", 2, list(prev_end))
+        params["radius_m"] = t.num("radius_m", positive=True)
+        params["period_s"] = t.num("period_s")
+        if params["period_s"] == 0:
+            raise t.error("period_s", "must be non-zero")
+        params["phase_rad"] = t.num("phase_rad", 0.0)
+    t.done()
+    return ReferenceSpec(kind, tuple(params.items()))
+
+
+def build_reference(spec: ReferenceSpec) -> ref_mod.Reference:
+    """The :mod:`coordinator.law.reference` object of a reference spec."""
+    p = dict(spec.params)
+    if spec.kind == "constant":
+        return ref_mod.Constant(p["point_m"])
+    if spec.kind == "ramp":
+        return ref_mod.Ramp(p["start_m"], p["end_m"], p["duration_s"], p["smooth"])
+    if spec.kind == "sinusoid":
+        return ref_mod.Sinusoid(
+            p["centre_m"], p["amplitude_m"], p["period_s"], p["phase_rad"], p["drift_mps"]
+        )
+    return ref_mod.Circle(p["centre_m"], p["radius_m"], p["period_s"], p["phase_rad"])
+
+
+def parse_mission(
+    data: Mapping[str, Any],
+    path: str,
+    base_dir: Path | None = None,
+    swarm_loader: Callable[[str], SwarmConfig] | None = None,
+) -> MissionConfig:
+    """Validate a parsed mission table; the swarm file is loaded relative to ``base_dir``."""
+    top = _Table(dict(data), path)
+    name = top.str("name")
+    swarm_rel = top.str("swarm")
+    if swarm_loader is not None:
+        swarm = swarm_loader(swarm_rel)
+    else:
+        swarm_path = (base_dir or Path(".")) / swarm_rel
+        if not swarm_path.is_file():
+            raise top.error("swarm", f"no such swarm file: {swarm_path}")
+        swarm = load_swarm(swarm_path)
+    if top.has("overrides"):
+        ot = top.table("overrides")
+        law = ot.str("law", swarm.law.kind, LAW_KINDS)
+        ot.done()
+        if law != swarm.law.kind:
+            swarm = replace(swarm, law=replace(swarm.law, kind=law))
+            try:
+                check_swarm(swarm)
+            except ConfigError as exc:
+                raise ConfigError(path, "overrides.law", f"{exc.field}: {exc.reason}") from None
+
+    steps: list[StepConfig] = []
+    segments: list[tuple[float, ref_mod.Reference]] = []
+    prev_end = np.zeros(2)
+    for st in top.tables("step"):
+        kind = st.str("kind", choices=STEP_KINDS)
+        duration_s = st.num("duration_s", positive=True)
+        centroid: tuple[float, float] = (0.0, 0.0)
+        spec: ReferenceSpec | None = None
+        if kind == "form":
+            centroid = st.vec("centroid_m", 2, [0.0, 0.0])  # type: ignore[assignment]
+            ref: ref_mod.Reference = ref_mod.Constant(centroid)
+        elif kind == "hold":
+            ref = ref_mod.Constant(prev_end.copy())
+        else:
+            spec = _reference(st.table("reference"), prev_end, duration_s)
+            try:
+                ref = build_reference(spec)
+            except FormupError as exc:
+                raise st.error("reference", str(exc)) from None
+        st.done()
+        steps.append(StepConfig(kind, duration_s, centroid, spec))
+        segments.append((duration_s, ref))
+        prev_end = np.asarray(ref.sample(duration_s).pos_m, dtype=float)
+    if not steps:
+        raise top.error("step", "at least one [[step]] table is required")
+    top.done()
+    return MissionConfig(path, name, swarm, tuple(steps), ref_mod.Piecewise(segments))
+
+
+def load_mission(path: str | Path) -> MissionConfig:
+    """Read and validate a mission file and the swarm file it names."""
+    p = Path(path)
+    return parse_mission(_read_toml(p), str(p), p.parent)
+
+
+def load_default_mission() -> MissionConfig:
+    """The embedded paper mission (``coordinator/data/paper.toml`` and its swarm)."""
+    pkg = resources.files("coordinator.data")
+
+    def swarm_loader(rel: str) -> SwarmConfig:
+        res = pkg / rel
+        data = tomllib.loads(res.read_text(encoding="utf-8"))
+        return parse_swarm(data, f"<formup>/data/{rel}", None)
+
+    data = tomllib.loads((pkg / "paper.toml").read_text(encoding="utf-8"))
+    return parse_mission(data, "<formup>/data/paper.toml", None, swarm_loader)
+
+
+def load(path: str | Path) -> MissionConfig | SwarmConfig:
+    """A mission file (has ``[[step]]``/``swarm``) or a swarm file, by its content."""
+    p = Path(path)
+    data = _read_toml(p)
+    if "swarm" in data or "step" in data:
+        return parse_mission(data, str(p), p.parent)
+    return parse_swarm(data, str(p), p.parent)

@@ -1,0 +1,145 @@
+r"""The coordinator's outer loop: a horizontal acceleration command -> an autopilot attitude target.
+
+Input: each vehicle's desired horizontal acceleration ``acc`` (paper axes x north, y east, m/s^2,
+from :class:`coordinator.law.laws.LawA` or ``LawB``), its heading and its measured altitude state.
+Output: what SET_ATTITUDE_TARGET carries, roll/pitch/yaw targets, their ``q_wxyz`` (FRD -> NED) and
+a normalised collective thrust (1 = hover).
+
+Attitude. Rotate ``acc`` into the heading frame (forward, right) by the measured yaw
+``psi``: ``a_fwd = cos(psi) a_x + sin(psi) a_y``, ``a_right = -sin(psi) a_x + cos(psi) a_y``. The
+ZYX rigid body at constant altitude accelerates by ``a_fwd = -g tan(pitch)`` and
+``a_right = g tan(roll) / cos(pitch)``, hence
+
+    pitch_d = -atan(a_fwd / g),    roll_d = atan(a_right cos(pitch_d) / g),
+
+each clipped to ``tilt_max``; the yaw target is the held heading ``yaw_d``.
+
+Thrust. Eq. (3) in SI with ``z`` up: ``F = (g + u_z) / (cos(roll) cos(pitch))`` with
+``u_z = -sat(k_z_vel vz_up, m_z_vel) - sat(k_z_pos (up - up_d), m_z_pos)`` on the measured angles;
+normalised by the hover thrust ``g``: ``thrust_norm = (1 + u_z/g) / (cos(roll) cos(pitch))``,
+clipped to ``[0, thrust_max_norm]``. A real autopilot's hover thrust scales it on the wire.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from coordinator.errors import GainError
+from coordinator.law.frames import euler_to_quat_wxyz
+from coordinator.law.saturation import check_pair, sat
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class OuterGains:
+    """Altitude loop (eq. 3 in SI, m/s^2 levels), tilt bound and thrust ceiling.
+
+    k_z_vel 3 /s and k_z_pos 2 /s^2 meet condition (8) (9 >= 4) with m_z_vel 6 > m_z_pos 4 m/s^2;
+    a climb then levels at ``m_z_pos / k_z_vel`` = 1.33 m/s. ``thrust_max_norm`` = 2 is twice hover
+    (PX4's default hover thrust 0.5 of full scale).
+    """
+
+    k_z_vel: float = 3.0
+    k_z_pos: float = 2.0
+    m_z_vel: float = 6.0
+    m_z_pos: float = 4.0
+    tilt_max_rad: float = math.pi / 10
+    thrust_max_norm: float = 2.0
+
+    def validate(self) -> None:
+        """GainError naming the field: condition (8), m_z_vel > m_z_pos, bounds in range."""
+        check_pair(
+            self.k_z_pos,
+            self.k_z_vel,
+            self.m_z_pos,
+            self.m_z_vel,
+            names=("k_z_pos", "k_z_vel", "m_z_pos", "m_z_vel"),
+        )
+        if not 0.0 < self.tilt_max_rad < math.pi / 2:
+            raise GainError("tilt_max_rad", f"must be in (0, pi/2), got {self.tilt_max_rad!r}")
+        if not self.thrust_max_norm > 1.0:
+            raise GainError(
+                "thrust_max_norm", f"must exceed hover (1.0), got {self.thrust_max_norm!r}"
+            )
+
+
+@dataclass(frozen=True)
+class AttitudeTarget:
+    """Attitude setpoints for N vehicles: angles (rad, ZYX of FRD in NED), q_wxyz (N, 4), thrust."""
+
+    roll_rad: FloatArray
+    pitch_rad: FloatArray
+    yaw_rad: FloatArray
+    thrust_norm: FloatArray
+    q_wxyz: FloatArray
+
+
+def tilt_targets(
+    acc_cmd_mps2: ArrayLike, yaw_rad: ArrayLike, tilt_max_rad: float, g_mps2: float = 9.81
+) -> tuple[FloatArray, FloatArray]:
+    """(roll_d, pitch_d) for ``acc`` (paper axes) at heading ``yaw_rad``, within the tilt bound."""
+    a = np.asarray(acc_cmd_mps2, dtype=float)
+    yaw = np.asarray(yaw_rad, dtype=float)
+    c, s = np.cos(yaw), np.sin(yaw)
+    a_fwd = c * a[..., 0] + s * a[..., 1]
+    a_right = -s * a[..., 0] + c * a[..., 1]
+    pitch = np.clip(-np.arctan(a_fwd / g_mps2), -tilt_max_rad, tilt_max_rad)
+    roll = np.clip(np.arctan(a_right * np.cos(pitch) / g_mps2), -tilt_max_rad, tilt_max_rad)
+    return roll, pitch
+
+
+def thrust_norm(
+    alt_up_m: ArrayLike,
+    vz_up_mps: ArrayLike,
+    alt_d_m: ArrayLike,
+    roll_meas_rad: ArrayLike,
+    pitch_meas_rad: ArrayLike,
+    gains: OuterGains,
+    g_mps2: float = 9.81,
+) -> FloatArray:
+    """Eq. (3) normalised so that 1 is hover, clipped to ``[0, thrust_max_norm]``."""
+    u_z = -sat(gains.k_z_vel * np.asarray(vz_up_mps, dtype=float), gains.m_z_vel) - sat(
+        gains.k_z_pos * (np.asarray(alt_up_m, dtype=float) - np.asarray(alt_d_m, dtype=float)),
+        gains.m_z_pos,
+    )
+    tilt = np.cos(np.asarray(roll_meas_rad, dtype=float)) * np.cos(
+        np.asarray(pitch_meas_rad, dtype=float)
+    )
+    return np.clip((1.0 + u_z / g_mps2) / tilt, 0.0, gains.thrust_max_norm)
+
+
+def attitude_target(
+    acc_cmd_mps2: ArrayLike,
+    yaw_rad: ArrayLike,
+    alt_up_m: ArrayLike,
+    vz_up_mps: ArrayLike,
+    alt_d_m: ArrayLike,
+    roll_meas_rad: ArrayLike,
+    pitch_meas_rad: ArrayLike,
+    gains: OuterGains | None = None,
+    g_mps2: float = 9.81,
+    yaw_d_rad: ArrayLike | None = None,
+) -> AttitudeTarget:
+    """The attitude target an autopilot receives (see the module docstring for the maths).
+
+    ``yaw_rad`` is the measured heading used to rotate ``acc``; ``yaw_d_rad`` the held heading
+    target (defaults to ``yaw_rad``).
+    """
+    gains = gains or OuterGains()
+    roll, pitch = tilt_targets(acc_cmd_mps2, yaw_rad, gains.tilt_max_rad, g_mps2)
+    yaw_d = np.broadcast_to(
+        np.asarray(yaw_rad if yaw_d_rad is None else yaw_d_rad, dtype=float), roll.shape
+    ).copy()
+    thrust = thrust_norm(alt_up_m, vz_up_mps, alt_d_m, roll_meas_rad, pitch_meas_rad, gains, g_mps2)
+    return AttitudeTarget(
+        roll_rad=roll,
+        pitch_rad=pitch,
+        yaw_rad=yaw_d,
+        thrust_norm=np.broadcast_to(thrust, roll.shape).copy(),
+        q_wxyz=euler_to_quat_wxyz(roll, pitch, yaw_d),
+    )

@@ -1,0 +1,588 @@
+"""The offline closed loop: a law against the vehicle dynamics in one process, no network.
+
+Physics at ``physics_hz`` (250 Hz by default): :mod:`vehiclesim.dynamics` (RK4) with the vehicle's
+inner loops (:mod:`vehiclesim.attitude`). The law runs at the swarm's ``rate_hz`` with a
+zero-order hold, in one of two forms (DESIGN.md, "The split of the paper's law across the wire"):
+
+* ``inner="split"`` -- what flies on the wire: the law's acceleration command becomes an attitude
+  target and a normalised thrust (:func:`coordinator.law.outer.attitude_target`, as an autopilot
+  receives SET_ATTITUDE_TARGET), held between law ticks; the vehicle's inner loop
+  ``tau = -sat(k4 rate) - sat(k3 (angle - angle_d))`` tracks it at physics rate.
+* ``inner="torque"`` -- the paper's law as printed: for law A the full per-axis torque
+  ``tau = -sat(k4 rate) - sat(k3 angle) +- p`` ((23)-(24), (27)-(28)), for law B the inner loop on
+  law B's tilt, both evaluated at physics rate, with eq. (3) for the thrust at physics rate.
+
+Everything is vectorised over a batch of ``B`` independent scenarios of ``N`` vehicles (same
+graph, formation and reference; different initial positions), for Monte-Carlo runs and the
+benchmark. :func:`phase_metrics` is pure (arrays in, numbers out) and serves the networked demo
+too.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from coordinator.config import MissionConfig
+from coordinator.errors import FormupError
+from coordinator.law import reference as ref_mod
+from coordinator.law.graph import Graph
+from coordinator.law.laws import InnerLoop, LawA, LawAGains, LawB, LawBGains, law_a_torque_feed
+from coordinator.law.outer import OuterGains, attitude_target, tilt_targets
+from vehiclesim import dynamics
+from vehiclesim.attitude import altitude_thrust
+from vehiclesim.params import InnerLoopGains, VehicleParams
+
+FloatArray = NDArray[np.float64]
+
+FORMED_M = 0.05  # formation error below which the swarm counts as formed
+
+
+class OfflineError(FormupError):
+    """The offline runner cannot fly the requested combination (e.g. bad rates)."""
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Time series at the law rate. Shapes: ``T`` samples, optional batch ``B``, ``N`` vehicles.
+
+    ``pos_ned_m``/``vel_ned_mps``/``euler_rad`` ``(T, [B,] N, 3)``; ``ref_pos_m``/``ref_vel_mps``
+    ``(T, 2)`` (paper axes); ``acc_cmd_mps2`` ``(T, [B,] N, 2)``; ``thrust_norm`` ``(T, [B,] N)``.
+    """
+
+    t_s: FloatArray
+    pos_ned_m: FloatArray
+    vel_ned_mps: FloatArray
+    euler_rad: FloatArray
+    ref_pos_m: FloatArray
+    ref_vel_mps: FloatArray
+    acc_cmd_mps2: FloatArray
+    thrust_norm: FloatArray
+    slots_m: FloatArray
+    weights: FloatArray
+    phases: tuple[tuple[str, float, float], ...]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def formation_error_m(self) -> FloatArray:
+        """``(T, [B,] N)``: ``||(x_i - x_cm) - s_i||`` (horizontal)."""
+        return formation_errors(self.pos_ned_m[..., :2], self.slots_m, self.weights)
+
+    def centroid_error_m(self) -> FloatArray:
+        """``(T, [B])``: ``||x_cm - x^d||`` (horizontal)."""
+        return centroid_errors(self.pos_ned_m[..., :2], self.ref_pos_m, self.weights)
+
+
+# ---------------------------------------------------------------------------------------------
+# metrics (pure; reused by the networked demo)
+
+
+def formation_errors(pos_m: ArrayLike, slots_m: ArrayLike, weights: ArrayLike) -> FloatArray:
+    """Per-vehicle formation error ``||(x_i - x_cm) - s_i||`` for ``pos_m`` ``(..., N, 2)``.
+
+    ``x_cm = sum_i w_i x_i``; ``slots_m`` must have ``sum_i w_i s_i = 0`` (re-centred here).
+    """
+    x = np.asarray(pos_m, dtype=float)[..., :2]
+    w = np.asarray(weights, dtype=float)
+    s = np.asarray(slots_m, dtype=float)
+    s = s - w @ s
+    x_cm = np.einsum("i,...ik->...k", w, x)
+    return np.linalg.norm(x - x_cm[..., None, :] - s, axis=-1)
+
+
+def centroid_errors(pos_m: ArrayLike, ref_pos_m: ArrayLike, weights: ArrayLike) -> FloatArray:
+    """``||x_cm - x^d||`` for ``pos_m`` ``(T, ..., N, 2)`` and ``ref_pos_m`` ``(T, 2)``."""
+    x = np.asarray(pos_m, dtype=float)[..., :2]
+    x_cm = np.einsum("i,...ik->...k", np.asarray(weights, dtype=float), x)
+    ref = np.asarray(ref_pos_m, dtype=float)
+    ref = ref.reshape(ref.shape[:1] + (1,) * (x_cm.ndim - 2) + (2,))
+    return np.linalg.norm(x_cm - ref, axis=-1)
+
+
+def min_distances(pos_m: ArrayLike) -> FloatArray:
+    """Smallest distance between two vehicles, ``(...)`` for ``pos_m`` ``(..., N, D)``."""
+    x = np.asarray(pos_m, dtype=float)
+    n = x.shape[-2]
+    if n < 2:
+        return np.full(x.shape[:-2], np.inf)
+    i, j = np.triu_indices(n, 1)
+    return np.min(np.linalg.norm(x[..., i, :] - x[..., j, :], axis=-1), axis=-1)
+
+
+@dataclass(frozen=True)
+class PhaseMetrics:
+    """Figures of one phase (floats, or arrays over the batch). Times from the phase start (s).
+
+    ``time_to_formation_s``: first time after which the swarm's formation error (max over
+    vehicles) stays below the threshold to the phase end (NaN: never). Errors in metres, tilt in
+    radians; ``final_centroid_m`` is the centroid error at the phase's last sample.
+    """
+
+    label: str
+    t_start_s: float
+    t_end_s: float
+    time_to_formation_s: Any
+    rms_formation_m: Any
+    max_formation_m: Any
+    rms_centroid_m: Any
+    max_centroid_m: Any
+    final_centroid_m: Any
+    max_tilt_rad: Any
+    min_distance_m: Any
+
+
+def phase_metrics(
+    t_s: ArrayLike,
+    pos_m: ArrayLike,
+    ref_pos_m: ArrayLike,
+    slots_m: ArrayLike,
+    weights: ArrayLike,
+    phases: Sequence[tuple[str, float, float]],
+    tilt_rad: ArrayLike | None = None,
+    formed_m: float = FORMED_M,
+) -> list[PhaseMetrics]:
+    """Per-phase figures from time series.
+
+    ``t_s`` ``(T,)``; ``pos_m`` ``(T, [B,] N, D)`` with the horizontal (paper/NED x, y) first and
+    optionally a third column used for the distances; ``ref_pos_m`` ``(T, 2)``; ``tilt_rad``
+    ``(T, [B,] N)`` (total tilt ``acos(cos roll cos pitch)``), optional. The swarm's formation
+    error is the max over vehicles; RMS is over time.
+    """
+    t = np.asarray(t_s, dtype=float)
+    pos = np.asarray(pos_m, dtype=float)
+    form = formation_errors(pos, slots_m, weights).max(axis=-1)  # (T, [B])
+    cm = centroid_errors(pos, ref_pos_m, weights)
+    dist = min_distances(pos)
+    tilt = None if tilt_rad is None else np.asarray(tilt_rad, dtype=float).max(axis=-1)
+    out: list[PhaseMetrics] = []
+    for label, t0, t1 in phases:
+        sel = (
+            (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
+            if t1 == phases[-1][2]
+            else (t >= t0 - 1e-9) & (t < t1 - 1e-9)
+        )
+        if not sel.any():
+            continue
+        tt, f, c = t[sel], form[sel], cm[sel]
+        bad = f >= formed_m  # (Tp, [B])
+        any_bad = bad.any(axis=0)
+        last_bad = np.where(any_bad, len(tt) - 1 - np.argmax(bad[::-1], axis=0), -1)
+        after = np.minimum(last_bad + 1, len(tt) - 1)
+        ttf = np.where(last_bad == len(tt) - 1, np.nan, np.where(any_bad, tt[after] - t0, 0.0))
+        out.append(
+            PhaseMetrics(
+                label=label,
+                t_start_s=float(t0),
+                t_end_s=float(t1),
+                time_to_formation_s=_scalar(ttf),
+                rms_formation_m=_scalar(np.sqrt(np.mean(f**2, axis=0))),
+                max_formation_m=_scalar(f.max(axis=0)),
+                rms_centroid_m=_scalar(np.sqrt(np.mean(c**2, axis=0))),
+                max_centroid_m=_scalar(c.max(axis=0)),
+                final_centroid_m=_scalar(c[-1]),
+                max_tilt_rad=_scalar(tilt[sel].max(axis=0)) if tilt is not None else math.nan,
+                min_distance_m=_scalar(dist[sel].min(axis=0)),
+            )
+        )
+    return out
+
+
+def _scalar(a: Any) -> Any:
+    a = np.asarray(a, dtype=float)
+    return float(a) if a.ndim == 0 else a
+
+
+def format_table(metrics: Sequence[PhaseMetrics]) -> str:
+    """A plain-text table (one row per phase; errors in cm, tilt in degrees)."""
+    head = (
+        f"{'phase':<20} {'t0 s':>6} {'t1 s':>6} {'formed s':>9} {'form rms':>9} {'form max':>9}"
+        f" {'cm rms':>8} {'cm max':>8} {'cm end':>8} {'tilt max':>9} {'d min':>7}"
+    )
+    units = (
+        f"{'':<20} {'':>6} {'':>6} {'(<5 cm)':>9} {'cm':>9} {'cm':>9} {'cm':>8} {'cm':>8}"
+        f" {'cm':>8} {'deg':>9} {'m':>7}"
+    )
+    rows = [head, units]
+    for m in metrics:
+        ttf = "never" if not np.isfinite(m.time_to_formation_s) else f"{m.time_to_formation_s:.2f}"
+        rows.append(
+            f"{m.label[:20]:<20} {m.t_start_s:6.1f} {m.t_end_s:6.1f} {ttf:>9}"
+            f" {100 * m.rms_formation_m:9.2f} {100 * m.max_formation_m:9.2f}"
+            f" {100 * m.rms_centroid_m:8.2f} {100 * m.max_centroid_m:8.2f}"
+            f" {100 * m.final_centroid_m:8.2f} {math.degrees(m.max_tilt_rad):9.2f}"
+            f" {m.min_distance_m:7.3f}"
+        )
+    return "\n".join(rows)
+
+
+# ---------------------------------------------------------------------------------------------
+# the closed loop
+
+
+def inner_loop_numbers(gains: InnerLoopGains) -> InnerLoop:
+    """vehiclesim's inner-loop gains as the numbers law A needs (law never imports vehiclesim)."""
+    return InnerLoop(
+        k_rate=gains.k_rate,
+        k_angle=gains.k_angle,
+        m_rate=gains.m_rate,
+        m_angle=gains.m_angle,
+        tilt_max_rad=gains.tilt_max_rad,
+    )
+
+
+class _InnerLoopFast:
+    """:func:`vehiclesim.attitude.attitude_torque` with preallocated buffers (same maths).
+
+    Roll/pitch ``-sat(k_rate rate, m_rate) - sat(k_angle (angle - angle_d), m_angle)`` plus an
+    optional extra term (law A's torque form feeds ``+-p`` with angle_d = 0); yaw eq. (4) with the
+    error wrapped to [-pi, pi). Tested equal to vehiclesim's function.
+    """
+
+    def __init__(self, n: int, gains: InnerLoopGains) -> None:
+        self.k_angle = np.array([gains.k_angle, gains.k_angle, gains.k_yaw])
+        self.m_angle = np.array([gains.m_angle, gains.m_angle, gains.m_yaw])
+        self.k_rate = np.array([gains.k_rate, gains.k_rate, gains.k_yaw_rate])
+        self.m_rate = np.array([gains.m_rate, gains.m_rate, gains.m_yaw_rate])
+        self.tau = np.empty((n, 3))
+        self.buf = np.empty((n, 3))
+        self.col = np.empty(n)
+
+    def __call__(
+        self, state: FloatArray, angle_d: FloatArray, extra: FloatArray | None = None
+    ) -> FloatArray:
+        """``angle_d`` ``(n, 3)`` (roll, pitch, yaw targets); returns the (n, 3) command."""
+        tau, buf, col = self.tau, self.buf, self.col
+        np.subtract(state[:, 6:9], angle_d, out=buf)
+        np.add(buf[:, 2], math.pi, out=col)
+        np.mod(col, 2.0 * math.pi, out=col)
+        np.subtract(col, math.pi, out=buf[:, 2])
+        buf *= self.k_angle
+        np.minimum(buf, self.m_angle, out=buf)
+        np.maximum(buf, -self.m_angle, out=buf)
+        np.multiply(state[:, 9:12], self.k_rate, out=tau)
+        np.minimum(tau, self.m_rate, out=tau)
+        np.maximum(tau, -self.m_rate, out=tau)
+        tau += buf
+        np.negative(tau, out=tau)
+        if extra is not None:
+            tau[:, 0:2] += extra
+        return tau
+
+
+def simulate_swarm(
+    graph: Graph,
+    formation: Any,
+    reference: ref_mod.Reference,
+    duration_s: float,
+    initial_pos_ned_m: ArrayLike,
+    *,
+    altitude_m: float = 2.0,
+    law: Literal["A", "B"] = "A",
+    gains_a: LawAGains | None = None,
+    gains_b: LawBGains | None = None,
+    inner: Literal["split", "torque"] = "split",
+    rate_hz: float = 50.0,
+    physics_hz: float = 250.0,
+    vehicle: VehicleParams | None = None,
+    inner_gains: InnerLoopGains | None = None,
+    outer: OuterGains | None = None,
+    phases: Sequence[tuple[str, float, float]] | None = None,
+    record: bool = True,
+    rng: np.random.Generator | None = None,
+) -> Trajectory | None:
+    """Fly ``reference`` for ``duration_s`` and return the time series (None if not ``record``).
+
+    ``initial_pos_ned_m`` is ``(N, 3)`` or ``(B, N, 3)`` (a batch of scenarios); vehicles start
+    at rest, level, heading north, and hold ``altitude_m`` (up) and their initial heading.
+    """
+    vehicle = vehicle or VehicleParams()
+    inner_gains = inner_gains or InnerLoopGains()
+    outer = outer or OuterGains(tilt_max_rad=inner_gains.tilt_max_rad)
+    outer.validate()
+    g = vehicle.g_mps2
+    substeps = physics_hz / rate_hz
+    if abs(substeps - round(substeps)) > 1e-9 or substeps < 1:
+        raise OfflineError(f"physics_hz {physics_hz:g} must be a multiple of rate_hz {rate_hz:g}")
+    substeps = round(substeps)
+    dt = 1.0 / physics_hz
+    il = inner_loop_numbers(inner_gains)
+    if law == "A":
+        ctrl: LawA | LawB = LawA(graph, formation, gains_a, il, g)
+    elif law == "B":
+        ctrl = LawB(graph, formation, gains_b, inner_gains.tilt_max_rad, g)
+    else:
+        raise OfflineError(f"unknown law {law!r} (A or B)")
+    if inner not in ("split", "torque"):
+        raise OfflineError(f"unknown inner-loop form {inner!r} (split or torque)")
+
+    p0 = np.asarray(initial_pos_ned_m, dtype=float)
+    batched = p0.ndim == 3
+    p0 = p0 if batched else p0[None]
+    nb, n = p0.shape[0], p0.shape[1]
+    if n != graph.n:
+        raise OfflineError(f"{n} initial positions for a graph of {graph.n} vehicles")
+    state = dynamics.initial_state(p0.reshape(-1, 3))
+    yaw_d = state[:, dynamics.YAW].copy()
+    down_d = np.full(nb * n, -altitude_m)
+    stepper = dynamics.stepper(nb * n)
+
+    n_ticks = math.floor(duration_s * rate_hz + 1e-9) + 1
+    rec: dict[str, list[FloatArray]] = {k: [] for k in ("t", "pos", "vel", "att", "acc", "thr")}
+    ref_pos, ref_vel = [], []
+
+    def law_acc(st: FloatArray, ref: ref_mod.RefSample) -> FloatArray:
+        xy = st[:, 0:2].reshape(nb, n, 2)
+        vxy = st[:, 3:5].reshape(nb, n, 2)
+        return ctrl(xy, vxy, ref).acc_cmd_mps2.reshape(-1, 2)
+
+    fast = _InnerLoopFast(nb * n, inner_gains)
+    angle_d = np.zeros((nb * n, 3))
+    angle_d[:, 2] = yaw_d
+    thrust: Any = g
+    for k in range(n_ticks):
+        t = k / rate_hz
+        ref = reference.sample(t)
+        acc = law_acc(state, ref)
+        if inner == "split":
+            tgt = attitude_target(
+                acc,
+                state[:, dynamics.YAW],
+                -state[:, dynamics.DOWN],
+                -state[:, 5],
+                altitude_m,
+                state[:, dynamics.ROLL],
+                state[:, dynamics.PITCH],
+                outer,
+                g,
+                yaw_d,
+            )
+            angle_d[:, 0] = tgt.roll_rad
+            angle_d[:, 1] = tgt.pitch_rad
+            thrust = tgt.thrust_norm * g
+            thr_rec = tgt.thrust_norm
+        else:
+            thr_rec = altitude_thrust(state, down_d, inner_gains, g) / g
+        if record:
+            rec["t"].append(np.array(t))
+            rec["pos"].append(state[:, 0:3].copy())
+            rec["vel"].append(state[:, 3:6].copy())
+            rec["att"].append(state[:, 6:9].copy())
+            rec["acc"].append(acc)
+            rec["thr"].append(np.asarray(thr_rec, dtype=float).copy())
+            ref_pos.append(ref.pos_m)
+            ref_vel.append(ref.vel_mps)
+        if k == n_ticks - 1:
+            break
+        for sub in range(substeps):
+            if inner == "split":
+                tau = fast(state, angle_d)
+            else:
+                r = ref if sub == 0 else reference.sample(t + sub * dt)
+                xy = state[:, 0:2].reshape(nb, n, 2)
+                vxy = state[:, 3:5].reshape(nb, n, 2)
+                if isinstance(ctrl, LawA):
+                    angle_d[:, 0:2] = 0.0
+                    feed = law_a_torque_feed(
+                        ctrl.p(xy, vxy, r), state[:, dynamics.YAW].reshape(nb, n), il
+                    ).reshape(-1, 2)
+                    tau = fast(state, angle_d, feed)
+                else:
+                    a_cmd = ctrl(xy, vxy, r).acc_cmd_mps2.reshape(-1, 2)
+                    roll_d, pitch_d = tilt_targets(
+                        a_cmd, state[:, dynamics.YAW], inner_gains.tilt_max_rad, g
+                    )
+                    angle_d[:, 0] = roll_d
+                    angle_d[:, 1] = pitch_d
+                    tau = fast(state, angle_d)
+                thrust = altitude_thrust(state, down_d, inner_gains, g)
+            stepper.step(state, thrust, tau, dt, vehicle, rng, out=state)
+
+    if not record:
+        return None
+
+    def stack(key: str, last: int) -> FloatArray:
+        a = np.stack(rec[key])
+        return (
+            a.reshape((a.shape[0], nb, n) + ((last,) if last else ()))
+            if batched
+            else (a.reshape((a.shape[0], n) + ((last,) if last else ())))
+        )
+
+    w, slots = ctrl.weights, ctrl.slots_m
+    return Trajectory(
+        t_s=np.asarray(rec["t"], dtype=float),
+        pos_ned_m=stack("pos", 3),
+        vel_ned_mps=stack("vel", 3),
+        euler_rad=stack("att", 3),
+        ref_pos_m=np.asarray(ref_pos, dtype=float),
+        ref_vel_mps=np.asarray(ref_vel, dtype=float),
+        acc_cmd_mps2=stack("acc", 2),
+        thrust_norm=stack("thr", 0),
+        slots_m=np.asarray(slots),
+        weights=np.asarray(w),
+        phases=tuple(phases or (("all", 0.0, float(duration_s)),)),
+        meta={
+            "law": law,
+            "inner": inner,
+            "graph": graph.name,
+            "rate_hz": rate_hz,
+            "physics_hz": physics_hz,
+        },
+    )
+
+
+def simulate(
+    mission: MissionConfig,
+    *,
+    law: Literal["A", "B"] | None = None,
+    inner: Literal["split", "torque"] = "split",
+    topology: str | None = None,
+    duration_s: float | None = None,
+    initial_pos_ned_m: ArrayLike | None = None,
+    physics_hz: float = 250.0,
+    vehicle: VehicleParams | None = None,
+    inner_gains: InnerLoopGains | None = None,
+    record: bool = True,
+) -> Trajectory | None:
+    """Fly a mission file's scenario (its swarm, law, gains and steps); CLI-style overrides."""
+    swarm = mission.swarm
+    graph = swarm.build_graph(topology)
+    total = mission.duration_s if duration_s is None else float(duration_s)
+    phases = [(lbl, t0, min(t1, total)) for lbl, t0, t1 in mission.phases() if t0 < total]
+    return simulate_swarm(
+        graph,
+        swarm.build_formation(),
+        mission.reference,
+        total,
+        swarm.initial_pos_ned_m() if initial_pos_ned_m is None else initial_pos_ned_m,
+        altitude_m=swarm.altitude_m,
+        law=law or swarm.law.kind,  # type: ignore[arg-type]
+        gains_a=swarm.law.a,
+        gains_b=swarm.law.b,
+        inner=inner,
+        rate_hz=swarm.rate_hz,
+        physics_hz=physics_hz,
+        vehicle=vehicle,
+        inner_gains=inner_gains,
+        phases=phases,
+        record=record,
+    )
+
+
+def metrics_of(traj: Trajectory) -> list[PhaseMetrics]:
+    """:func:`phase_metrics` of a trajectory (paper horizontal axes; 3D distances)."""
+    pos = traj.pos_ned_m
+    e = traj.euler_rad
+    tilt = np.arccos(np.clip(np.cos(e[..., 0]) * np.cos(e[..., 1]), -1.0, 1.0))
+    return phase_metrics(
+        traj.t_s, pos, traj.ref_pos_m, traj.slots_m, traj.weights, traj.phases, tilt
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# outputs
+
+
+def write_outputs(traj: Trajectory, out_dir: str | Path, stem: str = "trajectory") -> list[Path]:
+    """Write ``<stem>.npz`` (every array) and ``<stem>.csv`` (one row per sample)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    npz = out / f"{stem}.npz"
+    form = traj.formation_error_m()
+    cm = traj.centroid_error_m()
+    np.savez_compressed(
+        npz,
+        t_s=traj.t_s,
+        pos_ned_m=traj.pos_ned_m,
+        vel_ned_mps=traj.vel_ned_mps,
+        euler_rad=traj.euler_rad,
+        ref_pos_m=traj.ref_pos_m,
+        ref_vel_mps=traj.ref_vel_mps,
+        acc_cmd_mps2=traj.acc_cmd_mps2,
+        thrust_norm=traj.thrust_norm,
+        slots_m=traj.slots_m,
+        weights=traj.weights,
+        formation_error_m=form,
+        centroid_error_m=cm,
+    )
+    csv_path = out / f"{stem}.csv"
+    if traj.pos_ned_m.ndim == 3:
+        n = traj.pos_ned_m.shape[1]
+        header = ["t_s", "ref_x_m", "ref_y_m", "centroid_err_m", "formation_err_max_m"]
+        for i in range(n):
+            header += [f"v{i + 1}_n_m", f"v{i + 1}_e_m", f"v{i + 1}_d_m", f"v{i + 1}_form_err_m"]
+        with csv_path.open("w", newline="") as fh:
+            wr = csv.writer(fh)
+            wr.writerow(header)
+            for k in range(len(traj.t_s)):
+                row = [traj.t_s[k], *traj.ref_pos_m[k], cm[k], form[k].max()]
+                for i in range(n):
+                    row += [*traj.pos_ned_m[k, i], form[k, i]]
+                wr.writerow([f"{x:.6g}" for x in row])
+    return [npz, csv_path] if csv_path.exists() else [npz]
+
+
+def require_matplotlib() -> None:
+    """OfflineError (one line) when matplotlib, the optional ``plot`` extra, is missing."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        raise OfflineError(
+            "--plot needs matplotlib: pip install 'formup[plot]' (or omit --plot)"
+        ) from None
+
+
+def plot_outputs(traj: Trajectory, out_dir: str | Path, stem: str = "trajectory") -> list[Path]:
+    """PNG figures: 3D trajectories (the paper's Fig. 3), formation and centroid errors."""
+    require_matplotlib()
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    pos = traj.pos_ned_m if traj.pos_ned_m.ndim == 3 else traj.pos_ned_m[:, 0]
+    paths = []
+    fig = plt.figure(figsize=(7, 5))
+    ax = fig.add_subplot(projection="3d")
+    for i in range(pos.shape[1]):
+        ax.plot(pos[:, i, 0], pos[:, i, 1], -pos[:, i, 2], label=f"vehicle {i + 1}")
+    ax.plot(
+        traj.ref_pos_m[:, 0],
+        traj.ref_pos_m[:, 1],
+        np.zeros(len(traj.t_s)),
+        "k--",
+        label="centroid reference",
+    )
+    ax.set_xlabel("x north (m)")
+    ax.set_ylabel("y east (m)")
+    ax.set_zlabel("z up (m)")
+    ax.legend()
+    paths.append(out / f"{stem}_3d.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    for name, data, ylabel in (
+        ("formation", traj.formation_error_m(), "formation error (m)"),
+        ("centroid", traj.centroid_error_m(), "centroid error (m)"),
+    ):
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        d = data if data.ndim <= 2 else data[:, 0]
+        ax.plot(traj.t_s, d)
+        for _, t0, _ in traj.phases[1:]:
+            ax.axvline(t0, color="0.7", lw=0.8)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(ylabel)
+        ax.set_yscale("log")
+        ax.grid(True, which="both", alpha=0.3)
+        paths.append(out / f"{stem}_{name}.png")
+        fig.tight_layout()
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+    return paths

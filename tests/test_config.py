@@ -1,0 +1,158 @@
+"""Swarm and mission files: the shipped ones load; every bad field is one line naming it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from coordinator import config
+from coordinator.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+SWARM = (ROOT / "configs/swarms/paper-triangle.toml").read_text()
+
+
+def test_shipped_files_load() -> None:
+    m = config.load_mission(ROOT / "configs/missions/paper.toml")
+    assert m.swarm.n == 3 and m.swarm.graph.kind == "directed_cycle"
+    assert [s.kind for s in m.steps] == ["form", "track", "hold", "track", "track"]
+    assert all(dp < 1e-12 and dv < 1e-12 for _, dp, dv in m.reference.jumps())
+    assert m.swarm.build_graph().neighbours == ((1,), (2,), (0,))  # 1<-2, 2<-3, 3<-1
+    d = config.load_default_mission()
+    assert d.duration_s == m.duration_s and d.swarm.vehicles == m.swarm.vehicles
+    for name in ("paper-chain", "ten-random"):
+        assert config.load_swarm(ROOT / f"configs/swarms/{name}.toml").n in (3, 10)
+
+
+def _swarm_error(tmp_path: Path, text: str) -> ConfigError:
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as exc:
+        config.load_swarm(p)
+    msg = str(exc.value)
+    assert "\n" not in msg and msg.startswith(f"{p}: {exc.value.field}: ")
+    return exc.value
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field", "reason"),
+    [
+        ("rate_hz = 50 ", "rate_hz = 50\nspeed = 3 ", "speed", "unknown key"),
+        ('name = "paper-triangle"', "", "name", "required key is missing"),
+        ("altitude_m = 2.0", 'altitude_m = "high"', "altitude_m", "expected a finite number"),
+        ("altitude_m = 2.0", "altitude_m = -1.0", "altitude_m", "must be positive"),
+        ('kind = "directed_cycle"', 'kind = "ring"', "graph.kind", "not one of"),
+        ("leader = 1", "leader = 7", "graph.leader", "does not exist"),
+        (
+            'kind = "directed_cycle"',
+            'kind = "chain"\nedges = [[1, 2]]',
+            "graph.edges",
+            "only allowed",
+        ),
+        ('shape = "triangle"', 'shape = "blob"', "formation.shape", "not one of"),
+        ('kind = "A"  ', 'kind = "C"  ', "law.kind", "not one of"),
+        ("k_pos = 3.9", "k_pos = 40.0", "law.a.k_vel", "condition (8)"),
+        ("gamma = 1.5", "gamma = 1.5\ngain = 2", "law.b.gain", "unknown key"),
+        ("id = 2", "id = 5", "vehicle[1].id", "expected 2"),
+        ("system_id = 3", "system_id = 2", "vehicle[2].system_id", "already used"),
+        (
+            'connection = "udpin:127.0.0.1:14541"',
+            'connection = "serial"',
+            "vehicle[1].connection",
+            "pymavlink",
+        ),
+        ('autopilot = "auto"', 'autopilot = "betaflight"', "vehicle[0].autopilot", "not one of"),
+        (
+            "initial_pos_ned_m = [0.0, 0.1, 0.0]",
+            "initial_pos_ned_m = [0.0, 0.1]",
+            "vehicle[0].initial_pos_ned_m",
+            "array of 3",
+        ),
+        ("hover_thrust = 0.5", "hover_thrust = 1.5", "vehicle[0].hover_thrust", "<= 1"),
+        (
+            "[formation]",
+            '[zenoh]\nconfig = "nope.json5"\n\n[formation]',
+            "zenoh.config",
+            "no such file",
+        ),
+    ],
+)
+def test_bad_swarm_field(tmp_path: Path, old: str, new: str, field: str, reason: str) -> None:
+    assert old in SWARM, old
+    err = _swarm_error(tmp_path, SWARM.replace(old, new, 1))
+    assert err.field == field
+    assert reason in err.reason
+
+
+def test_graph_problems_become_config_errors(tmp_path: Path) -> None:
+    text = SWARM.replace('kind = "directed_cycle"', 'kind = "edges"\nedges = [[2, 1]]')
+    err = _swarm_error(tmp_path, text)  # vehicle 3 hears nobody: not reached from the leader
+    assert err.field == "graph" and "not reached" in err.reason
+
+
+def test_toml_syntax_error_is_one_line(tmp_path: Path) -> None:
+    err = _swarm_error(tmp_path, SWARM.replace("altitude_m = 2.0", "altitude_m = = 2"))
+    assert err.field == "(syntax)" and "invalid TOML" in err.reason
+
+
+def _mission_error(tmp_path: Path, body: str) -> ConfigError:
+    (tmp_path / "s.toml").write_text(SWARM)
+    p = tmp_path / "m.toml"
+    p.write_text('name = "m"\nswarm = "s.toml"\n' + body)
+    with pytest.raises(ConfigError) as exc:
+        config.load_mission(p)
+    assert str(exc.value).startswith(f"{p}: {exc.value.field}: ")
+    return exc.value
+
+
+@pytest.mark.parametrize(
+    ("body", "field", "reason"),
+    [
+        ('[[step]]\nkind = "fly"\nduration_s = 1', "step[0].kind", "not one of"),
+        ('[[step]]\nkind = "hold"', "step[0].duration_s", "missing"),
+        ('[[step]]\nkind = "hold"\nduration_s = 1\nspeed = 2', "step[0].speed", "unknown key"),
+        (
+            '[[step]]\nkind = "track"\nduration_s = 5\n[step.reference]\nkind = "sinusoid"\n'
+            "amplitude_m = [1, 0]",
+            "step[0].reference.period_s",
+            "missing",
+        ),
+        (
+            '[[step]]\nkind = "track"\nduration_s = 5\n[step.reference]\nkind = "zigzag"',
+            "step[0].reference.kind",
+            "not one of",
+        ),
+        (
+            '[overrides]\nlaw = "Z"\n[[step]]\nkind = "hold"\nduration_s = 1',
+            "overrides.law",
+            "not one of",
+        ),
+        ("", "step", "at least one"),
+    ],
+)
+def test_bad_mission_field(tmp_path: Path, body: str, field: str, reason: str) -> None:
+    err = _mission_error(tmp_path, body)
+    assert err.field == field and reason in err.reason
+
+
+def test_missing_swarm_file(tmp_path: Path) -> None:
+    p = tmp_path / "m.toml"
+    p.write_text('name = "m"\nswarm = "absent.toml"\n[[step]]\nkind = "hold"\nduration_s = 1\n')
+    with pytest.raises(ConfigError, match=r"m.toml: swarm: no such swarm file"):
+        config.load_mission(p)
+
+
+def test_override_and_ramp_default_start(tmp_path: Path) -> None:
+    (tmp_path / "s.toml").write_text(SWARM)
+    p = tmp_path / "m.toml"
+    p.write_text(
+        'name = "m"\nswarm = "s.toml"\n[overrides]\nlaw = "B"\n'
+        '[[step]]\nkind = "form"\nduration_s = 2\ncentroid_m = [1, 2]\n'
+        '[[step]]\nkind = "track"\nduration_s = 4\n[step.reference]\nkind = "ramp"\n'
+        "end_m = [3, 2]\n"
+    )
+    m = config.load_mission(p)
+    assert m.swarm.law.kind == "B"
+    assert list(m.reference.sample(2.0).pos_m) == [1.0, 2.0]
+    assert list(m.reference.sample(6.0).pos_m) == [3.0, 2.0]
