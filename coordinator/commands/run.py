@@ -1,0 +1,29 @@
+"""``formup run --swarm FILE [--mission FILE]``: every agent of a swarm in one process."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+
+from coordinator.commands import swarmrun
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--swarm", help="swarm TOML (default: the mission's, or the paper's)")
+    parser.add_argument("--mission", help="mission TOML: its reference goes to the leader")
+    parser.add_argument("--law", choices=("A", "B"), help="override the swarm's law")
+    parser.add_argument("--topology", help="override the swarm's graph kind")
+    swarmrun.add_bus_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    swarm, mission = swarmrun.load_swarm_and_mission(args.swarm, args.mission)
+    bus = swarmrun.open_bus_for(swarm, args)
+    try:
+        sup = swarmrun.build_supervisor(swarm, mission, None, bus, args.law, args.topology)
+        asyncio.run(swarmrun.fly(sup))
+        if mission is not None:
+            print(swarmrun.phase_table(sup, mission))
+    finally:
+        bus.close()  # type: ignore[attr-defined]
+    return 0

@@ -1,0 +1,134 @@
+"""Composition shared by ``formup run``, ``formup agent`` and ``formup demo``.
+
+Builds, from a swarm (and optional mission) configuration, the bus, the law settings and a
+:class:`~coordinator.runtime.supervisor.Supervisor` hosting the chosen vehicles' agents, and
+runs it until the mission ends or Ctrl-C (then every vehicle holds and lands).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import signal
+from importlib import resources
+from pathlib import Path
+
+from coordinator.config import MissionConfig, SwarmConfig
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """Zenoh options common to every networked command."""
+    parser.add_argument("--zenoh", help="Zenoh json5 config (default: the swarm file's, or "
+                        "configs/zenoh/loopback.json5)")  # fmt: skip
+    parser.add_argument("--listen", action="append", help="Zenoh listen endpoint (repeatable)")
+    parser.add_argument("--connect", action="append", help="Zenoh connect endpoint (repeatable)")
+    parser.add_argument("--zenoh-mode", choices=("peer", "client"), help="override the mode")
+
+
+def zenoh_config_path(swarm: SwarmConfig, override: str | None) -> Path:
+    """The Zenoh config file: --zenoh, else the swarm's [zenoh] config, else the packaged one."""
+    if override:
+        return Path(override)
+    if swarm.zenoh_config is not None:
+        return Path(swarm.zenoh_config)
+    return Path(str(resources.files("coordinator.data").joinpath("loopback.json5")))
+
+
+def load_swarm_and_mission(
+    swarm_path: str | None, mission_path: str | None
+) -> tuple[SwarmConfig, MissionConfig | None]:
+    """Load --swarm and/or --mission (a mission names its swarm; --swarm then overrides it)."""
+    from coordinator import config
+
+    mission = config.load_mission(mission_path) if mission_path else None
+    if swarm_path:
+        swarm = config.load_swarm(swarm_path)
+    elif mission is not None:
+        swarm = mission.swarm
+    else:
+        swarm = config.load_default_mission().swarm
+    return swarm, mission
+
+
+def build_supervisor(
+    swarm: SwarmConfig,
+    mission: MissionConfig | None,
+    hosted_ids: list[int] | None,
+    bus: object,
+    law: str | None = None,
+    topology: str | None = None,
+) -> object:
+    """A Supervisor for the vehicles ``hosted_ids`` (1-based; None: all) of ``swarm``."""
+    from coordinator.law.laws import InnerLoop
+    from coordinator.law.outer import OuterGains
+    from coordinator.link.profiles import FlightConfig
+    from coordinator.link.vehicle import LinkConfig
+    from coordinator.runtime.agent import LawSettings
+    from coordinator.runtime.supervisor import HostedVehicle, Supervisor
+
+    ids = [str(v.id) for v in swarm.vehicles]
+    wanted = set(hosted_ids) if hosted_ids else {v.id for v in swarm.vehicles}
+    hosted = [
+        HostedVehicle(
+            index=k, vehicle_id=str(v.id), connection=v.connection, system_id=v.system_id,
+            flight=FlightConfig(
+                autopilot=v.autopilot, hover_thrust=v.hover_thrust, estimate_hover=False  # type: ignore[arg-type]
+            ),
+            link=LinkConfig(target_system=v.system_id),
+        )
+        for k, v in enumerate(swarm.vehicles)
+        if v.id in wanted
+    ]  # fmt: skip
+    graph = swarm.build_graph(topology)
+    settings = LawSettings(
+        kind=law or swarm.law.kind, a=swarm.law.a, b=swarm.law.b, inner=InnerLoop(),
+        outer=OuterGains(), altitude_m=swarm.altitude_m,
+    )  # fmt: skip
+    reference = mission.reference.sample if mission is not None else None
+    duration = mission.duration_s if mission is not None else None
+    return Supervisor(
+        bus, ids, hosted, graph, swarm.build_formation(), settings, reference, duration,  # type: ignore[arg-type]
+        rate_hz=swarm.rate_hz,
+    )  # fmt: skip
+
+
+def open_bus_for(swarm: SwarmConfig, args: argparse.Namespace) -> object:
+    """Open the Zenoh bus with the command line's overrides."""
+    from coordinator.bus.session import open_bus
+
+    return open_bus(
+        zenoh_config_path(swarm, getattr(args, "zenoh", None)), swarm.name,
+        mode=getattr(args, "zenoh_mode", None), listen=getattr(args, "listen", None),
+        connect=getattr(args, "connect", None),
+    )  # fmt: skip
+
+
+async def fly(supervisor: object) -> None:
+    """Run the supervisor; SIGINT/SIGTERM ask it to stop (then it holds and lands)."""
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, supervisor.stop)  # type: ignore[attr-defined]
+    await supervisor.run()  # type: ignore[attr-defined]
+
+
+def phase_table(supervisor: object, mission: MissionConfig) -> str:
+    """The per-phase table of the offline runner, on the networked run's recording."""
+    import numpy as np
+
+    from coordinator.law.frames import ned_to_paper
+    from coordinator.offline import format_table, phase_metrics
+
+    rec = supervisor.recording  # type: ignore[attr-defined]
+    if len(rec.t_s) < 2:
+        return "(no recording: the mission clock never started)"
+    pos = ned_to_paper(np.array(rec.pos_ned_m))
+    eul = np.array(rec.euler_rad)
+    tilt = np.arccos(np.clip(np.cos(eul[..., 0]) * np.cos(eul[..., 1]), -1.0, 1.0))
+    ref = np.array([mission.reference.sample(t).pos_m for t in rec.t_s])
+    metrics = phase_metrics(
+        np.array(rec.t_s), pos, ref, supervisor.slots, supervisor.weights,  # type: ignore[attr-defined]
+        mission.phases(), tilt_rad=tilt,
+    )  # fmt: skip
+    return format_table(metrics)
