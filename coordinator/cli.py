@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("run", "host every agent of a swarm in one process"),
     "agent": ("agent", "run one vehicle's agent alone"),
     "router": ("router", "run a Zenoh router for multi-host swarms"),
+    "dash": ("dash", "the operator's terminal dashboard (Zenoh only)"),
 }
 
 

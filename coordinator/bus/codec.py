@@ -233,7 +233,10 @@ class MetricsMsg:
     ``vehicle_err_m[i]`` |p_i - p_c - d_i| (m); ``edge_err_m[(i, j)]`` |(p_i - p_j) - (d_i - d_j)|
     (m); ``centroid_err_m`` |p_c - p_ref| (m); ``lambda2`` algebraic connectivity of the graph;
     ``neighbour_age_s[i][j]`` age of j's latest state at agent i (s); ``loop_latency_s[i]`` and
-    ``loop_jitter_s[i]`` agent i's state-in -> setpoint-out latency median and its spread (s).
+    ``loop_jitter_s[i]`` agent i's state-in -> setpoint-out latency median and its spread (s);
+    for the top-down view, in the paper's axes (x north, y east, m): ``centroid_m`` the weighted
+    centroid, ``reference_m`` the leader's reference, ``desired_m[i]`` centroid + slot of i;
+    ``edges`` (i, j): i receives from j; ``leader`` its id; ``phase`` the mission step's name.
     """
 
     seq: int
@@ -245,6 +248,19 @@ class MetricsMsg:
     neighbour_age_s: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
     loop_latency_s: Mapping[str, float] = field(default_factory=dict)
     loop_jitter_s: Mapping[str, float] = field(default_factory=dict)
+    centroid_m: tuple[float, float] = (math.nan, math.nan)
+    reference_m: tuple[float, float] = (math.nan, math.nan)
+    desired_m: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    edges: tuple[tuple[str, str], ...] = ()
+    leader: str = ""
+    phase: str = ""
+
+    def __eq__(self, other: object) -> bool:  # NaN (unknown) positions compare equal
+        if not isinstance(other, MetricsMsg):
+            return NotImplemented
+        return _encode_metrics(self) == _encode_metrics(other)
+
+    __hash__ = None  # type: ignore[assignment]
 
 
 @dataclass(frozen=True)
@@ -390,6 +406,12 @@ def _encode_metrics(m: MetricsMsg) -> bytes:
         "neighbour_age_s": {i: dict(d) for i, d in m.neighbour_age_s.items()},
         "loop_latency_s": dict(m.loop_latency_s),
         "loop_jitter_s": dict(m.loop_jitter_s),
+        "centroid_m": list(m.centroid_m),
+        "reference_m": list(m.reference_m),
+        "desired_m": {i: list(p) for i, p in m.desired_m.items()},
+        "edges": [list(e) for e in m.edges],
+        "leader": m.leader,
+        "phase": m.phase,
     }
     return _json(MsgKind.METRICS, obj, "MetricsMsg")
 
@@ -583,8 +605,27 @@ def _decode_metrics(data: bytes) -> MetricsMsg:
             "neighbour_age_s": (dict,),
             "loop_latency_s": (dict,),
             "loop_jitter_s": (dict,),
+            "centroid_m": (list,),
+            "reference_m": (list,),
+            "desired_m": (dict,),
+            "edges": (list,),
+            "leader": (str,),
+            "phase": (str,),
         },
     )
+    pairs = [o["centroid_m"], o["reference_m"], *o["desired_m"].values()]
+    if not all(
+        isinstance(p, list)
+        and len(p) == 2
+        and all(isinstance(c, _NUM) and not isinstance(c, bool) for c in p)
+        for p in pairs
+    ):
+        raise BusDecodeError("centroid_m, reference_m, desired_m need [x, y] numbers", k)
+    if not all(
+        isinstance(e, list) and len(e) == 2 and all(isinstance(c, str) for c in e)
+        for e in o["edges"]
+    ):
+        raise BusDecodeError("edges entries must be [i, j] strings", k)
     edges: dict[tuple[str, str], float] = {}
     for e in o["edge_err_m"]:
         ok = (
@@ -613,6 +654,12 @@ def _decode_metrics(data: bytes) -> MetricsMsg:
         neighbour_age_s=ages,
         loop_latency_s=_str_float_map(o["loop_latency_s"], "loop_latency_s", k),
         loop_jitter_s=_str_float_map(o["loop_jitter_s"], "loop_jitter_s", k),
+        centroid_m=(float(o["centroid_m"][0]), float(o["centroid_m"][1])),
+        reference_m=(float(o["reference_m"][0]), float(o["reference_m"][1])),
+        desired_m={str(i): (float(p[0]), float(p[1])) for i, p in o["desired_m"].items()},
+        edges=tuple((e[0], e[1]) for e in o["edges"]),
+        leader=o["leader"],
+        phase=o["phase"],
     )
 
 

@@ -89,7 +89,7 @@ def build_supervisor(
     duration = mission.duration_s if mission is not None else None
     return Supervisor(
         bus, ids, hosted, graph, swarm.build_formation(), settings, reference, duration,  # type: ignore[arg-type]
-        rate_hz=swarm.rate_hz,
+        rate_hz=swarm.rate_hz, phases=mission.phases() if mission is not None else (),
     )  # fmt: skip
 
 

@@ -85,6 +85,7 @@ class Supervisor:
         reference: Callable[[float], RefSample] | None,
         mission_duration_s: float | None,
         rate_hz: float = 50.0,
+        phases: Sequence[tuple[str, float, float]] = (),
         clock: Clock | None = None,
         on_line: Callable[[str], None] = print,
         record_hz: float = 20.0,
@@ -98,6 +99,7 @@ class Supervisor:
         self.settings = settings
         self.reference = reference
         self.mission_duration_s = mission_duration_s
+        self.phases = list(phases)
         self.rate_hz = rate_hz
         self.clock = clock or MonotonicClock()
         self.say = on_line
@@ -182,6 +184,7 @@ class Supervisor:
         )  # fmt: skip
 
     async def _fly(self, h: HostedVehicle) -> None:
+        self.bus.declare_alive(h.vehicle_id)
         await self._bring_up(h)
         agent = self._make_agent(h)
         self.agents[h.index] = agent
@@ -258,7 +261,26 @@ class Supervisor:
             neighbour_age_s=ages,
             loop_latency_s={a.vehicle_id: a.stats.latency_median_s() for a in self.agents.values()},
             loop_jitter_s={a.vehicle_id: a.stats.jitter_s() for a in self.agents.values()},
+            centroid_m=(float(cm[0]), float(cm[1])),
+            reference_m=(float(ref[0]), float(ref[1])),
+            desired_m={
+                v: (float(cm[0] + s[0]), float(cm[1] + s[1]))
+                for v, s in zip(self.ids, self.slots, strict=True)
+            },
+            edges=tuple((self.ids[i], self.ids[j]) for i, j in edges),
+            leader=self.ids[self.graph.leader],
+            phase=self.phase_name(),
         )
+
+    def phase_name(self) -> str:
+        """The current mission step's label ("" before the mission clock starts)."""
+        if self.mission_t0_s is None:
+            return ""
+        t = self.clock.now_s() - self.mission_t0_s
+        for label, t0, t1 in self.phases:
+            if t0 <= t < t1:
+                return label
+        return "done" if self.phases else "flying"
 
     def _status(self, h: HostedVehicle, seq: int) -> StatusMsg | None:
         ap = self.autopilots.get(h.index)
