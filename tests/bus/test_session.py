@@ -215,11 +215,15 @@ async def test_a_subscriber_on_vehicle_2_gets_no_vehicle_3_bytes_on_the_wire(
             a.publish_state(state(2, seq))
             if seq % 20 == 0:
                 await asyncio.sleep(0.002)
-        await until(lambda: sub2.stats.received >= rx_before + n, 2.0)
+        # Zenoh's best-effort, drop-on-congestion publishers may shed a few of a burst under
+        # load, so require 90 % of vehicle 2's states, against under 5 % of one burst's bytes
+        # for vehicle 3's.
+        await until(lambda: sub2.stats.received >= rx_before + 0.9 * n, 2.0)
+        await asyncio.sleep(0.2)
         bytes_v2 = counted[0] - before
-        assert bytes_v2 >= n * frame  # vehicle 2's states did cross the relay...
+        assert bytes_v2 >= 0.9 * n * frame  # vehicle 2's states did cross the relay...
         assert bytes_v3 < 0.05 * n * frame  # ...vehicle 3's did not (keep-alives at most)
-        assert sub2.stats.received == rx_before + n
+        assert sub2.stats.received <= rx_before + n
         assert sub2.latest is not None and sub2.latest.vehicle_id == "2"
     finally:
         c.close()

@@ -62,8 +62,7 @@ def vehiclesim(autopilot: str, count: int) -> Iterator[int]:
             "--listen-only",
             "--hover-thrust",
             "0.4",
-            "--param",
-            "ARMING_CHECK=0",
+            *(["--param", "ARMING_CHECK=0"] if autopilot == "ardupilot" else []),
             "--quiet",
         ],
     )

@@ -1,0 +1,735 @@
+"""Coordinator benchmark (issue #4): loop latency, CPU, largest swarm at 50 Hz, Zenoh state age.
+
+Set-up per swarm size N (all on 127.0.0.1, free ports chosen at run time):
+
+* a swarm file and a mission file generated in a temp dir: N PX4-like vehicles on
+  ``udpin:127.0.0.1:P+i``, a complete graph for N <= 10 and an undirected cycle above, a grid
+  formation (2 m spacing), law A at 50 Hz, 1 m altitude; the mission is one long "form" step;
+* ``python -m vehiclesim`` for the N vehicles in its own subprocess (its CPU is read from
+  ``/proc/<pid>/stat``, so it never counts against the coordinator);
+* one Zenoh peer session on a free tcp/127.0.0.1 port, multicast scouting off;
+* the coordinator's :class:`~coordinator.runtime.supervisor.Supervisor` hosting every agent in
+  this process, built by ``formup run``'s own composition (``swarmrun.build_supervisor``).
+
+When the mission clock has run for ``WARM_S``, a window of ``MEASURE_S`` is measured:
+
+* loop latency: every agent's ``stats.latency_s`` (newest telemetry receive -> setpoint handed to
+  the socket), pooled, median and p99;
+* CPU: ``time.process_time`` delta / wall (every thread of the process: the asyncio loop and
+  Zenoh's threads) and ``time.thread_time`` delta / wall of the loop thread alone (the "one
+  core" figure: the loop is single-threaded), and the per vehicle-cycle CPU;
+* ticks missed: 50 Hz x window x N minus the cycles the agents ran (``Ticker.missed`` is local
+  to ``Agent.run`` and not reachable; this is the same count);
+* Zenoh neighbour-state age: the supervisor's store is sampled at 50 Hz; for each new
+  (vehicle, seq) the age is ``received_s - stamp_s`` (both ``time.monotonic``, one host:
+  publish in one agent -> store update in the loop);
+* vehiclesim: its CPU share and the ATTITUDE rate the coordinator receives (>= 47.5 Hz means
+  the simulator keeps up).
+
+The largest swarm: N grows (150, 200, 254) while the previous size held, or is bisected below
+100 if 100 did not hold. "Held" = < 1 % ticks missed, loop thread < 95 % CPU, and the simulator
+kept up. Sizes above 254 need repeated system ids over separate ports, which the swarm file's
+validation forbids (unique system_id in 1..255), so the search stops at 254.
+
+Baselines measured in the same run: pymavlink decode (ATTITUDE + LOCAL_POSITION_NED) + encode
+(SET_ATTITUDE_TARGET) per vehicle-cycle, the link's fast codec for the same, the law step
+(``law_a_agent`` + ``attitude_target``) and the bus encode of the two messages an agent
+publishes per cycle.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import cProfile
+import json
+import logging
+import math
+import os
+import random
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+REPO = Path(__file__).resolve().parents[1]
+LOOPBACK = REPO / "configs" / "zenoh" / "loopback.json5"
+RATE_HZ = 50.0
+WARM_S = 1.0
+MEASURE_S = 4.0
+ALTITUDE_M = 1.0
+SIZES = (3, 10, 100)
+GROW = (150, 200, 254)
+MAX_SYSID_N = 254
+# shorter landings so each size tears down in a couple of seconds (vehicle parameters)
+SIM_PARAMS = ("COM_DISARM_LAND=0.3", "MPC_LAND_SPEED=2.0")
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers
+
+
+def _per_call_us(fn: object, n: int = 5000, repeats: int = 7) -> float:
+    """Median over ``repeats`` of the mean cost of ``n`` calls (microseconds)."""
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()  # type: ignore[operator]
+        out.append((time.perf_counter() - t0) / n * 1e6)
+    return statistics.median(out)
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else math.nan
+
+
+def _free_udp_block(count: int, lo: int = 20000, hi: int = 60000) -> int:
+    """A base port such that base .. base+count-1 are free UDP ports on 127.0.0.1."""
+    rng = random.Random()
+    for _ in range(200):
+        base = rng.randrange(lo, hi - count)
+        socks: list[socket.socket] = []
+        try:
+            for p in range(base, base + count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError(f"no block of {count} free UDP ports")
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _runq_wait_s() -> float:
+    """Seconds the calling thread has waited, runnable, for a CPU (``/proc/thread-self/schedstat``:
+    on-CPU ns, run-queue wait ns, timeslices). High when other processes contend for the cores."""
+    try:
+        return int(Path("/proc/thread-self/schedstat").read_text().split()[1]) / 1e9
+    except (OSError, IndexError, ValueError):
+        return math.nan
+
+
+@contextlib.contextmanager
+def _quiet_logs() -> Iterator[None]:
+    """Keep the link's and supervisor's per-vehicle warnings (lost heartbeats...) off the output;
+    the bench counts them instead."""
+    loggers = [logging.getLogger(name) for name in ("coordinator", "formup")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        for lg, lv in zip(loggers, levels, strict=True):
+            lg.setLevel(lv)
+
+
+def _proc_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` (all its threads), from /proc."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return math.nan
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+# ---------------------------------------------------------------------------------------------
+# baselines
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """Per vehicle-cycle costs measured in this run (microseconds)."""
+
+    mav_pymavlink_us: float  # decode ATTITUDE + LOCAL_POSITION_NED, encode SET_ATTITUDE_TARGET
+    mav_fast_us: float  # the same through the link's Codec (fixed-layout fast path)
+    law_us: float  # law_a_agent (2 neighbours) + attitude_target
+    bus_us: float  # encode VehicleStateMsg + SetpointMsg
+    agent_us: float  # Agent.step (law A, follower, 2 neighbours), publishes encoded, no sockets
+    leader_us: float  # the same for the leader of a 100-vehicle cycle (centroid of 99 states)
+
+    @property
+    def total_us(self) -> float:
+        """The irreducible work of one vehicle-cycle with the link's codec."""
+        return self.mav_fast_us + self.law_us + self.bus_us
+
+
+def measure_baseline() -> Baseline:
+    from coordinator.bus.codec import SetpointMsg, VehicleStateMsg, encode
+    from coordinator.law import laws
+    from coordinator.law.outer import OuterGains, attitude_target
+    from coordinator.link.codec import Codec
+
+    peer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    att = mavlink.MAVLink_attitude_message(1234, 0.1, -0.2, 0.3, 0.01, 0.02, 0.03).pack(peer)
+    lpn = mavlink.MAVLink_local_position_ned_message(1234, 1.0, 2.0, -1.0, 0.1, 0.2, 0.0).pack(peer)
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    q = [0.99, 0.01, -0.02, 0.1]
+
+    def pymav() -> None:
+        gcs.parse_buffer(att)
+        gcs.parse_buffer(lpn)
+        mavlink.MAVLink_set_attitude_target_message(1, 1, 1, 7, q, 0, 0, 0, 0.5).pack(gcs)
+
+    fast = Codec(fast=True)
+    qt = tuple(q)
+
+    def fastc() -> None:
+        fast.feed_datagram(att)
+        fast.feed_datagram(lpn)
+        fast.encode_set_attitude_target(1, 1, 1, 7, qt, (0.0, 0.0, 0.0), 0.5)
+
+    a, inner, outer = laws.LawAGains(), laws.InnerLoop(), OuterGains()
+    x, v, slot = np.array([0.3, -0.2]), np.array([0.1, 0.0]), np.array([0.0, 0.0])
+    nb, nbs = np.array([[2.0, 0.1], [-1.9, 0.0]]), np.array([[2.0, 0.0], [-2.0, 0.0]])
+
+    def law() -> None:
+        out = laws.law_a_agent(x, v, slot, nb, nbs, a, inner, 9.81)
+        attitude_target(out.acc_cmd_mps2, 0.1, 1.0, 0.0, 1.0, 0.0, 0.0, outer, 9.81, yaw_d_rad=0.1)
+
+    st = VehicleStateMsg(
+        "1", 1, 1.0, (1.0, 2.0, -1.0), (0.1, 0.2, 0.0), (0.0, 0.0, 0.1), (0.1, 0.2), (0.0, 0.0), 0
+    )
+    sp = SetpointMsg("1", 1, 1.0, (1.0, 0.0, 0.0, 0.0), 1.0, (0.1, 0.2), (0.3, 0.4), (0.0, 0.0))
+
+    def bus() -> None:
+        encode(st)
+        encode(sp)
+
+    return Baseline(
+        _per_call_us(pymav),
+        _per_call_us(fastc),
+        _per_call_us(law, 2000),
+        _per_call_us(bus),
+        _agent_step_us(False),
+        _agent_step_us(True),
+    )
+
+
+def _agent_step_us(leader: bool, n: int = 100) -> float:
+    """Median cost of one :meth:`Agent.step` on a static own state with every other vehicle's
+    state fresh in the store; the publish sinks only encode (no Zenoh), the setpoint sink drops."""
+    from types import SimpleNamespace
+
+    from coordinator.bus.codec import VehicleStateMsg, encode
+    from coordinator.law import laws
+    from coordinator.law.formation import grid
+    from coordinator.law.graph import cycle
+    from coordinator.law.outer import OuterGains
+    from coordinator.law.reference import Constant
+    from coordinator.runtime.agent import Agent, LawSettings, VehicleIO
+    from coordinator.runtime.clock import MonotonicClock
+    from coordinator.runtime.store import LatestStore
+
+    clock = MonotonicClock()
+    now = clock.now_s()
+    own = SimpleNamespace(
+        has_position=True,
+        has_attitude=True,
+        pos_ned_m=(0.3, -0.2, -1.0),
+        vel_ned_mps=(0.1, 0.0, 0.0),
+        euler_rad=(0.0, 0.0, 0.1),
+        t_position_s=now,
+        t_attitude_s=now,
+    )
+    ids = [str(k + 1) for k in range(n)]
+    store: LatestStore[str, VehicleStateMsg] = LatestStore()
+    for k, vid in enumerate(ids):
+        msg = VehicleStateMsg(
+            vid,
+            1,
+            now,
+            (2.0 * k, 0.0, -1.0),
+            (0.0, 0.0, 0.0),
+            (0.0, 0.0, 0.0),
+            (0.0, 0.0),
+            (0.0, 0.0),
+            0,
+        )
+        store.put(vid, msg, now + 3600.0)  # "received" in the future: never stale here
+    settings = LawSettings(
+        "A", laws.LawAGains(), laws.LawBGains(), laws.InnerLoop(), OuterGains(), 1.0
+    )
+    ref = Constant(np.zeros(2))
+    agent = Agent(
+        0 if leader else 1,
+        ids,
+        cycle(n),
+        grid(n, 2.0),
+        settings,
+        VehicleIO(lambda: own, lambda q, t: None),
+        store,
+        clock,
+        encode,
+        encode,
+        ref.sample if leader else None,
+    )
+    agent.start_mission(now)
+    return _per_call_us(lambda: agent.step(clock.now_s()), 500)
+
+
+# ---------------------------------------------------------------------------------------------
+# one swarm
+
+
+@dataclass
+class RunResult:
+    """The figures of one swarm size (seconds, fractions; NaN where not measured)."""
+
+    n: int
+    ok: bool = False
+    error: str = ""
+    graph: str = ""
+    window_s: float = math.nan
+    latency_s: list[float] = field(default_factory=list)
+    lateness_s: list[float] = field(default_factory=list)
+    age_s: list[float] = field(default_factory=list)
+    cpu_process: float = math.nan  # process CPU / wall (all threads; may exceed 1)
+    cpu_loop: float = math.nan  # loop thread CPU / wall
+    cpu_sim: float = math.nan  # vehiclesim CPU / wall
+    runq_wait: float = math.nan  # loop thread's run-queue wait / wall (contention)
+    load_avg: float = math.nan  # 1-minute load average at the window's end
+    lost: int = 0  # vehicles reported lost (heartbeat) by the end of the window
+    cycles: int = 0
+    expected_cycles: float = math.nan
+    stale: int = 0
+    att_rate_min_hz: float = math.nan
+    att_rate_med_hz: float = math.nan
+    bringup_s: float = math.nan
+
+    @property
+    def missed_frac(self) -> float:
+        if not self.expected_cycles > 0:
+            return math.nan
+        return max(0.0, 1.0 - self.cycles / self.expected_cycles)
+
+    @property
+    def cpu_per_cycle_us(self) -> float:
+        return self.cpu_process * self.window_s / self.cycles * 1e6 if self.cycles else math.nan
+
+    @property
+    def loop_per_cycle_us(self) -> float:
+        return self.cpu_loop * self.window_s / self.cycles * 1e6 if self.cycles else math.nan
+
+    @property
+    def sim_kept_up(self) -> bool:
+        return self.att_rate_min_hz >= 0.95 * RATE_HZ and self.cpu_sim < 0.95
+
+    @property
+    def coordinator_held(self) -> bool:
+        return self.missed_frac < 0.01 and self.cpu_loop < 0.95
+
+    @property
+    def held(self) -> bool:
+        return self.ok and self.sim_kept_up and self.coordinator_held
+
+    def limiter(self) -> str:
+        if not self.ok:
+            return "failed"
+        parts = []
+        if not self.coordinator_held:
+            parts.append("coordinator")
+        if not self.sim_kept_up:
+            parts.append("vehiclesim")
+        return "+".join(parts) or "-"
+
+
+def _grid_positions(n: int, spacing_m: float) -> list[list[float]]:
+    """Start positions (NED, on the ground): the grid slots, each 0.3 m off along north."""
+    from coordinator.law.formation import grid
+
+    slots = np.asarray(grid(n, spacing_m).slots_m)
+    return [[float(s[0]) + 0.3 * ((k % 3) - 1), float(s[1]), 0.0] for k, s in enumerate(slots)]
+
+
+def write_swarm(directory: Path, n: int, port_base: int, graph: str) -> tuple[Path, list]:
+    """Swarm + mission TOML for ``n`` vehicles on udpin ports ``port_base + i``."""
+    positions = _grid_positions(n, 2.0)
+    lines = [
+        f'name = "bench{n}"',
+        f"altitude_m = {ALTITUDE_M}",
+        f"rate_hz = {RATE_HZ:g}",
+        "",
+        "[graph]",
+        f'kind = "{graph}"',
+        "leader = 1",
+        "",
+        "[formation]",
+        'shape = "grid"',
+        "size_m = 2.0",
+        "",
+        "[law]",
+        'kind = "A"',
+        "",
+    ]
+    for i in range(n):
+        p = positions[i]
+        lines += [
+            "[[vehicle]]",
+            f"id = {i + 1}",
+            f"system_id = {i + 1}",
+            f'connection = "udpin:127.0.0.1:{port_base + i}"',
+            'autopilot = "px4"',
+            f"initial_pos_ned_m = [{p[0]:.3f}, {p[1]:.3f}, 0.0]",
+            "",
+        ]
+    (directory / "swarm.toml").write_text("\n".join(lines))
+    mission = directory / "mission.toml"
+    mission.write_text(
+        'name = "bench"\nswarm = "swarm.toml"\n\n[[step]]\nkind = "form"\n'
+        "duration_s = 600.0\ncentroid_m = [0.0, 0.0]\n"
+    )
+    return mission, positions
+
+
+def start_sim(n: int, remote_base: int, bind_base: int, positions: list, err: object) -> object:
+    """``python -m vehiclesim`` for ``n`` PX4-like vehicles; returns once it printed ready.
+
+    A daemon thread drains its stdout (so the pipe never fills) and flags the ready line.
+    """
+    cmd = [
+        sys.executable,
+        "-m",
+        "vehiclesim",
+        "--count",
+        str(n),
+        "--autopilot",
+        "px4",
+        "--sysid-base",
+        "1",
+        "--remote-port-base",
+        str(remote_base),
+        "--bind-port-base",
+        str(bind_base),
+        "--positions",
+        json.dumps(positions),
+        "--quiet",
+    ]
+    for p in SIM_PARAMS:
+        cmd += ["--param", p]
+    sim = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=err, text=True)
+    ready = threading.Event()
+
+    def drain() -> None:
+        assert sim.stdout is not None
+        for line in sim.stdout:
+            if "vehiclesim ready" in line:
+                ready.set()
+
+    threading.Thread(target=drain, daemon=True).start()
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and sim.poll() is None:
+        if ready.wait(0.1):
+            return sim
+    code = sim.poll()
+    stop_sim(sim)
+    raise RuntimeError(f"vehiclesim did not start (exit {code})")
+
+
+def stop_sim(sim: object) -> None:
+    p: subprocess.Popen[str] = sim  # type: ignore[assignment]
+    if p.poll() is None:
+        p.terminate()
+        try:
+            p.wait(5.0)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(5.0)
+
+
+async def _measure(
+    sup: object,
+    res: RunResult,
+    sim_pid: int,
+    bringup_timeout_s: float,
+    profiler: cProfile.Profile | None = None,
+) -> None:
+    """Fly ``sup``; once the mission clock runs, measure one window; then stop and land."""
+    run = asyncio.get_running_loop().create_task(sup.run())  # type: ignore[attr-defined]
+    t_start = time.monotonic()
+    try:
+        while sup.mission_t0_s is None:  # type: ignore[attr-defined]
+            if run.done():
+                run.result()  # raises the bring-up error
+                raise RuntimeError("supervisor ended before the mission clock started")
+            if time.monotonic() - t_start > bringup_timeout_s:
+                raise RuntimeError(f"bring-up took over {bringup_timeout_s:.0f} s")
+            await asyncio.sleep(0.05)
+        res.bringup_s = time.monotonic() - t_start
+        await asyncio.sleep(WARM_S)
+        agents = list(sup.agents.values())  # type: ignore[attr-defined]
+        links = [ap.link for ap in sup.autopilots.values()]  # type: ignore[attr-defined]
+        for a in agents:
+            a.stats.latency_s.clear()
+            a.stats.lateness_s.clear()
+        ticks0 = sum(a.stats.cycles + a.stats.skipped_no_state for a in agents)
+        stale0 = sum(a.stats.stale_neighbour for a in agents)
+        att0 = [lk.message_counts().get("ATTITUDE", 0) for lk in links]
+        seen: dict[str, int] = {}
+        ages: list[float] = []
+        w0, p0, l0 = time.monotonic(), time.process_time(), time.thread_time()
+        s0, q0 = _proc_cpu_s(sim_pid), _runq_wait_s()
+        if profiler is not None:
+            profiler.enable()
+        end = w0 + MEASURE_S
+        store = sup.states  # type: ignore[attr-defined]
+        while time.monotonic() < end:
+            await asyncio.sleep(1.0 / RATE_HZ)
+            for vid, e in store.snapshot().items():
+                if seen.get(vid) != e.value.seq:
+                    seen[vid] = e.value.seq
+                    ages.append(e.received_s - e.value.stamp_s)
+        if profiler is not None:
+            profiler.disable()
+        wall = time.monotonic() - w0
+        res.runq_wait = (_runq_wait_s() - q0) / wall
+        res.load_avg = os.getloadavg()[0]
+        res.lost = len(sup.lost)  # type: ignore[attr-defined]
+        res.cpu_process = (time.process_time() - p0) / wall
+        res.cpu_loop = (time.thread_time() - l0) / wall
+        res.cpu_sim = (_proc_cpu_s(sim_pid) - s0) / wall
+        res.window_s = wall
+        res.cycles = sum(a.stats.cycles + a.stats.skipped_no_state for a in agents) - ticks0
+        res.expected_cycles = RATE_HZ * wall * res.n
+        res.stale = sum(a.stats.stale_neighbour for a in agents) - stale0
+        rates = [
+            (lk.message_counts().get("ATTITUDE", 0) - c0) / wall
+            for lk, c0 in zip(links, att0, strict=True)
+        ]
+        res.att_rate_min_hz = min(rates) if rates else math.nan
+        res.att_rate_med_hz = statistics.median(rates) if rates else math.nan
+        res.latency_s = [x for a in agents for x in a.stats.latency_s]
+        res.lateness_s = [x for a in agents for x in a.stats.lateness_s]
+        res.age_s = ages
+        res.ok = True
+    finally:
+        sup.stop()  # type: ignore[attr-defined]
+        try:
+            await asyncio.wait_for(asyncio.shield(run), 30.0)
+        except Exception as exc:  # the figures are taken; report a bad landing, go on
+            if res.ok and not isinstance(exc, asyncio.CancelledError):
+                res.error = f"teardown: {type(exc).__name__}: {exc}"
+
+
+def _describe(exc: BaseException) -> str:
+    """One line for an error, unwrapping (nested) exception groups to their first leaf."""
+    while isinstance(exc, BaseExceptionGroup) and exc.exceptions:
+        exc = exc.exceptions[0]
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    return f"{type(exc).__name__}: {text}"
+
+
+def run_swarm(n: int, profiler: cProfile.Profile | None = None) -> RunResult:
+    """Bring up ``n`` simulated vehicles and the coordinator; measure one window (see module)."""
+    from coordinator import config
+    from coordinator.bus.session import open_bus
+    from coordinator.commands import swarmrun
+
+    graph = "complete" if n <= 10 else "cycle"
+    res = RunResult(n, graph=graph)
+    if n > MAX_SYSID_N:
+        res.error = "above 254 vehicles system ids must repeat; the swarm file forbids it"
+        return res
+    ports = _free_udp_block(2 * n)
+    remote_base, bind_base = ports, ports + n
+    with tempfile.TemporaryDirectory(prefix="formup-bench-") as tmp:
+        d = Path(tmp)
+        mission_path, positions = write_swarm(d, n, remote_base, graph)
+        err_path = d / "vehiclesim.err"
+        bus = None
+        sim = None
+        with open(err_path, "w") as err:
+            try:
+                sim = start_sim(n, remote_base, bind_base, positions, err)
+                mission = config.load_mission(mission_path)
+                bus = open_bus(
+                    LOOPBACK,
+                    mission.swarm.name,
+                    listen=[f"tcp/127.0.0.1:{_free_tcp_port()}"],
+                    connect=[],
+                )
+                sup = swarmrun.build_supervisor(mission.swarm, mission, None, bus)
+                lines: list[str] = []
+                sup.say = lines.append  # type: ignore[attr-defined]
+                with _quiet_logs():
+                    asyncio.run(_measure(sup, res, sim.pid, 20.0 + 0.1 * n, profiler))  # type: ignore[attr-defined]
+            except Exception as exc:
+                res.error = _describe(exc)
+            finally:
+                if bus is not None:
+                    with contextlib.suppress(Exception):
+                        bus.close()
+                if sim is not None:
+                    stop_sim(sim)
+        if not res.ok:
+            tail = err_path.read_text().strip().splitlines()[-3:]
+            if tail:
+                res.error += " | vehiclesim: " + " / ".join(tail)
+    return res
+
+
+# ---------------------------------------------------------------------------------------------
+# report
+
+
+def _ms(x: float) -> str:
+    return f"{x * 1e3:6.2f}" if math.isfinite(x) else "   nan"
+
+
+def _row(r: RunResult) -> str:
+    if not r.ok:
+        return f"{r.n:5d}  {r.graph:8s}  FAILED: {r.error}"
+    return (
+        f"{r.n:5d}  {r.graph:8s} {_ms(_pct(r.latency_s, 50))} {_ms(_pct(r.latency_s, 99))}  "
+        f"{_ms(_pct(r.lateness_s, 99))}  {_ms(_pct(r.age_s, 50))} {_ms(_pct(r.age_s, 99))}  "
+        f"{r.cpu_loop * 100:5.1f} {r.cpu_process * 100:6.1f} {r.loop_per_cycle_us:7.1f}  "
+        f"{r.missed_frac * 100:6.2f} {r.runq_wait * 100:5.1f}  {r.cpu_sim * 100:5.1f} "
+        f"{r.att_rate_min_hz:5.1f}  "
+        f"{r.bringup_s:5.1f}  {'yes' if r.held else 'no':3s}  {r.limiter()}"
+    )
+
+
+HEADER = (
+    "    N  graph     lat p50 lat p99  late99  age p50 age p99  loop%  proc% us/cyc  "
+    "miss %  wait%  sim%  attHz  up s  held limit\n"
+    "                     (ms)    (ms)    (ms)     (ms)    (ms)"
+)
+
+
+def print_baseline(b: Baseline) -> None:
+    print("baseline per vehicle-cycle (this run, median us):")
+    print(
+        f"  MAVLink decode ATTITUDE + LOCAL_POSITION_NED + encode SET_ATTITUDE_TARGET: "
+        f"pymavlink {b.mav_pymavlink_us:6.1f} us, link fast codec {b.mav_fast_us:6.1f} us"
+    )
+    print(f"  law step (law_a_agent, 2 neighbours, + attitude_target): {b.law_us:6.1f} us")
+    print(f"  bus encode VehicleStateMsg + SetpointMsg:               {b.bus_us:6.1f} us")
+    print(
+        f"  Agent.step (follower, 2 neighbours, encodes its 2 messages): {b.agent_us:6.1f} us "
+        f"= {b.agent_us / (b.law_us + b.bus_us):4.2f} x (law + bus)"
+    )
+    print(f"  Agent.step (leader of 100, centroid of 99 states):           {b.leader_us:6.1f} us")
+    print(
+        f"  sum (fast codec + law + bus) {b.total_us:6.1f} us -> at most "
+        f"{1e6 / (RATE_HZ * b.total_us):5.0f} vehicles per core at {RATE_HZ:.0f} Hz"
+    )
+
+
+def main() -> None:
+    print(
+        f"machine: {os.cpu_count()} cores; vehiclesim in its own process shares them; "
+        f"window {MEASURE_S:.0f} s after {WARM_S:.0f} s of mission clock"
+    )
+    base = measure_baseline()
+    print_baseline(base)
+    results: list[RunResult] = []
+    print(HEADER, flush=True)
+
+    def do(n: int) -> RunResult:
+        r = run_swarm(n)
+        results.append(r)
+        print(_row(r), flush=True)
+        return r
+
+    for n in SIZES:
+        do(n)
+    by_n = {r.n: r for r in results}
+    if by_n[100].held:
+        for n in GROW:
+            if not do(n).held:
+                break
+        else:
+            print(
+                f"(stopped at {MAX_SYSID_N}: above it system ids must repeat across ports, "
+                "which the swarm file's validation forbids)"
+            )
+    else:  # bisect between the largest size that held and 100
+        lo = max((r.n for r in results if r.held), default=1)
+        hi = 100
+        for _ in range(3):
+            if hi - lo < 4:
+                break
+            mid = (lo + hi) // 2
+            if do(mid).held:
+                lo = mid
+            else:
+                hi = mid
+    held = [r.n for r in results if r.held]
+    largest = max(held) if held else 0
+    first_fail = min(
+        (r for r in results if not r.held and r.n > largest), default=None, key=lambda r: r.n
+    )
+    print(
+        f"largest swarm held at {RATE_HZ:.0f} Hz: {largest} vehicles"
+        + (f" (at {first_fail.n}: limited by {first_fail.limiter()})" if first_fail else "")
+    )
+    for r in results:
+        if r.ok and r.cycles:
+            print(
+                f"  N={r.n:4d}: loop thread {r.loop_per_cycle_us:6.1f} us per vehicle-cycle run "
+                f"= {r.loop_per_cycle_us / base.total_us:4.1f} x the baseline sum, "
+                f"{r.loop_per_cycle_us / base.agent_us:4.1f} x Agent.step; {r.stale} stale-"
+                f"neighbour cycles, {r.lost} vehicles reported lost, load avg {r.load_avg:.1f}"
+            )
+    fit = [r for r in results if r.ok and r.missed_frac < 0.05]
+    if len(fit) >= 2:
+        slope, icpt = np.polyfit([r.n for r in fit], [r.cpu_loop for r in fit], 1)
+        if slope > 0:
+            print(
+                f"loop-thread CPU ~ {icpt * 100:.1f} % + N x {slope * 100:.2f} % (fit over N = "
+                f"{', '.join(str(r.n) for r in fit)}: {slope / RATE_HZ * 1e6:.0f} us per "
+                f"vehicle-cycle) -> about {(0.95 - icpt) / slope:.0f} vehicles at 95 % of one "
+                "core, if nothing else ran on it"
+            )
+    r100 = by_n[100]
+    lat99 = _pct(r100.latency_s, 99)
+    note100 = "" if r100.held else ", and 100 vehicles did not hold 50 Hz"
+    age99 = max((_pct(r.age_s, 99) for r in results if r.held and r.age_s), default=math.nan)
+    print("aims (issue #4):")
+    print(
+        f"  1000 vehicles at 50 Hz on one core, law + Zenoh: "
+        f"{'met' if largest >= 1000 else 'NOT met'} (largest held: {largest})"
+    )
+    print(
+        f"  loop latency p99 < 2 ms at 100 vehicles: "
+        f"{'met' if lat99 < 2e-3 else 'NOT met'} ({lat99 * 1e3:.2f} ms{note100}; the agent "
+        "ticks on its own 50 Hz clock, so the wait for the next tick, 0-20 ms, is included)"
+    )
+    print(
+        f"  Zenoh neighbour-state age p99 < 5 ms (worst size that held): "
+        f"{'met' if age99 < 5e-3 else 'NOT met'} ({age99 * 1e3:.2f} ms)"
+    )
+
+
+def profile(n: int = 50, top: int = 30) -> None:
+    """cProfile of the loop thread over one measured window at ``n`` vehicles (by own time)."""
+    import pstats
+
+    prof = cProfile.Profile()
+    r = run_swarm(n, prof)
+    print(_row(r))
+    pstats.Stats(prof).sort_stats("tottime").print_stats(top)
+    pstats.Stats(prof).sort_stats("cumulative").print_stats(top)
+
+
+if __name__ == "__main__":
+    main()

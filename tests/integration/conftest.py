@@ -1,0 +1,82 @@
+"""Fixtures that run ``python -m vehiclesim`` as a subprocess on free UDP ports."""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import pytest
+
+
+def free_udp_range(count: int, tries: int = 50) -> int:
+    """A base port such that base .. base + count - 1 are free for UDP on 127.0.0.1 now."""
+    for _ in range(tries):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1]
+        if base + count > 65535:
+            continue
+        socks = []
+        try:
+            for k in range(count):
+                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(t)
+                t.bind(("127.0.0.1", base + k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for t in socks:
+                t.close()
+    raise RuntimeError("no free UDP port range")
+
+
+@dataclass
+class SimProcess:
+    proc: subprocess.Popen
+    bind_base: int
+    remote_base: int
+    count: int
+    lines: list[str]
+
+
+@contextlib.contextmanager
+def run_vehiclesim(count: int = 1, *extra: str, timeout_s: float = 15.0) -> Iterator[SimProcess]:
+    """Start vehiclesim on free ports; stop it on exit."""
+    bind_base = free_udp_range(count)
+    remote_base = free_udp_range(count)
+    cmd = [sys.executable, "-m", "vehiclesim", "--count", str(count)]
+    cmd += ["--bind-port-base", str(bind_base), "--remote-port-base", str(remote_base), *extra]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    deadline = time.monotonic() + timeout_s
+    try:
+        assert proc.stdout is not None
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                raise RuntimeError(
+                    f"vehiclesim exited: {proc.stderr.read() if proc.stderr else ''}"
+                )
+            lines.append(line.rstrip())
+            if line.startswith("vehiclesim ready"):
+                break
+        yield SimProcess(proc, bind_base, remote_base, count, lines)
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.fixture
+def vehiclesim_factory():
+    """``with vehiclesim_factory(count, *args) as sim: ...``"""
+    return run_vehiclesim

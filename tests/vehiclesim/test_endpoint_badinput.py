@@ -1,0 +1,104 @@
+"""Bad input: the vehicle never crashes, keeps its last safe setpoint, and counts what it drops."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+import pytest
+
+from .test_endpoint_px4 import Client
+
+
+@pytest.fixture
+def flying():
+    c = Client(seed=1)
+    c.step(1)
+    c.attitude(0.5)
+    c.step(1)
+    assert c.command(176, 1, 6) == 0
+    assert c.command(400, 1) == 0
+    c.fly(1.0, 0.55)
+    yield c
+    c.close()
+
+
+def _keeps_flying(c: Client, before_vz: float) -> None:
+    c.fly(0.5, 0.5)
+    assert c.fleet.autopilots[0].mode.name == "OFFBOARD"
+    assert c.fleet.state[0, 5] == pytest.approx(before_vz, abs=0.02)
+    assert np.all(np.isfinite(c.fleet.state))
+
+
+def test_garbage_truncated_bad_crc_unknown_id(flying):
+    c = flying
+    rng = np.random.default_rng(3)
+    good = c.mav.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5).pack(c.mav)
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0x55
+    unknown = b"\xfd\x04\x00\x00\x00\xff\xbe\x39\x30\x00" + bytes(6)
+    for _ in range(20):
+        c.raw(bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8)))
+        c.raw(good[: len(good) // 2])
+        c.raw(bytes(bad_crc))
+        c.raw(unknown)
+        c.raw(b"")
+    vz = c.fleet.state[0, 5]
+    _keeps_flying(c, vz)
+    k = c.fleet.counters(0)
+    assert k["bad_crc"] >= 20 and k["unknown_id"] >= 20 and k["truncated"] >= 20
+    assert k["bad_data"] > 0
+
+
+def test_nan_inf_quaternion_and_thrust_range(flying):
+    c = flying
+    vz = c.fleet.state[0, 5]
+    c.attitude(math.nan)
+    c.attitude(0.5, q=(math.inf, 0, 0, 0))
+    c.attitude(0.5, q=(0, 0, 0, 0))
+    c.send(c.mav.set_position_target_local_ned_encode(
+        0, 1, 1, 1, 0x0DF8, math.nan, 0, -3, 0, 0, 0, 0, 0, 0, 0, 0))  # fmt: skip
+    c.send(c.mav.command_long_encode(1, 1, 511, 0, math.nan, 1000, 0, 0, 0, 0, 0))
+    c.step(2)
+    k = c.fleet.counters(0)
+    assert k["nonfinite"] == 4 and k["bad_quaternion"] == 1
+    _keeps_flying(c, vz)
+    c.attitude(1.7)  # clipped to full thrust, counted
+    c.attitude(0.5, q=(2.0, 0, 0, 0))  # PX4 applies it normalised, counted
+    c.step(1)
+    k = c.fleet.counters(0)
+    assert k["thrust_out_of_range"] == 1 and k["quat_not_unit"] == 1
+
+
+def test_flood_of_datagrams(flying):
+    c = flying
+    vz = c.fleet.state[0, 5]
+    junk = os.urandom(64)
+    hb = c.mav.heartbeat_encode(6, 8, 0, 0, 0).pack(c.mav)
+    t0 = time.perf_counter()
+    for k in range(5000):  # 5000 datagrams within one tick's worth of wall time
+        c.raw(junk if k % 2 else hb)
+    c.step(1)
+    c.attitude(0.5)
+    c.step(1)
+    assert time.perf_counter() - t0 < 5.0
+    _keeps_flying(c, vz)
+    k = c.fleet.counters(0)
+    assert k["flood_dropped"] > 0
+    assert k["bad_data"] + k["flood_dropped"] >= 500  # the kernel drops what overflows its buffer
+
+
+def test_counters_reported_in_statustext():
+    c = Client(report_interval_s=1.0)
+    try:
+        c.send(c.mav.command_long_encode(9, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+        c.recv()
+        c.run_for(1.1)
+        texts = [m.text for m in c.recv() if m.get_type() == "STATUSTEXT"]
+        assert any("other_system=1" in t for t in texts), texts
+        sys_status = [m for m in c.recv() if m.get_type() == "SYS_STATUS"]
+        del sys_status
+    finally:
+        c.close()

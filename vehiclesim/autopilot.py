@@ -1,0 +1,500 @@
+"""The simulated autopilot's logic: modes, arming, offboard entry and loss, failsafes, landed state.
+
+Pure logic, driven by sim time ``now_s``: no sockets, no wall clock. One :class:`Autopilot` per
+vehicle. Commands from the wire arrive as method calls that return a MAV_RESULT code; the
+supervisory :meth:`Autopilot.update` (a few tens of Hz) runs the timeouts, the landed-state
+detector and the automatic disarm. :meth:`Autopilot.command` says what the vehicle's controllers
+fly now (a :class:`Command`), which the fleet copies into its vectorised arrays when
+:attr:`Autopilot.dirty` is set.
+
+PX4 rules implemented (AUTOPILOTS.md): OFFBOARD needs a setpoint younger than ``COM_OF_LOSS_T``
+(accepted disarmed, then arming refused; refused armed); the loss of the stream when armed in
+OFFBOARD switches to the failsafe ``COM_OBL_RC_ACT`` (3 return, 4 land, 5 hold; the actions that
+need a pilot, 0-2, fall to ``NAV_RCL_ACT``: 1 hold, 2 return, 3 land). The failsafe shows in the
+heartbeat; it stays until the user selects a mode or the vehicle disarms. GCS heartbeat loss for
+``COM_DL_LOSS_T`` triggers ``NAV_DLL_ACT`` when non-zero. Auto-disarm after ``COM_DISARM_PRFLT``
+without a takeoff, ``COM_DISARM_LAND`` after landing. ArduPilot: setpoints only in GUIDED and
+GUIDED_NOGPS, thrust as climb rate unless ``GUID_OPTIONS & 8``, ``GUID_TIMEOUT`` levels the copter.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+from vehiclesim.personality import Behaviour, ModeSpec, Personality
+
+# MAV_RESULT
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+FORCE_MAGIC = 21196.0
+
+# MAV_LANDED_STATE
+LANDED_UNDEFINED, ON_GROUND, IN_AIR, TAKEOFF, LANDING = 0, 1, 2, 3, 4
+
+# MAV_SEVERITY
+SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
+
+_AIR_UP_M = 0.15  # above this altitude the vehicle is in the air
+_GROUND_UP_M = 0.03  # below this (and slow) it is on the ground
+_GROUND_SPEED_MPS = 0.3
+
+
+class CtrlKind(enum.IntEnum):
+    """Which controller the physics loop runs for a vehicle."""
+
+    IDLE = 0  # zero thrust, level attitude loop
+    ATTITUDE = 1  # euler target (+ yaw-rate feed-forward), thrust_norm * thrust_max
+    RATES = 2  # body-rate target, thrust_norm * thrust_max
+    CLIMB = 3  # euler target, climb-rate command (ArduPilot's thrust semantics)
+    POSITION = 4  # position / velocity target (AUTO modes, SET_POSITION_TARGET_LOCAL_NED)
+
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    """An accepted SET_ATTITUDE_TARGET, decoded (angles in rad, rates in rad/s)."""
+
+    euler_rad: tuple[float, float, float] | None  # None: attitude ignored (rate control)
+    rates_radps: tuple[float, float, float]
+    rates_used: tuple[bool, bool, bool]
+    thrust_norm: float | None  # None: thrust ignored
+
+
+@dataclass(frozen=True)
+class PositionSetpoint:
+    """An accepted SET_POSITION_TARGET_LOCAL_NED (NED, m and m/s); None components are ignored."""
+
+    pos_ned_m: tuple[float, float, float] | None
+    vel_ned_mps: tuple[float, float, float] | None
+    yaw_rad: float | None
+
+
+@dataclass
+class Command:
+    """What the controllers fly now (read by the fleet)."""
+
+    kind: CtrlKind = CtrlKind.IDLE
+    euler_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rates_radps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_rate_ff_radps: float = 0.0
+    thrust_norm: float = 0.0
+    climb_up_mps: float = 0.0
+    pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    pos_used: tuple[bool, bool, bool] = (False, False, False)
+    vel_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_rad: float | None = None  # None: keep the current yaw
+
+
+@dataclass
+class Autopilot:
+    """One vehicle's autopilot state machine (see the module docstring)."""
+
+    personality: Personality
+    sysid: int = 1
+    home_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    params: dict[str, float] = field(default_factory=dict)
+    armed: bool = False
+    mode: ModeSpec = field(init=False)
+    intent: ModeSpec = field(init=False)
+    failsafe: str | None = None
+    landed_state: int = ON_GROUND
+    taken_off: bool = False
+    dirty: bool = True
+    events: list[tuple[int, str]] = field(default_factory=list)
+    last_setpoint_s: float = -math.inf
+    last_attitude_sp_s: float = -math.inf
+    last_gcs_heartbeat_s: float = -math.inf
+    arm_time_s: float = 0.0
+    on_ground_since_s: float | None = 0.0
+    attitude_sp: AttitudeSetpoint | None = None
+    position_sp: PositionSetpoint | None = None
+    _target_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    _target_yaw_rad: float | None = None
+    _return_phase: int = 0
+    pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        merged = dict(self.personality.params)
+        merged[self._sysid_param] = float(self.sysid)
+        merged.update(self.params)
+        self.params = merged
+        self.mode = self.intent = self.personality.mode(self.personality.initial_mode)
+        self.pos_ned_m = tuple(self.home_ned_m)  # type: ignore[assignment]
+
+    # ---------------------------------------------------------------- helpers
+    @property
+    def _sysid_param(self) -> str:
+        return "MAV_SYS_ID" if self.personality.name == "px4" else "MAV_SYSID"
+
+    @property
+    def is_px4(self) -> bool:
+        return self.personality.name == "px4"
+
+    def p(self, name: str) -> float:
+        """A parameter's value."""
+        return self.params[name]
+
+    def _say(self, severity: int, text: str) -> None:
+        self.events.append((severity, text[:50]))
+
+    def _offboard_fresh(self, now_s: float) -> bool:
+        return now_s - self.last_setpoint_s <= self.p("COM_OF_LOSS_T")
+
+    @property
+    def in_air(self) -> bool:
+        return self.landed_state != ON_GROUND
+
+    def _enter(self, spec: ModeSpec, now_s: float) -> None:
+        """Make ``spec`` the active mode and capture its targets."""
+        self.mode = spec
+        self.dirty = True
+        n, e, d = self.pos_ned_m
+        self._target_yaw_rad = self.yaw_rad
+        if spec.behaviour == Behaviour.TAKEOFF:
+            alt = self.params.get("MIS_TAKEOFF_ALT", 2.5)
+            self._target_ned_m = (n, e, self.home_ned_m[2] - alt)
+        elif spec.behaviour in (Behaviour.HOLD, Behaviour.LAND):
+            self._target_ned_m = (n, e, d)
+        elif spec.behaviour == Behaviour.RETURN:
+            self._return_phase = 0
+            self._target_ned_m = (n, e, d)
+        elif spec.behaviour == Behaviour.OFFBOARD:
+            self._target_ned_m = (n, e, d)
+
+    # ---------------------------------------------------------------- wire commands
+    def arm(self, now_s: float, force: bool = False) -> int:
+        """MAV_CMD_COMPONENT_ARM_DISARM param1 = 1."""
+        if self.armed:
+            return ACCEPTED
+        if not force:
+            if not self.mode.armable:
+                self._say(SEV_CRITICAL, f"Arming denied: not armable in {self.mode.name}")
+                return TEMPORARILY_REJECTED
+            if (
+                self.is_px4
+                and self.mode.behaviour == Behaviour.OFFBOARD
+                and not self._offboard_fresh(now_s)
+            ):
+                self._say(SEV_CRITICAL, "Arming denied: No offboard signal")
+                return TEMPORARILY_REJECTED
+            if self.is_px4 and self.p("NAV_DLL_ACT") != 0 and not self._gcs_ok(now_s):
+                self._say(SEV_CRITICAL, "Arming denied: no GCS connection")
+                return TEMPORARILY_REJECTED
+        self.armed = True
+        self.arm_time_s = now_s
+        self.taken_off = False
+        self.on_ground_since_s = now_s
+        self.failsafe = None
+        self.dirty = True
+        self._say(SEV_INFO, "Armed by external command")
+        if self.mode.behaviour in (Behaviour.HOLD, Behaviour.OFFBOARD, Behaviour.IDLE):
+            self._enter(self.mode, now_s)
+        return ACCEPTED
+
+    def disarm(self, now_s: float, force: bool = False, reason: str = "external command") -> int:
+        """MAV_CMD_COMPONENT_ARM_DISARM param1 = 0; refused in the air unless forced."""
+        if not self.armed:
+            return ACCEPTED
+        if self.in_air and not force:
+            self._say(SEV_CRITICAL, "Disarming denied: not landed")
+            return TEMPORARILY_REJECTED
+        self.armed = False
+        self.failsafe = None
+        self.mode = self.intent if self.intent.behaviour != Behaviour.TAKEOFF else self.mode
+        if self.is_px4 and self.mode.behaviour in (Behaviour.TAKEOFF, Behaviour.RETURN):
+            self.mode = self.intent = self.personality.mode("AUTO.LOITER")
+        self.dirty = True
+        self._say(SEV_INFO, f"Disarmed by {reason}")
+        return ACCEPTED
+
+    def set_mode(self, spec: ModeSpec | None, now_s: float) -> int:
+        """MAV_CMD_DO_SET_MODE / SET_MODE."""
+        if spec is None:
+            return DENIED if self.is_px4 else UNSUPPORTED
+        if not spec.settable:
+            return spec.refusal
+        if (
+            self.is_px4
+            and spec.behaviour == Behaviour.OFFBOARD
+            and self.armed
+            and not self._offboard_fresh(now_s)
+        ):
+            self._say(SEV_CRITICAL, "Switching to Offboard is currently not available")
+            return TEMPORARILY_REJECTED
+        self.intent = spec
+        self.failsafe = None
+        self._enter(spec, now_s)
+        if spec.behaviour == Behaviour.OFFBOARD:
+            self.attitude_sp = self.attitude_sp if self.is_px4 else None
+        self._say(SEV_INFO, f"Mode: {spec.name}")
+        return ACCEPTED
+
+    def takeoff(self, now_s: float, alt_rel_m: float | None) -> int:
+        """MAV_CMD_NAV_TAKEOFF. ``alt_rel_m`` above home (None: MIS_TAKEOFF_ALT / required)."""
+        if self.is_px4:
+            alt = alt_rel_m if alt_rel_m is not None and alt_rel_m > 0 else None
+            if alt is not None:
+                self.params["MIS_TAKEOFF_ALT"] = float(alt)
+            self.intent = self.personality.mode("AUTO.TAKEOFF")
+            self.failsafe = None
+            self._enter(self.intent, now_s)
+            self._say(SEV_INFO, "Takeoff")
+            return ACCEPTED
+        # ArduPilot: GUIDED and armed, relative altitude in param7
+        if self.mode.behaviour != Behaviour.OFFBOARD or not self.armed or alt_rel_m is None:
+            return FAILED
+        if self.in_air:
+            return FAILED
+        n, e, _ = self.pos_ned_m
+        self.position_sp = PositionSetpoint((n, e, self.home_ned_m[2] - alt_rel_m), None, None)
+        self.attitude_sp = None
+        self.last_setpoint_s = now_s
+        self.taken_off = True
+        self.dirty = True
+        return ACCEPTED
+
+    def land(self, now_s: float) -> int:
+        """MAV_CMD_NAV_LAND: switch to the land mode."""
+        spec = self.personality.mode("AUTO.LAND" if self.is_px4 else "LAND")
+        self.intent = spec
+        self.failsafe = None
+        self._enter(spec, now_s)
+        self._say(SEV_INFO, "Landing")
+        return ACCEPTED
+
+    def on_gcs_heartbeat(self, now_s: float) -> None:
+        """A HEARTBEAT of type GCS (any system id) arrived."""
+        self.last_gcs_heartbeat_s = now_s
+
+    def _gcs_ok(self, now_s: float) -> bool:
+        timeout = self.p("COM_DL_LOSS_T") if self.is_px4 else self.p("FS_GCS_TIMEOUT")
+        return now_s - self.last_gcs_heartbeat_s <= timeout
+
+    def on_attitude_setpoint(self, sp: AttitudeSetpoint, now_s: float) -> bool:
+        """An attitude target passed the endpoint's checks. Returns whether it was accepted."""
+        if not self.is_px4 and self.mode.behaviour != Behaviour.OFFBOARD:
+            return False  # ArduPilot ignores it outside the guided modes
+        self.last_setpoint_s = now_s
+        self.last_attitude_sp_s = now_s
+        self.attitude_sp = sp
+        if not self.is_px4:
+            self.position_sp = None
+        if self.mode.behaviour == Behaviour.OFFBOARD:
+            self.dirty = True
+        return True
+
+    def on_position_setpoint(self, sp: PositionSetpoint, now_s: float) -> bool:
+        """A position/velocity target passed the endpoint's checks."""
+        if not self.is_px4 and (self.mode.behaviour != Behaviour.OFFBOARD or not self.taken_off):
+            return False  # ignored on the ground: NAV_TAKEOFF first
+        self.last_setpoint_s = now_s
+        self.position_sp = sp
+        self.attitude_sp = None
+        if self.mode.behaviour == Behaviour.OFFBOARD:
+            self.dirty = True
+        return True
+
+    def stop_guided(self, now_s: float) -> None:
+        """ArduPilot: a rejected attitude target stops the vehicle (level, zero climb)."""
+        self.attitude_sp = AttitudeSetpoint((0.0, 0.0, self.yaw_rad), (0, 0, 0), (False,) * 3, None)
+        self.last_attitude_sp_s = -math.inf
+        self.dirty = True
+
+    def set_param(self, name: str, value: float) -> bool:
+        """PARAM_SET: known names only."""
+        if name not in self.params or not math.isfinite(value):
+            return False
+        self.params[name] = float(value)
+        self.dirty = True
+        return True
+
+    # ---------------------------------------------------------------- supervision
+    def update(
+        self,
+        now_s: float,
+        pos_ned_m: tuple[float, float, float],
+        vel_ned_mps: tuple[float, float, float],
+        yaw_rad: float,
+    ) -> None:
+        """Timeouts, failsafes, landed state, automatic disarm, AUTO-mode progress."""
+        self.pos_ned_m = pos_ned_m
+        self.yaw_rad = yaw_rad
+        up_m = self.home_ned_m[2] - pos_ned_m[2]
+        ground_up_m = -pos_ned_m[2]
+        speed = math.sqrt(sum(v * v for v in vel_ned_mps))
+        on_ground = ground_up_m < _GROUND_UP_M and speed < _GROUND_SPEED_MPS
+        if self.landed_state == ON_GROUND:
+            if ground_up_m > _AIR_UP_M:
+                self.landed_state = IN_AIR
+                self.on_ground_since_s = None
+                if self.armed:
+                    self.taken_off = True
+        elif on_ground:
+            self.landed_state = ON_GROUND
+            self.on_ground_since_s = now_s
+            if self.armed and self.taken_off:
+                self._say(SEV_INFO, "Landing detected")
+        if self.landed_state != ON_GROUND:
+            b = self.mode.behaviour
+            if b == Behaviour.TAKEOFF:
+                self.landed_state = TAKEOFF
+            elif b == Behaviour.LAND or (b == Behaviour.RETURN and self._return_phase == 3):
+                self.landed_state = LANDING
+            else:
+                self.landed_state = IN_AIR
+        if not self.armed:
+            return
+        # automatic disarm
+        if self.landed_state == ON_GROUND and self.on_ground_since_s is not None:
+            if self.taken_off:
+                delay = self.p("COM_DISARM_LAND") if self.is_px4 else self.p("DISARM_DELAY")
+                if now_s - self.on_ground_since_s >= delay:
+                    self.disarm(now_s, reason="auto disarm (landed)")
+                    return
+            else:
+                delay = self.p("COM_DISARM_PRFLT") if self.is_px4 else self.p("DISARM_DELAY")
+                if delay > 0 and now_s - max(self.arm_time_s, self.on_ground_since_s) >= delay:
+                    self.disarm(now_s, reason="auto disarm (no takeoff)")
+                    return
+        # failsafes
+        if self.failsafe is None:
+            if (
+                self.is_px4
+                and self.intent.behaviour == Behaviour.OFFBOARD
+                and not self._offboard_fresh(now_s)
+            ):
+                self._trigger("offboard", self._offboard_action(), now_s)
+            dll = self.p("NAV_DLL_ACT") if self.is_px4 else self.p("FS_GCS_ENABLE")
+            if self.failsafe is None and dll != 0 and not self._gcs_ok(now_s):
+                self._trigger("datalink", self._dll_action(int(dll)), now_s)
+        # AUTO progress
+        b = self.mode.behaviour
+        if b == Behaviour.TAKEOFF:
+            if abs(pos_ned_m[2] - self._target_ned_m[2]) < 0.2:
+                self._say(SEV_INFO, "Takeoff complete")
+                hold = self.personality.mode("AUTO.LOITER")
+                self.intent = hold if self.failsafe is None else self.intent
+                self._enter(hold, now_s)
+        elif b == Behaviour.RETURN:
+            self._return_step(pos_ned_m, up_m)
+        elif b == Behaviour.LAND and self.landed_state == ON_GROUND and self.taken_off:
+            pass
+        if (
+            not self.is_px4
+            and self.mode.behaviour == Behaviour.OFFBOARD
+            and self.attitude_sp is not None
+            and self.attitude_sp.euler_rad is not None
+            and now_s - self.last_attitude_sp_s > self.p("GUID_TIMEOUT")
+            and self.attitude_sp.thrust_norm is not None
+        ):
+            self.stop_guided(now_s)
+
+    def _offboard_action(self) -> str:
+        act = int(self.p("COM_OBL_RC_ACT"))
+        if act in (0, 1, 2):  # need manual control: fall to the RC-loss action
+            rcl = int(self.p("NAV_RCL_ACT"))
+            return {1: "AUTO.LOITER", 2: "AUTO.RTL", 3: "AUTO.LAND"}.get(rcl, "AUTO.LOITER")
+        return {3: "AUTO.RTL", 4: "AUTO.LAND", 5: "AUTO.LOITER"}.get(act, "AUTO.LAND")
+
+    def _dll_action(self, act: int) -> str:
+        if self.is_px4:
+            return {1: "AUTO.LOITER", 2: "AUTO.RTL", 3: "AUTO.LAND"}.get(act, "AUTO.LAND")
+        return {1: "RTL", 2: "RTL", 3: "LAND", 5: "LAND"}.get(act, "RTL")
+
+    def _trigger(self, kind: str, mode_name: str, now_s: float) -> None:
+        self.failsafe = kind
+        what = "Offboard connection lost" if kind == "offboard" else "Connection to GCS lost"
+        spec = self.personality.mode(mode_name)
+        self._say(SEV_CRITICAL, f"Failsafe: {what}, {spec.name}")
+        self._enter(spec, now_s)
+
+    def _return_step(self, pos_ned_m: tuple[float, float, float], up_m: float) -> None:
+        hn, he, hd = self.home_ned_m
+        n, e, _ = pos_ned_m
+        ret_alt = self.p("RTL_RETURN_ALT") if self.is_px4 else self.p("RTL_ALT") / 100.0
+        if self._return_phase == 0:  # start: climb over the current position
+            self._target_ned_m = (n, e, hd - max(up_m, ret_alt))
+            self._return_phase = 1
+            self.dirty = True
+        elif self._return_phase == 1 and abs(pos_ned_m[2] - self._target_ned_m[2]) < 0.5:
+            self._target_ned_m = (hn, he, self._target_ned_m[2])  # cruise home
+            self._return_phase = 2
+            self.dirty = True
+        elif self._return_phase == 2 and math.hypot(n - hn, e - he) < 0.5:
+            self._target_ned_m = (hn, he, self._target_ned_m[2])  # land
+            self._return_phase = 3
+            self.dirty = True
+
+    # ---------------------------------------------------------------- output
+    def command(self, now_s: float) -> Command:
+        """What the vehicle's controllers fly now."""
+        self.dirty = False
+        if not self.armed:
+            return Command(CtrlKind.IDLE)
+        b = self.mode.behaviour
+        tn, te, td = self._target_ned_m
+        if b == Behaviour.IDLE:
+            return Command(CtrlKind.IDLE)
+        if b == Behaviour.TAKEOFF or b == Behaviour.HOLD:
+            return Command(
+                CtrlKind.POSITION,
+                pos_ned_m=(tn, te, td),
+                pos_used=(True, True, True),
+                yaw_rad=self._target_yaw_rad,
+            )
+        if b == Behaviour.LAND or (b == Behaviour.RETURN and self._return_phase == 3):
+            speed = self.p("MPC_LAND_SPEED") if self.is_px4 else self.p("LAND_SPEED") / 100.0
+            return Command(
+                CtrlKind.POSITION,
+                pos_ned_m=(tn, te, 0.0),
+                pos_used=(True, True, False),
+                vel_ned_mps=(0.0, 0.0, speed),
+                yaw_rad=self._target_yaw_rad,
+            )
+        if b == Behaviour.RETURN:
+            return Command(
+                CtrlKind.POSITION,
+                pos_ned_m=(tn, te, td),
+                pos_used=(True, True, True),
+                yaw_rad=self._target_yaw_rad,
+            )
+        # OFFBOARD / GUIDED
+        if self.position_sp is not None and (self.attitude_sp is None or not self.is_px4):
+            sp = self.position_sp
+            return Command(
+                CtrlKind.POSITION,
+                pos_ned_m=sp.pos_ned_m if sp.pos_ned_m is not None else (0.0, 0.0, 0.0),
+                pos_used=(sp.pos_ned_m is not None,) * 3,
+                vel_ned_mps=sp.vel_ned_mps if sp.vel_ned_mps is not None else (0.0, 0.0, 0.0),
+                yaw_rad=sp.yaw_rad if sp.yaw_rad is not None else self._target_yaw_rad,
+            )
+        sp = self.attitude_sp
+        if sp is None:
+            if self.is_px4:
+                return Command(CtrlKind.IDLE)
+            # GUIDED with no target: hold where it is (idle on the ground)
+            if not self.taken_off:
+                return Command(CtrlKind.IDLE)
+            return Command(CtrlKind.POSITION, pos_ned_m=(tn, te, td), pos_used=(True, True, True))
+        if self.is_px4:
+            thrust = 0.0 if sp.thrust_norm is None else sp.thrust_norm
+            if sp.euler_rad is None:
+                return Command(CtrlKind.RATES, rates_radps=sp.rates_radps, thrust_norm=thrust)
+            return Command(
+                CtrlKind.ATTITUDE,
+                euler_rad=sp.euler_rad,
+                yaw_rate_ff_radps=sp.rates_radps[2] if sp.rates_used[2] else 0.0,
+                thrust_norm=thrust,
+            )
+        thrust = 0.5 if sp.thrust_norm is None else sp.thrust_norm
+        euler = sp.euler_rad if sp.euler_rad is not None else (0.0, 0.0, self.yaw_rad)
+        if int(self.p("GUID_OPTIONS")) & 8:
+            return Command(CtrlKind.ATTITUDE, euler_rad=euler, thrust_norm=thrust)
+        if thrust >= 0.5:
+            climb = (thrust - 0.5) * 2.0 * self.p("WPNAV_SPEED_UP") / 100.0
+        else:
+            climb = (thrust - 0.5) * 2.0 * self.p("WPNAV_SPEED_DN") / 100.0
+        if not self.taken_off and climb <= 0.0:
+            return Command(CtrlKind.IDLE)
+        return Command(CtrlKind.CLIMB, euler_rad=euler, climb_up_mps=climb)

@@ -1,0 +1,164 @@
+"""Command line of vehiclesim, shared by ``python -m vehiclesim`` and ``formup sim``."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import signal
+import sys
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+
+from coordinator.errors import ConfigError, FormupError
+from vehiclesim.fleet import PX4_HOME, Fleet, FleetConfig
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``formup sim`` / ``python -m vehiclesim``."""
+    p.add_argument("--count", "-n", type=int, default=1, help="number of vehicles (default 1)")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--sysid-base", type=int, default=1, help="system id of vehicle 0")
+    p.add_argument("--bind-host", default="127.0.0.1")
+    p.add_argument("--bind-port-base", type=int, default=14580, help="vehicle i binds base+i")
+    p.add_argument("--remote-host", default="127.0.0.1")
+    p.add_argument("--remote-port-base", type=int, default=14540, help="vehicle i sends to base+i")
+    p.add_argument(
+        "--listen-only",
+        action="store_true",
+        help="send nothing until a client talks; answer the first datagram's source",
+    )
+    p.add_argument("--rate", type=float, default=250.0, help="physics rate, Hz (default 250)")
+    p.add_argument("--realtime-factor", type=float, default=1.0)
+    p.add_argument("--lockstep", action="store_true", help="run as fast as the CPU allows")
+    p.add_argument("--duration", type=float, default=None, help="stop after this sim time, s")
+    p.add_argument(
+        "--positions",
+        default=None,
+        help='initial NED positions, JSON: "[[0,0,0],[0,2,0]]" (default: a line, --spacing)',
+    )
+    p.add_argument("--spacing", type=float, default=2.0, help="east spacing of the default line")
+    p.add_argument("--config", type=Path, default=None, help="TOML file with these options")
+    p.add_argument("--home", default=None, help="lat,lon,alt of the origin (PX4 SITL's default)")
+    p.add_argument("--hover-thrust", type=float, default=0.5)
+    p.add_argument(
+        "--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter"
+    )
+    p.add_argument("--quiet", action="store_true")
+
+
+_TOML_KEYS = {
+    "count", "autopilot", "sysid_base", "bind_host", "bind_port_base", "remote_host",
+    "remote_port_base", "listen_only", "rate", "realtime_factor", "lockstep", "positions",
+    "spacing", "home", "hover_thrust", "params",
+}  # fmt: skip
+
+
+def config_from_args(args: argparse.Namespace) -> FleetConfig:
+    """Build the :class:`FleetConfig` (a ``--config`` TOML file gives defaults)."""
+    values = dict(vars(args))
+    params: dict[str, float] = {}
+    if args.config is not None:
+        path = str(args.config)
+        try:
+            data = tomllib.loads(Path(args.config).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ConfigError(path, "<file>", str(exc)) from None
+        for key, value in data.items():
+            if key not in _TOML_KEYS:
+                raise ConfigError(path, key, "unknown key")
+            if key == "params":
+                params.update({str(k): float(v) for k, v in value.items()})
+            else:
+                values[key] = value
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        try:
+            params[name] = float(value)
+        except ValueError:
+            raise ConfigError("<command line>", f"--param {item}", "expected NAME=VALUE") from None
+        if not sep:
+            raise ConfigError("<command line>", f"--param {item}", "expected NAME=VALUE")
+    positions = values.get("positions")
+    if isinstance(positions, str):
+        try:
+            positions = json.loads(positions)
+        except json.JSONDecodeError as exc:
+            raise ConfigError("<command line>", "--positions", str(exc)) from None
+    home = values.get("home")
+    if home is None:
+        home = PX4_HOME
+    elif isinstance(home, str):
+        home = tuple(float(x) for x in home.split(","))
+    if len(home) != 3:
+        raise ConfigError("<command line>", "--home", "expected lat,lon,alt")
+    count = int(values["count"])
+    if count < 1:
+        raise ConfigError("<command line>", "--count", "must be >= 1")
+    return FleetConfig(
+        count=count,
+        autopilot=values["autopilot"],
+        sysid_base=int(values["sysid_base"]),
+        bind_host=values["bind_host"],
+        bind_port_base=int(values["bind_port_base"]),
+        remote_host=values["remote_host"],
+        remote_port_base=None if values["listen_only"] else int(values["remote_port_base"]),
+        physics_rate_hz=float(values["rate"]),
+        realtime_factor=float(values["realtime_factor"]),
+        lockstep=bool(values["lockstep"]),
+        positions_ned_m=None
+        if positions is None
+        else tuple(tuple(map(float, p)) for p in positions),
+        spacing_m=float(values["spacing"]),
+        home_lat_deg=float(home[0]),
+        home_lon_deg=float(home[1]),
+        home_alt_m=float(home[2]),
+        hover_thrust=float(values["hover_thrust"]),
+        params=tuple(params.items()),
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Start the fleet, print one line per vehicle, run until interrupted."""
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s: %(message)s")
+    config = config_from_args(args)
+    fleet = Fleet(config)
+    try:
+        for i, ep in enumerate(fleet.endpoints):
+            port = fleet.ports[i]
+            if config.remote_port_base is None:
+                to = "answers the first sender"
+                url = f"udpout://{config.bind_host}:{port}"
+            else:
+                rport = config.remote_port_base + i
+                to = f"sends to {config.remote_host}:{rport}"
+                url = f"udpin://0.0.0.0:{rport}"
+            if not args.quiet or i < 10:
+                print(
+                    f"vehicle {i} sysid {ep.sysid} {config.autopilot}: "
+                    f"binds {config.bind_host}:{port}, {to}; connect with {url}",
+                    flush=True,
+                )
+        if args.quiet and config.count > 10:
+            print(f"... {config.count - 10} more vehicles", flush=True)
+        print("vehiclesim ready", flush=True)
+        signal.signal(signal.SIGTERM, lambda *_: fleet.stop())
+        with contextlib.suppress(KeyboardInterrupt):
+            fleet.run(args.duration)
+    finally:
+        fleet.close()
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m vehiclesim``."""
+    parser = argparse.ArgumentParser(prog="vehiclesim", description="simulated MAVLink vehicles")
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except FormupError as exc:
+        print(f"vehiclesim: {exc}", file=sys.stderr)
+        return 2

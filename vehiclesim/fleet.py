@@ -1,0 +1,445 @@
+"""N simulated MAVLink vehicles in one process: one vectorised state, one loop.
+
+Each physics tick (``dt = 1 / physics_rate_hz`` of sim time) :meth:`Fleet.step`:
+
+1. reads every socket that epoll reports readable and handles its messages;
+2. at ``supervisor_rate_hz`` runs each :class:`~vehiclesim.autopilot.Autopilot`'s timeouts,
+   failsafes and landed state, and copies changed commands into the command arrays;
+3. computes every vehicle's thrust and angular-acceleration command at once (attitude targets
+   through :func:`vehiclesim.attitude.attitude_torque`, AUTO modes and position targets through
+   :func:`vehiclesim.position.position_hold`, ArduPilot's climb-rate thrust through
+   :func:`vehiclesim.attitude.altitude_thrust`) and advances the (N, 15) state by
+   :func:`vehiclesim.dynamics.step`;
+4. sends the telemetry that the :class:`~vehiclesim.telemetry.Schedule` says is due, several
+   frames per datagram.
+
+:meth:`Fleet.run` paces the ticks against the wall clock scaled by ``realtime_factor``;
+``lockstep=True`` runs them back to back (sim time only). Tests drive :meth:`Fleet.step` directly.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from coordinator.errors import ConfigError, FormupError
+from coordinator.law.frames import euler_to_quat_wxyz
+from vehiclesim import dynamics
+from vehiclesim import personality as pers
+from vehiclesim import telemetry as tel
+from vehiclesim.attitude import altitude_thrust, attitude_torque
+from vehiclesim.autopilot import Autopilot, CtrlKind
+from vehiclesim.endpoint import Endpoint
+from vehiclesim.params import InnerLoopGains, VehicleParams
+from vehiclesim.position import position_hold
+
+log = logging.getLogger("vehiclesim")
+
+PX4_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (lat deg, lon deg, alt m)
+
+
+class PortInUse(FormupError):
+    """A vehicle's UDP port is taken by another process."""
+
+    def __init__(self, host: str, port: int, vehicle: int) -> None:
+        self.host, self.port, self.vehicle = host, port, vehicle
+        super().__init__(
+            f"vehicle {vehicle}: UDP port {host}:{port} is already in use "
+            "(another vehiclesim or PX4 SITL?); choose --bind-port-base"
+        )
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    """Everything a fleet needs; ``bind_port_base = 0`` binds ephemeral ports (tests)."""
+
+    count: int = 1
+    autopilot: str = "px4"
+    sysid_base: int = 1
+    bind_host: str = "127.0.0.1"
+    bind_port_base: int = 14580
+    remote_host: str = "127.0.0.1"
+    remote_port_base: int | None = 14540  # None: listen only, answer whoever talks first
+    physics_rate_hz: float = 250.0
+    supervisor_rate_hz: float = 50.0
+    realtime_factor: float = 1.0
+    lockstep: bool = False
+    positions_ned_m: tuple[tuple[float, float, float], ...] | None = None
+    spacing_m: float = 2.0
+    home_lat_deg: float = PX4_HOME[0]
+    home_lon_deg: float = PX4_HOME[1]
+    home_alt_m: float = PX4_HOME[2]
+    hover_thrust: float = 0.5
+    params: tuple[tuple[str, float], ...] = ()
+    vehicle: VehicleParams | None = None
+    gains: InnerLoopGains = field(default_factory=InnerLoopGains)
+    report_interval_s: float = 10.0
+    seed: int = 0
+
+    def start_positions(self) -> np.ndarray:
+        """(N, 3) NED start positions: given, or a line along east ``spacing_m`` apart."""
+        if self.positions_ned_m is not None:
+            pos = np.asarray(self.positions_ned_m, dtype=float).reshape(-1, 3)
+            if len(pos) != self.count:
+                raise FormupError(f"{len(pos)} initial positions for {self.count} vehicles")
+            return pos
+        pos = np.zeros((self.count, 3))
+        pos[:, 1] = np.arange(self.count) * self.spacing_m
+        return pos
+
+
+class Fleet:
+    """N vehicles with their sockets (see the module docstring)."""
+
+    def __init__(self, config: FleetConfig) -> None:
+        self.config = config
+        n = config.count
+        self.n = n
+        self.personality = pers.get(config.autopilot)
+        vp = config.vehicle or VehicleParams(thrust_max_mps2=9.81 / config.hover_thrust)
+        if config.vehicle is not None and config.hover_thrust != 0.5:
+            vp = VehicleParams(
+                **{**vp.__dict__, "thrust_max_mps2": vp.g_mps2 / config.hover_thrust}
+            )
+        vp.validate()
+        self.vehicle = vp
+        self.gains = config.gains
+        self.dt_s = 1.0 / config.physics_rate_hz
+        self.now_s = 0.0
+        self.ticks = 0
+        start = config.start_positions()
+        self.home_ned_m = start.copy()
+        self.state = dynamics.initial_state(start)
+        self.rng = np.random.default_rng(config.seed)
+        # command arrays
+        self.kind = np.zeros(n, dtype=np.int8)
+        self.euler_d = np.zeros((n, 3))
+        self.rates_d = np.zeros((n, 3))
+        self.yaw_ff = np.zeros(n)
+        self.thrust_norm = np.zeros(n)
+        self.climb_up = np.zeros(n)
+        self.pos_d = start.copy()
+        self.pos_used = np.zeros((n, 3), dtype=bool)
+        self.vel_d = np.zeros((n, 3))
+        self.yaw_d = np.zeros(n)
+        self.thrust_mps2 = np.zeros(n)
+        self.armed = np.zeros(n, dtype=bool)
+        # battery: 4S 5000 mAh
+        self.battery_used_mah = np.zeros(n)
+        self.battery_a = np.full(n, 0.3)
+        self.capacity_mah = 5000.0
+        self.schedule = tel.Schedule(n, dict(self.personality.default_rates_hz))
+        self._snapshot: tel.Snapshot | None = None
+        self._snapshot_tick = -1
+        overrides = dict(config.params)
+        allowed = set(self.personality.params) | {"MPC_THR_HOVER", "MOT_THST_HOVER"}
+        unknown = sorted(set(overrides) - allowed)
+        if unknown:
+            raise ConfigError(
+                "<input>", "params", f"unknown {config.autopilot} parameters {unknown}"
+            )
+        self.autopilots: list[Autopilot] = []
+        self.endpoints: list[Endpoint] = []
+        self.statuses: list[tel.VehicleStatus] = []
+        self.sockets: list[socket.socket] = []
+        self.poller = select.epoll() if hasattr(select, "epoll") else None
+        self._fd_index: dict[int, int] = {}
+        try:
+            for i in range(n):
+                sysid = config.sysid_base + i
+                params = dict(overrides)
+                params.setdefault("MPC_THR_HOVER", config.hover_thrust)
+                if self.personality.name != "px4":
+                    params.pop("MPC_THR_HOVER")
+                    params.setdefault("MOT_THST_HOVER", config.hover_thrust)
+                ap = Autopilot(
+                    self.personality,
+                    sysid=sysid,
+                    home_ned_m=tuple(start[i]),  # type: ignore[arg-type]
+                    params={k: v for k, v in params.items() if k in self.personality.params},
+                )
+                sock = self._bind(i)
+                remote = (
+                    None
+                    if config.remote_port_base is None
+                    else (config.remote_host, config.remote_port_base + i)
+                )
+                status = tel.VehicleStatus(autopilot=self.personality.autopilot)
+                ep = Endpoint(i, ap, sock, remote, self.schedule, self.snapshot, status)
+                self.autopilots.append(ap)
+                self.endpoints.append(ep)
+                self.statuses.append(status)
+                self.sockets.append(sock)
+                if self.poller is not None:
+                    self.poller.register(sock.fileno(), select.EPOLLIN)
+                self._fd_index[sock.fileno()] = i
+        except BaseException:
+            self.close()
+            raise
+        self._next_supervise_s = 0.0
+        self._next_report_s = config.report_interval_s
+        self._reported: list[int] = [0] * n
+        self._stop = threading.Event()
+        self.late_ticks = 0
+        self.max_lag_s = 0.0
+        for i in range(n):
+            self._refresh_status(i)
+
+    # ------------------------------------------------------------------ sockets
+    def _bind(self, i: int) -> socket.socket:
+        cfg = self.config
+        port = 0 if cfg.bind_port_base == 0 else cfg.bind_port_base + i
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 18)
+            sock.bind((cfg.bind_host, port))
+        except OSError as exc:
+            sock.close()
+            if exc.errno in (98, 48, 10048):  # EADDRINUSE
+                raise PortInUse(cfg.bind_host, port, i + 1) from None
+            raise FormupError(
+                f"vehicle {i + 1}: cannot bind {cfg.bind_host}:{port}: {exc}"
+            ) from None
+        sock.setblocking(False)
+        return sock
+
+    @property
+    def ports(self) -> list[int]:
+        """The bound UDP port of each vehicle."""
+        return [s.getsockname()[1] for s in self.sockets]
+
+    def close(self) -> None:
+        """Close every socket."""
+        for s in self.sockets:
+            with contextlib.suppress(OSError):
+                s.close()
+        self.sockets = []
+        if self.poller is not None:
+            self.poller.close()
+            self.poller = None
+
+    def __enter__(self) -> Fleet:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ state views
+    def snapshot(self) -> tel.Snapshot:
+        """The telemetry view of the current state (cached per tick)."""
+        if self._snapshot is not None and self._snapshot_tick == self.ticks:
+            return self._snapshot
+        s = self.state
+        euler = s[:, dynamics.ATT]
+        remaining = np.clip(1.0 - self.battery_used_mah / self.capacity_mah, 0.0, 1.0)
+        volts = 4 * (3.5 + 0.7 * remaining) - 0.01 * self.battery_a
+        self._snapshot = tel.Snapshot(
+            time_s=self.now_s,
+            pos_ned_m=s[:, dynamics.POS],
+            vel_ned_mps=s[:, dynamics.VEL],
+            euler_rad=euler,
+            body_rates_radps=tel.body_rates(euler, s[:, dynamics.RATE]),
+            q_wxyz=euler_to_quat_wxyz(euler[:, 0], euler[:, 1], euler[:, 2]),
+            home_ned_m=self.home_ned_m,
+            origin_lat_deg=self.config.home_lat_deg,
+            origin_lon_deg=self.config.home_lon_deg,
+            origin_alt_m=self.config.home_alt_m,
+            battery_v=volts,
+            battery_a=self.battery_a,
+            battery_used_mah=self.battery_used_mah,
+            battery_remaining=remaining,
+        )
+        self._snapshot_tick = self.ticks
+        return self._snapshot
+
+    def counters(self, i: int) -> dict[str, int]:
+        """Dropped/corrected input counters of vehicle ``i``."""
+        return dict(self.endpoints[i].counters)
+
+    # ------------------------------------------------------------------ loop
+    def step(self, ticks: int = 1) -> None:
+        """Advance ``ticks`` physics ticks (each: receive, supervise, control, integrate, send)."""
+        for _ in range(ticks):
+            self._tick()
+
+    def run_for(self, sim_s: float) -> None:
+        """Advance ``sim_s`` seconds of sim time as fast as possible."""
+        self.step(max(1, round(sim_s / self.dt_s)))
+
+    def _tick(self) -> None:
+        now = self.now_s
+        self._receive(now)
+        if now >= self._next_supervise_s:
+            self._supervise(now)
+            self._next_supervise_s = now + 1.0 / self.config.supervisor_rate_hz - 1e-9
+        self._control_and_integrate()
+        self.ticks += 1
+        self.now_s = self.ticks * self.dt_s
+        self._send_telemetry(self.now_s)
+        if self.now_s >= self._next_report_s:
+            self._report()
+            self._next_report_s += self.config.report_interval_s
+
+    def _receive(self, now: float) -> None:
+        if self.poller is not None:
+            try:
+                events = self.poller.poll(0)
+            except OSError:
+                return
+            for fd, _ in events:
+                i = self._fd_index.get(fd)
+                if i is not None:
+                    self.endpoints[i].poll(now)
+        else:
+            for ep in self.endpoints:
+                ep.poll(now)
+        for i, ap in enumerate(self.autopilots):
+            if ap.dirty:
+                self._apply_command(i, now)
+
+    def _supervise(self, now: float) -> None:
+        s = self.state
+        pos = s[:, dynamics.POS].tolist()
+        vel = s[:, dynamics.VEL].tolist()
+        yaw = s[:, dynamics.YAW].tolist()
+        for i, ap in enumerate(self.autopilots):
+            ap.update(now, tuple(pos[i]), tuple(vel[i]), yaw[i])  # type: ignore[arg-type]
+            if ap.dirty:
+                self._apply_command(i, now)
+            self._refresh_status(i)
+            if ap.events:
+                self.endpoints[i].drain_events()
+
+    def _refresh_status(self, i: int) -> None:
+        ap = self.autopilots[i]
+        st = self.statuses[i]
+        armed = ap.armed
+        self.armed[i] = armed
+        if ap.is_px4:
+            b = ap.mode.behaviour
+            flags = 1 | 16 | (4 | 8 if b != pers.Behaviour.IDLE else 64)
+        else:
+            flags = 0x59
+        st.base_mode = flags | (128 if armed else 0)
+        st.custom_mode = ap.mode.custom_mode
+        st.system_status = (
+            mavlink.MAV_STATE_CRITICAL
+            if ap.failsafe
+            else (mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY)
+        )
+        st.landed_state = ap.landed_state
+        st.dropped = self.endpoints[i].dropped
+
+    def _apply_command(self, i: int, now: float) -> None:
+        ap = self.autopilots[i]
+        c = ap.command(now)
+        self.kind[i] = int(c.kind)
+        yaw_now = float(self.state[i, dynamics.YAW])
+        self.euler_d[i] = c.euler_rad
+        self.rates_d[i] = c.rates_radps
+        self.yaw_ff[i] = c.yaw_rate_ff_radps
+        self.thrust_norm[i] = c.thrust_norm
+        self.climb_up[i] = c.climb_up_mps
+        self.pos_d[i] = c.pos_ned_m
+        self.pos_used[i] = c.pos_used
+        self.vel_d[i] = c.vel_ned_mps
+        self.yaw_d[i] = yaw_now if c.yaw_rad is None else c.yaw_rad
+
+    def _control_and_integrate(self) -> None:
+        s = self.state
+        g = self.gains
+        vp = self.vehicle
+        kind = self.kind
+        roll_d = self.euler_d[:, 0].copy()
+        pitch_d = self.euler_d[:, 1].copy()
+        yaw_d = np.where(kind == CtrlKind.POSITION, self.yaw_d, self.euler_d[:, 2])
+        idle = kind == CtrlKind.IDLE
+        yaw_d = np.where(idle, s[:, dynamics.YAW], yaw_d)
+        roll_d[idle] = 0.0
+        pitch_d[idle] = 0.0
+        thrust = self.thrust_norm * vp.thrust_max_mps2
+        thrust[idle] = 0.0
+        posm = kind == CtrlKind.POSITION
+        if posm.any():
+            pos_d = np.where(self.pos_used, self.pos_d, np.nan)
+            r, p, f = position_hold(s, pos_d, self.vel_d, self.yaw_d, g, vp)
+            roll_d = np.where(posm, r, roll_d)
+            pitch_d = np.where(posm, p, pitch_d)
+            thrust = np.where(posm, f, thrust)
+        climb = kind == CtrlKind.CLIMB
+        if climb.any():  # ArduPilot's thrust as a climb rate: a pure vertical-velocity loop
+            nan_down = np.full(self.n, np.nan)
+            f = altitude_thrust(s, nan_down, g, vp.g_mps2, -self.climb_up)
+            thrust = np.where(climb, f, thrust)
+        tau = attitude_torque(s, roll_d, pitch_d, yaw_d, g, self.yaw_ff)
+        rates = kind == CtrlKind.RATES
+        if rates.any():
+            rate_err = s[:, dynamics.RATE] - self.rates_d
+            tau_r = np.empty_like(tau)
+            tau_r[:, :2] = -np.clip(g.k_rate * rate_err[:, :2], -g.m_rate, g.m_rate)
+            tau_r[:, 2] = -np.clip(g.k_yaw_rate * rate_err[:, 2], -g.m_yaw_rate, g.m_yaw_rate)
+            tau = np.where(rates[:, None], tau_r, tau)
+        thrust = np.where(self.armed, thrust, 0.0)
+        self.thrust_mps2 = thrust
+        self.state = dynamics.step(s, thrust, tau, self.dt_s, vp, self.rng)
+        self.battery_a = 0.3 + self.armed * (1.5 + 14.0 * thrust / vp.g_mps2)
+        self.battery_used_mah += self.battery_a * self.dt_s / 3.6
+
+    def _send_telemetry(self, now: float) -> None:
+        due = self.schedule.due(now)
+        rows = np.flatnonzero(due.any(axis=1))
+        if len(rows):
+            snap = self.snapshot()
+            for i in rows.tolist():
+                ep = self.endpoints[i]
+                if ep.remote is None:
+                    continue
+                st = self.statuses[i]
+                for k in np.flatnonzero(due[i]).tolist():
+                    ep.send(tel.build(tel.STREAMED[k], i, snap, ep.tx, st))
+        for ep in self.endpoints:
+            if ep.out:
+                ep.flush()
+
+    def _report(self) -> None:
+        for i, ep in enumerate(self.endpoints):
+            total = ep.dropped
+            if total != self._reported[i]:
+                self._reported[i] = total
+                text = "dropped " + " ".join(f"{k}={v}" for k, v in sorted(ep.counters.items()))
+                log.warning("vehicle %d (sysid %d): %s", i + 1, ep.sysid, text)
+                ep.send(ep.tx.statustext_encode(mavlink.MAV_SEVERITY_WARNING, text.encode()[:50]))
+                ep.flush()
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to return."""
+        self._stop.set()
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Run until :meth:`stop` (or ``duration_s`` of sim time), paced or lockstep."""
+        cfg = self.config
+        wall_dt = self.dt_s / cfg.realtime_factor
+        t0_wall = time.perf_counter()
+        t0_sim = self.now_s
+        end = math.inf if duration_s is None else self.now_s + duration_s
+        while not self._stop.is_set() and self.now_s < end - 1e-9:
+            self._tick()
+            if cfg.lockstep:
+                continue
+            target = t0_wall + (self.now_s - t0_sim) / cfg.realtime_factor
+            lag = time.perf_counter() - target
+            if lag < 0:
+                time.sleep(-lag)
+            else:
+                if lag > wall_dt:
+                    self.late_ticks += 1
+                self.max_lag_s = max(self.max_lag_s, lag)
