@@ -1,7 +1,9 @@
 """Offline runner speed: the paper scenario vs real time, and a 1000-vehicle vectorised batch.
 
 Figures (medians of repeated runs, measured in the same process):
-* paper scenario (3 vehicles, law A and B, 250 Hz physics, 50 Hz law): simulated s per wall s;
+* paper scenario (3 vehicles, law A and B, 250 Hz physics, 50 Hz law): simulated s per wall s
+  (and per CPU s: the figure that other processes on a shared machine disturb least), against
+  its ceiling, the physics alone (``Stepper.step`` for 3 vehicles, 250 steps per simulated s);
 * a batch of 333 paper scenarios (999 vehicles, law B, dynamics + inner loop + law, no
   recording): vehicle-steps per second, against a plain per-vehicle Python loop (the same
   dynamics and inner loop called one vehicle at a time, law included) as the baseline.
@@ -20,13 +22,29 @@ from vehiclesim import dynamics
 from vehiclesim.params import InnerLoopGains, VehicleParams
 
 
-def _paper_speed(law: str, repeats: int = 3, duration_s: float = 60.0) -> float:
+def _paper_speed(law: str, repeats: int = 3, duration_s: float = 60.0) -> tuple[float, float]:
+    """(wall, CPU) simulated seconds per second, medians."""
     mission = config.load_default_mission()
+    wall, cpu = [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        offline.simulate(mission, law=law, duration_s=duration_s, record=False)  # type: ignore[arg-type]
+        wall.append(duration_s / (time.perf_counter() - t0))
+        cpu.append(duration_s / (time.process_time() - c0))
+    return statistics.median(wall), statistics.median(cpu)
+
+
+def _physics_ceiling(repeats: int = 3, steps: int = 5000) -> float:
+    """Simulated s per wall s of the 3-vehicle physics alone at 250 Hz (no law, no inner loop)."""
+    state = dynamics.initial_state(config.load_default_mission().swarm.initial_pos_ned_m())
+    stepper, params = dynamics.stepper(3), VehicleParams()
+    thrust, tau = np.full(3, params.g_mps2), np.zeros((3, 3))
     speeds = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        offline.simulate(mission, law=law, duration_s=duration_s, record=False)  # type: ignore[arg-type]
-        speeds.append(duration_s / (time.perf_counter() - t0))
+        for _ in range(steps):
+            stepper.step(state, thrust, tau, 0.004, params, None, out=state)
+        speeds.append(steps * 0.004 / (time.perf_counter() - t0))
     return statistics.median(speeds)
 
 
@@ -82,10 +100,18 @@ def _loop_baseline(n_vehicles: int = 999, ticks: int = 4) -> float:
 
 
 def main() -> None:
-    a = _paper_speed("A")
-    b = _paper_speed("B")
-    print(f"paper scenario, law A: {a:7.1f} x real time (median of 3, 250 Hz physics, 50 Hz law)")
-    print(f"paper scenario, law B: {b:7.1f} x real time")
+    a, a_cpu = _paper_speed("A")
+    b, b_cpu = _paper_speed("B")
+    ceiling = _physics_ceiling()
+    print(
+        f"paper scenario, law A: {a:7.1f} x real time ({a_cpu:.1f} x per CPU s; median of 3, "
+        "250 Hz physics, 50 Hz law)"
+    )
+    print(f"paper scenario, law B: {b:7.1f} x real time ({b_cpu:.1f} x per CPU s)")
+    print(
+        f"physics alone (3 vehicles, 250 Hz): {ceiling:7.1f} x real time; the physics is "
+        f"{a / ceiling:.0%} (A) and {b / ceiling:.0%} (B) of the closed loop's time"
+    )
     batch = _batch_speed()
     base = statistics.median(_loop_baseline() for _ in range(3))
     print(f"batch of 333 scenarios (999 vehicles), law B: {batch:.3g} vehicle-steps/s")

@@ -15,7 +15,8 @@ zero-order hold, in one of two forms (DESIGN.md, "The split of the paper's law a
 Everything is vectorised over a batch of ``B`` independent scenarios of ``N`` vehicles (same
 graph, formation and reference; different initial positions), for Monte-Carlo runs and the
 benchmark. :func:`phase_metrics` is pure (arrays in, numbers out) and serves the networked demo
-too.
+too; the formation figures themselves (:func:`formation_errors`, :func:`centroid_errors`,
+:func:`min_distances`) are :mod:`coordinator.law.metrics`, re-exported here.
 """
 
 from __future__ import annotations
@@ -35,7 +36,8 @@ from coordinator.errors import FormupError
 from coordinator.law import reference as ref_mod
 from coordinator.law.graph import Graph
 from coordinator.law.laws import InnerLoop, LawA, LawAGains, LawB, LawBGains, law_a_torque_feed
-from coordinator.law.outer import OuterGains, attitude_target, tilt_targets
+from coordinator.law.metrics import centroid_errors, formation_errors, min_distances
+from coordinator.law.outer import OuterGains, thrust_norm, tilt_targets
 from vehiclesim import dynamics
 from vehiclesim.attitude import altitude_thrust
 from vehiclesim.params import InnerLoopGains, VehicleParams
@@ -80,39 +82,7 @@ class Trajectory:
 
 
 # ---------------------------------------------------------------------------------------------
-# metrics (pure; reused by the networked demo)
-
-
-def formation_errors(pos_m: ArrayLike, slots_m: ArrayLike, weights: ArrayLike) -> FloatArray:
-    """Per-vehicle formation error ``||(x_i - x_cm) - s_i||`` for ``pos_m`` ``(..., N, 2)``.
-
-    ``x_cm = sum_i w_i x_i``; ``slots_m`` must have ``sum_i w_i s_i = 0`` (re-centred here).
-    """
-    x = np.asarray(pos_m, dtype=float)[..., :2]
-    w = np.asarray(weights, dtype=float)
-    s = np.asarray(slots_m, dtype=float)
-    s = s - w @ s
-    x_cm = np.einsum("i,...ik->...k", w, x)
-    return np.linalg.norm(x - x_cm[..., None, :] - s, axis=-1)
-
-
-def centroid_errors(pos_m: ArrayLike, ref_pos_m: ArrayLike, weights: ArrayLike) -> FloatArray:
-    """``||x_cm - x^d||`` for ``pos_m`` ``(T, ..., N, 2)`` and ``ref_pos_m`` ``(T, 2)``."""
-    x = np.asarray(pos_m, dtype=float)[..., :2]
-    x_cm = np.einsum("i,...ik->...k", np.asarray(weights, dtype=float), x)
-    ref = np.asarray(ref_pos_m, dtype=float)
-    ref = ref.reshape(ref.shape[:1] + (1,) * (x_cm.ndim - 2) + (2,))
-    return np.linalg.norm(x_cm - ref, axis=-1)
-
-
-def min_distances(pos_m: ArrayLike) -> FloatArray:
-    """Smallest distance between two vehicles, ``(...)`` for ``pos_m`` ``(..., N, D)``."""
-    x = np.asarray(pos_m, dtype=float)
-    n = x.shape[-2]
-    if n < 2:
-        return np.full(x.shape[:-2], np.inf)
-    i, j = np.triu_indices(n, 1)
-    return np.min(np.linalg.norm(x[..., i, :] - x[..., j, :], axis=-1), axis=-1)
+# metrics (the formation figures live in coordinator.law.metrics, shared with the runtime)
 
 
 @dataclass(frozen=True)
@@ -242,34 +212,58 @@ class _InnerLoopFast:
     Roll/pitch ``-sat(k_rate rate, m_rate) - sat(k_angle (angle - angle_d), m_angle)`` plus an
     optional extra term (law A's torque form feeds ``+-p`` with angle_d = 0); yaw eq. (4) with the
     error wrapped to [-pi, pi). Tested equal to vehiclesim's function.
+
+    Hot path: the state's angle and rate columns (6:12) are contiguous, so the angle error and the
+    rate are one ``(n, 6)`` block ``[angle - angle_d, rate - 0]``, scaled by the negated gains and
+    clipped once (``-sat(k x, m) = sat(-k x, m)`` exactly); the torque is the sum of its halves.
+    Callers that write the targets into :attr:`target` (a view of the block's offsets) skip a copy.
     """
 
     def __init__(self, n: int, gains: InnerLoopGains) -> None:
-        self.k_angle = np.array([gains.k_angle, gains.k_angle, gains.k_yaw])
-        self.m_angle = np.array([gains.m_angle, gains.m_angle, gains.m_yaw])
-        self.k_rate = np.array([gains.k_rate, gains.k_rate, gains.k_yaw_rate])
-        self.m_rate = np.array([gains.m_rate, gains.m_rate, gains.m_yaw_rate])
-        self.tau = np.empty((n, 3))
-        self.buf = np.empty((n, 3))
+        self.neg_k = -np.array(
+            [
+                gains.k_angle,
+                gains.k_angle,
+                gains.k_yaw,
+                gains.k_rate,
+                gains.k_rate,
+                gains.k_yaw_rate,
+            ]
+        )
+        self.m_hi = np.array(
+            [
+                gains.m_angle,
+                gains.m_angle,
+                gains.m_yaw,
+                gains.m_rate,
+                gains.m_rate,
+                gains.m_yaw_rate,
+            ]
+        )
+        if not np.all(self.m_hi > 0):
+            raise OfflineError(f"inner-loop saturation levels must be positive: {self.m_hi}")
+        self.m_lo = -self.m_hi
+        self.offset = np.zeros((n, 6))  # [angle_d, 0, 0, 0]
+        self.target = self.offset[:, 0:3]
+        self.buf = np.empty((n, 6))
         self.col = np.empty(n)
+        self.tau = np.empty((n, 3))
 
     def __call__(
         self, state: FloatArray, angle_d: FloatArray, extra: FloatArray | None = None
     ) -> FloatArray:
         """``angle_d`` ``(n, 3)`` (roll, pitch, yaw targets); returns the (n, 3) command."""
-        tau, buf, col = self.tau, self.buf, self.col
-        np.subtract(state[:, 6:9], angle_d, out=buf)
+        buf, col, tau = self.buf, self.col, self.tau
+        if angle_d is not self.target:
+            np.copyto(self.target, angle_d)
+        np.subtract(state[:, 6:12], self.offset, out=buf)
         np.add(buf[:, 2], math.pi, out=col)
         np.mod(col, 2.0 * math.pi, out=col)
         np.subtract(col, math.pi, out=buf[:, 2])
-        buf *= self.k_angle
-        np.minimum(buf, self.m_angle, out=buf)
-        np.maximum(buf, -self.m_angle, out=buf)
-        np.multiply(state[:, 9:12], self.k_rate, out=tau)
-        np.minimum(tau, self.m_rate, out=tau)
-        np.maximum(tau, -self.m_rate, out=tau)
-        tau += buf
-        np.negative(tau, out=tau)
+        buf *= self.neg_k
+        np.maximum(buf, self.m_lo, out=buf)
+        np.minimum(buf, self.m_hi, out=buf)
+        np.add(buf[:, 3:6], buf[:, 0:3], out=tau)
         if extra is not None:
             tau[:, 0:2] += extra
         return tau
@@ -336,36 +330,28 @@ def simulate_swarm(
     rec: dict[str, list[FloatArray]] = {k: [] for k in ("t", "pos", "vel", "att", "acc", "thr")}
     ref_pos, ref_vel = [], []
 
-    def law_acc(st: FloatArray, ref: ref_mod.RefSample) -> FloatArray:
-        xy = st[:, 0:2].reshape(nb, n, 2)
-        vxy = st[:, 3:5].reshape(nb, n, 2)
-        return ctrl(xy, vxy, ref).acc_cmd_mps2.reshape(-1, 2)
-
+    # views into the state (stepper.step writes the state in place, out=state): no copies
+    xy = state[:, 0:2].reshape(nb, n, 2)
+    vxy = state[:, 3:5].reshape(nb, n, 2)
+    yaw, roll, pitch = state[:, dynamics.YAW], state[:, dynamics.ROLL], state[:, dynamics.PITCH]
+    up, vz_up = np.empty(nb * n), np.empty(nb * n)
+    tilt_max = outer.tilt_max_rad
     fast = _InnerLoopFast(nb * n, inner_gains)
-    angle_d = np.zeros((nb * n, 3))
+    angle_d = fast.target
     angle_d[:, 2] = yaw_d
     thrust: Any = g
+    split = inner == "split"
     for k in range(n_ticks):
         t = k / rate_hz
         ref = reference.sample(t)
-        acc = law_acc(state, ref)
-        if inner == "split":
-            tgt = attitude_target(
-                acc,
-                state[:, dynamics.YAW],
-                -state[:, dynamics.DOWN],
-                -state[:, 5],
-                altitude_m,
-                state[:, dynamics.ROLL],
-                state[:, dynamics.PITCH],
-                outer,
-                g,
-                yaw_d,
-            )
-            angle_d[:, 0] = tgt.roll_rad
-            angle_d[:, 1] = tgt.pitch_rad
-            thrust = tgt.thrust_norm * g
-            thr_rec = tgt.thrust_norm
+        acc = ctrl.acc_cmd(xy, vxy, ref).reshape(-1, 2)
+        if split:
+            # coordinator.law.outer.attitude_target without the quaternion (same numbers)
+            np.negative(state[:, dynamics.DOWN], out=up)
+            np.negative(state[:, 5], out=vz_up)
+            angle_d[:, 0], angle_d[:, 1] = tilt_targets(acc, yaw, tilt_max, g)
+            thr_rec = thrust_norm(up, vz_up, altitude_m, roll, pitch, outer, g)
+            thrust = thr_rec * g
         else:
             thr_rec = altitude_thrust(state, down_d, inner_gains, g) / g
         if record:
@@ -380,25 +366,21 @@ def simulate_swarm(
         if k == n_ticks - 1:
             break
         for sub in range(substeps):
-            if inner == "split":
+            if split:
                 tau = fast(state, angle_d)
             else:
                 r = ref if sub == 0 else reference.sample(t + sub * dt)
-                xy = state[:, 0:2].reshape(nb, n, 2)
-                vxy = state[:, 3:5].reshape(nb, n, 2)
                 if isinstance(ctrl, LawA):
                     angle_d[:, 0:2] = 0.0
-                    feed = law_a_torque_feed(
-                        ctrl.p(xy, vxy, r), state[:, dynamics.YAW].reshape(nb, n), il
-                    ).reshape(-1, 2)
+                    feed = law_a_torque_feed(ctrl.p(xy, vxy, r), yaw.reshape(nb, n), il).reshape(
+                        -1, 2
+                    )
                     tau = fast(state, angle_d, feed)
                 else:
-                    a_cmd = ctrl(xy, vxy, r).acc_cmd_mps2.reshape(-1, 2)
-                    roll_d, pitch_d = tilt_targets(
-                        a_cmd, state[:, dynamics.YAW], inner_gains.tilt_max_rad, g
+                    a_cmd = ctrl.acc_cmd(xy, vxy, r).reshape(-1, 2)
+                    angle_d[:, 0], angle_d[:, 1] = tilt_targets(
+                        a_cmd, yaw, inner_gains.tilt_max_rad, g
                     )
-                    angle_d[:, 0] = roll_d
-                    angle_d[:, 1] = pitch_d
                     tau = fast(state, angle_d)
                 thrust = altitude_thrust(state, down_d, inner_gains, g)
             stepper.step(state, thrust, tau, dt, vehicle, rng, out=state)

@@ -168,3 +168,11 @@ def test_cli_malformed_file_exits_2_with_one_line(tmp_path: Path) -> None:
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in r.stderr
     assert f"{bad}: swarm: expected a string" in lines[0]
+
+
+def test_formation_figures_are_the_shared_metrics() -> None:
+    from coordinator.law import metrics
+
+    assert offline.formation_errors is metrics.formation_errors
+    assert offline.centroid_errors is metrics.centroid_errors
+    assert offline.min_distances is metrics.min_distances

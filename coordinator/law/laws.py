@@ -260,6 +260,15 @@ class LawOutput:
 # shared helpers
 
 
+def _sat(s: ArrayLike, bound: float) -> FloatArray:
+    """:func:`~coordinator.law.saturation.sat` for a scalar ``bound``: the same clip (bit for bit),
+    a scalar check instead of an array one (the hot path: every law tick calls it several times).
+    """
+    if not bound > 0:
+        raise ValueError(f"saturation bound must be positive, got {bound!r}")
+    return np.minimum(np.maximum(s, -bound), bound)
+
+
 def _lap_apply(lap: FloatArray, x: FloatArray) -> FloatArray:
     """``L x`` over the agent axis of ``x`` (``(..., N, 2)``)."""
     return np.einsum("ij,...jk->...ik", lap, x)
@@ -280,7 +289,7 @@ def tilt_from_acc(acc_mps2: ArrayLike, g_mps2: float = G_MPS2) -> FloatArray:
 def clip_norm(acc_mps2: ArrayLike, limit: float) -> FloatArray:
     """Scale each row of ``acc`` (last axis) so that its norm is at most ``limit``."""
     a = np.asarray(acc_mps2, dtype=float)
-    n = np.linalg.norm(a, axis=-1, keepdims=True)
+    n = np.sqrt(np.add.reduce(a * a, axis=-1, keepdims=True))  # np.linalg.norm's own formula
     return a * np.minimum(1.0, limit / np.maximum(n, 1e-300))
 
 
@@ -298,16 +307,21 @@ def _slots(graph: _GraphLike, formation: Any) -> tuple[FloatArray, FloatArray]:
 
 def law_a_p(consensus_err_m: ArrayLike, vel_mps: ArrayLike, gains: LawAGains) -> FloatArray:
     """Outer half ``p = sat(k_vel v, m_vel) + sat(k_pos e, m_pos)`` (rad/s^2), per paper axis."""
-    return sat(gains.k_vel * np.asarray(vel_mps, dtype=float), gains.m_vel) + sat(
+    return _sat(gains.k_vel * np.asarray(vel_mps, dtype=float), gains.m_vel) + _sat(
         gains.k_pos * np.asarray(consensus_err_m, dtype=float), gains.m_pos
     )
+
+
+def _law_a_q(p: ArrayLike, inner: InnerLoop) -> FloatArray:
+    """``q = clip(p / k3, +-tilt_max)`` (rad), the world-frame tilt magnitudes per paper axis."""
+    return _sat(np.asarray(p, dtype=float) / inner.k_angle, inner.tilt_max_rad)
 
 
 def law_a_command(
     p: ArrayLike, inner: InnerLoop, g_mps2: float = G_MPS2
 ) -> tuple[FloatArray, FloatArray]:
     """``p`` -> (acc, tilt): tilt = (p_x/k3, -p_y/k3) clipped to tilt_max, acc = -g tan(p/k3)."""
-    q = np.clip(np.asarray(p, dtype=float) / inner.k_angle, -inner.tilt_max_rad, inner.tilt_max_rad)
+    q = _law_a_q(p, inner)
     acc = -g_mps2 * np.tan(q)
     tilt = np.stack([q[..., 0], -q[..., 1]], axis=-1)
     return acc, tilt
@@ -387,6 +401,7 @@ class LawA:
         self.lap = np.asarray(graph.laplacian(), dtype=float)
         self.weights, self.slots_m = _slots(graph, formation)
         self.leader = int(graph.leader)
+        self._w_leader = float(self.weights[self.leader])
         self.gains.validate(self.inner, g_mps2, np.linalg.eigvals(self.lap))
 
     def consensus_error(self, pos_m: ArrayLike, ref: _RefLike) -> FloatArray:
@@ -396,8 +411,8 @@ class LawA:
         x_cm = np.einsum("i,...ik->...k", self.weights, x)
         u1 = (
             self.gains.k_cm
-            * sat(np.asarray(ref.pos_m, dtype=float) - x_cm, self.gains.m_cm)
-            / self.weights[self.leader]
+            * _sat(np.asarray(ref.pos_m, dtype=float) - x_cm, self.gains.m_cm)
+            / self._w_leader
         )
         e[..., self.leader, :] -= u1
         return e
@@ -405,6 +420,10 @@ class LawA:
     def p(self, pos_m: ArrayLike, vel_mps: ArrayLike, ref: _RefLike) -> FloatArray:
         """Outer half ``p`` (rad/s^2) and nothing else."""
         return law_a_p(self.consensus_error(pos_m, ref), vel_mps, self.gains)
+
+    def acc_cmd(self, pos_m: ArrayLike, vel_mps: ArrayLike, ref: _RefLike) -> FloatArray:
+        """Only ``acc_cmd_mps2`` of :meth:`__call__` (same numbers; the offline hot path)."""
+        return -self.g_mps2 * np.tan(_law_a_q(self.p(pos_m, vel_mps, ref), self.inner))
 
     def __call__(self, pos_m: ArrayLike, vel_mps: ArrayLike, ref: _RefLike) -> LawOutput:
         e = self.consensus_error(pos_m, ref)
@@ -515,7 +534,7 @@ def xi_reference(ref: _RefLike, kappa: float) -> tuple[FloatArray, FloatArray]:
 def leader_input_b(xi_cm: ArrayLike, ref: _RefLike, gains: LawBGains) -> FloatArray:
     """``u~_l = -k_cm sat(xi_cm - xi_cm^d, m_cm) + xi_cm^d'`` (m/s^2)."""
     xi_d, xi_d_dot = xi_reference(ref, gains.kappa)
-    return -gains.k_cm * sat(np.asarray(xi_cm, dtype=float) - xi_d, gains.m_cm) + xi_d_dot
+    return -gains.k_cm * _sat(np.asarray(xi_cm, dtype=float) - xi_d, gains.m_cm) + xi_d_dot
 
 
 class LawB:
@@ -547,22 +566,34 @@ class LawB:
             np.asarray(pos_m, dtype=float) - self.slots_m
         )
 
-    def __call__(self, pos_m: ArrayLike, vel_mps: ArrayLike, ref: _RefLike) -> LawOutput:
+    def _solve(
+        self, x: FloatArray, v: FloatArray, ref: _RefLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(xi, acc, xi_dot), one pass down the tree (module docstring)."""
         g = self.gains
-        x = np.asarray(pos_m, dtype=float)
-        v = np.asarray(vel_mps, dtype=float)
         xi = self.xi(x, v)
         cons = -g.gamma * _lap_apply(self.lap, xi)
         xi_cm = np.einsum("i,...ik->...k", self.weights, xi)
+        kv = g.kappa * v
         xi_dot = np.empty_like(cons)
         acc = np.empty_like(cons)
         lim = self.acc_max_mps2
         for i in self.order:
             p = self.parent[i]
             u_tilde = leader_input_b(xi_cm, ref, g) if p < 0 else xi_dot[..., p, :]
-            acc[..., i, :] = clip_norm(cons[..., i, :] + u_tilde - g.kappa * v[..., i, :], lim)
+            acc[..., i, :] = clip_norm(cons[..., i, :] + u_tilde - kv[..., i, :], lim)
             # publish the xi_dot the agent can realise (equal to ubar_i unless clipped)
-            xi_dot[..., i, :] = acc[..., i, :] + g.kappa * v[..., i, :]
+            np.add(acc[..., i, :], kv[..., i, :], out=xi_dot[..., i, :])
+        return xi, acc, xi_dot
+
+    def acc_cmd(self, pos_m: ArrayLike, vel_mps: ArrayLike, ref: _RefLike) -> FloatArray:
+        """Only ``acc_cmd_mps2`` of :meth:`__call__` (same numbers; the offline hot path)."""
+        return self._solve(np.asarray(pos_m, dtype=float), np.asarray(vel_mps, dtype=float), ref)[1]
+
+    def __call__(self, pos_m: ArrayLike, vel_mps: ArrayLike, ref: _RefLike) -> LawOutput:
+        x = np.asarray(pos_m, dtype=float)
+        v = np.asarray(vel_mps, dtype=float)
+        xi, acc, xi_dot = self._solve(x, v, ref)
         return LawOutput(
             acc_cmd_mps2=acc,
             tilt_cmd_rad=tilt_from_acc(acc, self.g_mps2),

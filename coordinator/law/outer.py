@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from coordinator.errors import GainError
 from coordinator.law.frames import euler_to_quat_wxyz
-from coordinator.law.saturation import check_pair, sat
+from coordinator.law.saturation import check_pair
 
 FloatArray = NDArray[np.float64]
 
@@ -79,6 +79,13 @@ class AttitudeTarget:
     q_wxyz: FloatArray
 
 
+def _sat(s: ArrayLike, bound: float) -> FloatArray:
+    """:func:`~coordinator.law.saturation.sat` for a scalar ``bound`` (same clip, scalar check)."""
+    if not bound > 0:
+        raise ValueError(f"saturation bound must be positive, got {bound!r}")
+    return np.minimum(np.maximum(s, -bound), bound)
+
+
 def tilt_targets(
     acc_cmd_mps2: ArrayLike, yaw_rad: ArrayLike, tilt_max_rad: float, g_mps2: float = 9.81
 ) -> tuple[FloatArray, FloatArray]:
@@ -88,8 +95,8 @@ def tilt_targets(
     c, s = np.cos(yaw), np.sin(yaw)
     a_fwd = c * a[..., 0] + s * a[..., 1]
     a_right = -s * a[..., 0] + c * a[..., 1]
-    pitch = np.clip(-np.arctan(a_fwd / g_mps2), -tilt_max_rad, tilt_max_rad)
-    roll = np.clip(np.arctan(a_right * np.cos(pitch) / g_mps2), -tilt_max_rad, tilt_max_rad)
+    pitch = _sat(-np.arctan(a_fwd / g_mps2), tilt_max_rad)
+    roll = _sat(np.arctan(a_right * np.cos(pitch) / g_mps2), tilt_max_rad)
     return roll, pitch
 
 
@@ -103,14 +110,14 @@ def thrust_norm(
     g_mps2: float = 9.81,
 ) -> FloatArray:
     """Eq. (3) normalised so that 1 is hover, clipped to ``[0, thrust_max_norm]``."""
-    u_z = -sat(gains.k_z_vel * np.asarray(vz_up_mps, dtype=float), gains.m_z_vel) - sat(
+    u_z = -_sat(gains.k_z_vel * np.asarray(vz_up_mps, dtype=float), gains.m_z_vel) - _sat(
         gains.k_z_pos * (np.asarray(alt_up_m, dtype=float) - np.asarray(alt_d_m, dtype=float)),
         gains.m_z_pos,
     )
     tilt = np.cos(np.asarray(roll_meas_rad, dtype=float)) * np.cos(
         np.asarray(pitch_meas_rad, dtype=float)
     )
-    return np.clip((1.0 + u_z / g_mps2) / tilt, 0.0, gains.thrust_max_norm)
+    return np.minimum(np.maximum((1.0 + u_z / g_mps2) / tilt, 0.0), gains.thrust_max_norm)
 
 
 def attitude_target(

@@ -204,3 +204,17 @@ def test_law_b_command_within_tilt_bound_and_batch_broadcasts() -> None:
         np.testing.assert_allclose(
             law(x[b], np.zeros((3, 2)), REF0).acc_cmd_mps2, out.acc_cmd_mps2[b]
         )
+
+
+def test_acc_cmd_is_the_call_s_command_bit_for_bit_and_bounds_stay_checked() -> None:
+    rng = np.random.default_rng(4)
+    g, form = G.chain(3), F.paper_triangle(1.0)
+    ref = RefSample(np.array([0.4, -0.2]), np.array([0.3, 0.1]), np.array([0.0, 0.05]))
+    x, v = rng.normal(0, 2.0, (5, 3, 2)), rng.normal(0, 1.0, (5, 3, 2))  # some saturate
+    for law in (LawA(g, form), LawB(g, form)):
+        assert np.array_equal(law.acc_cmd(x, v, ref), law(x, v, ref).acc_cmd_mps2)
+    # the scalar fast path keeps sat()'s refusal of a non-positive bound
+    with pytest.raises(ValueError, match="must be positive"):
+        law_a_p(np.ones(2), np.ones(2), LawAGains(m_pos=0.0))
+    with pytest.raises(ValueError, match="must be positive"):
+        leader_input_b(np.ones(2), ref, LawBGains(m_cm=-1.0))
