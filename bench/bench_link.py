@@ -4,7 +4,11 @@ Figures (medians over repeats, microseconds unless said; baselines measured in t
 1. pymavlink encode/decode per message vs the fixed-layout fast path (ratio).
 2. Datagram receive cost on the loop thread: asyncio's ``create_datagram_endpoint`` (256 KiB
    ``recvfrom`` buffer per datagram) vs :class:`UdpTransport` (2 KiB, batched drain), ratio.
-3. Vehicles one core carries at 50 Hz: N VehicleLinks on loopback, a feeder *process* sends
+3. Per-vehicle receive cost of one second of PX4-like telemetry packed several frames per
+   datagram (as vehiclesim and PX4 send it), through ``VehicleLink._on_data`` (codec, tracker,
+   rates): the former single-frame fast path with PX4's default streams (before), the frame
+   walk with the same streams, the frame walk with the streams of ``request_streams`` (after).
+4. Vehicles one core carries at 50 Hz: N VehicleLinks on loopback, a feeder *process* sends
    ATTITUDE + LOCAL_POSITION_NED to each at 50 Hz, the loop sends SET_ATTITUDE_TARGET to each at
    50 Hz; loop-thread CPU per vehicle-tick -> vehicles/core = 1 / (50 Hz x cost). pymavlink
    codec vs the fast path.
@@ -214,8 +218,93 @@ def bench_fleet() -> None:
         )
 
 
+_PX4_DEFAULT_HZ = {  # vehiclesim's PX4 defaults, ATTITUDE/LOCAL_POSITION_NED at the 50 Hz asked
+    "ATTITUDE": 50, "ATTITUDE_QUATERNION": 50, "LOCAL_POSITION_NED": 50,
+    "GLOBAL_POSITION_INT": 50, "ATTITUDE_TARGET": 10, "EXTENDED_SYS_STATE": 5, "SYS_STATUS": 2,
+    "HEARTBEAT": 1,
+}  # fmt: skip
+_REQUESTED_HZ = {  # after request_streams: the unused streams off
+    "ATTITUDE": 50, "LOCAL_POSITION_NED": 50, "EXTENDED_SYS_STATE": 5, "SYS_STATUS": 2,
+    "HEARTBEAT": 1,
+}  # fmt: skip
+
+
+def _telemetry_second(rates_hz: dict[str, int]) -> list[bytes]:
+    """One second of telemetry at 50 ticks, each tick's frames in one datagram."""
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    out = []
+    for k in range(50):
+        ms = 20 * k
+        build = {
+            "ATTITUDE": lambda ms=ms: mavlink.MAVLink_attitude_message(
+                ms, 0.01, 0.02, 0.3, 0, 0, 0.1
+            ),
+            "ATTITUDE_QUATERNION": lambda ms=ms: mavlink.MAVLink_attitude_quaternion_message(
+                ms, 0.99, 0.01, 0.02, 0.15, 0, 0, 0.1, [0, 0, 0, 0]
+            ),
+            "LOCAL_POSITION_NED": lambda ms=ms: mavlink.MAVLink_local_position_ned_message(
+                ms, 1.0, 2.0, -3.0, 0.1, 0.2, 0.0
+            ),
+            "GLOBAL_POSITION_INT": lambda ms=ms: mavlink.MAVLink_global_position_int_message(
+                ms, 473977000, 85455000, 503000, 3000, 10, 20, 0, 9000
+            ),
+            "ATTITUDE_TARGET": lambda ms=ms: mavlink.MAVLink_attitude_target_message(
+                ms, 7, [1, 0, 0, 0], 0, 0, 0, 0.4
+            ),
+            "EXTENDED_SYS_STATE": lambda ms=ms: mavlink.MAVLink_extended_sys_state_message(0, 2),
+            "SYS_STATUS": lambda ms=ms: mavlink.MAVLink_sys_status_message(
+                1, 1, 1, 100, 12000, 100, 80, 0, 0, 0, 0, 0, 0
+            ),
+            "HEARTBEAT": lambda ms=ms: mavlink.MAVLink_heartbeat_message(
+                2, 12, 0x59 | 128, 6 << 16, 4, 3
+            ),
+        }
+        frames = []
+        for name, hz in rates_hz.items():
+            if k % (50 // hz) == 0:
+                frames.append(build[name]().pack(mav))
+                mav.seq = (mav.seq + 1) % 256
+        out.append(b"".join(frames))
+    return out
+
+
+def _receive_cost_us(datagrams: list[bytes], multi_frame: bool, repeats: int = 7) -> float:
+    """Median CPU time (us) of feeding ``datagrams`` (one vehicle-second) to a VehicleLink."""
+    link = VehicleLink(ConnectionSpec("udpin", "127.0.0.1", 0), LinkConfig())
+    link.codec.multi_frame = multi_frame
+    for d in datagrams:  # warm up: target system, tracker fields
+        link._on_data(d, True)
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(10):
+            for d in datagrams:
+                link._on_data(d, True)
+        out.append((time.perf_counter() - t0) / 10 * 1e6)
+    assert link.codec.counters.bad_data == 0
+    return statistics.median(out)
+
+
+def bench_multi_frame() -> None:
+    before_streams = _telemetry_second(_PX4_DEFAULT_HZ)
+    after_streams = _telemetry_second(_REQUESTED_HZ)
+    n_before = sum(_PX4_DEFAULT_HZ.values())
+    n_after = sum(_REQUESTED_HZ.values())
+    before = _receive_cost_us(before_streams, multi_frame=False)
+    walk = _receive_cost_us(before_streams, multi_frame=True)
+    after = _receive_cost_us(after_streams, multi_frame=True)
+    print(
+        f"receive per vehicle-second, multi-frame datagrams: before (single-frame fast path, "
+        f"{n_before} msg/s) {before:.0f} us; frame walk, same streams {walk:.0f} us "
+        f"(ratio {before / walk:.1f}); frame walk + streams off ({n_after} msg/s) {after:.0f} us "
+        f"(ratio {before / after:.1f}); at 50 vehicles {50 * before / 1e4:.1f} % -> "
+        f"{50 * after / 1e4:.1f} % of a core"
+    )
+
+
 def main() -> None:
     bench_codec()
+    bench_multi_frame()
     bench_receive()
     bench_fleet()
 

@@ -15,7 +15,12 @@ reordering and not counted.
 
 Fast path
 ---------
-With ``fast=True`` the hot messages (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED) are decoded
+With ``fast=True`` each datagram is walked frame by frame (:meth:`Codec._walk`: MAVLink 2 and 1
+headers, CRC per frame); valid frames are fast-decoded (hot ones), counted only (ids outside
+:attr:`Codec.wanted`) or decoded by pymavlink's ``decode``; from the first odd frame (bad CRC or
+prefix, signed, unknown id, truncated) the rest of the datagram goes to pymavlink's robust parser,
+so BAD_DATA, truncation and sequence-gap counts equal the pure-pymavlink path exactly. The hot
+messages (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED) are decoded
 by :func:`fast_decode_frame` from their fixed layout (MAVLink 2, unsigned) into small named tuples
 with pymavlink's field names and ``get_type()``/``get_srcSystem()``/``get_srcComponent()``, and
 SET_ATTITUDE_TARGET is encoded by :meth:`Codec.encode_set_attitude_target` without building a
@@ -39,25 +44,35 @@ from pymavlink.dialects.v20 import common as mavlink
 MAVLinkMessage = Any  # pymavlink's MAVLink_message or a fast-path tuple (duck-typed)
 
 _STX2 = 0xFD
+_STX1 = 0xFE
 _HDR2 = struct.Struct("<BBBBBBBHB")  # stx len incompat compat seq sys comp msgid_lo16 msgid_hi8
 _CRC = struct.Struct("<H")
+
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+
+
+def crc_mcrf4xx_hqx(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
+    """CRC-16/MCRF4XX continued from ``crc``, by the reflected-CRC identity.
+
+    MCRF4XX is CRC-16/CCITT (``binascii.crc_hqx``) with reflected input and output, so
+    ``mcrf4xx(d, c) = rev16(crc_hqx(rev8(d), rev16(c)))`` with bytewise bit reversal ``rev8``.
+    """
+    r = (_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8]
+    c = binascii.crc_hqx(bytes(data).translate(_REV8), r)
+    return (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
+
 
 try:  # pragma: no cover - depends on the environment
     import fastcrc
 
-    _mcrf4xx = fastcrc.crc16.mcrf4xx
-
-    def crc_mcrf4xx(data: bytes | bytearray | memoryview) -> int:
-        """CRC-16/MCRF4XX with seed 0xFFFF (MAVLink's X.25 checksum)."""
-        return _mcrf4xx(bytes(data), 0xFFFF)
-
+    _mcrf4xx_chain = fastcrc.crc16.mcrf4xx  # (data, crc) -> crc, any bytes-like data
 except ImportError:  # pragma: no cover
-    _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+    _mcrf4xx_chain = crc_mcrf4xx_hqx
 
-    def crc_mcrf4xx(data: bytes | bytearray | memoryview) -> int:
-        """CRC-16/MCRF4XX = bit-reversed CRC-16/CCITT over bit-reversed bytes (seed 0xFFFF)."""
-        c = binascii.crc_hqx(bytes(data).translate(_REV8), 0xFFFF)
-        return (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
+
+def crc_mcrf4xx(data: bytes | bytearray | memoryview) -> int:
+    """CRC-16/MCRF4XX with seed 0xFFFF (MAVLink's X.25 checksum); ``fastcrc`` when installed."""
+    return _mcrf4xx_chain(bytes(data), 0xFFFF)
 
 
 @dataclass
@@ -74,6 +89,12 @@ class CodecCounters:
     frames_out: int = 0
     bytes_out: int = 0
     last_seq: dict[tuple[int, int], int] = field(default_factory=dict)
+    skipped: dict[int, int] = field(default_factory=dict)  # msgid -> valid frames not decoded
+
+    @property
+    def skipped_frames(self) -> int:
+        """Valid frames counted but not decoded (no consumer for their message id)."""
+        return sum(self.skipped.values())
 
     def note_seq(self, src: tuple[int, int], seq: int) -> None:
         """Account one received sequence number for ``src`` (losses from the gap)."""
@@ -171,6 +192,14 @@ _FAST: dict[int, tuple[struct.Struct, int, type, int]] = {
         7,
     ),
 }
+# msgid -> (CRC_EXTRA as one byte, payload struct or None, fast tuple type or None): every id
+# pymavlink's common dialect knows; the hot ones carry a fast decoder.
+_WALK: dict[int, tuple[bytes, struct.Struct | None, type | None]] = {
+    msgid: (bytes((cls.crc_extra,)), None, None) for msgid, cls in mavlink.mavlink_map.items()
+}
+for _id, (_unpacker, _extra, _cls, _n) in _FAST.items():
+    _WALK[_id] = (bytes((_extra,)), _unpacker, _cls)
+_tuple_new = tuple.__new__
 _SAT_ID = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 _SAT = struct.Struct("<IffffffffBBB")
 _SAT_CRC_EXTRA = bytes((mavlink.MAVLink_set_attitude_target_message.crc_extra,))
@@ -203,28 +232,54 @@ class Codec:
     """One link's MAVLink 2 parser and encoder (pymavlink ``MAVLink`` object inside).
 
     ``src_system``/``src_component`` are our ids (255/190: a GCS, MAV_COMP_ID_MISSIONPLANNER).
+    ``fast``: the fixed-layout fast path; ``multi_frame`` (with ``fast``): walk every frame of a
+    datagram (False: the fast path only for single-frame datagrams, the former behaviour, kept
+    for benchmarks). :attr:`wanted`: message ids to decode (None: all); valid frames of other ids
+    are counted in :attr:`CodecCounters.skipped` and not decoded.
     """
 
-    def __init__(self, src_system: int = 255, src_component: int = 190, fast: bool = True) -> None:
+    def __init__(
+        self,
+        src_system: int = 255,
+        src_component: int = 190,
+        fast: bool = True,
+        multi_frame: bool = True,
+    ) -> None:
         self.mav = mavlink.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
         self.mav.robust_parsing = True
         self.fast = fast
+        self.multi_frame = multi_frame
+        self.wanted: frozenset[int] | set[int] | None = None
         self.counters = CodecCounters()
 
     # ---- receive -------------------------------------------------------------------------
     def feed_datagram(self, data: bytes) -> list[MAVLinkMessage]:
-        """Parse one datagram; bad frames are counted, a truncated tail is counted and dropped."""
+        """Parse one datagram; bad frames are counted, a truncated tail is counted and dropped.
+
+        With ``fast`` and ``multi_frame`` the datagram is walked frame by frame (see
+        :meth:`_walk`); otherwise only a datagram of exactly one hot frame takes the fast path.
+        """
         c = self.counters
         c.datagrams_in += 1
         c.bytes_in += len(data)
-        if self.fast and len(data) >= 12 and data[0] == _STX2 and len(data) == data[1] + 12:
-            m = fast_decode_frame(data)
-            if m is not None:
-                c.frames_in += 1
-                c.fast_frames_in += 1
-                c.note_seq((data[5], data[6]), data[4])
-                return [m]
-        out = self._parse(data)
+        if self.fast:
+            if self.multi_frame and self.mav.signing.secret_key is None:
+                out, rest = self._walk(data)
+                if rest == len(data):
+                    return out
+                data = data[rest:]
+            else:
+                out = []
+                if len(data) >= 12 and data[0] == _STX2 and len(data) == data[1] + 12:
+                    m = fast_decode_frame(data)
+                    if m is not None:
+                        c.frames_in += 1
+                        c.fast_frames_in += 1
+                        c.note_seq((data[5], data[6]), data[4])
+                        return [m]
+        else:
+            out = []
+        out += self._parse(data)
         mav = self.mav
         if mav.buf_len() > 0:
             c.truncated += 1
@@ -232,6 +287,83 @@ class Codec:
             mav.buf_index = 0
             mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         return out
+
+    def _walk(self, data: bytes) -> tuple[list[MAVLinkMessage], int]:
+        """Walk complete, CRC-valid, unsigned frames from the start of ``data``.
+
+        Frame layouts (little endian): MAVLink 2 ``FD len incompat compat seq sys comp id0 id1 id2
+        payload[len] crc0 crc1`` (len + 12 bytes; incompat bit 0 = signed, + 13 bytes), MAVLink 1
+        ``FE len seq sys comp id payload[len] crc0 crc1`` (len + 8 bytes). The CRC is
+        CRC-16/MCRF4XX over everything after the STX byte up to the CRC, then the message's
+        CRC_EXTRA byte. Hot messages are unpacked from the (zero re-extended) payload, messages
+        outside :attr:`wanted` are only counted (:attr:`CodecCounters.skipped`), the rest are
+        decoded by pymavlink. The walk stops at the first frame that is not plainly valid (bad
+        prefix or CRC, signed, incompatibility flags, unknown id, truncated): returns the
+        messages and the offset where pymavlink's robust parser must take over.
+        """
+        c = self.counters
+        out: list[MAVLinkMessage] = []
+        n = len(data)
+        i = 0
+        mv = memoryview(data)
+        specs = _WALK
+        wanted = self.wanted
+        last_seq = c.last_seq
+        while i < n:
+            stx = data[i]
+            if stx == _STX2:
+                if n - i < 12 or data[i + 2]:
+                    break
+                end = i + data[i + 1] + 12
+                msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+                p0 = i + 10
+                seq, src = data[i + 4], (data[i + 5], data[i + 6])
+            elif stx == _STX1:
+                if n - i < 8:
+                    break
+                end = i + data[i + 1] + 8
+                msgid = data[i + 5]
+                p0 = i + 6
+                seq, src = data[i + 2], (data[i + 3], data[i + 4])
+            else:
+                break
+            if end > n:
+                break
+            spec = specs.get(msgid)
+            if spec is None:
+                break
+            crc_extra, unpacker, cls = spec
+            if _mcrf4xx_chain(crc_extra, _mcrf4xx_chain(mv[i + 1 : end - 2], 0xFFFF)) != (
+                data[end - 2] | (data[end - 1] << 8)
+            ):
+                break
+            # sequence accounting (CodecCounters.note_seq inlined)
+            last = last_seq.get(src)
+            last_seq[src] = seq
+            if last is not None:
+                gap = (seq - last - 1) & 0xFF
+                if 0 < gap < 128:
+                    c.lost_frames += gap
+            c.frames_in += 1
+            if wanted is not None and msgid not in wanted:
+                sk = c.skipped
+                sk[msgid] = sk.get(msgid, 0) + 1
+            elif cls is not None:
+                size = unpacker.size
+                if end - 2 - p0 >= size:
+                    vals = unpacker.unpack_from(data, p0)
+                else:
+                    vals = unpacker.unpack(bytes(mv[p0 : end - 2]).ljust(size, b"\x00"))
+                out.append(_tuple_new(cls, vals + src))
+                c.fast_frames_in += 1
+            else:
+                try:
+                    out.append(self.mav.decode(bytearray(mv[i:end])))
+                except mavlink.MAVError:  # pragma: no cover - CRC and length already checked
+                    c.frames_in -= 1
+                    c.bad_data += 1
+            i = end
+        return out, i
 
     def feed_stream(self, data: bytes) -> list[MAVLinkMessage]:
         """Parse one chunk of a byte stream; an incomplete trailing frame waits for more bytes."""

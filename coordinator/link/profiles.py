@@ -29,21 +29,36 @@ autopilot's ``thrust`` field:
 
 Keep-alive
 ----------
-After :meth:`Autopilot.prepare_offboard` a pump task re-sends the last attitude target whenever
-the agent has not sent one for one period of ``setpoint_rate_hz`` (50 Hz: 20 ms, well inside
-PX4's COM_OF_LOSS_T of 1 s and ArduPilot's GUID_TIMEOUT of 3 s). On PX4 setpoints stream for
-``prefeed_s`` before OFFBOARD is requested; after arming the vehicle must leave the ground within
-COM_DISARM_PRFLT (10 s), which :meth:`takeoff` does.
+After :meth:`Autopilot.prepare_offboard` the last attitude target is re-sent whenever the agent
+has not sent one for ``KEEPALIVE_AFTER`` = 1.1 periods of ``setpoint_rate_hz`` (50 Hz: 22 ms,
+well inside PX4's COM_OF_LOSS_T of 1 s and ArduPilot's GUID_TIMEOUT of 3 s). One
+:class:`KeepAlivePump` per event loop serves every Autopilot: a single timer that sleeps until
+the earliest ``last_sent + 1.1 period`` (at least ``KEEPALIVE_MIN_SLEEP`` = 0.1 period), so
+while the agents stream the loop wakes at most once per period for a fleet sent in one tick
+(and at most 10 times per period however the vehicles are phased), not 2 x rate x vehicles.
+The gap between setpoints stays below 1.1 + 0.1 periods plus the loop's latency. On PX4
+setpoints stream for ``prefeed_s`` before OFFBOARD is requested; after arming the vehicle must
+leave the ground within COM_DISARM_PRFLT (10 s), which :meth:`takeoff` does.
+
+Streams
+-------
+:meth:`Autopilot.request_streams` sets ATTITUDE and LOCAL_POSITION_NED to the rate,
+EXTENDED_SYS_STATE to 5 Hz, SYS_STATUS to 2 Hz (HEARTBEAT stays at the autopilot's 1 Hz) and
+turns the streams in ``FlightConfig.streams_off`` off with MAV_CMD_SET_MESSAGE_INTERVAL and an
+interval of -1 (PX4's and ArduPilot's convention): by default ATTITUDE_QUATERNION and
+GLOBAL_POSITION_INT (50 Hz each on PX4) and ATTITUDE_TARGET (10 Hz), which nothing in the
+runtime reads (the quaternion is rebuilt from ATTITUDE). A rejected "off" is ignored.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
+import logging
 import math
 import time
+import weakref
 from dataclasses import dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -51,7 +66,9 @@ from coordinator.errors import ConfigError, FormupError
 from coordinator.link.codec import MAVLinkMessage
 from coordinator.link.connection import ConnectionSpec
 from coordinator.link.translate import euler_to_q_wxyz
-from coordinator.link.vehicle import LinkConfig, LinkTimeout, VehicleLink
+from coordinator.link.vehicle import CommandRejected, LinkConfig, LinkTimeout, VehicleLink
+
+log = logging.getLogger(__name__)
 
 G_MPS2 = 9.80665
 FORCE_ARM_MAGIC = 21196
@@ -118,6 +135,11 @@ class FlightConfig:
     climb_gain: float = 0.5
     takeoff_kp_per_m: float = 0.5
     takeoff_kd_s_per_m: float = 0.6
+    streams_off: tuple[int, ...] = (
+        mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+    )
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.hover_thrust < 1.0:
@@ -196,7 +218,6 @@ class Autopilot:
         self.hover = HoverThrustEstimator(self.config.hover_thrust or 0.5)
         self._target: AttitudeTarget | None = None
         self._t_sent_s = -math.inf
-        self._pump_task: asyncio.Task[None] | None = None
         self._state_t_used_s = math.nan
         link.tracker.mode_name = self.mode_name
 
@@ -216,7 +237,8 @@ class Autopilot:
         return await self.link.wait_heartbeat(timeout_s)
 
     async def request_streams(self, rate_hz: float | None = None) -> None:
-        """ATTITUDE and LOCAL_POSITION_NED at ``rate_hz`` (>= 50), status messages slower."""
+        """ATTITUDE and LOCAL_POSITION_NED at ``rate_hz`` (>= 50), status messages slower,
+        ``config.streams_off`` off (interval -1; a rejection is logged and ignored)."""
         rate = rate_hz or self.config.stream_rate_hz
         for msg_id, r in (
             (mavlink.MAVLINK_MSG_ID_ATTITUDE, rate),
@@ -225,6 +247,11 @@ class Autopilot:
             (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
         ):
             await self.link.set_message_interval(msg_id, r)
+        for msg_id in self.config.streams_off:
+            try:
+                await self.link.set_message_interval(msg_id, 0.0)  # 0 -> interval -1: off
+            except CommandRejected as e:
+                log.info("%s: stream %d not turned off: %s", self.link.name, msg_id, e)
 
     # -- setpoints --
     def send_attitude_target(
@@ -256,25 +283,29 @@ class Autopilot:
         )  # fmt: skip
 
     def start_keepalive(self, target: AttitudeTarget) -> None:
-        """Start (or retarget) the pump that re-sends the last target at ``setpoint_rate_hz``."""
+        """Send ``target`` and keep re-sending the last target (see the module docstring)."""
         self.send_attitude_target(target.q_wxyz, target.thrust_norm, target.body_rates_radps)
-        if self._pump_task is None or self._pump_task.done():
-            self._pump_task = asyncio.get_running_loop().create_task(self._pump())
+        KeepAlivePump.for_running_loop().add(self)
 
     async def stop_keepalive(self) -> None:
-        task, self._pump_task = self._pump_task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await asyncio.wait_for(task, 1.0)
+        """Stop re-sending (the agent's own sends are unaffected)."""
+        pump = KeepAlivePump.existing()
+        if pump is not None:
+            pump.discard(self)
 
-    async def _pump(self) -> None:
-        period = 1.0 / self.config.setpoint_rate_hz
-        while True:
-            await asyncio.sleep(period * 0.5)
-            t = self._target
-            if t is not None and self.link.clock() - self._t_sent_s >= period:
-                self.send_attitude_target(t.q_wxyz, t.thrust_norm, t.body_rates_radps)
+    @property
+    def keepalive_active(self) -> bool:
+        pump = KeepAlivePump.existing()
+        return pump is not None and self in pump.members
+
+    def _keepalive_due_s(self) -> float:
+        """Time (link clock) at which the pump must re-send: last send + 1.1 periods."""
+        return self._t_sent_s + KEEPALIVE_AFTER / self.config.setpoint_rate_hz
+
+    def _keepalive_resend(self) -> None:
+        t = self._target
+        if t is not None:
+            self.send_attitude_target(t.q_wxyz, t.thrust_norm, t.body_rates_radps)
 
     # -- modes and arming --
     async def wait_heartbeat_where(self, pred: object, what: str, timeout_s: float) -> None:
@@ -369,6 +400,89 @@ class Autopilot:
     async def close(self) -> None:
         await self.stop_keepalive()
         await self.link.close()
+
+
+KEEPALIVE_AFTER = 1.1  # periods without a setpoint before the pump re-sends
+KEEPALIVE_MIN_SLEEP = 0.1  # periods: the pump never wakes more often than this
+
+
+class KeepAlivePump:
+    """One timer per event loop that re-sends every member Autopilot's last target when due.
+
+    Each wake re-sends the members whose ``last_sent + 1.1 period`` has come (within half the
+    minimum sleep) and re-arms the timer for the earliest next due time, at least
+    ``KEEPALIVE_MIN_SLEEP`` periods (of the fastest member) ahead. A loop callback, not a task:
+    a wake costs one timer, no coroutine switch. A member whose send raises is dropped (logged).
+    """
+
+    _by_loop: ClassVar[weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, KeepAlivePump]] = (
+        weakref.WeakKeyDictionary()
+    )
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        self.loop = loop
+        self.members: dict[Autopilot, None] = {}
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_at_s = math.inf  # loop time of the armed timer
+        self.wakes = 0
+        self.resends = 0
+
+    @classmethod
+    def for_running_loop(cls) -> KeepAlivePump:
+        loop = asyncio.get_running_loop()
+        pump = cls._by_loop.get(loop)
+        if pump is None:
+            pump = cls._by_loop[loop] = cls(loop)
+        return pump
+
+    @classmethod
+    def existing(cls) -> KeepAlivePump | None:
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:
+            return None
+        return cls._by_loop.get(loop)
+
+    def add(self, ap: Autopilot) -> None:
+        self.members[ap] = None
+        self._arm(ap._keepalive_due_s() - ap.link.clock())
+
+    def discard(self, ap: Autopilot) -> None:
+        self.members.pop(ap, None)
+        if not self.members and self._timer is not None:
+            self._timer.cancel()
+            self._timer, self._timer_at_s = None, math.inf
+
+    def _arm(self, delay_s: float) -> None:
+        at = self.loop.time() + max(delay_s, 0.0)
+        if self._timer is not None:
+            if self._timer_at_s <= at:
+                return
+            self._timer.cancel()
+        self._timer_at_s = at
+        self._timer = self.loop.call_at(at, self._wake)
+
+    def _wake(self) -> None:
+        self._timer, self._timer_at_s = None, math.inf
+        self.wakes += 1
+        next_s = math.inf
+        min_sleep_s = math.inf
+        for ap in list(self.members):
+            period = 1.0 / ap.config.setpoint_rate_hz
+            min_sleep_s = min(min_sleep_s, KEEPALIVE_MIN_SLEEP * period)
+            left = ap._keepalive_due_s() - ap.link.clock()
+            if left <= 0.5 * KEEPALIVE_MIN_SLEEP * period:
+                try:
+                    ap._keepalive_resend()
+                except Exception:
+                    log.exception("%s: keep-alive send failed; keep-alive stopped", ap.link.name)
+                    self.members.pop(ap, None)
+                    continue
+                self.resends += 1
+                left = ap._keepalive_due_s() - ap.link.clock()
+            next_s = min(next_s, left)
+        if self.members:
+            self._arm(max(next_s, min_sleep_s))
 
 
 class Px4Autopilot(Autopilot):

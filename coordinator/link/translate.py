@@ -6,8 +6,9 @@ Frames and units (as on the wire, nothing converted to the paper's axes here)
   about the vehicle's EKF origin, metres and m/s.
 - ``euler_rad``: (roll, pitch, yaw) ZYX Euler angles of the FRD body in NED (ATTITUDE), rad.
 - ``rates_radps``: body rates (p, q, r) about FRD axes (ATTITUDE rollspeed...), rad/s.
-- ``q_wxyz``: FRD -> NED quaternion from ATTITUDE_QUATERNION when it arrives, else built from the
-  Euler angles of ATTITUDE.
+- ``q_wxyz``: FRD -> NED quaternion from ATTITUDE_QUATERNION while it is at least as recent
+  (time_boot_ms) as the latest ATTITUDE, else built from the Euler angles of ATTITUDE (so a
+  quaternion stream turned off never leaves a stale attitude behind).
 - ``time_boot_ms``: the vehicle's clock of the latest ATTITUDE/LOCAL_POSITION_NED;
   ``t_attitude_s``, ``t_position_s``, ``t_heartbeat_s``: local ``time.monotonic()`` receive times
   (``nan`` before the first one).
@@ -89,6 +90,8 @@ class StateTracker:
         self._f: dict[str, object] = {"system_id": system_id}
         self._snapshot: VehicleState | None = None
         self._have_quaternion = False
+        self._q_time_ms = -1  # time_boot_ms of the latest ATTITUDE_QUATERNION / ATTITUDE
+        self._att_time_ms = -1
         self._handlers: dict[str, Callable[[MAVLinkMessage, float], None]] = {
             "ATTITUDE": self._attitude,
             "ATTITUDE_QUATERNION": self._attitude_quaternion,
@@ -103,7 +106,9 @@ class StateTracker:
         s = self._snapshot
         if s is None:
             f = self._f
-            if not self._have_quaternion and "euler_rad" in f:
+            if "euler_rad" in f and (
+                not self._have_quaternion or self._q_time_ms < self._att_time_ms
+            ):
                 f["q_wxyz"] = euler_to_q_wxyz(*f["euler_rad"])  # type: ignore[misc]
             s = self._snapshot = VehicleState(**f)  # type: ignore[arg-type]
         return s
@@ -121,11 +126,12 @@ class StateTracker:
         f = self._f
         f["euler_rad"] = (m.roll, m.pitch, m.yaw)
         f["rates_radps"] = (m.rollspeed, m.pitchspeed, m.yawspeed)
-        f["time_boot_ms"] = m.time_boot_ms
+        f["time_boot_ms"] = self._att_time_ms = m.time_boot_ms
         f["t_attitude_s"] = t_s
 
     def _attitude_quaternion(self, m: MAVLinkMessage, t_s: float) -> None:
         self._have_quaternion = True
+        self._q_time_ms = m.time_boot_ms
         f = self._f
         f["q_wxyz"] = (m.q1, m.q2, m.q3, m.q4)
         f["rates_radps"] = (m.rollspeed, m.pitchspeed, m.yawspeed)

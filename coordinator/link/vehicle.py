@@ -16,8 +16,12 @@ answer raises :class:`CommandTimeout` after ``attempts * command_timeout_s``.
 
 Health
 ------
-Heartbeat age, per-type message rates over the last ``rate_window_s``, codec counters (bad data,
-truncated datagrams, frames lost from sequence gaps) and transport counters. The vehicle is
+Only message types something consumes (handlers, the tracker, :meth:`VehicleLink.expect`; every
+type while :attr:`VehicleLink.listeners` is non-empty) are decoded; the others are counted
+undecoded and still appear in :meth:`VehicleLink.message_counts` and the rates (those counts are
+not filtered by system id). Heartbeat age, per-type message rates over the last
+``rate_window_s``, codec counters (bad data, truncated datagrams, frames lost from sequence
+gaps) and transport counters. The vehicle is
 *lost* when no HEARTBEAT came for ``lost_timeout_s`` (default 1.5 s; a watchdog checks every
 0.1 s, so the loss is reported within 1.6 s < 2 s), *regained* on the next heartbeat.
 
@@ -212,6 +216,10 @@ class VehicleLink:
         self._handlers: dict[str, Callable[[MAVLinkMessage], None]] = {
             "COMMAND_ACK": _noop, "PARAM_VALUE": _noop, "STATUSTEXT": self._on_statustext,
         }  # fmt: skip
+        # message ids worth decoding: handlers, the tracker, awaited replies (see _on_data)
+        self._wanted_ids: set[int] = {
+            _MSG_ID[t] for t in (*self._handlers, *self.tracker._handlers) if t in _MSG_ID
+        }
         self._gcs_heartbeat = mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
         )
@@ -278,6 +286,8 @@ class VehicleLink:
     # ---- receive -----------------------------------------------------------------------
     def _on_data(self, data: bytes, is_datagram: bool) -> None:
         codec = self.codec
+        # with a listener every message is wanted; else only the types something consumes
+        codec.wanted = None if self.listeners else self._wanted_ids
         msgs = codec.feed_datagram(data) if is_datagram else codec.feed_stream(data)
         if not msgs:
             return
@@ -351,6 +361,8 @@ class VehicleLink:
         """
         fut: asyncio.Future[MAVLinkMessage] = asyncio.get_running_loop().create_future()
         sid = self.target_system if sysid is None else sysid
+        if msg_type in _MSG_ID:
+            self._wanted_ids.add(_MSG_ID[msg_type])
         self._waiters.setdefault(msg_type, []).append(_Expectation(msg_type, predicate, sid, fut))
         return fut
 
@@ -550,7 +562,12 @@ class VehicleLink:
         return dict(self._rates.rates_hz)
 
     def message_counts(self) -> dict[str, int]:
-        return dict(self._rates.counts)
+        """Messages received from the target per type, including those counted undecoded."""
+        counts = dict(self._rates.counts)
+        for msgid, n in self.codec.counters.skipped.items():
+            name = _MSG_NAME.get(msgid, str(msgid))
+            counts[name] = counts.get(name, 0) + n
+        return counts
 
     def health(self) -> LinkHealth:
         c, t = self.codec.counters, self.transport.counters
@@ -574,8 +591,9 @@ class VehicleLink:
             now = self.clock()
             if now - r.t_prev_s >= self.config.rate_window_s:
                 dt = now - r.t_prev_s
-                r.rates_hz = {k: (v - r.prev.get(k, 0)) / dt for k, v in r.counts.items()}
-                r.prev = dict(r.counts)
+                counts = self.message_counts()
+                r.rates_hz = {k: (v - r.prev.get(k, 0)) / dt for k, v in counts.items()}
+                r.prev = counts
                 r.t_prev_s = now
             if self.heartbeat is not None and not self.lost:
                 age = now - self._t_heartbeat_s
@@ -584,6 +602,10 @@ class VehicleLink:
                     log.warning("%s: lost (no heartbeat for %.2f s)", self.name, age)
                     for cb in self.lost_callbacks:
                         cb(self, True)
+
+
+_MSG_ID: dict[str, int] = {cls.msgname: i for i, cls in mavlink.mavlink_map.items()}
+_MSG_NAME: dict[int, str] = {i: name for name, i in _MSG_ID.items()}
 
 
 def _noop(m: Any) -> None:

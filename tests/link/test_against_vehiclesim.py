@@ -93,13 +93,22 @@ async def test_px4_personality_streams_at_50_hz_and_flies_the_offboard_choreogra
             for a in aps:
                 await asyncio.wait_for(a.request_streams(50.0), 5.0)
             c0 = [lk.message_counts() for lk in links]
+            f0 = [(lk.codec.counters.fast_frames_in, lk.codec.counters.frames_in) for lk in links]
             await asyncio.sleep(2.0)
-            for lk, c in zip(links, c0, strict=True):
+            for lk, c, (fast0, all0) in zip(links, c0, f0, strict=True):
                 c1 = lk.message_counts()
+                rates = {t: (c1.get(t, 0) - c.get(t, 0)) / 2.0 for t in c1}
                 for t in ("ATTITUDE", "LOCAL_POSITION_NED"):
-                    rate = (c1.get(t, 0) - c.get(t, 0)) / 2.0
-                    assert rate >= 48.0, (t, rate)
+                    assert 48.0 <= rates[t] <= 52.0, (t, rates[t])  # PX4's ATTITUDE was 100 Hz
+                assert 4.0 <= rates["EXTENDED_SYS_STATE"] <= 6.0, rates
+                assert 1.5 <= rates["SYS_STATUS"] <= 2.5, rates
+                assert 0.5 <= rates["HEARTBEAT"] <= 1.5, rates
+                for t in ("ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "ATTITUDE_TARGET"):
+                    assert rates.get(t, 0.0) <= 0.5, (t, rates)  # off (were 50, 50, 10 Hz)
+                assert sum(rates.values()) <= 112.0, rates  # was ~220 msg/s with the defaults
                 assert lk.health().bad_data == 0
+                fast = lk.codec.counters.fast_frames_in - fast0
+                assert fast >= 0.9 * (lk.codec.counters.frames_in - all0)  # the frame walk
             a = aps[0]
             await asyncio.wait_for(a.prepare_offboard(AttitudeTarget(thrust_norm=0.0)), 5.0)
             assert a.link.state.mode == "OFFBOARD"

@@ -151,3 +151,161 @@ def test_mavlink2_header_layout_of_set_attitude_target() -> None:
     time_boot_ms, w, x, y, z = struct.unpack_from("<I4f", buf, 10)
     assert (time_boot_ms, w, x, y, z) == (5, 1.0, 0.0, 0.0, 0.0)
     assert math.isclose(struct.unpack_from("<f", buf, 10 + 32)[0], 0.5)
+
+
+# ---- multi-frame datagrams: the frame walk equals pymavlink ------------------------------
+
+
+def _fields(m: object) -> dict[str, object]:
+    """A message's decoded fields (pymavlink message or fast tuple) plus source ids."""
+    names = m._fields if hasattr(m, "_fields") else m.get_fieldnames()  # type: ignore[attr-defined]
+    out = {n: getattr(m, n) for n in names if n not in ("srcSystem", "srcComponent")}
+    out["_src"] = (m.get_srcSystem(), m.get_srcComponent())  # type: ignore[attr-defined]
+    out["_type"] = m.get_type()  # type: ignore[attr-defined]
+    return out
+
+
+def _assert_same(fast: list[object], slow: list[object]) -> None:
+    assert [m.get_type() for m in fast] == [m.get_type() for m in slow]  # type: ignore[attr-defined]
+    for a, b in zip(fast, slow, strict=True):
+        fa, fb = _fields(a), _fields(b)
+        for k, v in fa.items():  # the fast tuples carry a subset (no repr_offset_q)
+            assert v == fb[k], (fa["_type"], k, v, fb[k])
+
+
+def _vehiclesim_tick(mav: mavlink.MAVLink, k: int, rng: np.random.Generator) -> list[bytes]:
+    """One tick of PX4-like telemetry frames (random float32 values, some zero-truncated)."""
+    v = [float(np.float32(x)) for x in rng.normal(size=8)]
+    msgs = [
+        mavlink.MAVLink_attitude_message(k, *v[:6]),
+        mavlink.MAVLink_attitude_quaternion_message(k, *v[:7], [0.0, 0.0, 0.0, 0.0]),
+        mavlink.MAVLink_local_position_ned_message(k, *v[:3], 0.0, 0.0, 0.0),  # zero tail
+        mavlink.MAVLink_global_position_int_message(k, 473977000, 85455000, 500, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_attitude_target_message(k, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.4),
+        mavlink.MAVLink_attitude_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # 1-byte payload
+    ]
+    if k % 3 == 0:
+        msgs.append(mavlink.MAVLink_heartbeat_message(2, 12, 0x59, 6 << 16, 3, 3))
+        msgs.append(mavlink.MAVLink_extended_sys_state_message(0, 2))
+        msgs.append(mavlink.MAVLink_command_ack_message(511, 0, 0, 0, 255, 190))
+    return [_pack(mav, m) for m in msgs]
+
+
+def _feed_both(datagrams: list[bytes]) -> tuple[Codec, Codec, list[object], list[object]]:
+    fast, slow = Codec(fast=True), Codec(fast=False)
+    got_fast: list[object] = []
+    got_slow: list[object] = []
+    for d in datagrams:
+        got_fast += fast.feed_datagram(d)
+        got_slow += slow.feed_datagram(d)
+    return fast, slow, got_fast, got_slow
+
+
+def _same_counters(fast: Codec, slow: Codec) -> None:
+    a, b = fast.counters, slow.counters
+    for name in ("datagrams_in", "bytes_in", "frames_in", "bad_data", "truncated", "lost_frames"):
+        assert getattr(a, name) == getattr(b, name), name
+
+
+@pytest.mark.parametrize("seed", [4, 5])
+def test_multi_frame_datagrams_decode_field_for_field_like_pymavlink(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    mav = _peer(sysid=3)
+    datagrams = [b"".join(_vehiclesim_tick(mav, k, rng)) for k in range(12)]
+    fast, slow, got_fast, got_slow = _feed_both(datagrams)
+    assert len(got_slow) == 12 * 6 + 4 * 3
+    _assert_same(got_fast, got_slow)
+    _same_counters(fast, slow)
+    # every ATTITUDE / ATTITUDE_QUATERNION / LOCAL_POSITION_NED took the fast path
+    assert fast.counters.fast_frames_in == 12 * 4
+    assert slow.counters.fast_frames_in == 0
+
+
+def test_bad_crc_in_the_middle_is_counted_and_the_others_decoded() -> None:
+    rng = np.random.default_rng(9)
+    mav = _peer()
+    frames = _vehiclesim_tick(mav, 3, rng)
+    bad = bytearray(frames[2])
+    bad[12] ^= 0x40  # payload bit flip in LOCAL_POSITION_NED
+    datagram = b"".join([*frames[:2], bytes(bad), *frames[3:]])
+    fast, slow, got_fast, got_slow = _feed_both([datagram])
+    assert fast.counters.bad_data == slow.counters.bad_data == 1
+    assert [m.get_type() for m in got_fast] == [
+        "ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "ATTITUDE_TARGET", "ATTITUDE",
+        "HEARTBEAT", "EXTENDED_SYS_STATE", "COMMAND_ACK",
+    ]  # fmt: skip
+    _assert_same(got_fast, got_slow)
+    _same_counters(fast, slow)
+    assert fast.counters.lost_frames == 1  # the bad frame's sequence number is missing
+
+
+def test_truncated_tail_garbage_and_signed_frames_fall_back_to_pymavlink() -> None:
+    rng = np.random.default_rng(11)
+    mav = _peer()
+    frames = _vehiclesim_tick(mav, 6, rng)
+    cases = [
+        b"".join(frames) + frames[0][:7],  # truncated in the header
+        b"".join(frames[:4]) + frames[4][:-3],  # truncated in the CRC
+        b"".join(frames[:2]) + b"\x00\x13\x37" + b"".join(frames[2:]),  # garbage between
+    ]
+    signed = bytearray(frames[0])
+    signed[2] |= 0x01  # claims a signature: 13 more bytes that are not there
+    cases.append(b"".join(frames[:3]) + bytes(signed) + bytes(13))
+    cases.append(b"".join(frames[:3]) + bytes(signed))
+    for d in cases:
+        fast, slow, got_fast, got_slow = _feed_both([d, b"".join(frames)])
+        _assert_same(got_fast, got_slow)
+        _same_counters(fast, slow)
+    fast, _slow, _a, _b = _feed_both([cases[0]])
+    assert fast.counters.truncated == 1
+
+
+def test_mavlink1_frames_are_walked_and_decoded() -> None:
+    mav = _peer(sysid=4)
+
+    def v1(msg: object) -> bytes:
+        buf = msg.pack(mav, force_mavlink1=True)  # type: ignore[attr-defined]
+        mav.seq = (mav.seq + 1) % 256
+        return buf
+
+    frames = [
+        v1(mavlink.MAVLink_attitude_message(5, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)),
+        _pack(mav, mavlink.MAVLink_local_position_ned_message(5, 1.0, 2.0, -3.0, 0.5, 0, 0)),
+        v1(mavlink.MAVLink_heartbeat_message(2, 12, 0x59, 6 << 16, 3, 3)),
+        v1(mavlink.MAVLink_local_position_ned_message(6, 1.5, 2.5, -3.5, 0, 0, 0)),
+    ]
+    assert frames[0][0] == 0xFE and len(frames[0]) == 8 + 28  # v1: no zero truncation
+    assert frames[1][0] == 0xFD
+    fast, slow, got_fast, got_slow = _feed_both([b"".join(frames)])
+    assert [m.get_type() for m in got_fast] == [
+        "ATTITUDE", "LOCAL_POSITION_NED", "HEARTBEAT", "LOCAL_POSITION_NED",
+    ]  # fmt: skip
+    _assert_same(got_fast, got_slow)
+    _same_counters(fast, slow)
+    assert fast.counters.fast_frames_in == 3
+
+
+def test_unwanted_messages_are_counted_not_decoded() -> None:
+    rng = np.random.default_rng(12)
+    mav = _peer()
+    datagrams = [b"".join(_vehiclesim_tick(mav, k, rng)) for k in range(6)]
+    codec = Codec()
+    codec.wanted = {30, 32, 0}  # ATTITUDE, LOCAL_POSITION_NED, HEARTBEAT
+    got = [m for d in datagrams for m in codec.feed_datagram(d)]
+    assert sorted({m.get_type() for m in got}) == ["ATTITUDE", "HEARTBEAT", "LOCAL_POSITION_NED"]
+    c = codec.counters
+    assert c.skipped == {31: 6, 33: 6, 83: 6, 245: 2, 77: 2}
+    assert c.skipped_frames == 22
+    assert c.frames_in == len(got) + 22 == 6 * 6 + 2 * 3
+    assert c.bad_data == 0 and c.lost_frames == 0
+
+
+def test_crc_fallback_identity_continues_from_any_seed() -> None:
+    from coordinator.link.codec import crc_mcrf4xx_hqx
+
+    rng = np.random.default_rng(13)
+    for n in (1, 7, 40):
+        data = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
+        assert crc_mcrf4xx_hqx(data) == mavlink.x25crc(data).crc
+        head, tail = data[: n // 2], data[n // 2 :]
+        assert crc_mcrf4xx_hqx(tail, crc_mcrf4xx_hqx(head)) == crc_mcrf4xx(data)

@@ -450,3 +450,134 @@ def test_unpacking_px4_bytewise_int_param() -> None:
 
     m = mavlink.MAVLink_param_value_message(b"COM_OBL_RC_ACT", wire, 6, 1, 0)
     assert _param_value(m, bytewise_int=True) == 3.0
+
+
+# ---- streams off, keep-alive pump, undecoded messages ------------------------------------
+
+
+@pytest.mark.timeout(10)
+async def test_request_streams_sets_the_used_rates_and_turns_the_others_off() -> None:
+    with ScriptedAutopilot(autopilot=PX4) as ap:
+        link = await _link(ap)
+        try:
+            px4 = autopilot_for(link)
+            await asyncio.wait_for(px4.request_streams(50.0), 3.0)
+            assert ap.intervals_us == {
+                30: pytest.approx(2e4), 32: pytest.approx(2e4), 245: pytest.approx(2e5),
+                1: pytest.approx(5e5), 31: -1.0, 33: -1.0, 83: -1.0,
+            }  # fmt: skip
+        finally:
+            await link.close()
+
+
+@pytest.mark.timeout(10)
+async def test_rejected_stream_off_is_ignored() -> None:
+    with ScriptedAutopilot(autopilot=PX4, results={511: [0, 0, 0, 0, 3]}) as ap:
+        link = await _link(ap)
+        try:
+            await asyncio.wait_for(autopilot_for(link).request_streams(50.0), 3.0)
+            assert ap.intervals_us[30] == pytest.approx(2e4)  # the used ones were accepted
+            assert 31 not in ap.intervals_us
+        finally:
+            await link.close()
+
+
+def _sat_times(ap: ScriptedAutopilot, after_s: float) -> list[float]:
+    return [r.t_s for r in ap.of_type("SET_ATTITUDE_TARGET") if r.t_s > after_s]
+
+
+@pytest.mark.timeout(15)
+async def test_keepalive_with_the_agent_silent_keeps_setpoint_gaps_below_1_5_periods() -> None:
+    from coordinator.link.profiles import KeepAlivePump
+
+    with (
+        ScriptedAutopilot() as a0,
+        ScriptedAutopilot(sysid=2) as a1,
+        ScriptedAutopilot(sysid=3) as a2,
+    ):
+        scripted = (a0, a1, a2)
+        links = [await _link(a) for a in scripted]
+        aps = [autopilot_for(lk, FlightConfig(setpoint_rate_hz=50.0)) for lk in links]
+        try:
+            for k, a in enumerate(aps):
+                a.start_keepalive(AttitudeTarget(thrust_norm=0.5))
+                await asyncio.sleep(0.007 * k)  # different phases
+            t0 = time.monotonic()
+            pump = KeepAlivePump.for_running_loop()
+            w0 = pump.wakes
+            await asyncio.sleep(1.0)
+            wakes = pump.wakes - w0
+            for sa in scripted:
+                ts = _sat_times(sa, t0)
+                gaps = [b - a for a, b in itertools.pairwise(ts)]
+                assert len(ts) >= 38, len(ts)  # 1 s / 22 ms = 45
+                assert max(gaps) < 1.5 * 0.02, max(gaps)
+            assert wakes <= 3 * 50, wakes  # one wake per re-send at most (was 2 x 50 x 3)
+            t_stop = time.monotonic()
+            for a in aps:
+                await a.stop_keepalive()
+                assert not a.keepalive_active
+            await asyncio.sleep(0.1)
+            assert all(len(_sat_times(sa, t_stop + 0.01)) == 0 for sa in scripted)
+        finally:
+            for a in aps:
+                await a.close()
+
+
+@pytest.mark.timeout(15)
+async def test_keepalive_is_idle_while_the_agent_streams_and_takes_over_when_it_stops() -> None:
+    from coordinator.link.profiles import KeepAlivePump
+
+    with ScriptedAutopilot() as a0, ScriptedAutopilot(sysid=2) as a1:
+        scripted = (a0, a1)
+        links = [await _link(a) for a in scripted]
+        aps = [autopilot_for(lk, FlightConfig(setpoint_rate_hz=50.0)) for lk in links]
+        try:
+            for a in aps:
+                a.start_keepalive(AttitudeTarget(thrust_norm=0.5))
+            pump = KeepAlivePump.for_running_loop()
+            w0, r0 = pump.wakes, pump.resends
+            t0 = time.monotonic()
+            k = 0
+            while time.monotonic() - t0 < 1.0:  # the agent: both vehicles in one 50 Hz tick
+                for a in aps:
+                    a.send_attitude_target((1.0, 0.0, 0.0, 0.0), 1.0)
+                k += 1
+                await asyncio.sleep(max(0.0, t0 + k * 0.02 - time.monotonic()))
+            t_silent = time.monotonic()
+            wakes, resends = pump.wakes - w0, pump.resends - r0
+            assert resends <= 0.05 * 2 * k, (resends, k)  # (was: pump woke 2 x 50 x 2 = 200/s)
+            assert wakes <= 1.2 * k, (wakes, k)  # at most about one wake per agent tick
+            await asyncio.sleep(0.3)
+            for sa in scripted:
+                ts = [t for t in _sat_times(sa, t_silent - 0.05)]
+                gaps = [b - a for a, b in itertools.pairwise(ts)]
+                assert max(gaps) < 1.5 * 0.02, max(gaps)
+                assert len(ts) >= 12
+        finally:
+            for a in aps:
+                await a.close()
+
+
+@pytest.mark.timeout(10)
+async def test_unused_messages_are_counted_undecoded_unless_a_listener_wants_everything() -> None:
+    with ScriptedAutopilot(autopilot=PX4) as ap:
+        link = await _link(ap)
+        try:
+            ap.send(mavlink.MAVLink_vfr_hud_message(1.0, 2.0, 90, 50, 3.0, 0.1))
+            await asyncio.sleep(0.1)
+            assert link.message_counts().get("VFR_HUD") == 1
+            assert link.codec.counters.skipped == {mavlink.MAVLINK_MSG_ID_VFR_HUD: 1}
+            seen: list[str] = []
+            link.listeners.append(lambda m: seen.append(m.get_type()))
+            ap.send(mavlink.MAVLink_vfr_hud_message(1.0, 2.0, 90, 50, 3.0, 0.1))
+            await asyncio.sleep(0.1)
+            assert "VFR_HUD" in seen
+            assert link.message_counts().get("VFR_HUD") == 2
+            link.listeners.clear()
+            fut = link.expect("VFR_HUD")  # an awaited type is decoded
+            ap.send(mavlink.MAVLink_vfr_hud_message(7.0, 2.0, 90, 50, 3.0, 0.1))
+            m = await asyncio.wait_for(fut, 1.0)
+            assert m.airspeed == 7.0
+        finally:
+            await link.close()
