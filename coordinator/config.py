@@ -23,6 +23,10 @@ Swarm file::
     kind = "A"                  # "A" (saturated, eqs 23-28) | "B" (xi law, eqs 29-44)
     [law.a]                     # any LawAGains field
     [law.b]                     # any LawBGains field
+    [fence]                     # where the swarm may fly (defaults shown)
+    altitude_min_m = 0.5        # m, up; altitude_m and every takeoff inside [min, max]
+    altitude_max_m = 50.0
+    radius_m = 100.0            # horizontal, about the origin; every vehicle's target inside
     [zenoh]
     config = "../zenoh/loopback.json5"   # relative to this file; must exist
     [[vehicle]]                 # one per vehicle, ids 1..N in order
@@ -39,14 +43,14 @@ Mission file::
     swarm = "../swarms/paper-triangle.toml"   # relative to this file
     [overrides]
     law = "B"
-    [[step]]
-    kind = "form"               # form | hold | track
-    duration_s = 20
+    [[step]]                    # see coordinator/mission/file.py for every step kind
+    kind = "form"               # arm | takeoff | form | topology | law | leader | hold | move |
+    duration_s = 20             # track | wait | land | disarm
     centroid_m = [0.0, 0.0]     # form only (default [0, 0])
     [[step]]
     kind = "track"
     duration_s = 10
-    [step.reference]            # constant | ramp | sinusoid | circle
+    [step.reference]            # constant | ramp | sinusoid | circle | waypoints | piecewise
     kind = "ramp"
     end_m = [3.0, 0.0]          # start_m defaults to the previous point, duration_s to the step's
 
@@ -58,7 +62,7 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -75,8 +79,6 @@ GRAPH_KINDS = ("chain", "directed_cycle", "cycle", "complete", "star", "edges")
 SHAPES = ("triangle", "line", "v", "polygon", "circle", "grid")
 AUTOPILOTS = ("auto", "px4", "ardupilot")
 LAW_KINDS = ("A", "B")
-STEP_KINDS = ("form", "hold", "track")
-REFERENCE_KINDS = ("constant", "ramp", "sinusoid", "circle")
 
 _REQUIRED = object()
 
@@ -114,6 +116,16 @@ class LawConfig:
 
 
 @dataclass(frozen=True)
+class FenceConfig:
+    """Where the swarm may fly: altitude band (m, up) and horizontal radius (m) about the origin
+    of the paper's axes. Missions are checked against it before anything flies."""
+
+    altitude_min_m: float = 0.5
+    altitude_max_m: float = 50.0
+    radius_m: float = 100.0
+
+
+@dataclass(frozen=True)
 class VehicleConfig:
     """One vehicle: 1-based ``id``, MAVLink ``system_id``, pymavlink-style ``connection``."""
 
@@ -138,6 +150,7 @@ class SwarmConfig:
     law: LawConfig
     vehicles: tuple[VehicleConfig, ...]
     zenoh_config: Path | None = None
+    fence: FenceConfig = field(default_factory=FenceConfig)
 
     @property
     def n(self) -> int:
@@ -168,44 +181,36 @@ class SwarmConfig:
 
 @dataclass(frozen=True)
 class ReferenceSpec:
-    """A reference table as read: ``kind`` and its fields (validated when built)."""
+    """A reference table as read: ``kind`` and its fields (see coordinator.mission.references)."""
 
     kind: str
     params: tuple[tuple[str, Any], ...]
 
 
 @dataclass(frozen=True)
-class StepConfig:
-    """One mission step: ``kind`` (form | hold | track), ``duration_s``, and its reference."""
-
-    kind: str
-    duration_s: float
-    centroid_m: tuple[float, float] = (0.0, 0.0)
-    reference: ReferenceSpec | None = None
-
-
-@dataclass(frozen=True)
 class MissionConfig:
-    """A validated mission file, with its swarm loaded (and overrides applied)."""
+    """A validated mission file, with its swarm loaded (and overrides applied).
+
+    ``steps`` are :mod:`coordinator.mission.steps` steps (``step_origin[i]``: the index of the
+    ``[[step]]`` table step i came from); ``reference`` and ``phase_list`` are the nominal
+    schedule (:func:`coordinator.mission.file.nominal_timeline`: untimed steps take no time).
+    """
 
     path: str
     name: str
     swarm: SwarmConfig
-    steps: tuple[StepConfig, ...]
-    reference: ref_mod.Piecewise = field(repr=False)
+    steps: tuple[Any, ...]
+    reference: ref_mod.Reference = field(repr=False)
+    phase_list: tuple[tuple[str, float, float], ...] = ()
+    step_origin: tuple[int, ...] = ()
 
     @property
     def duration_s(self) -> float:
-        return float(sum(s.duration_s for s in self.steps))
+        return float(self.phase_list[-1][2]) if self.phase_list else 0.0
 
     def phases(self) -> list[tuple[str, float, float]]:
-        """``(label, t_start_s, t_end_s)`` of each step, e.g. ``("2 track ramp", 20, 30)``."""
-        out, t = [], 0.0
-        for k, s in enumerate(self.steps):
-            label = f"{k + 1} {s.kind}" + (f" {s.reference.kind}" if s.reference else "")
-            out.append((label, t, t + s.duration_s))
-            t += s.duration_s
-        return out
+        """``(label, t_start_s, t_end_s)`` of each timed step, e.g. ``("2 track ramp", 20, 30)``."""
+        return list(self.phase_list)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -218,7 +223,7 @@ def _type_name(v: object) -> str:
     )
 
 
-class _Table:
+class Table:
     """Reads keys from one table, recording the field path; :meth:`done` rejects leftovers."""
 
     def __init__(self, data: Any, path: str, prefix: str = "") -> None:
@@ -304,21 +309,24 @@ class _Table:
             raise self.error(key, f"expected an array of {n} finite numbers, got {v!r}")
         return tuple(float(x) for x in v)
 
-    def table(self, key: str, default: Any = _REQUIRED) -> _Table:
+    def table(self, key: str, default: Any = _REQUIRED) -> Table:
         v = self.raw(key, default)
-        return _Table(v, self.path, self.name(key))
+        return Table(v, self.path, self.name(key))
 
-    def tables(self, key: str) -> list[_Table]:
+    def tables(self, key: str) -> list[Table]:
         v = self.raw(key, [])
         if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
             raise self.error(key, f"expected an array of tables ([[{key}]]), got {_type_name(v)}")
-        return [_Table(x, self.path, f"{self.name(key)}[{k}]") for k, x in enumerate(v)]
+        return [Table(x, self.path, f"{self.name(key)}[{k}]") for k, x in enumerate(v)]
 
     def done(self) -> None:
         extra = sorted(set(self.data) - self.used)
         if extra:
             known = ", ".join(sorted(self.used)) or "none"
             raise self.error(extra[0], f"unknown key (known keys here: {known})")
+
+
+_Table = Table
 
 
 def _read_toml(path: Path) -> dict[str, Any]:
@@ -427,6 +435,26 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
     b = _gains(lt.table("b", {}), LawBGains, lambda g: g.validate())
     lt.done()
 
+    fence_t = top.table("fence", {})
+    d = FenceConfig()
+    fence = FenceConfig(
+        fence_t.num("altitude_min_m", d.altitude_min_m, min_value=0.0),
+        fence_t.num("altitude_max_m", d.altitude_max_m, positive=True),
+        fence_t.num("radius_m", d.radius_m, positive=True),
+    )
+    if fence.altitude_max_m <= fence.altitude_min_m:
+        raise fence_t.error(
+            "altitude_max_m",
+            f"must be above altitude_min_m ({fence.altitude_max_m:g} <= {fence.altitude_min_m:g})",
+        )
+    fence_t.done()
+    if not fence.altitude_min_m <= altitude_m <= fence.altitude_max_m:
+        raise top.error(
+            "altitude_m",
+            f"{altitude_m:g} m is outside the fence "
+            f"[{fence.altitude_min_m:g}, {fence.altitude_max_m:g}] m",
+        )
+
     zenoh_path: Path | None = None
     if top.has("zenoh"):
         zt = top.table("zenoh")
@@ -447,6 +475,7 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
         law=LawConfig(law_kind, a, b),
         vehicles=tuple(vehicles),
         zenoh_config=zenoh_path,
+        fence=fence,
     )
     check_swarm(swarm)
     return swarm
@@ -487,45 +516,12 @@ def load_swarm(path: str | Path) -> SwarmConfig:
 # mission
 
 
-def _reference(t: _Table, prev_end: np.ndarray, step_duration_s: float) -> ReferenceSpec:
-    kind = t.str("kind", choices=REFERENCE_KINDS)
-    params: dict[str, Any] = {}
-    if kind == "constant":
-        params["point_m"] = t.vec("point_m", 2, list(prev_end))
-    elif kind == "ramp":
-        params["start_m"] = t.vec("start_m", 2, list(prev_end))
-        params["end_m"] = t.vec("end_m", 2)
-        params["duration_s"] = t.num("duration_s", step_duration_s, positive=True)
-        params["smooth"] = t.bool("smooth", True)
-    elif kind == "sinusoid":
-        params["centre_m"] = t.vec("centre_m", 2, list(prev_end))
-        params["amplitude_m"] = t.vec("amplitude_m", 2)
-        params["period_s"] = t.num("period_s", positive=True)
-        params["phase_rad"] = t.vec("phase_rad", 2, [0.0, 0.0])
-        params["drift_mps"] = t.vec("drift_mps", 2, [0.0, 0.0])
-    else:  # circle
-        params["centre_m"] = t.vec("centre_m", 2, list(prev_end))
-        params["radius_m"] = t.num("radius_m", positive=True)
-        params["period_s"] = t.num("period_s")
-        if params["period_s"] == 0:
-            raise t.error("period_s", "must be non-zero")
-        params["phase_rad"] = t.num("phase_rad", 0.0)
-    t.done()
-    return ReferenceSpec(kind, tuple(params.items()))
+def build_reference(spec: ReferenceSpec, start_m: Any = (0.0, 0.0)) -> ref_mod.Reference:
+    """The :mod:`coordinator.law.reference` object of a reference spec
+    (:func:`coordinator.mission.references.reference_from_spec`)."""
+    from coordinator.mission.references import reference_from_spec
 
-
-def build_reference(spec: ReferenceSpec) -> ref_mod.Reference:
-    """The :mod:`coordinator.law.reference` object of a reference spec."""
-    p = dict(spec.params)
-    if spec.kind == "constant":
-        return ref_mod.Constant(p["point_m"])
-    if spec.kind == "ramp":
-        return ref_mod.Ramp(p["start_m"], p["end_m"], p["duration_s"], p["smooth"])
-    if spec.kind == "sinusoid":
-        return ref_mod.Sinusoid(
-            p["centre_m"], p["amplitude_m"], p["period_s"], p["phase_rad"], p["drift_mps"]
-        )
-    return ref_mod.Circle(p["centre_m"], p["radius_m"], p["period_s"], p["phase_rad"])
+    return reference_from_spec((("kind", spec.kind), *spec.params), start_m)
 
 
 def parse_mission(
@@ -534,55 +530,10 @@ def parse_mission(
     base_dir: Path | None = None,
     swarm_loader: Callable[[str], SwarmConfig] | None = None,
 ) -> MissionConfig:
-    """Validate a parsed mission table; the swarm file is loaded relative to ``base_dir``."""
-    top = _Table(dict(data), path)
-    name = top.str("name")
-    swarm_rel = top.str("swarm")
-    if swarm_loader is not None:
-        swarm = swarm_loader(swarm_rel)
-    else:
-        swarm_path = (base_dir or Path(".")) / swarm_rel
-        if not swarm_path.is_file():
-            raise top.error("swarm", f"no such swarm file: {swarm_path}")
-        swarm = load_swarm(swarm_path)
-    if top.has("overrides"):
-        ot = top.table("overrides")
-        law = ot.str("law", swarm.law.kind, LAW_KINDS)
-        ot.done()
-        if law != swarm.law.kind:
-            swarm = replace(swarm, law=replace(swarm.law, kind=law))
-            try:
-                check_swarm(swarm)
-            except ConfigError as exc:
-                raise ConfigError(path, "overrides.law", f"{exc.field}: {exc.reason}") from None
+    """Validate a parsed mission table (:func:`coordinator.mission.file.parse_mission`)."""
+    from coordinator.mission import file
 
-    steps: list[StepConfig] = []
-    segments: list[tuple[float, ref_mod.Reference]] = []
-    prev_end = np.zeros(2)
-    for st in top.tables("step"):
-        kind = st.str("kind", choices=STEP_KINDS)
-        duration_s = st.num("duration_s", positive=True)
-        centroid: tuple[float, float] = (0.0, 0.0)
-        spec: ReferenceSpec | None = None
-        if kind == "form":
-            centroid = st.vec("centroid_m", 2, [0.0, 0.0])  # type: ignore[assignment]
-            ref: ref_mod.Reference = ref_mod.Constant(centroid)
-        elif kind == "hold":
-            ref = ref_mod.Constant(prev_end.copy())
-        else:
-            spec = _reference(st.table("reference"), prev_end, duration_s)
-            try:
-                ref = build_reference(spec)
-            except FormupError as exc:
-                raise st.error("reference", str(exc)) from None
-        st.done()
-        steps.append(StepConfig(kind, duration_s, centroid, spec))
-        segments.append((duration_s, ref))
-        prev_end = np.asarray(ref.sample(duration_s).pos_m, dtype=float)
-    if not steps:
-        raise top.error("step", "at least one [[step]] table is required")
-    top.done()
-    return MissionConfig(path, name, swarm, tuple(steps), ref_mod.Piecewise(segments))
+    return file.parse_mission(data, path, base_dir, swarm_loader)
 
 
 def load_mission(path: str | Path) -> MissionConfig:

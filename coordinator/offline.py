@@ -116,18 +116,31 @@ def phase_metrics(
     phases: Sequence[tuple[str, float, float]],
     tilt_rad: ArrayLike | None = None,
     formed_m: float = FORMED_M,
+    *,
+    formation_err_m: ArrayLike | None = None,
+    centroid_err_m: ArrayLike | None = None,
 ) -> list[PhaseMetrics]:
     """Per-phase figures from time series.
 
     ``t_s`` ``(T,)``; ``pos_m`` ``(T, [B,] N, D)`` with the horizontal (paper/NED x, y) first and
     optionally a third column used for the distances; ``ref_pos_m`` ``(T, 2)``; ``tilt_rad``
     ``(T, [B,] N)`` (total tilt ``acos(cos roll cos pitch)``), optional. The swarm's formation
-    error is the max over vehicles; RMS is over time.
+    error is the max over vehicles; RMS is over time. ``formation_err_m`` ``(T, [B,] N)`` and
+    ``centroid_err_m`` ``(T, [B])``, when given, replace the errors computed from fixed slots and
+    weights (a mission whose formation or graph changes records them as it flies).
     """
     t = np.asarray(t_s, dtype=float)
     pos = np.asarray(pos_m, dtype=float)
-    form = formation_errors(pos, slots_m, weights).max(axis=-1)  # (T, [B])
-    cm = centroid_errors(pos, ref_pos_m, weights)
+    form = (
+        formation_errors(pos, slots_m, weights)
+        if formation_err_m is None
+        else np.asarray(formation_err_m, dtype=float)
+    ).max(axis=-1)  # (T, [B])
+    cm = (
+        centroid_errors(pos, ref_pos_m, weights)
+        if centroid_err_m is None
+        else np.asarray(centroid_err_m, dtype=float)
+    )
     dist = min_distances(pos)
     tilt = None if tilt_rad is None else np.asarray(tilt_rad, dtype=float).max(axis=-1)
     out: list[PhaseMetrics] = []
@@ -568,3 +581,404 @@ def plot_outputs(traj: Trajectory, out_dir: str | Path, stem: str = "trajectory"
         fig.savefig(paths[-1], dpi=110)
         plt.close(fig)
     return paths
+
+
+# ---------------------------------------------------------------------------------------------
+# mission steps (#5): a step list becomes a timeline of events
+
+
+@dataclass(frozen=True)
+class StepEvent:
+    """One step as it flew: ``index`` into the step list, times from the mission start (s),
+    ``result`` ``done`` | ``failed`` | ``skipped`` and, when not done, why (one line)."""
+
+    index: int
+    label: str
+    kind: str
+    t_start_s: float
+    t_end_s: float
+    result: str
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class MissionRun:
+    """A step list flown offline: the trajectory, the timeline and the errors recorded as flown.
+
+    ``formation_err_m`` ``(T, N)`` and ``centroid_err_m`` ``(T,)`` use the slots, weights and
+    reference in force at each sample; ``traj.slots_m``/``traj.weights`` are the final ones.
+    ``outcome`` is ``completed``, ``held`` / ``landed`` / ``aborted`` (a wait's policy after its
+    timeout) or ``failed`` (a step failed).
+    """
+
+    traj: Trajectory
+    events: tuple[StepEvent, ...]
+    formation_err_m: FloatArray
+    centroid_err_m: FloatArray
+    outcome: str
+
+    @property
+    def ok(self) -> bool:
+        return self.outcome == "completed"
+
+    def metrics(self) -> list[PhaseMetrics]:
+        """Per-phase figures; phases are the steps that took time."""
+        e = self.traj.euler_rad
+        tilt = np.arccos(np.clip(np.cos(e[..., 0]) * np.cos(e[..., 1]), -1.0, 1.0))
+        return phase_metrics(
+            self.traj.t_s,
+            self.traj.pos_ned_m,
+            self.traj.ref_pos_m,
+            self.traj.slots_m,
+            self.traj.weights,
+            self.traj.phases,
+            tilt,
+            formation_err_m=self.formation_err_m,
+            centroid_err_m=self.centroid_err_m,
+        )
+
+
+def format_timeline(events: Sequence[StepEvent]) -> str:
+    """A plain-text timeline: one row per step (start, end, result and why)."""
+    rows = [f"{'#':>3} {'step':<24} {'start s':>8} {'end s':>8}  result"]
+    for ev in events:
+        why = f" ({ev.reason})" if ev.reason else ""
+        rows.append(
+            f"{ev.index:>3} {ev.label[:24]:<24} {ev.t_start_s:8.2f} {ev.t_end_s:8.2f}  "
+            f"{ev.result}{why}"
+        )
+    return "\n".join(rows)
+
+
+TAKEOFF_TOL_M = 0.10  # takeoff ends when every vehicle is this close to the target altitude...
+TAKEOFF_VZ_TOL_MPS = 0.25  # ...and climbing slower than this
+LANDED_M = 0.02  # landing ends when every vehicle is this close to the ground
+
+
+def fly_steps(
+    swarm: Any,
+    steps: Sequence[Any],
+    *,
+    initial_pos_ned_m: ArrayLike | None = None,
+    physics_hz: float = 250.0,
+    vehicle: VehicleParams | None = None,
+    inner_gains: InnerLoopGains | None = None,
+    outer: OuterGains | None = None,
+    takeoff_timeout_s: float = 60.0,
+    land_timeout_s: float = 60.0,
+    max_duration_s: float = 3600.0,
+    labels: Sequence[str] | None = None,
+) -> MissionRun:
+    """Fly a list of :mod:`coordinator.mission.steps` steps on ``swarm`` (a SwarmConfig): the
+    law against the dynamics (split inner loop: what flies on the wire), one scenario.
+
+    Semantics, at the law rate (every transition happens on a law tick):
+
+    * graph, law and leader changes rebuild the law objects at once; Form rebuilds them with its
+      slots, interpolated linearly from the old slots over ``transition_s`` (reference held);
+    * Hold / MoveTo / Track set the leader's centroid reference (step-local time) for their
+      duration, starting from the current reference point; a Hold without duration takes none;
+    * WaitUntil holds the reference and evaluates its condition on the simulated swarm every
+      tick; on timeout it fails and its policy applies (hold: stop here; land; abort: stop);
+    * Takeoff sets the altitude target and ends when every vehicle is within
+      :data:`TAKEOFF_TOL_M`; Land sets it to 0 and ends on touchdown, then the thrust is cut;
+      Arm / Disarm are instant (disarm in the air fails; takeoff needs arming).
+
+    Without a Takeoff step the vehicles are armed and hold ``swarm.altitude_m`` from t = 0 (the
+    paper's scenario: they climb while forming). A failed step stops the mission.
+    """
+    from coordinator.mission import steps as st
+
+    vehicle = vehicle or VehicleParams()
+    inner_gains = inner_gains or InnerLoopGains()
+    outer = outer or OuterGains(tilt_max_rad=inner_gains.tilt_max_rad)
+    outer.validate()
+    g = vehicle.g_mps2
+    rate_hz = float(swarm.rate_hz)
+    substeps = physics_hz / rate_hz
+    if abs(substeps - round(substeps)) > 1e-9 or substeps < 1:
+        raise OfflineError(f"physics_hz {physics_hz:g} must be a multiple of rate_hz {rate_hz:g}")
+    substeps = round(substeps)
+    dt = 1.0 / physics_hz
+    il = inner_loop_numbers(inner_gains)
+    labels = list(labels) if labels is not None else [st.describe(s) for s in steps]
+
+    p0 = np.asarray(
+        swarm.initial_pos_ned_m() if initial_pos_ned_m is None else initial_pos_ned_m, float
+    )
+    n = p0.shape[0]
+    state = dynamics.initial_state(p0)
+    stepper = dynamics.stepper(n)
+    fast = _InnerLoopFast(n, inner_gains)
+    angle_d = fast.target
+    angle_d[:, 2] = state[:, dynamics.YAW]
+    xy, vxy = state[:, 0:2], state[:, 3:5]
+    yaw, roll, pitch = state[:, dynamics.YAW], state[:, dynamics.ROLL], state[:, dynamics.PITCH]
+
+    has_takeoff = any(isinstance(s, st.Takeoff) for s in steps)
+    armed = airborne = not has_takeoff
+    alt_d = float(swarm.altitude_m) if not has_takeoff else 0.0
+
+    cur = swarm
+    slots = np.asarray(swarm.build_formation().slots_m, dtype=float)
+    graph = swarm.build_graph()
+
+    def build(slots_m: FloatArray) -> LawA | LawB:
+        fm = _Slots(slots_m)
+        if cur.law.kind == "A":
+            return LawA(graph, fm, cur.law.a, il, g)
+        return LawB(graph, fm, cur.law.b, inner_gains.tilt_max_rad, g)
+
+    ctrl = build(slots)
+    point = np.zeros(2)
+    seg_ref: ref_mod.Reference = ref_mod.Constant(point)
+    k_seg = 0
+    transition: tuple[FloatArray, FloatArray, int, int] | None = None  # old, new, k0, ticks
+
+    events: list[StepEvent] = []
+    phases: list[tuple[str, float, float]] = []
+    rec: dict[str, list[Any]] = {
+        k: [] for k in ("t", "pos", "vel", "att", "acc", "thr", "ref", "refv", "form", "cm")
+    }
+    active: Any = None  # (index, step, k_start, end_tick | None, timeout_tick | None)
+    i_next = 0
+    outcome = "completed"
+    stop = False
+    landing_after_timeout = False
+    max_ticks = int(max_duration_s * rate_hz)
+    k = 0
+    zero_acc = np.zeros((n, 2))
+
+    def close(result: str, reason: str = "") -> None:
+        nonlocal active
+        idx, step, k0 = active[0], active[1], active[2]
+        t0, t1 = k0 / rate_hz, k / rate_hz
+        events.append(StepEvent(idx, labels[idx], step.kind, t0, t1, result, reason))
+        if k > k0:
+            phases.append((f"{len(phases) + 1} {labels[idx]}", t0, t1))
+        active = None
+
+    def hold_here() -> None:
+        nonlocal seg_ref, k_seg
+        seg_ref = ref_mod.Constant(point.copy())
+        k_seg = k
+
+    while True:
+        t = k / rate_hz
+        up = -state[:, dynamics.DOWN]
+        vz_up = -state[:, 5]
+        w = ctrl.weights
+        # 1. does the active step end at this tick?
+        if active is not None:
+            idx, step, k0, end_tick, timeout_tick = active
+            if isinstance(step, st.WaitUntil):
+                if step.condition == "formation_below":
+                    err = float(formation_errors(xy, ctrl.slots_m, w).max())
+                else:
+                    err = float(centroid_errors(xy[None], point[None], w)[0])
+                met = (
+                    err < step.value_m
+                    if step.condition == "formation_below"
+                    else (err <= step.value_m)
+                )
+                if met:
+                    close("done")
+                elif k >= timeout_tick:
+                    what = (
+                        "formation error"
+                        if step.condition == "formation_below"
+                        else ("centroid error")
+                    )
+                    close(
+                        "failed",
+                        f"timeout after {step.timeout_s:g} s: {what} {err:.3f} m, bound "
+                        f"{step.value_m:g} m; policy {step.policy}",
+                    )
+                    if step.policy == "land":
+                        landing_after_timeout = True
+                        alt_d = 0.0
+                        hold_here()
+                        active = (
+                            idx,
+                            st.Land(label="land (policy)"),
+                            k,
+                            None,
+                            k + int(land_timeout_s * rate_hz),
+                        )
+                    else:
+                        outcome = "held" if step.policy == "hold" else "aborted"
+                        stop = True
+            elif isinstance(step, st.Takeoff):
+                near = np.all(np.abs(up - alt_d) < TAKEOFF_TOL_M) and np.all(
+                    np.abs(vz_up) < TAKEOFF_VZ_TOL_MPS
+                )
+                if near:
+                    close("done")
+                elif k >= timeout_tick:
+                    close("failed", f"not at {alt_d:g} m after {takeoff_timeout_s:g} s")
+                    outcome, stop = "failed", True
+            elif isinstance(step, st.Land):
+                if np.all(up < LANDED_M):
+                    airborne = False
+                    close("done")
+                    if landing_after_timeout:
+                        outcome, stop = "landed", True
+                elif k >= timeout_tick:
+                    close("failed", f"not on the ground after {land_timeout_s:g} s")
+                    outcome, stop = "failed", True
+            elif end_tick is not None and k >= end_tick:
+                if transition is not None:
+                    slots = transition[1]
+                    transition = None
+                    ctrl = build(slots)
+                close("done")
+        # 2. start the next steps (instant ones complete at once)
+        while active is None and not stop and i_next < len(steps):
+            idx, step = i_next, steps[i_next]
+            i_next += 1
+            d = st.duration_of(step)
+            active = (idx, step, k, None, None)
+            if isinstance(step, st.Arm):
+                armed = True
+                close("done")
+            elif isinstance(step, st.Disarm):
+                if airborne:
+                    close("failed", "the vehicles are airborne (land first)")
+                    outcome, stop = "failed", True
+                else:
+                    armed = False
+                    close("done")
+            elif isinstance(step, st.Takeoff):
+                if not armed:
+                    close("failed", "not armed (arm first)")
+                    outcome, stop = "failed", True
+                else:
+                    airborne = True
+                    alt_d = step.altitude_m
+                    hold_here()
+                    active = (idx, step, k, None, k + int(takeoff_timeout_s * rate_hz))
+            elif isinstance(step, st.Land):
+                alt_d = 0.0
+                hold_here()
+                active = (idx, step, k, None, k + int(land_timeout_s * rate_hz))
+            elif isinstance(step, st.Topology | st.SetLeader | st.SetLaw):
+                cur = st.apply(step, cur)
+                graph = cur.build_graph()
+                ctrl = build(slots)
+                close("done")
+            elif isinstance(step, st.Form):
+                new = np.asarray(st.build_formation(step, n).slots_m, dtype=float)
+                cur = st.apply(step, cur)
+                ticks = round(step.transition_s * rate_hz)
+                if ticks <= 0:
+                    slots = new
+                    ctrl = build(slots)
+                    close("done")
+                else:
+                    transition = (slots.copy(), new, k, ticks)
+                    hold_here()
+                    active = (idx, step, k, k + ticks, None)
+            elif isinstance(step, st.WaitUntil):
+                hold_here()
+                active = (idx, step, k, None, k + round(step.timeout_s * rate_hz))
+            elif isinstance(step, st.Hold | st.MoveTo | st.Track):
+                if not d:
+                    hold_here()
+                    close("done")
+                else:
+                    from coordinator.mission.file import segment_reference
+
+                    ref_new = segment_reference(step, point.copy())
+                    assert ref_new is not None
+                    seg_ref, k_seg = ref_new, k
+                    active = (idx, step, k, k + round(d * rate_hz), None)
+            else:
+                close("skipped", f"not a step: {step!r}")
+        done = stop or (active is None and i_next >= len(steps)) or k >= max_ticks
+        # 3. command
+        if transition is not None:
+            old, new, k0, ticks = transition
+            f = min(1.0, (k - k0) / ticks)
+            slots = old + f * (new - old)
+            ctrl = build(slots)
+        ref = seg_ref.sample((k - k_seg) / rate_hz)
+        point = np.asarray(ref.pos_m, dtype=float)
+        if airborne:
+            acc = ctrl.acc_cmd(xy, vxy, ref)
+            angle_d[:, 0], angle_d[:, 1] = tilt_targets(acc, yaw, outer.tilt_max_rad, g)
+            thr = thrust_norm(up, vz_up, alt_d, roll, pitch, outer, g)
+            if (
+                not isinstance(active and active[1], st.Land)
+                and np.all(up < LANDED_M)
+                and (alt_d == 0.0)
+            ):
+                thr = np.zeros(n)
+        else:
+            acc = zero_acc
+            angle_d[:, 0:2] = 0.0
+            thr = np.zeros(n)
+        rec["t"].append(t)
+        rec["pos"].append(state[:, 0:3].copy())
+        rec["vel"].append(state[:, 3:6].copy())
+        rec["att"].append(state[:, 6:9].copy())
+        rec["acc"].append(np.array(acc, dtype=float))
+        rec["thr"].append(np.asarray(thr, dtype=float).copy())
+        rec["ref"].append(point.copy())
+        rec["refv"].append(np.asarray(ref.vel_mps, dtype=float))
+        rec["form"].append(formation_errors(xy, ctrl.slots_m, ctrl.weights))
+        rec["cm"].append(float(centroid_errors(xy[None], point[None], ctrl.weights)[0]))
+        if done:
+            if active is not None:
+                close("failed", f"mission longer than max_duration_s {max_duration_s:g} s")
+                outcome = "failed"
+            for j in range(i_next, len(steps)):
+                events.append(
+                    StepEvent(j, labels[j], steps[j].kind, t, t, "skipped", f"mission {outcome}")
+                )
+            break
+        thrust = np.asarray(thr) * g
+        for _ in range(substeps):
+            tau = fast(state, angle_d)
+            stepper.step(state, thrust, tau, dt, vehicle, None, out=state)
+        k += 1
+
+    traj = Trajectory(
+        t_s=np.asarray(rec["t"], dtype=float),
+        pos_ned_m=np.stack(rec["pos"]),
+        vel_ned_mps=np.stack(rec["vel"]),
+        euler_rad=np.stack(rec["att"]),
+        ref_pos_m=np.asarray(rec["ref"], dtype=float),
+        ref_vel_mps=np.asarray(rec["refv"], dtype=float),
+        acc_cmd_mps2=np.stack(rec["acc"]),
+        thrust_norm=np.stack(rec["thr"]),
+        slots_m=np.asarray(ctrl.slots_m),
+        weights=np.asarray(ctrl.weights),
+        phases=tuple(phases) or (("all", 0.0, float(rec["t"][-1])),),
+        meta={
+            "law": cur.law.kind,
+            "inner": "split",
+            "graph": graph.name,
+            "rate_hz": rate_hz,
+            "physics_hz": physics_hz,
+        },
+    )
+    return MissionRun(
+        traj, tuple(events), np.stack(rec["form"]), np.asarray(rec["cm"], dtype=float), outcome
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class _Slots:
+    """A formation given by its slots only (what the laws read: ``slots_m``)."""
+
+    slots_m: FloatArray
+
+
+def fly_mission(mission: MissionConfig, **kwargs: Any) -> MissionRun:
+    """:func:`fly_steps` of a mission file's steps, labelled ``step[K] <label>``."""
+    labels = None
+    if mission.step_origin:
+        from coordinator.mission.steps import describe
+
+        labels = [describe(s) for s in mission.steps]
+    return fly_steps(mission.swarm, mission.steps, labels=labels, **kwargs)

@@ -16,7 +16,8 @@ SWARM = (ROOT / "configs/swarms/paper-triangle.toml").read_text()
 def test_shipped_files_load() -> None:
     m = config.load_mission(ROOT / "configs/missions/paper.toml")
     assert m.swarm.n == 3 and m.swarm.graph.kind == "directed_cycle"
-    assert [s.kind for s in m.steps] == ["form", "track", "hold", "track", "track"]
+    assert [s.kind for s in m.steps] == ["track", "track", "hold", "track", "track"]
+    assert [p[0] for p in m.phases()][:3] == ["1 form", "2 track ramp", "3 hold"]
     assert all(dp < 1e-12 and dv < 1e-12 for _, dp, dv in m.reference.jumps())
     assert m.swarm.build_graph().neighbours == ((1,), (2,), (0,))  # 1<-2, 2<-3, 3<-1
     d = config.load_default_mission()
@@ -109,18 +110,22 @@ def _mission_error(tmp_path: Path, body: str) -> ConfigError:
 @pytest.mark.parametrize(
     ("body", "field", "reason"),
     [
-        ('[[step]]\nkind = "fly"\nduration_s = 1', "step[0].kind", "not one of"),
-        ('[[step]]\nkind = "hold"', "step[0].duration_s", "missing"),
-        ('[[step]]\nkind = "hold"\nduration_s = 1\nspeed = 2', "step[0].speed", "unknown key"),
+        ('[[step]]\nkind = "fly"\nduration_s = 1', "step[0] (fly).kind", "not one of"),
+        ('[[step]]\nkind = "hold"', "step[0] (hold).duration_s", "missing"),
+        (
+            '[[step]]\nkind = "hold"\nduration_s = 1\nspeed = 2',
+            "step[0] (hold).speed",
+            "unknown key",
+        ),
         (
             '[[step]]\nkind = "track"\nduration_s = 5\n[step.reference]\nkind = "sinusoid"\n'
             "amplitude_m = [1, 0]",
-            "step[0].reference.period_s",
+            "step[0] (track).reference.period_s",
             "missing",
         ),
         (
             '[[step]]\nkind = "track"\nduration_s = 5\n[step.reference]\nkind = "zigzag"',
-            "step[0].reference.kind",
+            "step[0] (track).reference.kind",
             "not one of",
         ),
         (

@@ -1,0 +1,230 @@
+"""Mission files (``configs/missions/*.toml``): one ``[[step]]`` table per step, validated whole
+before anything flies.
+
+::
+
+    name = "reshape"
+    swarm = "../swarms/paper-triangle.toml"   # relative to this file
+    [overrides]                                # optional
+    law = "B"
+    [[step]]
+    kind = "takeoff"                           # arm | takeoff | form | topology | law | leader |
+    altitude_m = 2.0                           # hold | move | track | wait | land | disarm
+    [[step]]
+    kind = "form"
+    shape = "line"
+    size_m = 1.0
+    transition_s = 5.0
+    [[step]]
+    kind = "track"
+    duration_s = 10
+    [step.reference]
+    kind = "ramp"
+    end_m = [3.0, 0.0]
+
+A step table holds ``kind``, optional ``label`` and the fields of its command
+(:mod:`coordinator.mission.steps`); ``topology`` and ``law`` give theirs as ``graph`` /
+``law`` would clash with ``kind``: ``kind = "topology"`` + ``graph = "chain"`` and
+``kind = "law"`` + ``law = "B"`` + ``[step.gains]``.
+
+The paper's form step keeps its meaning: ``kind = "form"`` with ``duration_s`` (and optional
+``centroid_m``, default [0, 0], and optional ``shape``/``size_m``/``rotation_deg``) holds the
+formation (the swarm's, or the one given) with the centroid reference at ``centroid_m`` for
+``duration_s``: it becomes a :class:`~coordinator.mission.steps.Form` when a shape is given, then a
+``Track`` of a constant reference labelled ``form``. In a file ``hold`` needs its ``duration_s``.
+
+Every problem is one :class:`~coordinator.errors.ConfigError` line
+``FILE: step[K] (KIND).FIELD: reason`` (K 0-based): unknown step kinds, missing, unknown,
+mistyped or out-of-range fields, a formation the graph cannot hold, an altitude outside the
+swarm's fence, a vehicle id that does not exist, bad gains, a reference leaving the fence.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coordinator.config import (
+    LAW_KINDS,
+    MissionConfig,
+    SwarmConfig,
+    Table,
+    check_swarm,
+    load_swarm,
+)
+from coordinator.errors import ConfigError
+from coordinator.law import reference as ref_mod
+from coordinator.mission import steps as st
+from coordinator.mission.references import reference_from_spec
+
+#: the kinds a file's step table may have
+FILE_KINDS = tuple(st.COMMANDS)
+
+#: file keys renamed to the command's argument names (a table's ``kind`` is the step's)
+_RENAMED = {"topology": ("graph", "kind"), "law": ("law", "kind")}
+
+
+def _step_tables(
+    k: int, t: Table, swarm: SwarmConfig
+) -> tuple[str, list[tuple[str, dict[str, Any]]]]:
+    """``(kind, [(command, args), ...])`` of one step table (the paper's form gives two)."""
+    kind = t.str("kind")
+    if kind not in FILE_KINDS:
+        raise ConfigError(
+            t.path,
+            f"step[{k}] ({kind}).kind",
+            f"unknown step {kind!r}: not one of {', '.join(FILE_KINDS)}",
+        )
+    args = {key: v for key, v in t.data.items() if key != "kind"}
+    if kind in _RENAMED:
+        old, new = _RENAMED[kind]
+        if new in args:
+            raise ConfigError(
+                t.path, f"step[{k}] ({kind}).{new}", f"use {old} = ... (kind names the step)"
+            )
+        if old in args:
+            args[new] = args.pop(old)
+    if kind == "hold" and "duration_s" not in args:
+        raise ConfigError(
+            t.path, f"step[{k}] ({kind}).duration_s", "required key is missing (in a file)"
+        )
+    if kind == "form" and ("duration_s" in args or "centroid_m" in args or "shape" not in args):
+        # the paper's form: hold the formation with the centroid at centroid_m for duration_s
+        ft = Table(args, t.path, f"step[{k}] ({kind})")
+        duration = ft.num("duration_s", positive=True)
+        centroid = list(ft.vec("centroid_m", 2, [0.0, 0.0]))
+        label = ft.str("label", "form")
+        out: list[tuple[str, dict[str, Any]]] = []
+        if ft.has("shape"):
+            form_args = {key: args[key] for key in args if key not in ("duration_s", "centroid_m")}
+            form_args.setdefault("size_m", swarm.formation.size_m)
+            out.append(("form", form_args))
+            for key in form_args:
+                ft.raw(key, None)
+        ft.done()
+        ref = {"kind": "constant", "point_m": centroid}
+        out.append(("track", {"reference": ref, "duration_s": duration, "label": label}))
+        return kind, out
+    return kind, [(kind, args)]
+
+
+def parse_steps(
+    tables: list[Table], swarm: SwarmConfig, path: str
+) -> tuple[tuple[st.Step, ...], tuple[int, ...]]:
+    """Checked steps of the ``[[step]]`` tables, and the table index each came from.
+
+    Each step is checked against the swarm as it is when the step starts (earlier steps' graph,
+    leader, law and formation changes applied), with the nominal reference point.
+    """
+    out: list[st.Step] = []
+    origin: list[int] = []
+    point = np.zeros(2)
+    slots = np.asarray(swarm.build_formation().slots_m)
+    for k, t in enumerate(tables):
+        kind, commands = _step_tables(k, t, swarm)
+        for command, args in commands:
+            where = f"step[{k}] ({kind})"
+            try:
+                step = st.from_command(command, args)
+                st.check_step(step, swarm, None, start_m=point, slots_m=slots)
+            except st.StepError as exc:
+                fld = exc.field
+                if kind in _RENAMED and fld == _RENAMED[kind][1]:
+                    fld = _RENAMED[kind][0]
+                raise ConfigError(path, f"{where}.{fld}" if fld else where, exc.reason) from None
+            swarm = st.apply(step, swarm)
+            if isinstance(step, st.Form):
+                slots = np.asarray(st.build_formation(step, swarm.n).slots_m)
+            point = _end_point(step, point)
+            out.append(step)
+            origin.append(k)
+    return tuple(out), tuple(origin)
+
+
+def _end_point(step: st.Step, point: np.ndarray) -> np.ndarray:
+    if isinstance(step, st.MoveTo):
+        return np.asarray(step.point_m, dtype=float)
+    if isinstance(step, st.Track):
+        ref = reference_from_spec(step.reference, point, step.duration_s)
+        return np.asarray(ref.sample(step.duration_s).pos_m, dtype=float)
+    return point
+
+
+def segment_reference(step: st.Step, point: np.ndarray) -> ref_mod.Reference | None:
+    """The reference a timed step flies from ``point`` (step-local time), None if it sets none.
+
+    Hold, Form (during its transition) and WaitUntil: the point held; MoveTo: the quintic ramp;
+    Track: its reference."""
+    if isinstance(step, st.MoveTo):
+        return ref_mod.Ramp(point, step.point_m, step.duration_s, True)
+    if isinstance(step, st.Track):
+        return reference_from_spec(step.reference, point, step.duration_s)
+    if isinstance(step, st.Hold | st.Form | st.WaitUntil):
+        return ref_mod.Constant(point)
+    return None
+
+
+def nominal_timeline(
+    steps: tuple[st.Step, ...],
+) -> tuple[ref_mod.Reference, tuple[tuple[str, float, float], ...]]:
+    """The centroid reference and the phases ``(label, t0, t1)`` if every untimed step (takeoff,
+    wait, land, an indefinite hold) took no time: the schedule of a mission made of timed steps.
+
+    Phase labels are ``"<n> <describe(step)>"``, n counting the phases from 1."""
+    segments: list[tuple[float, ref_mod.Reference]] = []
+    phases: list[tuple[str, float, float]] = []
+    point = np.zeros(2)
+    t = 0.0
+    for step in steps:
+        d = st.duration_of(step)
+        if d:
+            ref = segment_reference(step, point)
+            assert ref is not None
+            segments.append((d, ref))
+            phases.append((f"{len(phases) + 1} {st.describe(step)}", t, t + d))
+            t += d
+        point = _end_point(step, point)
+    reference: ref_mod.Reference = (
+        ref_mod.Piecewise(segments) if segments else ref_mod.Constant(point)
+    )
+    return reference, tuple(phases)
+
+
+def parse_mission(
+    data: Mapping[str, Any],
+    path: str,
+    base_dir: Path | None = None,
+    swarm_loader: Callable[[str], SwarmConfig] | None = None,
+) -> MissionConfig:
+    """Validate a parsed mission table; the swarm file is loaded relative to ``base_dir``."""
+    top = Table(dict(data), path)
+    name = top.str("name")
+    swarm_rel = top.str("swarm")
+    if swarm_loader is not None:
+        swarm = swarm_loader(swarm_rel)
+    else:
+        swarm_path = (base_dir or Path(".")) / swarm_rel
+        if not swarm_path.is_file():
+            raise top.error("swarm", f"no such swarm file: {swarm_path}")
+        swarm = load_swarm(swarm_path)
+    if top.has("overrides"):
+        ot = top.table("overrides")
+        law = ot.str("law", swarm.law.kind, LAW_KINDS)
+        ot.done()
+        if law != swarm.law.kind:
+            swarm = replace(swarm, law=replace(swarm.law, kind=law))
+            try:
+                check_swarm(swarm)
+            except ConfigError as exc:
+                raise ConfigError(path, "overrides.law", f"{exc.field}: {exc.reason}") from None
+    tables = top.tables("step")
+    if not tables:
+        raise top.error("step", "at least one [[step]] table is required")
+    steps, origin = parse_steps(tables, swarm, path)
+    top.done()
+    reference, phases = nominal_timeline(steps)
+    return MissionConfig(path, name, swarm, steps, reference, phases, origin)
