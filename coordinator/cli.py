@@ -23,6 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "agent": ("agent", "run one vehicle's agent alone"),
     "router": ("router", "run a Zenoh router for multi-host swarms"),
     "dash": ("dash", "the operator's terminal dashboard (Zenoh only)"),
+    "mission": ("mission", "check a mission offline, or run it on a running swarm"),
+    "cmd": ("cmd", "send one mission step to a running swarm"),
 }
 
 

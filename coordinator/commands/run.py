@@ -13,6 +13,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mission", help="mission TOML: its reference goes to the leader")
     parser.add_argument("--law", choices=("A", "B"), help="override the swarm's law")
     parser.add_argument("--topology", help="override the swarm's graph kind")
+    parser.add_argument(
+        "--no-takeoff",
+        action="store_true",
+        help="connect and wait for arm/takeoff commands (formup cmd, dashboard)",
+    )
     swarmrun.add_bus_arguments(parser)
 
 
@@ -20,7 +25,9 @@ def run(args: argparse.Namespace) -> int:
     swarm, mission = swarmrun.load_swarm_and_mission(args.swarm, args.mission)
     bus = swarmrun.open_bus_for(swarm, args)
     try:
-        sup = swarmrun.build_supervisor(swarm, mission, None, bus, args.law, args.topology)
+        sup = swarmrun.build_supervisor(
+            swarm, mission, None, bus, args.law, args.topology, auto_takeoff=not args.no_takeoff
+        )
         asyncio.run(swarmrun.fly(sup))
         if mission is not None:
             print(swarmrun.phase_table(sup, mission))

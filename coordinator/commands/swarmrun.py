@@ -13,6 +13,7 @@ import contextlib
 import signal
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 from coordinator.config import MissionConfig, SwarmConfig
 
@@ -51,6 +52,32 @@ def load_swarm_and_mission(
     return swarm, mission
 
 
+def mission_commands(mission: MissionConfig) -> list[tuple[str, dict[str, Any]]]:
+    """The mission's steps as ``(command, args)`` for the coordinator's executor."""
+    from coordinator.mission import steps as steps_mod
+
+    out: list[tuple[str, dict[str, Any]]] = []
+    for k, step in enumerate(mission.steps):
+        if hasattr(step, "label"):  # a coordinator.mission.steps step
+            command, args = steps_mod.to_command(step)  # type: ignore[arg-type]
+        elif step.kind == "form":  # the first mission format: form (hold at centroid_m)
+            ref = {"kind": "constant", "point_m": list(step.centroid_m)}
+            command, args = "track", {"reference": ref, "duration_s": step.duration_s}
+        elif step.kind == "hold":
+            command, args = "hold", {"duration_s": step.duration_s}
+        else:
+            spec = dict(step.reference.params) if step.reference else {}
+            spec["kind"] = step.reference.kind if step.reference else "constant"
+            command, args = "track", {"reference": spec, "duration_s": step.duration_s}
+        if not args.get("label"):
+            name = getattr(step, "kind", command)
+            if command == "track" and name != "form":
+                name = f"track {args['reference'].get('kind', '')}".strip()
+            args["label"] = f"{k + 1} {name}"
+        out.append((command, args))
+    return out
+
+
 def build_supervisor(
     swarm: SwarmConfig,
     mission: MissionConfig | None,
@@ -58,13 +85,17 @@ def build_supervisor(
     bus: object,
     law: str | None = None,
     topology: str | None = None,
-) -> object:
-    """A Supervisor for the vehicles ``hosted_ids`` (1-based; None: all) of ``swarm``."""
+    auto_takeoff: bool = True,
+) -> Any:
+    """A Supervisor for the vehicles ``hosted_ids`` (1-based; None: all) of ``swarm``.
+
+    With a mission, the coordinator runs its steps after arm and takeoff, lands and returns."""
     from coordinator.law.laws import InnerLoop
     from coordinator.law.outer import OuterGains
     from coordinator.link.profiles import FlightConfig
     from coordinator.link.vehicle import LinkConfig
-    from coordinator.runtime.agent import LawSettings
+    from coordinator.mission import steps as steps_mod
+    from coordinator.runtime.plan import LawSettings, Plan
     from coordinator.runtime.supervisor import HostedVehicle, Supervisor
 
     ids = [str(v.id) for v in swarm.vehicles]
@@ -80,17 +111,25 @@ def build_supervisor(
         for k, v in enumerate(swarm.vehicles)
         if v.id in wanted
     ]  # fmt: skip
-    graph = swarm.build_graph(topology)
     settings = LawSettings(
         kind=law or swarm.law.kind, a=swarm.law.a, b=swarm.law.b, inner=InnerLoop(),
         outer=OuterGains(), altitude_m=swarm.altitude_m,
     )  # fmt: skip
-    reference = mission.reference.sample if mission is not None else None
-    duration = mission.duration_s if mission is not None else None
-    return Supervisor(
-        bus, ids, hosted, graph, swarm.build_formation(), settings, reference, duration,  # type: ignore[arg-type]
-        rate_hz=swarm.rate_hz, phases=mission.phases() if mission is not None else (),
+    plan = Plan(swarm.build_graph(topology), swarm.build_formation(), settings)
+    sup: Any = None
+
+    def check(step: object) -> None:
+        steps_mod.check_step(
+            step, swarm, plan.graph, start_m=sup.reference_point(),  # type: ignore[arg-type]
+            slots_m=plan.slots_m(sup.clock.now_s()),
+        )  # fmt: skip
+
+    sup = Supervisor(
+        bus, ids, hosted, plan, mission_commands(mission) if mission is not None else (),  # type: ignore[arg-type]
+        auto_takeoff=auto_takeoff, exit_when_done=mission is not None, rate_hz=swarm.rate_hz,
+        check_step=check,
     )  # fmt: skip
+    return sup
 
 
 def open_bus_for(swarm: SwarmConfig, args: argparse.Namespace) -> object:
@@ -126,9 +165,11 @@ def phase_table(supervisor: object, mission: MissionConfig) -> str:
     pos = ned_to_paper(np.array(rec.pos_ned_m))
     eul = np.array(rec.euler_rad)
     tilt = np.arccos(np.clip(np.cos(eul[..., 0]) * np.cos(eul[..., 1]), -1.0, 1.0))
-    ref = np.array([mission.reference.sample(t).pos_m for t in rec.t_s])
+    ref = np.array(rec.ref_m)
+    phases = [(label, t0, t1) for label, t0, t1, _ in supervisor.executor.timeline  # type: ignore[attr-defined]
+              if np.isfinite(t0) and t1 - t0 > 0.5]  # fmt: skip
     metrics = phase_metrics(
         np.array(rec.t_s), pos, ref, supervisor.slots, supervisor.weights,  # type: ignore[attr-defined]
-        mission.phases(), tilt_rad=tilt,
+        phases, tilt_rad=tilt,
     )  # fmt: skip
     return format_table(metrics)

@@ -41,29 +41,17 @@ import numpy as np
 
 from coordinator.bus.codec import SetpointMsg, StateFlags, VehicleStateMsg
 from coordinator.law import laws
-from coordinator.law.formation import Formation
 from coordinator.law.frames import ned_to_paper
-from coordinator.law.graph import Graph
-from coordinator.law.outer import OuterGains, attitude_target
+from coordinator.law.outer import attitude_target
 from coordinator.law.reference import RefSample
 from coordinator.runtime.clock import Clock, Ticker
+from coordinator.runtime.plan import LawSettings, Plan
 from coordinator.runtime.store import LatestStore
+
+__all__ = ["Agent", "AgentStats", "LawSettings", "VehicleIO", "io_from_autopilot"]
 
 #: a neighbour's state older than this (s) is not used: the agent holds its last command
 STALE_S = 0.5
-
-
-@dataclass(frozen=True)
-class LawSettings:
-    """Which law flies and its numbers (the same for every agent of a swarm)."""
-
-    kind: str  # "A" or "B"
-    a: laws.LawAGains
-    b: laws.LawBGains
-    inner: laws.InnerLoop
-    outer: OuterGains
-    altitude_m: float
-    g_mps2: float = 9.81
 
 
 @dataclass
@@ -112,150 +100,142 @@ def io_from_autopilot(autopilot: object) -> VehicleIO:
 
 
 class Agent:
-    """The formation agent of vehicle ``index`` (0-based) in ``graph``."""
+    """The formation agent of vehicle ``index`` (0-based), flying what ``plan`` says."""
 
     def __init__(
         self,
         index: int,
         vehicle_ids: list[str],
-        graph: Graph,
-        formation: Formation,
-        settings: LawSettings,
+        plan: Plan,
         io: VehicleIO,
         states: LatestStore[str, VehicleStateMsg],
         clock: Clock,
         publish_state: Callable[[VehicleStateMsg], None],
         publish_setpoint: Callable[[SetpointMsg], None],
-        reference: Callable[[float], RefSample] | None = None,
         rate_hz: float = 50.0,
     ) -> None:
         self.index = index
         self.ids = vehicle_ids
         self.vehicle_id = vehicle_ids[index]
-        self.graph = graph
-        self.settings = settings
+        self.plan = plan
         self.io = io
         self.states = states
         self.clock = clock
         self.publish_state = publish_state
         self.publish_setpoint = publish_setpoint
-        self.reference = reference
         self.rate_hz = rate_hz
-        self.is_leader = index == graph.leader
-        self.neighbours = list(graph.neighbours[index])
-        self.parent = graph.parent_tree()[index]
-        self.weights = np.asarray(graph.centroid_weights(), dtype=float)
-        slots = np.asarray(formation.centred(self.weights).slots_m, dtype=float)
-        self.slots = slots
         self.stats = AgentStats()
+        self.ticker: Ticker | None = None
         self.seq = 0
-        self.mission_t0_s: float | None = None
         self.yaw_hold_rad: float | None = None
         self.last_ref: RefSample | None = None
         self.last_xi = np.zeros(2)
         self.last_xi_dot = np.zeros(2)
-        self.altitude_m = settings.altitude_m
-        if settings.kind == "B":
-            laws.check_law_b_stability(graph, settings.b)
+        self._version = -1
+        self._derive()
+
+    def _derive(self) -> None:
+        """What the agent takes from the plan, recomputed once per plan change."""
+        g = self.plan.graph
+        self.graph = g
+        self.is_leader = self.index == g.leader
+        self.neighbours = list(g.neighbours[self.index])
+        self.parent = g.parent_tree()[self.index]
+        self.weights = self.plan.weights()
+        self._version = self.plan.version
 
     @property
     def sources(self) -> list[str]:
         """The vehicle ids whose states this agent reads (neighbours; all, for the leader)."""
+        if self._version != self.plan.version:
+            self._derive()
         if self.is_leader:
             return [v for k, v in enumerate(self.ids) if k != self.index]
         return [self.ids[j] for j in self.neighbours]
 
-    def start_mission(self, t0_s: float) -> None:
-        """The reference's time origin (leader), in clock seconds."""
-        self.mission_t0_s = t0_s
-
     # -- one cycle ---------------------------------------------------------------------------
 
-    def _own(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float] | None:
+    def _own(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float] | None:
         s = self.io.state()
         if not (s.has_position and s.has_attitude):  # type: ignore[attr-defined]
             return None
-        pos = ned_to_paper(s.pos_ned_m)  # type: ignore[attr-defined]
-        vel = ned_to_paper(s.vel_ned_mps)  # type: ignore[attr-defined]
-        euler = np.asarray(s.euler_rad, dtype=float)  # type: ignore[attr-defined]
+        pos_ned = np.asarray(s.pos_ned_m, dtype=float)  # type: ignore[attr-defined]
+        vel_ned = np.asarray(s.vel_ned_mps, dtype=float)  # type: ignore[attr-defined]
+        np.asarray(s.euler_rad, dtype=float)  # type: ignore[attr-defined]
         t_rx = max(s.t_position_s, s.t_attitude_s)  # type: ignore[attr-defined]
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+        if not (np.all(np.isfinite(pos_ned)) and np.all(np.isfinite(vel_ned))):
             return None
-        return pos, vel, euler, float(t_rx), float(s.pos_ned_m[2])  # type: ignore[attr-defined]
+        return pos_ned, vel_ned, ned_to_paper(pos_ned), ned_to_paper(vel_ned), float(t_rx)
 
-    def _neighbour(self, j: int, now_s: float) -> VehicleStateMsg | None:
+    def _fresh(self, j: int, now_s: float) -> VehicleStateMsg | None:
         entry = self.states.get(self.ids[j])
         if entry is None or now_s - entry.received_s > STALE_S:
             return None
         return entry.value
 
-    def _ref(self, now_s: float) -> RefSample | None:
-        if self.reference is None or self.mission_t0_s is None:
-            return None
-        return self.reference(now_s - self.mission_t0_s)
-
     def step(self, now_s: float) -> SetpointMsg | None:
         """One control cycle at clock time ``now_s``; returns the setpoint sent (or None)."""
+        if self._version != self.plan.version:
+            self._derive()
         own = self._own()
         if own is None:
             self.stats.skipped_no_state += 1
             return None
-        pos3, vel3, euler, t_rx, _ = own
+        pos_ned, vel_ned, pos3, vel3, t_rx = own
+        euler = np.asarray(self.io.state().euler_rad, dtype=float)  # type: ignore[attr-defined]
         x, v = pos3[:2], vel3[:2]
         if self.yaw_hold_rad is None:
             self.yaw_hold_rad = float(euler[2])
-        nbrs = [self._neighbour(j, now_s) for j in self.neighbours]
-        if any(m is None for m in nbrs):
+        slots = self.plan.slots_m(now_s)
+        nbrs = [(j, self._fresh(j, now_s)) for j in self.neighbours]
+        fresh = [(j, m) for j, m in nbrs if m is not None]
+        if len(fresh) < len(nbrs):
             self.stats.stale_neighbour += 1
-            nbrs_ok = [m for m in nbrs if m is not None]
-            idx_ok = [j for j, m in zip(self.neighbours, nbrs, strict=True) if m is not None]
-        else:
-            nbrs_ok, idx_ok = nbrs, list(self.neighbours)  # type: ignore[assignment]
-        st = self.settings
-        ref = self._ref(now_s) if self.is_leader else None
+        idx_ok = [j for j, _ in fresh]
+        st = self.plan.settings
+        ref = self.plan.ref_sample(now_s) if self.is_leader else None
         self.last_ref = ref
         leader_u = np.zeros(2)
         if st.kind == "A":
-            nb_pos = np.array([ned_to_paper(m.pos_ned_m)[:2] for m in nbrs_ok]).reshape(-1, 2)
+            nb_pos = np.array([ned_to_paper(m.pos_ned_m)[:2] for _, m in fresh]).reshape(-1, 2)
             pull = None
             if self.is_leader and ref is not None:
-                cm = self._centroid_pos(x, now_s)
+                cm = self._centroid(x, now_s, lambda m: ned_to_paper(m.pos_ned_m)[:2])
                 if cm is not None:
                     pull = laws.leader_pull_a(cm, ref.pos_m, st.a, float(self.weights[self.index]))
                     leader_u = np.asarray(pull, dtype=float)
             out = laws.law_a_agent(
-                x, v, self.slots[self.index], nb_pos, self.slots[idx_ok], st.a, st.inner,
-                st.g_mps2, leader_pull_m=pull,
+                x, v, slots[self.index], nb_pos, slots[idx_ok], st.a, st.inner, st.g_mps2,
+                leader_pull_m=pull,
             )  # fmt: skip
-            xi = v + st.b.kappa * (x - self.slots[self.index])
+            xi = v + st.b.kappa * (x - slots[self.index])
             xi_dot = np.zeros(2)
         else:
-            nb_xi = np.array([m.xi for m in nbrs_ok]).reshape(-1, 2)
-            xi_own = v + st.b.kappa * (x - self.slots[self.index])
+            nb_xi = np.array([m.xi for _, m in fresh]).reshape(-1, 2)
+            common = {"tilt_max_rad": st.inner.tilt_max_rad, "g_mps2": st.g_mps2}
             if self.is_leader:
                 u_l = np.zeros(2)
                 if ref is not None:
-                    xi_cm = self._centroid_xi(xi_own, now_s)
+                    xi_own = v + st.b.kappa * (x - slots[self.index])
+                    xi_cm = self._centroid(xi_own, now_s, lambda m: np.asarray(m.xi, float))
                     if xi_cm is not None:
                         u_l = laws.leader_input_b(xi_cm, ref, st.b)
                 leader_u = np.asarray(u_l, dtype=float)
                 out = laws.law_b_agent(
-                    x, v, self.slots[self.index], nb_xi, st.b, leader_input_mps2=u_l,
-                    tilt_max_rad=st.inner.tilt_max_rad, g_mps2=st.g_mps2,
-                )  # fmt: skip
+                    x, v, slots[self.index], nb_xi, st.b, leader_input_mps2=u_l, **common
+                )
             else:
-                parent_msg = self._neighbour(self.parent, now_s)
+                parent_msg = self._fresh(self.parent, now_s)
                 parent_xi_dot = np.zeros(2) if parent_msg is None else np.array(parent_msg.xi_dot)
                 out = laws.law_b_agent(
-                    x, v, self.slots[self.index], nb_xi, st.b,
-                    parent_xi_dot_mps2=parent_xi_dot,
-                    tilt_max_rad=st.inner.tilt_max_rad, g_mps2=st.g_mps2,
+                    x, v, slots[self.index], nb_xi, st.b, parent_xi_dot_mps2=parent_xi_dot,
+                    **common,
                 )  # fmt: skip
             xi = np.asarray(out.xi, dtype=float)
             xi_dot = np.asarray(out.xi_dot, dtype=float)
         self.last_xi, self.last_xi_dot = xi, xi_dot
         target = attitude_target(
-            out.acc_cmd_mps2, euler[2], pos3[2], vel3[2], self.altitude_m, euler[0], euler[1],
+            out.acc_cmd_mps2, euler[2], pos3[2], vel3[2], st.altitude_m, euler[0], euler[1],
             st.outer, st.g_mps2, yaw_d_rad=self.yaw_hold_rad,
         )  # fmt: skip
         q = tuple(float(c) for c in np.asarray(target.q_wxyz).reshape(4))
@@ -266,58 +246,46 @@ class Agent:
         self.stats.cycles += 1
         self.seq += 1
         flags = StateFlags.LEADER if self.is_leader else 0
-        state_msg = VehicleStateMsg(
-            self.vehicle_id, self.seq, sent_s,
-            tuple(float(c) for c in ned_to_paper(pos3)),  # paper -> NED (involution)
-            tuple(float(c) for c in ned_to_paper(vel3)),
-            tuple(float(c) for c in euler),
-            tuple(float(c) for c in xi), tuple(float(c) for c in xi_dot), int(flags),
-        )  # fmt: skip
-        self.publish_state(state_msg)
+        self.publish_state(
+            VehicleStateMsg(
+                self.vehicle_id,
+                self.seq,
+                sent_s,
+                tuple(pos_ned),
+                tuple(vel_ned),
+                tuple(euler),
+                tuple(xi),
+                tuple(xi_dot),
+                int(flags),
+            )
+        )
         cons = np.nan_to_num(np.asarray(out.consensus_err_m, dtype=float), nan=0.0)
         sp = SetpointMsg(
-            self.vehicle_id, self.seq, sent_s, q, thrust,
-            tuple(float(c) for c in cons), tuple(float(c) for c in out.acc_cmd_mps2),
-            tuple(float(c) for c in leader_u),
+            self.vehicle_id, self.seq, sent_s, q, thrust, tuple(cons),
+            tuple(np.asarray(out.acc_cmd_mps2, dtype=float)), tuple(leader_u),
         )  # fmt: skip
         self.publish_setpoint(sp)
         return sp
 
-    def _others(self, now_s: float) -> list[tuple[int, VehicleStateMsg]] | None:
-        out = []
-        for k, vid in enumerate(self.ids):
+    def _centroid(
+        self, own: np.ndarray, now_s: float, value: Callable[[VehicleStateMsg], np.ndarray]
+    ) -> np.ndarray | None:
+        """``sum_i w_i q_i`` of the own quantity and every other vehicle's published one (the
+        leader's documented exception); None while any vehicle's state is missing or stale."""
+        cm = self.weights[self.index] * own
+        for k in range(len(self.ids)):
             if k == self.index:
                 continue
-            entry = self.states.get(vid)
-            if entry is None or now_s - entry.received_s > STALE_S:
+            m = self._fresh(k, now_s)
+            if m is None:
                 return None
-            out.append((k, entry.value))
-        return out
-
-    def _centroid_pos(self, own_x: np.ndarray, now_s: float) -> np.ndarray | None:
-        """``sum_i w_i x_i`` from the own position and every other vehicle's latest state."""
-        others = self._others(now_s)
-        if others is None:
-            return None
-        cm = self.weights[self.index] * own_x
-        for k, m in others:
-            cm = cm + self.weights[k] * ned_to_paper(m.pos_ned_m)[:2]
-        return cm
-
-    def _centroid_xi(self, own_xi: np.ndarray, now_s: float) -> np.ndarray | None:
-        """``sum_i w_i xi_i`` from the own xi and every other vehicle's published xi."""
-        others = self._others(now_s)
-        if others is None:
-            return None
-        cm = self.weights[self.index] * own_xi
-        for k, m in others:
-            cm = cm + self.weights[k] * np.asarray(m.xi, dtype=float)
+            cm = cm + self.weights[k] * value(m)
         return cm
 
     async def run(self, until: Callable[[], bool] | None = None) -> None:
         """Run cycles at ``rate_hz`` until ``until()`` is true (or the task is cancelled)."""
-        ticker = Ticker(self.rate_hz, self.clock)
+        self.ticker = Ticker(self.rate_hz, self.clock)
         while until is None or not until():
-            await ticker.wait()
-            self.stats.lateness_s.append(ticker.last_lateness_s)
+            await self.ticker.wait()
+            self.stats.lateness_s.append(self.ticker.last_lateness_s)
             self.step(self.clock.now_s())

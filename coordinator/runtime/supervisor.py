@@ -1,20 +1,27 @@
 """The supervisor: hosts some (or all) agents of a swarm in one process and owns their tasks.
 
-Start-up choreography, per hosted vehicle and concurrently for all of them
---------------------------------------------------------------------------
-1. wait for the vehicle's HEARTBEAT (``connect_vehicle``: the profile, PX4 or ArduPilot, is
-   chosen from it or from the configuration);
-2. message intervals for what the law needs (ATTITUDE and LOCAL_POSITION_NED at 50 Hz);
-3. enter the attitude-target mode with setpoints already streaming (PX4: setpoints first, then
-   OFFBOARD; ArduPilot: GUID_OPTIONS for raw thrust, then GUIDED_NOGPS), level at zero thrust;
-4. arm, and take off to the formation altitude at once (inside PX4's 10 s pre-flight disarm);
-5. hand over to the formation law (:class:`~coordinator.runtime.agent.Agent`).
+Start-up choreography
+---------------------
+1. Every hosted vehicle: wait for its HEARTBEAT (``connect_vehicle`` picks the PX4 or ArduPilot
+   profile from it or from the configuration), request the streams the law needs (ATTITUDE and
+   LOCAL_POSITION_NED at 50 Hz), announce the agent with a liveliness token.
+2. The coordinator (the process hosting the leader) waits until every vehicle's agent is alive,
+   then runs its steps (:mod:`coordinator.runtime.executor`): by default ``arm`` and ``takeoff``
+   to the swarm's altitude first, then the mission's steps, then ``land``.
+3. ``arm``: enter the attitude-target mode with setpoints already streaming (PX4: setpoints
+   first, then OFFBOARD; ArduPilot: GUID_OPTIONS for raw thrust, then GUIDED_NOGPS), level at zero
+   thrust, and arm; ``takeoff``: climb at once (inside PX4's 10 s pre-flight disarm), then hand
+   over to the formation law (one :class:`~coordinator.runtime.agent.Agent` per vehicle).
 
-The mission clock (the reference's t = 0) starts when every hosted agent has handed over and
-every vehicle of the swarm has published a state (agents hosted elsewhere included).
+The mission clock (t = 0 of the recording and the per-phase table) starts when the first takeoff
+completes.
 
-Shutdown (the mission's end, Ctrl-C, or a lost vehicle's policy): every vehicle is brought to a
-hold (PX4 AUTO.LOITER; ArduPilot level hover, kept alive) and then landed; setpoints never stop
+Before its agent runs, a hosted vehicle's state is still published (at ``record_hz``) so that the
+coordinator sees every vehicle armed, airborne or landed; ``StateFlags`` carry ARMED, LANDED,
+LEADER and OFFBOARD (= the formation law is flying it).
+
+Shutdown (the mission's end, Ctrl-C, SIGTERM): the agents stop, and every vehicle is brought to a
+hold (PX4 AUTO.LOITER; ArduPilot a level hover, kept alive) and then landed; setpoints never stop
 while a vehicle is in the air in an attitude-target mode.
 """
 
@@ -24,25 +31,38 @@ import asyncio
 import contextlib
 import logging
 import math
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+import os
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
-from coordinator.bus.codec import EventMsg, MetricsMsg, StatusMsg, VehicleStateMsg
+from coordinator.bus.codec import (
+    CommandMsg,
+    EventMsg,
+    MetricsMsg,
+    StateFlags,
+    StatusMsg,
+    VehicleStateMsg,
+)
 from coordinator.bus.session import Bus
-from coordinator.law.formation import Formation
+from coordinator.errors import FormupError
 from coordinator.law.frames import ned_to_paper
-from coordinator.law.graph import Graph
 from coordinator.law.metrics import edge_errors, formation_errors, weighted_centroid
-from coordinator.law.reference import RefSample
 from coordinator.link.profiles import AttitudeTarget, Autopilot, FlightConfig, connect_vehicle
-from coordinator.link.vehicle import LinkConfig
-from coordinator.runtime.agent import Agent, LawSettings, io_from_autopilot
+from coordinator.link.vehicle import LinkConfig, LinkTimeout
+from coordinator.runtime.agent import Agent, io_from_autopilot
 from coordinator.runtime.clock import Clock, MonotonicClock
+from coordinator.runtime.executor import Executor, apply_to_plan, swarm_condition
+from coordinator.runtime.plan import Plan
 from coordinator.runtime.store import LatestStore
 
 log = logging.getLogger("formup.supervisor")
+
+FLIGHT_COMMANDS = ("arm", "takeoff", "land", "disarm")
+PLAN_COMMANDS = ("form", "topology", "law", "leader")
+_LANDED_STATES = (1,)  # MAV_LANDED_STATE_ON_GROUND
 
 
 @dataclass(frozen=True)
@@ -59,230 +79,403 @@ class HostedVehicle:
 
 @dataclass
 class Recording:
-    """Time series the supervisor records at ``record_hz`` (mission time base, seconds).
+    """Time series recorded at ``record_hz`` (mission time base, seconds).
 
-    ``pos_ned_m`` ``(T, N, 3)`` from the vehicles' published states; ``ref_m`` ``(T, 2)`` the
-    leader's reference in the paper's axes (NaN where not known here).
+    ``pos_ned_m`` ``(T, N, 3)`` from the vehicles' states; ``ref_m`` ``(T, 2)`` the leader's
+    reference in the paper's axes (NaN where not known here); ``slots_m`` ``(T, N, 2)``.
     """
 
     t_s: list[float] = field(default_factory=list)
     pos_ned_m: list[np.ndarray] = field(default_factory=list)
     euler_rad: list[np.ndarray] = field(default_factory=list)
     ref_m: list[np.ndarray] = field(default_factory=list)
+    slots_m: list[np.ndarray] = field(default_factory=list)
 
 
 class Supervisor:
-    """Runs the agents of ``hosted`` vehicles (indices into ``vehicle_ids``) over ``bus``."""
+    """Runs the agents of ``hosted`` vehicles (indices into ``vehicle_ids``) over ``bus``.
+
+    ``steps`` are ``(command, args)`` pairs the coordinator runs after ``arm`` and ``takeoff``
+    (``auto_takeoff``); ``exit_when_done`` lands and returns once they have run.
+    """
 
     def __init__(
         self,
         bus: Bus,
         vehicle_ids: list[str],
         hosted: Sequence[HostedVehicle],
-        graph: Graph,
-        formation: Formation,
-        settings: LawSettings,
-        reference: Callable[[float], RefSample] | None,
-        mission_duration_s: float | None,
+        plan: Plan,
+        steps: Sequence[tuple[str, Mapping[str, Any]]] = (),
+        *,
+        auto_takeoff: bool = True,
+        exit_when_done: bool = False,
         rate_hz: float = 50.0,
-        phases: Sequence[tuple[str, float, float]] = (),
         clock: Clock | None = None,
         on_line: Callable[[str], None] = print,
         record_hz: float = 20.0,
         metrics_hz: float = 10.0,
+        check_step: Callable[[Any], None] | None = None,
+        alive_timeout_s: float = 60.0,
     ) -> None:
         self.bus = bus
         self.ids = vehicle_ids
         self.hosted = list(hosted)
-        self.graph = graph
-        self.formation = formation
-        self.settings = settings
-        self.reference = reference
-        self.mission_duration_s = mission_duration_s
-        self.phases = list(phases)
+        self.plan = plan
+        self.initial_steps = list(steps)
+        self.auto_takeoff = auto_takeoff
+        self.exit_when_done = exit_when_done
         self.rate_hz = rate_hz
         self.clock = clock or MonotonicClock()
         self.say = on_line
         self.record_hz = record_hz
         self.metrics_hz = metrics_hz
+        self._check_step = check_step
+        self.alive_timeout_s = alive_timeout_s
+        self.process_id = f"p{os.getpid()}-{id(self) & 0xFFFF:x}"
+        self.is_coordinator = any(h.index == plan.graph.leader for h in self.hosted)
         self.states: LatestStore[str, VehicleStateMsg] = LatestStore()
         self.autopilots: dict[int, Autopilot] = {}
         self.agents: dict[int, Agent] = {}
+        self.agent_tasks: dict[int, asyncio.Task[None]] = {}
         self.recording = Recording()
         self.mission_t0_s: float | None = None
         self.lost: set[str] = set()
         self.events: list[str] = []
+        self.executor = Executor(self)
+        self._subs: dict[str, Any] = {}
+        self._sub_version = -1
         self._stop = asyncio.Event()
-        self._handed_over: set[int] = set()
-        self.weights = np.asarray(graph.centroid_weights(), dtype=float)
-        self.slots = np.asarray(formation.centred(self.weights).slots_m, dtype=float)
+        self._landing: set[int] = set()
+        self._alive: Any = None
+        self._seq = 0
+        self._lambda2 = (-1, 0.0)
+
+    # -- identity ----------------------------------------------------------------------------
+
+    @property
+    def slots(self) -> np.ndarray:
+        return self.plan.slots_m(self.clock.now_s())
+
+    @property
+    def weights(self) -> np.ndarray:
+        return self.plan.weights()
+
+    @property
+    def settings(self) -> Any:
+        return self.plan.settings
+
+    def hosted_indices(self) -> set[int]:
+        return {h.index for h in self.hosted}
+
+    def index_of(self, vehicle: int | str) -> int:
+        vid = str(vehicle)
+        if vid not in self.ids:
+            raise FormupError(f"no vehicle {vid} in this swarm (have {self.ids})")
+        return self.ids.index(vid)
+
+    def mission_time_s(self) -> float:
+        """Seconds since the mission clock started (NaN before: arm and the first takeoff)."""
+        if self.mission_t0_s is None:
+            return math.nan
+        return self.clock.now_s() - self.mission_t0_s
 
     # -- subscriptions -----------------------------------------------------------------------
 
     def sources(self) -> list[str]:
-        """The vehicle ids this process subscribes to: the union of its agents' sources."""
+        """Vehicle ids this process subscribes to: its agents' in-neighbours (agents hosted here
+        too: they share state over Zenoh like any other), and every vehicle when it hosts the
+        leader (the centroid) or coordinates (the steps' conditions)."""
+        g = self.plan.graph
+        if self.is_coordinator or any(h.index == g.leader for h in self.hosted):
+            return list(self.ids)
         wanted: set[str] = set()
         for h in self.hosted:
-            idx = h.index
-            if idx == self.graph.leader:
-                wanted.update(v for v in self.ids if v != h.vehicle_id)
-            else:
-                wanted.update(self.ids[j] for j in self.graph.neighbours[idx])
+            wanted.update(self.ids[j] for j in g.neighbours[h.index])
         return sorted(wanted)
 
-    def _subscribe(self) -> None:
-        for vid in self.sources():
-            self.bus.subscribe_state(vid, self._on_state)
+    def _resubscribe(self) -> None:
+        """Match the state subscriptions to :meth:`sources` (after a plan change)."""
+        if self._sub_version == self.plan.version:
+            return
+        self._sub_version = self.plan.version
+        want = set(self.sources())
+        for vid in list(self._subs):
+            if vid not in want:
+                self._subs.pop(vid).close()
+        for vid in want:
+            if vid not in self._subs:
+                self._subs[vid] = self.bus.subscribe_state(vid, self._on_state)
 
     def _on_state(self, msg: VehicleStateMsg) -> None:
         self.states.put(msg.vehicle_id, msg, self.clock.now_s())
 
+    def reply(self, state: str, command_id: str, detail: str,
+              data: Mapping[str, Any] | None = None) -> None:  # fmt: skip
+        """An event for a step (published by the coordinator only) and a log line."""
+        if state in ("running", "done", "failed", "rejected"):
+            self.say(f"step {command_id}: {state}: {detail}")
+        if self.is_coordinator:
+            with contextlib.suppress(FormupError):
+                self.bus.publish_event(
+                    EventMsg(state, command_id, detail, dict(data or {}), self.clock.now_s())
+                )
+
     def event(self, state: str, detail: str) -> None:
-        """Log a line, keep it, and publish it as an EventMsg."""
+        """An unsolicited event (lost vehicles, mission clock) and a log line."""
         self.events.append(detail)
         self.say(detail)
-        with contextlib.suppress(Exception):
+        with contextlib.suppress(FormupError):
             self.bus.publish_event(EventMsg(state, "", detail, {}, self.clock.now_s()))
 
-    # -- the choreography --------------------------------------------------------------------
+    # -- commands ----------------------------------------------------------------------------
 
-    async def _bring_up(self, h: HostedVehicle) -> None:
-        ap = await connect_vehicle(
-            h.connection, h.flight, h.link, name=f"vehicle {h.vehicle_id}",
-            timeout_s=15.0,
-        )  # fmt: skip
+    def check_step(self, step: Any) -> None:
+        if self._check_step is not None:
+            self._check_step(step)
+
+    def _on_command(self, msg: CommandMsg) -> None:
+        if msg.command == "apply":
+            if msg.source != self.process_id:
+                asyncio.get_running_loop().create_task(
+                    self._apply_local(str(msg.args.get("command")), msg.args.get("args", {}))
+                )
+            return
+        if self.is_coordinator:
+            self.executor.submit(msg.command, msg.args, msg.command_id, msg.source)
+
+    async def apply(self, command: str, args: Mapping[str, Any]) -> None:
+        """Broadcast a plan or flight command to every process and carry it out here."""
+        with contextlib.suppress(FormupError):
+            self.bus.publish_command(
+                CommandMsg(
+                    "apply",
+                    f"{self.process_id}-{command}",
+                    {"command": command, "args": dict(args)},
+                    self.process_id,
+                    self.clock.now_s(),
+                )
+            )
+        await self._apply_local(command, args)
+
+    async def _apply_local(self, command: str, args: Mapping[str, Any]) -> None:
+        try:
+            if command in PLAN_COMMANDS:
+                apply_to_plan(self.plan, len(self.ids), self.ids, command, args, self.clock.now_s())
+                self._resubscribe()
+                self.say(f"plan: {command} {dict(args)}")
+            elif command == "arm":
+                await asyncio.gather(*(self._arm(i) for i in self.autopilots))
+            elif command == "takeoff":
+                alt = float(args["altitude_m"])
+                self.plan.set_settings(replace(self.plan.settings, altitude_m=alt))
+                await asyncio.gather(*(self._takeoff(i, alt) for i in self.autopilots))
+            elif command == "land":
+                await asyncio.gather(*(self._land(i) for i in self.autopilots))
+            elif command == "disarm":
+                await asyncio.gather(*(self._disarm(i) for i in self.autopilots))
+        except FormupError as exc:
+            self.say(f"{command}: {exc}")
+            if not self.is_coordinator:
+                return
+            raise
+
+    # -- flight operations on this process's vehicles ----------------------------------------
+
+    async def _connect(self, h: HostedVehicle) -> None:
+        ap = await connect_vehicle(h.connection, h.flight, h.link, name=f"vehicle {h.vehicle_id}",
+                                   timeout_s=15.0)  # fmt: skip
         self.autopilots[h.index] = ap
-        ap.link.lost_callbacks.append(lambda link, lost, vid=h.vehicle_id: self._on_lost(vid, lost))
+        ap.link.lost_callbacks.append(lambda _l, lost, vid=h.vehicle_id: self._on_lost(vid, lost))
         self.say(f"vehicle {h.vehicle_id}: {ap.name} on {h.connection}")
         await ap.request_streams(max(50.0, self.rate_hz))
-        await self._wait_position(ap)
-        await ap.prepare_offboard(AttitudeTarget(thrust_norm=0.0))
-        await ap.arm()
-        await ap.takeoff(self.settings.altitude_m)
-        self.say(f"vehicle {h.vehicle_id}: at {self.settings.altitude_m:.1f} m, formation law on")
-
-    async def _wait_position(self, ap: Autopilot, timeout_s: float = 10.0) -> None:
         t0 = self.clock.now_s()
         while not (ap.link.state.has_position and ap.link.state.has_attitude):
-            if self.clock.now_s() - t0 > timeout_s:
-                from coordinator.link.vehicle import LinkTimeout
-
-                raise LinkTimeout(ap.link.name, timeout_s, "LOCAL_POSITION_NED and ATTITUDE")
+            if self.clock.now_s() - t0 > 10.0:
+                raise LinkTimeout(ap.link.name, 10.0, "LOCAL_POSITION_NED and ATTITUDE")
             await asyncio.sleep(0.05)
+        self.bus.declare_alive(h.vehicle_id)
+
+    async def _arm(self, index: int) -> None:
+        ap = self.autopilots[index]
+        if ap.link.state.armed:
+            return
+        self._landing.discard(index)
+        await ap.prepare_offboard(AttitudeTarget(thrust_norm=0.0))
+        await ap.arm()
+
+    async def _takeoff(self, index: int, altitude_m: float) -> None:
+        ap = self.autopilots[index]
+        if index in self.agent_tasks and not self.agent_tasks[index].done():
+            return  # already flying the law: the new altitude is in the plan
+        await ap.takeoff(altitude_m)
+        self.say(f"vehicle {self.ids[index]}: at {altitude_m:.1f} m, formation law on")
+        agent = Agent(
+            index, self.ids, self.plan, io_from_autopilot(ap), self.states, self.clock,
+            self.bus.publish_state, self.bus.publish_setpoint, self.rate_hz,
+        )  # fmt: skip
+        self.agents[index] = agent
+        self.agent_tasks[index] = asyncio.create_task(agent.run(until=self._stop.is_set))
+
+    async def _stop_agent(self, index: int) -> None:
+        task = self.agent_tasks.pop(index, None)
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+
+    async def _land(self, index: int) -> None:
+        ap = self.autopilots[index]
+        self._landing.add(index)
+        await self._stop_agent(index)
+        with contextlib.suppress(FormupError):
+            await ap.hold()
+        await ap.land()
+
+    async def _disarm(self, index: int) -> None:
+        ap = self.autopilots[index]
+        if ap.link.state.armed:
+            await ap.disarm(force=False)
 
     def _on_lost(self, vid: str, lost: bool) -> None:
         if lost and vid not in self.lost:
             self.lost.add(vid)
             self.event("info", f"vehicle {vid}: LOST (no heartbeat)")
+        elif not lost and vid in self.lost:
+            self.lost.discard(vid)
+            self.event("info", f"vehicle {vid}: regained")
 
-    def _make_agent(self, h: HostedVehicle) -> Agent:
-        ap = self.autopilots[h.index]
-        return Agent(
-            h.index, self.ids, self.graph, self.formation, self.settings, io_from_autopilot(ap),
-            self.states, self.clock, self.bus.publish_state, self.bus.publish_setpoint,
-            self.reference if h.index == self.graph.leader else None, self.rate_hz,
-        )  # fmt: skip
+    # -- what every vehicle looks like from here ----------------------------------------------
 
-    async def _fly(self, h: HostedVehicle) -> None:
-        self.bus.declare_alive(h.vehicle_id)
-        await self._bring_up(h)
-        agent = self._make_agent(h)
-        self.agents[h.index] = agent
-        self._handed_over.add(h.index)
-        await agent.run(until=self._stop.is_set)
+    def _flags(self, index: int) -> int:
+        ap = self.autopilots[index]
+        s = ap.link.state
+        f = 0
+        if s.armed:
+            f |= StateFlags.ARMED
+        if index in self.agent_tasks and not self.agent_tasks[index].done():
+            f |= StateFlags.OFFBOARD
+        if s.landed_state in _LANDED_STATES or (not s.armed and -s.pos_ned_m[2] < 0.2):
+            f |= StateFlags.LANDED
+        if index == self.plan.graph.leader:
+            f |= StateFlags.LEADER
+        return f
 
-    def _all_present(self) -> bool:
-        hosted_ids = {h.vehicle_id for h in self.hosted}
-        others = [v for v in self.ids if v not in hosted_ids]
-        if len(self._handed_over) < len(self.hosted):
-            return False
-        # agents hosted elsewhere: the leader's process sees every state; others wait for theirs
-        return all(v in self.states for v in others if v in self.sources())
+    def _flags_of(self, k: int) -> int | None:
+        if k in self.autopilots:
+            return self._flags(k)
+        e = self.states.get(self.ids[k])
+        return None if e is None else e.value.flags
 
-    async def _mission_clock(self) -> None:
-        while not self._all_present():
-            await asyncio.sleep(0.05)
-        self.mission_t0_s = self.clock.now_s()
-        for agent in self.agents.values():
-            agent.start_mission(self.mission_t0_s)
-        self.event("running", "mission clock started")
-        if self.mission_duration_s is not None:
-            await self.clock.sleep_until(self.mission_t0_s + self.mission_duration_s)
-            self.event("done", f"mission done after {self.mission_duration_s:.0f} s")
-            self._stop.set()
+    def all_flag(self, name: str) -> bool:
+        bit = StateFlags[name]
+        flags = [self._flags_of(k) for k in range(len(self.ids))]
+        return all(f is not None and f & bit for f in flags)
 
-    # -- telemetry out: metrics, status, recording ---------------------------------------------
+    def any_flag(self, name: str) -> bool:
+        bit = StateFlags[name]
+        return any((f or 0) & bit for f in (self._flags_of(k) for k in range(len(self.ids))))
 
-    def _positions(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """Latest (N, 3) NED positions and (N, 3) Euler angles of every vehicle, or None."""
+    def all_landed(self) -> bool:
+        return self.all_flag("LANDED") or not self.any_flag("ARMED")
+
+    def _positions(self) -> tuple[np.ndarray, np.ndarray]:
+        """Latest (N, 3) NED positions and (N, 3) Euler angles of every vehicle (NaN unknown)."""
         pos = np.full((len(self.ids), 3), np.nan)
         eul = np.full((len(self.ids), 3), np.nan)
         for k, vid in enumerate(self.ids):
-            agent = self.agents.get(k)
-            if agent is not None:
-                s = agent.io.state()
-                pos[k], eul[k] = s.pos_ned_m, s.euler_rad  # type: ignore[attr-defined]
+            ap = self.autopilots.get(k)
+            if ap is not None:
+                s = ap.link.state
+                pos[k], eul[k] = s.pos_ned_m, s.euler_rad
                 continue
             e = self.states.get(vid)
             if e is not None:
                 pos[k], eul[k] = e.value.pos_ned_m, e.value.euler_rad
         return pos, eul
 
+    def reference_point(self) -> np.ndarray:
+        """Where the reference is now, else the swarm's centroid, else the origin (paper, m)."""
+        now = self.clock.now_s()
+        ref = self.plan.ref_sample(now)
+        if ref is not None:
+            return np.asarray(ref.pos_m, dtype=float)
+        x = ned_to_paper(self._positions()[0])[:, :2]
+        if np.all(np.isfinite(x)):
+            return weighted_centroid(x, self.plan.weights())
+        return np.zeros(2)
+
+    def set_reference(self, reference: Any) -> None:
+        """The leader's reference from now on (``reference.sample(t)``, t from now)."""
+        self.plan.set_reference(reference.sample, self.clock.now_s())
+
     def _leader_ref(self) -> np.ndarray:
-        agent = self.agents.get(self.graph.leader)
-        if agent is None or agent.last_ref is None:
-            return np.full(2, np.nan)
-        return np.asarray(agent.last_ref.pos_m, dtype=float)
+        ref = self.plan.ref_sample(self.clock.now_s())
+        return np.full(2, np.nan) if ref is None else np.asarray(ref.pos_m, dtype=float)
+
+    def condition_value(self, condition: str) -> float:
+        return swarm_condition(
+            self.plan, self._positions()[0], self.clock.now_s(), self._leader_ref(), condition
+        )
+
+    def start_mission_clock(self) -> None:
+        if self.mission_t0_s is None:
+            self.mission_t0_s = self.clock.now_s()
+            self.event("running", "mission clock started")
+
+    # -- telemetry out: states before the law, metrics, status, recording -----------------------
+
+    def _lambda2_cached(self) -> float:
+        if self._lambda2[0] != self.plan.version:
+            self._lambda2 = (self.plan.version, float(self.plan.graph.lambda2()))
+        return self._lambda2[1]
 
     def metrics(self) -> MetricsMsg:
         """Formation error per vehicle and per edge, centroid error, lambda2, ages, latency."""
-        pos, _ = self._positions()  # type: ignore[misc]
+        pos, _ = self._positions()
         x = ned_to_paper(pos)[:, :2]
         now = self.clock.now_s()
-        verr = formation_errors(x, self.slots, self.weights)
-        edges = self.graph.edges()
-        eerr = edge_errors(x, self.slots, edges)
+        slots, w, g = self.plan.slots_m(now), self.plan.weights(), self.plan.graph
+        verr = formation_errors(x, slots, w)
+        edges = g.edges()
+        eerr = edge_errors(x, slots, edges)
         ref = self._leader_ref()
-        cm = weighted_centroid(x, self.weights)
+        cm = weighted_centroid(x, w)
         cerr = float(np.linalg.norm(cm - ref)) if np.all(np.isfinite(ref)) else math.nan
-        ages = {
-            a.vehicle_id: {vid: self.states.age_s(vid, now) for vid in a.sources}
-            for a in self.agents.values()
-        }
+        agents = [a for k, a in self.agents.items() if k in self.agent_tasks]
         return MetricsMsg(
-            seq=len(self.recording.t_s),
+            seq=self._seq,
             stamp_s=now,
             vehicle_err_m={v: float(e) for v, e in zip(self.ids, verr, strict=True)},
             edge_err_m={
                 (self.ids[i], self.ids[j]): float(e) for (i, j), e in zip(edges, eerr, strict=True)
             },
             centroid_err_m=cerr,
-            lambda2=float(self.graph.lambda2()),
-            neighbour_age_s=ages,
-            loop_latency_s={a.vehicle_id: a.stats.latency_median_s() for a in self.agents.values()},
-            loop_jitter_s={a.vehicle_id: a.stats.jitter_s() for a in self.agents.values()},
+            lambda2=self._lambda2_cached(),
+            neighbour_age_s={
+                a.vehicle_id: {v: self.states.age_s(v, now) for v in a.sources} for a in agents
+            },
+            loop_latency_s={a.vehicle_id: a.stats.latency_median_s() for a in agents},
+            loop_jitter_s={a.vehicle_id: a.stats.jitter_s() for a in agents},
             centroid_m=(float(cm[0]), float(cm[1])),
             reference_m=(float(ref[0]), float(ref[1])),
             desired_m={
                 v: (float(cm[0] + s[0]), float(cm[1] + s[1]))
-                for v, s in zip(self.ids, self.slots, strict=True)
+                for v, s in zip(self.ids, slots, strict=True)
             },
             edges=tuple((self.ids[i], self.ids[j]) for i, j in edges),
-            leader=self.ids[self.graph.leader],
+            leader=self.ids[g.leader],
             phase=self.phase_name(),
         )
 
     def phase_name(self) -> str:
-        """The current mission step's label ("" before the mission clock starts)."""
-        if self.mission_t0_s is None:
+        cur = self.executor.current
+        if cur is None:
             return ""
-        t = self.clock.now_s() - self.mission_t0_s
-        for label, t0, t1 in self.phases:
-            if t0 <= t < t1:
-                return label
-        return "done" if self.phases else "flying"
+        from coordinator.mission import steps as steps_mod
 
-    def _status(self, h: HostedVehicle, seq: int) -> StatusMsg | None:
+        return getattr(cur.step, "label", "") or steps_mod.to_command(cur.step)[0]
+
+    def _status(self, h: HostedVehicle) -> StatusMsg | None:
         ap = self.autopilots.get(h.index)
         if ap is None:
             return None
@@ -290,34 +483,54 @@ class Supervisor:
         s = ap.link.state
         pct = s.battery_pct
         return StatusMsg(
-            h.vehicle_id, seq, self.clock.now_s(), s.mode, s.armed, ap.name,
+            h.vehicle_id, self._seq, self.clock.now_s(), s.mode, s.armed, ap.name,
             min(hl.heartbeat_age_s, 1e6), float(sum(hl.rates_hz.values())),
-            int(hl.lost_frames + hl.bad_data),
-            pct / 100.0 if pct >= 0 else math.nan, s.battery_v,
+            int(hl.lost_frames + hl.bad_data), pct / 100.0 if pct >= 0 else math.nan,
+            s.battery_v,
         )  # fmt: skip
+
+    def _publish_idle_states(self) -> None:
+        """States of hosted vehicles whose agent is not running (the agent publishes its own)."""
+        now = self.clock.now_s()
+        for k, ap in self.autopilots.items():
+            if k in self.agent_tasks and not self.agent_tasks[k].done():
+                continue
+            s = ap.link.state
+            if not s.has_position:
+                continue
+            with contextlib.suppress(FormupError, ValueError):
+                self.bus.publish_state(VehicleStateMsg(
+                    self.ids[k], self._seq, now, s.pos_ned_m, s.vel_ned_mps,
+                    tuple(0.0 if math.isnan(c) else c for c in s.euler_rad), (0.0, 0.0),
+                    (0.0, 0.0), self._flags(k),
+                ))  # fmt: skip
 
     async def _telemetry(self) -> None:
         """Record at ``record_hz``; metrics at ``metrics_hz``; statuses at 2 Hz."""
         period = 1.0 / self.record_hz
-        k = 0
+        every_metrics = max(1, round(self.record_hz / self.metrics_hz))
+        every_status = max(1, round(self.record_hz / 2))
         while True:
             await asyncio.sleep(period)
-            k += 1
-            if self.mission_t0_s is not None and self._all_present():
-                pos, eul = self._positions()  # type: ignore[misc]
+            self._seq += 1
+            self._publish_idle_states()
+            if self.mission_t0_s is not None:
+                pos, eul = self._positions()
                 rec = self.recording
                 rec.t_s.append(self.clock.now_s() - self.mission_t0_s)
                 rec.pos_ned_m.append(pos)
                 rec.euler_rad.append(eul)
                 rec.ref_m.append(self._leader_ref())
-            if k % max(1, round(self.record_hz / self.metrics_hz)) == 0 and self.agents:
-                with contextlib.suppress(Exception):
+                rec.slots_m.append(self.plan.slots_m(self.clock.now_s()))
+            if self._seq % every_metrics == 0 and self.is_coordinator and self.agents:
+                with contextlib.suppress(FormupError, ValueError):
                     self.bus.publish_metrics(self.metrics())
-            if k % max(1, round(self.record_hz / 2)) == 0:
+            if self._seq % every_status == 0:
                 for h in self.hosted:
-                    st = self._status(h, k)
+                    st = self._status(h)
                     if st is not None:
-                        self.bus.publish_status(st)
+                        with contextlib.suppress(FormupError):
+                            self.bus.publish_status(st)
 
     # -- run and shutdown ------------------------------------------------------------------------
 
@@ -325,41 +538,88 @@ class Supervisor:
         """Ask the agents to stop; :meth:`run` then holds and lands every vehicle."""
         self._stop.set()
 
+    async def _wait_alive(self) -> None:
+        watch = self.bus.watch_alive()
+        t0 = self.clock.now_s()
+        while not set(self.ids) <= watch.alive:
+            if self.clock.now_s() - t0 > self.alive_timeout_s:
+                missing = sorted(set(self.ids) - watch.alive)
+                raise LinkTimeout(f"agents {missing}", self.alive_timeout_s, "liveliness")
+            await asyncio.sleep(0.05)
+
+    async def _coordinate(self) -> None:
+        await self._wait_alive()
+        if self.auto_takeoff:
+            self.executor.submit("arm", {}, preempt=False)
+            alt = self.plan.settings.altitude_m
+            self.executor.submit("takeoff", {"altitude_m": alt}, preempt=False)
+        for command, args in self.initial_steps:
+            self.executor.submit(command, args, preempt=False)
+        runner = asyncio.create_task(self.executor.run())
+        try:
+            if not self.exit_when_done:
+                await runner
+                return
+            await asyncio.sleep(0.1)
+            while not self.executor.idle():
+                if runner.done():
+                    runner.result()
+                await asyncio.sleep(0.1)
+            self.event("done", "mission done")
+            self._stop.set()
+        finally:
+            runner.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await runner
+
+    async def _follow(self) -> None:
+        """A process without the leader: fly what the coordinator applies, until landed."""
+        while True:
+            await asyncio.sleep(0.2)
+            if self._landing and all(not ap.link.state.armed for ap in self.autopilots.values()):
+                self._stop.set()
+                return
+
     async def run(self) -> None:
-        """Fly until the mission ends or :meth:`stop`; then hold and land everything."""
-        self._subscribe()
-        tasks: list[asyncio.Task[None]] = []
+        """Fly until the steps are done (``exit_when_done``) or :meth:`stop`; then land all."""
+        self._resubscribe()
+        self.bus.subscribe_commands(self._on_command)
         try:
             async with asyncio.TaskGroup() as tg:
-                for h in self.hosted:
-                    tasks.append(tg.create_task(self._fly(h)))
-                tasks.append(tg.create_task(self._mission_clock()))
+                await asyncio.gather(*(self._connect(h) for h in self.hosted))
                 telemetry = tg.create_task(self._telemetry())
+                role = tg.create_task(self._coordinate() if self.is_coordinator else self._follow())
                 stopper = tg.create_task(self._stop.wait())
-                await stopper
+                done, _ = await asyncio.wait({role, stopper}, return_when=asyncio.FIRST_COMPLETED)
+                if role in done:
+                    role.result()
+                self._stop.set()
                 telemetry.cancel()
-                for t in tasks:
-                    t.cancel()
+                role.cancel()
         finally:
             await asyncio.shield(self.land_all())
 
-    async def land_all(self, timeout_s: float = 30.0) -> None:
-        """Hold, then land every connected vehicle, then wait for it to disarm (best effort)."""
+    async def land_all(self, timeout_s: float = 40.0) -> None:
+        """Stop the agents, hold, land every connected vehicle, wait for it to disarm."""
 
-        async def one(ap: Autopilot) -> None:
+        async def one(index: int, ap: Autopilot) -> None:
             name = ap.link.name
             try:
-                with contextlib.suppress(Exception):
-                    await ap.hold()
-                await ap.land()
-                t0 = self.clock.now_s()
-                while ap.link.state.armed and self.clock.now_s() - t0 < timeout_s:
-                    await asyncio.sleep(0.1)
-                self.say(f"{name}: landed" + ("" if not ap.link.state.armed else " (still armed)"))
+                if ap.link.state.armed:
+                    await self._stop_agent(index)
+                    if index not in self._landing:
+                        with contextlib.suppress(FormupError):
+                            await ap.hold()
+                        await ap.land()
+                    t0 = self.clock.now_s()
+                    while ap.link.state.armed and self.clock.now_s() - t0 < timeout_s:
+                        await asyncio.sleep(0.1)
+                state = "landed" if not ap.link.state.armed else "still armed"
+                self.say(f"{name}: {state}")
             except Exception as exc:  # report and go on with the others: never stop halfway
                 self.say(f"{name}: landing failed: {exc}")
             finally:
                 with contextlib.suppress(Exception):
                     await ap.close()
 
-        await asyncio.gather(*(one(ap) for ap in self.autopilots.values()))
+        await asyncio.gather(*(one(k, ap) for k, ap in self.autopilots.items()))

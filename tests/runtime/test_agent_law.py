@@ -36,6 +36,7 @@ from coordinator.law.reference import RefSample
 from coordinator.link.translate import VehicleState
 from coordinator.runtime.agent import Agent, LawSettings, VehicleIO
 from coordinator.runtime.clock import ManualClock
+from coordinator.runtime.plan import Plan
 from coordinator.runtime.store import LatestStore
 
 TOL = 1e-9
@@ -129,6 +130,9 @@ def _build(
         assert isinstance(out, VehicleStateMsg)
         return out
 
+    plan = Plan(
+        graph, formation, _settings(kind), reference=reference, ref_t0_s=clock.now_s() - 7.3
+    )
     for k in range(n):
 
         def state(k: int = k) -> VehicleState:
@@ -151,12 +155,10 @@ def _build(
             store.put(msg.vehicle_id, deliver(msg), clock.now_s())
 
         agent = Agent(
-            k, ids, graph, formation, _settings(kind), VehicleIO(state=state, send=send), store,
-            clock, publish_state, lambda sp, k=k: setpoints[k].append(sp),
-            reference if k == graph.leader else None, 50.0,
+            k, ids, plan, VehicleIO(state=state, send=send), store, clock, publish_state,
+            lambda sp, k=k: setpoints[k].append(sp), 50.0,
         )  # fmt: skip
         swarm.agents.append(agent)
-    swarm.agents[graph.leader].start_mission(clock.now_s() - 7.3)
     return swarm
 
 
@@ -201,8 +203,8 @@ def _run_case(
     # the measured cycle used every neighbour (none missing or stale)
     assert [a.stats.stale_neighbour for a in swarm.agents] == stale_before
     leader = swarm.agents[graph.leader]
-    assert leader.mission_t0_s is not None
-    ref = reference(swarm.clock.now_s() - leader.mission_t0_s)
+    assert leader.plan.ref_t0_s is not None
+    ref = reference(swarm.clock.now_s() - leader.plan.ref_t0_s)
     out, roll, pitch, thrust = _expected(swarm, _law(graph, formation, kind), ref)
     got = np.array(
         [
@@ -251,7 +253,7 @@ def test_agent_commands_equal_the_vectorised_law(
 def _saturated(swarm: _Swarm, out: LawOutput, kind: str) -> bool:
     """Law A: a separated saturation active (``|k_vel v| > m_vel`` or ``|k_pos e| > m_pos``);
     law B: an acceleration clipped to ``g tan(tilt_max)``."""
-    st = swarm.agents[0].settings
+    st = swarm.agents[0].plan.settings
     if kind == "A":
         v = swarm.vel_mps[:, :2]
         e = out.consensus_err_m

@@ -1,0 +1,66 @@
+"""``formup mission check FILE`` and ``formup mission run FILE``.
+
+``check`` validates the file, then flies it in the offline runner and prints the timeline and
+the per-phase figures, touching no vehicle. ``run`` sends it to a running coordinator over
+Zenoh, one step at a time, and follows each step; Ctrl-C asks the swarm to hold, then to land.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import time
+
+from coordinator.commands import swarmrun
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
+    check = sub.add_parser("check", help="validate, then fly offline and print the figures")
+    check.add_argument("file")
+    run = sub.add_parser("run", help="send the mission to a running coordinator over Zenoh")
+    run.add_argument("file")
+    swarmrun.add_bus_arguments(run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.action == "check":
+        from coordinator.commands import mission_check
+
+        return mission_check.run_check(args.file)
+    return asyncio.run(_run(args))
+
+
+async def _run(args: argparse.Namespace) -> int:
+    from coordinator import config
+    from coordinator.mission import steps as steps_mod
+    from coordinator.mission.api import StepFailedError, StepRejected, StepTimeout, Swarm
+
+    mission = config.load_mission(args.file)
+    swarm_cfg = mission.swarm
+    commands = swarmrun.mission_commands(mission)
+    steps = [steps_mod.from_command(c, a) for c, a in commands]
+    swarm = await Swarm.connect(
+        swarm_cfg.name, swarmrun.zenoh_config_path(swarm_cfg, args.zenoh), mode=args.zenoh_mode,
+        listen=args.listen, connect=args.connect,
+    )  # fmt: skip
+    t0 = time.monotonic()
+
+    def show(step: object, ev: object) -> None:
+        print(f"[{time.monotonic() - t0:7.1f} s] {steps_mod.describe(step)}: "  # type: ignore[arg-type]
+              f"{ev.state} {ev.detail}", flush=True)  # type: ignore[attr-defined]  # fmt: skip
+
+    try:
+        await swarm.run(steps, on_event=show)
+        print(f"mission {mission.name!r}: {len(steps)} steps done in {time.monotonic() - t0:.1f} s")
+        return 0
+    except (StepRejected, StepFailedError, StepTimeout) as exc:
+        print(f"mission {mission.name!r}: {exc}", flush=True)
+        return 1
+    except asyncio.CancelledError:
+        print("interrupted: asking the swarm to hold, then to land", flush=True)
+        await swarm.send(steps_mod.Hold(None), timeout_s=10.0)
+        await swarm.send(steps_mod.Land())
+        return 130
+    finally:
+        await swarm.close()

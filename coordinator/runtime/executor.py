@@ -1,0 +1,283 @@
+"""The step executor: the coordinator runs mission steps one at a time, in order.
+
+Who executes what
+-----------------
+The *coordinator* is the process that hosts the leader's agent. It receives steps on
+``formup/<swarm>/mission/command`` (from ``formup mission run``, ``formup cmd``, the Python API or
+the dashboard), queues them, and runs them one at a time:
+
+- plan changes (form, topology, law, leader) and flight commands (arm, takeoff, land, disarm)
+  are broadcast as an ``apply`` command that every process hosting agents carries out for its own
+  vehicles (the coordinator applies it directly);
+- reference steps (hold, move, track) change the leader's reference, which only the leader needs;
+- wait steps evaluate their condition on the swarm's latest states (the coordinator reads every
+  vehicle's state, as the leader does).
+
+Replies (``EventMsg`` on ``mission/event``, with the step's ``command_id``): ``accepted`` (queued,
+``data.queue`` its position), ``rejected`` (invalid: ``detail`` says which field and why),
+``running``, ``done`` or ``failed`` (``detail`` says why).
+
+Queueing: a step sent while another runs waits its turn (FIFO); ``hold`` and ``land`` preempt:
+they cancel the running step, drop the queue (each dropped step gets ``failed: preempted``) and run
+at once. A wait step that times out applies its policy: ``hold`` (freeze the reference), ``land``
+(land every vehicle) or ``abort`` (hold and drop the queue).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from coordinator.errors import FormupError
+from coordinator.law import graph as graph_mod
+from coordinator.law import laws
+from coordinator.law import reference as ref_mod
+from coordinator.law.frames import ned_to_paper
+from coordinator.law.metrics import formation_errors, weighted_centroid
+from coordinator.mission import steps as steps_mod
+from coordinator.mission.references import reference_from_spec
+
+PREEMPTING = ("hold", "land")
+
+
+class StepFailed(FormupError):
+    """A step could not complete; ``str`` is the one-line reason."""
+
+
+@dataclass
+class Queued:
+    """A step waiting to run, with the id its replies carry."""
+
+    command_id: str
+    step: Any
+    source: str = ""
+
+
+class Executor:
+    """Runs steps against a :class:`~coordinator.runtime.supervisor.Supervisor`."""
+
+    def __init__(self, supervisor: Any) -> None:
+        self.sup = supervisor
+        self.queue: deque[Queued] = deque()
+        self.current: Queued | None = None
+        self._task: asyncio.Task[None] | None = None
+        self._wake = asyncio.Event()
+        self._ids = itertools.count(1)
+        self.timeline: list[tuple[str, float, float, str]] = []  # (label, t0, t1, result)
+
+    # -- intake ------------------------------------------------------------------------------
+
+    def submit(self, command: str, args: Mapping[str, Any], command_id: str = "",
+               source: str = "", preempt: bool = True) -> bool:  # fmt: skip
+        """Validate and queue one step; returns False (and replies ``rejected``) if invalid.
+
+        ``preempt``: a hold or land cancels what runs and drops the queue (operators' commands);
+        the coordinator's own mission steps are queued without it."""
+        command_id = command_id or f"local-{next(self._ids)}"
+        try:
+            step = steps_mod.from_command(command, args)
+            self.sup.check_step(step)
+        except FormupError as exc:
+            self.sup.reply("rejected", command_id, str(exc))
+            return False
+        item = Queued(command_id, step, source)
+        if preempt and command in PREEMPTING:
+            self._preempt()
+            self.queue.appendleft(item)
+        else:
+            self.queue.append(item)
+        self.sup.reply("accepted", command_id, f"{command} queued", {"queue": len(self.queue)})
+        self._wake.set()
+        return True
+
+    def _preempt(self) -> None:
+        for q in self.queue:
+            self.sup.reply("failed", q.command_id, "preempted")
+        self.queue.clear()
+        if self._task is not None and not self._task.done():
+            self._task.cancel()
+
+    def idle(self) -> bool:
+        return self.current is None and not self.queue
+
+    # -- the loop ----------------------------------------------------------------------------
+
+    async def run(self) -> None:
+        """Run queued steps forever (cancel to stop)."""
+        while True:
+            while not self.queue:
+                self._wake.clear()
+                await self._wake.wait()
+            item = self.queue.popleft()
+            self.current = item
+            name = steps_mod.to_command(item.step)[0]
+            label = getattr(item.step, "label", "") or name
+            t0 = self.sup.mission_time_s()
+            self.sup.reply("running", item.command_id, f"{label} started")
+            self._task = asyncio.create_task(self.execute(item.step))
+            result = "done"
+            try:
+                await self._task
+                self.sup.reply("done", item.command_id, f"{label} done")
+            except asyncio.CancelledError:
+                result = "failed: preempted"
+                self.sup.reply("failed", item.command_id, "preempted")
+                if asyncio.current_task().cancelling():  # type: ignore[union-attr]
+                    raise
+            except FormupError as exc:
+                result = f"failed: {exc}"
+                self.sup.reply("failed", item.command_id, str(exc))
+            finally:
+                self.timeline.append((label, t0, self.sup.mission_time_s(), result))
+                self.current = None
+
+    # -- one step ----------------------------------------------------------------------------
+
+    async def execute(self, step: Any) -> None:
+        kind = steps_mod.to_command(step)[0]
+        handler = getattr(self, f"_do_{kind}")
+        await handler(step)
+
+    async def _do_arm(self, step: Any) -> None:
+        await self.sup.apply("arm", {})
+        await self._until(lambda: self.sup.all_flag("ARMED"), 15.0, "every vehicle armed")
+
+    async def _do_takeoff(self, step: Any) -> None:
+        await self.sup.apply("takeoff", {"altitude_m": step.altitude_m})
+        await self._until(lambda: self.sup.all_flag("OFFBOARD"), 40.0,
+                          f"every vehicle at {step.altitude_m} m with the law on")  # fmt: skip
+        self.sup.start_mission_clock()
+
+    async def _do_land(self, step: Any) -> None:
+        await self.sup.apply("land", {})
+        await self._until(lambda: self.sup.all_landed(), 60.0, "every vehicle landed")
+
+    async def _do_disarm(self, step: Any) -> None:
+        await self.sup.apply("disarm", {})
+        await self._until(lambda: not self.sup.any_flag("ARMED"), 10.0, "every vehicle disarmed")
+
+    async def _do_form(self, step: Any) -> None:
+        await self.sup.apply("form", steps_mod.to_command(step)[1])
+        await asyncio.sleep(max(0.0, float(step.transition_s or 0.0)))
+
+    async def _do_topology(self, step: Any) -> None:
+        await self.sup.apply("topology", steps_mod.to_command(step)[1])
+
+    async def _do_law(self, step: Any) -> None:
+        await self.sup.apply("law", steps_mod.to_command(step)[1])
+
+    async def _do_leader(self, step: Any) -> None:
+        index = self.sup.index_of(step.vehicle)
+        if index not in self.sup.hosted_indices():
+            raise StepFailed(f"vehicle {step.vehicle} is not hosted by the coordinator process")
+        await self.sup.apply("leader", {"vehicle": step.vehicle})
+
+    async def _do_hold(self, step: Any) -> None:
+        self.sup.set_reference(ref_mod.Constant(self.sup.reference_point()))
+        if step.duration_s is not None:
+            await asyncio.sleep(step.duration_s)
+
+    async def _do_move(self, step: Any) -> None:
+        start = self.sup.reference_point()
+        self.sup.set_reference(
+            ref_mod.Ramp(start, np.asarray(step.point_m, float), step.duration_s)
+        )
+        await asyncio.sleep(step.duration_s)
+
+    async def _do_track(self, step: Any) -> None:
+        ref = reference_from_spec(
+            steps_mod.thaw(step.reference), self.sup.reference_point(), step.duration_s
+        )
+        self.sup.set_reference(ref)
+        await asyncio.sleep(step.duration_s)
+
+    async def _do_wait(self, step: Any) -> None:
+        def holds() -> bool:
+            value = self.sup.condition_value(step.condition)
+            return math.isfinite(value) and value < step.value_m
+
+        try:
+            await self._until(holds, step.timeout_s, f"{step.condition} < {step.value_m} m")
+        except StepFailed:
+            if step.policy == "land":
+                await self._do_land(step)
+            else:
+                self.sup.set_reference(ref_mod.Constant(self.sup.reference_point()))
+                if step.policy == "abort":
+                    for q in self.queue:
+                        self.sup.reply("failed", q.command_id, "mission aborted")
+                    self.queue.clear()
+            raise
+
+    async def _until(self, pred: Any, timeout_s: float, what: str) -> None:
+        t0 = self.sup.clock.now_s()
+        while not pred():
+            if self.sup.clock.now_s() - t0 > timeout_s:
+                raise StepFailed(f"{what}: not within {timeout_s:g} s")
+            await asyncio.sleep(0.05)
+
+
+def apply_to_plan(plan: Any, n: int, ids: list[str], command: str, args: Mapping[str, Any],
+                  now_s: float) -> None:  # fmt: skip
+    """Apply a plan change (form, topology, law, leader) to ``plan``: the same in every process.
+
+    Raises :class:`FormupError` if the change is invalid for this swarm (the coordinator checks
+    before it broadcasts, so a follower process raising here means mismatched swarm files).
+    """
+    if command == "form":
+        step = steps_mod.from_command("form", args)
+        plan.set_formation(steps_mod.build_formation(step, n), now_s, float(step.transition_s or 0))
+    elif command == "topology":
+        kind = str(args["kind"])
+        leader = plan.graph.leader
+        if kind == "edges":
+            edges = [(int(i) - 1, int(j) - 1) for i, j in args.get("edges", ())]
+            g = graph_mod.from_edges(n, edges, leader, bool(args.get("directed", True)), "edges")
+        else:
+            g = graph_mod.make(kind, n, leader)
+        if plan.settings.kind == "B":
+            laws.check_law_b_stability(g, plan.settings.b)
+        plan.set_graph(g)
+    elif command == "law":
+        st = plan.settings
+        kind = str(args.get("kind", st.kind))
+        gains = dict(args.get("gains", {}) or {})
+        a_fields = {f for f in laws.LawAGains.__dataclass_fields__}
+        b_fields = {f for f in laws.LawBGains.__dataclass_fields__}
+        a = replace(st.a, **{k: float(v) for k, v in gains.items() if k in a_fields and
+                             kind == "A"})  # fmt: skip
+        b = replace(st.b, **{k: float(v) for k, v in gains.items() if k in b_fields and
+                             kind == "B"})  # fmt: skip
+        lap_eigs = np.linalg.eigvals(np.asarray(plan.graph.laplacian(), dtype=float))
+        a.validate(st.inner, st.g_mps2, lap_eigs)
+        b.validate()
+        if kind == "B":
+            laws.check_law_b_stability(plan.graph, b)
+        plan.set_settings(replace(st, kind=kind, a=a, b=b))
+    elif command == "leader":
+        plan.set_leader(ids.index(str(args["vehicle"])))
+    else:  # pragma: no cover - the caller dispatches only plan commands here
+        raise StepFailed(f"not a plan command: {command}")
+
+
+def swarm_condition(plan: Any, pos_ned_m: np.ndarray, now_s: float, ref_m: np.ndarray,
+                    condition: str) -> float:  # fmt: skip
+    """The value a wait step compares: max formation error or centroid distance (m)."""
+    x = ned_to_paper(pos_ned_m)[:, :2]
+    if not np.all(np.isfinite(x)):
+        return math.inf
+    w = plan.weights()
+    if condition == "formation_below":
+        return float(np.max(formation_errors(x, plan.slots_m(now_s), w)))
+    if condition == "centroid_within":
+        if not np.all(np.isfinite(ref_m)):
+            return math.inf
+        return float(np.linalg.norm(weighted_centroid(x, w) - ref_m))
+    raise StepFailed(f"unknown condition {condition!r}")
