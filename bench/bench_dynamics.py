@@ -113,6 +113,26 @@ def main() -> None:
             f"{n:>6} {np_us:>14.1f} {np_us * 1e3 / n:>12.0f} {py_us:>15.1f} "
             f"{py_us * 1e3 / n:>12.0f} {py_us / np_us:>8.2f}x {n / np_us * 1e6:>12.3g}"
         )
+    print("accelerations at t, t + h/2, t + h: one pass over (3, 3, N) vs three (3, N) passes")
+    print(f"{'N':>6} {'one pass us':>12} {'three us':>9} {'ratio':>6}")
+    for n in SIZES:
+        state, thrust, cmd = _setup(n)
+        st = dyn.stepper(n)
+        st.step(state, thrust, cmd, DT_S, PARAMS)  # loads the inputs
+        att3 = np.stack([state[:, dyn.ATT].T] * 3)
+        a3 = np.empty_like(att3)
+
+        def one(st: dyn.Stepper = st, att3: np.ndarray = att3, a3: np.ndarray = a3) -> None:
+            st._accel(att3, a3, PARAMS.model, st._scratch3)
+
+        def three(st: dyn.Stepper = st, att3: np.ndarray = att3, a3: np.ndarray = a3) -> None:
+            for k in range(3):
+                st._accel(att3[k], a3[k], PARAMS.model)
+
+        steps = max(50, 20000 // n)
+        one_us = _median_us(one, steps, 7)
+        three_us = _median_us(three, steps, 7)
+        print(f"{n:>6} {one_us:>12.1f} {three_us:>9.1f} {three_us / one_us:>5.2f}x")
     n = 1000
     state, thrust, cmd = _setup(n)
     fresh_us = _median_us(lambda: dyn.step(state, thrust, cmd, DT_S, PARAMS), 200, 7)

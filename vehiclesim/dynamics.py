@@ -105,8 +105,10 @@ class Stepper:
     translational part ``(pos, vel)' = (vel, a(att(t), F) - drag (vel - wind) + w)`` is
     integrated by classical RK4 whose stages read the exact attitude at ``t``, ``t + h/2`` and
     ``t + h``. (Stages 2 and 3 share the time ``t + h/2``, so each step evaluates the
-    trigonometry three times, not four.) Without lag this equals plain RK4 on the whole state up
-    to O(h^5) per step; free fall, hover and drag with constant tilt are reproduced to rounding.
+    trigonometry three times, not four; the three attitudes do not depend on the accelerations,
+    so they are computed first and the three accelerations evaluated in one pass.) Without lag
+    this equals plain RK4 on the whole state up to O(h^5) per step; free fall, hover and drag
+    with constant tilt are reproduced to rounding.
 
     Internally the state is transposed to blocks ``(5, 3, N)`` (pos, vel, att, rate, lag) so every
     elementwise operation runs on contiguous rows.
@@ -116,8 +118,11 @@ class Stepper:
         self.n = n
         self._s = np.empty((5, 3, n))
         self._new = np.empty((5, 3, n))
-        self._att = [np.empty((3, n)) for _ in range(3)]  # attitude at t, t + h/2, t + h
-        self._a = [np.empty((3, n)) for _ in range(3)]  # acceleration there
+        self._att = np.empty((3, 3, n))  # attitude at t, t + h/2, t + h
+        self._a = np.empty((3, 3, n))  # acceleration there
+        self._scratch3 = tuple(np.empty(shape) for shape in ((3, 3, n), (3, 3, n), (3, n), (3, n)))
+        self._att1 = np.empty((3, n))  # accel_ned's single stage
+        self._a1 = np.empty((3, n))
         self._d = np.empty((3, n))  # ang_acc - cmd (lag)
         self._w = np.empty((3, n))
         self._v = [np.empty((3, n)) for _ in range(3)]  # RK4 stage velocities v2, v3, v4
@@ -160,17 +165,26 @@ class Stepper:
         if noise_ned_mps2 is not None:
             self._const += noise_ned_mps2.T
 
-    def _accel(self, att: FloatArray, out: FloatArray, model: str) -> None:
-        """``out = -F b3(att) + const`` (3, N): thrust along body -z (or eq. 1) plus gravity.
+    def _accel(
+        self,
+        att: FloatArray,
+        out: FloatArray,
+        model: str,
+        scratch: tuple[FloatArray, ...] | None = None,
+    ) -> None:
+        """``out = -F b3(att) + const`` (..., 3, N): thrust along body -z (or eq. 1) plus gravity.
 
-        Drag on the velocity is applied by the caller.
+        ``att`` is (3, N) or (stages, 3, N) (all stages in one pass, each element computed by
+        the same operations, so the results do not depend on the batching); ``scratch`` holds
+        sin, cos and two temporaries shaped like ``att``, ``att[..., 0, :]``. Drag on the
+        velocity is applied by the caller.
         """
-        sn, cs, t0, t1 = self._sin, self._cos, self._t0, self._t1
+        sn, cs, t0, t1 = scratch or (self._sin, self._cos, self._t0, self._t1)
         np.sin(att, out=sn)
         np.cos(att, out=cs)
-        sr, sp, sy = sn
-        cr, cp, cy = cs
-        an, ae, ad = out
+        sr, sp, sy = sn[..., 0, :], sn[..., 1, :], sn[..., 2, :]
+        cr, cp, cy = cs[..., 0, :], cs[..., 1, :], cs[..., 2, :]
+        an, ae, ad = out[..., 0, :], out[..., 1, :], out[..., 2, :]
         if model == "zyx":
             # R[:, 2] = (cy sp cr + sy sr, sy sp cr - cy sr, cp cr)
             np.multiply(sp, cr, out=t0)
@@ -199,9 +213,9 @@ class Stepper:
         """The integrator's own acceleration (N, 3) (same maths as :func:`accel_ned`)."""
         s = np.asarray(state, dtype=float)
         self._load_inputs(thrust_mps2, np.zeros(3), params, None)
-        att = self._att[0]
+        att = self._att1
         np.copyto(att, s[:, ATT].T)
-        a = self._a[0]
+        a = self._a1
         self._accel(att, a, params.model)
         if params.drag_per_s:
             a -= params.drag_per_s * s[:, VEL].T
@@ -252,14 +266,16 @@ class Stepper:
         if lag > 0:
             np.subtract(s[4], self._cmd, out=self._d)
 
-        # attitude at t, t + h/2, t + h (exact) and the accelerations there
-        _, att_m, att1 = self._att
-        a0, a_m, a1 = self._a
-        self._accel(s[2], a0, params.model)
-        self._chain(s, 0.5 * h, lag, att_m)
-        self._accel(att_m, a_m, params.model)
-        self._chain(s, h, lag, att1)
-        self._accel(att1, a1, params.model)
+        # attitude at t, t + h/2, t + h (exact; independent of the accelerations), then the
+        # three accelerations in one pass over (3 stages, 3, N)
+        att3 = self._att
+        np.copyto(att3[0], s[2])
+        self._chain(s, 0.5 * h, lag, att3[1])
+        self._chain(s, h, lag, att3[2])
+        att1 = att3[2]
+        a3 = self._a
+        self._accel(att3, a3, params.model, self._scratch3)
+        a0, a_m, a1 = a3
 
         p0, v0 = s[0], s[1]
         p1, v1 = new[0], new[1]

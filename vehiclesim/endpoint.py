@@ -9,9 +9,10 @@ autopilot accepts them, applied and counted). Incoming messages go through a tab
 type to handler and ``COMMAND_LONG``/``COMMAND_INT`` through a table from command id to handler.
 
 Outgoing frames of one tick are bundled into datagrams of at most :data:`MAX_DATAGRAM` bytes
-(several MAVLink frames per datagram, as PX4 sends them). The remote is the configured address
-until the first datagram arrives, then the source of that datagram (PX4's behaviour); with no
-configured remote (listen-only) nothing is sent before someone talks to the vehicle.
+(several MAVLink frames per datagram, as PX4 sends them); every frame carries the vehicle's next
+sequence number (shared with the fleet's batch telemetry encoder). The remote is the configured
+address until the first datagram arrives, then the source of that datagram (PX4's behaviour);
+with no configured remote (listen-only) nothing is sent before someone talks to the vehicle.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import socket
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.law.frames import quat_wxyz_to_euler
@@ -70,12 +72,21 @@ class Endpoint:
         snapshot: Callable[[], tel.Snapshot],
         status: tel.VehicleStatus,
         compid: int = 1,
+        seq: np.ndarray | None = None,
+        remote_known: np.ndarray | None = None,
     ) -> None:
         self.index = index
         self.ap = ap
         self.sysid = ap.sysid
         self.compid = compid
         self.sock = sock
+        # shared with the fleet's batch encoder: the next sequence number (row ``index``) and
+        # whether a remote is known (kept up to date by the ``remote`` setter)
+        self._seq = np.zeros(index + 1, dtype=np.int64) if seq is None else seq
+        self._remote_known = (
+            np.zeros(index + 1, dtype=bool) if remote_known is None else remote_known
+        )
+        self._remote: tuple[str, int] | None = None
         self.remote = remote
         self.locked_remote = False
         self.schedule = schedule
@@ -119,9 +130,25 @@ class Endpoint:
 
     # ------------------------------------------------------------------ I/O
     @property
+    def remote(self) -> tuple[str, int] | None:
+        """Where telemetry goes (None: nobody yet)."""
+        return self._remote
+
+    @remote.setter
+    def remote(self, addr: tuple[str, int] | None) -> None:
+        self._remote = addr
+        self._remote_known[self.index] = addr is not None
+
+    @property
+    def seq(self) -> int:
+        """The sequence number of the next frame (0..255)."""
+        return int(self._seq[self.index])
+
+    @property
     def dropped(self) -> int:
         """Total count of dropped or corrected inputs."""
-        return sum(self.counters.values())
+        c = self.counters
+        return sum(c.values()) if c else 0
 
     def poll(self, now_s: float) -> int:
         """Read every waiting datagram and handle it; returns how many were read."""
@@ -192,21 +219,45 @@ class Endpoint:
         except Exception:  # a handler bug must not stop the vehicle
             self.counters["handler_error"] += 1
 
+    def pack(self, msg: Any) -> bytes:
+        """Pack ``msg`` with the next sequence number (and advance it)."""
+        tx = self.tx
+        tx.seq = int(self._seq[self.index])
+        frame = msg.pack(tx)
+        self._seq[self.index] = (tx.seq + 1) & 0xFF
+        return frame
+
     def send(self, msg: Any) -> None:
-        """Queue one message for this tick's datagram(s)."""
-        self.out.append(msg.pack(self.tx))
+        """Queue one message for this tick's datagram(s) (sequence numbers in queue order)."""
+        self.out.append(self.pack(msg))
 
     def send_bytes(self, frame: bytes) -> None:
         """Queue one already packed frame."""
         self.out.append(frame)
 
-    def flush(self) -> None:
-        """Send the queued frames, several per datagram."""
-        if not self.out:
+    def send_block(self, block: bytes | memoryview, frames: int) -> None:
+        """Send ``frames`` already packed, concatenated frames (< :data:`MAX_DATAGRAM` bytes)
+        after the queued ones: one datagram when nothing is queued."""
+        if self.out:
+            self.flush(block, frames)
+            return
+        try:
+            self.sock.sendto(block, self._remote)  # type: ignore[arg-type]
+            self.sent_datagrams += 1
+            self.sent_frames += frames
+        except OSError:
+            self.counters["send_error"] += 1
+
+    def flush(self, block: bytes | memoryview = b"", block_frames: int = 0) -> None:
+        """Send the queued frames (then ``block``, ``block_frames`` concatenated frames),
+        several per datagram."""
+        if not self.out and not block_frames:
             return
         frames, self.out = self.out, []
         if self.remote is None:
             return
+        if block_frames:
+            frames.append(bytes(block))
         buf = b""
         for f in frames:
             if buf and len(buf) + len(f) > MAX_DATAGRAM:
@@ -215,7 +266,7 @@ class Endpoint:
             buf += f
         if buf:
             self._sendto(buf)
-        self.sent_frames += len(frames)
+        self.sent_frames += len(frames) + max(block_frames - 1, 0)
 
     def _sendto(self, data: bytes) -> None:
         try:

@@ -10,8 +10,16 @@ Each physics tick (``dt = 1 / physics_rate_hz`` of sim time) :meth:`Fleet.step`:
    :func:`vehiclesim.position.position_hold`, ArduPilot's climb-rate thrust through
    :func:`vehiclesim.attitude.altitude_thrust`) and advances the (N, 15) state by
    :func:`vehiclesim.dynamics.step`;
-4. sends the telemetry that the :class:`~vehiclesim.telemetry.Schedule` says is due, several
-   frames per datagram.
+4. sends the telemetry that the :class:`~vehiclesim.telemetry.Schedule` says is due: all the
+   frames of a vehicle's tick in one datagram, packed for the whole fleet at once by
+   :func:`vehiclesim.telemetry.pack_due` (``telemetry_encoder="batch"``) or message by message
+   with pymavlink (``"pymavlink"``, the reference; the bytes are the same). ``"auto"`` (the
+   default) takes the batch when at least :data:`BATCH_MIN_FRAMES` frames are due in the tick
+   (below that numpy's per-call overhead costs more than pymavlink).
+
+System ids: vehicle ``i`` has ``1 + (sysid_base - 1 + i) mod 255`` -- beyond 255 vehicles the ids
+repeat; every vehicle has its own UDP port, so a ground station with one link per port still
+tells them apart.
 
 :meth:`Fleet.run` paces the ticks against the wall clock scaled by ``realtime_factor``;
 ``lockstep=True`` runs them back to back (sim time only). Tests drive :meth:`Fleet.step` directly.
@@ -43,6 +51,8 @@ from vehiclesim.params import InnerLoopGains, VehicleParams
 from vehiclesim.position import position_hold
 
 log = logging.getLogger("vehiclesim")
+
+BATCH_MIN_FRAMES = 12  # "auto": fewer frames due in a tick go through pymavlink
 
 PX4_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (lat deg, lon deg, alt m)
 
@@ -84,6 +94,11 @@ class FleetConfig:
     gains: InnerLoopGains = field(default_factory=InnerLoopGains)
     report_interval_s: float = 10.0
     seed: int = 0
+    telemetry_encoder: str = "auto"  # "auto", "batch" (numpy) or "pymavlink" (reference)
+
+    def sysid(self, i: int) -> int:
+        """System id of vehicle ``i`` (1..255, wrapping past 255)."""
+        return 1 + (self.sysid_base - 1 + i) % 255
 
     def start_positions(self) -> np.ndarray:
         """(N, 3) NED start positions: given, or a line along east ``spacing_m`` apart."""
@@ -111,6 +126,17 @@ class Fleet:
                 **{**vp.__dict__, "thrust_max_mps2": vp.g_mps2 / config.hover_thrust}
             )
         vp.validate()
+        if not 1 <= config.sysid_base <= 255:
+            raise ConfigError("<input>", "sysid_base", f"{config.sysid_base} is not in 1..255")
+        if config.telemetry_encoder not in ("auto", "batch", "pymavlink"):
+            raise ConfigError(
+                "<input>",
+                "telemetry_encoder",
+                f"{config.telemetry_encoder!r}: auto, batch or pymavlink",
+            )
+        self._batch_min = {"auto": BATCH_MIN_FRAMES, "batch": 1, "pymavlink": math.inf}[
+            config.telemetry_encoder
+        ]
         self.vehicle = vp
         self.gains = config.gains
         self.dt_s = 1.0 / config.physics_rate_hz
@@ -138,6 +164,9 @@ class Fleet:
         self.battery_a = np.full(n, 0.3)
         self.capacity_mah = 5000.0
         self.schedule = tel.Schedule(n, dict(self.personality.default_rates_hz))
+        self.seq = np.zeros(n, dtype=np.int64)  # next MAVLink sequence number per vehicle
+        self.remote_known = np.zeros(n, dtype=bool)
+        self.sysids = np.array([config.sysid(i) for i in range(n)], dtype=np.int64)
         self._snapshot: tel.Snapshot | None = None
         self._snapshot_tick = -1
         overrides = dict(config.params)
@@ -155,7 +184,7 @@ class Fleet:
         self._fd_index: dict[int, int] = {}
         try:
             for i in range(n):
-                sysid = config.sysid_base + i
+                sysid = config.sysid(i)
                 params = dict(overrides)
                 params.setdefault("MPC_THR_HOVER", config.hover_thrust)
                 if self.personality.name != "px4":
@@ -174,7 +203,17 @@ class Fleet:
                     else (config.remote_host, config.remote_port_base + i)
                 )
                 status = tel.VehicleStatus(autopilot=self.personality.autopilot)
-                ep = Endpoint(i, ap, sock, remote, self.schedule, self.snapshot, status)
+                ep = Endpoint(
+                    i,
+                    ap,
+                    sock,
+                    remote,
+                    self.schedule,
+                    self.snapshot,
+                    status,
+                    seq=self.seq,
+                    remote_known=self.remote_known,
+                )
                 self.autopilots.append(ap)
                 self.endpoints.append(ep)
                 self.statuses.append(status)
@@ -295,15 +334,20 @@ class Fleet:
                 events = self.poller.poll(0)
             except OSError:
                 return
+            polled = []
             for fd, _ in events:
                 i = self._fd_index.get(fd)
                 if i is not None:
                     self.endpoints[i].poll(now)
+                    polled.append(i)
         else:
             for ep in self.endpoints:
                 ep.poll(now)
-        for i, ap in enumerate(self.autopilots):
-            if ap.dirty:
+            polled = range(self.n)
+        # only handlers (and the supervisor, which checks itself) make an autopilot dirty
+        aps = self.autopilots
+        for i in polled:
+            if aps[i].dirty:
                 self._apply_command(i, now)
 
     def _supervise(self, now: float) -> None:
@@ -323,21 +367,24 @@ class Fleet:
         ap = self.autopilots[i]
         st = self.statuses[i]
         armed = ap.armed
-        self.armed[i] = armed
+        if armed != st.armed:
+            self.armed[i] = armed
+            st.armed = armed
+        mode = ap.mode
         if ap.is_px4:
-            b = ap.mode.behaviour
-            flags = 1 | 16 | (4 | 8 if b != pers.Behaviour.IDLE else 64)
+            flags = 1 | 16 | (4 | 8 if mode.behaviour != pers.Behaviour.IDLE else 64)
         else:
             flags = 0x59
         st.base_mode = flags | (128 if armed else 0)
-        st.custom_mode = ap.mode.custom_mode
+        st.custom_mode = mode.custom_mode
         st.system_status = (
             mavlink.MAV_STATE_CRITICAL
             if ap.failsafe
             else (mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY)
         )
         st.landed_state = ap.landed_state
-        st.dropped = self.endpoints[i].dropped
+        c = self.endpoints[i].counters
+        st.dropped = sum(c.values()) if c else 0
 
     def _apply_command(self, i: int, now: float) -> None:
         ap = self.autopilots[i]
@@ -396,19 +443,50 @@ class Fleet:
 
     def _send_telemetry(self, now: float) -> None:
         due = self.schedule.due(now)
-        rows = np.flatnonzero(due.any(axis=1))
-        if len(rows):
-            snap = self.snapshot()
-            for i in rows.tolist():
-                ep = self.endpoints[i]
-                if ep.remote is None:
-                    continue
-                st = self.statuses[i]
-                for k in np.flatnonzero(due[i]).tolist():
-                    ep.send(tel.build(tel.STREAMED[k], i, snap, ep.tx, st))
-        for ep in self.endpoints:
-            if ep.out:
-                ep.flush()
+        due &= self.remote_known[:, None]
+        eps = self.endpoints
+        frames = int(np.count_nonzero(due))
+        if frames >= self._batch_min:
+            if frames:
+                packed = tel.pack_due(
+                    due, self.snapshot(), self.statuses, self.seq, self.sysids, self._fallback
+                )
+                mv = memoryview(packed.buffer)
+                for i, a, b, k in zip(
+                    packed.vehicle.tolist(),
+                    packed.start.tolist(),
+                    packed.end.tolist(),
+                    packed.count.tolist(),
+                    strict=True,
+                ):
+                    ep = eps[i]
+                    if ep.out:
+                        ep.flush(mv[a:b], k)
+                        continue
+                    try:  # Endpoint.send_block, inlined: one datagram per vehicle and tick
+                        ep.sock.sendto(mv[a:b], ep._remote)
+                    except OSError:
+                        ep.counters["send_error"] += 1
+                        continue
+                    ep.sent_datagrams += 1
+                    ep.sent_frames += k
+        elif frames:
+            rows = np.flatnonzero(due.any(axis=1))
+            if len(rows):
+                snap = self.snapshot()
+                for i in rows.tolist():
+                    ep = eps[i]
+                    st = self.statuses[i]
+                    for k in np.flatnonzero(due[i]).tolist():
+                        ep.send(tel.build(tel.STREAMED[k], i, snap, ep.tx, st))
+        for ep in [ep for ep in eps if ep.out]:
+            ep.flush()
+
+    def _fallback(self, msg_id: int, i: int, seq: int) -> bytes:
+        """One frame packed by pymavlink (messages without a batch layout)."""
+        tx = self.endpoints[i].tx
+        tx.seq = seq  # given by the batch: the shared counter is already advanced
+        return tel.build(msg_id, i, self.snapshot(), tx, self.statuses[i]).pack(tx)
 
     def _report(self) -> None:
         for i, ep in enumerate(self.endpoints):

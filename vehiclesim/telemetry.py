@@ -6,18 +6,26 @@ table of the messages to send and advances their due times by one interval (re-a
 when more than one interval late, so a stalled loop never bursts).
 
 :class:`Snapshot` is the fleet's state at one tick as the messages need it (NED, SI units).
-:func:`build` makes one pymavlink message for vehicle ``i`` from a snapshot.
+:func:`build` makes one pymavlink message for vehicle ``i`` from a snapshot (the reference).
+:func:`payloads` fills the wire payloads of one message for many vehicles at once (numpy) with
+the same values; :func:`pack_due` packs every frame due in a tick into per-vehicle byte blocks
+through :mod:`vehiclesim.batchcodec` (messages not in :data:`LAYOUTS` go through ``fallback``,
+i.e. pymavlink). Both paths give the same bytes: integers are rounded as Python's ``round``
+(half to even) and truncated as ``int``; a non-finite value in an integer field is sent as 0 by
+the batch path where :func:`build` raises.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink
 
+from vehiclesim import batchcodec as bc
 from vehiclesim import personality as pers
 
 #: Message ids that can be streamed, in the column order of :class:`Schedule`.
@@ -226,6 +234,151 @@ def build(
     raise KeyError(msg_id)
 
 
+#: Messages :func:`payloads` can build (the hot streams and the cheap status messages).
+LAYOUTS: dict[int, bc.Layout] = {
+    pers.MSG_HEARTBEAT: bc.Layout.of(mavlink.MAVLink_heartbeat_message),
+    pers.MSG_SYS_STATUS: bc.Layout.of(mavlink.MAVLink_sys_status_message),
+    pers.MSG_EXTENDED_SYS_STATE: bc.Layout.of(mavlink.MAVLink_extended_sys_state_message),
+    pers.MSG_ATTITUDE: bc.Layout.of(mavlink.MAVLink_attitude_message),
+    pers.MSG_ATTITUDE_QUATERNION: bc.Layout.of(mavlink.MAVLink_attitude_quaternion_message),
+    pers.MSG_LOCAL_POSITION_NED: bc.Layout.of(mavlink.MAVLink_local_position_ned_message),
+    pers.MSG_GLOBAL_POSITION_INT: bc.Layout.of(mavlink.MAVLink_global_position_int_message),
+    pers.MSG_ATTITUDE_TARGET: bc.Layout.of(mavlink.MAVLink_attitude_target_message),
+}
+
+
+def _round_int(x: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Python's ``round`` (half to even) to int64; non-finite -> 0."""
+    r = np.round(x)
+    return np.where(np.isfinite(r), r, 0.0).astype(np.int64)
+
+
+def _trunc_int(x: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Python's ``int`` (toward zero) to int64; non-finite -> 0."""
+    return np.where(np.isfinite(x), np.trunc(x), 0.0).astype(np.int64)
+
+
+def payloads(
+    msg_id: int,
+    rows: NDArray[np.intp],
+    snap: Snapshot,
+    statuses: list[VehicleStatus],
+) -> NDArray:
+    """Wire payloads of ``msg_id`` for vehicles ``rows`` (structured array, :data:`LAYOUTS`).
+
+    Field for field what :func:`build` puts in the pymavlink message.
+    """
+    lay = LAYOUTS[msg_id]
+    p = lay.empty(len(rows))
+    if msg_id in _TIMED:
+        p["time_boot_ms"] = time_boot_ms(snap.time_s)
+    if msg_id == pers.MSG_ATTITUDE:
+        e, w = snap.euler_rad[rows], snap.body_rates_radps[rows]
+        p["roll"], p["pitch"], p["yaw"] = e[:, 0], e[:, 1], e[:, 2]
+        p["rollspeed"], p["pitchspeed"], p["yawspeed"] = w[:, 0], w[:, 1], w[:, 2]
+    elif msg_id == pers.MSG_ATTITUDE_QUATERNION:
+        q, w = snap.q_wxyz[rows], snap.body_rates_radps[rows]
+        p["q1"], p["q2"], p["q3"], p["q4"] = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+        p["rollspeed"], p["pitchspeed"], p["yawspeed"] = w[:, 0], w[:, 1], w[:, 2]
+    elif msg_id == pers.MSG_LOCAL_POSITION_NED:
+        x, v = snap.pos_ned_m[rows], snap.vel_ned_mps[rows]
+        p["x"], p["y"], p["z"] = x[:, 0], x[:, 1], x[:, 2]
+        p["vx"], p["vy"], p["vz"] = v[:, 0], v[:, 1], v[:, 2]
+    elif msg_id == pers.MSG_GLOBAL_POSITION_INT:
+        pos, vel = snap.pos_ned_m[rows], snap.vel_ned_mps[rows]
+        with np.errstate(invalid="ignore"):
+            lat, lon = snap.latlon_e7(np.where(np.isfinite(pos), pos, 0.0))
+            p["lat"], p["lon"] = lat, lon
+            p["alt"] = _round_int((snap.origin_alt_m - pos[:, 2]) * 1000.0)
+            p["relative_alt"] = _round_int((snap.home_ned_m[rows, 2] - pos[:, 2]) * 1000.0)
+            v = np.clip(_round_int(vel * 100.0), -32768, 32767)
+            p["vx"], p["vy"], p["vz"] = v[:, 0], v[:, 1], v[:, 2]
+            p["hdg"] = _round_int(np.degrees(snap.euler_rad[rows, 2]) * 100.0) % 36000
+    elif msg_id == pers.MSG_HEARTBEAT:
+        st = [statuses[i] for i in rows.tolist()]
+        p["type"] = mavlink.MAV_TYPE_QUADROTOR
+        p["autopilot"] = [s.autopilot for s in st]
+        p["base_mode"] = [s.base_mode for s in st]
+        p["custom_mode"] = [s.custom_mode for s in st]
+        p["system_status"] = [s.system_status for s in st]
+        p["mavlink_version"] = 3
+    elif msg_id == pers.MSG_SYS_STATUS:
+        st = [statuses[i] for i in rows.tolist()]
+        present = SENSOR_BITS | PREARM_BIT
+        p["onboard_control_sensors_present"] = present
+        p["onboard_control_sensors_enabled"] = present
+        p["onboard_control_sensors_health"] = [
+            SENSOR_BITS | (PREARM_BIT if s.prearm_ok else 0) for s in st
+        ]
+        p["load"] = 100
+        with np.errstate(invalid="ignore"):
+            p["voltage_battery"] = _trunc_int(snap.battery_v[rows] * 1000.0)
+            p["current_battery"] = _trunc_int(snap.battery_a[rows] * 100.0)
+            p["battery_remaining"] = _round_int(snap.battery_remaining[rows] * 100.0)
+        p["errors_comm"] = [min(s.dropped, 65535) for s in st]
+    elif msg_id == pers.MSG_EXTENDED_SYS_STATE:
+        p["landed_state"] = [statuses[i].landed_state for i in rows.tolist()]
+    elif msg_id == pers.MSG_ATTITUDE_TARGET:
+        at = [statuses[i].attitude_target for i in rows.tolist()]
+        p["type_mask"] = [a[0] for a in at]
+        p["q"] = np.array([a[1] for a in at], dtype=float).reshape(-1, 4)
+        p["body_roll_rate"] = [a[2] for a in at]
+        p["body_pitch_rate"] = [a[3] for a in at]
+        p["body_yaw_rate"] = [a[4] for a in at]
+        p["thrust"] = [a[5] for a in at]
+    return p
+
+
+_TIMED = frozenset(
+    {
+        pers.MSG_ATTITUDE,
+        pers.MSG_ATTITUDE_QUATERNION,
+        pers.MSG_LOCAL_POSITION_NED,
+        pers.MSG_GLOBAL_POSITION_INT,
+        pers.MSG_ATTITUDE_TARGET,
+    }
+)
+
+
+def pack_due(
+    due: NDArray[np.bool_],
+    snap: Snapshot,
+    statuses: list[VehicleStatus],
+    seq: NDArray[np.int64],
+    sysid: NDArray[np.int64],
+    fallback: Callable[[int, int, int], bytes],
+    compid: int = 1,
+) -> bc.Packed:
+    """Every frame of the ``(N, M)`` table ``due``, concatenated per vehicle.
+
+    A vehicle's frames follow the column order of :data:`STREAMED` and take the sequence
+    numbers ``seq[i], seq[i] + 1, ...``; ``seq`` is advanced in place (mod 256).
+    ``fallback(msg_id, i, seq)`` packs a message without a batch layout (pymavlink).
+    """
+    count = due.sum(axis=1)
+    first_seq = seq.copy()
+    rank = np.cumsum(due, axis=1) - 1
+    seq += count
+    seq &= 0xFF
+    cols, rows = np.nonzero(due.T)
+    bounds = np.searchsorted(cols, np.arange(len(STREAMED) + 1))
+    parts: list[tuple[NDArray[np.intp], bc.Frames]] = []
+    for k, msg_id in enumerate(STREAMED):
+        r = rows[bounds[k] : bounds[k + 1]]
+        if not len(r):
+            continue
+        s = (first_seq[r] + rank[r, k]) & 0xFF
+        lay = LAYOUTS.get(msg_id)
+        if lay is None:
+            frames = bc.frames_from_bytes(
+                [fallback(msg_id, i, q) for i, q in zip(r.tolist(), s.tolist(), strict=True)]
+            )
+        else:
+            frames = bc.encode(lay, payloads(msg_id, r, snap, statuses), s, sysid[r], compid)
+        parts.append((r, frames))
+    return bc.concat_by_vehicle(parts)
+
+
 @dataclass
 class VehicleStatus:
     """The autopilot facts the telemetry builders need for one vehicle."""
@@ -235,6 +388,7 @@ class VehicleStatus:
     custom_mode: int = 0
     system_status: int = mavlink.MAV_STATE_STANDBY
     landed_state: int = 1
+    armed: bool = False
     prearm_ok: bool = True
     dropped: int = 0
     cells: int = 4

@@ -312,3 +312,149 @@ def test_vehicle_core_loads_no_io_framework():
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
     )
     assert out.stdout.strip() == ""
+
+
+class _PreviousStepper(dyn.Stepper):
+    """The step before the one-pass accelerations (three separate evaluations), kept as the
+    reference: the current step must be bit-identical to it."""
+
+    def __init__(self, n):
+        super().__init__(n)
+        self._att_old = [np.empty((3, n)) for _ in range(3)]
+        self._a_old = [np.empty((3, n)) for _ in range(3)]
+
+    def _accel_old(self, att, out, model):
+        sn, cs, t0, t1 = self._sin, self._cos, self._t0, self._t1
+        np.sin(att, out=sn)
+        np.cos(att, out=cs)
+        sr, sp, sy = sn
+        cr, cp, cy = cs
+        an, ae, ad = out
+        if model == "zyx":
+            np.multiply(sp, cr, out=t0)
+            np.multiply(cy, t0, out=an)
+            np.multiply(sy, sr, out=t1)
+            an += t1
+            np.multiply(sy, t0, out=ae)
+            np.multiply(cy, sr, out=t1)
+            ae -= t1
+        else:
+            np.multiply(cp, sr, out=t0)
+            np.multiply(cy, sp, out=an)
+            np.multiply(sy, t0, out=t1)
+            an += t1
+            np.multiply(sy, sp, out=ae)
+            np.multiply(cy, t0, out=t1)
+            ae -= t1
+        np.multiply(cp, cr, out=ad)
+        out *= self._neg_f
+        out += self._const
+
+    def step(self, state, thrust_mps2, ang_acc_cmd_radps2, dt_s, params, rng=None, out=None):
+        n = self.n
+        state_arr = np.asarray(state, dtype=float)
+        noise = None
+        if params.accel_noise_std_mps2 > 0:
+            noise = rng.standard_normal((n, 3)) * params.accel_noise_std_mps2
+        self._load_inputs(thrust_mps2, ang_acc_cmd_radps2, params, noise)
+        h, lag = dt_s, params.attitude_lag_s
+        s, new, w = self._s, self._new, self._w
+        np.copyto(s, state_arr.reshape(n, 5, 3).transpose(1, 2, 0))
+        if lag > 0:
+            np.subtract(s[4], self._cmd, out=self._d)
+        _, att_m, att1 = self._att_old
+        a0, a_m, a1 = self._a_old
+        self._accel_old(s[2], a0, params.model)
+        self._chain(s, 0.5 * h, lag, att_m)
+        self._accel_old(att_m, a_m, params.model)
+        self._chain(s, h, lag, att1)
+        self._accel_old(att1, a1, params.model)
+        p0, v0 = s[0], s[1]
+        p1, v1 = new[0], new[1]
+        drag = params.drag_per_s
+        if drag:
+            v2, v3, v4 = self._v
+            np.multiply(v0, drag, out=w)
+            a0 -= w
+            np.multiply(a0, 0.5 * h, out=v2)
+            v2 += v0
+            np.multiply(v2, drag, out=w)
+            np.subtract(a_m, w, out=v1)
+            np.multiply(v1, 0.5 * h, out=v3)
+            v3 += v0
+            np.multiply(v3, drag, out=w)
+            a_m -= w
+            np.multiply(a_m, h, out=v4)
+            v4 += v0
+            np.multiply(v4, drag, out=w)
+            a1 -= w
+            v1 += a_m
+            v1 *= 2.0
+            v1 += a0
+            v1 += a1
+            v1 *= h / 6.0
+            v1 += v0
+            np.add(v2, v3, out=p1)
+            p1 *= 2.0
+            p1 += v0
+            p1 += v4
+            p1 *= h / 6.0
+            p1 += p0
+        else:
+            np.multiply(a_m, 2.0, out=w)
+            w += a0
+            np.multiply(w, h * h / 6.0, out=p1)
+            np.multiply(v0, h, out=v1)
+            p1 += v1
+            p1 += p0
+            np.multiply(a_m, 2.0, out=v1)
+            v1 += w
+            v1 += a1
+            v1 *= h / 6.0
+            v1 += v0
+        np.copyto(new[2], att1)
+        r1, l1 = new[3], new[4]
+        np.multiply(self._cmd, h, out=r1)
+        r1 += s[3]
+        if lag > 0:
+            e = np.exp(-h / lag)
+            np.multiply(self._d, lag * -np.expm1(-h / lag), out=w)
+            r1 += w
+            np.multiply(self._d, e, out=l1)
+            l1 += self._cmd
+        else:
+            np.copyto(l1, self._cmd)
+        if out is None:
+            out = np.empty((n, STATE_DIM))
+        np.copyto(out.reshape(n, 5, 3), new.transpose(2, 0, 1))
+        if params.ground:
+            dyn._ground_contact(out, -self._neg_f, self._const[2], params)
+        return out
+
+
+@pytest.mark.parametrize("n", [1, 7, 64, 1000])
+@pytest.mark.parametrize(
+    "params",
+    [
+        VehicleParams(),
+        VehicleParams(model="paper", attitude_lag_s=0.02),
+        VehicleParams(drag_per_s=0.3, wind_ned_mps=(2.0, -1.0, 0.0), accel_noise_std_mps2=0.5),
+    ],
+    ids=["zyx", "paper-lag", "drag-wind-noise"],
+)
+def test_one_pass_step_is_bit_identical_to_the_previous_step(n, params):
+    rng = np.random.default_rng(n)
+    state = dyn.initial_state(np.c_[rng.uniform(-50, 50, (n, 2)), rng.uniform(-20, 0.5, n)])
+    state[:, ATT] = rng.normal(0.0, 0.4, (n, 3))
+    state[:, RATE] = rng.normal(0.0, 1.0, (n, 3))
+    state[:, VEL] = rng.normal(0.0, 3.0, (n, 3))
+    new, old = dyn.Stepper(n), _PreviousStepper(n)
+    s_new, s_old = state.copy(), state.copy()
+    rng_new, rng_old = np.random.default_rng(1), np.random.default_rng(1)
+    for k in range(50):
+        thrust = rng.uniform(0.0, 30.0, n)
+        cmd = rng.normal(0.0, 5.0, (n, 3))
+        s_new = new.step(s_new, thrust, cmd, 0.004, params, rng_new)
+        s_old = old.step(s_old, thrust, cmd, 0.004, params, rng_old)
+        assert np.array_equal(s_new, s_old), k
+    assert not np.array_equal(s_new, state)
