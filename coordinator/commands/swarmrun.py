@@ -58,22 +58,11 @@ def mission_commands(mission: MissionConfig) -> list[tuple[str, dict[str, Any]]]
 
     out: list[tuple[str, dict[str, Any]]] = []
     for k, step in enumerate(mission.steps):
-        if hasattr(step, "label"):  # a coordinator.mission.steps step
-            command, args = steps_mod.to_command(step)  # type: ignore[arg-type]
-        elif step.kind == "form":  # the first mission format: form (hold at centroid_m)
-            ref = {"kind": "constant", "point_m": list(step.centroid_m)}
-            command, args = "track", {"reference": ref, "duration_s": step.duration_s}
-        elif step.kind == "hold":
-            command, args = "hold", {"duration_s": step.duration_s}
-        else:
-            spec = dict(step.reference.params) if step.reference else {}
-            spec["kind"] = step.reference.kind if step.reference else "constant"
-            command, args = "track", {"reference": spec, "duration_s": step.duration_s}
-        if not args.get("label"):
-            name = getattr(step, "kind", command)
-            if command == "track" and name != "form":
-                name = f"track {args['reference'].get('kind', '')}".strip()
-            args["label"] = f"{k + 1} {name}"
+        command, args = steps_mod.to_command(step)
+        name = args.get("label") or command
+        if command == "track" and not args.get("label"):
+            name = f"track {args['reference'].get('kind', '')}".strip()
+        args["label"] = f"{k + 1} {name}"
         out.append((command, args))
     return out
 

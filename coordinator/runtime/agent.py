@@ -245,7 +245,12 @@ class Agent:
         self.stats.latency_s.append(sent_s - t_rx)
         self.stats.cycles += 1
         self.seq += 1
-        flags = StateFlags.LEADER if self.is_leader else 0
+        # OFFBOARD: the formation law flies this vehicle (the coordinator waits for it)
+        flags = StateFlags.OFFBOARD | StateFlags.POS_VALID | StateFlags.ATT_VALID
+        if self.is_leader:
+            flags |= StateFlags.LEADER
+        if getattr(self.io.state(), "armed", False):
+            flags |= StateFlags.ARMED
         self.publish_state(
             VehicleStateMsg(
                 self.vehicle_id,

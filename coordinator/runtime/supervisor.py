@@ -560,20 +560,32 @@ class Supervisor:
             if not self.exit_when_done:
                 await runner
                 return
-            await asyncio.sleep(0.1)
-            while not self.executor.idle():
-                if runner.done():
-                    runner.result()
-                await asyncio.sleep(0.1)
+            await self._until_idle(runner)
             self.event("done", "mission done")
+            if self.any_flag("ARMED"):  # every process lands its vehicles
+                self.executor.submit("land", {}, preempt=False)
+                await self._until_idle(runner)
             self._stop.set()
         finally:
             runner.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await runner
 
+    def _on_coordinator_event(self, ev: EventMsg) -> None:
+        """Followers echo the coordinator's mission events (clock started, mission done)."""
+        if not ev.command_id and ev.state in ("running", "done"):
+            self.say(f"{ev.detail} (coordinator)")
+
+    async def _until_idle(self, runner: asyncio.Task[None]) -> None:
+        await asyncio.sleep(0.1)
+        while not self.executor.idle():
+            if runner.done():
+                runner.result()
+            await asyncio.sleep(0.1)
+
     async def _follow(self) -> None:
         """A process without the leader: fly what the coordinator applies, until landed."""
+        self.bus.subscribe_events(self._on_coordinator_event)
         while True:
             await asyncio.sleep(0.2)
             if self._landing and all(not ap.link.state.armed for ap in self.autopilots.values()):
@@ -597,6 +609,12 @@ class Supervisor:
                 telemetry.cancel()
                 role.cancel()
         finally:
+            if self.is_coordinator:  # Ctrl-C or an error: the other processes land theirs too
+                with contextlib.suppress(FormupError):
+                    self.bus.publish_command(CommandMsg(
+                        "apply", f"{self.process_id}-land", {"command": "land", "args": {}},
+                        self.process_id, self.clock.now_s(),
+                    ))  # fmt: skip
             await asyncio.shield(self.land_all())
 
     async def land_all(self, timeout_s: float = 40.0) -> None:

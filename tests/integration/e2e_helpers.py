@@ -1,0 +1,529 @@
+"""Helpers of the end-to-end tests (tests/integration/test_e2e.py): free ports, per-test swarm,
+mission and Zenoh files, subprocesses that are always reaped, and the parsers of what the
+coordinator prints.
+
+Every networked run gets its own swarm name, its own UDP ports (vehiclesim vehicle ``i`` binds
+``bind_base + i`` and sends to ``udp_base + i``, where the coordinator listens with
+``udpin:127.0.0.1:<udp_base + i>``) and its own Zenoh endpoint on ``tcp/127.0.0.1:<free port>``
+with multicast and gossip scouting off, so concurrent runs (and other helpers' tests) never meet.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import random
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+PY = sys.executable
+
+#: the paper's initial positions (NED, m): vehicle 1 ahead, 2 and 3 two metres behind
+PAPER_POSITIONS_NED_M = ((0.0, 0.1, 0.0), (-2.0, 0.5, 0.0), (-2.0, -0.5, 0.0))
+
+#: the compressed paper scenario: form at (0, 0), smooth ramp to (1.5, 0), hold
+SHORT_MISSION_STEPS = (
+    {"kind": "form", "duration_s": 15.0, "centroid_m": [0.0, 0.0]},
+    {"kind": "track", "duration_s": 10.0, "reference": {"kind": "ramp", "end_m": [1.5, 0.0]}},
+    {"kind": "hold", "duration_s": 12.0},
+)
+
+
+# ---------------------------------------------------------------------------------------------
+# ports
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def free_udp_block(n: int, attempts: int = 200) -> int:
+    """Base of ``n`` consecutive UDP ports on 127.0.0.1 that are free (bound and released)."""
+    rng = random.Random(os.getpid() ^ time.monotonic_ns())
+    for _ in range(attempts):
+        base = rng.randrange(20000, 60000 - n)
+        socks: list[socket.socket] = []
+        try:
+            for k in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError(f"no block of {n} free UDP ports found")
+
+
+# ---------------------------------------------------------------------------------------------
+# configuration files
+
+
+def _toml_value(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(float(v)) if isinstance(v, float) else str(v)
+
+
+@dataclass(frozen=True)
+class SwarmFiles:
+    """One networked run's files and ports."""
+
+    name: str
+    swarm: Path
+    mission: Path
+    zenoh: Path
+    zenoh_port: int
+    udp_base: int
+    bind_base: int
+    autopilot: str
+    topology: str
+    positions_ned_m: tuple[tuple[float, float, float], ...]
+    sysid_base: int = 1
+
+    @property
+    def n(self) -> int:
+        return len(self.positions_ned_m)
+
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.zenoh_port}"
+
+
+def write_zenoh_config(
+    path: Path, mode: str, listen: Sequence[str], connect: Sequence[str]
+) -> Path:
+    """A json5 Zenoh config: explicit endpoints, multicast and gossip scouting off."""
+    cfg = {
+        "mode": mode,
+        "listen": {"endpoints": list(listen), "exit_on_failure": True},
+        "connect": {"endpoints": list(connect), "exit_on_failure": False},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"link": {"tx": {"lease": 3000, "keep_alive": 4}}},
+    }
+    path.write_text(json.dumps(cfg, indent=2) + "\n")
+    return path
+
+
+def write_swarm_files(
+    directory: Path,
+    tag: str,
+    *,
+    topology: str = "directed_cycle",
+    autopilot: str = "px4",
+    steps: Sequence[dict[str, object]] = SHORT_MISSION_STEPS,
+    positions_ned_m: Sequence[Sequence[float]] = PAPER_POSITIONS_NED_M,
+    altitude_m: float = 2.0,
+    law: str = "A",
+    sysid_base: int = 1,
+) -> SwarmFiles:
+    """Swarm TOML (paper gains, free udpin ports), mission TOML and a listening Zenoh config."""
+    directory.mkdir(parents=True, exist_ok=True)
+    n = len(positions_ned_m)
+    udp_base = free_udp_block(n)
+    bind_base = free_udp_block(n)
+    while abs(bind_base - udp_base) < n:
+        bind_base = free_udp_block(n)
+    zport = free_tcp_port()
+    name = f"e2e-{tag}-{os.getpid()}-{zport}"
+    lines = [
+        f"# end-to-end test swarm {tag} (written by tests/integration/e2e_helpers.py)",
+        f'name = "{name}"',
+        f"altitude_m = {altitude_m}",
+        "rate_hz = 50",
+        "",
+        "[graph]",
+        f'kind = "{topology}"',
+        "leader = 1",
+        "",
+        "[formation]",
+        'shape = "triangle"',
+        "size_m = 1.0",
+        "rotation_deg = 0.0",
+        "",
+        "[law]",
+        f'kind = "{law}"',
+        "",
+        "[law.a]",
+        "k_pos = 3.9\nk_vel = 13.0\nm_pos = 8.0\nm_vel = 12.0\nk_cm = 1.0\nm_cm = 1.0",
+        "",
+        "[law.b]",
+        "kappa = 1.0\ngamma = 1.5\nk_cm = 1.0\nm_cm = 2.0",
+    ]
+    for k, p in enumerate(positions_ned_m):
+        lines += [
+            "",
+            "[[vehicle]]",
+            f"id = {k + 1}",
+            f"system_id = {sysid_base + k}",
+            f'connection = "udpin:127.0.0.1:{udp_base + k}"',
+            f'autopilot = "{autopilot}"',
+            f"initial_pos_ned_m = {_toml_value([float(c) for c in p])}",
+            "hover_thrust = 0.5",
+        ]
+    swarm = directory / f"swarm-{tag}.toml"
+    swarm.write_text("\n".join(lines) + "\n")
+    mission = directory / f"mission-{tag}.toml"
+    write_mission(mission, swarm.name, steps, name=f"short-{tag}")
+    zenoh = write_zenoh_config(
+        directory / f"zenoh-{tag}.json5", "peer", [f"tcp/127.0.0.1:{zport}"], []
+    )
+    return SwarmFiles(
+        name, swarm, mission, zenoh, zport, udp_base, bind_base, autopilot, topology,
+        tuple(tuple(float(c) for c in p) for p in positions_ned_m), sysid_base,  # type: ignore[misc]
+    )  # fmt: skip
+
+
+def write_mission(
+    path: Path, swarm_rel: str, steps: Sequence[dict[str, object]], name: str = "short"
+) -> Path:
+    """A mission TOML naming ``swarm_rel`` (relative to the mission's directory)."""
+    lines = [f'name = "{name}"', f'swarm = "{swarm_rel}"']
+    for st in steps:
+        lines += ["", "[[step]]"]
+        for k, v in st.items():
+            if k != "reference":
+                lines.append(f"{k} = {_toml_value(v)}")
+        ref = st.get("reference")
+        if isinstance(ref, dict):
+            lines.append("[step.reference]")
+            lines += [f"{k} = {_toml_value(v)}" for k, v in ref.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# subprocesses
+
+
+@dataclass
+class Proc:
+    """A subprocess whose stdout+stderr lines are read on a thread and time-stamped."""
+
+    name: str
+    popen: subprocess.Popen[str]
+    lines: list[tuple[float, str]] = field(default_factory=list)
+    _reader: threading.Thread | None = None
+
+    def start_reader(self) -> None:
+        def read() -> None:
+            assert self.popen.stdout is not None
+            for line in self.popen.stdout:
+                self.lines.append((time.monotonic(), line.rstrip("\n")))
+
+        self._reader = threading.Thread(target=read, daemon=True, name=f"read-{self.name}")
+        self._reader.start()
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def text(self) -> str:
+        return "\n".join(line for _, line in self.lines)
+
+    def wait_line(self, pattern: str, timeout_s: float, after_s: float = -math.inf) -> float:
+        """Wait for a line matching ``pattern`` (regex) stamped after ``after_s``; its stamp."""
+        rx = re.compile(pattern)
+        t_end = time.monotonic() + timeout_s
+        while True:
+            exited = self.popen.poll() is not None
+            if exited and self._reader is not None:
+                self._reader.join(1.0)
+            for t, line in list(self.lines):
+                if t >= after_s and rx.search(line):
+                    return t
+            if exited:
+                raise AssertionError(
+                    f"{self.name} exited ({self.popen.returncode}) before {pattern!r}:\n"
+                    f"{self.text()[-4000:]}"
+                )
+            if time.monotonic() > t_end:
+                raise AssertionError(
+                    f"{self.name}: no line matching {pattern!r} within {timeout_s} s; "
+                    f"output:\n{self.text()[-4000:]}"
+                )
+            time.sleep(0.01)
+
+    def wait_exit(self, timeout_s: float) -> int:
+        rc = self.popen.wait(timeout_s)
+        if self._reader is not None:
+            self._reader.join(2.0)
+        return rc
+
+
+class ProcessGroup:
+    """Starts subprocesses (each in its own session) and always reaps them: SIGCONT, SIGTERM,
+    then SIGKILL of the whole process group after a grace period."""
+
+    def __init__(self) -> None:
+        self.procs: list[Proc] = []
+
+    def start(self, name: str, argv: Sequence[str], cwd: Path = ROOT) -> Proc:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        popen = subprocess.Popen(
+            list(argv), cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            text=True, start_new_session=True,
+        )  # fmt: skip
+        proc = Proc(name, popen)
+        proc.start_reader()
+        self.procs.append(proc)
+        return proc
+
+    def close(self, grace_s: float = 5.0) -> None:
+        for p in self.procs:
+            if p.popen.poll() is None:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(p.pid, signal.SIGCONT)
+                    os.killpg(p.pid, signal.SIGTERM)
+        t_end = time.monotonic() + grace_s
+        for p in self.procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.popen.wait(max(0.1, t_end - time.monotonic()))
+            if p.popen.poll() is None:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(p.pid, signal.SIGKILL)
+                p.popen.wait(5.0)
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(p.pid, signal.SIGKILL)  # stragglers of the group, if any
+
+    def __enter__(self) -> ProcessGroup:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@contextlib.contextmanager
+def processes() -> Iterator[ProcessGroup]:
+    group = ProcessGroup()
+    try:
+        yield group
+    finally:
+        group.close()
+
+
+def vehiclesim_argv(
+    files: SwarmFiles, first: int = 0, count: int | None = None, autopilot: str | None = None
+) -> list[str]:
+    """``python -m vehiclesim`` for vehicles ``first .. first + count - 1`` of ``files``."""
+    count = files.n - first if count is None else count
+    positions = [list(p) for p in files.positions_ned_m[first : first + count]]
+    return [
+        PY, "-m", "vehiclesim", "--count", str(count), "--autopilot", autopilot or files.autopilot,
+        "--sysid-base", str(files.sysid_base + first),
+        "--remote-port-base", str(files.udp_base + first),
+        "--bind-port-base", str(files.bind_base + first),
+        "--positions", json.dumps(positions), "--quiet",
+    ]  # fmt: skip
+
+
+def run_argv(files: SwarmFiles, *extra: str) -> list[str]:
+    """``python -m coordinator run`` on the run's swarm, mission and Zenoh config."""
+    return [
+        PY, "-m", "coordinator", "run", "--swarm", str(files.swarm), "--mission",
+        str(files.mission), "--zenoh", str(files.zenoh), *extra,
+    ]  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------
+# what the coordinator prints
+
+
+@dataclass(frozen=True)
+class PhaseRow:
+    """One row of :func:`coordinator.offline.format_table` (errors in metres, tilt in rad)."""
+
+    label: str
+    t0_s: float
+    t1_s: float
+    formed_s: float
+    rms_formation_m: float
+    max_formation_m: float
+    rms_centroid_m: float
+    max_centroid_m: float
+    final_centroid_m: float
+    max_tilt_rad: float
+    min_distance_m: float
+
+
+_ROW = re.compile(
+    r"^(?P<label>\d+ \S.*?)\s+(?P<t0>-?\d+\.\d)\s+(?P<t1>-?\d+\.\d)\s+(?P<formed>never|\d+\.\d+)"
+    r"\s+(?P<f>(?:-?\d+\.\d+\s+){6}-?\d+\.\d+)\s*$"
+)
+
+
+def parse_phase_table(text: str) -> list[PhaseRow]:
+    """The rows of the per-phase table printed at the end of ``formup run``/``demo``."""
+    rows = []
+    for line in text.splitlines():
+        m = _ROW.match(line.strip())
+        if not m:
+            continue
+        f = [float(x) for x in m["f"].split()]
+        rows.append(
+            PhaseRow(
+                m["label"].strip(), float(m["t0"]), float(m["t1"]),
+                math.nan if m["formed"] == "never" else float(m["formed"]),
+                f[0] / 100, f[1] / 100, f[2] / 100, f[3] / 100, f[4] / 100, math.radians(f[5]),
+                f[6],
+            )
+        )  # fmt: skip
+    return rows
+
+
+def wait_until(
+    pred: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.05
+) -> float:
+    """Poll ``pred`` until true; seconds it took (AssertionError naming ``what`` on timeout)."""
+    t0 = time.monotonic()
+    while not pred():
+        if time.monotonic() - t0 > timeout_s:
+            raise AssertionError(f"{what}: not within {timeout_s} s")
+        time.sleep(poll_s)
+    return time.monotonic() - t0
+
+
+# ---------------------------------------------------------------------------------------------
+# a Zenoh probe in the test process
+
+
+class Probe:
+    """A Zenoh session of the test (its own asyncio loop on a thread) recording a swarm's
+    states, events and metrics, each stamped with ``time.monotonic()`` on arrival."""
+
+    def __init__(
+        self, swarm: str, zenoh_config: Path, states: bool = True, count_all: bool = False
+    ) -> None:
+        import asyncio
+
+        from coordinator.bus.session import open_bus
+
+        self.loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self.loop.run_forever, daemon=True)
+        self._thread.start()
+        self.bus = open_bus(zenoh_config, swarm, loop=self.loop)
+        self.states: list[tuple[float, object]] = []
+        self.events: list[tuple[float, str]] = []
+        self.metrics: list[tuple[float, object]] = []
+        if states:
+            self.bus.subscribe_states(lambda m: self.states.append((time.monotonic(), m)))
+        self.bus.subscribe_events(lambda e: self.events.append((time.monotonic(), e.detail)))
+        self.bus.subscribe_metrics(lambda m: self.metrics.append((time.monotonic(), m)))
+        #: (arrival, key, payload bytes) of every sample under ``formup/<swarm>/**``
+        self.samples: list[tuple[float, str, int]] = []
+        if count_all:
+
+            def count(sample: object) -> None:
+                self.samples.append(
+                    (time.monotonic(), str(sample.key_expr), len(sample.payload.to_bytes()))  # type: ignore[attr-defined]
+                )
+
+            self._raw = self.bus.session.declare_subscriber(f"formup/{swarm}/**", count)
+
+    def event_time(self, pattern: str) -> float | None:
+        rx = re.compile(pattern)
+        return next((t for t, d in list(self.events) if rx.search(d)), None)
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.bus.close()
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self._thread.join(2.0)
+
+
+@contextlib.contextmanager
+def probe(
+    swarm: str, zenoh_config: Path, states: bool = True, count_all: bool = False
+) -> Iterator[Probe]:
+    p = Probe(swarm, zenoh_config, states, count_all)
+    try:
+        yield p
+    finally:
+        p.close()
+
+
+def latency_figures(metrics: Sequence[tuple[float, object]]) -> tuple[float, float]:
+    """(median, max) over the run of the agents' median loop latency (s) in MetricsMsg."""
+    vals = [
+        v
+        for _, m in metrics
+        for v in m.loop_latency_s.values()  # type: ignore[attr-defined]
+        if math.isfinite(v)
+    ]
+    if not vals:
+        return math.nan, math.nan
+    vals.sort()
+    return vals[len(vals) // 2], vals[-1]
+
+
+# ---------------------------------------------------------------------------------------------
+# a byte-counting TCP relay
+
+
+class CountingRelay:
+    """Accepts TCP connections on a free port and forwards each to ``upstream_port``; counts
+    (time, bytes) of what flows back from upstream to the accepted side ("down")."""
+
+    def __init__(self, upstream_port: int) -> None:
+        self.upstream_port = upstream_port
+        self.port = free_tcp_port()
+        self.server = socket.create_server(("127.0.0.1", self.port))
+        self.down: list[tuple[float, int]] = []
+        self.up: list[tuple[float, int]] = []
+        self.connections = 0
+        self._socks: list[socket.socket] = []
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _pump(self, src: socket.socket, dst: socket.socket, log: list[tuple[float, int]]) -> None:
+        try:
+            while data := src.recv(65536):
+                log.append((time.monotonic(), len(data)))
+                dst.sendall(data)
+        except OSError:
+            pass
+        finally:
+            for s in (src, dst):
+                with contextlib.suppress(OSError):
+                    s.shutdown(socket.SHUT_RDWR)
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                down, _ = self.server.accept()
+            except OSError:
+                return
+            self.connections += 1
+            up = socket.create_connection(("127.0.0.1", self.upstream_port))
+            self._socks += [down, up]
+            threading.Thread(target=self._pump, args=(down, up, self.up), daemon=True).start()
+            threading.Thread(target=self._pump, args=(up, down, self.down), daemon=True).start()
+
+    @staticmethod
+    def bytes_between(log: Sequence[tuple[float, int]], t0: float, t1: float) -> int:
+        return sum(n for t, n in list(log) if t0 <= t < t1)
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self.server.close()
+        for s in self._socks:
+            with contextlib.suppress(OSError):
+                s.close()

@@ -1,0 +1,585 @@
+"""End to end (issue #4): vehiclesim processes on real UDP, the coordinator as ``python -m
+coordinator run``/``agent`` processes on real Zenoh, the per-phase figures parsed from what the
+coordinator prints, and what the vehicles report afterwards through an independent pymavlink
+listener.
+
+The scenario is the paper's, compressed so that a run takes about 50 s of wall time: form the
+triangle with the centroid at (0, 0) for 15 s, a smooth (quintic) ramp of the reference to
+(1.5, 0) over 10 s, hold 12 s. The ramp's peak speed (0.28 m/s) makes the formation lag by tens
+of centimetres while it moves (law A's consensus term acts through k_vel/k_pos ~ 3 s, the offline
+runner shows the same); the formation converges again within the hold.
+
+Every run has its own swarm name, UDP ports and Zenoh endpoint (tcp/127.0.0.1, scouting off),
+so the four configurations of the paper scenario fly concurrently in one fixture.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import signal
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from .e2e_helpers import (
+    PY,
+    CountingRelay,
+    PhaseRow,
+    Probe,
+    SwarmFiles,
+    latency_figures,
+    parse_phase_table,
+    probe,
+    processes,
+    run_argv,
+    vehiclesim_argv,
+    write_swarm_files,
+    write_zenoh_config,
+)
+
+pytestmark = pytest.mark.integration
+
+#: the formation counts as formed below this (m): the offline runner's threshold
+FORMED_M = 0.05
+
+#: formation error bound after the transient (m), and centroid bound at a constant's end (m)
+FORMATION_BOUND_M = 0.10
+CENTROID_END_M = 0.05
+
+
+def _steps(form_s: float, hold_s: float) -> tuple[dict[str, object], ...]:
+    return (
+        {"kind": "form", "duration_s": form_s, "centroid_m": [0.0, 0.0]},
+        {"kind": "track", "duration_s": 10.0, "reference": {"kind": "ramp", "end_m": [1.5, 0.0]}},
+        {"kind": "hold", "duration_s": hold_s},
+    )
+
+
+#: the short missions: the chain (lambda2 = 1) converges slower than the directed cycle
+#: (Re lambda2 = 1.5): offline, formed (< 5 cm) after 11.7 s vs 16.6 s from the paper's start
+#: and 7.6 s vs 12.2 s after the ramp; each constant segment leaves >= 2.8 s of margin
+MISSIONS = {"directed_cycle": _steps(15.0, 12.0), "chain": _steps(20.0, 15.0)}
+
+
+@dataclass
+class Flight:
+    """One finished ``formup run`` of the short mission."""
+
+    files: SwarmFiles
+    rc: int
+    output: str
+    rows: list[PhaseRow]
+    latency_median_s: float
+    latency_max_s: float
+    neighbour_age_max_s: float
+    wall_s: float
+
+
+def _probe_config(files: SwarmFiles, tmp: Path) -> Path:
+    return write_zenoh_config(tmp / f"probe-{files.name}.json5", "peer", [], [files.endpoint()])
+
+
+def _check_converged(f: Flight) -> None:
+    """Formation formed (< 5 cm, hence < 10 cm) in the form and hold phases and the centroid
+    within 5 cm of the constant reference at their ends; the ramp tracked (bounded errors)."""
+    tag = f"{f.files.topology}/{f.files.autopilot}"
+    assert f.rc == 0, f"{tag}: formup run exited {f.rc}:\n{f.output[-3000:]}"
+    assert [r.label for r in f.rows] == ["1 form", "2 track ramp", "3 hold"], f.output[-3000:]
+    form, ramp, hold = f.rows
+    for row in (form, hold):
+        end = row.t1_s - row.t0_s
+        # formed at formed_s and below FORMED_M until the phase end, at least the last 2 s
+        assert math.isfinite(row.formed_s) and row.formed_s <= end - 2.0, (tag, row)
+        assert row.final_centroid_m < CENTROID_END_M, (tag, row)
+    assert FORMED_M < FORMATION_BOUND_M
+    # the ramp is tracked: the formation stays bounded, the centroid lag stays below 0.8 m
+    assert ramp.max_formation_m < 1.0 and ramp.max_centroid_m < 0.8, (tag, ramp)
+    # the transient of the form phase starts at the initial 1-2 m offsets and decreases
+    assert form.max_formation_m > 0.5 and hold.max_formation_m < ramp.max_formation_m + 0.05
+    assert min(r.min_distance_m for r in f.rows) > 0.5, (tag, "vehicles came closer than 0.5 m")
+    assert max(r.max_tilt_rad for r in f.rows) < math.radians(15.0), (tag, "tilt beyond 15 deg")
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[tuple[str, str], Flight]]:
+    """The four configurations {directed cycle, chain} x {PX4, ArduPilot}, flown concurrently."""
+    tmp = tmp_path_factory.mktemp("e2e-flights")
+    combos = [
+        ("directed_cycle", "px4"),
+        ("chain", "ardupilot"),
+        ("chain", "px4"),
+        ("directed_cycle", "ardupilot"),
+    ]
+    out: dict[tuple[str, str], Flight] = {}
+    with processes() as group, contextlib.ExitStack() as stack:
+        runs = []
+        t0 = time.monotonic()
+        for topo, ap in combos:
+            files = write_swarm_files(
+                tmp, f"{topo}-{ap}", topology=topo, autopilot=ap, steps=MISSIONS[topo]
+            )
+            sim = group.start(f"sim {topo}/{ap}", vehiclesim_argv(files))
+            runs.append((files, sim))
+        for _, sim in runs:
+            sim.wait_line("vehiclesim ready", 20.0)
+        started = []
+        for files, _ in runs:
+            co = group.start(f"run {files.topology}/{files.autopilot}", run_argv(files))
+            started.append((files, co))
+        time.sleep(1.0)  # the coordinators' Zenoh sessions listen: connect the probes
+        probes: list[Probe] = [
+            stack.enter_context(probe(files.name, _probe_config(files, tmp), states=False))
+            for files, _ in started
+        ]
+        for (files, co), pr in zip(started, probes, strict=True):
+            rc = co.wait_exit(100.0)
+            med, mx = latency_figures(pr.metrics)
+            ages = [
+                a
+                for _, m in pr.metrics
+                for per in m.neighbour_age_s.values()  # type: ignore[attr-defined]
+                for a in per.values()
+                if math.isfinite(a)
+            ]
+            out[(files.topology, files.autopilot)] = Flight(
+                files, rc, co.text(), parse_phase_table(co.text()), med, mx,
+                max(ages) if ages else math.nan, time.monotonic() - t0,
+            )  # fmt: skip
+    for key, f in out.items():
+        print(f"\n{key}: wall {f.wall_s:.1f} s, loop latency median {f.latency_median_s * 1e3:.2f}"
+              f" ms max {f.latency_max_s * 1e3:.2f} ms, neighbour age max "
+              f"{f.neighbour_age_max_s * 1e3:.0f} ms\n{f.output[-1200:]}")  # fmt: skip
+    yield out
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. the paper scenario converges over real UDP and Zenoh
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize(
+    "topology,autopilot",
+    [
+        ("directed_cycle", "px4"),
+        ("chain", "ardupilot"),
+        ("chain", "px4"),
+        ("directed_cycle", "ardupilot"),
+    ],
+)
+def test_paper_scenario_converges_over_udp_and_zenoh(
+    flights: dict[tuple[str, str], Flight], topology: str, autopilot: str
+) -> None:
+    f = flights[(topology, autopilot)]
+    _check_converged(f)
+    # the 2-core machine kept up with four swarms at once: the state-in -> setpoint-out latency
+    # stays far below one 20 ms law period, and neighbours' states are fresh (< 0.5 s STALE_S)
+    # (the latency runs from the newest telemetry's arrival, itself 50 Hz and asynchronous to the
+    # 50 Hz tick, to the setpoint's send: 0..20 ms by construction, more only when late)
+    assert f.latency_max_s < 0.020, f.latency_max_s
+    assert f.neighbour_age_max_s < 0.4, f.neighbour_age_max_s
+    assert f.wall_s < 90.0
+
+
+# ---------------------------------------------------------------------------------------------
+# 2. the networked figures match the offline runner's
+
+
+def _offline_rows(mission_path: Path) -> list[PhaseRow]:
+    from coordinator import config, offline
+    from coordinator.law.frames import ned_to_paper
+
+    mission = config.load_mission(mission_path)
+    tr = offline.simulate(mission)
+    assert tr is not None
+    metrics = offline.phase_metrics(
+        tr.t_s, ned_to_paper(tr.pos_ned_m), tr.ref_pos_m, tr.slots_m, tr.weights,
+        mission.phases(),
+    )  # fmt: skip
+    return [_row(m) for m in metrics]
+
+
+def _row(m: object) -> PhaseRow:
+    """A :class:`coordinator.offline.PhaseMetrics` as a table row."""
+    return PhaseRow(
+        m.label, m.t_start_s, m.t_end_s, m.time_to_formation_s, m.rms_formation_m,  # type: ignore[attr-defined]
+        m.max_formation_m, m.rms_centroid_m, m.max_centroid_m, m.final_centroid_m,  # type: ignore[attr-defined]
+        m.max_tilt_rad, m.min_distance_m,  # type: ignore[attr-defined]
+    )  # fmt: skip
+
+
+#: networked vs offline tolerances (m, s); see the test's docstring
+TOL_FINAL_CENTROID_M = 0.03
+TOL_RMS_M = 0.03
+TOL_MAX_M = 0.05
+TOL_FORMED_S = 1.5
+
+
+@pytest.mark.timeout(150)
+def test_networked_per_phase_figures_match_the_offline_runner(
+    flights: dict[tuple[str, str], Flight],
+) -> None:
+    """Each phase's figures of the networked run are within a few cm of
+    ``coordinator.offline.simulate`` on the same mission file.
+
+    Why they differ at all: offline, the 50 Hz law reads the exact states of the same tick and
+    its output is held (ZOH) over the 250 Hz physics; on the wire the law reads MAVLink telemetry
+    (LOCAL_POSITION_NED/ATTITUDE at 50 Hz, asynchronous to the tick: 0-20 ms old), neighbours'
+    states one Zenoh hop (about one cycle, <= 20 ms) old, and the mission starts from the
+    hover positions after a real take-off rather than from the ground positions. A delay of
+    ~40 ms against the closed loop's ~3 s time constant (k_vel / k_pos) shifts the trajectory
+    by about v * 40 ms ~ 1 cm at the ramp's 0.28 m/s peak, so 3 cm bounds the RMS figures and
+    the centroid at the end of a constant segment, 5 cm the peak (max) figures, and 1.5 s the
+    5 cm formation-time crossing (a 1 cm shift on an error decaying with ~2 s time constant at
+    5 cm moves the crossing by ~0.4 s). The absolute differences measured are printed.
+    """
+    worst: dict[str, float] = {}
+    for key, f in flights.items():
+        assert f.rc == 0 and len(f.rows) == 3, f.output[-2000:]
+        off = _offline_rows(f.files.mission)
+        assert [r.label for r in off] == [r.label for r in f.rows]
+        for net, ref in zip(f.rows, off, strict=True):
+            diffs = {
+                "final_centroid_m": abs(net.final_centroid_m - ref.final_centroid_m),
+                "rms_formation_m": abs(net.rms_formation_m - ref.rms_formation_m),
+                "rms_centroid_m": abs(net.rms_centroid_m - ref.rms_centroid_m),
+                "max_formation_m": abs(net.max_formation_m - ref.max_formation_m),
+                "max_centroid_m": abs(net.max_centroid_m - ref.max_centroid_m),
+            }
+            print(f"{key} {net.label}: net {net} | offline {ref} | diffs "
+                  + ", ".join(f"{k} {v * 100:.2f} cm" for k, v in diffs.items()))  # fmt: skip
+            for k, v in diffs.items():
+                worst[k] = max(worst.get(k, 0.0), v)
+            assert diffs["final_centroid_m"] < TOL_FINAL_CENTROID_M, (key, net.label, diffs)
+            assert diffs["rms_formation_m"] < TOL_RMS_M, (key, net.label, diffs)
+            assert diffs["rms_centroid_m"] < TOL_RMS_M, (key, net.label, diffs)
+            assert diffs["max_formation_m"] < TOL_MAX_M, (key, net.label, diffs)
+            assert diffs["max_centroid_m"] < TOL_MAX_M, (key, net.label, diffs)
+            assert math.isfinite(net.formed_s) == math.isfinite(ref.formed_s), (key, net, ref)
+            if math.isfinite(ref.formed_s):
+                assert abs(net.formed_s - ref.formed_s) < TOL_FORMED_S, (key, net, ref)
+    print(
+        "worst networked-offline differences:", {k: f"{v * 100:.2f} cm" for k, v in worst.items()}
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# 3 and 4. distributed: one `formup agent` process per vehicle, Zenoh only between them
+
+
+@dataclass
+class Distributed:
+    files: SwarmFiles
+    rcs: dict[int, int]
+    outputs: dict[int, str]
+    rows: list[PhaseRow]
+    clock_starts_s: dict[int, float]
+    mission_ends_s: dict[int, float]
+    relay_down_bytes: int
+    window_s: tuple[float, float]
+    samples: list[tuple[float, str, int]]
+    neighbour_of_3: list[str]
+
+
+def _recorded_rows(
+    files: SwarmFiles, states: list[tuple[float, object]], t0: float, horizon_s: float
+) -> list[PhaseRow]:
+    """Per-phase figures from the probe's record of every vehicle's published state, over the
+    leader's mission time ``[0, horizon_s]`` (phases cut there)."""
+    from coordinator import config, offline
+    from coordinator.law.frames import ned_to_paper
+
+    mission = config.load_mission(files.mission)
+    swarm = mission.swarm
+    graph = swarm.build_graph()
+    w = np.asarray(graph.centroid_weights(), dtype=float)
+    slots = np.asarray(swarm.build_formation().centred(w).slots_m, dtype=float)
+    grid = np.arange(0.0, horizon_s + 1e-9, 0.05)
+    phases = [(lbl, a, min(b, horizon_s)) for lbl, a, b in mission.phases() if a < horizon_s]
+    pos = np.full((len(grid), files.n, 3), np.nan)
+    eul = np.full((len(grid), files.n, 3), np.nan)
+    for k in range(files.n):
+        mine = [(t, m) for t, m in states if m.vehicle_id == str(k + 1)]  # type: ignore[attr-defined]
+        ts = np.array([t - t0 for t, _ in mine])
+        ps = np.array([m.pos_ned_m for _, m in mine])  # type: ignore[attr-defined]
+        es = np.array([m.euler_rad for _, m in mine])  # type: ignore[attr-defined]
+        idx = np.searchsorted(ts, grid, side="right") - 1
+        ok = idx >= 0
+        pos[ok, k] = ps[idx[ok]]
+        eul[ok, k] = es[idx[ok]]
+    assert np.all(np.isfinite(pos)), "a vehicle's state was missing from the record"
+    ref = np.array([mission.reference.sample(t).pos_m for t in grid])
+    tilt = np.arccos(np.clip(np.cos(eul[..., 0]) * np.cos(eul[..., 1]), -1.0, 1.0))
+    metrics = offline.phase_metrics(grid, ned_to_paper(pos), ref, slots, w, phases, tilt_rad=tilt)
+    return [_row(m) for m in metrics]
+
+
+@pytest.fixture(scope="module")
+def distributed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Distributed]:
+    """A Zenoh router, three ``formup agent`` processes in client mode (vehicle 3's behind a
+    byte-counting relay), one vehiclesim process, and a probe recording every state."""
+    tmp = tmp_path_factory.mktemp("e2e-distributed")
+    files = write_swarm_files(tmp, "dist", steps=MISSIONS["directed_cycle"])
+    from coordinator import config
+
+    swarm = config.load_swarm(files.swarm)
+    graph = swarm.build_graph()
+    ids = [str(v.id) for v in swarm.vehicles]
+    nb3 = [ids[j] for j in graph.neighbours[2]]
+    router_port = files.zenoh_port
+    relay = None
+    with processes() as group, contextlib.ExitStack() as stack:
+        router = group.start(
+            "router", [PY, "-m", "coordinator", "router", "--listen", files.endpoint()]
+        )
+        sim = group.start("sim", vehiclesim_argv(files))
+        router.wait_line("formup router: listening", 15.0)
+        sim.wait_line("vehiclesim ready", 15.0)
+        relay = CountingRelay(router_port)
+        stack.callback(relay.close)
+        direct = write_zenoh_config(tmp / "client.json5", "client", [], [files.endpoint()])
+        relayed = write_zenoh_config(
+            tmp / "client-relay.json5", "client", [], [f"tcp/127.0.0.1:{relay.port}"]
+        )
+        pr = stack.enter_context(probe(files.name, direct, count_all=True))
+        agents = {}
+        for k in (1, 2, 3):
+            cfg = relayed if k == 3 else direct
+            agents[k] = group.start(
+                f"agent {k}",
+                [PY, "-m", "coordinator", "agent", "--swarm", str(files.swarm), "--mission",
+                 str(files.mission), "--vehicle", str(k), "--zenoh", str(cfg)],
+            )  # fmt: skip
+        starts = {k: a.wait_line("mission clock started", 40.0) for k, a in agents.items()}
+        t0 = starts[1]  # the leader's: the reference's t = 0
+        window = (t0 + 5.0, t0 + 30.0)
+        rcs = {k: a.wait_exit(90.0) for k, a in agents.items()}
+        ends = {k: a.wait_line("mission done", 1.0) - t0 for k, a in agents.items()}
+        down = relay.bytes_between(relay.down, *window)
+        # each process runs its own mission clock: evaluate while every agent still flies it
+        rows = _recorded_rows(files, list(pr.states), t0, min(ends.values()))
+        samples = list(pr.samples)
+        outputs = {k: a.text() for k, a in agents.items()}
+    for k, o in outputs.items():
+        print(f"\nagent {k} (rc {rcs[k]}, clock start {starts[k] - t0:+.3f} s, mission done "
+              f"{ends[k]:.3f} s):\n{o[-800:]}")  # fmt: skip
+    yield Distributed(files, rcs, outputs, rows, {k: s - t0 for k, s in starts.items()}, ends,
+                      down, window, samples, nb3)  # fmt: skip
+
+
+@pytest.mark.timeout(150)
+def test_distributed_agents_converge_through_zenoh_only(distributed: Distributed) -> None:
+    """Three `formup agent` processes, one per vehicle, reaching each other only through a
+    Zenoh router (client mode, no scouting): same convergence as the single-process run."""
+    d = distributed
+    assert d.rcs == {1: 0, 2: 0, 3: 0}, d.outputs
+    for k, out in d.outputs.items():
+        assert f"vehicle {k}: landed" in out and "still armed" not in out, out[-2000:]
+    # each process starts its own mission clock once the states it reads are present (the
+    # leader: all of them), and ends it after the mission's duration: the ends differ by the
+    # spread of the take-offs (measured 0.01 .. 1.0 s on 2 cores); evaluated up to the first end
+    horizon = min(d.mission_ends_s.values())
+    assert horizon > 37.0 - 2.0, d.mission_ends_s
+    print("clock starts", d.clock_starts_s, "mission ends", d.mission_ends_s)
+    print("distributed per-phase figures:", *d.rows, sep="\n")
+    f = Flight(d.files, 0, "", d.rows, math.nan, math.nan, math.nan, 0.0)
+    _check_converged(f)
+    off = _offline_rows(d.files.mission)
+    for net, ref in list(zip(d.rows, off, strict=True))[:2]:  # the phases evaluated in full
+        assert abs(net.final_centroid_m - ref.final_centroid_m) < TOL_FINAL_CENTROID_M
+        assert abs(net.rms_formation_m - ref.rms_formation_m) < TOL_RMS_M, (net, ref)
+        assert abs(net.rms_centroid_m - ref.rms_centroid_m) < TOL_RMS_M, (net, ref)
+
+
+@pytest.mark.timeout(150)
+def test_a_follower_process_receives_only_its_in_neighbours_states(
+    distributed: Distributed,
+) -> None:
+    """What reaches vehicle 3's agent process (counted on the TCP connection between the router
+    and it) is its in-neighbour's state stream and nothing else of the swarm's traffic.
+
+    In the directed cycle 1 <- 2 <- 3 <- 1 vehicle 3 receives from vehicle 1 only. Over a 25 s
+    window of steady flight the probe (subscribed to ``formup/<swarm>/**`` on the router)
+    counts every sample of the swarm and its payload size; the bytes that crossed the relay
+    towards agent 3 must cover vehicle 1's state samples and exceed them by at most a Zenoh
+    framing overhead per sample plus keep-alives, far less than any other stream would add.
+    """
+    d = distributed
+    assert d.neighbour_of_3 == ["1"]
+    t0, t1 = d.window_s
+    inside = [(k, n) for t, k, n in d.samples if t0 <= t < t1]
+    keys: dict[str, tuple[int, int]] = {}
+    for k, n in inside:
+        c, b = keys.get(k, (0, 0))
+        keys[k] = (c + 1, b + n)
+    nb_key = f"formup/{d.files.name}/vehicle/1/state"
+    n_nb, bytes_nb = keys[nb_key]
+    other = {k: b for k, (_, b) in keys.items() if k != nb_key}
+    # Zenoh frames each sample with its key expression (the router sends it in full) and a few
+    # header bytes; keep-alives and declarations over 25 s stay well below 4 kB
+    allowance = n_nb * (len(nb_key) + 16) + 4096
+    extra = d.relay_down_bytes - bytes_nb
+    print(f"window {t1 - t0:.0f} s: relay -> agent 3 {d.relay_down_bytes} B; vehicle 1 states "
+          f"{n_nb} samples {bytes_nb} B (+{extra / n_nb:.1f} B/sample framing); other streams "
+          f"{sum(other.values())} B: {other}")  # fmt: skip
+    assert n_nb > 0.8 * 50 * (t1 - t0)  # vehicle 1 published at ~50 Hz during the window
+    assert d.relay_down_bytes >= 0.9 * bytes_nb  # its states did reach agent 3's process...
+    assert extra <= allowance  # ...and nothing else of the swarm did
+    # the check can fail: had any other stream of the swarm (states of 2 and 3, setpoints,
+    # metrics) crossed too, its payload alone would have broken the allowance
+    high_rate = {k: b for k, b in other.items() if k.endswith(("/state", "/setpoint", "metrics"))}
+    assert len(high_rate) == 6, high_rate
+    for k, b in high_rate.items():
+        assert extra + b > allowance, (k, b, extra, allowance)
+
+
+# ---------------------------------------------------------------------------------------------
+# 5. a vehicle that stops answering is reported within 2 s
+
+
+LONG_HOLD = (
+    {"kind": "form", "duration_s": 10.0, "centroid_m": [0.0, 0.0]},
+    {"kind": "hold", "duration_s": 120.0},
+)
+
+
+@pytest.mark.timeout(90)
+def test_a_vehicle_that_stops_answering_is_reported_lost_within_2_s(tmp_path: Path) -> None:
+    """Vehicle 3 flies from its own vehiclesim process; SIGSTOP it mid-flight: ``formup run``
+    prints, and publishes on Zenoh, "vehicle 3: LOST" less than 2 s after the SIGSTOP."""
+    files = write_swarm_files(tmp_path, "lost", steps=LONG_HOLD)
+    with (
+        processes() as group,
+        probe(files.name, _probe_config(files, tmp_path), states=False) as pr,
+    ):
+        sim12 = group.start("sim 1-2", vehiclesim_argv(files, 0, 2))
+        sim3 = group.start("sim 3", vehiclesim_argv(files, 2, 1))
+        sim12.wait_line("vehiclesim ready", 15.0)
+        sim3.wait_line("vehiclesim ready", 15.0)
+        co = group.start("run", run_argv(files))
+        t_clock = co.wait_line("mission clock started", 40.0)
+        time.sleep(max(0.0, t_clock + 3.0 - time.monotonic()))
+        os.kill(sim3.pid, signal.SIGSTOP)
+        t_stop = time.monotonic()
+        try:
+            t_lost = co.wait_line(r"vehicle 3: LOST", 5.0, after_s=t_stop)
+            deadline = time.monotonic() + 3.0
+            while pr.event_time(r"vehicle 3: LOST") is None and time.monotonic() < deadline:
+                time.sleep(0.02)
+            t_event = pr.event_time(r"vehicle 3: LOST")
+        finally:
+            os.kill(sim3.pid, signal.SIGCONT)
+        printed_s = t_lost - t_stop
+        print(f"LOST printed {printed_s:.3f} s after SIGSTOP, event on Zenoh "
+              f"{(t_event or math.nan) - t_stop:.3f} s")  # fmt: skip
+        # lost after 1.5 s without a HEARTBEAT (1 Hz): 0.5 .. 1.6 s after the last one arrived
+        assert 0.4 < printed_s < 2.0
+        assert t_event is not None and t_event - t_stop < 2.0
+        assert "vehicle 1: LOST" not in co.text() and "vehicle 2: LOST" not in co.text()
+        # vehicle 3 answers again (its link is regained); a second loss must be reported too
+        time.sleep(2.5)
+        os.kill(sim3.pid, signal.SIGSTOP)
+        t_stop2 = time.monotonic()
+        try:
+            try:
+                t_lost2: float | None = co.wait_line(r"vehicle 3: LOST", 3.0, after_s=t_stop2)
+            except AssertionError:
+                t_lost2 = None
+        finally:
+            os.kill(sim3.pid, signal.SIGCONT)
+        time.sleep(1.0)
+        os.kill(co.pid, signal.SIGINT)  # Ctrl-C lands the swarm, vehicle 3 included
+        rc = co.wait_exit(45.0)
+        assert rc == 0, co.text()[-3000:]
+        for k in (1, 2, 3):
+            assert f"vehicle {k}: landed" in co.text(), co.text()[-3000:]
+        print(f"second LOST printed {(t_lost2 or math.nan) - t_stop2:.3f} s after SIGSTOP")
+        assert t_lost2 is not None and t_lost2 - t_stop2 < 2.0, (
+            "a vehicle lost, regained and lost again is not reported the second time:\n"
+            + co.text()[-2000:]
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# 6. Ctrl-C lands every vehicle
+
+
+def _listen_vehicle(port: int, sysid: int, duration_s: float = 3.0) -> dict[str, object]:
+    """Listen on ``udpin:127.0.0.1:<port>`` with pymavlink (the coordinator has exited, the
+    vehicle still streams there) and return its last HEARTBEAT, EXTENDED_SYS_STATE and
+    LOCAL_POSITION_NED."""
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=254)
+    got: dict[str, object] = {}
+    try:
+        t_end = time.monotonic() + duration_s
+        while time.monotonic() < t_end:
+            msg = conn.recv_match(
+                type=["HEARTBEAT", "EXTENDED_SYS_STATE", "LOCAL_POSITION_NED"], blocking=True,
+                timeout=0.2,
+            )  # fmt: skip
+            if msg is None or msg.get_srcSystem() != sysid:
+                continue
+            got[msg.get_type()] = msg
+            if len(got) == 3 and time.monotonic() > t_end - duration_s + 1.2:
+                break
+    finally:
+        conn.close()
+    return got
+
+
+@pytest.mark.timeout(120)
+def test_ctrl_c_lands_every_vehicle_and_exits_0(tmp_path: Path) -> None:
+    """SIGINT to ``formup run`` mid-flight (a PX4 swarm and an ArduPilot swarm at once): it
+    exits 0 after every vehicle reports landed; a pymavlink listener then sees each vehicle on
+    the ground (EXTENDED_SYS_STATE ON_GROUND, LOCAL_POSITION_NED down ~ 0) and disarmed."""
+    from pymavlink import mavutil
+
+    runs = [write_swarm_files(tmp_path, f"ctrlc-{ap}", autopilot=ap, steps=LONG_HOLD)
+            for ap in ("px4", "ardupilot")]  # fmt: skip
+    with processes() as group:
+        sims = [group.start(f"sim {f.autopilot}", vehiclesim_argv(f)) for f in runs]
+        for s in sims:
+            s.wait_line("vehiclesim ready", 15.0)
+        cos = [group.start(f"run {f.autopilot}", run_argv(f)) for f in runs]
+        for co in cos:
+            t_clock = co.wait_line("mission clock started", 40.0)
+        time.sleep(max(0.0, t_clock + 4.0 - time.monotonic()))
+        t_int = {}
+        for co in cos:
+            assert co.popen.poll() is None
+            os.kill(co.pid, signal.SIGINT)
+            t_int[co.name] = time.monotonic()
+        for co in cos:
+            rc = co.wait_exit(45.0)
+            out = co.text()
+            print(f"{co.name}: exit {rc} {time.monotonic() - t_int[co.name]:.1f} s after SIGINT")
+            assert rc == 0, out[-3000:]
+            assert "mission done" not in out  # it was stopped by the SIGINT, mid-mission
+            for k in (1, 2, 3):
+                assert f"vehicle {k}: landed" in out, out[-3000:]
+            assert "still armed" not in out and "landing failed" not in out, out[-3000:]
+        for f in runs:
+            for k in range(f.n):
+                seen = _listen_vehicle(f.udp_base + k, f.sysid_base + k)
+                hb_, ess_, lpn_ = (seen.get(t) for t in ("HEARTBEAT", "EXTENDED_SYS_STATE",
+                                                            "LOCAL_POSITION_NED"))  # fmt: skip
+                print(f"{f.autopilot} vehicle {k + 1}: base_mode "
+                      f"{getattr(hb_, 'base_mode', None)} landed_state "
+                      f"{getattr(ess_, 'landed_state', None)} "
+                      f"z {getattr(lpn_, 'z', None)}")  # fmt: skip
+                hb = seen.get("HEARTBEAT")
+                assert hb is not None, (f.autopilot, k, "no HEARTBEAT after the coordinator exit")
+                assert not hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED, hb  # type: ignore[attr-defined]
+                ess, lpn = seen.get("EXTENDED_SYS_STATE"), seen.get("LOCAL_POSITION_NED")
+                assert ess is not None or lpn is not None, seen
+                if ess is not None:
+                    assert ess.landed_state == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND, ess  # type: ignore[attr-defined]
+                if lpn is not None:
+                    assert abs(lpn.z) < 0.1 and abs(lpn.vz) < 0.1, lpn  # type: ignore[attr-defined]
