@@ -86,7 +86,6 @@ async def _run(args: argparse.Namespace) -> int:
         listen=args.listen, connect=args.connect,
     )  # fmt: skip
     try:
-        await asyncio.sleep(0.3)  # let the session reach its peers before the first put
         result = await swarm.send(
             step, on_event=lambda ev: print(f"{command}: {ev.state} {ev.detail}", flush=True)
         )

@@ -121,7 +121,23 @@ class Swarm:
             zenoh_config = str(resources.files("coordinator.data").joinpath("loopback.json5"))
         bus = open_bus(zenoh_config, name, mode=mode, listen=listen, connect=connect,
                        loop=asyncio.get_running_loop())  # fmt: skip
-        return cls(bus, name)
+        swarm = cls(bus, name)
+        await swarm.wait_reachable()
+        return swarm
+
+    async def wait_reachable(self, timeout_s: float = 3.0) -> bool:
+        """Wait until an agent's liveliness token is seen (the session has reached the swarm),
+        so that the first step is not published before the coordinator can hear it. False
+        after ``timeout_s``: a step sent then will likely end in :class:`StepTimeout`."""
+        watch = self.bus.watch_alive()
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        while not watch.alive:
+            if loop.time() - t0 > timeout_s:
+                return False
+            await asyncio.sleep(0.02)
+        await asyncio.sleep(0.05)  # the session's routes to the coordinator's subscriber
+        return True
 
     async def __aenter__(self) -> Swarm:
         return self
