@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import socket
 import subprocess
 import sys
 import time
@@ -12,28 +11,12 @@ from dataclasses import dataclass
 
 import pytest
 
+from tests.ports import free_udp_block
 
-def free_udp_range(count: int, tries: int = 50) -> int:
+
+def free_udp_range(count: int) -> int:
     """A base port such that base .. base + count - 1 are free for UDP on 127.0.0.1 now."""
-    for _ in range(tries):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + count > 65535:
-            continue
-        socks = []
-        try:
-            for k in range(count):
-                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(t)
-                t.bind(("127.0.0.1", base + k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for t in socks:
-                t.close()
-    raise RuntimeError("no free UDP port range")
+    return free_udp_block(count)
 
 
 @dataclass

@@ -14,7 +14,6 @@ import contextlib
 import json
 import math
 import os
-import random
 import re
 import signal
 import socket
@@ -25,6 +24,8 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from tests.ports import free_tcp_port, free_udp_block
 
 ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
@@ -42,33 +43,6 @@ SHORT_MISSION_STEPS = (
 
 # ---------------------------------------------------------------------------------------------
 # ports
-
-
-def free_tcp_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def free_udp_block(n: int, attempts: int = 200) -> int:
-    """Base of ``n`` consecutive UDP ports on 127.0.0.1 that are free (bound and released)."""
-    rng = random.Random(os.getpid() ^ time.monotonic_ns())
-    for _ in range(attempts):
-        base = rng.randrange(20000, 60000 - n)
-        socks: list[socket.socket] = []
-        try:
-            for k in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError(f"no block of {n} free UDP ports found")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import socket
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -19,33 +18,14 @@ from coordinator.link.profiles import (
     autopilot_for,
 )
 from coordinator.link.vehicle import LinkConfig, VehicleLink
+from tests.ports import free_udp_block
 
 pytestmark = pytest.mark.integration
 
 
-def _free_port_run(n: int) -> int:
-    for _ in range(50):
-        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        probe.bind(("127.0.0.1", 0))
-        base = probe.getsockname()[1]
-        socks = [probe]
-        try:
-            for i in range(1, n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port run")
-
-
 @contextlib.contextmanager
 def vehiclesim(autopilot: str, count: int) -> Iterator[int]:
-    base = _free_port_run(count)
+    base = free_udp_block(count)
     proc = subprocess.Popen(
         [
             sys.executable,
