@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint layering pytest bench clean
+.PHONY: demo test lint layering pytest bench clean tmux
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -24,7 +24,11 @@ lint: $(STAMP)
 layering: $(STAMP)
 	$(BIN)/lint-imports
 
-pytest: $(STAMP)
+# the dashboard's live test drives a real terminal under tmux (a Debian package)
+tmux:
+	command -v tmux >/dev/null || (apt-get update -qq && apt-get install -y -qq tmux)
+
+pytest: $(STAMP) tmux
 	$(BIN)/python -m pytest -n 3 --dist loadfile
 
 bench: $(STAMP)

@@ -49,9 +49,13 @@ HEALTH = ("ok", "warn", "bad", "lost")
 
 @dataclass(frozen=True)
 class HealthLimits:
-    """Thresholds of the health colours (seconds, fractions of a full battery, metres)."""
+    """Thresholds of the health colours (seconds, fractions of a full battery, metres).
 
-    hb_warn_s: float = 1.0
+    A heartbeat's age as shown is its age in the status (0..1 s at PX4's and ArduPilot's 1 Hz)
+    plus the status's own age (0..0.5 s at 2 Hz): up to ~1.5 s on a healthy link, so the warning
+    starts at 2 s (a missed heartbeat)."""
+
+    hb_warn_s: float = 2.0
     hb_bad_s: float = 3.0
     stale_warn_s: float = 0.5
     stale_bad_s: float = 2.0
