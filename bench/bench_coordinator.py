@@ -18,8 +18,8 @@ When the mission clock has run for ``WARM_S``, a window of ``MEASURE_S`` is meas
 * CPU: ``time.process_time`` delta / wall (every thread of the process: the asyncio loop and
   Zenoh's threads) and ``time.thread_time`` delta / wall of the loop thread alone (the "one
   core" figure: the loop is single-threaded), and the per vehicle-cycle CPU;
-* ticks missed: 50 Hz x window x N minus the cycles the agents ran (``Ticker.missed`` is local
-  to ``Agent.run`` and not reachable; this is the same count);
+* ticks missed: 50 Hz x window x N minus the cycles the agents ran (the supervisor's
+  ``agent_group.missed`` counts the same skipped periods);
 * Zenoh neighbour-state age: the supervisor's store is sampled at 50 Hz; for each new
   (vehicle, seq) the age is ``received_s - stamp_s`` (both ``time.monotonic``, one host:
   publish in one agent -> store update in the loop);
@@ -238,6 +238,7 @@ def _agent_step_us(leader: bool, n: int = 100) -> float:
     from coordinator.law.reference import Constant
     from coordinator.runtime.agent import Agent, LawSettings, VehicleIO
     from coordinator.runtime.clock import MonotonicClock
+    from coordinator.runtime.plan import Plan
     from coordinator.runtime.store import LatestStore
 
     clock = MonotonicClock()
@@ -270,20 +271,19 @@ def _agent_step_us(leader: bool, n: int = 100) -> float:
         "A", laws.LawAGains(), laws.LawBGains(), laws.InnerLoop(), OuterGains(), 1.0
     )
     ref = Constant(np.zeros(2))
+    plan = Plan(
+        cycle(n), grid(n, 2.0), settings, reference=ref.sample if leader else None, ref_t0_s=now
+    )
     agent = Agent(
         0 if leader else 1,
         ids,
-        cycle(n),
-        grid(n, 2.0),
-        settings,
+        plan,
         VehicleIO(lambda: own, lambda q, t: None),
         store,
         clock,
         encode,
         encode,
-        ref.sample if leader else None,
     )
-    agent.start_mission(now)
     return _per_call_us(lambda: agent.step(clock.now_s()), 500)
 
 
@@ -711,8 +711,8 @@ def main() -> None:
     )
     print(
         f"  loop latency p99 < 2 ms at 100 vehicles: "
-        f"{'met' if lat99 < 2e-3 else 'NOT met'} ({lat99 * 1e3:.2f} ms{note100}; the agent "
-        "ticks on its own 50 Hz clock, so the wait for the next tick, 0-20 ms, is included)"
+        f"{'met' if lat99 < 2e-3 else 'NOT met'} ({lat99 * 1e3:.2f} ms{note100}; each agent's "
+        "50 Hz cycle is phase-locked to its telemetry's arrival, coordinator.runtime.batch)"
     )
     print(
         f"  Zenoh neighbour-state age p99 < 5 ms (worst size that held): "

@@ -16,8 +16,8 @@ latest of each; its source is the Zenoh state of every vehicle, named in :attr:`
 
 One control cycle (at ``rate_hz``, 50 Hz by default)
 ----------------------------------------------------
-1. Own state: the link's latest LOCAL_POSITION_NED/ATTITUDE, converted once to the paper's axes
-   (``ned_to_paper``): horizontal position ``x_i``, velocity ``v_i``, altitude ``up``.
+1. Own state: the link's latest LOCAL_POSITION_NED/ATTITUDE in the paper's axes (NED with down
+   flipped): horizontal position ``x_i``, velocity ``v_i``, altitude ``up``.
 2. Law A (``law_a_agent``): ``e_i = sum_j ((x_i - s_i) - (x_j - s_j))`` minus, for the leader,
    ``u_1 = k_cm sat(x_cm^d - x_cm, M_cm) / w_leader``; law B (``law_b_agent``): the neighbours'
    published xi, and the parent's published xi_dot (followers) or ``u~_l`` (leader).
@@ -25,6 +25,12 @@ One control cycle (at ``rate_hz``, 50 Hz by default)
    pitch targets at the vehicle's heading, and eq. (3) gives ``thrust_norm`` (1 = hover), which
    the autopilot profile scales to the autopilot's thrust field.
 4. Publish ``VehicleStateMsg`` (with xi, xi_dot) and ``SetpointMsg`` (q, thrust, law terms).
+
+The cycle computes on plain floats (one agent's 2-vectors: numpy's per-call overhead is larger
+than the maths), the formulas of ``coordinator.law`` term for term; the plan's weights and slots
+come from :func:`coordinator.runtime.batch.derived` (once per plan version and process). In a
+supervisor, one :class:`~coordinator.runtime.batch.AgentGroup` task runs every hosted agent's
+cycle, phase-locked to its telemetry; :meth:`Agent.run` runs one agent alone.
 
 Loop latency is measured from the receive time of the newest telemetry the cycle used to the
 moment its setpoint was handed to the socket (seconds, monotonic clock).
@@ -39,11 +45,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from coordinator.bus.codec import SetpointMsg, StateFlags, VehicleStateMsg
-from coordinator.law import laws
-from coordinator.law.frames import ned_to_paper
-from coordinator.law.outer import attitude_target
+from coordinator.bus.codec import SetpointMsg, StateFlags, VehicleStateMsg, _trusted
+from coordinator.bus.keys import vehicle_id as canonical_id
+from coordinator.law.outer import OuterGains
 from coordinator.law.reference import RefSample
+from coordinator.runtime.batch import derived
 from coordinator.runtime.clock import Clock, Ticker
 from coordinator.runtime.plan import LawSettings, Plan
 from coordinator.runtime.store import LatestStore
@@ -99,6 +105,55 @@ def io_from_autopilot(autopilot: object) -> VehicleIO:
     )
 
 
+def _sat(s: float, bound: float) -> float:
+    """``clip(s, -bound, bound)`` on floats (the law's ``_sat``; bounds are validated gains)."""
+    return min(max(s, -bound), bound)
+
+
+def _attitude_target(
+    ax: float,
+    ay: float,
+    yaw_rad: float,
+    alt_up_m: float,
+    vz_up_mps: float,
+    alt_d_m: float,
+    roll_meas_rad: float,
+    pitch_meas_rad: float,
+    gains: OuterGains,
+    g_mps2: float,
+    yaw_d_rad: float,
+) -> tuple[tuple[float, float, float, float], float]:
+    """:func:`coordinator.law.outer.attitude_target` for one vehicle on floats: ``(q_wxyz,
+    thrust_norm)``.
+
+    ``a_fwd = cos(psi) a_x + sin(psi) a_y``, ``a_right = -sin(psi) a_x + cos(psi) a_y``;
+    ``pitch_d = sat(-atan(a_fwd/g))``, ``roll_d = sat(atan(a_right cos(pitch_d)/g))`` (tilt_max);
+    ``thrust = clip((1 + u_z/g) / (cos(roll) cos(pitch)), 0, thrust_max)`` with
+    ``u_z = -sat(k_z_vel vz, m_z_vel) - sat(k_z_pos (up - up_d), m_z_pos)``; q from ZYX Euler.
+    """
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    a_fwd = c * ax + s * ay
+    a_right = -s * ax + c * ay
+    tilt = gains.tilt_max_rad
+    pitch = _sat(-math.atan(a_fwd / g_mps2), tilt)
+    roll = _sat(math.atan(a_right * math.cos(pitch) / g_mps2), tilt)
+    u_z = -_sat(gains.k_z_vel * vz_up_mps, gains.m_z_vel) - _sat(
+        gains.k_z_pos * (alt_up_m - alt_d_m), gains.m_z_pos
+    )
+    cos_tilt = math.cos(roll_meas_rad) * math.cos(pitch_meas_rad)
+    thrust = min(max((1.0 + u_z / g_mps2) / cos_tilt, 0.0), gains.thrust_max_norm)
+    hr, hp, hy = 0.5 * roll, 0.5 * pitch, 0.5 * yaw_d_rad
+    cr, sr, cp, sp = math.cos(hr), math.sin(hr), math.cos(hp), math.sin(hp)
+    cy, sy = math.cos(hy), math.sin(hy)
+    q = (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+    return q, thrust
+
+
 class Agent:
     """The formation agent of vehicle ``index`` (0-based), flying what ``plan`` says."""
 
@@ -116,7 +171,7 @@ class Agent:
     ) -> None:
         self.index = index
         self.ids = vehicle_ids
-        self.vehicle_id = vehicle_ids[index]
+        self.vehicle_id = canonical_id(vehicle_ids[index])
         self.plan = plan
         self.io = io
         self.states = states
@@ -127,21 +182,36 @@ class Agent:
         self.stats = AgentStats()
         self.ticker: Ticker | None = None
         self.seq = 0
+        #: receive time of the newest telemetry the last cycle used (clock seconds)
+        self.last_t_rx_s = math.nan
+        #: the receive times of that LOCAL_POSITION_NED and that ATTITUDE (clock seconds)
+        self.last_t_pos_att_s = (math.nan, math.nan)
         self.yaw_hold_rad: float | None = None
         self.last_ref: RefSample | None = None
-        self.last_xi = np.zeros(2)
-        self.last_xi_dot = np.zeros(2)
+        self.last_xi: tuple[float, float] = (0.0, 0.0)
+        self.last_xi_dot: tuple[float, float] = (0.0, 0.0)
         self._version = -1
         self._derive()
 
     def _derive(self) -> None:
-        """What the agent takes from the plan, recomputed once per plan change."""
+        """What the agent takes from the plan, recomputed once per plan change (the weights and
+        slots once per process: :func:`coordinator.runtime.batch.derived`)."""
         g = self.plan.graph
+        d = derived(self.plan)
+        self._plan_d = d
         self.graph = g
         self.is_leader = self.index == g.leader
         self.neighbours = list(g.neighbours[self.index])
-        self.parent = g.parent_tree()[self.index]
-        self.weights = self.plan.weights()
+        self.parent = d.parent[self.index]
+        self.weights = d.weights
+        self._w = [float(w) for w in d.weights]
+        self._nbr_ids = [(j, self.ids[j]) for j in self.neighbours]
+        self._others = [(k, v) for k, v in enumerate(self.ids) if k != self.index]
+        flags = StateFlags.OFFBOARD | StateFlags.POS_VALID | StateFlags.ATT_VALID
+        if self.is_leader:
+            flags |= StateFlags.LEADER
+        self._flags = int(flags)
+        self._flags_armed = int(flags | StateFlags.ARMED)
         self._version = self.plan.version
 
     @property
@@ -155,17 +225,12 @@ class Agent:
 
     # -- one cycle ---------------------------------------------------------------------------
 
-    def _own(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float] | None:
+    def telemetry_rx_s(self) -> float:
+        """Receive time of the vehicle's newest position/attitude telemetry (NaN: none yet)."""
         s = self.io.state()
         if not (s.has_position and s.has_attitude):  # type: ignore[attr-defined]
-            return None
-        pos_ned = np.asarray(s.pos_ned_m, dtype=float)  # type: ignore[attr-defined]
-        vel_ned = np.asarray(s.vel_ned_mps, dtype=float)  # type: ignore[attr-defined]
-        np.asarray(s.euler_rad, dtype=float)  # type: ignore[attr-defined]
-        t_rx = max(s.t_position_s, s.t_attitude_s)  # type: ignore[attr-defined]
-        if not (np.all(np.isfinite(pos_ned)) and np.all(np.isfinite(vel_ned))):
-            return None
-        return pos_ned, vel_ned, ned_to_paper(pos_ned), ned_to_paper(vel_ned), float(t_rx)
+            return math.nan
+        return float(max(s.t_position_s, s.t_attitude_s))  # type: ignore[attr-defined]
 
     def _fresh(self, j: int, now_s: float) -> VehicleStateMsg | None:
         entry = self.states.get(self.ids[j])
@@ -174,118 +239,154 @@ class Agent:
         return entry.value
 
     def step(self, now_s: float) -> SetpointMsg | None:
-        """One control cycle at clock time ``now_s``; returns the setpoint sent (or None)."""
+        """One control cycle at clock time ``now_s``; returns the setpoint sent (or None).
+
+        Scalar arithmetic on one agent's 2-vectors (plain floats: numpy on 2-element arrays costs
+        more than the maths); the formulas are :func:`coordinator.law.laws.law_a_agent`,
+        :func:`~coordinator.law.laws.leader_pull_a`, :func:`~coordinator.law.laws.law_b_agent`,
+        :func:`~coordinator.law.laws.leader_input_b` and
+        :func:`coordinator.law.outer.attitude_target`, term for term (the tests hold the agent
+        to the vectorised laws to 1e-9).
+        """
         if self._version != self.plan.version:
             self._derive()
-        own = self._own()
-        if own is None:
+        s = self.io.state()
+        if not (s.has_position and s.has_attitude):  # type: ignore[attr-defined]
             self.stats.skipped_no_state += 1
             return None
-        pos_ned, vel_ned, pos3, vel3, t_rx = own
-        euler = np.asarray(self.io.state().euler_rad, dtype=float)  # type: ignore[attr-defined]
-        x, v = pos3[:2], vel3[:2]
+        pn, pe, pd = (float(c) for c in s.pos_ned_m)  # type: ignore[attr-defined]
+        vn, ve, vd = (float(c) for c in s.vel_ned_mps)  # type: ignore[attr-defined]
+        roll_m, pitch_m, yaw_m = (float(c) for c in s.euler_rad)  # type: ignore[attr-defined]
+        t_rx = float(max(s.t_position_s, s.t_attitude_s))  # type: ignore[attr-defined]
+        isf = math.isfinite
+        if not (isf(pn) and isf(pe) and isf(pd) and isf(vn) and isf(ve) and isf(vd)):
+            self.stats.skipped_no_state += 1
+            return None
+        # paper axes: x north, y east, z up
+        x, y, z_up, vx, vy, vz_up = pn, pe, -pd, vn, ve, -vd
         if self.yaw_hold_rad is None:
-            self.yaw_hold_rad = float(euler[2])
-        slots = self.plan.slots_m(now_s)
-        nbrs = [(j, self._fresh(j, now_s)) for j in self.neighbours]
-        fresh = [(j, m) for j, m in nbrs if m is not None]
-        if len(fresh) < len(nbrs):
+            self.yaw_hold_rad = yaw_m
+        slots = self._plan_d.slots_list(now_s)
+        sx, sy = slots[self.index]
+        get = self.states.get
+        fresh: list[tuple[int, VehicleStateMsg]] = []
+        for j, vid in self._nbr_ids:
+            entry = get(vid)
+            if entry is not None and now_s - entry.received_s <= STALE_S:
+                fresh.append((j, entry.value))
+        if len(fresh) < len(self._nbr_ids):
             self.stats.stale_neighbour += 1
-        idx_ok = [j for j, _ in fresh]
         st = self.plan.settings
         ref = self.plan.ref_sample(now_s) if self.is_leader else None
         self.last_ref = ref
-        leader_u = np.zeros(2)
+        g = st.g_mps2
+        kappa = st.b.kappa
+        lux = luy = 0.0
         if st.kind == "A":
-            nb_pos = np.array([ned_to_paper(m.pos_ned_m)[:2] for _, m in fresh]).reshape(-1, 2)
-            pull = None
+            a, inner = st.a, st.inner
+            # e_i = sum_j ((x_i - s_i) - (x_j - s_j)) [- u_1 for the leader]
+            dx, dy = x - sx, y - sy
+            ex = ey = 0.0
+            for j, m in fresh:
+                p, sj = m.pos_ned_m, slots[j]
+                ex += dx - (p[0] - sj[0])
+                ey += dy - (p[1] - sj[1])
             if self.is_leader and ref is not None:
-                cm = self._centroid(x, now_s, lambda m: ned_to_paper(m.pos_ned_m)[:2])
-                if cm is not None:
-                    pull = laws.leader_pull_a(cm, ref.pos_m, st.a, float(self.weights[self.index]))
-                    leader_u = np.asarray(pull, dtype=float)
-            out = laws.law_a_agent(
-                x, v, slots[self.index], nb_pos, slots[idx_ok], st.a, st.inner, st.g_mps2,
-                leader_pull_m=pull,
-            )  # fmt: skip
-            xi = v + st.b.kappa * (x - slots[self.index])
-            xi_dot = np.zeros(2)
+                cm = self._centroid(x, y, now_s, "pos_ned_m")
+                if cm is not None:  # u_1 = k_cm sat(x_cm^d - x_cm, m_cm) / w_leader
+                    rx, ry = (float(c) for c in ref.pos_m)
+                    w_l = self._w[self.index]
+                    lux = a.k_cm * _sat(rx - cm[0], a.m_cm) / w_l
+                    luy = a.k_cm * _sat(ry - cm[1], a.m_cm) / w_l
+                    ex, ey = ex - lux, ey - luy
+            # p = sat(k_vel v, m_vel) + sat(k_pos e, m_pos); acc = -g tan(sat(p / k3, tilt_max))
+            px = _sat(a.k_vel * vx, a.m_vel) + _sat(a.k_pos * ex, a.m_pos)
+            py = _sat(a.k_vel * vy, a.m_vel) + _sat(a.k_pos * ey, a.m_pos)
+            ax = -g * math.tan(_sat(px / inner.k_angle, inner.tilt_max_rad))
+            ay = -g * math.tan(_sat(py / inner.k_angle, inner.tilt_max_rad))
+            xi = (vx + kappa * (x - sx), vy + kappa * (y - sy))
+            xi_dot = (0.0, 0.0)
+            cons = (ex, ey)
         else:
-            nb_xi = np.array([m.xi for _, m in fresh]).reshape(-1, 2)
-            common = {"tilt_max_rad": st.inner.tilt_max_rad, "g_mps2": st.g_mps2}
+            b = st.b
+            xix, xiy = vx + kappa * (x - sx), vy + kappa * (y - sy)
+            nx = ny = 0.0
+            for _, m in fresh:
+                nx += xix - m.xi[0]
+                ny += xiy - m.xi[1]
             if self.is_leader:
-                u_l = np.zeros(2)
                 if ref is not None:
-                    xi_own = v + st.b.kappa * (x - slots[self.index])
-                    xi_cm = self._centroid(xi_own, now_s, lambda m: np.asarray(m.xi, float))
-                    if xi_cm is not None:
-                        u_l = laws.leader_input_b(xi_cm, ref, st.b)
-                leader_u = np.asarray(u_l, dtype=float)
-                out = laws.law_b_agent(
-                    x, v, slots[self.index], nb_xi, st.b, leader_input_mps2=u_l, **common
-                )
+                    xi_cm = self._centroid(xix, xiy, now_s, "xi")
+                    if xi_cm is not None:  # u~_l = -k_cm sat(xi_cm - xi_d, m_cm) + xi_d'
+                        rp, rv, ra = ref.pos_m, ref.vel_mps, ref.acc_mps2
+                        for k in range(2):
+                            xi_d = float(rv[k]) + kappa * float(rp[k])
+                            xi_d_dot = float(ra[k]) + kappa * float(rv[k])
+                            u = -b.k_cm * _sat(xi_cm[k] - xi_d, b.m_cm) + xi_d_dot
+                            if k == 0:
+                                lux = u
+                            else:
+                                luy = u
+                utx, uty = lux, luy
             else:
                 parent_msg = self._fresh(self.parent, now_s)
-                parent_xi_dot = np.zeros(2) if parent_msg is None else np.array(parent_msg.xi_dot)
-                out = laws.law_b_agent(
-                    x, v, slots[self.index], nb_xi, st.b, parent_xi_dot_mps2=parent_xi_dot,
-                    **common,
-                )  # fmt: skip
-            xi = np.asarray(out.xi, dtype=float)
-            xi_dot = np.asarray(out.xi_dot, dtype=float)
+                utx, uty = (0.0, 0.0) if parent_msg is None else parent_msg.xi_dot[:2]
+            # ubar = -gamma sum_j (xi_i - xi_j) + u~; acc = clip_norm(ubar - kappa v, g tan tilt)
+            bx = -b.gamma * nx + utx - kappa * vx
+            by = -b.gamma * ny + uty - kappa * vy
+            lim = g * math.tan(st.inner.tilt_max_rad)
+            scale = min(1.0, lim / max(math.sqrt(bx * bx + by * by), 1e-300))
+            ax, ay = bx * scale, by * scale
+            xi = (xix, xiy)
+            xi_dot = (ax + kappa * vx, ay + kappa * vy)
+            cons = (0.0, 0.0)  # the neighbours' xi carry no positions (law_b_agent: NaN)
         self.last_xi, self.last_xi_dot = xi, xi_dot
-        target = attitude_target(
-            out.acc_cmd_mps2, euler[2], pos3[2], vel3[2], st.altitude_m, euler[0], euler[1],
-            st.outer, st.g_mps2, yaw_d_rad=self.yaw_hold_rad,
+        q, thrust = _attitude_target(
+            ax, ay, yaw_m, z_up, vz_up, st.altitude_m, roll_m, pitch_m, st.outer, g,
+            self.yaw_hold_rad,
         )  # fmt: skip
-        q = tuple(float(c) for c in np.asarray(target.q_wxyz).reshape(4))
-        thrust = float(np.asarray(target.thrust_norm).reshape(()))
-        self.io.send(q, thrust)  # type: ignore[arg-type]
+        self.io.send(q, thrust)
+        self.last_t_rx_s = t_rx
+        self.last_t_pos_att_s = (float(s.t_position_s), float(s.t_attitude_s))  # type: ignore[attr-defined]
         sent_s = self.clock.now_s()
         self.stats.latency_s.append(sent_s - t_rx)
         self.stats.cycles += 1
         self.seq += 1
         # OFFBOARD: the formation law flies this vehicle (the coordinator waits for it)
-        flags = StateFlags.OFFBOARD | StateFlags.POS_VALID | StateFlags.ATT_VALID
-        if self.is_leader:
-            flags |= StateFlags.LEADER
-        if getattr(self.io.state(), "armed", False):
-            flags |= StateFlags.ARMED
+        flags = self._flags_armed if getattr(s, "armed", False) else self._flags
         self.publish_state(
-            VehicleStateMsg(
-                self.vehicle_id,
-                self.seq,
-                sent_s,
-                tuple(pos_ned),
-                tuple(vel_ned),
-                tuple(euler),
-                tuple(xi),
-                tuple(xi_dot),
-                int(flags),
+            _trusted(
+                VehicleStateMsg,
+                (
+                    self.vehicle_id, self.seq, sent_s, (pn, pe, pd), (vn, ve, vd),
+                    (roll_m, pitch_m, yaw_m), xi, xi_dot, flags,
+                ),
             )
-        )
-        cons = np.nan_to_num(np.asarray(out.consensus_err_m, dtype=float), nan=0.0)
-        sp = SetpointMsg(
-            self.vehicle_id, self.seq, sent_s, q, thrust, tuple(cons),
-            tuple(np.asarray(out.acc_cmd_mps2, dtype=float)), tuple(leader_u),
         )  # fmt: skip
+        sp = _trusted(
+            SetpointMsg,
+            (self.vehicle_id, self.seq, sent_s, q, thrust, cons, (ax, ay), (lux, luy)),
+        )
         self.publish_setpoint(sp)
         return sp
 
     def _centroid(
-        self, own: np.ndarray, now_s: float, value: Callable[[VehicleStateMsg], np.ndarray]
-    ) -> np.ndarray | None:
-        """``sum_i w_i q_i`` of the own quantity and every other vehicle's published one (the
-        leader's documented exception); None while any vehicle's state is missing or stale."""
-        cm = self.weights[self.index] * own
-        for k in range(len(self.ids)):
-            if k == self.index:
-                continue
-            m = self._fresh(k, now_s)
-            if m is None:
+        self, own_x: float, own_y: float, now_s: float, name: str
+    ) -> tuple[float, float] | None:
+        """``sum_i w_i q_i`` of the own quantity and every other vehicle's published ``name``
+        (its first two components; the leader's documented exception); None while any vehicle's
+        state is missing or stale."""
+        w = self._w
+        cx, cy = w[self.index] * own_x, w[self.index] * own_y
+        get = self.states.get
+        for k, vid in self._others:
+            entry = get(vid)
+            if entry is None or now_s - entry.received_s > STALE_S:
                 return None
-            cm = cm + self.weights[k] * value(m)
-        return cm
+            v = getattr(entry.value, name)
+            cx += w[k] * v[0]
+            cy += w[k] * v[1]
+        return cx, cy
 
     async def run(self, until: Callable[[], bool] | None = None) -> None:
         """Run cycles at ``rate_hz`` until ``until()`` is true (or the task is cancelled)."""

@@ -89,7 +89,12 @@ class Plan:
         self.bump()
 
     def weights(self) -> np.ndarray:
-        return np.asarray(self.graph.centroid_weights(), dtype=float)
+        """The graph's centroid weights, computed once per plan version (an eigenproblem)."""
+        cached = getattr(self, "_weights_cache", None)
+        if cached is None or cached[0] != self.version:
+            cached = (self.version, np.asarray(self.graph.centroid_weights(), dtype=float))
+            self._weights_cache = cached
+        return cached[1]
 
     def slots_m(self, now_s: float) -> np.ndarray:
         """The slots (N, 2) at ``now_s``, centred on the graph's weighted centroid."""

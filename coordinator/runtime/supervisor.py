@@ -53,6 +53,7 @@ from coordinator.law.metrics import edge_errors, formation_errors, weighted_cent
 from coordinator.link.profiles import AttitudeTarget, Autopilot, FlightConfig, connect_vehicle
 from coordinator.link.vehicle import LinkConfig, LinkTimeout
 from coordinator.runtime.agent import Agent, io_from_autopilot
+from coordinator.runtime.batch import AgentGroup, derived
 from coordinator.runtime.clock import Clock, MonotonicClock
 from coordinator.runtime.executor import Executor, apply_to_plan, swarm_condition
 from coordinator.runtime.plan import Plan
@@ -137,6 +138,7 @@ class Supervisor:
         self.autopilots: dict[int, Autopilot] = {}
         self.agents: dict[int, Agent] = {}
         self.agent_tasks: dict[int, asyncio.Task[None]] = {}
+        self.agent_group = AgentGroup(rate_hz, self.clock)
         self.recording = Recording()
         self.mission_t0_s: float | None = None
         self.lost: set[str] = set()
@@ -154,11 +156,11 @@ class Supervisor:
 
     @property
     def slots(self) -> np.ndarray:
-        return self.plan.slots_m(self.clock.now_s())
+        return derived(self.plan).slots_m(self.clock.now_s()).copy()
 
     @property
     def weights(self) -> np.ndarray:
-        return self.plan.weights()
+        return derived(self.plan).weights.copy()
 
     @property
     def settings(self) -> Any:
@@ -314,7 +316,8 @@ class Supervisor:
             self.bus.publish_state, self.bus.publish_setpoint, self.rate_hz,
         )  # fmt: skip
         self.agents[index] = agent
-        self.agent_tasks[index] = asyncio.create_task(agent.run(until=self._stop.is_set))
+        # one task steps every hosted agent, each phase-locked (coordinator.runtime.batch)
+        self.agent_tasks[index] = asyncio.create_task(self.agent_group.fly(agent, self._stop))
 
     async def _stop_agent(self, index: int) -> None:
         task = self.agent_tasks.pop(index, None)
@@ -401,7 +404,7 @@ class Supervisor:
             return np.asarray(ref.pos_m, dtype=float)
         x = ned_to_paper(self._positions()[0])[:, :2]
         if np.all(np.isfinite(x)):
-            return weighted_centroid(x, self.plan.weights())
+            return weighted_centroid(x, derived(self.plan).weights)
         return np.zeros(2)
 
     def set_reference(self, reference: Any) -> None:
@@ -434,7 +437,8 @@ class Supervisor:
         pos, _ = self._positions()
         x = ned_to_paper(pos)[:, :2]
         now = self.clock.now_s()
-        slots, w, g = self.plan.slots_m(now), self.plan.weights(), self.plan.graph
+        d = derived(self.plan)  # the plan's weights and slots once per version, not per call
+        slots, w, g = d.slots_m(now), d.weights, self.plan.graph
         verr = formation_errors(x, slots, w)
         edges = g.edges()
         eerr = edge_errors(x, slots, edges)
@@ -521,7 +525,7 @@ class Supervisor:
                 rec.pos_ned_m.append(pos)
                 rec.euler_rad.append(eul)
                 rec.ref_m.append(self._leader_ref())
-                rec.slots_m.append(self.plan.slots_m(self.clock.now_s()))
+                rec.slots_m.append(derived(self.plan).slots_m(self.clock.now_s()).copy())
             if self._seq % every_metrics == 0 and self.is_coordinator and self.agents:
                 with contextlib.suppress(FormupError, ValueError):
                     self.bus.publish_metrics(self.metrics())
