@@ -508,9 +508,10 @@ def _fixed_body(data: bytes, off: int, body: struct.Struct, kind: int) -> tuple[
     return body.unpack_from(data, off)
 
 
-def _trusted(cls: type[M], values: tuple[Any, ...]) -> M:
-    """Build a frozen message from already-normalised decoded values (skips ``__post_init__``,
-    which would only redo the float/tuple conversions: decode is the hot path)."""
+def trusted(cls: type[M], values: tuple[Any, ...]) -> M:
+    """Build a frozen message from already-normalised values (skips ``__post_init__``, which
+    would only redo the float/tuple conversions): for decode and for senders on a hot path that
+    hand in exactly the field types (``str`` id, ``int``, ``float`` and float tuples)."""
     obj = object.__new__(cls)
     names = _FIELD_NAMES.get(cls)
     if names is None:
@@ -528,7 +529,7 @@ def _decode_state(data: bytes) -> VehicleStateMsg:
     v = _fixed_body(data, off, STATE_BODY, k)
     if not math.isfinite(sum(v[1:16])):
         raise BusDecodeError("non-finite state value", k)
-    return _trusted(
+    return trusted(
         VehicleStateMsg, (vid, v[0], v[1], v[2:5], v[5:8], v[8:11], v[11:13], v[13:15], v[15])
     )
 
@@ -539,7 +540,7 @@ def _decode_setpoint(data: bytes) -> SetpointMsg:
     v = _fixed_body(data, off, SETPOINT_BODY, k)
     if not math.isfinite(sum(v[1:])):
         raise BusDecodeError("non-finite setpoint value", k)
-    return _trusted(SetpointMsg, (vid, v[0], v[1], v[2:6], v[6], v[7:9], v[9:11], v[11:13]))
+    return trusted(SetpointMsg, (vid, v[0], v[1], v[2:6], v[6], v[7:9], v[9:11], v[11:13]))
 
 
 def _decode_status(data: bytes) -> StatusMsg:

@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from coordinator.bus.codec import SetpointMsg, StateFlags, VehicleStateMsg, _trusted
+from coordinator.bus.codec import SetpointMsg, StateFlags, VehicleStateMsg, trusted
 from coordinator.bus.keys import vehicle_id as canonical_id
 from coordinator.law.outer import OuterGains
 from coordinator.law.reference import RefSample
@@ -355,7 +355,7 @@ class Agent:
         # OFFBOARD: the formation law flies this vehicle (the coordinator waits for it)
         flags = self._flags_armed if getattr(s, "armed", False) else self._flags
         self.publish_state(
-            _trusted(
+            trusted(
                 VehicleStateMsg,
                 (
                     self.vehicle_id, self.seq, sent_s, (pn, pe, pd), (vn, ve, vd),
@@ -363,7 +363,7 @@ class Agent:
                 ),
             )
         )  # fmt: skip
-        sp = _trusted(
+        sp = trusted(
             SetpointMsg,
             (self.vehicle_id, self.seq, sent_s, q, thrust, cons, (ax, ay), (lux, luy)),
         )
