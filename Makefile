@@ -29,7 +29,7 @@ tmux:
 	command -v tmux >/dev/null || (apt-get update -qq && apt-get install -y -qq tmux)
 
 pytest: $(STAMP) tmux
-	$(BIN)/python -m pytest -n 3 --dist loadfile
+	$(BIN)/python -m pytest -n 2 --dist loadgroup
 
 bench: $(STAMP)
 	$(BIN)/python -m bench

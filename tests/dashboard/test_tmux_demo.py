@@ -27,9 +27,12 @@ import pytest
 from tests.integration.e2e_helpers import PY, ROOT, parse_phase_table, write_swarm_files
 
 TMUX = shutil.which("tmux")
-pytestmark = pytest.mark.skipif(
-    TMUX is None, reason="tmux is not installed (apt-get install tmux; `make test` installs it)"
-)
+pytestmark = [
+    pytest.mark.xdist_group("flights"),
+    pytest.mark.skipif(
+        TMUX is None, reason="tmux is not installed (apt-get install tmux; `make test` installs it)"
+    ),
+]
 
 COLS, ROWS = 160, 50
 ALTITUDE_M = 2.0

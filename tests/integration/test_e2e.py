@@ -43,7 +43,8 @@ from .e2e_helpers import (
     write_zenoh_config,
 )
 
-pytestmark = pytest.mark.integration
+# real-time flights share one xdist worker, one file after the other (CPU: 2 cores)
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
 
 #: the formation counts as formed below this (m): the offline runner's threshold
 FORMED_M = 0.05

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-pytestmark = pytest.mark.integration
+# real-time flights share one xdist worker, one file after the other (CPU: 2 cores)
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
 
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 

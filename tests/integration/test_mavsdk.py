@@ -14,7 +14,8 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from mavsdk.plugins.offboard import Attitude  # noqa: E402
 
-pytestmark = pytest.mark.integration
+# real-time flights share one xdist worker, one file after the other (CPU: 2 cores)
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
 
 
 async def _until(pred, timeout_s: float, period_s: float = 0.05):

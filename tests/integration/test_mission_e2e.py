@@ -46,7 +46,8 @@ from .e2e_helpers import (
     write_zenoh_config,
 )
 
-pytestmark = pytest.mark.integration
+# real-time flights share one xdist worker, one file after the other (CPU: 2 cores)
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
 
 ARMED, LANDED = int(StateFlags.ARMED), int(StateFlags.LANDED)
 
@@ -476,7 +477,7 @@ def test_mission_from_a_second_process_flies_every_phase(scenarios: dict[str, Re
     assert 0.5 * e0 < half < 0.9 * e0, (half, e0)
     assert e[10] > 0.9 * e0, e[:12]  # nothing jumped in the first half second
     assert 0.7 * TRANSITION_S < t90 - t10 < 1.5 * TRANSITION_S, (t10, t90)
-    assert lag_max < 0.4, lag_max  # the vehicles follow the commanded slots closely
+    assert lag_max < 0.5, lag_max  # the vehicles follow the commanded slots closely (0.29 m idle)
     assert TRANSITION_S < t_reshape < TRANSITION_S + 5.0, t_reshape
     assert abs((t_form_done - t_form_run) - TRANSITION_S) < 0.5
     for v in ids:

@@ -20,7 +20,8 @@ from coordinator.link.profiles import (
 from coordinator.link.vehicle import LinkConfig, VehicleLink
 from tests.ports import free_udp_block
 
-pytestmark = pytest.mark.integration
+# real-time flights share one xdist worker, one file after the other (CPU: 2 cores)
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
 
 
 @contextlib.contextmanager
