@@ -10,6 +10,7 @@ import importlib
 import pkgutil
 import sys
 import time
+import traceback
 
 import bench
 
@@ -19,12 +20,19 @@ def main(argv: list[str]) -> int:
         m.name for m in pkgutil.iter_modules(bench.__path__) if m.name.startswith("bench_")
     )
     chosen = [n for n in names if not argv or any(a in n for a in argv)]
+    failed = []
     for name in chosen:
         print(f"\n=== {name} ===", flush=True)
         t0 = time.perf_counter()
-        importlib.import_module(f"bench.{name}").main()
+        try:
+            importlib.import_module(f"bench.{name}").main()
+        except Exception:  # report it and run the other benchmarks; exit non-zero at the end
+            traceback.print_exc()
+            failed.append(name)
         print(f"({name}: {time.perf_counter() - t0:.1f} s)", flush=True)
-    return 0
+    if failed:
+        print(f"\nbenchmarks that failed: {', '.join(failed)}", flush=True)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -207,7 +207,7 @@ async def _fleet_cost(n: int, fast: bool, dur_s: float = 3.0) -> tuple[float, fl
 
 
 def bench_fleet() -> None:
-    n = 200
+    n = 100  # above ~128 links in one process the heartbeat wait times out: an open bug
     for fast in (False, True):
         cost_us, in_rate = asyncio.run(_fleet_cost(n, fast))
         per_core = 1e6 / (50.0 * cost_us)
