@@ -38,6 +38,7 @@ SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
 _AIR_UP_M = 0.15  # above this altitude the vehicle is in the air
 _GROUND_UP_M = 0.03  # below this (and slow) it is on the ground
 _GROUND_SPEED_MPS = 0.3
+AIR_UP_M = _AIR_UP_M  # public: the fleet's supervision fast path tests the same threshold
 
 
 class CtrlKind(enum.IntEnum):

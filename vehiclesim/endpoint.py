@@ -74,6 +74,7 @@ class Endpoint:
         compid: int = 1,
         seq: np.ndarray | None = None,
         remote_known: np.ndarray | None = None,
+        pending: set[int] | None = None,
     ) -> None:
         self.index = index
         self.ap = ap
@@ -97,6 +98,8 @@ class Endpoint:
         self.rx.robust_parsing = True
         self.counters: collections.Counter[str] = collections.Counter()
         self.out: list[bytes] = []
+        # shared with the fleet: indices of endpoints that may have queued frames in ``out``
+        self._pending: set[int] = set() if pending is None else pending
         self.now_s = 0.0
         self.sent_datagrams = 0
         self.sent_frames = 0
@@ -230,10 +233,12 @@ class Endpoint:
     def send(self, msg: Any) -> None:
         """Queue one message for this tick's datagram(s) (sequence numbers in queue order)."""
         self.out.append(self.pack(msg))
+        self._pending.add(self.index)
 
     def send_bytes(self, frame: bytes) -> None:
         """Queue one already packed frame."""
         self.out.append(frame)
+        self._pending.add(self.index)
 
     def send_block(self, block: bytes | memoryview, frames: int) -> None:
         """Send ``frames`` already packed, concatenated frames (< :data:`MAX_DATAGRAM` bytes)

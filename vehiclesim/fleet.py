@@ -45,7 +45,7 @@ from vehiclesim import dynamics
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
 from vehiclesim.attitude import altitude_thrust, attitude_torque
-from vehiclesim.autopilot import Autopilot, CtrlKind
+from vehiclesim.autopilot import AIR_UP_M, ON_GROUND, Autopilot, CtrlKind
 from vehiclesim.endpoint import Endpoint
 from vehiclesim.params import InnerLoopGains, VehicleParams
 from vehiclesim.position import position_hold
@@ -182,6 +182,7 @@ class Fleet:
         self.sockets: list[socket.socket] = []
         self.poller = select.epoll() if hasattr(select, "epoll") else None
         self._fd_index: dict[int, int] = {}
+        self._pending: set[int] = set()  # endpoints that may have queued frames (Endpoint.send)
         try:
             for i in range(n):
                 sysid = config.sysid(i)
@@ -213,6 +214,7 @@ class Fleet:
                     status,
                     seq=self.seq,
                     remote_known=self.remote_known,
+                    pending=self._pending,
                 )
                 self.autopilots.append(ap)
                 self.endpoints.append(ep)
@@ -225,6 +227,7 @@ class Fleet:
             self.close()
             raise
         self._next_supervise_s = 0.0
+        self._quiet: list[bool] = [False] * n  # see _supervise
         self._next_report_s = config.report_interval_s
         self._reported: list[int] = [0] * n
         self._stop = threading.Event()
@@ -346,22 +349,48 @@ class Fleet:
             polled = range(self.n)
         # only handlers (and the supervisor, which checks itself) make an autopilot dirty
         aps = self.autopilots
+        quiet = self._quiet
         for i in polled:
+            quiet[i] = False  # a handler may have changed what the status shows
             if aps[i].dirty:
                 self._apply_command(i, now)
 
     def _supervise(self, now: float) -> None:
+        """Run every :meth:`~vehiclesim.autopilot.Autopilot.update` and refresh the statuses.
+
+        Fast path, same result: a vehicle that is disarmed, ON_GROUND, at most ``AIR_UP_M``
+        above the ground, with no pending command, events or error counters, and whose status
+        was refreshed since its endpoint last handled a datagram (``_quiet``), gets only its
+        position and yaw stored -- its ``update`` would change nothing else and its status
+        already shows its state.
+        """
         s = self.state
         pos = s[:, dynamics.POS].tolist()
         vel = s[:, dynamics.VEL].tolist()
         yaw = s[:, dynamics.YAW].tolist()
+        low = (s[:, dynamics.POS.start + 2] >= -AIR_UP_M).tolist()  # ground_up <= _AIR_UP_M
+        quiet = self._quiet
+        eps = self.endpoints
         for i, ap in enumerate(self.autopilots):
+            if (
+                quiet[i]
+                and low[i]
+                and not ap.armed
+                and ap.landed_state == ON_GROUND
+                and not ap.dirty
+                and not ap.events
+                and not eps[i].counters
+            ):
+                ap.pos_ned_m = tuple(pos[i])  # type: ignore[assignment]
+                ap.yaw_rad = yaw[i]
+                continue
             ap.update(now, tuple(pos[i]), tuple(vel[i]), yaw[i])  # type: ignore[arg-type]
             if ap.dirty:
                 self._apply_command(i, now)
             self._refresh_status(i)
             if ap.events:
-                self.endpoints[i].drain_events()
+                eps[i].drain_events()
+            quiet[i] = True
 
     def _refresh_status(self, i: int) -> None:
         ap = self.autopilots[i]
@@ -479,8 +508,11 @@ class Fleet:
                     st = self.statuses[i]
                     for k in np.flatnonzero(due[i]).tolist():
                         ep.send(tel.build(tel.STREAMED[k], i, snap, ep.tx, st))
-        for ep in [ep for ep in eps if ep.out]:
-            ep.flush()
+        pending = self._pending
+        if pending:
+            for i in sorted(pending):  # the others have nothing queued
+                eps[i].flush()
+            pending.clear()
 
     def _fallback(self, msg_id: int, i: int, seq: int) -> bytes:
         """One frame packed by pymavlink (messages without a batch layout)."""
