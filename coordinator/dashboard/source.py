@@ -17,7 +17,7 @@ import asyncio
 import math
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 from coordinator.bus.codec import (
@@ -119,25 +119,6 @@ class FrozenClock:
 
     def __call__(self) -> float:
         return self.t_s
-
-
-_HAS_EXTENDED_METRICS = {f.name for f in fields(MetricsMsg)} >= {"centroid_m", "desired_m"}
-
-
-@dataclass(frozen=True)
-class _MetricsPlus(MetricsMsg):
-    """MetricsMsg with the optional geometry fields, for a codec that does not have them yet."""
-
-    centroid_m: tuple[float, float] = (0.0, 0.0)
-    reference_m: tuple[float, float] = (0.0, 0.0)
-    desired_m: dict[str, tuple[float, float]] = field(default_factory=dict)
-    edges: tuple[tuple[str, str], ...] = ()
-    leader: str = ""
-    phase: str = ""
-
-
-def _metrics(**kw: Any) -> MetricsMsg:
-    return MetricsMsg(**kw) if _HAS_EXTENDED_METRICS else _MetricsPlus(**kw)
 
 
 @dataclass(frozen=True)
@@ -289,7 +270,7 @@ def synthetic_messages(sc: Scenario) -> Iterator[tuple[float, Message]]:
                 )
             yield (
                 t,
-                _metrics(
+                MetricsMsg(
                     seq=seq,
                     stamp_s=t,
                     vehicle_err_m=verr,

@@ -2,13 +2,12 @@
 
 Derived plan numbers
 --------------------
-``Plan.weights()`` recomputes ``Graph.centroid_weights()`` (reachability from every agent: about
-N^3 list operations, 25 ms at N = 100) and ``Plan.slots_m(t)`` calls it again, so one call per agent
-per cycle cannot hold 50 Hz beyond a few tens of vehicles. :func:`derived` computes the weights,
-the parent tree and the centred slots of both formations once per ``plan.version`` (and once per
-process, not per agent) and :meth:`PlanDerived.slots_m` evaluates the same transition,
-``s(t) = s_old + clip((t - t0) / T, 0, 1) (s_new - s_old)``, with the same floating-point
-operations as :meth:`Plan.slots_m` (bit for bit).
+``Graph.centroid_weights()`` (reachability from every agent: about N^3 list operations, 25 ms at
+N = 100) cannot run once per agent per cycle. :func:`derived` computes the weights, the parent
+tree and the centred slots of both formations once per ``plan.version`` (and once per process,
+not per agent); :meth:`Plan.weights` and :meth:`Plan.slots_m` read it, and
+:meth:`PlanDerived.slots_m` evaluates the transition of :mod:`coordinator.runtime.plan`,
+``s(t) = s_old + clip((t - t0) / T, 0, 1) (s_new - s_old)``.
 
 One task for every hosted agent
 -------------------------------
@@ -41,12 +40,14 @@ from __future__ import annotations
 import asyncio
 import weakref
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from coordinator.runtime.clock import Clock
-from coordinator.runtime.plan import Plan
+
+if TYPE_CHECKING:
+    from coordinator.runtime.plan import Plan
 
 __all__ = [
     "BIN_S",
@@ -85,7 +86,7 @@ class PlanDerived:
     transition_s: float
 
     def slots_m(self, now_s: float) -> np.ndarray:
-        """:meth:`Plan.slots_m` at ``now_s`` (same expression, same rounding)."""
+        """The slots (N, 2) at ``now_s`` along the transition (read-only arrays)."""
         if self.old_m is None:
             return self.new_m
         a = min(1.0, max(0.0, (now_s - self.transition_t0_s) / self.transition_s))
@@ -111,7 +112,7 @@ def derived(plan: Plan) -> PlanDerived:
     hit = _CACHE.get(id(plan))
     if hit is not None and hit[0]() is plan and hit[1].version == plan.version:
         return hit[1]
-    w = np.array(plan.weights(), dtype=float)
+    w = np.array(plan.graph.centroid_weights(), dtype=float)
     new = np.array(plan.formation.centred(w).slots_m, dtype=float)
     old = None
     if plan.previous_formation is not None and plan.transition_s > 0.0:

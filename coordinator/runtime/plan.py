@@ -25,6 +25,7 @@ from coordinator.law.formation import Formation
 from coordinator.law.graph import Graph
 from coordinator.law.outer import OuterGains
 from coordinator.law.reference import RefSample
+from coordinator.runtime.batch import derived
 
 
 @dataclass(frozen=True)
@@ -89,24 +90,13 @@ class Plan:
         self.bump()
 
     def weights(self) -> np.ndarray:
-        """The graph's centroid weights, computed once per plan version (an eigenproblem)."""
-        cached = getattr(self, "_weights_cache", None)
-        if cached is None or cached[0] != self.version:
-            cached = (self.version, np.asarray(self.graph.centroid_weights(), dtype=float))
-            self._weights_cache = cached
-        return cached[1]
+        """The graph's centroid weights (read-only), computed once per plan version."""
+        return derived(self).weights
 
     def slots_m(self, now_s: float) -> np.ndarray:
-        """The slots (N, 2) at ``now_s``, centred on the graph's weighted centroid."""
-        w = self.weights()
-        new = np.asarray(self.formation.centred(w).slots_m, dtype=float)
-        if self.previous_formation is None or self.transition_s <= 0.0:
-            return new
-        a = min(1.0, max(0.0, (now_s - self.transition_t0_s) / self.transition_s))
-        if a >= 1.0:
-            return new
-        old = np.asarray(self.previous_formation.centred(w).slots_m, dtype=float)
-        return old + a * (new - old)
+        """The slots (N, 2) at ``now_s`` (read-only), centred on the graph's weighted centroid,
+        along the transition in the module docstring."""
+        return derived(self).slots_m(now_s)
 
     def ref_sample(self, now_s: float) -> RefSample | None:
         if self.reference is None or self.ref_t0_s is None:

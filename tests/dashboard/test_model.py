@@ -4,7 +4,6 @@ levels from receiver-side ages, phase marks, command bookkeeping, topology names
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import pytest
 
@@ -18,18 +17,6 @@ from coordinator.bus.codec import (
 )
 from coordinator.dashboard.model import HealthLimits, SwarmModel, describe_topology
 from coordinator.dashboard.source import FrozenClock, RecordedSource, Scenario
-
-
-@dataclass(frozen=True)
-class ExtMetrics(MetricsMsg):
-    """MetricsMsg with the lead's optional geometry fields (before or after the codec has them)."""
-
-    centroid_m: tuple[float, float] = (0.0, 0.0)
-    reference_m: tuple[float, float] = (0.0, 0.0)
-    desired_m: dict[str, tuple[float, float]] = field(default_factory=dict)
-    edges: tuple[tuple[str, str], ...] = ()
-    leader: str = ""
-    phase: str = ""
 
 
 def state(vid: str, n: float, e: float, d: float = -2.0, flags: int = 0, seq: int = 0):
@@ -99,7 +86,7 @@ def test_metrics_history_phase_marks_and_extended_fields() -> None:
     for k in range(10):
         clock.t_s = float(k)
         m.on_metrics(
-            ExtMetrics(
+            MetricsMsg(
                 seq=k,
                 stamp_s=123.0 + k,  # the sender's clock is ignored for history times
                 vehicle_err_m={"1": 3.0, "2": 4.0},
