@@ -3,15 +3,38 @@
 Set-up per swarm size N (all on 127.0.0.1, free ports chosen at run time):
 
 * a swarm file and a mission file generated in a temp dir: N PX4-like vehicles on
-  ``udpin:127.0.0.1:P+i``, a complete graph for N <= 10 and an undirected cycle above, a grid
-  formation (2 m spacing), law A at 50 Hz, 1 m altitude; the mission is one long "form" step;
+  ``udpin:127.0.0.1:P+i`` (vehiclesim's vehicle i binds ``B+i`` and sends to ``P+i``; both blocks
+  are probed free below the kernel's ephemeral range, so 1000 vehicles need 2000 free UDP ports),
+  system id ``1 + (i mod 255)`` (ids repeat above 255 vehicles, one connection each), a complete
+  graph for N <= 10 and an undirected cycle above, a grid formation (2 m spacing), law A at
+  50 Hz, 1 m altitude; the mission is one long "form" step;
 * ``python -m vehiclesim`` for the N vehicles in its own subprocess (its CPU is read from
   ``/proc/<pid>/stat``, so it never counts against the coordinator);
 * one Zenoh peer session on a free tcp/127.0.0.1 port, multicast scouting off;
 * the coordinator's :class:`~coordinator.runtime.supervisor.Supervisor` hosting every agent in
   this process, built by ``formup run``'s own composition (``swarmrun.build_supervisor``).
 
-When the mission clock has run for ``WARM_S``, a window of ``MEASURE_S`` is measured:
+RLIMIT_NOFILE's soft limit is raised to the hard one here (the vehiclesim subprocess inherits it):
+N link sockets + N simulator sockets + Zenoh's must fit.
+
+Two modes
+---------
+* **flying** (N = 3, 10, 100): the mission as ``formup run`` flies it: arm, take off, the form
+  step; the window starts ``WARM_S`` after the mission clock.
+* **parked** (N = 100, 250, 500, 1000): the same composition built with no steps and
+  ``auto_takeoff=False``; the vehicles stay disarmed on the ground, streaming ATTITUDE +
+  LOCAL_POSITION_NED at 50 Hz (requested by the supervisor on connect). Once every vehicle is
+  connected with position and attitude, the bench calls ``Supervisor.start_agent(i)`` for each
+  and starts the mission clock (so the recording runs as in flight): the coordinator runs exactly
+  its flying loop (law, SET_ATTITUDE_TARGET out at 50 Hz, states and setpoints on Zenoh, metrics,
+  recording), only the simulator is cheaper. Why: on 2 cores vehiclesim's flight physics for
+  100 vehicles already takes ~65 % of the other core, so a flying simulator cannot carry 1000
+  vehicles; its idle vehicles are far cheaper. The limit found in parked mode is then the
+  coordinator's, not the simulator's. Parked 100 is measured next to flying 100 in the same run
+  (the ratio of loop CPU per vehicle-cycle shows what parking changes on the coordinator side).
+
+Measured window (``MEASURE_S``, ``MEASURE_LARGE_S`` from ``LARGE_N`` vehicles on, to keep the run
+short):
 
 * loop latency: every agent's ``stats.latency_s`` (newest telemetry receive -> setpoint handed to
   the socket), pooled, median and p99;
@@ -20,16 +43,17 @@ When the mission clock has run for ``WARM_S``, a window of ``MEASURE_S`` is meas
   core" figure: the loop is single-threaded), and the per vehicle-cycle CPU;
 * ticks missed: 50 Hz x window x N minus the cycles the agents ran (the supervisor's
   ``agent_group.missed`` counts the same skipped periods);
-* Zenoh neighbour-state age: the supervisor's store is sampled at 50 Hz; for each new
+* Zenoh neighbour-state age: the supervisor's store is sampled at 50 Hz for at most
+  ``AGE_SAMPLE`` vehicles (evenly spread, so the sampling's own cost stays bounded); for each new
   (vehicle, seq) the age is ``received_s - stamp_s`` (both ``time.monotonic``, one host:
   publish in one agent -> store update in the loop);
-* vehiclesim: its CPU share and the ATTITUDE rate the coordinator receives (>= 47.5 Hz means
-  the simulator keeps up).
+* vehiclesim: its CPU share and the ATTITUDE rate the coordinator receives (>= 47.5 Hz for every
+  vehicle means the simulator keeps up).
 
-The largest swarm: N grows (150, 200, 254) while the previous size held, or is bisected below
-100 if 100 did not hold. "Held" = < 1 % ticks missed, loop thread < 95 % CPU, and the simulator
-kept up. Sizes above 254 need repeated system ids over separate ports, which the swarm file's
-validation forbids (unique system_id in 1..255), so the search stops at 254.
+"Held" = < 1 % ticks missed, loop thread < 95 % CPU, and the simulator kept up. The parked sizes
+grow (250, 500, 1000) while the previous held and stop at the first that does not, naming what
+limited it (loop CPU, missed ticks, the simulator, or a failure such as the swarm file's
+validation); if parked 100 did not hold, sizes below it are bisected.
 
 Baselines measured in the same run: pymavlink decode (ATTITUDE + LOCAL_POSITION_NED) + encode
 (SET_ATTITUDE_TARGET) per vehicle-cycle, the link's fast codec for the same, the law step
@@ -47,6 +71,7 @@ import logging
 import math
 import os
 import random
+import resource
 import socket
 import statistics
 import subprocess
@@ -66,10 +91,15 @@ LOOPBACK = REPO / "configs" / "zenoh" / "loopback.json5"
 RATE_HZ = 50.0
 WARM_S = 1.0
 MEASURE_S = 4.0
+MEASURE_LARGE_S = 3.0
+LARGE_N = 500
 ALTITUDE_M = 1.0
-SIZES = (3, 10, 100)
-GROW = (150, 200, 254)
-MAX_SYSID_N = 254
+FLYING = (3, 10, 100)
+PARKED_GROW = (250, 500, 1000)
+AGE_SAMPLE = 100
+#: a size that did not hold while its loop thread waited this share of the window for a CPU
+#: (other processes on the cores) is measured once more
+CONTENDED = 0.10
 # shorter landings so each size tears down in a couple of seconds (vehicle parameters)
 SIM_PARAMS = ("COM_DISARM_LAND=0.3", "MPC_LAND_SPEED=2.0")
 
@@ -93,8 +123,21 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else math.nan
 
 
-def _free_udp_block(count: int, lo: int = 20000, hi: int = 60000) -> int:
-    """A base port such that base .. base+count-1 are free UDP ports on 127.0.0.1."""
+def _ephemeral_lo() -> int:
+    """The first port of the kernel's ephemeral range (other processes' bind-0 ports)."""
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, IndexError, ValueError):
+        return 32768
+
+
+def _free_udp_block(count: int, lo: int = 10000, hi: int | None = None) -> int:
+    """A base port such that base .. base+count-1 are free UDP ports on 127.0.0.1 (below the
+    ephemeral range by default, so other processes' bind-0 sockets cannot land in the block
+    between this probe and the binds)."""
+    hi = _ephemeral_lo() if hi is None else hi
+    if hi - lo <= count:
+        lo, hi = 1024, 65535
     rng = random.Random()
     for _ in range(200):
         base = rng.randrange(lo, hi - count)
@@ -111,6 +154,19 @@ def _free_udp_block(count: int, lo: int = 20000, hi: int = 60000) -> int:
             for s in socks:
                 s.close()
     raise RuntimeError(f"no block of {count} free UDP ports")
+
+
+def _raise_nofile(need: int) -> int:
+    """Raise RLIMIT_NOFILE's soft limit to the hard one (children inherit it); returns it.
+    Raises if ``need`` descriptors would not fit."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard == resource.RLIM_INFINITY or soft < hard:
+        with contextlib.suppress(ValueError, OSError):
+            resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+    soft = resource.getrlimit(resource.RLIMIT_NOFILE)[0]
+    if soft != resource.RLIM_INFINITY and soft < need:
+        raise RuntimeError(f"RLIMIT_NOFILE is {soft}, {need} file descriptors needed")
+    return int(soft)
 
 
 def _free_tcp_port() -> int:
@@ -296,6 +352,7 @@ class RunResult:
     """The figures of one swarm size (seconds, fractions; NaN where not measured)."""
 
     n: int
+    parked: bool = False
     ok: bool = False
     error: str = ""
     graph: str = ""
@@ -315,6 +372,12 @@ class RunResult:
     att_rate_min_hz: float = math.nan
     att_rate_med_hz: float = math.nan
     bringup_s: float = math.nan
+    group_missed: int = 0  # the AgentGroup's skipped periods in the window
+    run_error: str = ""  # the supervisor's run ended during the window (liveliness, links...)
+
+    @property
+    def mode(self) -> str:
+        return "parked" if self.parked else "flying"
 
     @property
     def missed_frac(self) -> float:
@@ -343,14 +406,25 @@ class RunResult:
         return self.ok and self.sim_kept_up and self.coordinator_held
 
     def limiter(self) -> str:
+        """What stopped this size from holding ("-" if it held)."""
         if not self.ok:
             return "failed"
         parts = []
-        if not self.coordinator_held:
-            parts.append("coordinator")
+        if self.cpu_loop >= 0.95:
+            parts.append(f"loop CPU {self.cpu_loop * 100:.0f} %")
+        if self.missed_frac >= 0.01:
+            text = f"missed ticks {self.missed_frac * 100:.1f} %"
+            if self.runq_wait >= CONTENDED:
+                text += (
+                    f" (loop thread waited for a CPU {self.runq_wait * 100:.0f} % of the window)"
+                )
+            parts.append(text)
         if not self.sim_kept_up:
-            parts.append("vehiclesim")
-        return "+".join(parts) or "-"
+            parts.append(
+                f"vehiclesim (ATTITUDE min {self.att_rate_min_hz:.1f} Hz, "
+                f"CPU {self.cpu_sim * 100:.0f} %)"
+            )
+        return ", ".join(parts) or "-"
 
 
 def _grid_positions(n: int, spacing_m: float) -> list[list[float]]:
@@ -386,7 +460,7 @@ def write_swarm(directory: Path, n: int, port_base: int, graph: str) -> tuple[Pa
         lines += [
             "[[vehicle]]",
             f"id = {i + 1}",
-            f"system_id = {i + 1}",
+            f"system_id = {i % 255 + 1}",
             f'connection = "udpin:127.0.0.1:{port_base + i}"',
             'autopilot = "px4"',
             f"initial_pos_ned_m = [{p[0]:.3f}, {p[1]:.3f}, 0.0]",
@@ -456,26 +530,63 @@ def stop_sim(sim: object) -> None:
             p.wait(5.0)
 
 
+async def _bring_up_flying(sup: object, run: asyncio.Task[None], timeout_s: float) -> None:
+    """Wait for the mission clock (arm, take off: the supervisor's own steps)."""
+    t_start = time.monotonic()
+    while sup.mission_t0_s is None:  # type: ignore[attr-defined]
+        if run.done():
+            run.result()  # raises the bring-up error
+            raise RuntimeError("supervisor ended before the mission clock started")
+        if time.monotonic() - t_start > timeout_s:
+            raise RuntimeError(f"bring-up took over {timeout_s:.0f} s")
+        await asyncio.sleep(0.05)
+
+
+async def _bring_up_parked(sup: object, run: asyncio.Task[None], n: int, timeout_s: float) -> None:
+    """Wait until every vehicle is connected with position and attitude, then start every agent
+    (``Supervisor.start_agent``: no arming, no take-off) and the mission clock."""
+    t_start = time.monotonic()
+
+    def ready() -> bool:
+        aps = sup.autopilots  # type: ignore[attr-defined]
+        return len(aps) == n and all(
+            ap.link.state.has_position and ap.link.state.has_attitude for ap in aps.values()
+        )
+
+    while not ready():
+        if run.done():
+            run.result()
+            raise RuntimeError("supervisor ended before every vehicle connected")
+        if time.monotonic() - t_start > timeout_s:
+            have = len(sup.autopilots)  # type: ignore[attr-defined]
+            raise RuntimeError(f"bring-up took over {timeout_s:.0f} s ({have}/{n} connected)")
+        await asyncio.sleep(0.05)
+    for index in sorted(sup.autopilots):  # type: ignore[attr-defined]
+        sup.start_agent(index)  # type: ignore[attr-defined]
+    sup.start_mission_clock()  # type: ignore[attr-defined]
+
+
 async def _measure(
     sup: object,
     res: RunResult,
     sim_pid: int,
     bringup_timeout_s: float,
+    measure_s: float,
     profiler: cProfile.Profile | None = None,
 ) -> None:
-    """Fly ``sup``; once the mission clock runs, measure one window; then stop and land."""
+    """Bring ``sup`` up (flying or parked); measure one window; then stop (and land)."""
     run = asyncio.get_running_loop().create_task(sup.run())  # type: ignore[attr-defined]
     t_start = time.monotonic()
     try:
-        while sup.mission_t0_s is None:  # type: ignore[attr-defined]
-            if run.done():
-                run.result()  # raises the bring-up error
-                raise RuntimeError("supervisor ended before the mission clock started")
-            if time.monotonic() - t_start > bringup_timeout_s:
-                raise RuntimeError(f"bring-up took over {bringup_timeout_s:.0f} s")
-            await asyncio.sleep(0.05)
+        if res.parked:
+            await _bring_up_parked(sup, run, res.n, bringup_timeout_s)
+        else:
+            await _bring_up_flying(sup, run, bringup_timeout_s)
         res.bringup_s = time.monotonic() - t_start
         await asyncio.sleep(WARM_S)
+        if run.done():
+            run.result()
+            raise RuntimeError("supervisor ended during the warm-up")
         agents = list(sup.agents.values())  # type: ignore[attr-defined]
         links = [ap.link for ap in sup.autopilots.values()]  # type: ignore[attr-defined]
         for a in agents:
@@ -483,19 +594,23 @@ async def _measure(
             a.stats.lateness_s.clear()
         ticks0 = sum(a.stats.cycles + a.stats.skipped_no_state for a in agents)
         stale0 = sum(a.stats.stale_neighbour for a in agents)
+        missed0 = sup.agent_group.missed  # type: ignore[attr-defined]
         att0 = [lk.message_counts().get("ATTITUDE", 0) for lk in links]
+        ids = list(sup.ids)  # type: ignore[attr-defined]
+        sample = ids[:: max(1, math.ceil(len(ids) / AGE_SAMPLE))]
         seen: dict[str, int] = {}
         ages: list[float] = []
         w0, p0, l0 = time.monotonic(), time.process_time(), time.thread_time()
         s0, q0 = _proc_cpu_s(sim_pid), _runq_wait_s()
         if profiler is not None:
             profiler.enable()
-        end = w0 + MEASURE_S
-        store = sup.states  # type: ignore[attr-defined]
+        end = w0 + measure_s
+        get = sup.states.get  # type: ignore[attr-defined]
         while time.monotonic() < end:
             await asyncio.sleep(1.0 / RATE_HZ)
-            for vid, e in store.snapshot().items():
-                if seen.get(vid) != e.value.seq:
+            for vid in sample:
+                e = get(vid)
+                if e is not None and seen.get(vid) != e.value.seq:
                     seen[vid] = e.value.seq
                     ages.append(e.received_s - e.value.stamp_s)
         if profiler is not None:
@@ -511,6 +626,7 @@ async def _measure(
         res.cycles = sum(a.stats.cycles + a.stats.skipped_no_state for a in agents) - ticks0
         res.expected_cycles = RATE_HZ * wall * res.n
         res.stale = sum(a.stats.stale_neighbour for a in agents) - stale0
+        res.group_missed = sup.agent_group.missed - missed0  # type: ignore[attr-defined]
         rates = [
             (lk.message_counts().get("ATTITUDE", 0) - c0) / wall
             for lk, c0 in zip(links, att0, strict=True)
@@ -520,14 +636,18 @@ async def _measure(
         res.latency_s = [x for a in agents for x in a.stats.latency_s]
         res.lateness_s = [x for a in agents for x in a.stats.lateness_s]
         res.age_s = ages
+        if run.done():  # the figures stand, but say the supervisor did not survive the window
+            with contextlib.suppress(asyncio.CancelledError):
+                exc = run.exception()
+                res.run_error = _describe(exc) if exc else "supervisor returned in the window"
         res.ok = True
     finally:
         sup.stop()  # type: ignore[attr-defined]
         try:
-            await asyncio.wait_for(asyncio.shield(run), 30.0)
+            await asyncio.wait_for(asyncio.shield(run), 30.0 + 0.02 * res.n)
         except Exception as exc:  # the figures are taken; report a bad landing, go on
-            if res.ok and not isinstance(exc, asyncio.CancelledError):
-                res.error = f"teardown: {type(exc).__name__}: {exc}"
+            if res.ok and not isinstance(exc, asyncio.CancelledError) and not res.run_error:
+                res.error = f"teardown: {_describe(exc)}"
 
 
 def _describe(exc: BaseException) -> str:
@@ -538,40 +658,47 @@ def _describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}"
 
 
-def run_swarm(n: int, profiler: cProfile.Profile | None = None) -> RunResult:
+def run_swarm(n: int, parked: bool = False, profiler: cProfile.Profile | None = None) -> RunResult:
     """Bring up ``n`` simulated vehicles and the coordinator; measure one window (see module)."""
     from coordinator import config
     from coordinator.bus.session import open_bus
     from coordinator.commands import swarmrun
 
     graph = "complete" if n <= 10 else "cycle"
-    res = RunResult(n, graph=graph)
-    if n > MAX_SYSID_N:
-        res.error = "above 254 vehicles system ids must repeat; the swarm file forbids it"
-        return res
-    ports = _free_udp_block(2 * n)
-    remote_base, bind_base = ports, ports + n
+    res = RunResult(n, parked=parked, graph=graph)
+    measure_s = MEASURE_LARGE_S if n >= LARGE_N else MEASURE_S
     with tempfile.TemporaryDirectory(prefix="formup-bench-") as tmp:
         d = Path(tmp)
-        mission_path, positions = write_swarm(d, n, remote_base, graph)
         err_path = d / "vehiclesim.err"
         bus = None
         sim = None
         with open(err_path, "w") as err:
             try:
+                _raise_nofile(2 * n + 256)
+                ports = _free_udp_block(2 * n)
+                remote_base, bind_base = ports, ports + n
+                mission_path, positions = write_swarm(d, n, remote_base, graph)
+                mission = config.load_mission(mission_path)  # before the simulator: fail fast
                 sim = start_sim(n, remote_base, bind_base, positions, err)
-                mission = config.load_mission(mission_path)
                 bus = open_bus(
                     LOOPBACK,
                     mission.swarm.name,
                     listen=[f"tcp/127.0.0.1:{_free_tcp_port()}"],
                     connect=[],
                 )
-                sup = swarmrun.build_supervisor(mission.swarm, mission, None, bus)
+                if parked:  # no steps, no take-off: the bench starts the agents on the ground
+                    sup = swarmrun.build_supervisor(
+                        mission.swarm, None, None, bus, auto_takeoff=False
+                    )
+                else:
+                    sup = swarmrun.build_supervisor(mission.swarm, mission, None, bus)
                 lines: list[str] = []
-                sup.say = lines.append  # type: ignore[attr-defined]
+                sup.say = lines.append
+                timeout_s = 20.0 + (0.03 if parked else 0.1) * n
                 with _quiet_logs():
-                    asyncio.run(_measure(sup, res, sim.pid, 20.0 + 0.1 * n, profiler))  # type: ignore[attr-defined]
+                    asyncio.run(
+                        _measure(sup, res, sim.pid, timeout_s, measure_s, profiler)  # type: ignore[attr-defined]
+                    )
             except Exception as exc:
                 res.error = _describe(exc)
             finally:
@@ -580,7 +707,7 @@ def run_swarm(n: int, profiler: cProfile.Profile | None = None) -> RunResult:
                         bus.close()
                 if sim is not None:
                     stop_sim(sim)
-        if not res.ok:
+        if not res.ok and sim is not None:
             tail = err_path.read_text().strip().splitlines()[-3:]
             if tail:
                 res.error += " | vehiclesim: " + " / ".join(tail)
@@ -597,21 +724,24 @@ def _ms(x: float) -> str:
 
 def _row(r: RunResult) -> str:
     if not r.ok:
-        return f"{r.n:5d}  {r.graph:8s}  FAILED: {r.error}"
+        return f"{r.n:5d}  {r.mode:6s}  {r.graph:8s}  FAILED: {r.error}"
+    note = f"  [{r.run_error}]" if r.run_error else ""
+    note += f"  [{r.error}]" if r.error else ""
     return (
-        f"{r.n:5d}  {r.graph:8s} {_ms(_pct(r.latency_s, 50))} {_ms(_pct(r.latency_s, 99))}  "
+        f"{r.n:5d}  {r.mode:6s}  {r.graph:8s} {_ms(_pct(r.latency_s, 50))} "
+        f"{_ms(_pct(r.latency_s, 99))}  "
         f"{_ms(_pct(r.lateness_s, 99))}  {_ms(_pct(r.age_s, 50))} {_ms(_pct(r.age_s, 99))}  "
         f"{r.cpu_loop * 100:5.1f} {r.cpu_process * 100:6.1f} {r.loop_per_cycle_us:7.1f}  "
         f"{r.missed_frac * 100:6.2f} {r.runq_wait * 100:5.1f}  {r.cpu_sim * 100:5.1f} "
-        f"{r.att_rate_min_hz:5.1f}  "
-        f"{r.bringup_s:5.1f}  {'yes' if r.held else 'no':3s}  {r.limiter()}"
+        f"{r.att_rate_min_hz:5.1f}  {r.window_s:4.1f} "
+        f"{r.bringup_s:5.1f}  {'yes' if r.held else 'no':3s}  {r.limiter()}{note}"
     )
 
 
 HEADER = (
-    "    N  graph     lat p50 lat p99  late99  age p50 age p99  loop%  proc% us/cyc  "
-    "miss %  wait%  sim%  attHz  up s  held limit\n"
-    "                     (ms)    (ms)    (ms)     (ms)    (ms)"
+    "    N  mode    graph     lat p50 lat p99  late99  age p50 age p99  loop%  proc% us/cyc  "
+    "miss %  wait%  sim%  attHz  win s  up s  held limit\n"
+    "                             (ms)    (ms)    (ms)     (ms)    (ms)"
 )
 
 
@@ -634,98 +764,131 @@ def print_baseline(b: Baseline) -> None:
     )
 
 
+def _largest(results: list[RunResult]) -> RunResult | None:
+    held = [r for r in results if r.held]
+    return max(held, key=lambda r: (r.n, not r.parked)) if held else None
+
+
 def main() -> None:
+    nofile = _raise_nofile(0)
     print(
         f"machine: {os.cpu_count()} cores; vehiclesim in its own process shares them; "
-        f"window {MEASURE_S:.0f} s after {WARM_S:.0f} s of mission clock"
+        f"window {MEASURE_S:.0f} s ({MEASURE_LARGE_S:.0f} s from {LARGE_N} vehicles) after "
+        f"{WARM_S:.0f} s of mission clock; RLIMIT_NOFILE {nofile}"
+    )
+    print(
+        "modes: flying = armed, airborne, the mission's form step; parked = disarmed on the "
+        "ground, agents started by Supervisor.start_agent: the same coordinator loop (law, "
+        "attitude targets at 50 Hz, Zenoh), but the simulator's idle vehicles cost far less "
+        "than its flight physics (which cannot carry 1000 vehicles on this machine)"
     )
     base = measure_baseline()
     print_baseline(base)
     results: list[RunResult] = []
     print(HEADER, flush=True)
 
-    def do(n: int) -> RunResult:
-        r = run_swarm(n)
+    def do(n: int, parked: bool) -> RunResult:
+        r = run_swarm(n, parked)
+        if r.ok and not r.held and r.runq_wait >= CONTENDED:
+            print(_row(r) + "  <- contended, measured again", flush=True)
+            r = run_swarm(n, parked)
         results.append(r)
         print(_row(r), flush=True)
         return r
 
-    for n in SIZES:
-        do(n)
-    by_n = {r.n: r for r in results}
-    if by_n[100].held:
-        for n in GROW:
-            if not do(n).held:
+    flying = {n: do(n, False) for n in FLYING}
+    parked = {100: do(100, True)}
+    stop_note = ""
+    if parked[100].held:
+        for n in PARKED_GROW:
+            r = do(n, True)
+            parked[n] = r
+            if not r.held:
+                stop_note = f"stopped at parked {n}: {r.limiter()}" + (
+                    f" ({r.error})" if not r.ok else ""
+                )
                 break
         else:
-            print(
-                f"(stopped at {MAX_SYSID_N}: above it system ids must repeat across ports, "
-                "which the swarm file's validation forbids)"
-            )
-    else:  # bisect between the largest size that held and 100
-        lo = max((r.n for r in results if r.held), default=1)
-        hi = 100
+            stop_note = f"parked {PARKED_GROW[-1]} held: the largest size tried"
+    else:  # bisect between the largest parked size that held and 100
+        lo, hi = 1, 100
+        stop_note = f"parked 100 did not hold: {parked[100].limiter()}"
         for _ in range(3):
             if hi - lo < 4:
                 break
             mid = (lo + hi) // 2
-            if do(mid).held:
+            r = do(mid, True)
+            parked[mid] = r
+            if r.held:
                 lo = mid
             else:
                 hi = mid
-    held = [r.n for r in results if r.held]
-    largest = max(held) if held else 0
-    first_fail = min(
-        (r for r in results if not r.held and r.n > largest), default=None, key=lambda r: r.n
-    )
+    best = _largest(results)
+    largest = best.n if best else 0
     print(
         f"largest swarm held at {RATE_HZ:.0f} Hz: {largest} vehicles"
-        + (f" (at {first_fail.n}: limited by {first_fail.limiter()})" if first_fail else "")
+        + (f" ({best.mode})" if best else "")
+        + f"; {stop_note}"
     )
     for r in results:
         if r.ok and r.cycles:
             print(
-                f"  N={r.n:4d}: loop thread {r.loop_per_cycle_us:6.1f} us per vehicle-cycle run "
-                f"= {r.loop_per_cycle_us / base.total_us:4.1f} x the baseline sum, "
+                f"  {r.mode} N={r.n:4d}: loop thread {r.loop_per_cycle_us:6.1f} us per "
+                f"vehicle-cycle = {r.loop_per_cycle_us / base.total_us:4.1f} x the baseline sum, "
                 f"{r.loop_per_cycle_us / base.agent_us:4.1f} x Agent.step; {r.stale} stale-"
-                f"neighbour cycles, {r.lost} vehicles reported lost, load avg {r.load_avg:.1f}"
+                f"neighbour cycles, {r.group_missed} group-missed periods, {r.lost} vehicles "
+                f"reported lost, load avg {r.load_avg:.1f}"
             )
-    fit = [r for r in results if r.ok and r.missed_frac < 0.05]
+    f100, p100 = flying[100], parked[100]
+    if f100.ok and p100.ok and f100.cycles and p100.cycles:
+        print(
+            f"parked / flying at N=100 (same run): loop CPU per vehicle-cycle "
+            f"{p100.loop_per_cycle_us:.1f} / {f100.loop_per_cycle_us:.1f} us = "
+            f"{p100.loop_per_cycle_us / f100.loop_per_cycle_us:.2f}; process CPU "
+            f"{p100.cpu_per_cycle_us / f100.cpu_per_cycle_us:.2f}; vehiclesim CPU "
+            f"{p100.cpu_sim * 100:.0f} % / {f100.cpu_sim * 100:.0f} %"
+        )
+    fit = [r for r in results if r.ok and r.parked and r.missed_frac < 0.05]
     if len(fit) >= 2:
         slope, icpt = np.polyfit([r.n for r in fit], [r.cpu_loop for r in fit], 1)
         if slope > 0:
             print(
-                f"loop-thread CPU ~ {icpt * 100:.1f} % + N x {slope * 100:.2f} % (fit over N = "
-                f"{', '.join(str(r.n) for r in fit)}: {slope / RATE_HZ * 1e6:.0f} us per "
+                f"loop-thread CPU (parked) ~ {icpt * 100:.1f} % + N x {slope * 100:.3f} % (fit "
+                f"over N = {', '.join(str(r.n) for r in fit)}: {slope / RATE_HZ * 1e6:.0f} us per "
                 f"vehicle-cycle) -> about {(0.95 - icpt) / slope:.0f} vehicles at 95 % of one "
                 "core, if nothing else ran on it"
             )
-    r100 = by_n[100]
-    lat99 = _pct(r100.latency_s, 99)
-    note100 = "" if r100.held else ", and 100 vehicles did not hold 50 Hz"
-    age99 = max((_pct(r.age_s, 99) for r in results if r.held and r.age_s), default=math.nan)
+    lat99 = _pct(f100.latency_s, 99)
+    note100 = "" if f100.held else ", and 100 flying vehicles did not hold 50 Hz"
+    aged = [r for r in results if r.held and r.age_s]
+    worst_age = max(aged, key=lambda r: _pct(r.age_s, 99), default=None)
+    age99 = _pct(worst_age.age_s, 99) if worst_age else math.nan
     print("aims (issue #4):")
     print(
         f"  1000 vehicles at 50 Hz on one core, law + Zenoh: "
-        f"{'met' if largest >= 1000 else 'NOT met'} (largest held: {largest})"
+        f"{'met' if largest >= 1000 else 'NOT met'} (largest held: {largest}"
+        + (f" {best.mode}" if best else "")
+        + (f"; {stop_note}" if largest < 1000 else "")
+        + ")"
     )
     print(
-        f"  loop latency p99 < 2 ms at 100 vehicles: "
+        f"  loop latency p99 < 2 ms at 100 flying vehicles: "
         f"{'met' if lat99 < 2e-3 else 'NOT met'} ({lat99 * 1e3:.2f} ms{note100}; each agent's "
         "50 Hz cycle is phase-locked to its telemetry's arrival, coordinator.runtime.batch)"
     )
     print(
-        f"  Zenoh neighbour-state age p99 < 5 ms (worst size that held): "
-        f"{'met' if age99 < 5e-3 else 'NOT met'} ({age99 * 1e3:.2f} ms)"
+        "  Zenoh neighbour-state age p99 < 5 ms (worst size that held"
+        + (f": {worst_age.mode} {worst_age.n}" if worst_age else "")
+        + f"): {'met' if age99 < 5e-3 else 'NOT met'} ({age99 * 1e3:.2f} ms)"
     )
 
 
-def profile(n: int = 50, top: int = 30) -> None:
+def profile(n: int = 50, top: int = 30, parked: bool = False) -> None:
     """cProfile of the loop thread over one measured window at ``n`` vehicles (by own time)."""
     import pstats
 
     prof = cProfile.Profile()
-    r = run_swarm(n, prof)
+    r = run_swarm(n, parked, prof)
     print(_row(r))
     pstats.Stats(prof).sort_stats("tottime").print_stats(top)
     pstats.Stats(prof).sort_stats("cumulative").print_stats(top)

@@ -55,6 +55,17 @@ Mission file::
     end_m = [3.0, 0.0]          # start_m defaults to the previous point, duration_s to the step's
 
 References are in the paper's horizontal axes (x north, y east), metres.
+
+Vehicles and their links: ``system_id`` is MAVLink's system id, a u8 on the wire, so 1..255 (0
+is the broadcast address, never a vehicle's). Above 254 vehicles ids must repeat, so a vehicle
+is identified by its link (``connection``) and its system id together, not by the system id
+alone (issue #4): a system id may repeat across vehicles whose connections differ, while the
+same ``(connection, system_id)`` pair twice is refused -- one link tells its vehicles apart only
+by system id. Several vehicles behind one link are legitimate MAVLink (a router), but the
+coordinator opens one socket per vehicle, so two vehicles that would bind the same
+``udpin:``/``udp:`` address (same port, same host or a wildcard host) are refused too; port 0
+(bind any free port) is exempt. Connection strings are compared with the scheme in lower case
+and ``udp:`` read as ``udpin:``.
 """
 
 from __future__ import annotations
@@ -357,6 +368,33 @@ def _gains(t: _Table, cls: type, validate: Callable[[Any], None]) -> Any:
 # swarm
 
 
+def _link_key(connection: str) -> str:
+    """A connection string in a canonical form for comparisons: stripped, the scheme in lower
+    case, ``udp:`` written ``udpin:`` (pymavlink's ``udp:`` listens too); serial paths as given."""
+    s = connection.strip()
+    scheme, sep, rest = s.partition(":")
+    if not sep or s.startswith("/"):
+        return s
+    scheme = scheme.lower()
+    return f"{'udpin' if scheme == 'udp' else scheme}:{rest.strip()}"
+
+
+def _listen_address(link: str) -> tuple[str, str] | None:
+    """``(host, port)`` a canonical ``udpin:`` link binds; None for other links and port 0 (any
+    free port: every such vehicle gets its own)."""
+    scheme, _, rest = link.partition(":")
+    if scheme != "udpin":
+        return None
+    host, _, port = rest.rpartition(":")
+    if port.strip() in ("0", ""):
+        return None
+    return host.strip().strip("[]").lower(), port.strip()
+
+
+#: bind hosts meaning every interface: they clash with any host on the same port
+_ANY_HOST = ("", "0.0.0.0", "::", "*")
+
+
 def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None) -> SwarmConfig:
     """Validate a parsed swarm table; ``base_dir`` resolves relative paths (zenoh config)."""
     top = _Table(dict(data), path)
@@ -365,22 +403,44 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
     rate_hz = top.num("rate_hz", 50.0, positive=True, max_value=1000.0)
 
     vehicles: list[VehicleConfig] = []
-    seen_sysid: dict[int, int] = {}
+    seen_pair: dict[tuple[str, int], int] = {}  # (link, system_id) -> vehicle id
+    seen_listen: dict[str, list[tuple[str, int, str]]] = {}  # port -> [(host, id, connection)]
     for k, vt in enumerate(top.tables("vehicle")):
         vid = vt.int("id", min_value=1)
         if vid != k + 1:
             raise vt.error("id", f"vehicle ids must be 1..N in order: expected {k + 1}, got {vid}")
         sysid = vt.int("system_id", min_value=1)
         if sysid > 255:
-            raise vt.error("system_id", f"must be in 1..255, got {sysid}")
-        if sysid in seen_sysid:
-            raise vt.error("system_id", f"{sysid} is already used by vehicle {seen_sysid[sysid]}")
-        seen_sysid[sysid] = vid
+            raise vt.error(
+                "system_id", f"must be in 1..255 (MAVLink's u8; 0 is broadcast), got {sysid}"
+            )
         conn = vt.str("connection")
         if ":" not in conn:
             raise vt.error(
                 "connection", f"expected a pymavlink string like 'udpin:HOST:PORT', got {conn!r}"
             )
+        link = _link_key(conn)
+        other = seen_pair.get((link, sysid))
+        if other is not None:
+            raise vt.error(
+                "system_id",
+                f"vehicles {other} and {vid} both have system_id {sysid} on connection {conn!r}: "
+                "a link tells its vehicles apart by system id",
+            )
+        seen_pair[(link, sysid)] = vid
+        listen = _listen_address(link)
+        if listen is not None:
+            host, port = listen
+            same_port = seen_listen.setdefault(port, [])
+            for h, other_id, other_conn in same_port:
+                if h == host or h in _ANY_HOST or host in _ANY_HOST:
+                    raise vt.error(
+                        "connection",
+                        f"vehicles {other_id} ({other_conn!r}) and {vid} ({conn!r}) listen on the "
+                        "same UDP address: the coordinator opens one socket per vehicle, so give "
+                        "each vehicle its own port",
+                    )
+            same_port.append((host, vid, conn))
         autopilot = vt.str("autopilot", "auto", AUTOPILOTS)
         pos = vt.vec("initial_pos_ned_m", 3, [0.0, 0.0, 0.0])
         if pos[2] > 0:

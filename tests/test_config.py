@@ -56,7 +56,20 @@ def _swarm_error(tmp_path: Path, text: str) -> ConfigError:
         ("k_pos = 3.9", "k_pos = 40.0", "law.a.k_vel", "condition (8)"),
         ("gamma = 1.5", "gamma = 1.5\ngain = 2", "law.b.gain", "unknown key"),
         ("id = 2", "id = 5", "vehicle[1].id", "expected 2"),
-        ("system_id = 3", "system_id = 2", "vehicle[2].system_id", "already used"),
+        (
+            'system_id = 3\nconnection = "udpin:127.0.0.1:14542"',
+            'system_id = 2\nconnection = "udpin:127.0.0.1:14541"',
+            "vehicle[2].system_id",
+            "vehicles 2 and 3 both have system_id 2 on connection 'udpin:127.0.0.1:14541'",
+        ),
+        ("system_id = 3", "system_id = 256", "vehicle[2].system_id", "1..255"),
+        ("system_id = 3", "system_id = 0", "vehicle[2].system_id", ">= 1"),
+        (
+            'connection = "udpin:127.0.0.1:14542"',
+            'connection = "udp:127.0.0.1:14541"',
+            "vehicle[2].connection",
+            "one socket per vehicle",
+        ),
         (
             'connection = "udpin:127.0.0.1:14541"',
             'connection = "serial"',
@@ -161,3 +174,76 @@ def test_override_and_ramp_default_start(tmp_path: Path) -> None:
     assert m.swarm.law.kind == "B"
     assert list(m.reference.sample(2.0).pos_m) == [1.0, 2.0]
     assert list(m.reference.sample(6.0).pos_m) == [3.0, 2.0]
+
+
+# ---------------------------------------------------------------------------------------------
+# more than 254 vehicles: a vehicle is its (connection, system_id) pair (issue #4)
+
+
+def _big_swarm(n: int, connection: str = "udpin:127.0.0.1:{port}") -> str:
+    lines = ['name = "big"', "altitude_m = 2.0", "[graph]", 'kind = "directed_cycle"']
+    lines += ["[formation]", 'shape = "grid"', "size_m = 2.0"]
+    for k in range(n):
+        lines += [
+            "[[vehicle]]",
+            f"id = {k + 1}",
+            f"system_id = {1 + k % 255}",
+            f'connection = "{connection.format(port=20000 + k)}"',
+            f"initial_pos_ned_m = [{k // 20 * 2.0}, {k % 20 * 2.0}, 0.0]",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def test_300_vehicles_with_wrapping_system_ids_on_their_own_ports_parse(tmp_path: Path) -> None:
+    p = tmp_path / "big.toml"
+    p.write_text(_big_swarm(300))
+    swarm = config.load_swarm(p)
+    assert swarm.n == 300
+    sysids = [v.system_id for v in swarm.vehicles]
+    assert min(sysids) == 1 and max(sysids) == 255 and len(set(sysids)) == 255
+    assert sysids[255] == sysids[0] == 1 and sysids[299] == 45
+    pairs = {(v.connection, v.system_id) for v in swarm.vehicles}
+    assert len(pairs) == 300
+    assert swarm.vehicles[299].connection == "udpin:127.0.0.1:20299"
+
+
+def test_same_connection_and_system_id_twice_is_one_line_naming_both(tmp_path: Path) -> None:
+    text = _big_swarm(300).replace(
+        'connection = "udpin:127.0.0.1:20299"', 'connection = "udpin:127.0.0.1:20044"'
+    )  # vehicle 300 (system id 45) on vehicle 45's link (system id 45)
+    err = _swarm_error(tmp_path, text)
+    assert str(err) == (
+        f"{tmp_path / 'bad.toml'}: vehicle[299].system_id: vehicles 45 and 300 both have "
+        "system_id 45 on connection 'udpin:127.0.0.1:20044': a link tells its vehicles apart "
+        "by system id"
+    )
+
+
+@pytest.mark.parametrize(
+    ("first", "second", "refused"),
+    [
+        ("udpin:127.0.0.1:14541", "udpin:127.0.0.1:14541", True),
+        ("udpin:127.0.0.1:14541", "UDP:127.0.0.1:14541", True),
+        ("udpin:0.0.0.0:14541", "udpin:127.0.0.1:14541", True),
+        ("udpin:127.0.0.1:14541", "udpin:127.0.0.2:14541", False),
+        ("udpin:127.0.0.1:0", "udpin:127.0.0.1:0", False),  # each binds its own free port
+        ("tcp:127.0.0.1:5760", "tcp:127.0.0.1:5760", False),  # a router: two system ids
+        ("udpout:127.0.0.1:14541", "udpout:127.0.0.1:14541", False),
+    ],
+)
+def test_two_vehicles_cannot_listen_on_one_udp_address(
+    tmp_path: Path, first: str, second: str, refused: bool
+) -> None:
+    text = SWARM.replace('"udpin:127.0.0.1:14541"', f'"{first}"').replace(
+        '"udpin:127.0.0.1:14542"', f'"{second}"'
+    )  # vehicles 2 and 3, system ids 2 and 3
+    if not refused:
+        p = tmp_path / "ok.toml"
+        p.write_text(text)
+        swarm = config.load_swarm(p)
+        assert [v.connection for v in swarm.vehicles[1:]] == [first, second]
+        return
+    err = _swarm_error(tmp_path, text)
+    assert err.field == "vehicle[2].connection"
+    assert err.reason.startswith(f"vehicles 2 ({first!r}) and 3 ({second!r}) listen on the same")
+    assert "the coordinator opens one socket per vehicle" in err.reason

@@ -3,7 +3,10 @@
 :class:`Schedule` holds, for N vehicles and the streamed message ids, the interval (s, inf =
 off) and the next due time. Each physics tick :meth:`Schedule.due` returns the (N, M) boolean
 table of the messages to send and advances their due times by one interval (re-anchored to now
-when more than one interval late, so a stalled loop never bursts).
+when more than one interval late, so a stalled loop never bursts). A stream whose interval is
+set is phase-aligned on another stream of the same vehicle running at an integer multiple or
+divisor of its interval (:meth:`Schedule.set_interval`), so same-rate streams fall due on the
+same ticks and leave in one datagram, as PX4 sends them.
 
 :class:`Snapshot` is the fleet's state at one tick as the messages need it (NED, SI units).
 :func:`build` makes one pymavlink message for vehicle ``i`` from a snapshot (the reference).
@@ -69,12 +72,48 @@ class Schedule:
         self.next_s = t0_s + np.where(np.isfinite(self.interval_s), phase * 0.01, np.inf)
 
     def set_interval(self, i: int, msg_id: int, interval_s: float, now_s: float) -> None:
-        """``interval_s``: > 0 sets it, inf stops, nan restores the default."""
+        """Set the interval of ``msg_id`` for vehicle ``i``: > 0 sets it, inf stops, nan restores
+        the default.
+
+        Phase rule (PX4's mavlink module sends every stream updated on the same loop iteration
+        in one burst, so same-rate streams share a datagram): with the new finite interval
+        ``T``, look for another stream ``j`` of the same vehicle whose interval ``T_j`` is an
+        integer multiple or divisor of ``T`` (``r = max(T, T_j) / min(T, T_j)`` within
+        ``1e-9 r`` of an integer). If there is one, the new stream is anchored on ``j``'s phase:
+        its next due time is the earliest point ``>= now_s`` of the common grid
+        ``next_j + n min(T, T_j)`` (``n`` integer), so every due time of the slower of the two
+        is also a due time of the faster one. Otherwise (no such stream) it is ``now_s``.
+        Of several candidates ``j``, one with ``T_j == T`` wins, else the fastest, then the
+        lowest column of :data:`STREAMED`.
+        """
         k = COLUMN[msg_id]
         if math.isnan(interval_s):
             interval_s = float(self.default_interval_s[k])
         self.interval_s[i, k] = interval_s
-        self.next_s[i, k] = now_s if math.isfinite(interval_s) else math.inf
+        if not math.isfinite(interval_s):
+            self.next_s[i, k] = math.inf
+            return
+        self.next_s[i, k] = self._phase_aligned(i, k, interval_s, now_s)
+
+    def _phase_aligned(self, i: int, k: int, interval_s: float, now_s: float) -> float:
+        """The first due time of stream ``k`` of vehicle ``i`` (see :meth:`set_interval`)."""
+        best: tuple[int, float, int] | None = None  # (not same rate, T_j, column)
+        for j, t_j in enumerate(self.interval_s[i].tolist()):
+            if j == k or not math.isfinite(t_j) or t_j <= 0 or not math.isfinite(self.next_s[i, j]):
+                continue
+            r = max(interval_s, t_j) / min(interval_s, t_j)
+            if abs(r - round(r)) > 1e-9 * r:
+                continue
+            key = (0 if round(r) == 1 else 1, t_j, j)
+            if best is None or key < best:
+                best = key
+        if best is None:
+            return now_s
+        j = best[2]
+        step = min(interval_s, best[1])
+        anchor = float(self.next_s[i, j])
+        n = math.ceil((now_s - anchor) / step - 1e-9)
+        return anchor + n * step
 
     def rate_hz(self, i: int, msg_id: int) -> float:
         """The current rate of a message for vehicle ``i`` (0 when off)."""

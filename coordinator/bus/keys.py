@@ -13,11 +13,12 @@ Keyspace (``<swarm>`` and ``<id>`` are validated single chunks, never wildcards)
 
 Vehicle ids
 -----------
-An id is either a MAVLink system id (an ``int`` in 1..254; 255 is conventionally the ground
-station and 0 is broadcast), or a string naming the vehicle by its link and system id together,
-``"<link>-<sysid>"`` (for example ``"udp14540-1"``), which is how a swarm of more than 254
-vehicles (several links, each with its own sysid space) stays unambiguous. The canonical form is
-always a ``str``: ``vehicle_id(2) == vehicle_id("2") == "2"``.
+An id is either the swarm's vehicle number -- an ``int`` in 1..:data:`MAX_VEHICLES` (65535),
+the vehicle's 1-based ``id`` in the swarm file, *not* its MAVLink system id (system ids repeat
+above 254 vehicles: a vehicle is identified by its link and system id together, issue #4) -- or
+a string naming the vehicle by its link and system id, ``"<link>-<sysid>"`` (for example
+``"udp14540-1"``, :func:`link_vehicle_id`), for agents that know a vehicle only from the wire.
+The canonical form is always a ``str``: ``vehicle_id(2) == vehicle_id("2") == "2"``.
 """
 
 from __future__ import annotations
@@ -30,8 +31,12 @@ from coordinator.errors import FormupError
 #: first chunk of every formup key
 PREFIX = "formup"
 
-#: highest MAVLink system id usable for a vehicle (255 is the GCS, 0 broadcast)
+#: highest MAVLink system id :func:`link_vehicle_id` takes (255 is the GCS, 0 broadcast)
 MAX_SYSID = 254
+
+#: highest vehicle number (the swarm file's 1-based ``id``) a numeric vehicle id may have: a u16,
+#: five digits in a key chunk
+MAX_VEHICLES = 65535
 
 #: longest swarm name or id, in characters (ids travel in the codec with a u8 length)
 MAX_NAME_LEN = 63
@@ -78,23 +83,23 @@ def swarm_name(name: str) -> str:
 def vehicle_id(value: int | str) -> str:
     """Canonical string form of a vehicle (or agent) id.
 
-    ``int`` (or an all-digit string) -> MAVLink system id in 1..254, returned as its decimal
-    string without leading zeros; any other string -> validated as one key chunk.
+    ``int`` (or an all-digit string) -> the swarm's vehicle number (1-based ``id`` in the swarm
+    file, not a MAVLink system id) in 1..:data:`MAX_VEHICLES`, returned as its decimal string
+    without leading zeros; any other string -> validated as one key chunk.
     """
     if isinstance(value, bool):
         raise KeyNameError("vehicle id", value, "a bool is not an id")
     if isinstance(value, int):
-        if not 1 <= value <= MAX_SYSID:
+        if not 1 <= value <= MAX_VEHICLES:
             raise KeyNameError(
                 "vehicle id",
                 value,
-                f"a system id must be in 1..{MAX_SYSID}; above that name vehicles by link and "
-                "system id ('<link>-<sysid>')",
+                f"a vehicle number (the swarm file's id) must be in 1..{MAX_VEHICLES}",
             )
         return str(value)
     if isinstance(value, str):
         if value.isascii() and value.isdigit():
-            return vehicle_id(int(value))
+            return vehicle_id(int(_chunk("vehicle id", value)))
         return _chunk("vehicle id", value)
     raise KeyNameError("vehicle id", value, "must be an int or a string")
 
@@ -106,9 +111,11 @@ def link_vehicle_id(link: str, sysid: int) -> str:
     """
     if not isinstance(link, str) or not link:
         raise KeyNameError("link", link, "must be a non-empty string")
-    sys_part = vehicle_id(sysid) if isinstance(sysid, int) else None
-    if sys_part is None:
+    if isinstance(sysid, bool) or not isinstance(sysid, int):
         raise KeyNameError("vehicle id", sysid, "a system id must be an int")
+    if not 1 <= sysid <= MAX_SYSID:
+        raise KeyNameError("vehicle id", sysid, f"a system id must be in 1..{MAX_SYSID}")
+    sys_part = str(sysid)
     return _chunk("vehicle id", f"{_chunk('link', link)}-{sys_part}")
 
 

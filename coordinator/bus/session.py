@@ -311,6 +311,7 @@ class Bus:
         self.snapshots_served = 0
         self._loop = loop
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._by_vehicle: dict[tuple[str, str], zenoh.Publisher] = {}
         self._subscriptions: list[Subscription[Any]] = []
         self._watches: list[AliveWatch] = []
         self._tokens: dict[str, zenoh.LivelinessToken] = {}
@@ -348,13 +349,27 @@ class Bus:
             raise BusOpenError("<bus>", "publish on a closed bus")
         self._publisher(key, realtime).put(encode(msg))
 
+    def _vehicle_publisher(self, vid: str, topic: str) -> zenoh.Publisher:
+        """The real-time publisher of one vehicle's topic, looked up by ``(id, topic)`` without
+        rebuilding and re-validating its key (states and setpoints go out 50 times a second per
+        vehicle)."""
+        pub = self._by_vehicle.get((vid, topic))
+        if pub is None:
+            key = self.keys.state(vid) if topic == "state" else self.keys.setpoint(vid)
+            pub = self._by_vehicle[(vid, topic)] = self._publisher(key, True)
+        return pub
+
     def publish_state(self, msg: VehicleStateMsg) -> None:
         """Put ``msg`` on ``formup/<swarm>/vehicle/<id>/state``."""
-        self._put(self.keys.state(msg.vehicle_id), msg, True)
+        if self._closed:
+            raise BusOpenError("<bus>", "publish on a closed bus")
+        self._vehicle_publisher(msg.vehicle_id, "state").put(encode(msg))
 
     def publish_setpoint(self, msg: SetpointMsg) -> None:
         """Put ``msg`` on ``formup/<swarm>/vehicle/<id>/setpoint``."""
-        self._put(self.keys.setpoint(msg.vehicle_id), msg, True)
+        if self._closed:
+            raise BusOpenError("<bus>", "publish on a closed bus")
+        self._vehicle_publisher(msg.vehicle_id, "setpoint").put(encode(msg))
 
     def publish_status(self, msg: StatusMsg) -> None:
         """Put ``msg`` on ``formup/<swarm>/vehicle/<id>/status``."""
@@ -575,6 +590,7 @@ class Bus:
                 obj.undeclare()
         self._queryables.clear()
         self._publishers.clear()
+        self._by_vehicle.clear()
         self.session.close()
 
     @property

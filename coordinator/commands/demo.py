@@ -68,7 +68,8 @@ def start_vehiclesim(
     cmd = [
         sys.executable, "-m", "vehiclesim", "--count", str(len(vehicles)),
         "--autopilot", autopilot, "--sysid-base", str(vehicles[0].system_id),
-        "--remote-port-base", str(ports[0]), "--bind-port-base", str(ports[0] + 40),
+        "--remote-port-base", str(ports[0]),
+        "--bind-port-base", str(ports[0] + max(40, len(ports))),  # clear of the swarm's ports
         "--positions", json.dumps(positions), "--quiet",
     ]  # fmt: skip
     return subprocess.Popen(cmd, stdout=output, stderr=output)

@@ -148,9 +148,12 @@ class Graph:
         return tuple(tuple(sorted(row)) for row in out)
 
     # ------------------------------------------------------------------ reachability
-    def reached_from(self, source: int) -> frozenset[int]:
-        """Agents reached from ``source`` along information links ``j -> i`` (source included)."""
-        out = self.listeners()
+    def reached_from(
+        self, source: int, out: Sequence[Sequence[int]] | None = None
+    ) -> frozenset[int]:
+        """Agents reached from ``source`` along information links ``j -> i`` (source included);
+        ``out`` is :meth:`listeners` when the caller has it already (else built here)."""
+        out = self.listeners() if out is None else out
         seen = {source}
         queue = deque([source])
         while queue:
@@ -173,8 +176,25 @@ class Graph:
             raise UnreachedAgentsError(self.name, self.leader, missing)
 
     def roots(self) -> tuple[int, ...]:
-        """Agents whose information reaches every agent (the support of the centroid weights)."""
-        return tuple(k for k in range(self.n) if len(self.reached_from(k)) == self.n)
+        """Agents whose information reaches every agent (the support of the centroid weights).
+
+        When the leader reaches every agent, k reaches every agent iff k reaches the leader, so
+        the roots are one backward search from the leader over "i receives from j" (O(n + m):
+        1000 agents in about a millisecond); otherwise one forward search per agent (O(n (n +
+        m)))."""
+        out = self.listeners()
+        if len(self.reached_from(self.leader, out)) == self.n:
+            # backward: from i to the agents it receives from (neighbours[i])
+            seen = {self.leader}
+            queue = deque([self.leader])
+            while queue:
+                i = queue.popleft()
+                for j in self.neighbours[i]:
+                    if j not in seen:
+                        seen.add(j)
+                        queue.append(j)
+            return tuple(sorted(seen))
+        return tuple(k for k in range(self.n) if len(self.reached_from(k, out)) == self.n)
 
     # ------------------------------------------------------------------ spectra
     def lambda2(self) -> float:

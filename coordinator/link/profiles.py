@@ -58,7 +58,7 @@ import math
 import time
 import weakref
 from dataclasses import dataclass
-from typing import ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -216,7 +216,8 @@ class Autopilot:
         self.link = link
         self.config = config or FlightConfig()
         self.hover = HoverThrustEstimator(self.config.hover_thrust or 0.5)
-        self._target: AttitudeTarget | None = None
+        #: the last target sent, as ``(q_wxyz, thrust_norm, body_rates)`` (see :attr:`_target`)
+        self._last: tuple[Any, float, Any] | None = None
         self._t_sent_s = -math.inf
         self._state_t_used_s = math.nan
         link.tracker.mode_name = self.mode_name
@@ -262,9 +263,17 @@ class Autopilot:
     ) -> None:
         """Send one attitude target (thrust in hover units) and make it the keep-alive target."""
         self._feed_hover_estimate()
-        self._target = AttitudeTarget(tuple(q_wxyz), float(thrust_norm), body_rates)  # type: ignore[arg-type]
+        self._last = (q_wxyz, thrust_norm, body_rates)  # a plain tuple: 50 Hz per vehicle
         self.link.send_attitude_target(q_wxyz, self.thrust_raw(thrust_norm), body_rates)
         self._t_sent_s = self.link.clock()
+
+    @property
+    def _target(self) -> AttitudeTarget | None:
+        """The last target sent (the keep-alive pump re-sends it)."""
+        last = self._last
+        if last is None:
+            return None
+        return AttitudeTarget(tuple(last[0]), float(last[1]), last[2])  # type: ignore[arg-type]
 
     def _feed_hover_estimate(self) -> None:
         if not self.config.estimate_hover or self._target is None:

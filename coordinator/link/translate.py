@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 from coordinator.link.codec import MAVLinkMessage
 
@@ -61,6 +61,9 @@ class VehicleState:
     @property
     def has_attitude(self) -> bool:
         return not math.isnan(self.t_attitude_s)
+
+
+_DEFAULTS: dict[str, object] = {f.name: f.default for f in fields(VehicleState)}
 
 
 def euler_to_q_wxyz(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -110,8 +113,20 @@ class StateTracker:
                 not self._have_quaternion or self._q_time_ms < self._att_time_ms
             ):
                 f["q_wxyz"] = euler_to_q_wxyz(*f["euler_rad"])  # type: ignore[misc]
-            s = self._snapshot = VehicleState(**f)  # type: ignore[arg-type]
+            # the frozen dataclass without its __init__ (20 keyword arguments, 50-100 times a
+            # second per vehicle): defaults, then the fields received
+            s = object.__new__(VehicleState)
+            d = s.__dict__
+            d.update(_DEFAULTS)
+            d.update(f)
+            self._snapshot = s
         return s
+
+    def telemetry_times(self) -> tuple[float, float]:
+        """``(t_position_s, t_attitude_s)`` of the newest LOCAL_POSITION_NED and attitude (NaN:
+        none yet), without building a snapshot (read once per datagram by the agent group)."""
+        f = self._f
+        return f.get("t_position_s", NAN), f.get("t_attitude_s", NAN)  # type: ignore[return-value]
 
     def update(self, msg: MAVLinkMessage, t_s: float) -> bool:
         """Fold one message received at monotonic time ``t_s``; False if not a state message."""

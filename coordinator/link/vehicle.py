@@ -206,6 +206,9 @@ class VehicleLink:
         self.listeners: list[Callable[[MAVLinkMessage], None]] = []
         self.lost = False
         self.lost_callbacks: list[Callable[[VehicleLink, bool], None]] = []
+        #: called (no arguments) after a datagram that carried attitude or position telemetry
+        #: of the target system has been folded into :attr:`state` (the agent group steps on it)
+        self.on_telemetry: Callable[[], None] | None = None
         self.heartbeat: MAVLinkMessage | None = None
         self._t0_s = clock()
         self._t_heartbeat_s = math.nan
@@ -295,6 +298,7 @@ class VehicleLink:
         target = self.target_system
         counts = self._rates.counts
         tracker = self.tracker
+        telemetry = False
         for m in msgs:
             mtype = m.get_type()
             sysid = m.get_srcSystem()
@@ -306,6 +310,8 @@ class VehicleLink:
             if target and sysid != target:
                 continue
             counts[mtype] = counts.get(mtype, 0) + 1
+            if mtype in _TELEMETRY:
+                telemetry = True
             if not tracker.update(m, now):
                 h = self._handlers.get(mtype)
                 if h is not None:
@@ -318,6 +324,8 @@ class VehicleLink:
                 self._resolve(waiters, m, sysid)
             for fn in self.listeners:
                 fn(m)
+        if telemetry and self.on_telemetry is not None:
+            self.on_telemetry()
 
     def _resolve(self, waiters: list[_Expectation], m: MAVLinkMessage, sysid: int) -> None:
         keep = []
@@ -605,6 +613,8 @@ class VehicleLink:
 
 
 _MSG_ID: dict[str, int] = {cls.msgname: i for i, cls in mavlink.mavlink_map.items()}
+#: the message types whose arrival :attr:`VehicleLink.on_telemetry` announces
+_TELEMETRY = frozenset({"ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED"})
 _MSG_NAME: dict[int, str] = {i: name for name, i in _MSG_ID.items()}
 
 

@@ -24,7 +24,9 @@ One control cycle (at ``rate_hz``, 50 Hz by default)
 3. Outer loop (``outer.attitude_target``): the horizontal acceleration command becomes roll and
    pitch targets at the vehicle's heading, and eq. (3) gives ``thrust_norm`` (1 = hover), which
    the autopilot profile scales to the autopilot's thrust field.
-4. Publish ``VehicleStateMsg`` (with xi, xi_dot) and ``SetpointMsg`` (q, thrust, law terms).
+4. Publish ``VehicleStateMsg`` (with xi, xi_dot) every cycle and ``SetpointMsg`` (q, thrust,
+   law terms: for the dashboard and logs) every ``setpoint_every``-th cycle (10 Hz in a
+   supervisor).
 
 The cycle computes on plain floats (one agent's 2-vectors: numpy's per-call overhead is larger
 than the maths), the formulas of ``coordinator.law`` term for term; the plan's weights and slots
@@ -40,7 +42,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -51,6 +53,7 @@ from coordinator.law.outer import OuterGains
 from coordinator.law.reference import RefSample
 from coordinator.runtime.batch import derived
 from coordinator.runtime.clock import Clock, Ticker
+from coordinator.runtime.many import VECTOR_MIN, step_followers
 from coordinator.runtime.plan import LawSettings, Plan
 from coordinator.runtime.store import LatestStore
 
@@ -69,6 +72,32 @@ class AgentStats:
     cycles: int = 0
     skipped_no_state: int = 0
     stale_neighbour: int = 0
+    #: since the last :meth:`take_window`: the latency sum (s) and the cycles it covers; the
+    #: tick lateness sum and sum of squares (s, s^2) and the ticks they cover
+    window_latency_sum_s: float = 0.0
+    window_cycles: int = 0
+    window_late_sum_s: float = 0.0
+    window_late_sq_s2: float = 0.0
+    window_ticks: int = 0
+
+    def add_lateness(self, lateness_s: float) -> None:
+        """One tick's lateness (s; negative: stepped before its tick, on its telemetry)."""
+        self.lateness_s.append(lateness_s)
+        self.window_late_sum_s += lateness_s
+        self.window_late_sq_s2 += lateness_s * lateness_s
+        self.window_ticks += 1
+
+    def take_window(self) -> tuple[float, float, int]:
+        """``(mean latency (s), jitter (s), cycles)`` since the previous call, and start a new
+        window; jitter is the standard deviation of the tick lateness ``sqrt(E[l^2] - E[l]^2)``.
+        What the 10 Hz metrics report, O(1) per agent (a median and a std over the 500-cycle
+        history cost ~30 us per agent per report: 0.3 s a second at 1000 agents)."""
+        n, total = self.window_cycles, self.window_latency_sum_s
+        m, s1, s2 = self.window_ticks, self.window_late_sum_s, self.window_late_sq_s2
+        self.window_cycles, self.window_latency_sum_s = 0, 0.0
+        self.window_ticks, self.window_late_sum_s, self.window_late_sq_s2 = 0, 0.0, 0.0
+        jitter = math.sqrt(max(s2 / m - (s1 / m) ** 2, 0.0)) if m > 1 else math.nan
+        return (total / n if n else math.nan), jitter, n
 
     def latency_median_s(self) -> float:
         return float(np.median(self.latency_s)) if self.latency_s else math.nan
@@ -81,27 +110,46 @@ class AgentStats:
         return float(np.std(self.lateness_s)) if len(self.lateness_s) > 1 else math.nan
 
 
+def _no_times() -> tuple[float, float]:
+    return (math.nan, math.nan)
+
+
 class VehicleIO:
     """What an agent needs from its vehicle link: the latest state and a setpoint sink.
 
-    Implemented over ``coordinator.link`` by :func:`io_from_autopilot`; kept as a narrow
-    interface so the agent's cycle reads as the maths.
+    ``times()`` gives the receive times ``(t_position_s, t_attitude_s)`` of the newest
+    telemetry without a snapshot, and ``watch(callback)`` registers (None: clears) a callback run
+    after each datagram that carried telemetry: with both, the agent group steps an agent as soon
+    as its cycle's telemetry is in (:mod:`coordinator.runtime.batch`); without them it steps on
+    its timer alone. Implemented over ``coordinator.link`` by :func:`io_from_autopilot`; kept as a
+    narrow interface so the agent's cycle reads as the maths.
     """
 
     def __init__(
         self,
         state: Callable[[], object],
         send: Callable[[tuple[float, float, float, float], float], None],
+        times: Callable[[], tuple[float, float]] | None = None,
+        watch: Callable[[Callable[[], None] | None], None] | None = None,
     ) -> None:
         self.state = state
         self.send = send
+        self.times = times or _no_times
+        self.watch = watch
 
 
 def io_from_autopilot(autopilot: object) -> VehicleIO:
     """Wrap a ``coordinator.link.profiles.Autopilot``."""
+    link = autopilot.link  # type: ignore[attr-defined]
+
+    def watch(callback: Callable[[], None] | None) -> None:
+        link.on_telemetry = callback
+
     return VehicleIO(
-        state=lambda: autopilot.link.state,  # type: ignore[attr-defined]
+        state=lambda: link.state,
         send=autopilot.send_attitude_target,  # type: ignore[attr-defined]
+        times=link.tracker.telemetry_times,
+        watch=watch,
     )
 
 
@@ -168,6 +216,7 @@ class Agent:
         publish_state: Callable[[VehicleStateMsg], None],
         publish_setpoint: Callable[[SetpointMsg], None],
         rate_hz: float = 50.0,
+        setpoint_rate_hz: float | None = None,
     ) -> None:
         self.index = index
         self.ids = vehicle_ids
@@ -179,6 +228,12 @@ class Agent:
         self.publish_state = publish_state
         self.publish_setpoint = publish_setpoint
         self.rate_hz = rate_hz
+        #: publish the SetpointMsg (law terms, for the dashboard and logs) every this many cycles
+        #: (``rate_hz / setpoint_rate_hz``; None: every cycle); the attitude target itself goes
+        #: to the vehicle every cycle
+        self.setpoint_every = (
+            1 if setpoint_rate_hz is None else max(1, round(rate_hz / setpoint_rate_hz))
+        )
         self.stats = AgentStats()
         self.ticker: Ticker | None = None
         self.seq = 0
@@ -238,8 +293,9 @@ class Agent:
             return None
         return entry.value
 
-    def step(self, now_s: float) -> SetpointMsg | None:
-        """One control cycle at clock time ``now_s``; returns the setpoint sent (or None).
+    def step(self, now_s: float) -> bool:
+        """One control cycle at clock time ``now_s``: True when it ran (an attitude target went
+        to the vehicle), False when there was no usable state to run on.
 
         Scalar arithmetic on one agent's 2-vectors (plain floats: numpy on 2-element arrays costs
         more than the maths); the formulas are :func:`coordinator.law.laws.law_a_agent`,
@@ -253,15 +309,15 @@ class Agent:
         s = self.io.state()
         if not (s.has_position and s.has_attitude):  # type: ignore[attr-defined]
             self.stats.skipped_no_state += 1
-            return None
-        pn, pe, pd = (float(c) for c in s.pos_ned_m)  # type: ignore[attr-defined]
-        vn, ve, vd = (float(c) for c in s.vel_ned_mps)  # type: ignore[attr-defined]
-        roll_m, pitch_m, yaw_m = (float(c) for c in s.euler_rad)  # type: ignore[attr-defined]
-        t_rx = float(max(s.t_position_s, s.t_attitude_s))  # type: ignore[attr-defined]
+            return False
+        pn, pe, pd = map(float, s.pos_ned_m)  # type: ignore[attr-defined]
+        vn, ve, vd = map(float, s.vel_ned_mps)  # type: ignore[attr-defined]
+        roll_m, pitch_m, yaw_m = map(float, s.euler_rad)  # type: ignore[attr-defined]
+        t_pos, t_att = float(s.t_position_s), float(s.t_attitude_s)  # type: ignore[attr-defined]
         isf = math.isfinite
         if not (isf(pn) and isf(pe) and isf(pd) and isf(vn) and isf(ve) and isf(vd)):
             self.stats.skipped_no_state += 1
-            return None
+            return False
         # paper axes: x north, y east, z up
         x, y, z_up, vx, vy, vz_up = pn, pe, -pd, vn, ve, -vd
         if self.yaw_hold_rad is None:
@@ -300,10 +356,12 @@ class Agent:
                     luy = a.k_cm * _sat(ry - cm[1], a.m_cm) / w_l
                     ex, ey = ex - lux, ey - luy
             # p = sat(k_vel v, m_vel) + sat(k_pos e, m_pos); acc = -g tan(sat(p / k3, tilt_max))
-            px = _sat(a.k_vel * vx, a.m_vel) + _sat(a.k_pos * ex, a.m_pos)
-            py = _sat(a.k_vel * vy, a.m_vel) + _sat(a.k_pos * ey, a.m_pos)
-            ax = -g * math.tan(_sat(px / inner.k_angle, inner.tilt_max_rad))
-            ay = -g * math.tan(_sat(py / inner.k_angle, inner.tilt_max_rad))
+            # (sat inlined as min(max(.)): this runs 50 times a second per vehicle)
+            mv, mp, tilt = a.m_vel, a.m_pos, inner.tilt_max_rad
+            px = min(max(a.k_vel * vx, -mv), mv) + min(max(a.k_pos * ex, -mp), mp)
+            py = min(max(a.k_vel * vy, -mv), mv) + min(max(a.k_pos * ey, -mp), mp)
+            ax = -g * math.tan(min(max(px / inner.k_angle, -tilt), tilt))
+            ay = -g * math.tan(min(max(py / inner.k_angle, -tilt), tilt))
             xi = (vx + kappa * (x - sx), vy + kappa * (y - sy))
             xi_dot = (0.0, 0.0)
             cons = (ex, ey)
@@ -340,35 +398,97 @@ class Agent:
             xi = (xix, xiy)
             xi_dot = (ax + kappa * vx, ay + kappa * vy)
             cons = (0.0, 0.0)  # the neighbours' xi carry no positions (law_b_agent: NaN)
-        self.last_xi, self.last_xi_dot = xi, xi_dot
         q, thrust = _attitude_target(
             ax, ay, yaw_m, z_up, vz_up, st.altitude_m, roll_m, pitch_m, st.outer, g,
             self.yaw_hold_rad,
         )  # fmt: skip
-        self.io.send(q, thrust)
+        self._finish(
+            (pn, pe, pd), (vn, ve, vd), (roll_m, pitch_m, yaw_m), getattr(s, "armed", False),
+            t_pos, t_att, xi, xi_dot, q, thrust, cons, (ax, ay), (lux, luy),
+        )  # fmt: skip
+        return True
+
+    @staticmethod
+    def step_many(agents: Sequence[Agent], now_s: float) -> list[bool | BaseException]:
+        """One cycle of each of ``agents`` at ``now_s`` (what the agent group calls for a flush):
+        per agent True (ran), False (no state) or the exception its cycle raised. With at least
+        ``VECTOR_MIN`` followers of one plan over one store, those run on arrays
+        (:func:`coordinator.runtime.many.step_followers`); the rest (the leader, small batches)
+        run :meth:`step` one by one."""
+        out: list[bool | BaseException] = [False] * len(agents)
+        batch: list[int] = []
+        if len(agents) >= VECTOR_MIN:
+            first = agents[0]
+            for r, ag in enumerate(agents):
+                if ag._version != ag.plan.version:
+                    ag._derive()
+                if not ag.is_leader and ag.plan is first.plan and ag.states is first.states:
+                    batch.append(r)
+            if len(batch) < VECTOR_MIN:
+                batch = []
+        for r, res in zip(batch, step_followers([agents[r] for r in batch], now_s), strict=True):
+            out[r] = res
+        in_batch = set(batch)
+        for r, ag in enumerate(agents):
+            if r in in_batch:
+                continue
+            try:
+                out[r] = ag.step(now_s)
+            except Exception as exc:  # this agent's cycle failed; the others go on
+                out[r] = exc
+        return out
+
+    def _finish(
+        self,
+        pos_ned_m: tuple[float, float, float],
+        vel_ned_mps: tuple[float, float, float],
+        euler_rad: tuple[float, float, float],
+        armed: bool,
+        t_pos_s: float,
+        t_att_s: float,
+        xi: tuple[float, float],
+        xi_dot: tuple[float, float],
+        q_wxyz: tuple[float, float, float, float],
+        thrust_norm: float,
+        consensus_err_m: tuple[float, float],
+        acc_cmd_mps2: tuple[float, float],
+        leader_u_mps2: tuple[float, float],
+    ) -> None:
+        """The end of a cycle, whoever computed it (:meth:`step`, or
+        :func:`coordinator.runtime.many.step_followers` for a batch): the attitude target to the
+        vehicle, the loop figures, the state (every cycle) and the setpoint (every
+        ``setpoint_every``-th) out. Python floats only."""
+        self.last_xi, self.last_xi_dot = xi, xi_dot
+        self.io.send(q_wxyz, thrust_norm)
+        t_rx = t_pos_s if t_pos_s > t_att_s else t_att_s
         self.last_t_rx_s = t_rx
-        self.last_t_pos_att_s = (float(s.t_position_s), float(s.t_attitude_s))  # type: ignore[attr-defined]
+        self.last_t_pos_att_s = (t_pos_s, t_att_s)
         sent_s = self.clock.now_s()
-        self.stats.latency_s.append(sent_s - t_rx)
-        self.stats.cycles += 1
+        stats = self.stats
+        stats.latency_s.append(sent_s - t_rx)
+        stats.window_latency_sum_s += sent_s - t_rx
+        stats.window_cycles += 1
+        stats.cycles += 1
         self.seq += 1
         # OFFBOARD: the formation law flies this vehicle (the coordinator waits for it)
-        flags = self._flags_armed if getattr(s, "armed", False) else self._flags
+        flags = self._flags_armed if armed else self._flags
         self.publish_state(
             trusted(
                 VehicleStateMsg,
                 (
-                    self.vehicle_id, self.seq, sent_s, (pn, pe, pd), (vn, ve, vd),
-                    (roll_m, pitch_m, yaw_m), xi, xi_dot, flags,
+                    self.vehicle_id, self.seq, sent_s, pos_ned_m, vel_ned_mps, euler_rad, xi,
+                    xi_dot, flags,
                 ),
             )
         )  # fmt: skip
-        sp = trusted(
-            SetpointMsg,
-            (self.vehicle_id, self.seq, sent_s, q, thrust, cons, (ax, ay), (lux, luy)),
-        )
-        self.publish_setpoint(sp)
-        return sp
+        if (self.seq - 1) % self.setpoint_every == 0:
+            self.publish_setpoint(trusted(
+                SetpointMsg,
+                (
+                    self.vehicle_id, self.seq, sent_s, q_wxyz, thrust_norm, consensus_err_m,
+                    acc_cmd_mps2, leader_u_mps2,
+                ),
+            ))  # fmt: skip
 
     def _centroid(
         self, own_x: float, own_y: float, now_s: float, name: str
@@ -393,5 +513,5 @@ class Agent:
         self.ticker = Ticker(self.rate_hz, self.clock)
         while until is None or not until():
             await self.ticker.wait()
-            self.stats.lateness_s.append(self.ticker.last_lateness_s)
+            self.stats.add_lateness(self.ticker.last_lateness_s)
             self.step(self.clock.now_s())

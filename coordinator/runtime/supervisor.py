@@ -64,6 +64,10 @@ log = logging.getLogger("formup.supervisor")
 FLIGHT_COMMANDS = ("arm", "takeoff", "land", "disarm")
 PLAN_COMMANDS = ("form", "topology", "law", "leader")
 _LANDED_STATES = (1,)  # MAV_LANDED_STATE_ON_GROUND
+#: how often (Hz) an agent publishes its SetpointMsg (law terms, for the dashboard and logs)
+SETPOINT_RATE_HZ = 10.0
+#: swarms above this many vehicles get their metrics proportionally less often (_telemetry)
+METRICS_FULL_N = 100
 
 
 @dataclass(frozen=True)
@@ -184,16 +188,25 @@ class Supervisor:
     # -- subscriptions -----------------------------------------------------------------------
 
     def sources(self) -> list[str]:
-        """Vehicle ids this process subscribes to: its agents' in-neighbours (agents hosted here
-        too: they share state over Zenoh like any other), and every vehicle when it hosts the
-        leader (the centroid) or coordinates (the steps' conditions)."""
+        """Vehicle ids this process subscribes to: its agents' in-neighbours, and every vehicle
+        when it hosts the leader (the centroid) or coordinates (the steps' conditions); never a
+        vehicle hosted here, whose state its agent hands over in-process
+        (:meth:`publish_state`)."""
         g = self.plan.graph
+        hosted = {h.vehicle_id for h in self.hosted}
         if self.is_coordinator or any(h.index == g.leader for h in self.hosted):
-            return list(self.ids)
+            return [v for v in self.ids if v not in hosted]
         wanted: set[str] = set()
         for h in self.hosted:
             wanted.update(self.ids[j] for j in g.neighbours[h.index])
-        return sorted(wanted)
+        return sorted(wanted - hosted)
+
+    def publish_state(self, msg: VehicleStateMsg) -> None:
+        """A hosted vehicle's state: into this process's store as it is (the in-process
+        hand-over: no encode, no Zenoh round trip, no thread hop), and onto Zenoh for every other
+        process. An agent here reads a hosted neighbour's state exactly as published."""
+        self.states.put(msg.vehicle_id, msg, self.clock.now_s())
+        self.bus.publish_state(msg)
 
     def _resubscribe(self) -> None:
         """Match the state subscriptions to :meth:`sources` (after a plan change)."""
@@ -311,9 +324,19 @@ class Supervisor:
             return  # already flying the law: the new altitude is in the plan
         await ap.takeoff(altitude_m)
         self.say(f"vehicle {self.ids[index]}: at {altitude_m:.1f} m, formation law on")
+        self.start_agent(index)
+
+    def start_agent(self, index: int) -> None:
+        """Hand the connected hosted vehicle ``index`` to its formation agent now (no arming, no
+        take-off: :meth:`_takeoff` calls it once the vehicle is at altitude; a benchmark calls it
+        on parked vehicles to measure the loop alone)."""
+        if index in self.agent_tasks and not self.agent_tasks[index].done():
+            return
+        ap = self.autopilots[index]
         agent = Agent(
             index, self.ids, self.plan, io_from_autopilot(ap), self.states, self.clock,
-            self.bus.publish_state, self.bus.publish_setpoint, self.rate_hz,
+            self.publish_state, self.bus.publish_setpoint, self.rate_hz,
+            setpoint_rate_hz=SETPOINT_RATE_HZ,
         )  # fmt: skip
         self.agents[index] = agent
         # one task steps every hosted agent, each phase-locked (coordinator.runtime.batch)
@@ -383,18 +406,19 @@ class Supervisor:
 
     def _positions(self) -> tuple[np.ndarray, np.ndarray]:
         """Latest (N, 3) NED positions and (N, 3) Euler angles of every vehicle (NaN unknown)."""
-        pos = np.full((len(self.ids), 3), np.nan)
-        eul = np.full((len(self.ids), 3), np.nan)
+        nan3 = (math.nan, math.nan, math.nan)
+        rows: list[tuple[Any, Any]] = []  # one np.array per call, not two row writes per vehicle
+        aps, get = self.autopilots, self.states.get
         for k, vid in enumerate(self.ids):
-            ap = self.autopilots.get(k)
+            ap = aps.get(k)
             if ap is not None:
                 s = ap.link.state
-                pos[k], eul[k] = s.pos_ned_m, s.euler_rad
+                rows.append((s.pos_ned_m, s.euler_rad))
                 continue
-            e = self.states.get(vid)
-            if e is not None:
-                pos[k], eul[k] = e.value.pos_ned_m, e.value.euler_rad
-        return pos, eul
+            e = get(vid)
+            rows.append((nan3, nan3) if e is None else (e.value.pos_ned_m, e.value.euler_rad))
+        both = np.array(rows, dtype=float).reshape(len(self.ids), 2, 3)
+        return both[:, 0], both[:, 1]
 
     def reference_point(self) -> np.ndarray:
         """Where the reference is now, else the swarm's centroid, else the origin (paper, m)."""
@@ -446,6 +470,8 @@ class Supervisor:
         cm = weighted_centroid(x, w)
         cerr = float(np.linalg.norm(cm - ref)) if np.all(np.isfinite(ref)) else math.nan
         agents = [a for k, a in self.agents.items() if k in self.agent_tasks]
+        # mean latency over the cycles since the last report (O(1) per agent)
+        windows = [a.stats.take_window() for a in agents]
         return MetricsMsg(
             seq=self._seq,
             stamp_s=now,
@@ -458,8 +484,8 @@ class Supervisor:
             neighbour_age_s={
                 a.vehicle_id: {v: self.states.age_s(v, now) for v in a.sources} for a in agents
             },
-            loop_latency_s={a.vehicle_id: a.stats.latency_median_s() for a in agents},
-            loop_jitter_s={a.vehicle_id: a.stats.jitter_s() for a in agents},
+            loop_latency_s={a.vehicle_id: w[0] for a, w in zip(agents, windows, strict=True)},
+            loop_jitter_s={a.vehicle_id: w[1] for a, w in zip(agents, windows, strict=True)},
             centroid_m=(float(cm[0]), float(cm[1])),
             reference_m=(float(ref[0]), float(ref[1])),
             desired_m={
@@ -503,16 +529,20 @@ class Supervisor:
             if not s.has_position:
                 continue
             with contextlib.suppress(FormupError, ValueError):
-                self.bus.publish_state(VehicleStateMsg(
+                self.publish_state(VehicleStateMsg(
                     self.ids[k], self._seq, now, s.pos_ned_m, s.vel_ned_mps,
                     tuple(0.0 if math.isnan(c) else c for c in s.euler_rad), (0.0, 0.0),
                     (0.0, 0.0), self._flags(k),
                 ))  # fmt: skip
 
     async def _telemetry(self) -> None:
-        """Record at ``record_hz``; metrics at ``metrics_hz``; statuses at 2 Hz."""
+        """Record at ``record_hz``; metrics at ``metrics_hz`` up to ``METRICS_FULL_N`` vehicles
+        and ``metrics_hz * METRICS_FULL_N / N`` above (one metrics message carries every vehicle
+        and every edge: ~190 kB and ~7 ms of the loop at 1000 vehicles, so 1 Hz there);
+        statuses at 2 Hz."""
         period = 1.0 / self.record_hz
-        every_metrics = max(1, round(self.record_hz / self.metrics_hz))
+        rate = self.metrics_hz * min(1.0, METRICS_FULL_N / len(self.ids))
+        every_metrics = max(1, round(self.record_hz / rate))
         every_status = max(1, round(self.record_hz / 2))
         while True:
             await asyncio.sleep(period)

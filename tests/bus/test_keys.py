@@ -6,6 +6,7 @@ import pytest
 
 from coordinator.bus.keys import (
     MAX_SYSID,
+    MAX_VEHICLES,
     KeyNameError,
     SwarmKeys,
     link_vehicle_id,
@@ -38,7 +39,20 @@ def test_int_and_digit_string_ids_have_one_canonical_form() -> None:
     assert SwarmKeys("s").state(7) == SwarmKeys("s").state("7")
 
 
-@pytest.mark.parametrize("bad", [0, 255, 1000, -1, True, 2.0, None, "0", "255"])
+def test_numeric_ids_are_vehicle_numbers_up_to_65535_not_system_ids() -> None:
+    # vehicle number 300 of a 300-vehicle swarm (its system id wraps to 45): id "300"
+    assert MAX_VEHICLES == 65535
+    assert vehicle_id(300) == vehicle_id("300") == vehicle_id("0300") == "300"
+    assert vehicle_id(255) == "255" and vehicle_id(MAX_VEHICLES) == "65535"
+    assert SwarmKeys("big").state(300) == "formup/big/vehicle/300/state"
+    assert SwarmKeys("big").parse_alive("formup/big/alive/65535") == "65535"
+    ids = {vehicle_id(k) for k in range(1, 1001)}
+    assert len(ids) == 1000
+
+
+@pytest.mark.parametrize(
+    "bad", [0, MAX_VEHICLES + 1, 10**6, -1, True, 2.0, None, "0", "65536", "9" * 64, "9" * 5000]
+)
 def test_out_of_range_or_wrong_type_ids_are_rejected(bad: object) -> None:
     with pytest.raises(KeyNameError) as info:
         vehicle_id(bad)  # type: ignore[arg-type]
@@ -85,6 +99,7 @@ def test_parse_inverts_build() -> None:
         "formup/chain-5/vehicle/1/odometry",
         "formup/chain-5/vehicle/1",
         "formup/chain-5/vehicle/0/state",
+        "formup/chain-5/vehicle/65536/state",
         "formup/chain-5/metrics",
     ):
         with pytest.raises(KeyNameError):

@@ -293,3 +293,16 @@ def test_law_primitives_load_only_numpy_and_the_standard_library() -> None:
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
     )
     assert out.stdout.strip() == ""
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_roots_by_one_backward_search_equal_the_brute_force(seed: int) -> None:
+    """The fast path of ``roots`` (leader reaches all: the agents that reach the leader) and the
+    per-agent search agree on random digraphs, including ones where the leader reaches few."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 12))
+    edges = [(i, j) for i in range(n) for j in range(n) if i != j and rng.random() < 0.25]
+    gr = Graph(n, tuple(tuple(j for i2, j in edges if i2 == i) for i in range(n)),
+               int(rng.integers(0, n)), "random")  # fmt: skip
+    brute = tuple(k for k in range(n) if len(gr.reached_from(k)) == n)
+    assert gr.roots() == brute

@@ -172,7 +172,7 @@ def _law(graph: G.Graph, formation: F.Formation, kind: str) -> LawA | LawB:
 def _cycle(swarm: _Swarm, order: tuple[int, ...]) -> None:
     swarm.clock.advance(0.02)
     for k in order:
-        assert swarm.agents[k].step(swarm.clock.now_s()) is not None
+        assert swarm.agents[k].step(swarm.clock.now_s()) is True
 
 
 def _expected(

@@ -260,3 +260,95 @@ async def test_group_phase_locks_each_agent_to_its_telemetry_and_keeps_the_rate(
         gaps = np.diff(steps[k])
         assert gaps.min() >= period / 2 - dt and gaps.max() <= 1.5 * period + dt
     assert group.shifts >= n and group.missed == 0
+
+
+class _Vehicle:
+    """A vehicle's telemetry as the link presents it: ``times()``, ``state()``, and the
+    ``watch`` callback run after each "datagram" (here: both streams in one, at ``phase`` into
+    every period, with a seeded jitter, and a fraction ``drop`` of the datagrams lost)."""
+
+    def __init__(self, k: int, phase_s: float, jitter_s: float, drop: float, seed: int) -> None:
+        self.k, self.phase_s, self.jitter_s, self.drop = k, phase_s, jitter_s, drop
+        self.rng = np.random.default_rng(seed)
+        self.t_rx = math.nan
+        self.callback: Callable[[], None] | None = None
+        self.next_s = phase_s
+        self.sent = 0
+        self.arrivals: list[float] = []
+
+    def times(self) -> tuple[float, float]:
+        return (self.t_rx, self.t_rx)
+
+    def state(self) -> VehicleState:
+        return replace(_state(self.k, 0.0), t_position_s=self.t_rx, t_attitude_s=self.t_rx)
+
+    def watch(self, callback: Callable[[], None] | None) -> None:
+        self.callback = callback
+
+    def poll(self, now_s: float, period_s: float) -> None:
+        """Deliver the datagram due by ``now_s`` (at most one per call)."""
+        if now_s < self.next_s:
+            return
+        self.next_s = (round((self.next_s - self.phase_s) / period_s) + 1) * period_s
+        self.next_s += self.phase_s + float(self.rng.uniform(-self.jitter_s, self.jitter_s))
+        if self.rng.random() < self.drop:
+            return
+        self.t_rx = now_s
+        self.arrivals.append(now_s)
+        if self.callback is not None:
+            self.callback()
+
+
+async def test_group_steps_on_telemetry_with_the_timer_as_fallback() -> None:
+    """Three vehicles stream at 50 Hz at 3, 8, 13 ms into the period with +-1.5 ms of jitter;
+    vehicle 3 loses 20 % of its datagrams. Once phase-locked, a cycle whose telemetry arrived runs
+    at the arrival itself (latency below the 0.25 ms time step of this test, against the
+    PHASE_MARGIN_S = 4 ms of a timer-only group), a lost datagram's cycle runs on the timer, and
+    every agent keeps exactly 50 cycles a second, never two in one period."""
+    period, dt, duration = 0.02, 0.00025, 4.0
+    clock = ManualClock(0.0)
+    n = 3
+    ids = [str(k + 1) for k in range(n)]
+    store: LatestStore[str, VehicleStateMsg] = LatestStore()
+    plan = Plan(G.cycle(n), F.line(n, 2.0), _settings())
+    vehicles = [
+        _Vehicle(k, 0.003 + 0.005 * k, 0.0015, 0.2 if k == 2 else 0.0, seed=k) for k in range(n)
+    ]
+    steps: dict[int, list[float]] = {k: [] for k in range(n)}
+
+    def sink(k: int) -> Callable[[tuple[float, float, float, float], float], None]:
+        return lambda q, t: steps[k].append(clock.now_s())
+
+    agents = [
+        Agent(
+            k, ids, plan, VehicleIO(v.state, sink(k), times=v.times, watch=v.watch), store,
+            clock, lambda m: store.put(m.vehicle_id, m, clock.now_s()), lambda sp: None,
+        )
+        for k, v in enumerate(vehicles)
+    ]  # fmt: skip
+    group = AgentGroup(50.0, clock)
+    stop = asyncio.Event()
+    tasks = [asyncio.create_task(group.fly(a, stop)) for a in agents]
+    await _spin()
+    assert all(v.callback is not None for v in vehicles)  # the group watches every link
+    for _ in range(round(duration / dt)):
+        clock.advance(dt)
+        for v in vehicles:
+            v.poll(clock.now_s(), period)
+        await _spin(2)
+    stop.set()
+    await asyncio.gather(*tasks)
+    assert all(v.callback is None for v in vehicles)  # unwatched when the flight ends
+    for k, a in enumerate(agents):
+        assert abs(len(steps[k]) - duration / period) <= 1, k
+        gaps = np.diff(steps[k][-100:])  # locked: one step per period, on the jittered arrival
+        assert gaps.min() >= period - group.early_s - dt and gaps.max() <= 1.5 * period + dt, k
+        lat = np.array(list(a.stats.latency_s)[-100:])
+        if k < 2:  # every datagram arrives: every locked cycle runs at its arrival
+            assert np.percentile(lat, 99) <= dt + 1e-9, (k, np.percentile(lat, 99))
+        else:  # lost datagrams: those cycles run on the timer, on the previous telemetry
+            assert (lat <= dt + 1e-9).mean() > 0.7
+            assert lat.max() > period
+    assert group.event_steps > 0.85 * sum(len(s) for s in steps.values())
+    assert group.timer_steps >= 0.1 * len(steps[2])  # ~20 % of vehicle 3's cycles
+    assert group.missed == 0
