@@ -29,9 +29,10 @@ Two modes
   its flying loop (law, SET_ATTITUDE_TARGET out at 50 Hz, states and setpoints on Zenoh, metrics,
   recording), only the simulator is cheaper. Why: on 2 cores vehiclesim's flight physics for
   100 vehicles already takes ~65 % of the other core, so a flying simulator cannot carry 1000
-  vehicles; its idle vehicles are far cheaper. The limit found in parked mode is then the
-  coordinator's, not the simulator's. Parked 100 is measured next to flying 100 in the same run
-  (the ratio of loop CPU per vehicle-cycle shows what parking changes on the coordinator side).
+  vehicles; its idle vehicles are far cheaper (but still answer 50 Hz setpoints and stream 50 Hz
+  telemetry, so the simulator can still be what limits a parked size: the row says so). Parked
+  100 is measured next to flying 100 in the same run (the ratio of loop CPU per vehicle-cycle
+  shows what parking changes on the coordinator side).
 
 Measured window (``MEASURE_S``, ``MEASURE_LARGE_S`` from ``LARGE_N`` vehicles on, to keep the run
 short):
@@ -43,10 +44,15 @@ short):
   core" figure: the loop is single-threaded), and the per vehicle-cycle CPU;
 * ticks missed: 50 Hz x window x N minus the cycles the agents ran (the supervisor's
   ``agent_group.missed`` counts the same skipped periods);
-* Zenoh neighbour-state age: the supervisor's store is sampled at 50 Hz for at most
-  ``AGE_SAMPLE`` vehicles (evenly spread, so the sampling's own cost stays bounded); for each new
-  (vehicle, seq) the age is ``received_s - stamp_s`` (both ``time.monotonic``, one host:
-  publish in one agent -> store update in the loop);
+* neighbour-state age in the store: sampled at 50 Hz for at most ``AGE_SAMPLE`` vehicles
+  (evenly spread, so the sampling's own cost stays bounded); for each new (vehicle, seq) the age
+  is ``received_s - stamp_s`` (both ``time.monotonic``). Every agent is hosted here, so this is
+  the in-process hand-over (coordinator.runtime.supervisor.publish_state), not Zenoh;
+* Zenoh state age: a second Zenoh session in this process (its own peer, connected to the
+  coordinator's over tcp/127.0.0.1, as another host's agent would be) subscribes to
+  ``ZENOH_SAMPLE`` vehicles' state keys (evenly spread); the age is the callback's
+  ``time.monotonic() - stamp_s`` (the transport and Zenoh's thread hand-over, GIL waits
+  included, without an asyncio hop);
 * vehiclesim: its CPU share and the ATTITUDE rate the coordinator receives (>= 47.5 Hz for every
   vehicle means the simulator keeps up).
 
@@ -97,6 +103,9 @@ ALTITUDE_M = 1.0
 FLYING = (3, 10, 100)
 PARKED_GROW = (250, 500, 1000)
 AGE_SAMPLE = 100
+#: vehicles whose state the second Zenoh session subscribes to (its callbacks take the GIL from
+#: the loop: 100 of them at 50 Hz cost the loop a fifth of its core)
+ZENOH_SAMPLE = 10
 #: a size that did not hold while its loop thread waited this share of the window for a CPU
 #: (other processes on the cores) is measured once more
 CONTENDED = 0.10
@@ -360,6 +369,8 @@ class RunResult:
     latency_s: list[float] = field(default_factory=list)
     lateness_s: list[float] = field(default_factory=list)
     age_s: list[float] = field(default_factory=list)
+    zenoh_age_s: list[float] = field(default_factory=list)
+    window_t0_s: float = math.nan
     cpu_process: float = math.nan  # process CPU / wall (all threads; may exceed 1)
     cpu_loop: float = math.nan  # loop thread CPU / wall
     cpu_sim: float = math.nan  # vehiclesim CPU / wall
@@ -373,11 +384,19 @@ class RunResult:
     att_rate_med_hz: float = math.nan
     bringup_s: float = math.nan
     group_missed: int = 0  # the AgentGroup's skipped periods in the window
+    event_steps: int = 0  # cycles the telemetry triggered (coordinator.runtime.batch)
+    timer_steps: int = 0  # cycles the timer ran (telemetry late or lost)
     run_error: str = ""  # the supervisor's run ended during the window (liveliness, links...)
 
     @property
     def mode(self) -> str:
         return "parked" if self.parked else "flying"
+
+    @property
+    def event_frac(self) -> float:
+        """Share of the window's cycles that their telemetry triggered (the rest: the timer)."""
+        total = self.event_steps + self.timer_steps
+        return self.event_steps / total if total else math.nan
 
     @property
     def missed_frac(self) -> float:
@@ -395,7 +414,9 @@ class RunResult:
 
     @property
     def sim_kept_up(self) -> bool:
-        return self.att_rate_min_hz >= 0.95 * RATE_HZ and self.cpu_sim < 0.95
+        """Every vehicle's ATTITUDE arrived at >= 95 % of the rate (its CPU share is shown, not
+        judged: a simulator at 99 % of a core that still delivers 50 Hz kept up)."""
+        return self.att_rate_min_hz >= 0.95 * RATE_HZ
 
     @property
     def coordinator_held(self) -> bool:
@@ -424,6 +445,8 @@ class RunResult:
                 f"vehiclesim (ATTITUDE min {self.att_rate_min_hz:.1f} Hz, "
                 f"CPU {self.cpu_sim * 100:.0f} %)"
             )
+        if self.lost:
+            parts.append(f"{self.lost} vehicles lost (no heartbeat)")
         return ", ".join(parts) or "-"
 
 
@@ -595,12 +618,15 @@ async def _measure(
         ticks0 = sum(a.stats.cycles + a.stats.skipped_no_state for a in agents)
         stale0 = sum(a.stats.stale_neighbour for a in agents)
         missed0 = sup.agent_group.missed  # type: ignore[attr-defined]
+        group = sup.agent_group  # type: ignore[attr-defined]
+        ev0, tm0 = group.event_steps, group.timer_steps
         att0 = [lk.message_counts().get("ATTITUDE", 0) for lk in links]
         ids = list(sup.ids)  # type: ignore[attr-defined]
         sample = ids[:: max(1, math.ceil(len(ids) / AGE_SAMPLE))]
         seen: dict[str, int] = {}
         ages: list[float] = []
         w0, p0, l0 = time.monotonic(), time.process_time(), time.thread_time()
+        res.window_t0_s = w0
         s0, q0 = _proc_cpu_s(sim_pid), _runq_wait_s()
         if profiler is not None:
             profiler.enable()
@@ -627,6 +653,7 @@ async def _measure(
         res.expected_cycles = RATE_HZ * wall * res.n
         res.stale = sum(a.stats.stale_neighbour for a in agents) - stale0
         res.group_missed = sup.agent_group.missed - missed0  # type: ignore[attr-defined]
+        res.event_steps, res.timer_steps = group.event_steps - ev0, group.timer_steps - tm0
         rates = [
             (lk.message_counts().get("ATTITUDE", 0) - c0) / wall
             for lk, c0 in zip(links, att0, strict=True)
@@ -648,6 +675,42 @@ async def _measure(
         except Exception as exc:  # the figures are taken; report a bad landing, go on
             if res.ok and not isinstance(exc, asyncio.CancelledError) and not res.run_error:
                 res.error = f"teardown: {_describe(exc)}"
+
+
+class _ZenohAgeProbe:
+    """A second Zenoh session subscribed to at most ``AGE_SAMPLE`` vehicles' state keys (module
+    docstring): records ``(t_rx, t_rx - stamp_s)`` in Zenoh's callback thread."""
+
+    def __init__(self, endpoint: str, swarm: str, n: int) -> None:
+        from coordinator.bus.codec import VehicleStateMsg, decode_as
+        from coordinator.bus.keys import SwarmKeys
+        from coordinator.bus.session import open_session
+
+        self.samples: list[tuple[float, float]] = []
+        self.session = open_session(LOOPBACK, listen=[], connect=[endpoint])
+        keys = SwarmKeys(swarm)
+        step = max(1, math.ceil(n / ZENOH_SAMPLE))
+        append = self.samples.append
+
+        def on_sample(sample: object) -> None:
+            t = time.monotonic()
+            try:
+                msg = decode_as(sample.payload.to_bytes(), VehicleStateMsg)  # type: ignore[attr-defined]
+            except Exception:
+                return
+            append((t, t - msg.stamp_s))
+
+        self.subs = [
+            self.session.declare_subscriber(keys.state(str(i + 1)), on_sample)
+            for i in range(0, n, step)
+        ]
+
+    def close(self) -> list[tuple[float, float]]:
+        with contextlib.suppress(Exception):
+            for sub in self.subs:
+                sub.undeclare()
+            self.session.close()
+        return list(self.samples)
 
 
 def _describe(exc: BaseException) -> str:
@@ -672,6 +735,7 @@ def run_swarm(n: int, parked: bool = False, profiler: cProfile.Profile | None = 
         err_path = d / "vehiclesim.err"
         bus = None
         sim = None
+        probe = None
         with open(err_path, "w") as err:
             try:
                 _raise_nofile(2 * n + 256)
@@ -680,12 +744,9 @@ def run_swarm(n: int, parked: bool = False, profiler: cProfile.Profile | None = 
                 mission_path, positions = write_swarm(d, n, remote_base, graph)
                 mission = config.load_mission(mission_path)  # before the simulator: fail fast
                 sim = start_sim(n, remote_base, bind_base, positions, err)
-                bus = open_bus(
-                    LOOPBACK,
-                    mission.swarm.name,
-                    listen=[f"tcp/127.0.0.1:{_free_tcp_port()}"],
-                    connect=[],
-                )
+                endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
+                bus = open_bus(LOOPBACK, mission.swarm.name, listen=[endpoint], connect=[])
+                probe = _ZenohAgeProbe(endpoint, mission.swarm.name, n)
                 if parked:  # no steps, no take-off: the bench starts the agents on the ground
                     sup = swarmrun.build_supervisor(
                         mission.swarm, None, None, bus, auto_takeoff=False
@@ -702,6 +763,9 @@ def run_swarm(n: int, parked: bool = False, profiler: cProfile.Profile | None = 
             except Exception as exc:
                 res.error = _describe(exc)
             finally:
+                if probe is not None:
+                    t0, t1 = res.window_t0_s, res.window_t0_s + res.window_s
+                    res.zenoh_age_s = [a for t, a in probe.close() if t0 <= t <= t1]
                 if bus is not None:
                     with contextlib.suppress(Exception):
                         bus.close()
@@ -730,7 +794,8 @@ def _row(r: RunResult) -> str:
     return (
         f"{r.n:5d}  {r.mode:6s}  {r.graph:8s} {_ms(_pct(r.latency_s, 50))} "
         f"{_ms(_pct(r.latency_s, 99))}  "
-        f"{_ms(_pct(r.lateness_s, 99))}  {_ms(_pct(r.age_s, 50))} {_ms(_pct(r.age_s, 99))}  "
+        f"{r.event_frac * 100:5.1f}  {_ms(_pct(r.zenoh_age_s, 50))} "
+        f"{_ms(_pct(r.zenoh_age_s, 99))} {_ms(_pct(r.age_s, 99))}  "
         f"{r.cpu_loop * 100:5.1f} {r.cpu_process * 100:6.1f} {r.loop_per_cycle_us:7.1f}  "
         f"{r.missed_frac * 100:6.2f} {r.runq_wait * 100:5.1f}  {r.cpu_sim * 100:5.1f} "
         f"{r.att_rate_min_hz:5.1f}  {r.window_s:4.1f} "
@@ -739,9 +804,9 @@ def _row(r: RunResult) -> str:
 
 
 HEADER = (
-    "    N  mode    graph     lat p50 lat p99  late99  age p50 age p99  loop%  proc% us/cyc  "
-    "miss %  wait%  sim%  attHz  win s  up s  held limit\n"
-    "                             (ms)    (ms)    (ms)     (ms)    (ms)"
+    "    N  mode    graph     lat p50 lat p99   ev%  zen p50 zen p99  hand99  loop%  proc% "
+    "us/cyc  miss %  wait%  sim%  attHz  win s  up s  held limit\n"
+    "                             (ms)    (ms)           (ms)    (ms)    (ms)"
 )
 
 
@@ -848,7 +913,7 @@ def main() -> None:
             f"{p100.cpu_per_cycle_us / f100.cpu_per_cycle_us:.2f}; vehiclesim CPU "
             f"{p100.cpu_sim * 100:.0f} % / {f100.cpu_sim * 100:.0f} %"
         )
-    fit = [r for r in results if r.ok and r.parked and r.missed_frac < 0.05]
+    fit = [r for r in results if r.ok and r.parked and r.missed_frac < 0.05 and r.sim_kept_up]
     if len(fit) >= 2:
         slope, icpt = np.polyfit([r.n for r in fit], [r.cpu_loop for r in fit], 1)
         if slope > 0:
@@ -860,9 +925,9 @@ def main() -> None:
             )
     lat99 = _pct(f100.latency_s, 99)
     note100 = "" if f100.held else ", and 100 flying vehicles did not hold 50 Hz"
-    aged = [r for r in results if r.held and r.age_s]
-    worst_age = max(aged, key=lambda r: _pct(r.age_s, 99), default=None)
-    age99 = _pct(worst_age.age_s, 99) if worst_age else math.nan
+    aged = [r for r in results if r.held and r.zenoh_age_s]
+    worst_age = max(aged, key=lambda r: _pct(r.zenoh_age_s, 99), default=None)
+    age99 = _pct(worst_age.zenoh_age_s, 99) if worst_age else math.nan
     print("aims (issue #4):")
     print(
         f"  1000 vehicles at 50 Hz on one core, law + Zenoh: "
@@ -874,10 +939,10 @@ def main() -> None:
     print(
         f"  loop latency p99 < 2 ms at 100 flying vehicles: "
         f"{'met' if lat99 < 2e-3 else 'NOT met'} ({lat99 * 1e3:.2f} ms{note100}; each agent's "
-        "50 Hz cycle is phase-locked to its telemetry's arrival, coordinator.runtime.batch)"
+        "cycle runs on its telemetry's arrival, coordinator.runtime.batch)"
     )
     print(
-        "  Zenoh neighbour-state age p99 < 5 ms (worst size that held"
+        "  Zenoh state age p99 < 5 ms (a second session's subscriber; worst size that held"
         + (f": {worst_age.mode} {worst_age.n}" if worst_age else "")
         + f"): {'met' if age99 < 5e-3 else 'NOT met'} ({age99 * 1e3:.2f} ms)"
     )

@@ -67,9 +67,10 @@ class Schedule:
             if msg_id in COLUMN and rate > 0:
                 self.default_interval_s[COLUMN[msg_id]] = 1.0 / rate
         self.interval_s = np.tile(self.default_interval_s, (n, 1))
-        # stagger the vehicles' phases so that they do not all send on the same tick
+        # stagger the vehicles' phases over a whole 50 Hz period (20 ms: five 4 ms physics
+        # ticks), so that they do not all send on the same tick, as independent autopilots
         phase = (np.arange(n)[:, None] * 0.0037) % 1.0
-        self.next_s = t0_s + np.where(np.isfinite(self.interval_s), phase * 0.01, np.inf)
+        self.next_s = t0_s + np.where(np.isfinite(self.interval_s), phase * 0.02, np.inf)
 
     def set_interval(self, i: int, msg_id: int, interval_s: float, now_s: float) -> None:
         """Set the interval of ``msg_id`` for vehicle ``i``: > 0 sets it, inf stops, nan restores

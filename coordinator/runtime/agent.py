@@ -40,10 +40,12 @@ moment its setpoint was handed to the socket (seconds, monotonic clock).
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -89,9 +91,8 @@ class AgentStats:
 
     def take_window(self) -> tuple[float, float, int]:
         """``(mean latency (s), jitter (s), cycles)`` since the previous call, and start a new
-        window; jitter is the standard deviation of the tick lateness ``sqrt(E[l^2] - E[l]^2)``.
-        What the 10 Hz metrics report, O(1) per agent (a median and a std over the 500-cycle
-        history cost ~30 us per agent per report: 0.3 s a second at 1000 agents)."""
+        window; jitter is the standard deviation of the tick lateness ``sqrt(E[l^2] - E[l]^2)``,
+        O(1) per agent (a std over the 500-cycle history costs ~15 us per agent per report)."""
         n, total = self.window_cycles, self.window_latency_sum_s
         m, s1, s2 = self.window_ticks, self.window_late_sum_s, self.window_late_sq_s2
         self.window_cycles, self.window_latency_sum_s = 0, 0.0
@@ -104,6 +105,15 @@ class AgentStats:
 
     def latency_p99_s(self) -> float:
         return float(np.percentile(self.latency_s, 99)) if self.latency_s else math.nan
+
+    def recent_latency_median_s(self, cycles: int = 50) -> float:
+        """Median latency (s) of the last ``cycles`` cycles (1 s at 50 Hz; NaN before any):
+        what the metrics report (a short sort per agent, not the 500-cycle history)."""
+        lat = self.latency_s
+        if not lat:
+            return math.nan
+        recent = sorted(itertools.islice(reversed(lat), cycles))
+        return recent[len(recent) // 2]
 
     def jitter_s(self) -> float:
         """Spread of the tick lateness: its standard deviation (s)."""
@@ -293,9 +303,11 @@ class Agent:
             return None
         return entry.value
 
-    def step(self, now_s: float) -> bool:
+    def step(self, now_s: float, defer: list[tuple[Any, ...]] | None = None) -> bool:
         """One control cycle at clock time ``now_s``: True when it ran (an attitude target went
-        to the vehicle), False when there was no usable state to run on.
+        to the vehicle), False when there was no usable state to run on. With ``defer`` the
+        state and setpoint messages are not published here but queued on it for
+        :meth:`publish_deferred` (a batch sends every attitude target first).
 
         Scalar arithmetic on one agent's 2-vectors (plain floats: numpy on 2-element arrays costs
         more than the maths); the formulas are :func:`coordinator.law.laws.law_a_agent`,
@@ -404,7 +416,7 @@ class Agent:
         )  # fmt: skip
         self._finish(
             (pn, pe, pd), (vn, ve, vd), (roll_m, pitch_m, yaw_m), getattr(s, "armed", False),
-            t_pos, t_att, xi, xi_dot, q, thrust, cons, (ax, ay), (lux, luy),
+            t_pos, t_att, xi, xi_dot, q, thrust, cons, (ax, ay), (lux, luy), defer,
         )  # fmt: skip
         return True
 
@@ -414,8 +426,11 @@ class Agent:
         per agent True (ran), False (no state) or the exception its cycle raised. With at least
         ``VECTOR_MIN`` followers of one plan over one store, those run on arrays
         (:func:`coordinator.runtime.many.step_followers`); the rest (the leader, small batches)
-        run :meth:`step` one by one."""
+        run :meth:`step` one by one. Every attitude target goes out before any state or
+        setpoint is published (the loop latency of the last agent of a burst is then its share of
+        the sends, not of the Zenoh puts too); publishing errors are that agent's result."""
         out: list[bool | BaseException] = [False] * len(agents)
+        defer: list[tuple[Any, ...]] = []
         batch: list[int] = []
         if len(agents) >= VECTOR_MIN:
             first = agents[0]
@@ -426,16 +441,23 @@ class Agent:
                     batch.append(r)
             if len(batch) < VECTOR_MIN:
                 batch = []
-        for r, res in zip(batch, step_followers([agents[r] for r in batch], now_s), strict=True):
+        results = step_followers([agents[r] for r in batch], now_s, defer)
+        for r, res in zip(batch, results, strict=True):
             out[r] = res
         in_batch = set(batch)
         for r, ag in enumerate(agents):
             if r in in_batch:
                 continue
             try:
-                out[r] = ag.step(now_s)
+                out[r] = ag.step(now_s, defer)
             except Exception as exc:  # this agent's cycle failed; the others go on
                 out[r] = exc
+        row = {id(ag): r for r, ag in enumerate(agents)}
+        for args in defer:
+            try:
+                args[0]._publish(*args[1:])
+            except Exception as exc:
+                out[row[id(args[0])]] = exc
         return out
 
     def _finish(
@@ -453,11 +475,12 @@ class Agent:
         consensus_err_m: tuple[float, float],
         acc_cmd_mps2: tuple[float, float],
         leader_u_mps2: tuple[float, float],
+        defer: list[tuple[Any, ...]] | None = None,
     ) -> None:
         """The end of a cycle, whoever computed it (:meth:`step`, or
         :func:`coordinator.runtime.many.step_followers` for a batch): the attitude target to the
-        vehicle, the loop figures, the state (every cycle) and the setpoint (every
-        ``setpoint_every``-th) out. Python floats only."""
+        vehicle, the loop figures, then (now, or queued on ``defer``) the state (every cycle) and
+        the setpoint (every ``setpoint_every``-th) out. Python floats only."""
         self.last_xi, self.last_xi_dot = xi, xi_dot
         self.io.send(q_wxyz, thrust_norm)
         t_rx = t_pos_s if t_pos_s > t_att_s else t_att_s
@@ -470,6 +493,31 @@ class Agent:
         stats.window_cycles += 1
         stats.cycles += 1
         self.seq += 1
+        args = (
+            sent_s, pos_ned_m, vel_ned_mps, euler_rad, armed, xi, xi_dot, q_wxyz, thrust_norm,
+            consensus_err_m, acc_cmd_mps2, leader_u_mps2,
+        )  # fmt: skip
+        if defer is None:
+            self._publish(*args)
+        else:
+            defer.append((self, *args))
+
+    def _publish(
+        self,
+        sent_s: float,
+        pos_ned_m: tuple[float, float, float],
+        vel_ned_mps: tuple[float, float, float],
+        euler_rad: tuple[float, float, float],
+        armed: bool,
+        xi: tuple[float, float],
+        xi_dot: tuple[float, float],
+        q_wxyz: tuple[float, float, float, float],
+        thrust_norm: float,
+        consensus_err_m: tuple[float, float],
+        acc_cmd_mps2: tuple[float, float],
+        leader_u_mps2: tuple[float, float],
+    ) -> None:
+        """Publish this cycle's state (and every ``setpoint_every``-th cycle its setpoint)."""
         # OFFBOARD: the formation law flies this vehicle (the coordinator waits for it)
         flags = self._flags_armed if armed else self._flags
         self.publish_state(

@@ -76,11 +76,13 @@ __all__ = [
 
 #: cycles between two phase adjustments of an agent's schedule
 PHASE_EVERY = 25
-#: where the timer's tick lands after the median telemetry arrival (s): the late telemetry a
-#: cycle still waits for (a telemetry-triggered step runs at the arrival itself)
-PHASE_MARGIN_S = 0.004
+#: where the timer's tick lands after the median telemetry arrival (s): how late telemetry may
+#: be read (a burst of datagrams waits for the loop) and still trigger its cycle; a cycle whose
+#: telemetry was lost runs this long after the median, on the previous state
+PHASE_MARGIN_S = 0.008
 #: a cycle opens this long (s) before its tick: telemetry arriving in the window steps the agent
-EARLY_S = 0.008
+#: (from EARLY_S - PHASE_MARGIN_S before the median arrival to PHASE_MARGIN_S after it)
+EARLY_S = 0.012
 #: phase errors below this (s) are left alone
 PHASE_DEADBAND_S = 0.0005
 #: agents due within this (s) of a wake-up are stepped in it (one wake-up per phase cluster)
@@ -168,6 +170,7 @@ class _Slot:
     lags: list[float] = field(default_factory=list)
     used: tuple[float, float] = (math.nan, math.nan)
     pending: bool = False
+    timer_steps: int = 0  # cycles of this agent the timer ran (its telemetry late or lost)
 
     def due_s(self, period_s: float) -> float:
         return self.t0_s + self.phase_s + self.k * period_s
@@ -189,9 +192,9 @@ class AgentGroup:
         self.rate_hz = rate_hz
         self.period_s = 1.0 / rate_hz
         #: how early a cycle opens to telemetry, and the timer's margin after the median arrival
-        #: (s): EARLY_S and PHASE_MARGIN_S, capped at 0.4 T and 0.2 T for fast rates
-        self.early_s = min(EARLY_S, 0.4 * self.period_s)
-        self.margin_s = min(PHASE_MARGIN_S, 0.2 * self.period_s)
+        #: (s): EARLY_S and PHASE_MARGIN_S, capped at 0.6 T and 0.4 T for fast rates
+        self.early_s = min(EARLY_S, 0.6 * self.period_s)
+        self.margin_s = min(PHASE_MARGIN_S, 0.4 * self.period_s)
         self.clock = clock
         self.phase_lock = phase_lock
         self.on_telemetry = on_telemetry
@@ -316,6 +319,7 @@ class AgentGroup:
                 if slot.done.done():
                     continue
                 slot.pending = False
+                slot.timer_steps += 1
                 ready.append((index, slot))
             if ready:
                 self.timer_steps += len(ready)

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -52,10 +52,13 @@ __all__ = ["VECTOR_MIN", "step_followers"]
 VECTOR_MIN = 32
 
 
-def step_followers(agents: Sequence[Agent], now_s: float) -> list[bool | BaseException]:
+def step_followers(
+    agents: Sequence[Agent], now_s: float, defer: list[tuple[Any, ...]] | None = None
+) -> list[bool | BaseException]:
     """One cycle of every agent in ``agents`` (followers of one plan over one store) at clock time
     ``now_s``; per agent: True (ran), False (no usable state, as :meth:`Agent.step`) or the
-    exception its end of cycle raised (its link failed: the others still ran)."""
+    exception its end of cycle raised (its link failed: the others still ran). ``defer``: as
+    :meth:`Agent.step` (the publications queued, not made)."""
     from coordinator.runtime.agent import STALE_S  # the agent module imports this one lazily
 
     out: list[bool | BaseException] = [False] * len(agents)
@@ -168,6 +171,7 @@ def step_followers(agents: Sequence[Agent], now_s: float) -> list[bool | BaseExc
                 row[0:3], row[3:6], row[6:9], getattr(s, "armed", False),  # type: ignore[arg-type]
                 s.t_position_s, s.t_attitude_s,  # type: ignore[attr-defined]
                 xi_t[r], xd_t[r], q_t[r], th_l[r], cons_t[r], acc_t[r], zero,  # type: ignore[arg-type]
+                defer,
             )  # fmt: skip
             out[i] = True
         except Exception as exc:  # this agent's link failed; the others go on

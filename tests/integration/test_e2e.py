@@ -425,9 +425,10 @@ def test_a_follower_process_receives_only_its_in_neighbours_states(
     nb_key = f"formup/{d.files.name}/vehicle/1/state"
     n_nb, bytes_nb = keys[nb_key]
     other = {k: b for k, (_, b) in keys.items() if k != nb_key}
-    # Zenoh frames each sample with its key expression (the router sends it in full) and a few
-    # header bytes; keep-alives and declarations over 25 s stay well below 4 kB
-    allowance = n_nb * (len(nb_key) + 16) + 4096
+    # Zenoh frames each sample with at most its key expression (the router sends it in full)
+    # and a few header bytes (measured: 41 B a sample for a 43-character key); keep-alives and
+    # declarations over 25 s stay well below 4 kB
+    allowance = n_nb * (len(nb_key) + 4) + 4096
     extra = d.relay_down_bytes - bytes_nb
     print(f"window {t1 - t0:.0f} s: relay -> agent 3 {d.relay_down_bytes} B; vehicle 1 states "
           f"{n_nb} samples {bytes_nb} B (+{extra / n_nb:.1f} B/sample framing); other streams "
@@ -435,8 +436,8 @@ def test_a_follower_process_receives_only_its_in_neighbours_states(
     assert n_nb > 0.8 * 50 * (t1 - t0)  # vehicle 1 published at ~50 Hz during the window
     assert d.relay_down_bytes >= 0.9 * bytes_nb  # its states did reach agent 3's process...
     assert extra <= allowance  # ...and nothing else of the swarm did
-    # the check can fail: had any other stream of the swarm (states of 2 and 3, setpoints,
-    # metrics) crossed too, its payload alone would have broken the allowance
+    # the check can fail: had any other stream of the swarm (states of 2 and 3 at 50 Hz,
+    # setpoints at 10 Hz, metrics) crossed too, its payload alone would have broken the allowance
     high_rate = {k: b for k, b in other.items() if k.endswith(("/state", "/setpoint", "metrics"))}
     assert len(high_rate) == 6, high_rate
     for k, b in high_rate.items():
