@@ -26,10 +26,11 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from coordinator.law.frames import quat_wxyz_to_euler
+from coordinator.law.frames import quat_wxyz_to_euler_scalar
 from vehiclesim import autopilot as apl
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
+from vehiclesim.fastrx import decode_attitude_target
 
 MAX_DATAGRAM = 1400
 MAX_DATAGRAMS_PER_POLL = 256  # more than this in one tick is a flood: read and drop the rest
@@ -177,6 +178,10 @@ class Endpoint:
         if addr is not None and not self.locked_remote:
             self.remote = addr
             self.locked_remote = True
+        fast = decode_attitude_target(data)  # the 50 Hz setpoint: no pymavlink parse
+        if fast is not None:
+            self.handle_message(fast)
+            return
         rx = self.rx
         rx.buf = bytearray()
         rx.buf_index = 0
@@ -458,7 +463,7 @@ class Endpoint:
                 return
             if abs(norm - 1.0) > 1e-3:
                 self.counters["quat_not_unit"] += 1
-            euler = tuple(float(a) for a in quat_wxyz_to_euler(q))
+            euler = quat_wxyz_to_euler_scalar(*q)
         thrust_norm: float | None = None
         if thrust_used:
             if not 0.0 <= thrust <= 1.0:

@@ -132,6 +132,10 @@ def open_bus(
     return Bus(session, keys, loop=loop)
 
 
+#: the real-time publishers' ``express`` flag (see :meth:`Bus._publisher`)
+REALTIME_EXPRESS = False
+
+
 @dataclass
 class SubscriptionStats:
     """Counters of one subscription (written on Zenoh's threads, read anywhere)."""
@@ -328,12 +332,17 @@ class Bus:
     def _publisher(self, key: str, realtime: bool) -> zenoh.Publisher:
         pub = self._publishers.get(key)
         if pub is None:
-            if realtime:  # drop rather than queue a stale state; send without batching delay
+            if realtime:
+                # drop rather than queue a stale state. Not express: Zenoh's batching costs a
+                # subscriber on another session 0.5 ms at the median and nothing at p99, and saves
+                # the publisher 10 us a put (250 publishers x 50 Hz to a second session on
+                # loopback: express 13.4 us of caller CPU a put, age p50/p99 0.16/3.84 ms, 0.6 %
+                # dropped; batched 3.2 us, 0.65/2.86 ms, none dropped)
                 pub = self.session.declare_publisher(
                     key,
                     congestion_control=zenoh.CongestionControl.DROP,
                     priority=zenoh.Priority.DATA_HIGH,
-                    express=True,
+                    express=REALTIME_EXPRESS,
                 )
             else:  # commands, events, metrics: every one matters
                 pub = self.session.declare_publisher(

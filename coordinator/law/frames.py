@@ -19,6 +19,8 @@ sequence of MAVLink's ATTITUDE.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -68,6 +70,18 @@ def quat_wxyz_to_euler(q_wxyz: ArrayLike) -> FloatArray:
     pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
     yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def quat_wxyz_to_euler_scalar(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`quat_wxyz_to_euler` for one quaternion on Python floats (one call costs ~1 us
+    against ~16 us for numpy on a 4-vector: a simulated vehicle converts every incoming
+    attitude target). Same normalisation, same formulas, same pitch clip."""
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(min(max(2.0 * (w * y - z * x), -1.0), 1.0))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
 
 
 def rotation_ned_from_frd(

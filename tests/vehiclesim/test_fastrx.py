@@ -1,0 +1,78 @@
+"""vehiclesim's fixed-layout decoder of SET_ATTITUDE_TARGET, against pymavlink's parser.
+
+Random messages (some fields zero, so MAVLink 2 trims the payload's trailing zeros) packed by
+pymavlink decode to the same field values as ``parse_buffer`` gives; a frame that is not plainly
+one valid unsigned SET_ATTITUDE_TARGET (bad CRC, signed, another id, two frames, truncated,
+MAVLink 1) is left to pymavlink (None). The scalar quaternion -> Euler conversion the vehicle
+now uses equals the vectorised one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from coordinator.law.frames import quat_wxyz_to_euler, quat_wxyz_to_euler_scalar
+from vehiclesim.fastrx import decode_attitude_target
+
+
+def _pack(rng: np.random.Generator, seq: int) -> tuple[bytes, object]:
+    gcs = mavlink.MAVLink(None, srcSystem=int(rng.integers(1, 256)), srcComponent=190)
+    gcs.seq = seq
+    zero_tail = rng.random() < 0.5
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    msg = mavlink.MAVLink_set_attitude_target_message(
+        int(rng.integers(0, 2**32)), int(rng.integers(0, 256)),
+        0 if zero_tail else int(rng.integers(0, 256)),
+        0 if zero_tail else int(rng.integers(0, 256)),
+        [float(c) for c in q], *(float(c) for c in rng.normal(size=3)),
+        0.0 if rng.random() < 0.2 else float(rng.random()),
+    )  # fmt: skip
+    return msg.pack(gcs), msg
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_decode_equals_pymavlink(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    trimmed = 0
+    for k in range(200):
+        frame, _ = _pack(rng, k % 256)
+        trimmed += frame[1] < 39
+        rx = mavlink.MAVLink(None)
+        ref = rx.parse_buffer(frame)[0]
+        got = decode_attitude_target(frame)
+        assert got is not None
+        assert got.get_type() == ref.get_type() == "SET_ATTITUDE_TARGET"
+        assert got.get_srcSystem() == ref.get_srcSystem()
+        for name in ("time_boot_ms", "body_roll_rate", "body_pitch_rate", "body_yaw_rate",
+                     "thrust", "target_system", "target_component", "type_mask"):  # fmt: skip
+            assert getattr(got, name) == getattr(ref, name), name
+        assert list(got.q) == list(ref.q)
+    assert trimmed > 20  # the zero-extension path really ran
+
+
+def test_anything_else_is_left_to_pymavlink() -> None:
+    rng = np.random.default_rng(9)
+    frame, _ = _pack(rng, 3)
+    assert decode_attitude_target(frame) is not None
+    bad_crc = frame[:-1] + bytes([frame[-1] ^ 0x55])
+    assert decode_attitude_target(bad_crc) is None
+    signed = frame[:2] + b"\x01" + frame[3:]
+    assert decode_attitude_target(signed) is None
+    assert decode_attitude_target(frame + frame) is None  # two frames: the general path
+    assert decode_attitude_target(frame[:-3]) is None
+    assert decode_attitude_target(b"") is None
+    hb = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mavlink.MAVLink(None))
+    assert decode_attitude_target(hb) is None
+    assert decode_attitude_target(b"\xfe" + frame[1:]) is None  # not a MAVLink 2 start byte
+
+
+def test_scalar_quaternion_to_euler_equals_the_vectorised_one() -> None:
+    rng = np.random.default_rng(4)
+    qs = rng.normal(size=(500, 4)) * rng.uniform(0.5, 2.0, (500, 1))  # not unit: normalised
+    qs[0] = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]  # pitch +90 deg: the clip
+    ref = quat_wxyz_to_euler(qs)
+    got = np.array([quat_wxyz_to_euler_scalar(*map(float, q)) for q in qs])
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
