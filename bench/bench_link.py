@@ -183,7 +183,17 @@ async def _fleet_cost(n: int, fast: bool, dur_s: float = 3.0) -> tuple[float, fl
     ports = ",".join(str(lk.transport.local_address[1]) for lk in links)  # type: ignore[index]
     feeder = subprocess.Popen([sys.executable, "-c", _FEEDER, ports, str(dur_s + 1.5)])
     try:
-        await asyncio.wait_for(asyncio.gather(*(lk.wait_heartbeat(5.0) for lk in links)), 8.0)
+        got = await asyncio.gather(
+            *(lk.wait_heartbeat(10.0) for lk in links), return_exceptions=True
+        )
+        missing = [i for i, g in enumerate(got) if isinstance(g, BaseException)]
+        if missing:  # the open bug noted at bench_fleet: say what it looked like, go on
+            print(
+                f"  ({len(missing)} of {n} links saw no HEARTBEAT within 10 s, e.g. link "
+                f"{missing[0]} "
+                f"on port {ports.split(',')[missing[0]]}; feeder alive: {feeder.poll() is None}; "
+                f"frames in on that link: {links[missing[0]].codec.counters.frames_in})"
+            )
         await asyncio.sleep(0.3)
         q = (1.0, 0.0, 0.0, 0.0)
         in0 = sum(lk.codec.counters.frames_in for lk in links)
@@ -207,7 +217,10 @@ async def _fleet_cost(n: int, fast: bool, dur_s: float = 3.0) -> tuple[float, fl
 
 
 def bench_fleet() -> None:
-    n = 100  # above ~128 links in one process the heartbeat wait times out: an open bug
+    # open bug: now and then (3 times above ~128 links, once at 100 after other benchmarks) a
+    # link saw no HEARTBEAT from this feeder within 5 s; never reproduced alone. The fleet now
+    # waits 10 s and reports such links (frames in: did anything arrive?) instead of failing
+    n = 100
     for fast in (False, True):
         cost_us, in_rate = asyncio.run(_fleet_cost(n, fast))
         per_core = 1e6 / (50.0 * cost_us)

@@ -32,12 +32,22 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from coordinator.errors import ConfigError
+from coordinator.errors import ConfigError, FormupError
 from coordinator.link.connection import ConnectionSpec
 
 OnData = Callable[[bytes, bool], None]
 
 RECV_SIZE = 2048  # > the largest MAVLink 2 frame (280 bytes); PX4 bundles frames up to ~1500 bytes
+
+
+class PortInUse(FormupError):
+    """The local address of a ``udpin:`` connection cannot be bound (another process, or another
+    link of this one, has it)."""
+
+    def __init__(self, connection: str, cause: OSError) -> None:
+        super().__init__(f"{connection}: cannot listen there ({cause.strerror or cause}); is "
+                         "another coordinator or ground station using this port?")  # fmt: skip
+        self.connection = connection
 
 
 @dataclass
@@ -103,8 +113,14 @@ class UdpTransport(Transport):
         with contextlib.suppress(OSError):
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.rcvbuf_bytes)
         if self.spec.kind == "udpin":
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            sock.bind(addr)
+            # no SO_REUSEADDR: on Linux it lets two UDP sockets bind the same port (a second
+            # coordinator, or two links asking for port 0, which the kernel may then give the
+            # same ephemeral port), and the vehicle's datagrams silently go to only one of them
+            try:
+                sock.bind(addr)
+            except OSError as e:
+                sock.close()
+                raise PortInUse(str(self.spec), e) from None
         else:
             sock.bind(("::", 0) if family == socket.AF_INET6 else ("0.0.0.0", 0))
             self.peer = addr[:2]

@@ -31,8 +31,10 @@ One control cycle (at ``rate_hz``, 50 Hz by default)
 The cycle computes on plain floats (one agent's 2-vectors: numpy's per-call overhead is larger
 than the maths), the formulas of ``coordinator.law`` term for term; the plan's weights and slots
 come from :func:`coordinator.runtime.batch.derived` (once per plan version and process). In a
-supervisor, one :class:`~coordinator.runtime.batch.AgentGroup` task runs every hosted agent's
-cycle, phase-locked to its telemetry; :meth:`Agent.run` runs one agent alone.
+supervisor, one :class:`~coordinator.runtime.batch.AgentGroup` runs every hosted agent's cycle
+as soon as its telemetry is in (its timer as the fallback), through :meth:`Agent.step_many`: a
+batch of at least ``VECTOR_MIN`` followers runs on arrays (:mod:`coordinator.runtime.many`),
+the same maths; :meth:`Agent.run` runs one agent alone on its own timer.
 
 Loop latency is measured from the receive time of the newest telemetry the cycle used to the
 moment its setpoint was handed to the socket (seconds, monotonic clock).

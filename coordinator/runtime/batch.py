@@ -36,7 +36,8 @@ Phase lock to the telemetry
 ---------------------------
 Vehicles stream ATTITUDE and LOCAL_POSITION_NED at 50 Hz each at its own phase, so every agent
 moves its own phase (never its rate) so that its timer tick falls ``PHASE_MARGIN_S`` after its
-telemetry: every ``PHASE_EVERY`` cycles it takes the median of ``lag = (t_due - t_rx) mod T`` and
+telemetry: it starts there when its vehicle already streams, and at cycle ``PHASE_FIRST`` and
+then every ``PHASE_EVERY`` cycles it takes the median of ``lag = (t_due - t_rx) mod T`` and
 moves its ticks earlier by ``d = lag - PHASE_MARGIN_S`` taken the nearest way round (``|d| <=
 T/2``): that one interval becomes ``T - d`` (between T/2 and 3T/2: never a doubled or a dropped
 cycle) and the long-run rate stays exactly ``rate_hz``. Telemetry from ``EARLY_S -
@@ -68,6 +69,7 @@ __all__ = [
     "EARLY_S",
     "PHASE_DEADBAND_S",
     "PHASE_EVERY",
+    "PHASE_FIRST",
     "PHASE_MARGIN_S",
     "AgentGroup",
     "PlanDerived",
@@ -76,6 +78,8 @@ __all__ = [
 
 #: cycles between two phase adjustments of an agent's schedule
 PHASE_EVERY = 25
+#: the cycle of the first adjustment (an agent that joined before its telemetry came locks fast)
+PHASE_FIRST = 6
 #: where the timer's tick lands after the median telemetry arrival (s): how late telemetry may
 #: be read (a burst of datagrams waits for the loop) and still trigger its cycle; a cycle whose
 #: telemetry was lost runs this long after the median, on the previous state
@@ -225,12 +229,19 @@ class AgentGroup:
         done: asyncio.Future[None] = loop.create_future()
         period = self.period_s
         now = self.clock.now_s()
-        # join on the schedule of an agent already flying: its next tick is our first
+        # the first tick PHASE_MARGIN_S after the vehicle's telemetry, when it already streams
+        # (locked from the first cycle); else on the schedule of an agent already flying
+        io = getattr(agent, "io", None)
+        times = getattr(io, "times", None)
+        t_pos, t_att = times() if times is not None else (math.nan, math.nan)
         other = next(iter(self._slots.values()), None)
-        t0 = now if other is None else other.due_s(period) - period
+        if t_pos == t_pos and t_att == t_att:  # the tick after the next telemetry (t_rx + T)
+            base = max(t_pos, t_att) + period + self.margin_s
+            t0 = base + max(0, math.ceil((now - base) / period)) * period - period
+        else:
+            t0 = now if other is None else other.due_s(period) - period
         slot = self._slots[index] = _Slot(agent, done, t0)
         heapq.heappush(self._heap, (slot.due_s(period), index, slot.k))
-        io = getattr(agent, "io", None)
         watch = getattr(io, "watch", None) if self.on_telemetry else None
         if watch is not None:
             watch(lambda: self.notify(index))
@@ -360,7 +371,7 @@ class AgentGroup:
             # the later of the two streams' arrivals (they may come at different phases)
             slot.lags.append(min(lp, la) if abs(lp - la) <= 0.5 * period else max(lp, la) - period)
         slot.k += 1
-        if self.phase_lock and slot.k % PHASE_EVERY == 0:
+        if self.phase_lock and (slot.k % PHASE_EVERY == 0 or slot.k == PHASE_FIRST):
             self._adjust_phase(slot)
         heapq.heappush(self._heap, (slot.due_s(period), index, slot.k))
 

@@ -51,7 +51,7 @@ from coordinator.errors import FormupError
 from coordinator.law.frames import ned_to_paper
 from coordinator.law.metrics import edge_errors, formation_errors, weighted_centroid
 from coordinator.link.profiles import AttitudeTarget, Autopilot, FlightConfig, connect_vehicle
-from coordinator.link.vehicle import LinkConfig, LinkTimeout
+from coordinator.link.vehicle import CommandTimeout, LinkConfig, LinkTimeout
 from coordinator.runtime.agent import Agent, io_from_autopilot
 from coordinator.runtime.batch import AgentGroup, derived
 from coordinator.runtime.clock import Clock, MonotonicClock
@@ -68,6 +68,9 @@ _LANDED_STATES = (1,)  # MAV_LANDED_STATE_ON_GROUND
 SETPOINT_RATE_HZ = 10.0
 #: swarms above this many vehicles get their metrics proportionally less often (_telemetry)
 METRICS_FULL_N = 100
+#: rounds of message-interval requests before a vehicle's connection fails (each round is the
+#: link's own retries: 3 sends in 1.5 s; seen unanswered once with 500 vehicles on one host)
+STREAM_REQUESTS = 3
 
 
 @dataclass(frozen=True)
@@ -302,7 +305,14 @@ class Supervisor:
         self.autopilots[h.index] = ap
         ap.link.lost_callbacks.append(lambda _l, lost, vid=h.vehicle_id: self._on_lost(vid, lost))
         self.say(f"vehicle {h.vehicle_id}: {ap.name} on {h.connection}")
-        await ap.request_streams(max(50.0, self.rate_hz))
+        for attempt in range(1, STREAM_REQUESTS + 1):  # a busy link may miss one round of acks
+            try:
+                await ap.request_streams(max(50.0, self.rate_hz))
+                break
+            except CommandTimeout:
+                if attempt == STREAM_REQUESTS:
+                    raise
+                self.say(f"vehicle {h.vehicle_id}: stream request unanswered, again ({attempt})")
         t0 = self.clock.now_s()
         while not (ap.link.state.has_position and ap.link.state.has_attitude):
             if self.clock.now_s() - t0 > 10.0:
@@ -339,7 +349,7 @@ class Supervisor:
             setpoint_rate_hz=SETPOINT_RATE_HZ,
         )  # fmt: skip
         self.agents[index] = agent
-        # one task steps every hosted agent, each phase-locked (coordinator.runtime.batch)
+        # one group steps every hosted agent on its telemetry (coordinator.runtime.batch)
         self.agent_tasks[index] = asyncio.create_task(self.agent_group.fly(agent, self._stop))
 
     async def _stop_agent(self, index: int) -> None:

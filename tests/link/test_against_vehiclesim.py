@@ -25,13 +25,14 @@ pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
 
 
 @contextlib.contextmanager
-def vehiclesim(autopilot: str, count: int) -> Iterator[int]:
+def vehiclesim(autopilot: str, count: int, *extra: str) -> Iterator[int]:
     base = free_udp_block(count)
     proc = subprocess.Popen(
         [
             sys.executable,
             "-m",
             "vehiclesim",
+            *extra,
             "--count",
             str(count),
             "--autopilot",
@@ -121,3 +122,33 @@ async def test_ardupilot_personality_enters_guided_nogps_with_raw_thrust() -> No
             assert abs(z - 1.0) < 0.15
         finally:
             await a.close()
+
+
+@pytest.mark.timeout(40)
+async def test_two_vehicles_with_one_system_id_are_told_apart_by_their_links() -> None:
+    """Above 254 vehicles system ids repeat: a vehicle is its link and its system id together.
+    Two simulators each run one PX4 vehicle with system id 7 (at north 0 and north 5 m); each
+    link reads its own vehicle's position, and arming through one link arms that vehicle only."""
+    with (
+        vehiclesim("px4", 1, "--sysid-base", "7", "--positions", "[[0, 0, 0]]") as a,
+        vehiclesim("px4", 1, "--sysid-base", "7", "--positions", "[[5, 0, 0]]") as b,
+    ):
+        links = [VehicleLink(f"udpout:127.0.0.1:{p}", LinkConfig(target_system=7)) for p in (a, b)]
+        await asyncio.wait_for(asyncio.gather(*(lk.connect(8.0) for lk in links)), 10.0)
+        aps = [autopilot_for(lk, FlightConfig(hover_thrust=0.4)) for lk in links]
+        try:
+            assert [lk.target_system for lk in links] == [7, 7]
+            assert links[0].key != links[1].key  # (link name, system id)
+            for ap in aps:
+                await asyncio.wait_for(ap.request_streams(50.0), 5.0)
+            await asyncio.sleep(0.5)
+            north = [lk.state.pos_ned_m[0] for lk in links]
+            assert abs(north[0] - 0.0) < 0.05 and abs(north[1] - 5.0) < 0.05, north
+            await asyncio.wait_for(aps[0].prepare_offboard(AttitudeTarget(thrust_norm=0.0)), 5.0)
+            await asyncio.wait_for(aps[0].arm(), 5.0)
+            await asyncio.sleep(0.5)
+            assert links[0].state.armed and not links[1].state.armed
+        finally:
+            for ap in aps:
+                with contextlib.suppress(Exception):
+                    await ap.close()

@@ -11,7 +11,12 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.link.connection import ConnectionSpec, parse_connection
-from coordinator.link.transport import SerialTransport, UdpTransport, configure_tty_raw
+from coordinator.link.transport import (
+    PortInUse,
+    SerialTransport,
+    UdpTransport,
+    configure_tty_raw,
+)
 
 
 @pytest.mark.timeout(10)
@@ -93,3 +98,29 @@ async def test_udpin_replies_to_the_address_that_spoke_and_batches_datagrams() -
     finally:
         t.close()
         peer.close()
+
+
+async def test_udpin_ports_are_never_shared() -> None:
+    """A udpin port already bound (by another coordinator, or another link) is refused with a
+    clear error instead of silently splitting the vehicle's datagrams between two sockets; and
+    300 links asking for port 0 get 300 different ports (with SO_REUSEADDR, Linux handed two
+    of them the same port now and then: the vehicle behind one of them was never heard)."""
+    first = UdpTransport(ConnectionSpec("udpin", "127.0.0.1", 0), lambda d, dg: None)
+    await first.open()
+    many: list[UdpTransport] = []
+    try:
+        assert first.local_address is not None
+        port = first.local_address[1]
+        second = UdpTransport(ConnectionSpec("udpin", "127.0.0.1", port), lambda d, dg: None)
+        with pytest.raises(PortInUse, match=rf"udpin:127.0.0.1:{port}: cannot listen there"):
+            await second.open()
+        for _ in range(300):
+            t = UdpTransport(ConnectionSpec("udpin", "127.0.0.1", 0), lambda d, dg: None)
+            await t.open()
+            many.append(t)
+        ports = {t.local_address[1] for t in many if t.local_address is not None}
+        assert len(ports) == 300 and port not in ports
+    finally:
+        first.close()
+        for t in many:
+            t.close()

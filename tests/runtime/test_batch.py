@@ -352,3 +352,41 @@ async def test_group_steps_on_telemetry_with_the_timer_as_fallback() -> None:
     assert group.event_steps > 0.85 * sum(len(s) for s in steps.values())
     assert group.timer_steps >= 0.1 * len(steps[2])  # ~20 % of vehicle 3's cycles
     assert group.missed == 0
+
+
+async def test_an_agent_whose_vehicle_already_streams_is_locked_from_its_first_cycle() -> None:
+    """Vehicles streaming before their agents join: every cycle from the first runs on its
+    telemetry (no timer step, latency below the test's time step), where an agent started on an
+    arbitrary phase would spend its first cycles on the timer until the phase lock moved it."""
+    period, dt = 0.02, 0.00025
+    clock = ManualClock(0.0)
+    n = 3
+    ids = [str(k + 1) for k in range(n)]
+    store: LatestStore[str, VehicleStateMsg] = LatestStore()
+    plan = Plan(G.cycle(n), F.line(n, 2.0), _settings())
+    vehicles = [_Vehicle(k, 0.0015 + 0.007 * k, 0.0, 0.0, seed=k) for k in range(n)]
+    for _ in range(round(0.1 / dt)):  # 100 ms of telemetry before the agents exist
+        clock.advance(dt)
+        for v in vehicles:
+            v.poll(clock.now_s(), period)
+    agents = [
+        Agent(
+            k, ids, plan, VehicleIO(v.state, lambda q, t: None, times=v.times, watch=v.watch),
+            store, clock, lambda m: store.put(m.vehicle_id, m, clock.now_s()), lambda sp: None,
+        )
+        for k, v in enumerate(vehicles)
+    ]  # fmt: skip
+    group = AgentGroup(50.0, clock)
+    stop = asyncio.Event()
+    tasks = [asyncio.create_task(group.fly(a, stop)) for a in agents]
+    await _spin()
+    for _ in range(round(0.5 / dt)):
+        clock.advance(dt)
+        for v in vehicles:
+            v.poll(clock.now_s(), period)
+        await _spin(2)
+    stop.set()
+    await asyncio.gather(*tasks)
+    assert group.timer_steps == 0 and group.event_steps >= n * 24
+    for a in agents:
+        assert max(a.stats.latency_s) <= dt + 1e-9
