@@ -241,10 +241,15 @@ class AgentGroup:
         else:
             t0 = now if other is None else other.due_s(period) - period
         slot = self._slots[index] = _Slot(agent, done, t0)
-        heapq.heappush(self._heap, (slot.due_s(period), index, slot.k))
+        due = slot.due_s(period)
+        earlier = not self._heap or due < self._heap[0][0]
+        heapq.heappush(self._heap, (due, index, slot.k))
         watch = getattr(io, "watch", None) if self.on_telemetry else None
         if watch is not None:
             watch(lambda: self.notify(index))
+        if self._task is not None and not self._task.done() and earlier:
+            self._task.cancel()  # asleep until a later tick: it would run this one late
+            self._task = None
         if self._task is None or self._task.done():
             self._task = loop.create_task(self._run())
         waiter = None

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-import os
+import random
 import time
 
 import numpy as np
@@ -75,7 +75,9 @@ def test_nan_inf_quaternion_and_thrust_range(flying):
 def test_flood_of_datagrams(flying):
     c = flying
     vz = c.fleet.state[0, 5]
-    junk = os.urandom(64)
+    # seeded junk that starts like a MAVLink 2 frame: always a bad frame (CRC or length), never
+    # silently skipped (unseeded random bytes sometimes parsed as nothing at all)
+    junk = b"\xfd" + random.Random(7).randbytes(63)
     hb = c.mav.heartbeat_encode(6, 8, 0, 0, 0).pack(c.mav)
     t0 = time.perf_counter()
     for k in range(5000):  # 5000 datagrams within one tick's worth of wall time
@@ -87,7 +89,9 @@ def test_flood_of_datagrams(flying):
     _keeps_flying(c, vz)
     k = c.fleet.counters(0)
     assert k["flood_dropped"] > 0
-    assert k["bad_data"] + k["flood_dropped"] >= 500  # the kernel drops what overflows its buffer
+    bad = sum(k.get(name, 0) for name in ("bad_data", "bad_crc", "truncated", "parse_error"))
+    assert bad > 0  # the junk that was read was counted as bad input
+    assert bad + k["flood_dropped"] >= 500  # the kernel drops what overflows its buffer
 
 
 def test_counters_reported_in_statustext():
