@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import csv
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -166,14 +167,23 @@ def phase_metrics(
                 time_to_formation_s=_scalar(ttf),
                 rms_formation_m=_scalar(np.sqrt(np.mean(f**2, axis=0))),
                 max_formation_m=_scalar(f.max(axis=0)),
-                rms_centroid_m=_scalar(np.sqrt(np.mean(c**2, axis=0))),
-                max_centroid_m=_scalar(c.max(axis=0)),
+                rms_centroid_m=_scalar(np.sqrt(_nan_reduce(np.nanmean, c**2))),
+                max_centroid_m=_scalar(_nan_reduce(np.nanmax, c)),
                 final_centroid_m=_scalar(c[-1]),
                 max_tilt_rad=_scalar(tilt[sel].max(axis=0)) if tilt is not None else math.nan,
                 min_distance_m=_scalar(dist[sel].min(axis=0)),
             )
         )
     return out
+
+
+def _nan_reduce(fn: Any, a: np.ndarray) -> Any:
+    """``fn(a, axis=0)`` over the samples that are not NaN: a networked recording has no
+    reference (NaN centroid error) in the samples taken between the mission clock's start and the
+    first step that sets one, a few tens of milliseconds; all NaN gives NaN, quietly."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return fn(a, axis=0)
 
 
 def _scalar(a: Any) -> Any:
