@@ -299,6 +299,41 @@ class _Vehicle:
             self.callback()
 
 
+async def _stream(
+    vehicles: list[_Vehicle], clock: ManualClock, duration_s: float, period_s: float, dt_s: float
+) -> None:
+    """Advance the clock by ``dt_s`` steps for ``duration_s``, the vehicles sending as due and
+    the loop running (flushes, the timer) after each step."""
+    for _ in range(round(duration_s / dt_s)):
+        clock.advance(dt_s)
+        for v in vehicles:
+            v.poll(clock.now_s(), period_s)
+        await _spin(2)
+
+
+async def _fly_watched(
+    vehicles: list[_Vehicle],
+    sinks: list[Callable[[tuple[float, float, float, float], float], None]],
+    plan: Plan,
+    ids: list[str],
+    store: LatestStore[str, VehicleStateMsg],
+    clock: ManualClock,
+) -> tuple[list[Agent], AgentGroup, asyncio.Event, list[asyncio.Task[None]]]:
+    """One agent per vehicle over its telemetry (times and watch), all flying in one group."""
+    agents = [
+        Agent(
+            k, ids, plan, VehicleIO(v.state, sink, times=v.times, watch=v.watch), store, clock,
+            lambda m: store.put(m.vehicle_id, m, clock.now_s()), lambda sp: None,
+        )
+        for k, (v, sink) in enumerate(zip(vehicles, sinks, strict=True))
+    ]  # fmt: skip
+    group = AgentGroup(50.0, clock)
+    stop = asyncio.Event()
+    tasks = [asyncio.create_task(group.fly(a, stop)) for a in agents]
+    await _spin()
+    return agents, group, stop, tasks
+
+
 async def test_group_steps_on_telemetry_with_the_timer_as_fallback() -> None:
     """Three vehicles stream at 50 Hz at 3, 8, 13 ms into the period with +-1.5 ms of jitter;
     vehicle 3 loses 20 % of its datagrams. Once phase-locked, a cycle whose telemetry arrived runs
@@ -319,23 +354,10 @@ async def test_group_steps_on_telemetry_with_the_timer_as_fallback() -> None:
     def sink(k: int) -> Callable[[tuple[float, float, float, float], float], None]:
         return lambda q, t: steps[k].append(clock.now_s())
 
-    agents = [
-        Agent(
-            k, ids, plan, VehicleIO(v.state, sink(k), times=v.times, watch=v.watch), store,
-            clock, lambda m: store.put(m.vehicle_id, m, clock.now_s()), lambda sp: None,
-        )
-        for k, v in enumerate(vehicles)
-    ]  # fmt: skip
-    group = AgentGroup(50.0, clock)
-    stop = asyncio.Event()
-    tasks = [asyncio.create_task(group.fly(a, stop)) for a in agents]
-    await _spin()
+    agents, group, stop, tasks = await _fly_watched(vehicles, [sink(k) for k in range(n)],
+                                                    plan, ids, store, clock)  # fmt: skip
     assert all(v.callback is not None for v in vehicles)  # the group watches every link
-    for _ in range(round(duration / dt)):
-        clock.advance(dt)
-        for v in vehicles:
-            v.poll(clock.now_s(), period)
-        await _spin(2)
+    await _stream(vehicles, clock, duration, period, dt)
     stop.set()
     await asyncio.gather(*tasks)
     assert all(v.callback is None for v in vehicles)  # unwatched when the flight ends
@@ -365,26 +387,10 @@ async def test_an_agent_whose_vehicle_already_streams_is_locked_from_its_first_c
     store: LatestStore[str, VehicleStateMsg] = LatestStore()
     plan = Plan(G.cycle(n), F.line(n, 2.0), _settings())
     vehicles = [_Vehicle(k, 0.0015 + 0.007 * k, 0.0, 0.0, seed=k) for k in range(n)]
-    for _ in range(round(0.1 / dt)):  # 100 ms of telemetry before the agents exist
-        clock.advance(dt)
-        for v in vehicles:
-            v.poll(clock.now_s(), period)
-    agents = [
-        Agent(
-            k, ids, plan, VehicleIO(v.state, lambda q, t: None, times=v.times, watch=v.watch),
-            store, clock, lambda m: store.put(m.vehicle_id, m, clock.now_s()), lambda sp: None,
-        )
-        for k, v in enumerate(vehicles)
-    ]  # fmt: skip
-    group = AgentGroup(50.0, clock)
-    stop = asyncio.Event()
-    tasks = [asyncio.create_task(group.fly(a, stop)) for a in agents]
-    await _spin()
-    for _ in range(round(0.5 / dt)):
-        clock.advance(dt)
-        for v in vehicles:
-            v.poll(clock.now_s(), period)
-        await _spin(2)
+    await _stream(vehicles, clock, 0.1, period, dt)  # 100 ms of telemetry before the agents
+    agents, group, stop, tasks = await _fly_watched(vehicles, [lambda q, t: None] * n, plan, ids,
+                                                    store, clock)  # fmt: skip
+    await _stream(vehicles, clock, 0.5, period, dt)
     stop.set()
     await asyncio.gather(*tasks)
     assert group.timer_steps == 0 and group.event_steps >= n * 24
