@@ -455,11 +455,11 @@ class Agent:
             except Exception as exc:  # this agent's cycle failed; the others go on
                 out[r] = exc
         row = {id(ag): r for r, ag in enumerate(agents)}
-        for args in defer:
+        for ag, state, setpoint in defer:
             try:
-                args[0]._publish(*args[1:])
+                ag._publish(state, setpoint)
             except Exception as exc:
-                out[row[id(args[0])]] = exc
+                out[row[id(ag)]] = exc
         return out
 
     def _finish(
@@ -495,50 +495,34 @@ class Agent:
         stats.window_cycles += 1
         stats.cycles += 1
         self.seq += 1
-        args = (
-            sent_s, pos_ned_m, vel_ned_mps, euler_rad, armed, xi, xi_dot, q_wxyz, thrust_norm,
-            consensus_err_m, acc_cmd_mps2, leader_u_mps2,
-        )  # fmt: skip
-        if defer is None:
-            self._publish(*args)
-        else:
-            defer.append((self, *args))
-
-    def _publish(
-        self,
-        sent_s: float,
-        pos_ned_m: tuple[float, float, float],
-        vel_ned_mps: tuple[float, float, float],
-        euler_rad: tuple[float, float, float],
-        armed: bool,
-        xi: tuple[float, float],
-        xi_dot: tuple[float, float],
-        q_wxyz: tuple[float, float, float, float],
-        thrust_norm: float,
-        consensus_err_m: tuple[float, float],
-        acc_cmd_mps2: tuple[float, float],
-        leader_u_mps2: tuple[float, float],
-    ) -> None:
-        """Publish this cycle's state (and every ``setpoint_every``-th cycle its setpoint)."""
         # OFFBOARD: the formation law flies this vehicle (the coordinator waits for it)
         flags = self._flags_armed if armed else self._flags
-        self.publish_state(
-            trusted(
-                VehicleStateMsg,
-                (
-                    self.vehicle_id, self.seq, sent_s, pos_ned_m, vel_ned_mps, euler_rad, xi,
-                    xi_dot, flags,
-                ),
-            )
+        state = trusted(
+            VehicleStateMsg,
+            (
+                self.vehicle_id, self.seq, sent_s, pos_ned_m, vel_ned_mps, euler_rad, xi, xi_dot,
+                flags,
+            ),
         )  # fmt: skip
+        setpoint = None
         if (self.seq - 1) % self.setpoint_every == 0:
-            self.publish_setpoint(trusted(
+            setpoint = trusted(
                 SetpointMsg,
                 (
                     self.vehicle_id, self.seq, sent_s, q_wxyz, thrust_norm, consensus_err_m,
                     acc_cmd_mps2, leader_u_mps2,
                 ),
-            ))  # fmt: skip
+            )  # fmt: skip
+        if defer is None:
+            self._publish(state, setpoint)
+        else:
+            defer.append((self, state, setpoint))
+
+    def _publish(self, state: VehicleStateMsg, setpoint: SetpointMsg | None) -> None:
+        """Publish this cycle's state (and, every ``setpoint_every``-th cycle, its setpoint)."""
+        self.publish_state(state)
+        if setpoint is not None:
+            self.publish_setpoint(setpoint)
 
     def _centroid(
         self, own_x: float, own_y: float, now_s: float, name: str
