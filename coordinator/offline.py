@@ -318,17 +318,10 @@ def simulate_swarm(
     ``initial_pos_ned_m`` is ``(N, 3)`` or ``(B, N, 3)`` (a batch of scenarios); vehicles start
     at rest, level, heading north, and hold ``altitude_m`` (up) and their initial heading.
     """
-    vehicle = vehicle or VehicleParams()
-    inner_gains = inner_gains or InnerLoopGains()
-    outer = outer or OuterGains(tilt_max_rad=inner_gains.tilt_max_rad)
-    outer.validate()
+    vehicle, inner_gains, outer, substeps, dt, il = _setup(
+        vehicle, inner_gains, outer, physics_hz, rate_hz
+    )
     g = vehicle.g_mps2
-    substeps = physics_hz / rate_hz
-    if abs(substeps - round(substeps)) > 1e-9 or substeps < 1:
-        raise OfflineError(f"physics_hz {physics_hz:g} must be a multiple of rate_hz {rate_hz:g}")
-    substeps = round(substeps)
-    dt = 1.0 / physics_hz
-    il = inner_loop_numbers(inner_gains)
     if law == "A":
         ctrl: LawA | LawB = LawA(graph, formation, gains_a, il, g)
     elif law == "B":
@@ -439,6 +432,33 @@ def simulate_swarm(
             "rate_hz": rate_hz,
             "physics_hz": physics_hz,
         },
+    )
+
+
+def _setup(
+    vehicle: VehicleParams | None,
+    inner_gains: InnerLoopGains | None,
+    outer: OuterGains | None,
+    physics_hz: float,
+    rate_hz: float,
+) -> tuple[VehicleParams, InnerLoopGains, OuterGains, int, float, InnerLoop]:
+    """What both runners derive first: the defaults (the outer tilt bound from the inner loop's),
+    the validated outer gains, the physics sub-steps per law step (``physics_hz`` must be an
+    integer multiple of ``rate_hz``), the physics time step (s) and the inner-loop numbers."""
+    vehicle = vehicle or VehicleParams()
+    inner_gains = inner_gains or InnerLoopGains()
+    outer = outer or OuterGains(tilt_max_rad=inner_gains.tilt_max_rad)
+    outer.validate()
+    substeps = physics_hz / rate_hz
+    if abs(substeps - round(substeps)) > 1e-9 or substeps < 1:
+        raise OfflineError(f"physics_hz {physics_hz:g} must be a multiple of rate_hz {rate_hz:g}")
+    return (
+        vehicle,
+        inner_gains,
+        outer,
+        round(substeps),
+        1.0 / physics_hz,
+        inner_loop_numbers(inner_gains),
     )
 
 
@@ -699,18 +719,11 @@ def fly_steps(
     """
     from coordinator.mission import steps as st
 
-    vehicle = vehicle or VehicleParams()
-    inner_gains = inner_gains or InnerLoopGains()
-    outer = outer or OuterGains(tilt_max_rad=inner_gains.tilt_max_rad)
-    outer.validate()
-    g = vehicle.g_mps2
     rate_hz = float(swarm.rate_hz)
-    substeps = physics_hz / rate_hz
-    if abs(substeps - round(substeps)) > 1e-9 or substeps < 1:
-        raise OfflineError(f"physics_hz {physics_hz:g} must be a multiple of rate_hz {rate_hz:g}")
-    substeps = round(substeps)
-    dt = 1.0 / physics_hz
-    il = inner_loop_numbers(inner_gains)
+    vehicle, inner_gains, outer, substeps, dt, il = _setup(
+        vehicle, inner_gains, outer, physics_hz, rate_hz
+    )
+    g = vehicle.g_mps2
     labels = list(labels) if labels is not None else [st.describe(s) for s in steps]
 
     p0 = np.asarray(

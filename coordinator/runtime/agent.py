@@ -49,8 +49,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from coordinator.bus.codec import SetpointMsg, StateFlags, VehicleStateMsg, trusted
 from coordinator.bus.keys import vehicle_id as canonical_id
 from coordinator.law.outer import OuterGains
@@ -76,10 +74,8 @@ class AgentStats:
     cycles: int = 0
     skipped_no_state: int = 0
     stale_neighbour: int = 0
-    #: since the last :meth:`take_window`: the latency sum (s) and the cycles it covers; the
-    #: tick lateness sum and sum of squares (s, s^2) and the ticks they cover
-    window_latency_sum_s: float = 0.0
-    window_cycles: int = 0
+    #: since the last :meth:`take_jitter_s`: the tick lateness sum and sum of squares (s, s^2)
+    #: and the ticks they cover
     window_late_sum_s: float = 0.0
     window_late_sq_s2: float = 0.0
     window_ticks: int = 0
@@ -91,22 +87,13 @@ class AgentStats:
         self.window_late_sq_s2 += lateness_s * lateness_s
         self.window_ticks += 1
 
-    def take_window(self) -> tuple[float, float, int]:
-        """``(mean latency (s), jitter (s), cycles)`` since the previous call, and start a new
-        window; jitter is the standard deviation of the tick lateness ``sqrt(E[l^2] - E[l]^2)``,
-        O(1) per agent (a std over the 500-cycle history costs ~15 us per agent per report)."""
-        n, total = self.window_cycles, self.window_latency_sum_s
+    def take_jitter_s(self) -> float:
+        """The jitter since the previous call (s), and start a new window: the standard
+        deviation of the tick lateness ``sqrt(E[l^2] - E[l]^2)``, O(1) per agent (a std over the
+        500-cycle history costs ~15 us per agent per report); NaN below two ticks."""
         m, s1, s2 = self.window_ticks, self.window_late_sum_s, self.window_late_sq_s2
-        self.window_cycles, self.window_latency_sum_s = 0, 0.0
         self.window_ticks, self.window_late_sum_s, self.window_late_sq_s2 = 0, 0.0, 0.0
-        jitter = math.sqrt(max(s2 / m - (s1 / m) ** 2, 0.0)) if m > 1 else math.nan
-        return (total / n if n else math.nan), jitter, n
-
-    def latency_median_s(self) -> float:
-        return float(np.median(self.latency_s)) if self.latency_s else math.nan
-
-    def latency_p99_s(self) -> float:
-        return float(np.percentile(self.latency_s, 99)) if self.latency_s else math.nan
+        return math.sqrt(max(s2 / m - (s1 / m) ** 2, 0.0)) if m > 1 else math.nan
 
     def recent_latency_median_s(self, cycles: int = 50) -> float:
         """Median latency (s) of the last ``cycles`` cycles (1 s at 50 Hz; NaN before any):
@@ -116,10 +103,6 @@ class AgentStats:
             return math.nan
         recent = sorted(itertools.islice(reversed(lat), cycles))
         return recent[len(recent) // 2]
-
-    def jitter_s(self) -> float:
-        """Spread of the tick lateness: its standard deviation (s)."""
-        return float(np.std(self.lateness_s)) if len(self.lateness_s) > 1 else math.nan
 
 
 def _no_times() -> tuple[float, float]:
@@ -249,8 +232,6 @@ class Agent:
         self.stats = AgentStats()
         self.ticker: Ticker | None = None
         self.seq = 0
-        #: receive time of the newest telemetry the last cycle used (clock seconds)
-        self.last_t_rx_s = math.nan
         #: the receive times of that LOCAL_POSITION_NED and that ATTITUDE (clock seconds)
         self.last_t_pos_att_s = (math.nan, math.nan)
         self.yaw_hold_rad: float | None = None
@@ -291,13 +272,6 @@ class Agent:
         return [self.ids[j] for j in self.neighbours]
 
     # -- one cycle ---------------------------------------------------------------------------
-
-    def telemetry_rx_s(self) -> float:
-        """Receive time of the vehicle's newest position/attitude telemetry (NaN: none yet)."""
-        s = self.io.state()
-        if not (s.has_position and s.has_attitude):  # type: ignore[attr-defined]
-            return math.nan
-        return float(max(s.t_position_s, s.t_attitude_s))  # type: ignore[attr-defined]
 
     def _fresh(self, j: int, now_s: float) -> VehicleStateMsg | None:
         entry = self.states.get(self.ids[j])
@@ -486,13 +460,10 @@ class Agent:
         self.last_xi, self.last_xi_dot = xi, xi_dot
         self.io.send(q_wxyz, thrust_norm)
         t_rx = t_pos_s if t_pos_s > t_att_s else t_att_s
-        self.last_t_rx_s = t_rx
         self.last_t_pos_att_s = (t_pos_s, t_att_s)
         sent_s = self.clock.now_s()
         stats = self.stats
         stats.latency_s.append(sent_s - t_rx)
-        stats.window_latency_sum_s += sent_s - t_rx
-        stats.window_cycles += 1
         stats.cycles += 1
         self.seq += 1
         # OFFBOARD: the formation law flies this vehicle (the coordinator waits for it)

@@ -174,7 +174,6 @@ class _Slot:
     lags: list[float] = field(default_factory=list)
     used: tuple[float, float] = (math.nan, math.nan)
     pending: bool = False
-    timer_steps: int = 0  # cycles of this agent the timer ran (its telemetry late or lost)
 
     def due_s(self, period_s: float) -> float:
         return self.t0_s + self.phase_s + self.k * period_s
@@ -335,7 +334,6 @@ class AgentGroup:
                 if slot.done.done():
                     continue
                 slot.pending = False
-                slot.timer_steps += 1
                 ready.append((index, slot))
             if ready:
                 self.timer_steps += len(ready)

@@ -480,8 +480,6 @@ class Supervisor:
         cm = weighted_centroid(x, w)
         cerr = float(np.linalg.norm(cm - ref)) if np.all(np.isfinite(ref)) else math.nan
         agents = [a for k, a in self.agents.items() if k in self.agent_tasks]
-        # tick jitter over the cycles since the last report (O(1) per agent)
-        windows = [a.stats.take_window() for a in agents]
         return MetricsMsg(
             seq=self._seq,
             stamp_s=now,
@@ -495,7 +493,7 @@ class Supervisor:
                 a.vehicle_id: {v: self.states.age_s(v, now) for v in a.sources} for a in agents
             },
             loop_latency_s={a.vehicle_id: a.stats.recent_latency_median_s() for a in agents},
-            loop_jitter_s={a.vehicle_id: w[1] for a, w in zip(agents, windows, strict=True)},
+            loop_jitter_s={a.vehicle_id: a.stats.take_jitter_s() for a in agents},
             centroid_m=(float(cm[0]), float(cm[1])),
             reference_m=(float(ref[0]), float(ref[1])),
             desired_m={

@@ -187,17 +187,26 @@ class Result:
     groups: list[ProcessGroup] = field(default_factory=list)
 
 
+def _run_mission(
+    group: ProcessGroup, files: SwarmFiles, tmp: Path, mission: Path, r: Result
+) -> tuple[Proc, Proc]:
+    """The coordinator in process A, ``formup mission run`` in process B until it exits (its
+    exit code in ``r.figures["rc_b"]``); returns both processes."""
+    r.groups.append(group)
+    co = _start_swarm(group, files)
+    b = group.start("mission run", [PY, "-m", "coordinator", "mission", "run", str(mission),
+                                    "--zenoh", str(_peer_config(files, tmp, "b"))])  # fmt: skip
+    r.figures["rc_b"] = b.wait_exit(150.0)
+    return co, b
+
+
 def scenario_mission(tmp: Path, r: Result) -> None:
     """1. ``formup mission run`` in process B drives the coordinator in process A."""
     files = write_swarm_files(tmp, "m1")
     mission = write_mission(tmp / "mission-m1-run.toml", files.swarm.name, MISSION_1, "m1")
     ids = [str(k) for k in range(1, files.n + 1)]
     with processes() as group, probe(files.name, _peer_config(files, tmp, "probe")) as pr:
-        r.groups.append(group)
-        co = _start_swarm(group, files)
-        b = group.start("mission run", [PY, "-m", "coordinator", "mission", "run", str(mission),
-                                        "--zenoh", str(_peer_config(files, tmp, "b"))])  # fmt: skip
-        r.figures["rc_b"] = b.wait_exit(150.0)
+        co, b = _run_mission(group, files, tmp, mission, r)
         r.figures["grounded"] = _wait_grounded(pr, ids, 10.0)
         r.figures["rc_a"] = _stop(co)
         r.outputs = {"a": co.text(), "b": b.text()}
@@ -212,11 +221,7 @@ def scenario_guard(tmp: Path, r: Result) -> None:
     mission = write_mission(tmp / "mission-m2-run.toml", files.swarm.name, MISSION_2, "m2")
     ids = [str(k) for k in range(1, files.n + 1)]
     with processes() as group, probe(files.name, _peer_config(files, tmp, "probe")) as pr:
-        r.groups.append(group)
-        co = _start_swarm(group, files)
-        b = group.start("mission run", [PY, "-m", "coordinator", "mission", "run", str(mission),
-                                        "--zenoh", str(_peer_config(files, tmp, "b"))])  # fmt: skip
-        r.figures["rc_b"] = b.wait_exit(150.0)
+        co, b = _run_mission(group, files, tmp, mission, r)
         r.figures["t_b_exit"] = time.monotonic()
         r.figures["grounded"] = _wait_grounded(pr, ids, 10.0)
         r.figures["rc_a"] = _stop(co)
