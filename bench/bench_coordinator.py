@@ -111,6 +111,9 @@ ZENOH_SAMPLE = 10
 CONTENDED = 0.10
 # shorter landings so each size tears down in a couple of seconds (vehicle parameters)
 SIM_PARAMS = ("COM_DISARM_LAND=0.3", "MPC_LAND_SPEED=2.0")
+#: vehiclesim's telemetry: paced (each vehicle's datagram at its own phase, as independent
+#: autopilots send) or "--burst-telemetry" (a physics tick's datagrams together: the worst case)
+SIM_BURST = False
 
 
 # ---------------------------------------------------------------------------------------------
@@ -523,6 +526,8 @@ def start_sim(n: int, remote_base: int, bind_base: int, positions: list, err: ob
     ]
     for p in SIM_PARAMS:
         cmd += ["--param", p]
+    if SIM_BURST:
+        cmd.append("--burst-telemetry")
     sim = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=err, text=True)
     ready = threading.Event()
 

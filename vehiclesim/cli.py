@@ -35,6 +35,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lockstep", action="store_true", help="run as fast as the CPU allows")
     p.add_argument("--duration", type=float, default=None, help="stop after this sim time, s")
     p.add_argument(
+        "--burst-telemetry",
+        action="store_true",
+        help="send all the telemetry due in a physics tick at its end (default: each vehicle's "
+        "datagram at its own phase within the tick, as independent autopilots)",
+    )
+    p.add_argument(
         "--positions",
         default=None,
         help='initial NED positions, JSON: "[[0,0,0],[0,2,0]]" (default: a line, --spacing)',
@@ -52,7 +58,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 _TOML_KEYS = {
     "count", "autopilot", "sysid_base", "bind_host", "bind_port_base", "remote_host",
     "remote_port_base", "listen_only", "rate", "realtime_factor", "lockstep", "positions",
-    "spacing", "home", "hover_thrust", "params",
+    "burst_telemetry", "spacing", "home", "hover_thrust", "params",
 }  # fmt: skip
 
 
@@ -108,6 +114,7 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
         physics_rate_hz=float(values["rate"]),
         realtime_factor=float(values["realtime_factor"]),
         lockstep=bool(values["lockstep"]),
+        pace_telemetry=not values["burst_telemetry"],
         positions_ned_m=None
         if positions is None
         else tuple(tuple(map(float, p)) for p in positions),

@@ -16,6 +16,10 @@ Each physics tick (``dt = 1 / physics_rate_hz`` of sim time) :meth:`Fleet.step`:
    with pymavlink (``"pymavlink"``, the reference; the bytes are the same). ``"auto"`` (the
    default) takes the batch when at least :data:`BATCH_MIN_FRAMES` frames are due in the tick
    (below that numpy's per-call overhead costs more than pymavlink).
+   In real time with ``pace_telemetry`` (the default) the datagrams are not sent at the tick's
+   end but spread over the wait to the next tick, each at its vehicle's phase
+   (:meth:`Fleet._send_paced`): the vehicles' streams are staggered over the 50 Hz period as
+   independent autopilots' are, and a tick must not turn that into bursts of N/5 vehicles.
 
 System ids: vehicle ``i`` has ``1 + (sysid_base - 1 + i) mod 255`` -- beyond 255 vehicles the ids
 repeat; every vehicle has its own UDP port, so a ground station with one link per port still
@@ -53,6 +57,7 @@ from vehiclesim.position import position_hold
 log = logging.getLogger("vehiclesim")
 
 BATCH_MIN_FRAMES = 12  # "auto": fewer frames due in a tick go through pymavlink
+PACE_MIN_SLEEP_S = 5e-5  # paced telemetry: shorter waits are not slept (datagrams leave together)
 
 PX4_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (lat deg, lon deg, alt m)
 
@@ -95,6 +100,9 @@ class FleetConfig:
     report_interval_s: float = 10.0
     seed: int = 0
     telemetry_encoder: str = "auto"  # "auto", "batch" (numpy) or "pymavlink" (reference)
+    # in real time (run, not lockstep): each vehicle's datagram of a tick leaves at its own phase
+    # within the tick, as independent autopilots' do; False: all at the tick's end (see _tick)
+    pace_telemetry: bool = True
 
     def sysid(self, i: int) -> int:
         """System id of vehicle ``i`` (1..255, wrapping past 255)."""
@@ -233,6 +241,11 @@ class Fleet:
         self._stop = threading.Event()
         self.late_ticks = 0
         self.max_lag_s = 0.0
+        self.pacing = False  # set by run(): see FleetConfig.pace_telemetry and _send_paced
+        # datagrams of the last tick waiting for their phase: (fraction of the tick, vehicle,
+        # concatenated frames, frame count)
+        self._paced: list[tuple[float, int, bytes | memoryview, int]] = []
+        self._overshoot_s = 85e-6  # how late a sleep wakes (measured as the fleet runs)
         for i in range(n):
             self._refresh_status(i)
 
@@ -471,10 +484,19 @@ class Fleet:
         self.battery_used_mah += self.battery_a * self.dt_s / 3.6
 
     def _send_telemetry(self, now: float) -> None:
+        """Send (or, when :attr:`pacing`, queue for :meth:`_send_paced`) the due telemetry."""
+        before = self.schedule.next_s  # due() replaces the array: these stay the due times
         due = self.schedule.due(now)
         due &= self.remote_known[:, None]
         eps = self.endpoints
         frames = int(np.count_nonzero(due))
+        phase: list[float] | None = None
+        if self.pacing and frames:
+            # the fraction of the tick (now - dt, now] at which each vehicle's first due stream
+            # fell due: its datagram leaves at that fraction of the time to the next tick
+            first = np.where(due, before, np.inf).min(axis=1)
+            phase = np.clip((first - (now - self.dt_s)) / self.dt_s, 0.0, 1.0).tolist()
+        paced = self._paced
         if frames >= self._batch_min:
             if frames:
                 packed = tel.pack_due(
@@ -488,17 +510,10 @@ class Fleet:
                     packed.count.tolist(),
                     strict=True,
                 ):
-                    ep = eps[i]
-                    if ep.out:
-                        ep.flush(mv[a:b], k)
+                    if phase is not None:
+                        paced.append((phase[i], i, mv[a:b], k))
                         continue
-                    try:  # Endpoint.send_block, inlined: one datagram per vehicle and tick
-                        ep.sock.sendto(mv[a:b], ep._remote)
-                    except OSError:
-                        ep.counters["send_error"] += 1
-                        continue
-                    ep.sent_datagrams += 1
-                    ep.sent_frames += k
+                    self._send_datagram(eps[i], mv[a:b], k)
         elif frames:
             rows = np.flatnonzero(due.any(axis=1))
             if len(rows):
@@ -506,13 +521,63 @@ class Fleet:
                 for i in rows.tolist():
                     ep = eps[i]
                     st = self.statuses[i]
-                    for k in np.flatnonzero(due[i]).tolist():
+                    cols = np.flatnonzero(due[i]).tolist()
+                    if phase is not None:
+                        block = b"".join(
+                            ep.pack(tel.build(tel.STREAMED[k], i, snap, ep.tx, st)) for k in cols
+                        )
+                        paced.append((phase[i], i, block, len(cols)))
+                        continue
+                    for k in cols:
                         ep.send(tel.build(tel.STREAMED[k], i, snap, ep.tx, st))
         pending = self._pending
         if pending:
             for i in sorted(pending):  # the others have nothing queued
                 eps[i].flush()
             pending.clear()
+
+    @staticmethod
+    def _send_datagram(ep: Endpoint, block: bytes | memoryview, frames: int) -> None:
+        """One vehicle's telemetry of a tick: after its queued frames, else alone in a datagram."""
+        if ep.out:
+            ep.flush(block, frames)
+            return
+        try:  # Endpoint.send_block, inlined: one datagram per vehicle and tick
+            ep.sock.sendto(block, ep._remote)  # type: ignore[arg-type]
+        except OSError:
+            ep.counters["send_error"] += 1
+            return
+        ep.sent_datagrams += 1
+        ep.sent_frames += frames
+
+    def _send_paced(self, start_wall_s: float, end_wall_s: float) -> None:
+        """Send the queued datagrams of the last tick spread over ``[start, end)`` (perf_counter
+        seconds), each at ``start + phase (end - start)``, in phase order.
+
+        Why: the schedule staggers the vehicles' phases over the 50 Hz period (independent
+        autopilots each send on their own clock), but a physics tick (4 ms at 250 Hz) would send
+        all the datagrams due in it at once: bursts of N/5 vehicles within ~0.1 ms, which a
+        ground station must queue. The state sent is the tick's (at most one tick old, as a real
+        autopilot's mavlink thread sends the latest estimate). Each sleep is shortened by the
+        running estimate of how late sleeps wake (EWMA, 0.1); sleeps shorter than
+        ``PACE_MIN_SLEEP_S`` are not taken (their datagrams leave together), so a tick costs at
+        most ``dt / PACE_MIN_SLEEP_S`` sleeps. ``end <= start`` (the tick overran): all at once.
+        """
+        paced, self._paced = self._paced, []
+        paced.sort(key=lambda item: item[0])
+        eps = self.endpoints
+        span = end_wall_s - start_wall_s
+        for phase, i, block, k in paced:
+            if span > 0:
+                # a sleep wakes ~85 us late here (the kernel's timer slack and the wake-up):
+                # ask for the wait less the running estimate of that overshoot
+                wait = start_wall_s + phase * span - time.perf_counter() - self._overshoot_s
+                if wait >= PACE_MIN_SLEEP_S:
+                    t0 = time.perf_counter()
+                    time.sleep(wait)
+                    late = time.perf_counter() - t0 - wait
+                    self._overshoot_s += 0.1 * (min(late, 1e-3) - self._overshoot_s)
+            self._send_datagram(eps[i], block, k)
 
     def _fallback(self, msg_id: int, i: int, seq: int) -> bytes:
         """One frame packed by pymavlink (messages without a batch layout)."""
@@ -541,11 +606,14 @@ class Fleet:
         t0_wall = time.perf_counter()
         t0_sim = self.now_s
         end = math.inf if duration_s is None else self.now_s + duration_s
+        self.pacing = cfg.pace_telemetry and not cfg.lockstep
         while not self._stop.is_set() and self.now_s < end - 1e-9:
             self._tick()
             if cfg.lockstep:
                 continue
             target = t0_wall + (self.now_s - t0_sim) / cfg.realtime_factor
+            if self._paced:
+                self._send_paced(time.perf_counter(), target)
             lag = time.perf_counter() - target
             if lag < 0:
                 time.sleep(-lag)

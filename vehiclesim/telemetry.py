@@ -55,6 +55,7 @@ SENSOR_BITS = (
 )
 SENSOR_BITS |= 0x2000000  # battery
 PREARM_BIT = 0x10000000
+GOLDEN_FRACTION = (math.sqrt(5.0) - 1.0) / 2.0  # 1 / golden ratio: the vehicles' phase step
 
 
 class Schedule:
@@ -67,9 +68,11 @@ class Schedule:
             if msg_id in COLUMN and rate > 0:
                 self.default_interval_s[COLUMN[msg_id]] = 1.0 / rate
         self.interval_s = np.tile(self.default_interval_s, (n, 1))
-        # stagger the vehicles' phases over a whole 50 Hz period (20 ms: five 4 ms physics
-        # ticks), so that they do not all send on the same tick, as independent autopilots
-        phase = (np.arange(n)[:, None] * 0.0037) % 1.0
+        # stagger the vehicles' phases over a whole 50 Hz period, as independent autopilots':
+        # vehicle i at the fraction (i / golden ratio) mod 1 of it, a low-discrepancy sequence
+        # (any first n vehicles are spread evenly: no two closer than ~0.38 / n of the period).
+        # Before, 0.0037 i put the first 50 vehicles within 3.7 ms, one burst every 20 ms.
+        phase = (np.arange(n)[:, None] * GOLDEN_FRACTION) % 1.0
         self.next_s = t0_s + np.where(np.isfinite(self.interval_s), phase * 0.02, np.inf)
 
     def set_interval(self, i: int, msg_id: int, interval_s: float, now_s: float) -> None:
