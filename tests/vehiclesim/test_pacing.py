@@ -59,9 +59,7 @@ def _arrivals(pace: bool) -> tuple[np.ndarray, list[int]]:
     base = free_udp_block(N)
     for i, s in enumerate(socks):
         s.bind(("127.0.0.1", base + i))
-    cfg = FleetConfig(
-        count=N, bind_port_base=0, remote_port_base=base, pace_telemetry=pace, seed=1
-    )
+    cfg = FleetConfig(count=N, bind_port_base=0, remote_port_base=base, pace_telemetry=pace, seed=1)
     fleet = Fleet(cfg)
     th = threading.Thread(target=fleet.run, daemon=True)
     ep = select.epoll()
