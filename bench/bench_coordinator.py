@@ -48,11 +48,12 @@ short):
   (evenly spread, so the sampling's own cost stays bounded); for each new (vehicle, seq) the age
   is ``received_s - stamp_s`` (both ``time.monotonic``). Every agent is hosted here, so this is
   the in-process hand-over (coordinator.runtime.supervisor.publish_state), not Zenoh;
-* Zenoh state age: a second Zenoh session in this process (its own peer, connected to the
+* Zenoh state age: a Zenoh session in a process of its own (a peer connected to the
   coordinator's over tcp/127.0.0.1, as another host's agent would be) subscribes to
   ``ZENOH_SAMPLE`` vehicles' state keys (evenly spread); the age is the callback's
-  ``time.monotonic() - stamp_s`` (the transport and Zenoh's thread hand-over, GIL waits
-  included, without an asyncio hop);
+  ``time.monotonic() - stamp_s`` (CLOCK_MONOTONIC, one clock for both processes): from the
+  agent's sample time through its loop, the put, the transport and Zenoh's thread hand-over,
+  without an asyncio hop;
 * vehiclesim: its CPU share and the ATTITUDE rate the coordinator receives (>= 47.5 Hz for every
   vehicle means the simulator keeps up).
 
@@ -83,6 +84,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import textwrap
 import threading
 import time
 from collections.abc import Iterator
@@ -103,9 +105,8 @@ ALTITUDE_M = 1.0
 FLYING = (3, 10, 100)
 PARKED_GROW = (250, 500, 1000)
 AGE_SAMPLE = 100
-#: vehicles whose state the second Zenoh session subscribes to (its callbacks take the GIL from
-#: the loop: 100 of them at 50 Hz cost the loop a fifth of its core)
-ZENOH_SAMPLE = 10
+#: vehicles whose state the Zenoh age probe (its own process) subscribes to
+ZENOH_SAMPLE = 20
 #: a size that did not hold while its loop thread waited this share of the window for a CPU
 #: (other processes on the cores) is measured once more
 CONTENDED = 0.10
@@ -682,40 +683,69 @@ async def _measure(
                 res.error = f"teardown: {_describe(exc)}"
 
 
+_PROBE = textwrap.dedent(
+    """
+    import json, math, sys, time
+    from coordinator.bus.codec import VehicleStateMsg, decode_as
+    from coordinator.bus.keys import SwarmKeys
+    from coordinator.bus.session import open_session
+    loopback, endpoint, swarm, n, sample = sys.argv[1:6]
+    n, sample = int(n), int(sample)
+    samples = []
+    session = open_session(loopback, listen=[], connect=[endpoint])
+    keys = SwarmKeys(swarm)
+
+    def on_sample(s):
+        t = time.monotonic()
+        try:
+            msg = decode_as(s.payload.to_bytes(), VehicleStateMsg)
+        except Exception:
+            return
+        samples.append((t, t - msg.stamp_s))
+
+    step = max(1, math.ceil(n / sample))
+    subs = [session.declare_subscriber(keys.state(str(i + 1)), on_sample)
+            for i in range(0, n, step)]
+    print("ready", flush=True)
+    sys.stdin.read()  # until the bench closes our stdin
+    for sub in subs:
+        sub.undeclare()
+    got = list(samples)
+    session.close()
+    print(json.dumps(got), flush=True)
+    """
+)
+
+
 class _ZenohAgeProbe:
-    """A second Zenoh session subscribed to at most ``AGE_SAMPLE`` vehicles' state keys (module
-    docstring): records ``(t_rx, t_rx - stamp_s)`` in Zenoh's callback thread."""
+    """A Zenoh session in its own process (as another host's agent would be), subscribed to at
+    most ``ZENOH_SAMPLE`` vehicles' state keys (module docstring): records ``(t_rx, t_rx -
+    stamp_s)`` in Zenoh's callback thread (``time.monotonic`` is the system's CLOCK_MONOTONIC,
+    the same in both processes). In its own process its callbacks neither wait for the
+    coordinator's GIL nor take it from the loop (an in-process second session did both: its
+    ages included the loop's GIL holds, and 100 subscriptions cost the loop a fifth of a core)."""
 
     def __init__(self, endpoint: str, swarm: str, n: int) -> None:
-        from coordinator.bus.codec import VehicleStateMsg, decode_as
-        from coordinator.bus.keys import SwarmKeys
-        from coordinator.bus.session import open_session
-
-        self.samples: list[tuple[float, float]] = []
-        self.session = open_session(LOOPBACK, listen=[], connect=[endpoint])
-        keys = SwarmKeys(swarm)
-        step = max(1, math.ceil(n / ZENOH_SAMPLE))
-        append = self.samples.append
-
-        def on_sample(sample: object) -> None:
-            t = time.monotonic()
-            try:
-                msg = decode_as(sample.payload.to_bytes(), VehicleStateMsg)  # type: ignore[attr-defined]
-            except Exception:
-                return
-            append((t, t - msg.stamp_s))
-
-        self.subs = [
-            self.session.declare_subscriber(keys.state(str(i + 1)), on_sample)
-            for i in range(0, n, step)
-        ]
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", _PROBE, str(LOOPBACK), endpoint, swarm, str(n),
+             str(ZENOH_SAMPLE)],
+            cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline()
+        if line.strip() != "ready":
+            raise RuntimeError(f"Zenoh age probe did not start: {line!r}")
 
     def close(self) -> list[tuple[float, float]]:
-        with contextlib.suppress(Exception):
-            for sub in self.subs:
-                sub.undeclare()
-            self.session.close()
-        return list(self.samples)
+        try:
+            out, _ = self.proc.communicate("", timeout=20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            return []
+        try:
+            return [tuple(x) for x in json.loads(out.strip().splitlines()[-1])]  # type: ignore[misc]
+        except (ValueError, IndexError):
+            return []
 
 
 def _describe(exc: BaseException) -> str:

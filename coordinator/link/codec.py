@@ -20,13 +20,16 @@ headers, CRC per frame); valid frames are fast-decoded (hot ones), counted only 
 :attr:`Codec.wanted`) or decoded by pymavlink's ``decode``; from the first odd frame (bad CRC or
 prefix, signed, unknown id, truncated) the rest of the datagram goes to pymavlink's robust parser,
 so BAD_DATA, truncation and sequence-gap counts equal the pure-pymavlink path exactly. The hot
-messages (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED) are decoded
-by :func:`fast_decode_frame` from their fixed layout (MAVLink 2, unsigned) into small named tuples
-with pymavlink's field names and ``get_type()``/``get_srcSystem()``/``get_srcComponent()``, and
-SET_ATTITUDE_TARGET is encoded by :meth:`Codec.encode_set_attitude_target` without building a
-pymavlink message. Both are byte-for-byte equal to pymavlink (tests/link/test_codec.py), including
-MAVLink 2's truncation of trailing zero bytes of the payload (kept >= 1 byte) on encode and the
-zero re-extension on decode. Everything else goes through pymavlink.
+messages (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED) are decoded by
+:func:`fast_decode_frame` (and the walk) from their fixed layout (MAVLink 2, unsigned) into small
+named tuples with pymavlink's field names and ``get_type()``/``get_srcSystem()``/
+``get_srcComponent()``, and SET_ATTITUDE_TARGET is encoded by
+:meth:`Codec.encode_set_attitude_target` without building a pymavlink message. Both are
+byte-for-byte equal to pymavlink (tests/link/test_codec.py), including MAVLink 2's truncation of
+trailing zero bytes of the payload (kept >= 1 byte) on encode and the zero re-extension on decode.
+The walk also decodes HEARTBEAT, SYS_STATUS and EXTENDED_SYS_STATE (scalar fields only) into named
+tuples built from pymavlink's own layout of them (``ordered_fieldnames`` and the struct format).
+Everything else goes through pymavlink.
 
 CRC is CRC-16/MCRF4XX seeded 0xFFFF over header[1:] + payload + crc_extra; ``fastcrc`` when
 installed, else ``binascii.crc_hqx`` on bit-reversed bytes (the reflected CRC identity).
@@ -36,6 +39,7 @@ from __future__ import annotations
 
 import binascii
 import struct
+from collections import namedtuple
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -199,6 +203,42 @@ _WALK: dict[int, tuple[bytes, struct.Struct | None, type | None]] = {
 }
 for _id, (_unpacker, _extra, _cls, _n) in _FAST.items():
     _WALK[_id] = (bytes((_extra,)), _unpacker, _cls)
+
+
+def _plain_tuple_type(cls: Any) -> type:
+    """A named tuple for a pymavlink message class of scalar fields only: the fields in wire
+    order (pymavlink's ``ordered_fieldnames``, what its struct unpacks), then ``srcSystem``,
+    ``srcComponent``; ``get_type()``/``get_srcSystem()``/``get_srcComponent()`` as pymavlink's."""
+    fmt = cls.unpacker.format
+    if any(cls.array_lengths) or "s" in fmt or "c" in fmt:
+        raise ValueError(f"{cls.msgname}: arrays or strings have no plain layout")
+    msgname = cls.msgname
+    base = namedtuple(  # type: ignore[misc]
+        "Fast" + msgname.title().replace("_", ""), [*cls.ordered_fieldnames, "srcSystem",
+                                                    "srcComponent"]
+    )  # fmt: skip
+    return type(
+        base.__name__,
+        (base,),
+        {
+            "__slots__": (),
+            "__doc__": f"{msgname} ({cls.id}) decoded from its fixed layout (see module doc).",
+            "get_type": lambda self: msgname,
+            "get_srcSystem": lambda self: self.srcSystem,
+            "get_srcComponent": lambda self: self.srcComponent,
+        },
+    )
+
+
+# the low-rate status messages every vehicle sends (1-5 Hz each): decoded by the walk too, so
+# that no telemetry frame of a vehicle goes through pymavlink's decode (8-9 us a message)
+for _cls in (
+    mavlink.MAVLink_heartbeat_message,
+    mavlink.MAVLink_sys_status_message,
+    mavlink.MAVLink_extended_sys_state_message,
+):
+    _WALK[_cls.id] = (bytes((_cls.crc_extra,)), struct.Struct(_cls.unpacker.format),
+                      _plain_tuple_type(_cls))  # fmt: skip
 _tuple_new = tuple.__new__
 _SAT_ID = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 _SAT = struct.Struct("<IffffffffBBB")

@@ -8,9 +8,15 @@ UDP
     One fixed socket per vehicle: PX4 answers only the first address that spoke to it. We do not
     use ``loop.create_datagram_endpoint``: its transport calls ``recvfrom(256 KiB)`` for every
     datagram, and allocating that buffer costs 18-40 us per datagram against 3-4 us for a small one
-    (bench/bench_link.py measures both in the same run). :class:`UdpTransport` registers the socket
-    with ``loop.add_reader`` and drains up to ``max_batch`` datagrams of at most ``RECV_SIZE`` bytes
-    per wake-up. ``udpin`` binds HOST:PORT and replies to the address that sent the last datagram
+    (bench/bench_link.py measures both in the same run). Every UDP socket of an event loop is
+    registered with one :class:`UdpReactor`: an epoll set whose own descriptor is the loop's only
+    reader for them. A wake-up drains every ready socket (up to ``max_batch`` datagrams of at most
+    ``RECV_SIZE`` bytes each) in one callback, then runs what was queued with
+    :func:`call_after_drain` (the agent group's steps): one loop iteration per wake-up instead
+    of one asyncio handle per ready socket plus a ``call_soon`` iteration for the steps. Measured
+    here with 100 sockets, one datagram in and one out per socket and 20 ms tick: 11.0 -> 7.7 us
+    per socket-tick when the datagrams come in bursts, 34.7 -> 23.5 us when each wakes the loop
+    alone. ``udpin`` binds HOST:PORT and replies to the address that sent the last datagram
     (pymavlink's behaviour); ``udpout`` binds an ephemeral port and sends to HOST:PORT.
 TCP
     ``asyncio.open_connection`` and a reader task.
@@ -31,6 +37,7 @@ import termios
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import ClassVar
 
 from coordinator.errors import ConfigError, FormupError
 from coordinator.link.connection import ConnectionSpec
@@ -83,6 +90,90 @@ class Transport:
         return None
 
 
+class UdpReactor:
+    """One epoll set for the UDP sockets of one event loop (see the module docstring).
+
+    Level-triggered: a socket left with datagrams (more than ``max_batch``) is reported again at
+    the next wake-up, so one busy vehicle cannot starve the others.
+    """
+
+    _by_loop: ClassVar[dict[int, UdpReactor]] = {}  # id(loop) -> its reactor
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        self.loop = loop
+        self.epoll = select.epoll()
+        self._ready: dict[int, Callable[[], None]] = {}
+        self._after: list[Callable[[], None]] = []
+        self.draining = False
+        self.wakeups = 0
+        loop.add_reader(self.epoll.fileno(), self._wake)
+
+    @classmethod
+    def of(cls, loop: asyncio.AbstractEventLoop) -> UdpReactor:
+        """The loop's reactor (made on first use; a closed loop's is replaced)."""
+        r = cls._by_loop.get(id(loop))
+        if r is None or r.loop is not loop or r.epoll.closed:
+            r = cls._by_loop[id(loop)] = cls(loop)
+        return r
+
+    @classmethod
+    def current(cls) -> UdpReactor | None:
+        """The running loop's reactor, if it has one (None outside a loop)."""
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:
+            return None
+        r = cls._by_loop.get(id(loop))
+        return r if r is not None and r.loop is loop else None
+
+    def register(self, fd: int, on_ready: Callable[[], None]) -> None:
+        self._ready[fd] = on_ready
+        self.epoll.register(fd, select.EPOLLIN)
+
+    def unregister(self, fd: int) -> None:
+        if self._ready.pop(fd, None) is not None:
+            with contextlib.suppress(OSError, ValueError):
+                self.epoll.unregister(fd)
+        if not self._ready:  # the last socket: give the descriptor back
+            self.close()
+
+    def close(self) -> None:
+        if self.epoll.closed:
+            return
+        if not self.loop.is_closed():
+            with contextlib.suppress(Exception):
+                self.loop.remove_reader(self.epoll.fileno())
+        self.epoll.close()
+        if UdpReactor._by_loop.get(id(self.loop)) is self:
+            del UdpReactor._by_loop[id(self.loop)]
+
+    def _wake(self) -> None:
+        self.wakeups += 1
+        ready = self._ready
+        self.draining = True
+        try:
+            for fd, _ in self.epoll.poll(0, 1024):
+                fn = ready.get(fd)
+                if fn is not None:
+                    fn()
+        finally:
+            self.draining = False
+            after, self._after = self._after, []
+            for fn in after:
+                fn()
+
+
+def call_after_drain(fn: Callable[[], None]) -> None:
+    """Run ``fn`` once the current wake-up of the UDP reactor has read every ready socket, or,
+    when not called from inside a drain (TCP, serial, a timer), at the loop's next iteration
+    (``call_soon``). The caller keeps ``fn`` from being queued twice."""
+    r = UdpReactor.current()
+    if r is not None and r.draining:
+        r._after.append(fn)
+    else:
+        asyncio.get_running_loop().call_soon(fn)
+
+
 class UdpTransport(Transport):
     """One UDP socket per vehicle with a small per-datagram receive buffer (see module doc)."""
 
@@ -99,6 +190,7 @@ class UdpTransport(Transport):
         self.sock: socket.socket | None = None
         self.peer: tuple[str, int] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._reactor: UdpReactor | None = None
 
     async def open(self) -> None:
         self._loop = asyncio.get_running_loop()
@@ -125,7 +217,8 @@ class UdpTransport(Transport):
             sock.bind(("::", 0) if family == socket.AF_INET6 else ("0.0.0.0", 0))
             self.peer = addr[:2]
         self.sock = sock
-        self._loop.add_reader(sock.fileno(), self._read_ready)
+        self._reactor = UdpReactor.of(self._loop)
+        self._reactor.register(sock.fileno(), self._read_ready)
 
     @property
     def local_address(self) -> tuple[str, int] | None:
@@ -165,8 +258,9 @@ class UdpTransport(Transport):
     def close(self) -> None:
         super().close()
         if self.sock is not None:
-            if self._loop is not None and not self._loop.is_closed():
-                self._loop.remove_reader(self.sock.fileno())
+            if self._reactor is not None:
+                self._reactor.unregister(self.sock.fileno())
+                self._reactor = None
             self.sock.close()
             self.sock = None
 

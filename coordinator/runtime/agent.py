@@ -468,10 +468,12 @@ class Agent:
         self.seq += 1
         # OFFBOARD: the formation law flies this vehicle (the coordinator waits for it)
         flags = self._flags_armed if armed else self._flags
+        # stamped with the sample time of its data (the newest telemetry's receive time, as the
+        # bus codec's time base says), so a receiver's now - stamp_s includes this loop's latency
         state = trusted(
             VehicleStateMsg,
             (
-                self.vehicle_id, self.seq, sent_s, pos_ned_m, vel_ned_mps, euler_rad, xi, xi_dot,
+                self.vehicle_id, self.seq, t_rx, pos_ned_m, vel_ned_mps, euler_rad, xi, xi_dot,
                 flags,
             ),
         )  # fmt: skip

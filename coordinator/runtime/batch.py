@@ -18,9 +18,10 @@ run), and each cycle runs once, either
 * on its telemetry: the link calls :meth:`AgentGroup.notify` after every datagram that carried
   attitude or position; when the cycle is open (``now >= due - EARLY_S``) and both the position
   and the attitude are newer than what the agent's last step read, the agent is stepped at the
-  end of this loop iteration (``loop.call_soon``: every agent whose telemetry came in the same
-  iteration in one flush). The loop latency is then the loop's own delay, not the wait for a
-  tick; or
+  end of this wake-up (:func:`coordinator.link.transport.call_after_drain`: once the UDP
+  reactor has read every ready socket, so every agent whose telemetry came in the same wake-up
+  is in one flush; ``call_soon`` for the other transports). The loop latency is then the
+  loop's own delay, not the wait for a tick; or
 * on the timer at ``due`` (telemetry late or lost: the step reads the newest state there is).
   One task holds a heap of ``(due, index, k)``; an entry whose cycle already ran on telemetry is
   dropped when it comes up. Agents due within ``BIN_S`` of a wake-up run in it.
@@ -59,6 +60,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from coordinator.link.transport import call_after_drain
 from coordinator.runtime.clock import Clock
 
 if TYPE_CHECKING:
@@ -293,7 +295,7 @@ class AgentGroup:
         self._pending.append(index)
         if not self._flush_scheduled:
             self._flush_scheduled = True
-            asyncio.get_running_loop().call_soon(self._flush)
+            call_after_drain(self._flush)
 
     def _flush(self) -> None:
         """Step every agent whose telemetry came in during the last loop iteration."""

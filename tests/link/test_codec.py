@@ -188,6 +188,13 @@ def _vehiclesim_tick(mav: mavlink.MAVLink, k: int, rng: np.random.Generator) -> 
         msgs.append(mavlink.MAVLink_heartbeat_message(2, 12, 0x59, 6 << 16, 3, 3))
         msgs.append(mavlink.MAVLink_extended_sys_state_message(0, 2))
         msgs.append(mavlink.MAVLink_command_ack_message(511, 0, 0, 0, 255, 190))
+    if k % 4 == 0:  # with the MAVLink 2 extension fields, and with them zero (truncated)
+        ext = (0x4000000 | k, 0, 0) if k % 8 == 0 else (0, 0, 0)
+        msgs.append(
+            mavlink.MAVLink_sys_status_message(
+                0x3F, 0x3F, 0x2F, 250, 12150, -1, 87, 0, 3, 0, 0, 0, 0, *ext
+            )
+        )
     return [_pack(mav, m) for m in msgs]
 
 
@@ -213,11 +220,12 @@ def test_multi_frame_datagrams_decode_field_for_field_like_pymavlink(seed: int) 
     mav = _peer(sysid=3)
     datagrams = [b"".join(_vehiclesim_tick(mav, k, rng)) for k in range(12)]
     fast, slow, got_fast, got_slow = _feed_both(datagrams)
-    assert len(got_slow) == 12 * 6 + 4 * 3
+    assert len(got_slow) == 12 * 6 + 4 * 3 + 3
     _assert_same(got_fast, got_slow)
     _same_counters(fast, slow)
-    # every ATTITUDE / ATTITUDE_QUATERNION / LOCAL_POSITION_NED took the fast path
-    assert fast.counters.fast_frames_in == 12 * 4
+    # every ATTITUDE / ATTITUDE_QUATERNION / LOCAL_POSITION_NED, HEARTBEAT, EXTENDED_SYS_STATE and
+    # SYS_STATUS took the fast path (GLOBAL_POSITION_INT, ATTITUDE_TARGET, COMMAND_ACK did not)
+    assert fast.counters.fast_frames_in == 12 * 4 + 4 * 2 + 3
     assert slow.counters.fast_frames_in == 0
 
 
@@ -282,7 +290,7 @@ def test_mavlink1_frames_are_walked_and_decoded() -> None:
     ]  # fmt: skip
     _assert_same(got_fast, got_slow)
     _same_counters(fast, slow)
-    assert fast.counters.fast_frames_in == 3
+    assert fast.counters.fast_frames_in == 4  # the HEARTBEAT too
 
 
 def test_unwanted_messages_are_counted_not_decoded() -> None:
@@ -294,9 +302,9 @@ def test_unwanted_messages_are_counted_not_decoded() -> None:
     got = [m for d in datagrams for m in codec.feed_datagram(d)]
     assert sorted({m.get_type() for m in got}) == ["ATTITUDE", "HEARTBEAT", "LOCAL_POSITION_NED"]
     c = codec.counters
-    assert c.skipped == {31: 6, 33: 6, 83: 6, 245: 2, 77: 2}
-    assert c.skipped_frames == 22
-    assert c.frames_in == len(got) + 22 == 6 * 6 + 2 * 3
+    assert c.skipped == {31: 6, 33: 6, 83: 6, 245: 2, 77: 2, 1: 2}
+    assert c.skipped_frames == 24
+    assert c.frames_in == len(got) + 24 == 6 * 6 + 2 * 3 + 2
     assert c.bad_data == 0 and c.lost_frames == 0
 
 
