@@ -51,6 +51,8 @@ _STX2 = 0xFD
 _STX1 = 0xFE
 _HDR2 = struct.Struct("<BBBBBBBHB")  # stx len incompat compat seq sys comp msgid_lo16 msgid_hi8
 _CRC = struct.Struct("<H")
+_HEAD2 = struct.Struct("<xBBxBBBHB")  # of a v2 frame: len incompat seq sys comp msgid_lo16 _hi8
+_HEAD1 = struct.Struct("<xBBBBB")  # of a v1 frame: len seq sys comp msgid
 
 _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
 
@@ -349,22 +351,25 @@ class Codec:
         specs = _WALK
         wanted = self.wanted
         last_seq = c.last_seq
+        head2, head1 = _HEAD2.unpack_from, _HEAD1.unpack_from
+        frames = fast = lost = 0  # written back to the counters once per datagram
         while i < n:
             stx = data[i]
             if stx == _STX2:
-                if n - i < 12 or data[i + 2]:
+                if n - i < 12:
                     break
-                end = i + data[i + 1] + 12
-                msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+                plen, incompat, seq, sysid, compid, id_lo, id_hi = head2(data, i)
+                if incompat:
+                    break
+                end = i + plen + 12
+                msgid = id_lo | (id_hi << 16)
                 p0 = i + 10
-                seq, src = data[i + 4], (data[i + 5], data[i + 6])
             elif stx == _STX1:
                 if n - i < 8:
                     break
-                end = i + data[i + 1] + 8
-                msgid = data[i + 5]
+                plen, seq, sysid, compid, msgid = head1(data, i)
+                end = i + plen + 8
                 p0 = i + 6
-                seq, src = data[i + 2], (data[i + 3], data[i + 4])
             else:
                 break
             if end > n:
@@ -377,14 +382,15 @@ class Codec:
                 data[end - 2] | (data[end - 1] << 8)
             ):
                 break
+            src = (sysid, compid)
             # sequence accounting (CodecCounters.note_seq inlined)
             last = last_seq.get(src)
             last_seq[src] = seq
             if last is not None:
                 gap = (seq - last - 1) & 0xFF
                 if 0 < gap < 128:
-                    c.lost_frames += gap
-            c.frames_in += 1
+                    lost += gap
+            frames += 1
             if wanted is not None and msgid not in wanted:
                 sk = c.skipped
                 sk[msgid] = sk.get(msgid, 0) + 1
@@ -395,14 +401,17 @@ class Codec:
                 else:
                     vals = unpacker.unpack(bytes(mv[p0 : end - 2]).ljust(size, b"\x00"))
                 out.append(_tuple_new(cls, vals + src))
-                c.fast_frames_in += 1
+                fast += 1
             else:
                 try:
                     out.append(self.mav.decode(bytearray(mv[i:end])))
                 except mavlink.MAVError:  # pragma: no cover - CRC and length already checked
-                    c.frames_in -= 1
+                    frames -= 1
                     c.bad_data += 1
             i = end
+        c.frames_in += frames
+        c.fast_frames_in += fast
+        c.lost_frames += lost
         return out, i
 
     def feed_stream(self, data: bytes) -> list[MAVLinkMessage]:

@@ -276,7 +276,8 @@ class Autopilot:
         return AttitudeTarget(tuple(last[0]), float(last[1]), last[2])  # type: ignore[arg-type]
 
     def _feed_hover_estimate(self) -> None:
-        if not self.config.estimate_hover or self._target is None:
+        last = self._last  # the previous target (not the _target property: no object built)
+        if not self.config.estimate_hover or last is None:
             return
         s = self.link.state
         if s.t_position_s == self._state_t_used_s or not s.has_position or not s.has_attitude:
@@ -287,7 +288,7 @@ class Autopilot:
             s.landed_state == 0 and -s.pos_ned_m[2] > 0.5
         )
         self.hover.update(
-            s.t_position_s, -s.vel_ned_mps[2], self.thrust_raw(self._target.thrust_norm),
+            s.t_position_s, -s.vel_ned_mps[2], self.thrust_raw(float(last[1])),
             math.cos(roll) * math.cos(pitch), airborne,
         )  # fmt: skip
 

@@ -130,7 +130,11 @@ class StateTracker:
 
     def update(self, msg: MAVLinkMessage, t_s: float) -> bool:
         """Fold one message received at monotonic time ``t_s``; False if not a state message."""
-        h = self._handlers.get(msg.get_type())
+        return self.fold(msg.get_type(), msg, t_s)
+
+    def fold(self, mtype: str, msg: MAVLinkMessage, t_s: float) -> bool:
+        """:meth:`update` for a caller that has the message's type already."""
+        h = self._handlers.get(mtype)
         if h is None:
             return False
         h(msg, t_s)

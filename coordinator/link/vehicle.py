@@ -312,7 +312,7 @@ class VehicleLink:
             counts[mtype] = counts.get(mtype, 0) + 1
             if mtype in _TELEMETRY:
                 telemetry = True
-            if not tracker.update(m, now):
+            if not tracker.fold(mtype, m, now):
                 h = self._handlers.get(mtype)
                 if h is not None:
                     h(m)
