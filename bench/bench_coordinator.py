@@ -20,7 +20,11 @@ N link sockets + N simulator sockets + Zenoh's must fit.
 Two modes
 ---------
 * **flying** (N = 3, 10, 100): the mission as ``formup run`` flies it: arm, take off, the form
-  step; the window starts ``WARM_S`` after the mission clock.
+  step; the window starts ``WARM_S`` after the mission clock. vehiclesim sends each vehicle's
+  telemetry at its own phase (as independent autopilots do); the row **burst** flies
+  ``BURST_N`` once more with ``--burst-telemetry`` (all the datagrams of a 4 ms physics tick
+  together, ~N/5 vehicles at once): the worst case for the latency, and the cheapest for the
+  loop's CPU (a wake-up serves many vehicles).
 * **parked** (N = 100, 250, 500, 1000): the same composition built with no steps and
   ``auto_takeoff=False``; the vehicles stay disarmed on the ground, streaming ATTITUDE +
   LOCAL_POSITION_NED at 50 Hz (requested by the supervisor on connect). Once every vehicle is
@@ -60,7 +64,8 @@ short):
 "Held" = < 1 % ticks missed, loop thread < 95 % CPU, and the simulator kept up. The parked sizes
 grow (250, 500, 1000) while the previous held and stop at the first that does not, naming what
 limited it (loop CPU, missed ticks, the simulator, or a failure such as the swarm file's
-validation); if parked 100 did not hold, sizes below it are bisected.
+validation), after one more size halfway back to the last that held; if parked 100 did not hold,
+sizes below it are bisected.
 
 Baselines measured in the same run: pymavlink decode (ATTITUDE + LOCAL_POSITION_NED) + encode
 (SET_ATTITUDE_TARGET) per vehicle-cycle, the link's fast codec for the same, the law step
@@ -112,9 +117,10 @@ ZENOH_SAMPLE = 20
 CONTENDED = 0.10
 # shorter landings so each size tears down in a couple of seconds (vehicle parameters)
 SIM_PARAMS = ("COM_DISARM_LAND=0.3", "MPC_LAND_SPEED=2.0")
-#: vehiclesim's telemetry: paced (each vehicle's datagram at its own phase, as independent
-#: autopilots send) or "--burst-telemetry" (a physics tick's datagrams together: the worst case)
-SIM_BURST = False
+#: the size measured once more with vehiclesim's ``--burst-telemetry`` (a physics tick's
+#: datagrams sent together: ~N/5 vehicles at once, the worst case a ground station sees; by
+#: default each vehicle's datagram leaves at its own phase, as independent autopilots send)
+BURST_N = 100
 
 
 # ---------------------------------------------------------------------------------------------
@@ -366,6 +372,7 @@ class RunResult:
 
     n: int
     parked: bool = False
+    burst: bool = False  # vehiclesim's --burst-telemetry
     ok: bool = False
     error: str = ""
     graph: str = ""
@@ -394,7 +401,7 @@ class RunResult:
 
     @property
     def mode(self) -> str:
-        return "parked" if self.parked else "flying"
+        return "parked" if self.parked else "burst" if self.burst else "flying"
 
     @property
     def event_frac(self) -> float:
@@ -502,7 +509,9 @@ def write_swarm(directory: Path, n: int, port_base: int, graph: str) -> tuple[Pa
     return mission, positions
 
 
-def start_sim(n: int, remote_base: int, bind_base: int, positions: list, err: object) -> object:
+def start_sim(
+    n: int, remote_base: int, bind_base: int, positions: list, err: object, burst: bool = False
+) -> object:
     """``python -m vehiclesim`` for ``n`` PX4-like vehicles; returns once it printed ready.
 
     A daemon thread drains its stdout (so the pipe never fills) and flags the ready line.
@@ -527,7 +536,7 @@ def start_sim(n: int, remote_base: int, bind_base: int, positions: list, err: ob
     ]
     for p in SIM_PARAMS:
         cmd += ["--param", p]
-    if SIM_BURST:
+    if burst:
         cmd.append("--burst-telemetry")
     sim = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=err, text=True)
     ready = threading.Event()
@@ -756,14 +765,17 @@ def _describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}"
 
 
-def run_swarm(n: int, parked: bool = False, profiler: cProfile.Profile | None = None) -> RunResult:
-    """Bring up ``n`` simulated vehicles and the coordinator; measure one window (see module)."""
+def run_swarm(
+    n: int, parked: bool = False, profiler: cProfile.Profile | None = None, burst: bool = False
+) -> RunResult:
+    """Bring up ``n`` simulated vehicles and the coordinator; measure one window (see module);
+    ``burst``: vehiclesim's ``--burst-telemetry``."""
     from coordinator import config
     from coordinator.bus.session import open_bus
     from coordinator.commands import swarmrun
 
     graph = "complete" if n <= 10 else "cycle"
-    res = RunResult(n, parked=parked, graph=graph)
+    res = RunResult(n, parked=parked, burst=burst, graph=graph)
     measure_s = MEASURE_LARGE_S if n >= LARGE_N else MEASURE_S
     with tempfile.TemporaryDirectory(prefix="formup-bench-") as tmp:
         d = Path(tmp)
@@ -778,7 +790,7 @@ def run_swarm(n: int, parked: bool = False, profiler: cProfile.Profile | None = 
                 remote_base, bind_base = ports, ports + n
                 mission_path, positions = write_swarm(d, n, remote_base, graph)
                 mission = config.load_mission(mission_path)  # before the simulator: fail fast
-                sim = start_sim(n, remote_base, bind_base, positions, err)
+                sim = start_sim(n, remote_base, bind_base, positions, err, burst)
                 endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
                 bus = open_bus(LOOPBACK, mission.swarm.name, listen=[endpoint], connect=[])
                 probe = _ZenohAgeProbe(endpoint, mission.swarm.name, n)
@@ -887,19 +899,21 @@ def main() -> None:
     results: list[RunResult] = []
     print(HEADER, flush=True)
 
-    def do(n: int, parked: bool) -> RunResult:
-        r = run_swarm(n, parked)
+    def do(n: int, parked: bool, burst: bool = False) -> RunResult:
+        r = run_swarm(n, parked, burst=burst)
         if r.ok and not r.held and r.runq_wait >= CONTENDED:
             print(_row(r) + "  <- contended, measured again", flush=True)
-            r = run_swarm(n, parked)
+            r = run_swarm(n, parked, burst=burst)
         results.append(r)
         print(_row(r), flush=True)
         return r
 
     flying = {n: do(n, False) for n in FLYING}
+    burst = do(BURST_N, False, burst=True)
     parked = {100: do(100, True)}
     stop_note = ""
     if parked[100].held:
+        last_held = 100
         for n in PARKED_GROW:
             r = do(n, True)
             parked[n] = r
@@ -907,7 +921,13 @@ def main() -> None:
                 stop_note = f"stopped at parked {n}: {r.limiter()}" + (
                     f" ({r.error})" if not r.ok else ""
                 )
+                mid = (last_held + n) // 2  # one step back between the last that held and this
+                if r.ok and n - last_held >= 100:
+                    rm = do(mid, True)
+                    parked[mid] = rm
+                    stop_note += f"; parked {mid} {'held' if rm.held else 'did not hold'}"
                 break
+            last_held = n
         else:
             stop_note = f"parked {PARKED_GROW[-1]} held: the largest size tried"
     else:  # bisect between the largest parked size that held and 100
@@ -959,10 +979,9 @@ def main() -> None:
                 "core, if nothing else ran on it"
             )
     lat99 = _pct(f100.latency_s, 99)
+    burst99 = _pct(burst.latency_s, 99)
     note100 = "" if f100.held else ", and 100 flying vehicles did not hold 50 Hz"
     aged = [r for r in results if r.held and r.zenoh_age_s]
-    worst_age = max(aged, key=lambda r: _pct(r.zenoh_age_s, 99), default=None)
-    age99 = _pct(worst_age.zenoh_age_s, 99) if worst_age else math.nan
     print("aims (issue #4):")
     print(
         f"  1000 vehicles at 50 Hz on one core, law + Zenoh: "
@@ -973,13 +992,20 @@ def main() -> None:
     )
     print(
         f"  loop latency p99 < 2 ms at 100 flying vehicles: "
-        f"{'met' if lat99 < 2e-3 else 'NOT met'} ({lat99 * 1e3:.2f} ms{note100}; each agent's "
-        "cycle runs on its telemetry's arrival, coordinator.runtime.batch)"
+        f"{'met' if lat99 < 2e-3 else 'NOT met'} ({lat99 * 1e3:.2f} ms{note100}; "
+        f"{burst99 * 1e3:.2f} ms with vehiclesim's bursts; each agent's cycle runs on its "
+        "telemetry's arrival, coordinator.runtime.batch)"
     )
+    met = [r for r in aged if _pct(r.zenoh_age_s, 99) < 5e-3]
+    over = [r for r in aged if _pct(r.zenoh_age_s, 99) >= 5e-3]
+
+    def sizes(rs: list[RunResult]) -> str:
+        return ", ".join(f"{r.mode} {r.n} ({_pct(r.zenoh_age_s, 99) * 1e3:.2f} ms)" for r in rs)
+
     print(
-        "  Zenoh state age p99 < 5 ms (a second session's subscriber; worst size that held"
-        + (f": {worst_age.mode} {worst_age.n}" if worst_age else "")
-        + f"): {'met' if age99 < 5e-3 else 'NOT met'} ({age99 * 1e3:.2f} ms)"
+        "  Zenoh state age p99 < 5 ms (sample time to a subscriber in another process), sizes "
+        f"that held: met at {sizes(met) or 'none'}"
+        + (f"; NOT met at {sizes(over)}" if over else "")
     )
 
 
