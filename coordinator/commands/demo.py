@@ -48,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="plain metrics lines (also when not on a terminal)")  # fmt: skip
     parser.add_argument("--refresh-hz", type=float, default=8.0,
                         help="dashboard redraw rate, 0.5..30 (default 8)")  # fmt: skip
+    swarmrun.add_record_argument(parser)
     swarmrun.add_bus_arguments(parser)
 
 
@@ -317,6 +318,9 @@ def run(args: argparse.Namespace) -> int:
         else:
             asyncio.run(_fly_with_report(sup))
         print(swarmrun.phase_table(sup, mission), flush=True)
+        if args.record:
+            for path in swarmrun.write_recording(sup, args.record):
+                print(f"wrote {path}", flush=True)
     finally:
         if bus is not None:
             bus.close()  # type: ignore[attr-defined]

@@ -18,6 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="connect and wait for arm/takeoff commands (formup cmd, dashboard)",
     )
+    swarmrun.add_record_argument(parser)
     swarmrun.add_bus_arguments(parser)
 
 
@@ -31,6 +32,9 @@ def run(args: argparse.Namespace) -> int:
         asyncio.run(swarmrun.fly(sup))
         if mission is not None:
             print(swarmrun.phase_table(sup, mission))
+        if args.record:
+            for path in swarmrun.write_recording(sup, args.record):
+                print(f"wrote {path}")
     finally:
         bus.close()  # type: ignore[attr-defined]
     return 0

@@ -27,6 +27,65 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--zenoh-mode", choices=("peer", "client"), help="override the mode")
 
 
+def add_record_argument(parser: argparse.ArgumentParser) -> None:
+    """``--record DIR``: the networked run's recording written there at the end."""
+    parser.add_argument(
+        "--record", metavar="DIR",
+        help="write the flight's recording (20 Hz, mission time) to DIR/flight.npz and "
+        "DIR/flight.csv when the run ends",
+    )  # fmt: skip
+
+
+def write_recording(supervisor: object, out_dir: str | Path, stem: str = "flight") -> list[Path]:
+    """Write the supervisor's :class:`~coordinator.runtime.supervisor.Recording` as
+    ``<stem>.npz`` (``t_s`` (T,), ``pos_ned_m``/``euler_rad`` (T, N, 3), ``ref_m`` (T, 2) and
+    ``slots_m`` (T, N, 2) in the paper's axes, ``weights`` (N,), ``formation_error_m`` (T, N),
+    ``centroid_error_m`` (T,), ``stride`` (record ticks per sample at the end: > 1 after the
+    recording halved its rate)) and ``<stem>.csv`` (one row per sample: time, reference,
+    centroid error, worst formation error, then per vehicle n, e, d and its formation error).
+    An empty recording (the mission clock never started) writes nothing and returns ``[]``."""
+    import csv
+
+    import numpy as np
+
+    from coordinator.law.metrics import centroid_errors, formation_errors
+
+    rec = supervisor.recording  # type: ignore[attr-defined]
+    if not rec.t_s:
+        return []
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t = np.asarray(rec.t_s, dtype=float)
+    pos = np.asarray(rec.pos_ned_m, dtype=float)
+    ref = np.asarray(rec.ref_m, dtype=float)
+    slots = np.asarray(rec.slots_m, dtype=float)
+    w = np.asarray(supervisor.weights, dtype=float)  # type: ignore[attr-defined]
+    with np.errstate(invalid="ignore"):
+        form = formation_errors(pos[..., :2], slots, w)  # paper x, y = NED north, east
+        cm = centroid_errors(pos[..., :2], ref, w)
+    npz = out / f"{stem}.npz"
+    np.savez_compressed(
+        npz, t_s=t, pos_ned_m=pos, euler_rad=np.asarray(rec.euler_rad, dtype=float), ref_m=ref,
+        slots_m=slots, weights=w, formation_error_m=form, centroid_error_m=cm,
+        stride=np.int64(rec.stride),
+    )  # fmt: skip
+    path = out / f"{stem}.csv"
+    n = pos.shape[1]
+    header = ["t_s", "ref_x_m", "ref_y_m", "centroid_err_m", "formation_err_max_m"]
+    for i in range(n):
+        header += [f"v{i + 1}_n_m", f"v{i + 1}_e_m", f"v{i + 1}_d_m", f"v{i + 1}_form_err_m"]
+    with path.open("w", newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(header)
+        for k in range(len(t)):
+            worst = np.nanmax(form[k]) if np.isfinite(form[k]).any() else np.nan
+            row = [t[k], *ref[k], cm[k], worst]
+            for i in range(n):
+                row += [*pos[k, i], form[k, i]]
+            wr.writerow([f"{x:.6g}" for x in row])
+    return [npz, path]
+
+
 def zenoh_config_path(swarm: SwarmConfig, override: str | None) -> Path:
     """The Zenoh config file: --zenoh, else the swarm's [zenoh] config, else the packaged one."""
     if override:

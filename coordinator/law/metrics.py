@@ -26,11 +26,13 @@ def weighted_centroid(pos_m: ArrayLike, weights: ArrayLike) -> FloatArray:
 
 
 def formation_errors(pos_m: ArrayLike, slots_m: ArrayLike, weights: ArrayLike) -> FloatArray:
-    """Per-vehicle formation error ``||(x_i - x_cm) - s_i||``, ``(..., N)``."""
+    """Per-vehicle formation error ``||(x_i - x_cm) - s_i||``, ``(..., N)``; the slots are taken
+    about their own weighted centroid, and may be ``(N, 2)`` or one set per sample
+    ``(..., N, 2)`` (a formation that changes during the run)."""
     x = np.asarray(pos_m, dtype=float)[..., :2]
     w = np.asarray(weights, dtype=float)
     s = np.asarray(slots_m, dtype=float)
-    s = s - w @ s
+    s = s - weighted_centroid(s, w)[..., None, :]
     x_cm = weighted_centroid(x, w)
     return np.linalg.norm(x - x_cm[..., None, :] - s, axis=-1)
 

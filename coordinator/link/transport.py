@@ -155,12 +155,22 @@ class UdpReactor:
             for fd, _ in self.epoll.poll(0, 1024):
                 fn = ready.get(fd)
                 if fn is not None:
-                    fn()
+                    self._run(fn)
         finally:
             self.draining = False
             after, self._after = self._after, []
             for fn in after:
-                fn()
+                self._run(fn)
+
+    def _run(self, fn: Callable[[], None]) -> None:
+        """``fn()``; an exception is the loop's to report (as for one reader of its own), and
+        the other sockets of the wake-up are still read."""
+        try:
+            fn()
+        except Exception as exc:
+            self.loop.call_exception_handler(
+                {"message": f"exception in UDP reactor callback {fn!r}", "exception": exc}
+            )
 
 
 def call_after_drain(fn: Callable[[], None]) -> None:

@@ -85,12 +85,22 @@ class HostedVehicle:
     link: LinkConfig = field(default_factory=LinkConfig)
 
 
+#: the recording's memory budget (bytes of sample arrays): past it, see :class:`Recording`
+RECORD_BUDGET_BYTES = 256 * 1024 * 1024
+
+
 @dataclass
 class Recording:
     """Time series recorded at ``record_hz`` (mission time base, seconds).
 
     ``pos_ned_m`` ``(T, N, 3)`` from the vehicles' states; ``ref_m`` ``(T, 2)`` the leader's
     reference in the paper's axes (NaN where not known here); ``slots_m`` ``(T, N, 2)``.
+
+    Bounded: once ``max_samples`` samples are held, every other one is dropped and the recording
+    goes on at half its rate (``stride``, in record ticks, doubles), so a flight of any length
+    keeps its whole span in bounded memory, at a coarser rate the longer it runs.
+    :class:`Supervisor` sizes ``max_samples`` to :data:`RECORD_BUDGET_BYTES` (at 20 Hz: 5.6 h
+    for 3 vehicles, 33 min for 100, 3.5 min for 1000 before the first halving).
     """
 
     t_s: list[float] = field(default_factory=list)
@@ -98,6 +108,39 @@ class Recording:
     euler_rad: list[np.ndarray] = field(default_factory=list)
     ref_m: list[np.ndarray] = field(default_factory=list)
     slots_m: list[np.ndarray] = field(default_factory=list)
+    max_samples: int = 1 << 20
+    stride: int = 1
+    ticks: int = 0
+
+    @staticmethod
+    def samples_for(n_vehicles: int, budget_bytes: int = RECORD_BUDGET_BYTES) -> int:
+        """``max_samples`` for ``n_vehicles`` within ``budget_bytes`` (8 floats per vehicle and
+        3 per sample, plus ~100 bytes of array header for each of the 4 arrays); at least 1000."""
+        per_sample = 8 * (8 * n_vehicles + 3) + 4 * 112
+        return max(1000, budget_bytes // per_sample)
+
+    def due(self) -> bool:
+        """Count one record tick; True when this tick's sample is to be taken: ticks ``0,
+        stride, 2 stride, ...`` (so after a halving the samples kept, at even multiples of the
+        old stride, and the new ones are all multiples of the new one: evenly spaced)."""
+        k = self.ticks
+        self.ticks += 1
+        return k % self.stride == 0
+
+    def append(
+        self, t_s: float, pos_ned_m: np.ndarray, euler_rad: np.ndarray, ref_m: np.ndarray,
+        slots_m: np.ndarray,
+    ) -> None:  # fmt: skip
+        """Add one sample; at ``max_samples`` halve the samples held and the rate."""
+        self.t_s.append(t_s)
+        self.pos_ned_m.append(pos_ned_m)
+        self.euler_rad.append(euler_rad)
+        self.ref_m.append(ref_m)
+        self.slots_m.append(slots_m)
+        if len(self.t_s) >= self.max_samples:
+            for series in (self.t_s, self.pos_ned_m, self.euler_rad, self.ref_m, self.slots_m):
+                del series[1::2]
+            self.stride *= 2
 
 
 class Supervisor:
@@ -146,7 +189,7 @@ class Supervisor:
         self.agents: dict[int, Agent] = {}
         self.agent_tasks: dict[int, asyncio.Task[None]] = {}
         self.agent_group = AgentGroup(rate_hz, self.clock)
-        self.recording = Recording()
+        self.recording = Recording(max_samples=Recording.samples_for(len(vehicle_ids)))
         self.mission_t0_s: float | None = None
         self.lost: set[str] = set()
         self.events: list[str] = []
@@ -556,14 +599,13 @@ class Supervisor:
             await asyncio.sleep(period)
             self._seq += 1
             self._publish_idle_states()
-            if self.mission_t0_s is not None:
+            if self.mission_t0_s is not None and self.recording.due():
                 pos, eul = self._positions()
-                rec = self.recording
-                rec.t_s.append(self.clock.now_s() - self.mission_t0_s)
-                rec.pos_ned_m.append(pos)
-                rec.euler_rad.append(eul)
-                rec.ref_m.append(self._leader_ref())
-                rec.slots_m.append(derived(self.plan).slots_m(self.clock.now_s()).copy())
+                now = self.clock.now_s()
+                self.recording.append(
+                    now - self.mission_t0_s, pos, eul, self._leader_ref(),
+                    derived(self.plan).slots_m(now).copy(),
+                )  # fmt: skip
             if self._seq % every_metrics == 0 and self.is_coordinator and self.agents:
                 with contextlib.suppress(FormupError, ValueError):
                     self.bus.publish_metrics(self.metrics())

@@ -80,6 +80,7 @@ class Flight:
     latency_max_s: float
     neighbour_age_max_s: float
     wall_s: float
+    record_dir: Path | None = None  # formup run --record (the directed cycle with PX4)
 
 
 def _probe_config(files: SwarmFiles, tmp: Path) -> Path:
@@ -130,8 +131,11 @@ def flights(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[tuple[str
         for _, sim in runs:
             sim.wait_line("vehiclesim ready", 20.0)
         started = []
+        record = {("directed_cycle", "px4"): tmp / "record-directed_cycle-px4"}
         for files, _ in runs:
-            co = group.start(f"run {files.topology}/{files.autopilot}", run_argv(files))
+            rec = record.get((files.topology, files.autopilot))
+            extra = ("--record", str(rec)) if rec is not None else ()
+            co = group.start(f"run {files.topology}/{files.autopilot}", run_argv(files, *extra))
             started.append((files, co))
         time.sleep(1.0)  # the coordinators' Zenoh sessions listen: connect the probes
         probes: list[Probe] = [
@@ -151,6 +155,7 @@ def flights(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[tuple[str
             out[(files.topology, files.autopilot)] = Flight(
                 files, rc, co.text(), parse_phase_table(co.text()), med, mx,
                 max(ages) if ages else math.nan, time.monotonic() - t0,
+                record.get((files.topology, files.autopilot)),
             )  # fmt: skip
     for key, f in out.items():
         print(f"\n{key}: wall {f.wall_s:.1f} s, loop latency median {f.latency_median_s * 1e3:.2f}"
@@ -186,6 +191,34 @@ def test_paper_scenario_converges_over_udp_and_zenoh(
     assert f.latency_max_s < 0.050, f.latency_max_s
     assert f.neighbour_age_max_s < 0.4, f.neighbour_age_max_s
     assert f.wall_s < 90.0
+
+
+def test_formup_run_record_writes_the_flights_recording(
+    flights: dict[tuple[str, str], Flight],
+) -> None:
+    """``formup run --record DIR``: DIR/flight.npz and DIR/flight.csv hold the 20 Hz recording of
+    the networked flight, whose errors agree with the per-phase table printed by the same run."""
+    f = flights[("directed_cycle", "px4")]
+    assert f.record_dir is not None
+    assert f"wrote {f.record_dir / 'flight.npz'}" in f.output
+    d = np.load(f.record_dir / "flight.npz")
+    t, pos, form, cm = d["t_s"], d["pos_ned_m"], d["formation_error_m"], d["centroid_error_m"]
+    n = f.files.n
+    assert pos.shape == (len(t), n, 3) and d["slots_m"].shape == (len(t), n, 2)
+    assert form.shape == (len(t), n) and cm.shape == (len(t),) and int(d["stride"]) == 1
+    dt = np.diff(t)
+    assert np.all(dt > 0) and abs(float(np.median(dt)) - 0.05) < 0.005  # 20 Hz, mission time
+    # the mission's 37 s are all there (it lands after the last step)
+    assert t[0] < 0.5 and t[-1] > 36.0, (t[0], t[-1])
+    hold = f.rows[-1]  # the table's last phase (its times printed to 0.1 s)
+    late = (t > hold.t1_s - 5.0) & (t < hold.t1_s - 0.1)
+    assert late.sum() >= 90 and float(np.nanmax(form[late])) < FORMATION_BOUND_M
+    # the centroid has settled at the hold's end: the recording's last sample there agrees with
+    # the table's "cm end" (printed to 0.01 cm)
+    end = int(np.flatnonzero(t <= hold.t1_s - 0.1)[-1])
+    assert abs(float(cm[end]) - hold.final_centroid_m) < 0.005, (cm[end], hold)
+    rows = (f.record_dir / "flight.csv").read_text().splitlines()
+    assert len(rows) == len(t) + 1 and len(rows[0].split(",")) == 5 + 4 * n
 
 
 # ---------------------------------------------------------------------------------------------

@@ -84,3 +84,35 @@ def test_a_flooded_socket_does_not_starve_the_others() -> None:
         tx.close()
 
     asyncio.run(main())
+
+
+def test_an_exception_in_one_sockets_callback_is_reported_and_the_others_are_read() -> None:
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        reported: list[BaseException] = []
+        loop.set_exception_handler(lambda _loop, ctx: reported.append(ctx["exception"]))
+        got: list[int] = []
+
+        def bad(data: bytes, dg: bool) -> None:
+            raise RuntimeError("a broken consumer")
+
+        def good(data: bytes, dg: bool) -> None:
+            got.append(data[0])
+
+        ts = [UdpTransport(ConnectionSpec("udpin", "127.0.0.1", 0), fn) for fn in (bad, good)]
+        for t in ts:
+            await t.open()
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx.sendto(b"\x00", ts[0].local_address)
+        tx.sendto(b"\x07", ts[1].local_address)
+        for _ in range(100):
+            await asyncio.sleep(0.001)
+            if got and reported:
+                break
+        assert got == [7]
+        assert len(reported) == 1 and str(reported[0]) == "a broken consumer"
+        for t in ts:
+            t.close()
+        tx.close()
+
+    asyncio.run(main())
