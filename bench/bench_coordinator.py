@@ -5,7 +5,7 @@ Set-up per swarm size N (all on 127.0.0.1, free ports chosen at run time):
 * a swarm file and a mission file generated in a temp dir: N PX4-like vehicles on
   ``udpin:127.0.0.1:P+i`` (vehiclesim's vehicle i binds ``B+i`` and sends to ``P+i``; both blocks
   are probed free below the kernel's ephemeral range, so 1000 vehicles need 2000 free UDP ports),
-  system id ``1 + (i mod 255)`` (ids repeat above 255 vehicles, one connection each), a complete
+  system id ``1 + (i mod 254)`` (ids repeat above 254 vehicles, one connection each), a complete
   graph for N <= 10 and an undirected cycle above, a grid formation (2 m spacing), law A at
   50 Hz, 1 m altitude; the mission is one long "form" step;
 * ``python -m vehiclesim`` for the N vehicles in its own subprocess (its CPU is read from
@@ -494,7 +494,7 @@ def write_swarm(directory: Path, n: int, port_base: int, graph: str) -> tuple[Pa
         lines += [
             "[[vehicle]]",
             f"id = {i + 1}",
-            f"system_id = {i % 255 + 1}",
+            f"system_id = {i % 254 + 1}",
             f'connection = "udpin:127.0.0.1:{port_base + i}"',
             'autopilot = "px4"',
             f"initial_pos_ned_m = [{p[0]:.3f}, {p[1]:.3f}, 0.0]",

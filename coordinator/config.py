@@ -56,16 +56,17 @@ Mission file::
 
 References are in the paper's horizontal axes (x north, y east), metres.
 
-Vehicles and their links: ``system_id`` is MAVLink's system id, a u8 on the wire, so 1..255 (0
-is the broadcast address, never a vehicle's). Above 254 vehicles ids must repeat, so a vehicle
-is identified by its link (``connection``) and its system id together, not by the system id
-alone (issue #4): a system id may repeat across vehicles whose connections differ, while the
-same ``(connection, system_id)`` pair twice is refused -- one link tells its vehicles apart only
-by system id. Several vehicles behind one link are legitimate MAVLink (a router), but the
+Vehicles and their links: ``system_id`` is MAVLink's system id, a u8 on the wire, so 1..255 (0 is
+the broadcast address, never a vehicle's), and not the coordinator's own ``gcs_system_id`` (top
+level, default 255: MAVLink's convention for a ground station). Above 254 vehicles ids must repeat,
+so a vehicle is identified by its link (``connection``) and its system id together, not by the
+system id alone (issue #4): a system id may repeat across vehicles whose connections differ, while
+the same ``(connection, system_id)`` pair twice is refused -- one link tells its vehicles apart
+only by system id. Several vehicles behind one link are legitimate MAVLink (a router), but the
 coordinator opens one socket per vehicle, so two vehicles that would bind the same
-``udpin:``/``udp:`` address (same port, same host or a wildcard host) are refused too; port 0
-(bind any free port) is exempt. Connection strings are compared with the scheme in lower case
-and ``udp:`` read as ``udpin:``.
+``udpin:``/``udp:`` address (same port, same host or a wildcard host) are refused too; port 0 (bind
+any free port) is exempt. Connection strings are compared with the scheme in lower case and
+``udp:`` read as ``udpin:``.
 """
 
 from __future__ import annotations
@@ -162,6 +163,7 @@ class SwarmConfig:
     vehicles: tuple[VehicleConfig, ...]
     zenoh_config: Path | None = None
     fence: FenceConfig = field(default_factory=FenceConfig)
+    gcs_system_id: int = 255  # the coordinator's own MAVLink system id (its heartbeat, commands)
 
     @property
     def n(self) -> int:
@@ -401,6 +403,9 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
     name = top.str("name")
     altitude_m = top.num("altitude_m", positive=True)
     rate_hz = top.num("rate_hz", 50.0, positive=True, max_value=1000.0)
+    gcs_sysid = top.int("gcs_system_id", 255, min_value=1)
+    if gcs_sysid > 255:
+        raise top.error("gcs_system_id", f"must be in 1..255 (MAVLink's u8), got {gcs_sysid}")
 
     vehicles: list[VehicleConfig] = []
     seen_pair: dict[tuple[str, int], int] = {}  # (link, system_id) -> vehicle id
@@ -413,6 +418,12 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
         if sysid > 255:
             raise vt.error(
                 "system_id", f"must be in 1..255 (MAVLink's u8; 0 is broadcast), got {sysid}"
+            )
+        if sysid == gcs_sysid:
+            raise vt.error(
+                "system_id",
+                f"{sysid} is the coordinator's own system id (gcs_system_id; MAVLink keeps 255 "
+                "for ground stations): the vehicle's messages and ours could not be told apart",
             )
         conn = vt.str("connection")
         if ":" not in conn:
@@ -535,6 +546,7 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
         law=LawConfig(law_kind, a, b),
         vehicles=tuple(vehicles),
         zenoh_config=zenoh_path,
+        gcs_system_id=gcs_sysid,
         fence=fence,
     )
     check_swarm(swarm)

@@ -187,7 +187,7 @@ def _big_swarm(n: int, connection: str = "udpin:127.0.0.1:{port}") -> str:
         lines += [
             "[[vehicle]]",
             f"id = {k + 1}",
-            f"system_id = {1 + k % 255}",
+            f"system_id = {1 + k % 254}",
             f'connection = "{connection.format(port=20000 + k)}"',
             f"initial_pos_ned_m = [{k // 20 * 2.0}, {k % 20 * 2.0}, 0.0]",
         ]
@@ -200,8 +200,8 @@ def test_300_vehicles_with_wrapping_system_ids_on_their_own_ports_parse(tmp_path
     swarm = config.load_swarm(p)
     assert swarm.n == 300
     sysids = [v.system_id for v in swarm.vehicles]
-    assert min(sysids) == 1 and max(sysids) == 255 and len(set(sysids)) == 255
-    assert sysids[255] == sysids[0] == 1 and sysids[299] == 45
+    assert min(sysids) == 1 and max(sysids) == 254 and len(set(sysids)) == 254
+    assert sysids[254] == sysids[0] == 1 and sysids[299] == 46
     pairs = {(v.connection, v.system_id) for v in swarm.vehicles}
     assert len(pairs) == 300
     assert swarm.vehicles[299].connection == "udpin:127.0.0.1:20299"
@@ -209,14 +209,31 @@ def test_300_vehicles_with_wrapping_system_ids_on_their_own_ports_parse(tmp_path
 
 def test_same_connection_and_system_id_twice_is_one_line_naming_both(tmp_path: Path) -> None:
     text = _big_swarm(300).replace(
-        'connection = "udpin:127.0.0.1:20299"', 'connection = "udpin:127.0.0.1:20044"'
-    )  # vehicle 300 (system id 45) on vehicle 45's link (system id 45)
+        'connection = "udpin:127.0.0.1:20299"', 'connection = "udpin:127.0.0.1:20045"'
+    )  # vehicle 300 (system id 46) on vehicle 46's link (system id 46)
     err = _swarm_error(tmp_path, text)
     assert str(err) == (
-        f"{tmp_path / 'bad.toml'}: vehicle[299].system_id: vehicles 45 and 300 both have "
-        "system_id 45 on connection 'udpin:127.0.0.1:20044': a link tells its vehicles apart "
+        f"{tmp_path / 'bad.toml'}: vehicle[299].system_id: vehicles 46 and 300 both have "
+        "system_id 46 on connection 'udpin:127.0.0.1:20045': a link tells its vehicles apart "
         "by system id"
     )
+
+
+def test_a_vehicle_with_the_coordinators_own_system_id_is_refused(tmp_path: Path) -> None:
+    text = _big_swarm(3).replace("system_id = 2", "system_id = 255")
+    err = _swarm_error(tmp_path, text)
+    assert str(err) == (
+        f"{tmp_path / 'bad.toml'}: vehicle[1].system_id: 255 is the coordinator's own system id "
+        "(gcs_system_id; MAVLink keeps 255 for ground stations): the vehicle's messages and ours "
+        "could not be told apart"
+    )
+    # with another gcs_system_id the vehicle may be 255, and the links use that id
+    ok = tmp_path / "ok.toml"
+    ok.write_text("gcs_system_id = 250\n" + text)
+    swarm = config.load_swarm(ok)
+    assert swarm.gcs_system_id == 250 and swarm.vehicles[1].system_id == 255
+    bad = _swarm_error(tmp_path, "gcs_system_id = 256\n" + _big_swarm(3))
+    assert "gcs_system_id: must be in 1..255" in str(bad)
 
 
 @pytest.mark.parametrize(

@@ -21,7 +21,7 @@ Each physics tick (``dt = 1 / physics_rate_hz`` of sim time) :meth:`Fleet.step`:
    (:meth:`Fleet._send_paced`): the vehicles' streams are staggered over the 50 Hz period as
    independent autopilots' are, and a tick must not turn that into bursts of N/5 vehicles.
 
-System ids: vehicle ``i`` has ``1 + (sysid_base - 1 + i) mod 255`` -- beyond 255 vehicles the ids
+System ids: vehicle ``i`` has ``1 + (sysid_base - 1 + i) mod 254`` -- beyond 254 vehicles the ids
 repeat; every vehicle has its own UDP port, so a ground station with one link per port still
 tells them apart.
 
@@ -105,8 +105,9 @@ class FleetConfig:
     pace_telemetry: bool = True
 
     def sysid(self, i: int) -> int:
-        """System id of vehicle ``i`` (1..255, wrapping past 255)."""
-        return 1 + (self.sysid_base - 1 + i) % 255
+        """System id of vehicle ``i`` (1..254, wrapping past 254: MAVLink keeps 255 for ground
+        stations, and a coordinator refuses a vehicle with its own id)."""
+        return 1 + (self.sysid_base - 1 + i) % 254
 
     def start_positions(self) -> np.ndarray:
         """(N, 3) NED start positions: given, or a line along east ``spacing_m`` apart."""
@@ -134,8 +135,9 @@ class Fleet:
                 **{**vp.__dict__, "thrust_max_mps2": vp.g_mps2 / config.hover_thrust}
             )
         vp.validate()
-        if not 1 <= config.sysid_base <= 255:
-            raise ConfigError("<input>", "sysid_base", f"{config.sysid_base} is not in 1..255")
+        if not 1 <= config.sysid_base <= 254:
+            reason = f"{config.sysid_base} is not in 1..254 (255 is the ground stations')"
+            raise ConfigError("<input>", "sysid_base", reason)
         if config.telemetry_encoder not in ("auto", "batch", "pymavlink"):
             raise ConfigError(
                 "<input>",

@@ -148,7 +148,7 @@ def write_swarm_files(
             "",
             "[[vehicle]]",
             f"id = {k + 1}",
-            f"system_id = {1 + (sysid_base - 1 + k) % 255}",  # vehiclesim's wrap over 1..255
+            f"system_id = {1 + (sysid_base - 1 + k) % 254}",  # vehiclesim's wrap over 1..254
             f'connection = "udpin:127.0.0.1:{udp_base + k}"',
             f'autopilot = "{autopilot}"',
             f"initial_pos_ned_m = {_toml_value([float(c) for c in p])}",

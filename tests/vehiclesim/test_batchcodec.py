@@ -275,8 +275,8 @@ def test_fleet_batch_datagrams_equal_the_pymavlink_path_byte_for_byte():
     for i in range(n):
         assert len(batch[i]) == fb.endpoints[i].sent_datagrams > 250
         assert batch[i] == ref[i], i
-    # sequence numbers run on without gaps across datagrams; sysids wrap past 255
-    assert fb.sysids.tolist() == [253, 254, 255, 1]
+    # sequence numbers run on without gaps across datagrams; sysids wrap past 254 (255: GCS)
+    assert fb.sysids.tolist() == [253, 254, 1, 2]
     kinds: set[str] = set()
     for i in range(n):
         parser = mavlink.MAVLink(None)
@@ -300,5 +300,7 @@ def test_fleet_config_rejects_unknown_encoder_and_bad_sysid():
     assert FleetConfig().telemetry_encoder == "auto"
     with pytest.raises(ConfigError):
         Fleet(FleetConfig(bind_port_base=0, sysid_base=0))
+    with pytest.raises(ConfigError):
+        Fleet(FleetConfig(bind_port_base=0, sysid_base=255))  # the ground stations' id
     cfg = FleetConfig(sysid_base=200)
-    assert [cfg.sysid(i) for i in (0, 55, 56, 310)] == [200, 255, 1, 255]
+    assert [cfg.sysid(i) for i in (0, 54, 55, 308)] == [200, 254, 1, 254]
