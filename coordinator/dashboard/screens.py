@@ -13,6 +13,7 @@ from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
+from textual.css.query import NoMatches
 from textual.screen import ModalScreen, Screen
 from textual.widgets import Button, DataTable, Footer, Header, Input, Label, Static
 
@@ -83,9 +84,16 @@ class DashboardScreen(Screen[None]):
         self.app.redraw(force=True)  # type: ignore[attr-defined]
 
     def show(self, view: SwarmView) -> None:
-        """Redraw every panel from ``view`` (once composed)."""
+        """Redraw every panel from ``view`` (once composed; not while the app tears the screen
+        down: its panels are already gone then, seen as a NoMatches from a redraw at exit)."""
         if not self.ready:
             return
+        try:
+            self._show(view)
+        except NoMatches:
+            self.ready = False
+
+    def _show(self, view: SwarmView) -> None:
         self.query_one("#status", Static).update(status_line(view), layout=False)
         self.query_one(FleetTable).show(view)
         self.query_one(GraphPanel).show(view)
