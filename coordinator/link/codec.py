@@ -215,10 +215,8 @@ def _plain_tuple_type(cls: Any) -> type:
     if any(cls.array_lengths) or "s" in fmt or "c" in fmt:
         raise ValueError(f"{cls.msgname}: arrays or strings have no plain layout")
     msgname = cls.msgname
-    base = namedtuple(  # type: ignore[misc]
-        "Fast" + msgname.title().replace("_", ""), [*cls.ordered_fieldnames, "srcSystem",
-                                                    "srcComponent"]
-    )  # fmt: skip
+    names = [*cls.ordered_fieldnames, "srcSystem", "srcComponent"]
+    base = namedtuple("Fast" + msgname.title().replace("_", ""), names)  # type: ignore[misc]
     return type(
         base.__name__,
         (base,),
@@ -239,8 +237,8 @@ for _cls in (
     mavlink.MAVLink_sys_status_message,
     mavlink.MAVLink_extended_sys_state_message,
 ):
-    _WALK[_cls.id] = (bytes((_cls.crc_extra,)), struct.Struct(_cls.unpacker.format),
-                      _plain_tuple_type(_cls))  # fmt: skip
+    _layout = struct.Struct(_cls.unpacker.format)
+    _WALK[_cls.id] = (bytes((_cls.crc_extra,)), _layout, _plain_tuple_type(_cls))
 _tuple_new = tuple.__new__
 _SAT_ID = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 _SAT = struct.Struct("<IffffffffBBB")
