@@ -538,19 +538,31 @@ def write_outputs(traj: Trajectory, out_dir: str | Path, stem: str = "trajectory
     )
     csv_path = out / f"{stem}.csv"
     if traj.pos_ned_m.ndim == 3:
-        n = traj.pos_ned_m.shape[1]
-        header = ["t_s", "ref_x_m", "ref_y_m", "centroid_err_m", "formation_err_max_m"]
-        for i in range(n):
-            header += [f"v{i + 1}_n_m", f"v{i + 1}_e_m", f"v{i + 1}_d_m", f"v{i + 1}_form_err_m"]
-        with csv_path.open("w", newline="") as fh:
-            wr = csv.writer(fh)
-            wr.writerow(header)
-            for k in range(len(traj.t_s)):
-                row = [traj.t_s[k], *traj.ref_pos_m[k], cm[k], form[k].max()]
-                for i in range(n):
-                    row += [*traj.pos_ned_m[k, i], form[k, i]]
-                wr.writerow([f"{x:.6g}" for x in row])
+        write_csv(csv_path, traj.t_s, traj.ref_pos_m, traj.pos_ned_m, form, cm)
     return [npz, csv_path] if csv_path.exists() else [npz]
+
+
+def write_csv(
+    path: Path, t_s: FloatArray, ref_m: FloatArray, pos_ned_m: FloatArray,
+    formation_error_m: FloatArray, centroid_error_m: FloatArray,
+) -> None:  # fmt: skip
+    """One row per sample: ``t_s``, the reference (paper x, y), the centroid error, the worst
+    formation error (NaN-aware), then per vehicle ``n, e, d`` and its formation error (metres;
+    shapes ``(T,)``, ``(T, 2)``, ``(T, N, 3)``, ``(T, N)``, ``(T,)``); 6 significant digits."""
+    n = pos_ned_m.shape[1]
+    header = ["t_s", "ref_x_m", "ref_y_m", "centroid_err_m", "formation_err_max_m"]
+    for i in range(n):
+        header += [f"v{i + 1}_n_m", f"v{i + 1}_e_m", f"v{i + 1}_d_m", f"v{i + 1}_form_err_m"]
+    with path.open("w", newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(header)
+        for k in range(len(t_s)):
+            fk = formation_error_m[k]
+            worst = float(np.nanmax(fk)) if np.isfinite(fk).any() else math.nan
+            row = [t_s[k], *ref_m[k], centroid_error_m[k], worst]
+            for i in range(n):
+                row += [*pos_ned_m[k, i], fk[i]]
+            wr.writerow([f"{x:.6g}" for x in row])
 
 
 def require_matplotlib() -> None:

@@ -44,11 +44,10 @@ def write_recording(supervisor: object, out_dir: str | Path, stem: str = "flight
     recording halved its rate)) and ``<stem>.csv`` (one row per sample: time, reference,
     centroid error, worst formation error, then per vehicle n, e, d and its formation error).
     An empty recording (the mission clock never started) writes nothing and returns ``[]``."""
-    import csv
-
     import numpy as np
 
     from coordinator.law.metrics import centroid_errors, formation_errors
+    from coordinator.offline import write_csv
 
     rec = supervisor.recording  # type: ignore[attr-defined]
     if not rec.t_s:
@@ -70,19 +69,7 @@ def write_recording(supervisor: object, out_dir: str | Path, stem: str = "flight
         stride=np.int64(rec.stride),
     )  # fmt: skip
     path = out / f"{stem}.csv"
-    n = pos.shape[1]
-    header = ["t_s", "ref_x_m", "ref_y_m", "centroid_err_m", "formation_err_max_m"]
-    for i in range(n):
-        header += [f"v{i + 1}_n_m", f"v{i + 1}_e_m", f"v{i + 1}_d_m", f"v{i + 1}_form_err_m"]
-    with path.open("w", newline="") as fh:
-        wr = csv.writer(fh)
-        wr.writerow(header)
-        for k in range(len(t)):
-            worst = np.nanmax(form[k]) if np.isfinite(form[k]).any() else np.nan
-            row = [t[k], *ref[k], cm[k], worst]
-            for i in range(n):
-                row += [*pos[k, i], form[k, i]]
-            wr.writerow([f"{x:.6g}" for x in row])
+    write_csv(path, t, ref, pos, form, cm)
     return [npz, path]
 
 
