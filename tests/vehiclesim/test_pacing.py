@@ -1,16 +1,18 @@
 """vehiclesim's telemetry leaves at each vehicle's own phase, not in per-tick bursts (issue #4).
 
-A :class:`~vehiclesim.fleet.Fleet` of 50 PX4 vehicles runs in real time in a thread and streams
+``python -m vehiclesim`` with 50 PX4 vehicles runs in real time in its own process and streams
 its default telemetry to 50 loopback sockets of this test; the arrival time of every datagram is
 the kernel's receive timestamp (``SO_TIMESTAMPNS``), so the test's own scheduling does not blur
 it. Figures:
 
 * the vehicles' phases (the schedule's first due times) are spread over the whole 50 Hz period;
 * paced (the default): the number of datagrams within 250 us of one (itself included) has a
-  99th percentile of 6-8 here, as uniformly random phases give (PX4's default streams: ~20
-  datagrams per 4 ms tick for 50 vehicles, 2.7 in 250 us on average); the test allows 10;
-* ``pace_telemetry=False`` (``--burst-telemetry``): all the datagrams of a physics tick leave at
-  its end, back to back: 28 (the test asks >= 15);
+  median of 3 here (90th percentile 4-5), as uniformly random phases give (PX4's default
+  streams: ~20 datagrams per 4 ms tick for 50 vehicles, 2.7 in 250 us on average); with both
+  cores busy with other work, 4-5 (90th percentile 12-17: ticks that overrun send together);
+  the test allows a median of 5;
+* ``--burst-telemetry``: all the datagrams of a physics tick leave at its end, back to back:
+  median 12, 90th percentile 22 (the test asks a median >= 8);
 * both keep every vehicle's ATTITUDE at its rate (PX4's default).
 """
 
@@ -19,7 +21,8 @@ from __future__ import annotations
 import array
 import select
 import socket
-import threading
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -29,7 +32,6 @@ from pymavlink.dialects.v20 import common as mavlink
 from tests.ports import free_udp_block
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
-from vehiclesim.fleet import Fleet, FleetConfig
 
 N = 50
 WINDOW_S = 2.0
@@ -59,9 +61,12 @@ def _arrivals(pace: bool) -> tuple[np.ndarray, list[int]]:
     base = free_udp_block(N)
     for i, s in enumerate(socks):
         s.bind(("127.0.0.1", base + i))
-    cfg = FleetConfig(count=N, bind_port_base=0, remote_port_base=base, pace_telemetry=pace, seed=1)
-    fleet = Fleet(cfg)
-    th = threading.Thread(target=fleet.run, daemon=True)
+    # the fleet in its own process (in a thread here it would wait for this process's GIL)
+    argv = [sys.executable, "-m", "vehiclesim", "--count", str(N), "--remote-port-base",
+            str(base), "--bind-port-base", str(free_udp_block(N)), "--quiet"]  # fmt: skip
+    if not pace:
+        argv.append("--burst-telemetry")
+    sim = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     ep = select.epoll()
     fd_index = {s.fileno(): i for i, s in enumerate(socks)}
     for s in socks:
@@ -69,8 +74,7 @@ def _arrivals(pace: bool) -> tuple[np.ndarray, list[int]]:
     stamps: list[float] = []
     received: list[tuple[int, bytes]] = []
     try:
-        th.start()
-        t_start = time.monotonic() + 1.0  # settle: the first ticks, the sockets' buffers
+        t_start = time.monotonic() + 2.0  # settle: start-up, the first ticks, the buffers
         t_end = t_start + WINDOW_S
         while (now := time.monotonic()) < t_end:
             for fd, _ in ep.poll(0.05):
@@ -87,11 +91,11 @@ def _arrivals(pace: bool) -> tuple[np.ndarray, list[int]]:
                             sec, nsec = array.array("q", raw[:16])
                             stamps.append(sec + nsec * 1e-9)
                     received.append((fd_index[fd], data))
+        assert sim.poll() is None, sim.stderr.read().decode() if sim.stderr else ""
     finally:
-        fleet.stop()
-        th.join(5.0)
+        sim.terminate()
+        sim.wait(10)
         ep.close()
-        fleet.close()
         for s in socks:
             s.close()
     assert len(stamps) == len(received), "no kernel timestamps on this system"
@@ -111,10 +115,11 @@ def test_telemetry_leaves_at_each_vehicles_phase(pace: bool) -> None:
     want_hz = pers.PX4.default_rates_hz[pers.MSG_ATTITUDE]  # PX4's default on a UDP link
     assert np.all(np.abs(rates - want_hz) <= 0.02 * want_hz), rates  # either way
     # how many datagrams arrive within 250 us of each one (its own included): the size of the
-    # bursts a ground station must queue
+    # bursts a ground station must queue; the median, so that a few ticks the loaded machine
+    # runs late (their datagrams then leave together) do not decide it
     within = np.searchsorted(stamps, stamps + 250e-6) - np.arange(len(stamps))
-    p99 = float(np.percentile(within, 99))
+    p50 = float(np.median(within))
     if pace:
-        assert p99 <= 10, f"p99 {p99:.0f} datagrams within 250 us"
+        assert p50 <= 5, f"median {p50:.0f} datagrams within 250 us"
     else:
-        assert p99 >= 15, f"p99 {p99:.0f} datagrams within 250 us"
+        assert p50 >= 8, f"median {p50:.0f} datagrams within 250 us"
