@@ -84,6 +84,7 @@ import math
 import os
 import random
 import resource
+import select
 import socket
 import statistics
 import subprocess
@@ -741,9 +742,12 @@ class _ZenohAgeProbe:
             cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
         )  # fmt: skip
         assert self.proc.stdout is not None
-        line = self.proc.stdout.readline()
+        ready, _, _ = select.select([self.proc.stdout], [], [], 30.0)
+        line = self.proc.stdout.readline() if ready else ""
         if line.strip() != "ready":
-            raise RuntimeError(f"Zenoh age probe did not start: {line!r}")
+            self.proc.kill()
+            self.proc.wait()
+            raise RuntimeError(f"Zenoh age probe did not start within 30 s: {line!r}")
 
     def close(self) -> list[tuple[float, float]]:
         try:
