@@ -609,17 +609,22 @@ class Fleet:
         t0_sim = self.now_s
         end = math.inf if duration_s is None else self.now_s + duration_s
         self.pacing = cfg.pace_telemetry and not cfg.lockstep
-        while not self._stop.is_set() and self.now_s < end - 1e-9:
-            self._tick()
-            if cfg.lockstep:
-                continue
-            target = t0_wall + (self.now_s - t0_sim) / cfg.realtime_factor
+        try:
+            while not self._stop.is_set() and self.now_s < end - 1e-9:
+                self._tick()
+                if cfg.lockstep:
+                    continue
+                target = t0_wall + (self.now_s - t0_sim) / cfg.realtime_factor
+                if self._paced:
+                    self._send_paced(time.perf_counter(), target)
+                lag = time.perf_counter() - target
+                if lag < 0:
+                    time.sleep(-lag)
+                else:
+                    if lag > wall_dt:
+                        self.late_ticks += 1
+                    self.max_lag_s = max(self.max_lag_s, lag)
+        finally:  # step() after run() sends at the tick's end again; nothing stays queued
+            self.pacing = False
             if self._paced:
-                self._send_paced(time.perf_counter(), target)
-            lag = time.perf_counter() - target
-            if lag < 0:
-                time.sleep(-lag)
-            else:
-                if lag > wall_dt:
-                    self.late_ticks += 1
-                self.max_lag_s = max(self.max_lag_s, lag)
+                self._send_paced(0.0, 0.0)

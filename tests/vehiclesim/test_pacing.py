@@ -123,3 +123,37 @@ def test_telemetry_leaves_at_each_vehicles_phase(pace: bool) -> None:
         assert p50 <= 5, f"median {p50:.0f} datagrams within 250 us"
     else:
         assert p50 >= 8, f"median {p50:.0f} datagrams within 250 us"
+
+
+def test_after_run_a_stepped_fleet_sends_at_the_ticks_end_again() -> None:
+    from vehiclesim.fleet import Fleet, FleetConfig
+
+    base = free_udp_block(2)
+    socks = []
+    for i in range(2):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", base + i))
+        s.setblocking(False)
+        socks.append(s)
+
+    def drain() -> int:
+        n = 0
+        for s in socks:
+            while True:
+                try:
+                    s.recv(4096)
+                except BlockingIOError:
+                    break
+                n += 1
+        return n
+
+    fleet = Fleet(FleetConfig(count=2, bind_port_base=0, remote_port_base=base))
+    try:
+        fleet.run(0.2)  # real time, paced
+        assert drain() > 20 and not fleet.pacing and not fleet._paced
+        fleet.step(25)  # 0.1 s of sim time, driven directly: sent within step()
+        assert drain() >= 2 * 0.1 * pers.PX4.default_rates_hz[pers.MSG_ATTITUDE] * 0.9
+    finally:
+        fleet.close()
+        for s in socks:
+            s.close()
