@@ -135,6 +135,7 @@ def test_demo_dashboard_under_tmux_shows_the_formation_and_q_lands_every_vehicle
         # -- in formation, as the dashboard shows it
         screen, rows = "", {}
         deadline = time.monotonic() + 60.0
+        formed_since: float | None = None
         while time.monotonic() < deadline:
             screen = tmux.screen()
             assert EXIT_MARK not in screen, f"the demo exited early:\n{tmux.history()}"
@@ -144,7 +145,14 @@ def test_demo_dashboard_under_tmux_shows_the_formation_and_q_lands_every_vehicle
                 and all(r.mode == "OFFBOARD" for r in rows.values())
                 and all(r.err_m <= FORMED_M for r in rows.values())
             ):
-                break
+                # formed on every screen for 1.5 s: q at the first such screen could end the
+                # phase while the error still crossed 5 cm, and the table says "never" formed
+                now = time.monotonic()
+                formed_since = now if formed_since is None else formed_since
+                if now - formed_since >= 1.5:
+                    break
+            else:
+                formed_since = None
             time.sleep(0.5)
         else:
             raise AssertionError(f"no formation on screen within 60 s; last screen:\n{screen}")
