@@ -82,7 +82,7 @@ def euler_to_q_wxyz(roll: float, pitch: float, yaw: float) -> tuple[float, float
 class StateTracker:
     """Folds messages from one system id into the latest :class:`VehicleState`.
 
-    ``mode_name(custom_mode, base_mode) -> str`` names modes (the profile's decoder). ``update``
+    ``mode_name(custom_mode, base_mode) -> str`` names modes (the profile's decoder). :meth:`fold`
     stores the fields (cheap, on every message); :attr:`state` builds the frozen snapshot lazily,
     once per change, so a 50-100 Hz stream does not pay a dataclass construction per message.
     """
@@ -128,12 +128,9 @@ class StateTracker:
         f = self._f
         return f.get("t_position_s", NAN), f.get("t_attitude_s", NAN)  # type: ignore[return-value]
 
-    def update(self, msg: MAVLinkMessage, t_s: float) -> bool:
-        """Fold one message received at monotonic time ``t_s``; False if not a state message."""
-        return self.fold(msg.get_type(), msg, t_s)
-
     def fold(self, mtype: str, msg: MAVLinkMessage, t_s: float) -> bool:
-        """:meth:`update` for a caller that has the message's type already."""
+        """Fold one message of type ``mtype`` (the caller has it already) received at monotonic
+        time ``t_s``; False if not a state message."""
         h = self._handlers.get(mtype)
         if h is None:
             return False

@@ -35,6 +35,7 @@ import select
 import socket
 import termios
 import threading
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
@@ -97,7 +98,9 @@ class UdpReactor:
     the next wake-up, so one busy vehicle cannot starve the others.
     """
 
-    _by_loop: ClassVar[dict[int, UdpReactor]] = {}  # id(loop) -> its reactor
+    _by_loop: ClassVar[weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, UdpReactor]] = (
+        weakref.WeakKeyDictionary()
+    )  # as coordinator.link.profiles.KeepAlivePump keeps its pumps
 
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
         self.loop = loop
@@ -110,10 +113,10 @@ class UdpReactor:
 
     @classmethod
     def of(cls, loop: asyncio.AbstractEventLoop) -> UdpReactor:
-        """The loop's reactor (made on first use; a closed loop's is replaced)."""
-        r = cls._by_loop.get(id(loop))
-        if r is None or r.loop is not loop or r.epoll.closed:
-            r = cls._by_loop[id(loop)] = cls(loop)
+        """The loop's reactor (made on first use, and again after its last socket left)."""
+        r = cls._by_loop.get(loop)
+        if r is None:
+            r = cls._by_loop[loop] = cls(loop)
         return r
 
     @classmethod
@@ -123,8 +126,7 @@ class UdpReactor:
             loop = asyncio.get_running_loop()
         except RuntimeError:
             return None
-        r = cls._by_loop.get(id(loop))
-        return r if r is not None and r.loop is loop else None
+        return cls._by_loop.get(loop)
 
     def register(self, fd: int, on_ready: Callable[[], None]) -> None:
         self._ready[fd] = on_ready
@@ -144,8 +146,8 @@ class UdpReactor:
             with contextlib.suppress(Exception):
                 self.loop.remove_reader(self.epoll.fileno())
         self.epoll.close()
-        if UdpReactor._by_loop.get(id(self.loop)) is self:
-            del UdpReactor._by_loop[id(self.loop)]
+        if UdpReactor._by_loop.get(self.loop) is self:
+            del UdpReactor._by_loop[self.loop]
 
     def _wake(self) -> None:
         self.wakeups += 1

@@ -13,7 +13,9 @@ from coordinator.link.connection import ConnectionSpec
 from coordinator.link.transport import UdpReactor, UdpTransport, call_after_drain
 
 
-async def _open(n: int, got: list[tuple[int, bytes]], hook: list[int] | None = None) -> list:
+async def _open(
+    n: int, got: list[tuple[int, bytes]], hook: list[int] | None = None
+) -> list[UdpTransport]:
     transports = []
     for i in range(n):
 

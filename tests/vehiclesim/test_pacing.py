@@ -32,6 +32,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from tests.ports import free_udp_block
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
+from vehiclesim.fleet import Fleet, FleetConfig
 
 N = 50
 WINDOW_S = 2.0
@@ -126,8 +127,6 @@ def test_telemetry_leaves_at_each_vehicles_phase(pace: bool) -> None:
 
 
 def test_after_run_a_stepped_fleet_sends_at_the_ticks_end_again() -> None:
-    from vehiclesim.fleet import Fleet, FleetConfig
-
     base = free_udp_block(2)
     socks = []
     for i in range(2):
