@@ -3,17 +3,19 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import logging
+import math
 import signal
 import sys
+import time
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 
 from coordinator.errors import ConfigError, FormupError
 from vehiclesim.fleet import PX4_HOME, Fleet, FleetConfig
+from vehiclesim.realtime import STATUS_INTERVAL_S, RealTimeStatus
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -53,6 +55,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter"
     )
     p.add_argument("--quiet", action="store_true")
+    p.add_argument(
+        "--status-interval",
+        type=float,
+        default=STATUS_INTERVAL_S,
+        metavar="S",
+        help="seconds between status lines: real-time factor, late ticks, datagrams/s "
+        f"(default {STATUS_INTERVAL_S:g}; 0: only at exit)",
+    )
 
 
 _TOML_KEYS = {
@@ -152,8 +162,17 @@ def run(args: argparse.Namespace) -> int:
             print(f"... {config.count - 10} more vehicles", flush=True)
         print("vehiclesim ready", flush=True)
         signal.signal(signal.SIGTERM, lambda *_: fleet.stop())
-        with contextlib.suppress(KeyboardInterrupt):
-            fleet.run(args.duration)
+
+        def show(status: RealTimeStatus, label: str = "") -> None:
+            print(status.line(label), flush=True)
+
+        interval = args.status_interval if args.status_interval > 0 else math.inf
+        t0 = time.perf_counter()
+        try:
+            total = fleet.run(args.duration, on_status=show, status_interval_s=interval)
+        except KeyboardInterrupt:  # Ctrl-C ends run() before it returns its totals
+            total = fleet.status(time.perf_counter() - t0)
+        show(total, "at exit")
     finally:
         fleet.close()
     return 0

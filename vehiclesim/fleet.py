@@ -25,8 +25,10 @@ System ids: vehicle ``i`` has ``1 + (sysid_base - 1 + i) mod 254`` -- beyond 254
 repeat; every vehicle has its own UDP port, so a ground station with one link per port still
 tells them apart.
 
-:meth:`Fleet.run` paces the ticks against the wall clock scaled by ``realtime_factor``;
-``lockstep=True`` runs them back to back (sim time only). Tests drive :meth:`Fleet.step` directly.
+:meth:`Fleet.run` paces the ticks against the wall clock scaled by ``realtime_factor`` on an
+absolute schedule (a late tick never shifts it) and reports how well it keeps it
+(:mod:`vehiclesim.realtime`); ``lockstep=True`` runs them back to back (sim time only). Tests
+drive :meth:`Fleet.step` directly, or :meth:`Fleet.run` on a clock of their own.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ import math
 import select
 import socket
 import threading
-import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,6 +55,7 @@ from vehiclesim.autopilot import AIR_UP_M, ON_GROUND, Autopilot, CtrlKind
 from vehiclesim.endpoint import Endpoint
 from vehiclesim.params import InnerLoopGains, VehicleParams
 from vehiclesim.position import position_hold
+from vehiclesim.realtime import STATUS_INTERVAL_S, Clock, RealTimeStatus, WallClock
 
 log = logging.getLogger("vehiclesim")
 
@@ -241,8 +244,9 @@ class Fleet:
         self._next_report_s = config.report_interval_s
         self._reported: list[int] = [0] * n
         self._stop = threading.Event()
-        self.late_ticks = 0
+        self.late_ticks = 0  # of the last run(): see vehiclesim.realtime
         self.max_lag_s = 0.0
+        self._run_t0_sim_s, self._run_t0_ticks, self._run_t0_datagrams = 0.0, 0, 0
         self.pacing = False  # set by run(): see FleetConfig.pace_telemetry and _send_paced
         # datagrams of the last tick waiting for their phase: (fraction of the tick, vehicle,
         # concatenated frames, frame count)
@@ -552,8 +556,8 @@ class Fleet:
         ep.sent_datagrams += 1
         ep.sent_frames += frames
 
-    def _send_paced(self, start_wall_s: float, end_wall_s: float) -> None:
-        """Send the queued datagrams of the last tick spread over ``[start, end)`` (perf_counter
+    def _send_paced(self, start_wall_s: float, end_wall_s: float, clock: Clock) -> None:
+        """Send the queued datagrams of the last tick spread over ``[start, end)`` (``clock``
         seconds), each at ``start + phase (end - start)``, in phase order.
 
         Why: the schedule staggers the vehicles' phases over the 50 Hz period (independent
@@ -563,21 +567,23 @@ class Fleet:
         autopilot's mavlink thread sends the latest estimate). Each sleep is shortened by the
         running estimate of how late sleeps wake (EWMA, 0.1); sleeps shorter than
         ``PACE_MIN_SLEEP_S`` are not taken (their datagrams leave together), so a tick costs at
-        most ``dt / PACE_MIN_SLEEP_S`` sleeps. ``end <= start`` (the tick overran): all at once.
+        most ``dt / PACE_MIN_SLEEP_S`` sleeps. ``end <= start`` (the tick is late): all at once,
+        no sleep -- pacing never costs real time.
         """
         paced, self._paced = self._paced, []
         paced.sort(key=lambda item: item[0])
         eps = self.endpoints
         span = end_wall_s - start_wall_s
+        now_s, sleep = clock.now_s, clock.sleep
         for phase, i, block, k in paced:
             if span > 0:
-                # a sleep wakes ~85 us late here (the kernel's timer slack and the wake-up):
-                # ask for the wait less the running estimate of that overshoot
-                wait = start_wall_s + phase * span - time.perf_counter() - self._overshoot_s
+                # a sleep wakes late (the kernel's timer slack and the wake-up): ask for the
+                # wait less the running estimate of that overshoot
+                wait = start_wall_s + phase * span - now_s() - self._overshoot_s
                 if wait >= PACE_MIN_SLEEP_S:
-                    t0 = time.perf_counter()
-                    time.sleep(wait)
-                    late = time.perf_counter() - t0 - wait
+                    t0 = now_s()
+                    sleep(wait)
+                    late = now_s() - t0 - wait
                     self._overshoot_s += 0.1 * (min(late, 1e-3) - self._overshoot_s)
             self._send_datagram(eps[i], block, k)
 
@@ -601,30 +607,80 @@ class Fleet:
         """Ask :meth:`run` to return."""
         self._stop.set()
 
-    def run(self, duration_s: float | None = None) -> None:
-        """Run until :meth:`stop` (or ``duration_s`` of sim time), paced or lockstep."""
+    def datagrams_sent(self) -> int:
+        """Telemetry and reply datagrams sent by every vehicle so far."""
+        return sum(ep.sent_datagrams for ep in self.endpoints)
+
+    def status(self, wall_s: float) -> RealTimeStatus:
+        """The totals of the current (or last) :meth:`run` after ``wall_s`` of its clock."""
         cfg = self.config
-        wall_dt = self.dt_s / cfg.realtime_factor
-        t0_wall = time.perf_counter()
+        return RealTimeStatus(
+            wall_s=wall_s,
+            sim_s=self.now_s - self._run_t0_sim_s,
+            ticks=self.ticks - self._run_t0_ticks,
+            late_ticks=self.late_ticks,
+            datagrams=self.datagrams_sent() - self._run_t0_datagrams,
+            max_lag_s=self.max_lag_s,
+            target=None if cfg.lockstep else cfg.realtime_factor,
+        )
+
+    def run(
+        self,
+        duration_s: float | None = None,
+        *,
+        clock: Clock | None = None,
+        on_status: Callable[[RealTimeStatus], None] | None = None,
+        status_interval_s: float = STATUS_INTERVAL_S,
+    ) -> RealTimeStatus:
+        """Run until :meth:`stop` (or ``duration_s`` of sim time), paced or lockstep; return the
+        run's :class:`~vehiclesim.realtime.RealTimeStatus`.
+
+        Paced: tick ``k`` of the run is due to end at ``t0 + k dt / realtime_factor`` on
+        ``clock`` (the wall clock unless a test gives its own). A tick that ends before its
+        deadline spreads its datagrams up to it (:meth:`_send_paced`) and sleeps the rest; a
+        late tick (computed after its deadline) sends at once and the next starts at once, so
+        the loop catches up and lateness never shifts the schedule (``late_ticks``,
+        ``max_lag_s``). ``on_status`` gets the window's figures every ``status_interval_s`` of
+        ``clock`` time.
+        """
+        cfg = self.config
+        clock = clock or WallClock()
+        now_s = clock.now_s
+        t0_wall = now_s()
         t0_sim = self.now_s
+        self._run_t0_sim_s, self._run_t0_ticks = t0_sim, self.ticks
+        self._run_t0_datagrams = self.datagrams_sent()
+        self.late_ticks, self.max_lag_s = 0, 0.0
+        last = self.status(0.0)
+        window_lag_s = 0.0
+        next_status = t0_wall + status_interval_s
         end = math.inf if duration_s is None else self.now_s + duration_s
         self.pacing = cfg.pace_telemetry and not cfg.lockstep
         try:
             while not self._stop.is_set() and self.now_s < end - 1e-9:
                 self._tick()
-                if cfg.lockstep:
-                    continue
-                target = t0_wall + (self.now_s - t0_sim) / cfg.realtime_factor
-                if self._paced:
-                    self._send_paced(time.perf_counter(), target)
-                lag = time.perf_counter() - target
-                if lag < 0:
-                    time.sleep(-lag)
-                else:
-                    if lag > wall_dt:
+                t = now_s()
+                if not cfg.lockstep:
+                    deadline = t0_wall + (self.now_s - t0_sim) / cfg.realtime_factor
+                    if t > deadline:
                         self.late_ticks += 1
-                    self.max_lag_s = max(self.max_lag_s, lag)
+                        window_lag_s = max(window_lag_s, t - deadline)
+                    if self._paced:
+                        self._send_paced(t, deadline, clock)
+                        t = now_s()
+                    if t < deadline:
+                        clock.sleep(deadline - t)
+                if t >= next_status:
+                    t = now_s()  # (after the sleep)
+                    self.max_lag_s = max(self.max_lag_s, window_lag_s)
+                    total = self.status(t - t0_wall)
+                    if on_status is not None:
+                        on_status(total.since(last, window_lag_s))
+                    last, window_lag_s = total, 0.0
+                    next_status = t + status_interval_s
         finally:  # step() after run() sends at the tick's end again; nothing stays queued
             self.pacing = False
             if self._paced:
-                self._send_paced(0.0, 0.0)
+                self._send_paced(0.0, 0.0, clock)
+            self.max_lag_s = max(self.max_lag_s, window_lag_s)
+        return self.status(now_s() - t0_wall)
