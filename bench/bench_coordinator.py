@@ -100,6 +100,8 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from bench.reference import per_call_us
+
 REPO = Path(__file__).resolve().parents[1]
 LOOPBACK = REPO / "configs" / "zenoh" / "loopback.json5"
 RATE_HZ = 50.0
@@ -126,17 +128,6 @@ BURST_N = 100
 
 # ---------------------------------------------------------------------------------------------
 # helpers
-
-
-def _per_call_us(fn: object, n: int = 5000, repeats: int = 7) -> float:
-    """Median over ``repeats`` of the mean cost of ``n`` calls (microseconds)."""
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()  # type: ignore[operator]
-        out.append((time.perf_counter() - t0) / n * 1e6)
-    return statistics.median(out)
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -292,10 +283,10 @@ def measure_baseline() -> Baseline:
         encode(sp)
 
     return Baseline(
-        _per_call_us(pymav),
-        _per_call_us(fastc),
-        _per_call_us(law, 2000),
-        _per_call_us(bus),
+        per_call_us(pymav),
+        per_call_us(fastc),
+        per_call_us(law, 2000),
+        per_call_us(bus),
         _agent_step_us(False),
         _agent_step_us(True),
     )
@@ -360,7 +351,7 @@ def _agent_step_us(leader: bool, n: int = 100) -> float:
         encode,
         encode,
     )
-    return _per_call_us(lambda: agent.step(clock.now_s()), 500)
+    return per_call_us(lambda: agent.step(clock.now_s()), 500)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -24,23 +24,19 @@ import sys
 import textwrap
 import threading
 import time
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from bench.reference import per_call_us
 from coordinator.link.codec import Codec, fast_decode_frame
 from coordinator.link.connection import ConnectionSpec
 from coordinator.link.transport import UdpTransport
 from coordinator.link.vehicle import LinkConfig, VehicleLink
 
 
-def _per_call_us(fn: object, n: int = 20000, repeats: int = 5) -> float:
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()  # type: ignore[operator]
-        out.append((time.perf_counter() - t0) / n * 1e6)
-    return statistics.median(out)
+def _per_call_us(fn: Callable[[], object]) -> float:
+    return per_call_us(fn, 20000, 5)
 
 
 def bench_codec() -> None:
