@@ -60,7 +60,10 @@ from vehiclesim.realtime import STATUS_INTERVAL_S, Clock, RealTimeStatus, WallCl
 log = logging.getLogger("vehiclesim")
 
 BATCH_MIN_FRAMES = 12  # "auto": fewer frames due in a tick go through pymavlink
-PACE_MIN_SLEEP_S = 5e-5  # paced telemetry: shorter waits are not slept (datagrams leave together)
+# paced telemetry: shorter waits are not slept (their datagrams leave together), so a 4 ms tick
+# takes at most 8 sleeps; a sleep costs ~20 us of CPU on a busy 2-core machine (was 5e-5: up to
+# 80 sleeps a tick, ~20 % of a core at 300 vehicles)
+PACE_MIN_SLEEP_S = 5e-4
 
 PX4_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (lat deg, lon deg, alt m)
 

@@ -10,7 +10,8 @@ same on any machine at any load:
   ``tick start + cost + phase (dt - cost)``, ``phase`` being the fraction of the tick at which
   its vehicle's first stream fell due (up to ``PACE_MIN_SLEEP_S`` + the sleep-overshoot estimate
   early, never late); the median number of datagrams within 250 us of one is at most 5 (uniform
-  phases give ~2.7); every vehicle's ATTITUDE keeps 100 Hz of the clock;
+  phases give ~2.7, waits under ``PACE_MIN_SLEEP_S`` group a few more); every vehicle's ATTITUDE
+  keeps 100 Hz of the clock;
 * ``--burst-telemetry``: all of a tick's datagrams leave together at its end (median >= 8);
 * one tick that costs 30 ms: it and the next 8 ticks end after their deadlines (26, 23 .. 2 ms),
   send at once and run back to back; from then on the datagrams are at their phases again and
@@ -172,6 +173,8 @@ def test_paced_datagrams_leave_at_their_vehicles_phases_and_streams_keep_their_r
     assert early.max() <= PACE_MIN_SLEEP_S + 85e-6 + 1e-9  # grouped short waits, the overshoot
     # no bursts: phases spread over the tick (was: ~20 datagrams together at each tick's end)
     assert np.median(_within_250_us([t for t, _, _ in clock.received])) <= 5
+    # ... at a bounded cost: at most dt / PACE_MIN_SLEEP_S sleeps a tick, and one to its end
+    assert clock.sleeps <= 250 * (dt / PACE_MIN_SLEEP_S + 1)
     # every vehicle's ATTITUDE at 100 Hz of the clock over the last 0.8 s (80 frames +- 1)
     att = np.zeros(N, dtype=int)
     for t, sysid, frames in clock.received:
@@ -332,3 +335,16 @@ def test_every_vehicles_attitude_keeps_its_rate_on_the_senders_clock(pace: bool)
         assert gaps.min() >= 7 and gaps.max() <= 13, (i, sorted(set(gaps.tolist())))
         rate_hz = (len(t_ms) - 1) / ((t_ms[-1] - t_ms[0]) * 1e-3)
         assert abs(rate_hz - ATT_HZ) <= 0.02 * ATT_HZ, (i, rate_hz)
+
+
+def test_formup_sim_prints_its_status_every_interval_and_at_exit() -> None:
+    argv = [sys.executable, "-m", "vehiclesim", "--count", "3", "--listen-only", "--quiet",
+            "--bind-port-base", str(free_udp_block(3)), "--duration", "1", "--status-interval",
+            "0.2"]  # fmt: skip
+    out = subprocess.run(argv, capture_output=True, text=True, timeout=60, check=True).stdout
+    lines = [x for x in out.splitlines() if x.startswith("vehiclesim") and "late ticks" in x]
+    assert len(lines) >= 2 and lines[-1].startswith("vehiclesim at exit: real-time factor ")
+    # the whole run: 1 s of sim time at 250 Hz; listen-only and nobody talked: no datagram
+    # (and a warning after it if this machine was too busy to keep real time)
+    assert " late ticks of 250 " in lines[-1] and ", 0 datagrams/s" in lines[-1]
+    assert all("real-time factor" in x and "datagrams/s" in x for x in lines)
