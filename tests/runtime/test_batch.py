@@ -9,17 +9,16 @@
 * Phase lock: three vehicles whose telemetry arrives at 3, 8, 13 ms into each period (ATTITUDE
   4 ms before LOCAL_POSITION_NED) settle at PHASE_MARGIN_S latency each, 50 cycles a second,
   no interval outside [T/2, 3T/2].
-* Cost: one leader step of a 100-vehicle cycle (the centroid of 99 states) and one follower step
-  stay far below the 5 ms a step took while it recomputed the plan's weights (measured: ~30 us
-  and ~13 us); a stale vehicle removes the leader's pull.
+* 100 vehicles: 1400 leader steps of a 100-vehicle cycle (the centroid of 99 states), and as
+  many follower steps, compute the plan's weights and tree once (recomputing them each step made
+  a step cost ~5 ms; the step costs are timed in bench/bench_coordinator.py); a stale vehicle
+  removes the leader's pull.
 """
 
 from __future__ import annotations
 
 import asyncio
 import math
-import statistics
-import time
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -35,7 +34,7 @@ from coordinator.law.reference import Constant
 from coordinator.link.translate import VehicleState
 from coordinator.runtime.agent import Agent, LawSettings, VehicleIO
 from coordinator.runtime.batch import PHASE_DEADBAND_S, PHASE_MARGIN_S, AgentGroup, derived
-from coordinator.runtime.clock import ManualClock, MonotonicClock
+from coordinator.runtime.clock import ManualClock
 from coordinator.runtime.plan import Plan
 from coordinator.runtime.store import LatestStore
 
@@ -174,9 +173,23 @@ async def test_group_cancelled_fly_removes_the_agent() -> None:
 
 
 @pytest.mark.parametrize("leader", [False, True], ids=["follower", "leader"])
-def test_agent_step_cost_at_100_vehicles(leader: bool) -> None:
+def test_agent_steps_at_100_vehicles_derive_the_plan_once(
+    leader: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A step reads the plan's weights and tree from :func:`derived`: 1400 steps of a 100-vehicle
+    cycle compute them once (recomputing them each step made a step cost ~5 ms). The step's cost
+    itself is timed in bench/bench_coordinator.py (Agent.step, follower and leader of 100)."""
+    calls = {"centroid_weights": 0, "parent_tree": 0}
+    for name in calls:
+        real = getattr(G.Graph, name)
+
+        def counted(self: G.Graph, _real=real, _name=name) -> object:
+            calls[_name] += 1
+            return _real(self)
+
+        monkeypatch.setattr(G.Graph, name, counted)
     n = 100
-    clock = MonotonicClock()
+    clock = ManualClock(1000.0)
     now = clock.now_s()
     ids = [str(k + 1) for k in range(n)]
     store: LatestStore[str, VehicleStateMsg] = LatestStore()
@@ -191,20 +204,19 @@ def test_agent_step_cost_at_100_vehicles(leader: bool) -> None:
         encode, out.append,
     )  # fmt: skip
     agent.step(clock.now_s())  # derives the plan once
-    costs = []
-    for _ in range(7):
-        t0 = time.perf_counter()
-        for _ in range(200):
-            agent.step(clock.now_s())
-        costs.append((time.perf_counter() - t0) / 200)
-    assert statistics.median(costs) < 500e-6
-    assert len(out) == 1 + 7 * 200
+    before = dict(calls)
+    assert before["centroid_weights"] >= 1
+    for _ in range(1400):
+        clock.advance(0.02)
+        agent.step(clock.now_s())
+    assert calls == before  # nothing of the plan recomputed by a step
+    assert len(out) == 1 + 1400
     if leader:  # the centroid of all 100 was formed: the leader's pull is non-zero
         assert abs(out[-1].leader_u_mps2[0]) > 0.01
         # one vehicle's state goes stale: no centroid, so no pull (the leader holds consensus)
         e = store.get("57")
         assert e is not None
-        store.put("57", e.value, now - 10.0)
+        store.put("57", e.value, clock.now_s() - 10.0)
         agent.step(clock.now_s())
         assert out[-1].leader_u_mps2 == (0.0, 0.0)
 
