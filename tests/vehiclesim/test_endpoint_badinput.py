@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import math
 import random
-import time
 
 import numpy as np
 import pytest
+
+from vehiclesim.endpoint import MAX_DATAGRAMS_PER_POLL
 
 from .test_endpoint_px4 import Client
 
@@ -79,13 +80,16 @@ def test_flood_of_datagrams(flying):
     # silently skipped (unseeded random bytes sometimes parsed as nothing at all)
     junk = b"\xfd" + random.Random(7).randbytes(63)
     hb = c.mav.heartbeat_encode(6, 8, 0, 0, 0).pack(c.mav)
-    t0 = time.perf_counter()
-    for k in range(5000):  # 5000 datagrams within one tick's worth of wall time
+    for k in range(5000):  # 5000 datagrams within one tick
         c.raw(junk if k % 2 else hb)
     c.step(1)
+    # the tick's work is bounded: it parses at most MAX_DATAGRAMS_PER_POLL of them and reads and
+    # drops the rest (was: a wall-clock bound of 5 s on the two ticks)
+    k = c.fleet.counters(0)
+    parsed = sum(k.get(name, 0) for name in ("bad_data", "bad_crc", "truncated", "parse_error"))
+    assert 0 < parsed <= MAX_DATAGRAMS_PER_POLL and k["flood_dropped"] > 0
     c.attitude(0.5)
     c.step(1)
-    assert time.perf_counter() - t0 < 5.0
     _keeps_flying(c, vz)
     k = c.fleet.counters(0)
     assert k["flood_dropped"] > 0
