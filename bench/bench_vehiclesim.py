@@ -14,6 +14,18 @@ pymavlink message built and packed per frame, the reference) and the same fleet 
 off (physics, control, supervision and socket polling only).
 "Vehicles in real time" is the largest N measured with RTF >= 1 and, past it, the estimate
 N x RTF at the first N that falls behind (vehicle throughput is about constant there).
+
+Then the paced real-time loop (:meth:`Fleet.run`, what ``formup sim`` runs by default) at 10, 100
+and 300 vehicles, parked (disarmed on the ground) and flying (armed, hovering at 5 m after an
+AUTO.TAKEOFF: the position controller runs), ``PACED_RUNS`` windows of ``PACED_S`` each: its
+real-time factor (sim s / wall s), late ticks (computed after their deadline, see
+:mod:`vehiclesim.realtime`), the largest lateness, datagrams per wall second, this process's CPU
+per sim second, and at the sink (its own process) every vehicle's ATTITUDE rate by kernel receive
+time (``SO_TIMESTAMPNS``) against PX4's 100 Hz -- the worst vehicle of every run and the median
+-- and the burst sizes (datagrams within 250 us of each: median, 90th percentile). Beside each
+row, the same fleet stepped back to back (lockstep) for ``LOCKSTEP_S``: the ceiling. One more row
+flies ``BURST_N`` with ``--burst-telemetry`` (every datagram of a tick at its end). The machine
+is shared: the 1-minute load average is printed with each row.
 """
 
 from __future__ import annotations
@@ -21,6 +33,7 @@ from __future__ import annotations
 import array
 import math
 import multiprocessing as mp
+import os
 import select
 import socket
 import statistics
@@ -229,9 +242,10 @@ def measure_paced(sink: Sink, n: int, flying: bool, pace: bool = True) -> dict[s
                 raise RuntimeError(f"{n} vehicles did not take off (lowest {up_m.min():.1f} m)")
         else:
             fleet.run_for(0.2)
-        w0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         fleet.run_for(LOCKSTEP_S)
         ceiling = LOCKSTEP_S / (time.perf_counter() - w0)
+        ceiling_cpu = (time.process_time() - c0) / LOCKSTEP_S
         runs = []
         for _ in range(PACED_RUNS):
             sink.start()
@@ -250,7 +264,8 @@ def measure_paced(sink: Sink, n: int, flying: bool, pace: bool = True) -> dict[s
                     "err_median": float(np.median(err)) if len(err) else math.nan,
                     "burst_p50": fig["burst_p50"],
                     "burst_p90": fig["burst_p90"],
-                    "cpu": cpu / st.wall_s,
+                    "cpu": cpu / st.sim_s,
+                    "load": os.getloadavg()[0],
                 }
             )
     finally:
@@ -260,12 +275,14 @@ def measure_paced(sink: Sink, n: int, flying: bool, pace: bool = True) -> dict[s
     out["rtf_min"] = min(r["rtf"] for r in runs)
     out["rtf_max"] = max(r["rtf"] for r in runs)
     out["ceiling"] = ceiling
+    out["ceiling_cpu"] = ceiling_cpu
     return out
 
 
 PACED_HEADER = (
     "N     state    pacing  RTF (min-max)        late ticks  max lag  datagrams/s"
-    "  ATTITUDE err worst/median  burst p50/p90  CPU/wall | lockstep RTF"
+    "  ATTITUDE err worst/median  burst p50/p90  CPU s/sim s | lockstep RTF  CPU s/sim s"
+    "  load"
 )
 
 
@@ -274,7 +291,8 @@ def _paced_row(n: int, state: str, pacing: str, r: dict[str, float]) -> str:
         f"{n:<5} {state:<8} {pacing:<6} {r['rtf']:6.3f} ({r['rtf_min']:.3f}-{r['rtf_max']:.3f})"
         f"  {100 * r['late']:9.1f} %  {r['max_lag_ms']:5.1f} ms  {r['dg_per_s']:11.0f}"
         f"  {100 * r['err_worst']:10.2f} % / {100 * r['err_median']:5.2f} %"
-        f"  {r['burst_p50']:6.0f} / {r['burst_p90']:<4.0f}  {r['cpu']:8.2f} | {r['ceiling']:8.2f}"
+        f"  {r['burst_p50']:6.0f} / {r['burst_p90']:<4.0f}  {r['cpu']:11.3f} |"
+        f" {r['ceiling']:12.2f}  {r['ceiling_cpu']:11.3f}  {r['load']:4.1f}"
     )
 
 
@@ -284,7 +302,9 @@ def main_paced(sink: Sink) -> None:
         f"{PACED_S:.0f} s per row, medians; flying = armed and hovering at 5 m (position "
         "control), parked = disarmed on the ground; the ATTITUDE rate (100 Hz) of every vehicle "
         "at the sink, by kernel receive time, worst of all vehicles and runs; burst = datagrams "
-        "within 250 us of each; lockstep RTF = the same fleet stepped back to back (the ceiling)"
+        "within 250 us of each; lockstep = the same fleet stepped back to back (the ceiling); "
+        "CPU s/sim s: this process's CPU time per sim second (paced minus lockstep: the cost of "
+        "pacing); load: the 1-minute load average (the machine is shared)"
     )
     print(PACED_HEADER, flush=True)
     held = []
