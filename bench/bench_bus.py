@@ -2,6 +2,9 @@
 
 * codec: encode and decode of a VehicleStateMsg (median us over repeated batches), against
   ``json.dumps``/``json.loads`` of the same fields measured in the same run.
+* liveliness: a third session connects to a listening one, declares a token and closes; a watch
+  on a fourth (connected too) sees the join and the loss, and an explicit withdrawal on it: the
+  time from the call to the watch's callback (median and max of ``LIVELINESS_REPEATS``).
 * state age: two peer Zenoh sessions on tcp/127.0.0.1 (free port, no scouting) in this process;
   a publisher thread puts N vehicles' states at 50 Hz each (spread evenly over the period); the
   subscriber holds one latest-wins subscription per vehicle (as agents do) and measures, in the
@@ -13,12 +16,15 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import socket
 import statistics
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
+from bench.reference import per_call_us
 from coordinator.bus.codec import VehicleStateMsg, decode, encode
 from coordinator.bus.session import open_bus
 
@@ -26,15 +32,9 @@ LOOPBACK = Path(__file__).resolve().parents[1] / "configs" / "zenoh" / "loopback
 RATE_HZ = 50.0
 
 
-def _median_us(fn: object, n: int = 2000, batches: int = 9) -> float:
+def _median_us(fn: Callable[[], object], n: int = 2000, batches: int = 9) -> float:
     """Median over ``batches`` of the mean cost of ``n`` calls, in microseconds."""
-    samples = []
-    for _ in range(batches):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()  # type: ignore[operator]
-        samples.append((time.perf_counter() - t0) / n * 1e6)
-    return statistics.median(samples)
+    return per_call_us(fn, n, batches)
 
 
 def bench_codec() -> None:
@@ -145,8 +145,56 @@ def bench_age(duration_s: float = 3.0) -> None:
         )
 
 
+LIVELINESS_REPEATS = 5
+
+
+async def _liveliness_run() -> tuple[float, float, float]:
+    port = _free_port()
+    a = open_bus(LOOPBACK, "bench", listen=[f"tcp/127.0.0.1:{port}"], connect=[])
+    b = open_bus(LOOPBACK, "bench", listen=[], connect=[f"tcp/127.0.0.1:{port}"])
+    seen: dict[tuple[str, bool], float] = {}
+    watch = a.watch_alive(lambda agent, up: seen.setdefault((agent, up), time.monotonic()))
+
+    async def wait_for(key: tuple[str, bool]) -> float:
+        t0 = time.monotonic()
+        while key not in seen and time.monotonic() - t0 < 10.0:
+            await asyncio.sleep(0.001)
+        return seen.get(key, math.nan)
+
+    try:
+        c = open_bus(LOOPBACK, "bench", listen=[], connect=[f"tcp/127.0.0.1:{port}"])
+        await asyncio.sleep(0.3)  # connected
+        t = time.monotonic()
+        c.declare_alive("c1")
+        join = await wait_for(("c1", True)) - t
+        t = time.monotonic()
+        c.close()
+        loss = await wait_for(("c1", False)) - t
+        b.declare_alive("b1")
+        await wait_for(("b1", True))
+        t = time.monotonic()
+        b.withdraw_alive("b1")
+        withdraw = await wait_for(("b1", False)) - t
+    finally:
+        watch.close()
+        b.close()
+        a.close()
+    return join, loss, withdraw
+
+
+def bench_liveliness() -> None:
+    runs = [asyncio.run(_liveliness_run()) for _ in range(LIVELINESS_REPEATS)]
+    for k, what in enumerate(("join (declare)", "loss (session closed)", "loss (withdrawn)")):
+        ms = [r[k] * 1e3 for r in runs]
+        print(
+            f"liveliness {what:<22}: median {statistics.median(ms):6.2f} ms, "
+            f"max {max(ms):6.2f} ms ({LIVELINESS_REPEATS} runs)"
+        )
+
+
 def main() -> None:
     bench_codec()
+    bench_liveliness()
     bench_age()
 
 
