@@ -45,6 +45,9 @@ from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from coordinator.link.signing import OK as _SIG_OK
+from coordinator.link.signing import Signing
+
 MAVLinkMessage = Any  # pymavlink's MAVLink_message or a fast-path tuple (duck-typed)
 
 _STX2 = 0xFD
@@ -94,6 +97,7 @@ class CodecCounters:
     lost_frames: int = 0
     frames_out: int = 0
     bytes_out: int = 0
+    foreign_ids: int = 0  # valid frames from a (system, component) not in Codec.sources
     last_seq: dict[tuple[int, int], int] = field(default_factory=dict)
     skipped: dict[int, int] = field(default_factory=dict)  # msgid -> valid frames not decoded
 
@@ -291,6 +295,12 @@ class Codec:
         self.multi_frame = multi_frame
         self.wanted: frozenset[int] | set[int] | None = None
         self.counters = CodecCounters()
+        #: the (system id, component id) pairs whose frames are accepted (None: all); valid
+        #: frames of others are counted in CodecCounters.foreign_ids and dropped
+        self.sources: frozenset[tuple[int, int]] | None = None
+        #: MAVLink 2 signing (None: off); when on, unsigned and badly signed frames are counted
+        #: in ``signing.counters`` and dropped, and every frame we send is signed
+        self.signing: Signing | None = None
 
     # ---- receive -------------------------------------------------------------------------
     def feed_datagram(self, data: bytes) -> list[MAVLinkMessage]:
@@ -310,7 +320,13 @@ class Codec:
                 data = data[rest:]
             else:
                 out = []
-                if len(data) >= 12 and data[0] == _STX2 and len(data) == data[1] + 12:
+                if (
+                    self.signing is None
+                    and len(data) >= 12
+                    and data[0] == _STX2
+                    and len(data) == data[1] + 12
+                    and (self.sources is None or (data[5], data[6]) in self.sources)
+                ):
                     m = fast_decode_frame(data)
                     if m is not None:
                         c.frames_in += 1
@@ -329,7 +345,7 @@ class Codec:
         return out
 
     def _walk(self, data: bytes) -> tuple[list[MAVLinkMessage], int]:
-        """Walk complete, CRC-valid, unsigned frames from the start of ``data``.
+        """Walk complete, CRC-valid frames from the start of ``data``.
 
         Frame layouts (little endian): MAVLink 2 ``FD len incompat compat seq sys comp id0 id1 id2
         payload[len] crc0 crc1`` (len + 12 bytes; incompat bit 0 = signed, + 13 bytes), MAVLink 1
@@ -337,9 +353,13 @@ class Codec:
         CRC-16/MCRF4XX over everything after the STX byte up to the CRC, then the message's
         CRC_EXTRA byte. Hot messages are unpacked from the (zero re-extended) payload, messages
         outside :attr:`wanted` are only counted (:attr:`CodecCounters.skipped`), the rest are
-        decoded by pymavlink. The walk stops at the first frame that is not plainly valid (bad
-        prefix or CRC, signed, incompatibility flags, unknown id, truncated): returns the
-        messages and the offset where pymavlink's robust parser must take over.
+        decoded by pymavlink. Frames of a (system, component) outside :attr:`sources` are counted
+        in ``foreign_ids`` and skipped; with :attr:`signing`, unsigned frames and frames whose
+        signature or timestamp fails (:meth:`Signing.check`) are counted there and skipped, and a
+        signed frame is ``len + 25`` bytes. The walk stops at the first frame that is not plainly
+        valid (bad prefix or CRC, a signed frame without signing, other incompatibility flags,
+        unknown id, truncated): returns the messages and the offset where pymavlink's robust
+        parser must take over (its messages go through the same source and signing checks).
         """
         c = self.counters
         out: list[MAVLinkMessage] = []
@@ -350,23 +370,30 @@ class Codec:
         wanted = self.wanted
         last_seq = c.last_seq
         head2, head1 = _HEAD2.unpack_from, _HEAD1.unpack_from
-        frames = fast = lost = 0  # written back to the counters once per datagram
+        signing = self.signing
+        sources = self.sources
+        frames = fast = lost = foreign = 0  # written back to the counters once per datagram
         while i < n:
             stx = data[i]
             if stx == _STX2:
                 if n - i < 12:
                     break
                 plen, incompat, seq, sysid, compid, id_lo, id_hi = head2(data, i)
+                crc_at = i + plen + 10
+                end = crc_at + 2
                 if incompat:
-                    break
-                end = i + plen + 12
+                    if incompat != 1 or signing is None:
+                        break
+                    end += 13
                 msgid = id_lo | (id_hi << 16)
                 p0 = i + 10
             elif stx == _STX1:
                 if n - i < 8:
                     break
                 plen, seq, sysid, compid, msgid = head1(data, i)
-                end = i + plen + 8
+                incompat = 0
+                crc_at = i + plen + 6
+                end = crc_at + 2
                 p0 = i + 6
             else:
                 break
@@ -376,11 +403,23 @@ class Codec:
             if spec is None:
                 break
             crc_extra, unpacker, cls = spec
-            if _mcrf4xx_chain(crc_extra, _mcrf4xx_chain(mv[i + 1 : end - 2], 0xFFFF)) != (
-                data[end - 2] | (data[end - 1] << 8)
+            if _mcrf4xx_chain(crc_extra, _mcrf4xx_chain(mv[i + 1 : crc_at], 0xFFFF)) != (
+                data[crc_at] | (data[crc_at + 1] << 8)
             ):
                 break
             src = (sysid, compid)
+            if sources is not None and src not in sources:
+                foreign += 1
+                i = end
+                continue
+            if signing is not None:
+                if not incompat:
+                    signing.counters.unsigned += 1
+                    i = end
+                    continue
+                if signing.check(data, i, end) != _SIG_OK:
+                    i = end
+                    continue
             # sequence accounting (CodecCounters.note_seq inlined)
             last = last_seq.get(src)
             last_seq[src] = seq
@@ -394,10 +433,10 @@ class Codec:
                 sk[msgid] = sk.get(msgid, 0) + 1
             elif cls is not None:
                 size = unpacker.size
-                if end - 2 - p0 >= size:
+                if crc_at - p0 >= size:
                     vals = unpacker.unpack_from(data, p0)
                 else:
-                    vals = unpacker.unpack(bytes(mv[p0 : end - 2]).ljust(size, b"\x00"))
+                    vals = unpacker.unpack(bytes(mv[p0:crc_at]).ljust(size, b"\x00"))
                 out.append(_tuple_new(cls, vals + src))
                 fast += 1
             else:
@@ -410,6 +449,7 @@ class Codec:
         c.frames_in += frames
         c.fast_frames_in += fast
         c.lost_frames += lost
+        c.foreign_ids += foreign
         return out, i
 
     def feed_stream(self, data: bytes) -> list[MAVLinkMessage]:
@@ -429,20 +469,89 @@ class Codec:
         if not msgs:
             return []
         out: list[MAVLinkMessage] = []
+        sources, signing = self.sources, self.signing
         for m in msgs:
             if m.get_type() == "BAD_DATA":
                 c.bad_data += 1
                 continue
-            c.frames_in += 1
             hdr = m.get_header()
-            c.note_seq((hdr.srcSystem, hdr.srcComponent), hdr.seq)
+            src = (hdr.srcSystem, hdr.srcComponent)
+            if sources is not None and src not in sources:
+                c.foreign_ids += 1
+                continue
+            if signing is not None:  # pymavlink holds no key: it passed the frame unverified
+                if not hdr.incompat_flags & 1:
+                    signing.counters.unsigned += 1
+                    continue
+                buf = m.get_msgbuf()
+                if signing.check(buf, 0, len(buf)) != _SIG_OK:
+                    continue
+            c.frames_in += 1
+            c.note_seq(src, hdr.seq)
             out.append(m)
         return out
+
+    def proves(self, data: bytes, system_id: int, component_id: int) -> bool:
+        """Whether ``data`` holds a valid autopilot HEARTBEAT of ``system_id`` (0: any) from
+        ``component_id``: complete, CRC-valid, of a type other than GCS and an autopilot other
+        than INVALID, and, with :attr:`signing`, correctly signed and fresh. Nothing is counted or
+        recorded (a probe of a datagram from an address the link has not accepted: the datagram
+        is fed afterwards if it proves the peer)."""
+        n, i = len(data), 0
+        mv = memoryview(data)
+        signing = self.signing
+        while i < n:
+            stx = data[i]
+            if stx == _STX2 and n - i >= 12:
+                plen, incompat, _seq, sysid, compid, id_lo, id_hi = _HEAD2.unpack_from(data, i)
+                crc_at = i + plen + 10
+                end = crc_at + 2 + (13 if incompat & 1 else 0)
+                msgid, p0 = id_lo | (id_hi << 16), i + 10
+            elif stx == _STX1 and n - i >= 8:
+                plen, _seq, sysid, compid, msgid = _HEAD1.unpack_from(data, i)
+                incompat, crc_at, p0 = 0, i + plen + 6, i + 6
+                end = crc_at + 2
+            else:
+                return False
+            spec = _WALK.get(msgid)
+            if end > n or spec is None or incompat & ~1:
+                return False
+            crc = _mcrf4xx_chain(spec[0], _mcrf4xx_chain(mv[i + 1 : crc_at], 0xFFFF))
+            if crc != data[crc_at] | (data[crc_at + 1] << 8):
+                return False
+            if (
+                msgid == 0
+                and compid == component_id
+                and system_id in (0, sysid)
+                and (signing is None or (incompat and signing.check(data, i, end, False) == 0))
+            ):
+                unpacker = spec[1]
+                assert unpacker is not None
+                hb = unpacker.unpack(bytes(mv[p0:crc_at]).ljust(unpacker.size, b"\x00"))
+                # custom_mode, type, autopilot, ...
+                if hb[1] != mavlink.MAV_TYPE_GCS and hb[2] != mavlink.MAV_AUTOPILOT_INVALID:
+                    return True
+            i = end
+        return False
+
+    def _sign(self, buf: bytes, crc_extra: int) -> bytes:
+        """An unsigned MAVLink 2 frame signed: the signed flag set, the CRC redone, the 13
+        signature bytes appended (see :mod:`coordinator.link.signing`)."""
+        assert self.signing is not None
+        b = bytearray(buf)
+        if b[0] != _STX2:
+            return buf  # MAVLink 1 cannot be signed
+        b[2] |= 1
+        crc = _mcrf4xx_chain(bytes((crc_extra,)), _mcrf4xx_chain(memoryview(b)[1:-2], 0xFFFF))
+        b[-2], b[-1] = crc & 0xFF, crc >> 8
+        return bytes(b) + self.signing.signature(b)
 
     # ---- send ----------------------------------------------------------------------------
     def encode(self, msg: MAVLinkMessage) -> bytes:
         """Pack a pymavlink message with our ids and the next sequence number."""
         buf = msg.pack(self.mav)
+        if self.signing is not None:
+            buf = self._sign(buf, msg.crc_extra)
         self.mav.seq = (self.mav.seq + 1) & 0xFF
         self.counters.frames_out += 1
         self.counters.bytes_out += len(buf)
@@ -470,12 +579,16 @@ class Codec:
             time_boot_ms & 0xFFFFFFFF, *q_wxyz, *body_rates_radps, thrust,
             target_system, target_component, type_mask,
         ).rstrip(b"\x00") or b"\x00"  # fmt: skip
+        signing = self.signing
         head = _HDR2.pack(
-            _STX2, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, _SAT_ID, 0
-        )
+            _STX2, len(payload), 0 if signing is None else 1, 0, mav.seq, mav.srcSystem,
+            mav.srcComponent, _SAT_ID, 0,
+        )  # fmt: skip
         body = head + payload
         crc = crc_mcrf4xx(body[1:] + _SAT_CRC_EXTRA)
         buf = body + _CRC.pack(crc)
+        if signing is not None:
+            buf += signing.signature(buf)
         mav.seq = (mav.seq + 1) & 0xFF
         self.counters.frames_out += 1
         self.counters.bytes_out += len(buf)

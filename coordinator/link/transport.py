@@ -16,8 +16,16 @@ UDP
     of one asyncio handle per ready socket plus a ``call_soon`` iteration for the steps. Measured
     here with 100 sockets, one datagram in and one out per socket and 20 ms tick: 11.0 -> 7.7 us
     per socket-tick when the datagrams come in bursts, 34.7 -> 23.5 us when each wakes the loop
-    alone. ``udpin`` binds HOST:PORT and replies to the address that sent the last datagram
-    (pymavlink's behaviour); ``udpout`` binds an ephemeral port and sends to HOST:PORT.
+    alone. ``udpout`` binds an ephemeral port, sends to HOST:PORT and accepts datagrams from
+    that address only. ``udpin`` binds HOST:PORT and *locks* to its peer as PX4 does (issue
+    16; pymavlink's reply-to-the-last-sender let any datagram redirect the setpoint stream):
+    the first source whose datagram passes :attr:`UdpTransport.proof` (the link's check: a
+    valid, and with signing signed, autopilot HEARTBEAT of the vehicle) becomes the peer, and
+    every reply goes there. A datagram from any other address is counted in
+    :attr:`TransportCounters.foreign` and dropped before it is parsed (one tuple comparison on
+    the hot path). The peer moves only when it has been silent for ``peer_silence_s`` (3 s)
+    and a new address proves itself the same way; each move is counted, logged and reported to
+    :attr:`Transport.peer_callbacks`.
 TCP
     ``asyncio.open_connection`` and a reader task.
 Serial
@@ -30,11 +38,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
+import math
 import os
 import select
 import socket
 import termios
 import threading
+import time
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -44,6 +55,11 @@ from coordinator.errors import ConfigError, FormupError
 from coordinator.link.connection import ConnectionSpec
 
 OnData = Callable[[bytes, bool], None]
+Address = tuple  # a socket address as recvfrom returns it: (host, port[, flow, scope])
+#: called with (old peer or None, new peer) when a UDP link moves to a new address
+PeerCallback = Callable[["Address | None", "Address"], None]
+
+log = logging.getLogger(__name__)
 
 RECV_SIZE = 2048  # > the largest MAVLink 2 frame (280 bytes); PX4 bundles frames up to ~1500 bytes
 
@@ -60,12 +76,17 @@ class PortInUse(FormupError):
 
 @dataclass
 class TransportCounters:
-    """Counters: datagrams/chunks in, sends, sends dropped (would block, no peer), errors."""
+    """Counters: datagrams/chunks in, sends, sends dropped (would block, no peer), errors;
+    datagrams dropped because they came from an address other than the peer (``foreign``,
+    including the vehicle's own before it proved itself) and peer moves (``peer_changes``,
+    the first lock included)."""
 
     reads: int = 0
     sends: int = 0
     send_dropped: int = 0
     send_errors: int = 0
+    foreign: int = 0
+    peer_changes: int = 0
 
 
 class Transport:
@@ -76,6 +97,7 @@ class Transport:
         self.on_data = on_data
         self.counters = TransportCounters()
         self.closed = False
+        self.peer_callbacks: list[PeerCallback] = []
 
     async def open(self) -> None:
         raise NotImplementedError
@@ -195,12 +217,17 @@ class UdpTransport(Transport):
         on_data: OnData,
         max_batch: int = 64,
         rcvbuf_bytes: int = 1 << 20,
+        peer_silence_s: float = 3.0,
     ) -> None:
         super().__init__(spec, on_data)
         self.max_batch = max_batch
         self.rcvbuf_bytes = rcvbuf_bytes
         self.sock: socket.socket | None = None
-        self.peer: tuple[str, int] | None = None
+        self.peer: Address | None = None
+        #: ``proof(datagram)``: may this datagram's source become the peer? (None: any may)
+        self.proof: Callable[[bytes], bool] | None = None
+        self.peer_silence_s = peer_silence_s
+        self._t_peer_s = -math.inf  # monotonic time of the peer's last datagram
         self._loop: asyncio.AbstractEventLoop | None = None
         self._reactor: UdpReactor | None = None
 
@@ -227,7 +254,7 @@ class UdpTransport(Transport):
                 raise PortInUse(str(self.spec), e) from None
         else:
             sock.bind(("::", 0) if family == socket.AF_INET6 else ("0.0.0.0", 0))
-            self.peer = addr[:2]
+            self.peer = addr  # as recvfrom gives it back: datagrams from elsewhere are foreign
         self.sock = sock
         self._reactor = UdpReactor.of(self._loop)
         self._reactor.register(sock.fileno(), self._read_ready)
@@ -241,19 +268,50 @@ class UdpTransport(Transport):
         if sock is None:
             return
         on_data = self.on_data
-        udpin = self.spec.kind == "udpin"
+        counters = self.counters
+        peer = self.peer
+        heard = False
         for _ in range(self.max_batch):
             try:
                 data, addr = sock.recvfrom(RECV_SIZE)
             except (BlockingIOError, InterruptedError):
-                return
+                break
             except OSError:  # ICMP port unreachable surfaces here on Linux
-                self.counters.send_errors += 1
-                return
-            self.counters.reads += 1
-            if udpin:
-                self.peer = addr[:2]
-            on_data(data, True)
+                counters.send_errors += 1
+                break
+            counters.reads += 1
+            if addr == peer:
+                heard = True
+                on_data(data, True)
+            elif self._adopt(data, addr, heard):
+                peer = addr
+                heard = True
+                on_data(data, True)
+            else:
+                counters.foreign += 1
+        if heard:
+            self._t_peer_s = time.monotonic()
+
+    def _adopt(self, data: bytes, addr: Address, heard: bool) -> bool:
+        """Whether a datagram from ``addr`` (not the peer) makes it the peer: ``udpin`` only,
+        with no peer yet or one silent for ``peer_silence_s``, and ``proof(data)``."""
+        if self.spec.kind != "udpin":
+            return False
+        old = self.peer
+        if old is not None and (heard or time.monotonic() - self._t_peer_s < self.peer_silence_s):
+            return False
+        if self.proof is not None and not self.proof(data):
+            return False
+        self.peer = addr
+        self.counters.peer_changes += 1
+        if old is None:
+            log.info("%s: locked to %s", self.spec, _fmt(addr))
+        else:
+            log.warning("%s: peer moved from %s to %s (silent %.1f s)", self.spec, _fmt(old),
+                        _fmt(addr), time.monotonic() - self._t_peer_s)  # fmt: skip
+        for cb in self.peer_callbacks:
+            cb(old, addr)
+        return True
 
     def send(self, data: bytes) -> None:
         if self.sock is None or self.peer is None:
@@ -420,6 +478,10 @@ class SerialTransport(Transport):
         if self.fd is not None:
             os.close(self.fd)
             self.fd = None
+
+
+def _fmt(addr: Address) -> str:
+    return f"{addr[0]}:{addr[1]}"
 
 
 def make_transport(spec: ConnectionSpec, on_data: OnData) -> Transport:

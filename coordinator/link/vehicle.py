@@ -46,8 +46,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from coordinator.errors import FormupError
 from coordinator.link.codec import Codec, MAVLinkMessage
 from coordinator.link.connection import ConnectionSpec, parse_connection
+from coordinator.link.signing import Signing
 from coordinator.link.translate import StateTracker, VehicleState
-from coordinator.link.transport import Transport, make_transport
+from coordinator.link.transport import Transport, UdpTransport, make_transport
 
 log = logging.getLogger(__name__)
 
@@ -145,6 +146,14 @@ class LinkConfig:
     fast_codec: bool = True
     target_system: int = 0  # 0: the first autopilot HEARTBEAT chooses it
     target_component: int = 1
+    # issue 16 (see coordinator/link/transport.py and signing.py): a UDP link locks to the
+    # address whose autopilot HEARTBEAT (target_system, target_component) came first and moves
+    # only after the peer has been silent this long; frames of other (system, component) pairs
+    # than the target's (target_component and extra_components) are dropped and counted
+    peer_silence_s: float = 3.0
+    extra_components: tuple[int, ...] = ()
+    signing_key: bytes | None = field(default=None, repr=False)  # 32 bytes: MAVLink 2 signing
+    signing_link_id: int = 0
 
 
 @dataclass(frozen=True)
@@ -202,6 +211,14 @@ class VehicleLink:
         self.transport: Transport = make_transport(self.spec, self._on_data)
         self.target_system = self.config.target_system
         self.target_component = self.config.target_component
+        if self.config.signing_key is not None:
+            self.codec.signing = Signing(self.config.signing_key, self.config.signing_link_id)
+        if isinstance(self.transport, UdpTransport):
+            self.transport.peer_silence_s = self.config.peer_silence_s
+            self.transport.proof = lambda data: self.codec.proves(
+                data, self.target_system, self.target_component
+            )
+        self._accept_sources()
         self.tracker = StateTracker(self.target_system, mode_name)
         self.listeners: list[Callable[[MAVLinkMessage], None]] = []
         self.lost = False
@@ -232,6 +249,12 @@ class VehicleLink:
     def key(self) -> tuple[str, int]:
         """(link name, system id): unique even above 254 vehicles."""
         return (self.name, self.target_system)
+
+    def _accept_sources(self) -> None:
+        """Accept frames of the target system's components only (all until it is known)."""
+        if self.target_system:
+            comps = (self.target_component, *self.config.extra_components)
+            self.codec.sources = frozenset((self.target_system, c) for c in comps)
 
     @property
     def state(self) -> VehicleState:
@@ -344,6 +367,7 @@ class VehicleLink:
             self.target_system = sysid
             self.tracker.system_id = sysid
             self.tracker._f["system_id"] = sysid
+            self._accept_sources()
         if sysid != self.target_system:
             return
         self.heartbeat = m
