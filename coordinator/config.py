@@ -147,6 +147,7 @@ class VehicleConfig:
     autopilot: str = "auto"
     initial_pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     hover_thrust: float = 0.5
+    signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing, 32 bytes
 
 
 @dataclass(frozen=True)
@@ -397,6 +398,35 @@ def _listen_address(link: str) -> tuple[str, str] | None:
 _ANY_HOST = ("", "0.0.0.0", "::", "*")
 
 
+def _signing_key(vt: Table, base_dir: Path | None) -> bytes | None:
+    """A vehicle's MAVLink 2 signing key (docs/signing.md): ``signing_key`` = 64 hexadecimal
+    digits, or ``signing_key_file`` = a file (relative to the swarm file) holding them or the 32
+    raw bytes; None when neither is given."""
+    from coordinator.link.signing import KEY_LEN, parse_key
+
+    if vt.has("signing_key") and vt.has("signing_key_file"):
+        raise vt.error("signing_key", "give signing_key or signing_key_file, not both")
+    if vt.has("signing_key"):
+        try:
+            return parse_key(vt.str("signing_key"))
+        except ValueError as e:
+            raise vt.error("signing_key", str(e)) from None
+    if not vt.has("signing_key_file"):
+        return None
+    key_path = (base_dir or Path(".")) / vt.str("signing_key_file")
+    try:
+        raw = key_path.read_bytes()
+    except OSError as e:
+        raise vt.error("signing_key_file", f"{key_path}: {e.strerror or e}") from None
+    if len(raw) == KEY_LEN:
+        return raw
+    try:
+        return parse_key(raw.decode("ascii"))
+    except (UnicodeDecodeError, ValueError) as e:
+        reason = f"{key_path}: 32 raw bytes or 64 hexadecimal digits expected ({e})"
+        raise vt.error("signing_key_file", reason) from None
+
+
 def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None) -> SwarmConfig:
     """Validate a parsed swarm table; ``base_dir`` resolves relative paths (zenoh config)."""
     top = _Table(dict(data), path)
@@ -457,8 +487,9 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
         if pos[2] > 0:
             raise vt.error("initial_pos_ned_m", f"down must be <= 0 (above ground), got {pos[2]:g}")
         hover = vt.num("hover_thrust", 0.5, positive=True, max_value=1.0)
+        key = _signing_key(vt, base_dir)
         vt.done()
-        vehicles.append(VehicleConfig(vid, sysid, conn, autopilot, pos, hover))  # type: ignore[arg-type]
+        vehicles.append(VehicleConfig(vid, sysid, conn, autopilot, pos, hover, key))  # type: ignore[arg-type]
     if not vehicles:
         raise top.error("vehicle", "at least one [[vehicle]] table is required")
     n = len(vehicles)

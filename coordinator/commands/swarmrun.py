@@ -141,7 +141,8 @@ def build_supervisor(
             flight=FlightConfig(
                 autopilot=v.autopilot, hover_thrust=v.hover_thrust, estimate_hover=False  # type: ignore[arg-type]
             ),
-            link=LinkConfig(target_system=v.system_id, gcs_system_id=swarm.gcs_system_id),
+            link=LinkConfig(target_system=v.system_id, gcs_system_id=swarm.gcs_system_id,
+                            signing_key=v.signing_key),
         )
         for k, v in enumerate(swarm.vehicles)
         if v.id in wanted

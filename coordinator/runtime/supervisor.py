@@ -347,6 +347,11 @@ class Supervisor:
                                    timeout_s=15.0)  # fmt: skip
         self.autopilots[h.index] = ap
         ap.link.lost_callbacks.append(lambda _l, lost, vid=h.vehicle_id: self._on_lost(vid, lost))
+        ap.link.transport.peer_callbacks.append(  # issue 16: the link moved to a new address
+            lambda old, new, vid=h.vehicle_id: self.event(
+                "info", f"vehicle {vid}: link moved from {old and old[:2]} to {new[:2]}"
+            )
+        )
         self.say(f"vehicle {h.vehicle_id}: {ap.name} on {h.connection}")
         for attempt in range(1, STREAM_REQUESTS + 1):  # a busy link may miss one round of acks
             try:

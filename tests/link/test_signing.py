@@ -236,3 +236,30 @@ def test_signature_layout_matches_the_spec() -> None:
     assert sg.parse_key(KEY.hex()) == KEY
     with pytest.raises(ValueError):
         sg.parse_key("zz" * 32)
+
+
+def test_swarm_file_key_inline_or_from_a_file(tmp_path: Any) -> None:
+    from coordinator.config import parse_swarm
+    from coordinator.errors import ConfigError
+
+    def swarm(extra: dict[str, Any]) -> Any:
+        v = {"id": 1, "system_id": 1, "connection": "udpin:127.0.0.1:14540", **extra}
+        w = {"id": 2, "system_id": 2, "connection": "udpin:127.0.0.1:14541"}
+        data = {"name": "s", "altitude_m": 2.0, "vehicle": [v, w], "formation": {"shape": "line"}}
+        return parse_swarm(data, "s.toml", tmp_path)
+
+    assert swarm({}).vehicles[0].signing_key is None
+    assert swarm({"signing_key": KEY.hex()}).vehicles[0].signing_key == KEY
+    (tmp_path / "raw.key").write_bytes(OTHER_KEY)
+    (tmp_path / "hex.key").write_text(KEY.hex() + "\n")
+    assert swarm({"signing_key_file": "raw.key"}).vehicles[0].signing_key == OTHER_KEY
+    assert swarm({"signing_key_file": "hex.key"}).vehicles[0].signing_key == KEY
+    assert "signing_key" not in repr(swarm({"signing_key": KEY.hex()}).vehicles[0])
+    for extra, field in (
+        ({"signing_key": "abc"}, "signing_key"),
+        ({"signing_key_file": "missing.key"}, "signing_key_file"),
+        ({"signing_key": KEY.hex(), "signing_key_file": "raw.key"}, "signing_key"),
+    ):
+        with pytest.raises(ConfigError) as e:
+            swarm(extra)
+        assert e.value.field.endswith(field) and "\n" not in str(e.value)
