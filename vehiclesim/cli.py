@@ -53,6 +53,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter"
     )
     p.add_argument("--quiet", action="store_true")
+    p.add_argument(
+        "--signing-key", default=None, metavar="HEX",
+        help="MAVLink 2 signing key of every vehicle (64 hex digits), as SETUP_SIGNING sets it",
+    )  # fmt: skip
 
 
 _TOML_KEYS = {
@@ -127,12 +131,29 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
     )
 
 
+def _signing_key(args: argparse.Namespace) -> bytes | None:
+    text = getattr(args, "signing_key", None)
+    if text is None:
+        return None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise ConfigError("<command line>", "--signing-key", "expected 64 hexadecimal digits")
+    return key
+
+
 def run(args: argparse.Namespace) -> int:
     """Start the fleet, print one line per vehicle, run until interrupted."""
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s: %(message)s")
     config = config_from_args(args)
+    key = _signing_key(args)
     fleet = Fleet(config)
     try:
+        if key is not None:
+            for ep in fleet.endpoints:
+                ep.enable_signing(key)
         for i, ep in enumerate(fleet.endpoints):
             port = fleet.ports[i]
             if config.remote_port_base is None:

@@ -31,6 +31,7 @@ from vehiclesim import autopilot as apl
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
 from vehiclesim.fastrx import decode_attitude_target
+from vehiclesim.signing import UNSIGNED_OK, SigningSocket, VehicleSigning
 
 MAX_DATAGRAM = 1400
 MAX_DATAGRAMS_PER_POLL = 256  # more than this in one tick is a flood: read and drop the rest
@@ -131,6 +132,51 @@ class Endpoint:
             mavlink.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home,
         }
         self._unknown_logged: set[str] = set()
+        #: MAVLink 2 signing as PX4 (vehiclesim/signing.py); None: off
+        self.signing: VehicleSigning | None = None
+        self.handlers["SETUP_SIGNING"] = self._on_setup_signing
+
+    # ------------------------------------------------------------------ signing
+    def enable_signing(self, key: bytes, link_id: int = 0, initial_timestamp: int = 0) -> None:
+        """Sign every frame sent and accept only signed frames (PX4's MAV_SIGN_CFG = 2);
+        an all-zero key with timestamp 0 turns signing off, as SETUP_SIGNING does on PX4."""
+        raw = self.sock.raw if isinstance(self.sock, SigningSocket) else self.sock
+        if not any(key) and initial_timestamp == 0:
+            self.signing = None
+            self.sock = raw
+            return
+        self.signing = VehicleSigning(key, link_id, initial_timestamp)
+        self.sock = SigningSocket(raw, self.signing)  # type: ignore[assignment]
+
+    def _on_setup_signing(self, msg: Any) -> None:
+        # reached only by an accepted frame: unsigned when signing is off, else signed and valid
+        if msg.target_system not in (0, self.sysid):
+            return
+        self.enable_signing(bytes(msg.secret_key), 0, msg.initial_timestamp)
+        self.counters["setup_signing"] += 1
+
+    def _verified(self, msgs: list[Any]) -> list[Any]:
+        """With signing on: the signed, valid messages (and PX4's unsigned exceptions)."""
+        sig = self.signing
+        if sig is None:
+            return msgs
+        out = []
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                out.append(m)
+                continue
+            if not m.get_header().incompat_flags & 1:
+                if m.get_msgId() in UNSIGNED_OK:
+                    out.append(m)
+                else:
+                    self.counters["unsigned_rejected"] += 1
+                continue
+            verdict = sig.check(m.get_msgbuf())
+            if verdict == "ok":
+                out.append(m)
+            else:
+                self.counters[verdict] += 1
+        return out
 
     # ------------------------------------------------------------------ I/O
     @property
@@ -178,8 +224,12 @@ class Endpoint:
         if addr is not None and not self.locked_remote:
             self.remote = addr
             self.locked_remote = True
-        fast = decode_attitude_target(data)  # the 50 Hz setpoint: no pymavlink parse
+        sig = self.signing
+        fast = decode_attitude_target(data, sig is not None)  # the 50 Hz setpoint: no pymavlink
         if fast is not None:
+            if sig is not None and (verdict := sig.check(data)) != "ok":
+                self.counters[verdict] += 1
+                return
             self.handle_message(fast)
             return
         rx = self.rx
@@ -192,7 +242,7 @@ class Endpoint:
             return
         if rx.buf_len() > 0:
             self.counters["truncated"] += 1
-        for msg in msgs:
+        for msg in self._verified(msgs):
             self.handle_message(msg)
 
     def handle_message(self, msg: Any) -> None:

@@ -55,14 +55,15 @@ class AttitudeTargetMsg(NamedTuple):
         return self.src_system
 
 
-def decode_attitude_target(data: bytes) -> AttitudeTargetMsg | None:
+def decode_attitude_target(data: bytes, signed: bool = False) -> AttitudeTargetMsg | None:
     """The SET_ATTITUDE_TARGET in ``data`` if the datagram is exactly one valid, unsigned MAVLink 2
-    frame of it; else None (the caller parses it the general way)."""
+    frame of it (``signed``: one CRC-valid *signed* frame of it, 13 bytes longer, whose signature
+    the caller checks); else None (the caller parses it the general way)."""
     n = len(data)
-    if n < 12 or data[0] != _STX2 or data[2] != 0:
+    if n < 12 or data[0] != _STX2 or data[2] != (1 if signed else 0):
         return None
     plen = data[1]
-    if n != plen + 12 or plen > _BODY.size:
+    if n != plen + (25 if signed else 12) or plen > _BODY.size:
         return None
     if data[7] | (data[8] << 8) | (data[9] << 16) != _ID:
         return None

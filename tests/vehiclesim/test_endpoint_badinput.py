@@ -106,3 +106,87 @@ def test_counters_reported_in_statustext():
         del sys_status
     finally:
         c.close()
+
+
+# ---- MAVLink 2 signing as PX4 (vehiclesim/signing.py) ---------------------------------------
+
+KEY = bytes(range(32))
+
+
+def _signed_mav(key: bytes = KEY, link_id: int = 0):
+    from pymavlink.dialects.v20 import common as mavlink
+
+    m = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    m.signing.secret_key = key
+    m.signing.sign_outgoing = True
+    m.signing.link_id = link_id
+    m.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+    return m
+
+
+def _acks(c: Client, cmd: int) -> list:
+    c.step(2)
+    return [m for m in c.recv() if m.get_type() == "COMMAND_ACK" and m.command == cmd]
+
+
+def test_signing_rejects_unsigned_wrong_key_and_replay_accepts_signed():
+    c = Client(seed=1)
+    try:
+        c.step(1)
+        c.fleet.endpoints[0].enable_signing(KEY)
+        c.rx.signing.secret_key = KEY  # the GCS side verifies what the vehicle sends
+        c.rx.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+        arm = [1.0] + [0.0] * 6
+        # unsigned (HEARTBEAT, a command, a setpoint): dropped and counted, no ACK
+        c.send(c.mav.heartbeat_encode(6, 8, 0, 0, 4, 3))
+        c.send(c.mav.command_long_encode(1, 1, 400, 0, *arm))
+        c.attitude(0.5)
+        assert _acks(c, 400) == []
+        k = c.fleet.counters(0)
+        assert k["unsigned_rejected"] == 3
+        # a wrong key: dropped as a bad signature
+        wrong = _signed_mav(bytes(range(1, 33)))
+        c.raw(wrong.command_long_encode(1, 1, 400, 0, *arm).pack(wrong))
+        assert _acks(c, 400) == [] and c.fleet.counters(0)["bad_signature"] == 1
+        # signed: accepted, and the ACK comes back signed
+        good = _signed_mav()
+        frame = good.command_long_encode(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0).pack(good)
+        c.raw(frame)
+        acks = _acks(c, 176)
+        assert len(acks) == 1 and acks[0].result == 0 and acks[0]._signed
+        c.raw(frame)  # the same frame again: a replay
+        assert _acks(c, 176) == [] and c.fleet.counters(0)["replay"] == 1
+        # every telemetry frame the vehicle sends is signed and verifies
+        c.run_for(0.5)
+        got = c.recv()
+        assert len(got) > 20 and all(m._signed for m in got)
+        assert c.rx.signing.badsig_count == 0
+        # the fast SET_ATTITUDE_TARGET path verifies too: signed applied, unsigned not
+        c.raw(good.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.7).pack(good))
+        c.step(2)
+        assert c.fleet.statuses[0].attitude_target[-1] == pytest.approx(0.7)
+        c.attitude(0.2)
+        c.step(2)
+        assert c.fleet.statuses[0].attitude_target[-1] == pytest.approx(0.7)
+        assert c.fleet.counters(0)["unsigned_rejected"] == 4
+    finally:
+        c.close()
+
+
+def test_setup_signing_turns_signing_on_and_a_zero_key_off():
+    c = Client(seed=1)
+    try:
+        c.step(1)
+        c.send(c.mav.setup_signing_encode(1, 1, KEY, int((time.time() - 1420070400) * 1e5)))
+        c.step(1)
+        ep = c.fleet.endpoints[0]
+        assert ep.signing is not None and ep.signing.key == KEY
+        c.send(c.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+        assert _acks(c, 400) == []
+        good = _signed_mav()
+        c.raw(good.setup_signing_encode(1, 1, bytes(32), 0).pack(good))  # signed: off
+        c.step(1)
+        assert ep.signing is None
+        assert c.command(400, 1) == 0  # unsigned accepted again
+    finally:
+        c.close()
