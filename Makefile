@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint layering pytest bench clean tmux
+.PHONY: demo test lint layering pytest bench fuzz clean tmux
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -33,6 +33,10 @@ pytest: $(STAMP) tmux
 
 bench: $(STAMP)
 	$(BIN)/python -m bench
+
+# 10^6 random and mutated MAVLink datagrams at a link and at vehiclesim (issue 16), seed 16
+fuzz: $(STAMP)
+	$(BIN)/python -m bench.fuzz_links --datagrams 1000000 --seed 16 --time-limit 900
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

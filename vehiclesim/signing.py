@@ -97,7 +97,8 @@ class VehicleSigning:
             f[-2], f[-1] = crc & 0xFF, crc >> 8
             t = max(self.timestamp + 1, _stamp(self.wall_clock()))
             self.timestamp = t
-            tail = bytes((self.link_id,)) + t.to_bytes(6, "little")
+            # the C library copies the low 6 bytes of its u64 timestamp
+            tail = bytes((self.link_id,)) + (t & 0xFFFF_FFFF_FFFF).to_bytes(6, "little")
             out += f + tail + hashlib.sha256(self.key + bytes(f) + tail).digest()[:6]
             i = end
         out += b[i:]  # not MAVLink 2 (nothing vehiclesim sends): passed through

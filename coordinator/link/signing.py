@@ -103,7 +103,7 @@ class Signing:
         t = timestamp_of(self.wall_clock())
         t = t if t > self.timestamp else self.timestamp + 1
         self.timestamp = t
-        tail = self._link_byte + t.to_bytes(6, "little")
+        tail = self._link_byte + (t & 0xFFFF_FFFF_FFFF).to_bytes(6, "little")  # u48 on the wire
         return tail + _sha256(self.key + bytes(frame) + tail).digest()[:6]
 
     def check(self, data: bytes | bytearray | memoryview, start: int, end: int,
