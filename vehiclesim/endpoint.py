@@ -149,8 +149,13 @@ class Endpoint:
         self.sock = SigningSocket(raw, self.signing)  # type: ignore[assignment]
 
     def _on_setup_signing(self, msg: Any) -> None:
-        # reached only by an accepted frame: unsigned when signing is off, else signed and valid
+        # reached only by an accepted frame: unsigned when signing is off, else signed and valid.
+        # PX4 (upstream 2026, ../shared/px4-sitl) refuses it while armed ("MAVLink signing:
+        # rejected while armed") and a blank key that is not signed (which is a no-op here)
         if msg.target_system not in (0, self.sysid):
+            return
+        if self.ap.armed:
+            self.counters["setup_signing_rejected"] += 1
             return
         self.enable_signing(bytes(msg.secret_key), 0, msg.initial_timestamp)
         self.counters["setup_signing"] += 1
