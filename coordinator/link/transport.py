@@ -228,6 +228,7 @@ class UdpTransport(Transport):
         self.proof: Callable[[bytes], bool] | None = None
         self.peer_silence_s = peer_silence_s
         self._t_peer_s = -math.inf  # monotonic time of the peer's last datagram
+        self._logged: set[Address] = set()  # foreign addresses already logged
         self._loop: asyncio.AbstractEventLoop | None = None
         self._reactor: UdpReactor | None = None
 
@@ -295,12 +296,20 @@ class UdpTransport(Transport):
     def _adopt(self, data: bytes, addr: Address, heard: bool) -> bool:
         """Whether a datagram from ``addr`` (not the peer) makes it the peer: ``udpin`` only,
         with no peer yet or one silent for ``peer_silence_s``, and ``proof(data)``."""
-        if self.spec.kind != "udpin":
-            return False
         old = self.peer
-        if old is not None and (heard or time.monotonic() - self._t_peer_s < self.peer_silence_s):
+        if self.spec.kind != "udpin" or (
+            old is not None and (heard or time.monotonic() - self._t_peer_s < self.peer_silence_s)
+        ):
+            if old is not None and len(self._logged) < 8 and addr not in self._logged:
+                self._logged.add(addr)  # once per address, a few addresses at most
+                log.warning("%s: dropping datagrams from %s (the vehicle is at %s)", self.spec,
+                            _fmt(addr), _fmt(old))  # fmt: skip
             return False
         if self.proof is not None and not self.proof(data):
+            if old is not None and len(self._logged) < 8 and addr not in self._logged:
+                self._logged.add(addr)  # once per address, a few addresses at most
+                log.warning("%s: dropping datagrams from %s (the vehicle is at %s)", self.spec,
+                            _fmt(addr), _fmt(old))  # fmt: skip
             return False
         self.peer = addr
         self.counters.peer_changes += 1
@@ -327,6 +336,9 @@ class UdpTransport(Transport):
 
     def close(self) -> None:
         super().close()
+        if self.counters.foreign and self.sock is not None:
+            log.warning("%s: %d datagrams from foreign addresses dropped", self.spec,
+                        self.counters.foreign)  # fmt: skip
         if self.sock is not None:
             if self._reactor is not None:
                 self._reactor.unregister(self.sock.fileno())

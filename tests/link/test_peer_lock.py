@@ -79,7 +79,7 @@ async def test_spoofer_at_100x_the_issue_rate_gets_nothing_and_changes_nothing()
     try:
         loop = asyncio.get_running_loop()
         t_end = loop.time() + 0.4
-        sent = tick = 0
+        sent = tick = setpoints = 0
         spoof = [spoofer.heartbeat(), spoofer.attitude(0.5, 0.5)]
         while loop.time() < t_end:
             for _ in range(66):  # 66 datagrams every 4 ms = 16 500/s (100 x 165/s)
@@ -91,6 +91,7 @@ async def test_spoofer_at_100x_the_issue_rate_gets_nothing_and_changes_nothing()
                 vehicle.send(vehicle.attitude(0.01, -0.02), port)
             if tick % 5 == 0:
                 link.send_attitude_target((1.0, 0.0, 0.0, 0.0), 0.5)
+                setpoints += 1
             tick += 1
             await asyncio.sleep(0.004)
         await _until(lambda: link.transport.counters.foreign >= sent, 5.0)
@@ -99,8 +100,9 @@ async def test_spoofer_at_100x_the_issue_rate_gets_nothing_and_changes_nothing()
         assert link.transport.counters.foreign == sent  # every spoofed datagram counted
         assert spoofer.drain() == []  # not one setpoint (nor heartbeat) to the foreign port
         got = vehicle.drain()
-        assert len(got) >= 15  # the setpoints went to the vehicle
-        assert all(d[7] | d[8] << 8 | d[9] << 16 in (0, 82) for d in got)
+        ids = [d[7] | d[8] << 8 | d[9] << 16 for d in got]
+        assert ids.count(82) == setpoints >= 5  # every setpoint went to the vehicle
+        assert set(ids) <= {0, 82}
         assert rolls and max(abs(r) for r in rolls) == pytest.approx(0.01, abs=1e-6)
         assert link.state.euler_rad[0] == pytest.approx(0.01, abs=1e-6)
         assert link.transport.counters.peer_changes == 1
