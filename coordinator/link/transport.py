@@ -21,7 +21,8 @@ UDP
     16; pymavlink's reply-to-the-last-sender let any datagram redirect the setpoint stream):
     the first source whose datagram passes :attr:`UdpTransport.proof` (the link's check: a
     valid, and with signing signed, autopilot HEARTBEAT of the vehicle) becomes the peer, and
-    every reply goes there. A datagram from any other address is counted in
+    every reply goes there (until then nothing is sent, and datagrams that do not prove are
+    counted in ``unproven``). A datagram from any other address is counted in
     :attr:`TransportCounters.foreign` and dropped before it is parsed (one tuple comparison on
     the hot path). The peer moves only when it has been silent for ``peer_silence_s`` (3 s)
     and a new address proves itself the same way; each move is counted, logged and reported to
@@ -77,15 +78,17 @@ class PortInUse(FormupError):
 @dataclass
 class TransportCounters:
     """Counters: datagrams/chunks in, sends, sends dropped (would block, no peer), errors;
-    datagrams dropped because they came from an address other than the peer (``foreign``,
-    including the vehicle's own before it proved itself) and peer moves (``peer_changes``,
-    the first lock included)."""
+    datagrams dropped because they came from an address other than the locked peer
+    (``foreign``), datagrams dropped before any address proved itself (``unproven``: the
+    vehicle's own telemetry before its first HEARTBEAT, too) and peer moves
+    (``peer_changes``, the first lock included)."""
 
     reads: int = 0
     sends: int = 0
     send_dropped: int = 0
     send_errors: int = 0
     foreign: int = 0
+    unproven: int = 0
     peer_changes: int = 0
 
 
@@ -288,6 +291,8 @@ class UdpTransport(Transport):
                 peer = addr
                 heard = True
                 on_data(data, True)
+            elif peer is None:
+                counters.unproven += 1
             else:
                 counters.foreign += 1
         if heard:

@@ -151,7 +151,7 @@ async def test_a_gcs_heartbeat_or_another_system_does_not_lock_the_link() -> Non
         gcs.send(gcs.mav.heartbeat_encode(6, 8, 0, 0, 4, 3).pack(gcs.mav), port)
         other.send(other.heartbeat(), port)
         vehicle.send(vehicle.attitude(0.1, 0.1), port)  # the vehicle, before its heartbeat
-        await _until(lambda: link.transport.counters.foreign == 3)
+        await _until(lambda: link.transport.counters.unproven == 3)
         assert link.transport.peer is None and not link.state.has_attitude
         vehicle.send(vehicle.heartbeat(), port)
         await link.wait_heartbeat(2.0)

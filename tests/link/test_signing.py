@@ -81,7 +81,7 @@ async def test_unsigned_heartbeat_does_not_lock_a_signed_link_and_a_signed_one_d
     try:
         v.send(_hb(_signer(key=None)))
         v.send(_hb(_signer(key=OTHER_KEY)))
-        await _until(lambda: link.transport.counters.foreign == 2)
+        await _until(lambda: link.transport.counters.unproven == 2)
         assert link.transport.peer is None and link.heartbeat is None
         v.send(_hb(_signer()) + _att(_signer(), 0.1))
         await link.wait_heartbeat(2.0)
