@@ -27,6 +27,14 @@ Swarm file::
     altitude_min_m = 0.5        # m, up; altitude_m and every takeoff inside [min, max]
     altitude_max_m = 50.0
     radius_m = 100.0            # horizontal, about the origin; every vehicle's target inside
+    [frame]                     # one swarm frame (coordinator/law/geodesy.py; defaults shown)
+    kind = "global_origin"      # each vehicle's LOCAL_POSITION_NED through its own origin
+                                # (GPS_GLOBAL_ORIGIN); "shared_local": the vehicles really share
+                                # one local frame (motion capture, RTK base), used as reported
+    # origin = [47.397742, 8.545594, 488.0]  # lat deg, lon deg, alt m; default: vehicle 1's
+    vertical = "own_origin"     # down = height above each vehicle's own origin; "swarm": the
+                                # origins' heights are trusted (RTK, surveyed)
+    max_origin_offset_m = 1000.0  # a vehicle origin farther from the swarm's is refused
     [zenoh]
     config = "../zenoh/loopback.json5"   # relative to this file; must exist
     [[vehicle]]                 # one per vehicle, ids 1..N in order
@@ -138,6 +146,25 @@ class FenceConfig:
 
 
 @dataclass(frozen=True)
+class FrameConfig:
+    """The swarm frame (see :mod:`coordinator.law.geodesy`): kind, the origin (lat deg, lon deg,
+    alt m; None: vehicle 1's own origin), the vertical mode and the largest origin offset (m)."""
+
+    kind: str = "global_origin"
+    origin: tuple[float, float, float] | None = None
+    vertical: str = "own_origin"
+    max_origin_offset_m: float = 1000.0
+
+    def build(self) -> Any:
+        """A fresh :class:`~coordinator.law.geodesy.SwarmFrame` (one per process: its links
+        share it)."""
+        from coordinator.law import geodesy
+
+        origin = None if self.origin is None else geodesy.Geodetic(*self.origin)
+        return geodesy.SwarmFrame(self.kind, origin, self.vertical, self.max_origin_offset_m)
+
+
+@dataclass(frozen=True)
 class VehicleConfig:
     """One vehicle: 1-based ``id``, MAVLink ``system_id``, pymavlink-style ``connection``."""
 
@@ -164,6 +191,7 @@ class SwarmConfig:
     zenoh_config: Path | None = None
     fence: FenceConfig = field(default_factory=FenceConfig)
     gcs_system_id: int = 255  # the coordinator's own MAVLink system id (its heartbeat, commands)
+    frame: FrameConfig = field(default_factory=FrameConfig)
 
     @property
     def n(self) -> int:
@@ -526,6 +554,8 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
             f"[{fence.altitude_min_m:g}, {fence.altitude_max_m:g}] m",
         )
 
+    frame = _parse_frame(top.table("frame", {}))
+
     zenoh_path: Path | None = None
     if top.has("zenoh"):
         zt = top.table("zenoh")
@@ -548,9 +578,30 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
         zenoh_config=zenoh_path,
         gcs_system_id=gcs_sysid,
         fence=fence,
+        frame=frame,
     )
     check_swarm(swarm)
     return swarm
+
+
+def _parse_frame(t: _Table) -> FrameConfig:
+    """The ``[frame]`` table (see the module docstring)."""
+    from coordinator.law import geodesy
+
+    d = FrameConfig()
+    kind = t.str("kind", d.kind, geodesy.FRAME_KINDS)
+    origin = None
+    if t.has("origin"):
+        origin = t.vec("origin", 3)
+        lat, lon, _ = origin
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise t.error("origin", f"lat {lat:g} / lon {lon:g} out of range (degrees)")
+        if kind == "shared_local":
+            raise t.error("origin", "a shared_local frame has no geodetic origin")
+    vertical = t.str("vertical", d.vertical, geodesy.VERTICAL_MODES)
+    max_off = t.num("max_origin_offset_m", d.max_origin_offset_m, positive=True)
+    t.done()
+    return FrameConfig(kind, origin, vertical, max_off)  # type: ignore[arg-type]
 
 
 def check_swarm(swarm: SwarmConfig, graph_kind: str | None = None) -> None:

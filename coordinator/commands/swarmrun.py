@@ -135,13 +135,15 @@ def build_supervisor(
 
     ids = [str(v.id) for v in swarm.vehicles]
     wanted = set(hosted_ids) if hosted_ids else {v.id for v in swarm.vehicles}
+    frame = swarm.frame.build()  # one swarm frame shared by this process's links
     hosted = [
         HostedVehicle(
             index=k, vehicle_id=str(v.id), connection=v.connection, system_id=v.system_id,
             flight=FlightConfig(
                 autopilot=v.autopilot, hover_thrust=v.hover_thrust, estimate_hover=False  # type: ignore[arg-type]
             ),
-            link=LinkConfig(target_system=v.system_id, gcs_system_id=swarm.gcs_system_id),
+            link=LinkConfig(target_system=v.system_id, gcs_system_id=swarm.gcs_system_id,
+                            frame=frame, adopt_origin=k == 0),
         )
         for k, v in enumerate(swarm.vehicles)
         if v.id in wanted

@@ -2,8 +2,15 @@
 
 Frames and units (as on the wire, nothing converted to the paper's axes here)
 ------------------------------------------------------------------------------
-- ``pos_ned_m``, ``vel_ned_mps``: LOCAL_POSITION_NED x, y, z / vx, vy, vz, local NED frame (z down)
-  about the vehicle's EKF origin, metres and m/s.
+- ``pos_ned_m``, ``vel_ned_mps``: LOCAL_POSITION_NED x, y, z / vx, vy, vz mapped into the swarm
+  frame (:mod:`coordinator.law.geodesy`: ``t + R l`` through the vehicle's own origin), metres and
+  m/s, NED; NaN until the vehicle's origin and the swarm origin are known (``origin_known``).
+  With a ``shared_local`` frame (or no frame: a bare link) they are the local values as received.
+- ``pos_local_ned_m``, ``vel_local_ned_mps``: LOCAL_POSITION_NED as received, about the vehicle's
+  own EKF origin (its height above that origin is ``-pos_local_ned_m[2]``).
+- ``origin``: the vehicle's own origin (:class:`~coordinator.law.geodesy.Geodetic`, None unknown)
+  from GPS_GLOBAL_ORIGIN, or else from HOME_POSITION (home's geodetic position less its local
+  x, y, z); ``origin_known``: its positions are in the swarm frame; ``origin_status``: one line.
 - ``euler_rad``: (roll, pitch, yaw) ZYX Euler angles of the FRD body in NED (ATTITUDE), rad.
 - ``rates_radps``: body rates (p, q, r) about FRD axes (ATTITUDE rollspeed...), rad/s.
 - ``q_wxyz``: FRD -> NED quaternion from ATTITUDE_QUATERNION while it is at least as recent
@@ -19,11 +26,15 @@ Frames and units (as on the wire, nothing converted to the paper's axes here)
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 
+from coordinator.law import geodesy
 from coordinator.link.codec import MAVLinkMessage
+
+log = logging.getLogger(__name__)
 
 NAN = float("nan")
 Vec3 = tuple[float, float, float]
@@ -53,6 +64,11 @@ class VehicleState:
     t_attitude_s: float = NAN
     t_position_s: float = NAN
     t_heartbeat_s: float = NAN
+    pos_local_ned_m: Vec3 = (NAN, NAN, NAN)
+    vel_local_ned_mps: Vec3 = (NAN, NAN, NAN)
+    origin: geodesy.Geodetic | None = None
+    origin_known: bool = False
+    origin_status: str = "no origin yet"
 
     @property
     def has_position(self) -> bool:
@@ -87,10 +103,26 @@ class StateTracker:
     once per change, so a 50-100 Hz stream does not pay a dataclass construction per message.
     """
 
-    def __init__(self, system_id: int, mode_name: Callable[[int, int], str] | None = None) -> None:
+    def __init__(
+        self,
+        system_id: int,
+        mode_name: Callable[[int, int], str] | None = None,
+        frame: geodesy.SwarmFrame | None = None,
+        adopt_origin: bool = False,
+    ) -> None:
         self.system_id = system_id
         self.mode_name = mode_name or (lambda custom, base: str(custom))
         self._f: dict[str, object] = {"system_id": system_id}
+        #: the swarm frame (shared by the process's links); None or shared_local: identity
+        self.frame = frame
+        #: this vehicle's origin becomes the swarm origin when none is configured (vehicle 1)
+        self.adopt_origin = adopt_origin
+        self._xf: geodesy.FrameTransform | None = None
+        self._origin_from_gps_origin = False
+        if frame is None or frame.shared_local:
+            self._xf = geodesy.IDENTITY
+            self._f["origin_known"] = True
+            self._f["origin_status"] = "shared local frame" if frame else "own local frame"
         self._snapshot: VehicleState | None = None
         self._have_quaternion = False
         self._q_time_ms = -1  # time_boot_ms of the latest ATTITUDE_QUATERNION / ATTITUDE
@@ -102,6 +134,8 @@ class StateTracker:
             "HEARTBEAT": self._heartbeat,
             "EXTENDED_SYS_STATE": self._extended_sys_state,
             "SYS_STATUS": self._sys_status,
+            "GPS_GLOBAL_ORIGIN": self._gps_global_origin,
+            "HOME_POSITION": self._home_position,
         }
 
     @property
@@ -154,10 +188,25 @@ class StateTracker:
         if "t_attitude_s" not in f:
             f["t_attitude_s"] = t_s
 
+    @property
+    def transform(self) -> geodesy.FrameTransform | None:
+        """Local -> swarm frame map (None: not known yet)."""
+        return self._xf
+
     def _local_position(self, m: MAVLinkMessage, t_s: float) -> None:
         f = self._f
-        f["pos_ned_m"] = (m.x, m.y, m.z)
-        f["vel_ned_mps"] = (m.vx, m.vy, m.vz)
+        xf = self._xf
+        if xf is None and self._origin_ready():
+            xf = self._xf
+        x, y, z, vx, vy, vz = m.x, m.y, m.z, m.vx, m.vy, m.vz
+        f["pos_local_ned_m"] = (x, y, z)
+        f["vel_local_ned_mps"] = (vx, vy, vz)
+        if xf is geodesy.IDENTITY:
+            f["pos_ned_m"] = (x, y, z)
+            f["vel_ned_mps"] = (vx, vy, vz)
+        elif xf is not None:
+            f["pos_ned_m"] = xf.pos_to_swarm(x, y, z)
+            f["vel_ned_mps"] = xf.vel_to_swarm(vx, vy, vz)
         f["time_boot_ms"] = m.time_boot_ms
         f["t_position_s"] = t_s
 
@@ -179,3 +228,62 @@ class StateTracker:
         v = m.voltage_battery
         self._f["battery_v"] = NAN if v in (0, 0xFFFF) else v / 1000.0
         self._f["battery_pct"] = m.battery_remaining
+
+    # ---- origins -----------------------------------------------------------------------
+    def _gps_global_origin(self, m: MAVLinkMessage, t_s: float) -> None:
+        self._origin_from_gps_origin = True
+        self._set_origin(geodesy.Geodetic.from_e7(m.latitude, m.longitude, m.altitude))
+
+    def _home_position(self, m: MAVLinkMessage, t_s: float) -> None:
+        if self._origin_from_gps_origin:
+            return  # GPS_GLOBAL_ORIGIN is the origin itself; home only stands in for it
+        home = geodesy.Geodetic.from_e7(m.latitude, m.longitude, m.altitude)
+        if not home.is_valid() or (m.latitude == 0 and m.longitude == 0):
+            return
+        x, y, z = float(m.x), float(m.y), float(m.z)
+        if not all(map(math.isfinite, (x, y, z))):
+            return
+        self._set_origin(geodesy.shift(home, (-x, -y, -z)))
+
+    def _set_origin(self, origin: geodesy.Geodetic) -> None:
+        f = self._f
+        if not origin.is_valid() or (origin.lat_deg == 0.0 and origin.lon_deg == 0.0):
+            f["origin_status"] = "origin invalid (0, 0 or out of range)"
+            return
+        old = f.get("origin")
+        if old == origin:
+            return
+        f["origin"] = origin
+        if self.frame is None or self.frame.shared_local:
+            return
+        if old is not None and self._xf is not None:
+            log.warning("system %d: its origin moved (%s -> %s)", self.system_id, old, origin)
+        self._xf = None
+        f["origin_known"] = False
+        self._origin_ready()
+
+    def _origin_ready(self) -> bool:
+        """Build the transform once both origins are known; True when it is."""
+        f = self._f
+        frame = self.frame
+        origin = f.get("origin")
+        if frame is None or not isinstance(origin, geodesy.Geodetic):
+            return False
+        if frame.origin is None and self.adopt_origin:
+            frame.adopt(origin, f"vehicle system {self.system_id}'s origin")
+        if frame.origin is None:
+            f["origin_status"] = "waiting for the swarm origin (vehicle 1's)"
+            return False
+        try:
+            xf = frame.transform_for(origin)
+        except ValueError as exc:
+            if f.get("origin_status") != str(exc):
+                log.warning("system %d: %s", self.system_id, exc)
+            f["origin_status"] = str(exc)
+            return False
+        self._xf = xf
+        n, e, d = xf.t_ned_m
+        f["origin_known"] = True
+        f["origin_status"] = f"origin {n:+.2f} m N {e:+.2f} m E {-d:+.2f} m up of the swarm's"
+        self._snapshot = None
+        return True

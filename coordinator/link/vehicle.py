@@ -44,6 +44,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.errors import FormupError
+from coordinator.law import geodesy
 from coordinator.link.codec import Codec, MAVLinkMessage
 from coordinator.link.connection import ConnectionSpec, parse_connection
 from coordinator.link.translate import StateTracker, VehicleState
@@ -145,6 +146,12 @@ class LinkConfig:
     fast_codec: bool = True
     target_system: int = 0  # 0: the first autopilot HEARTBEAT chooses it
     target_component: int = 1
+    #: the swarm frame shared by the process's links (None: this vehicle's own local frame)
+    frame: geodesy.SwarmFrame | None = None
+    #: this vehicle's origin becomes the swarm origin when the frame has none (vehicle 1)
+    adopt_origin: bool = False
+    #: while the origin is unknown, GPS_GLOBAL_ORIGIN and HOME_POSITION are requested this often
+    origin_request_period_s: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -202,7 +209,10 @@ class VehicleLink:
         self.transport: Transport = make_transport(self.spec, self._on_data)
         self.target_system = self.config.target_system
         self.target_component = self.config.target_component
-        self.tracker = StateTracker(self.target_system, mode_name)
+        self.tracker = StateTracker(
+            self.target_system, mode_name, self.config.frame, self.config.adopt_origin
+        )
+        self._t_origin_request_s = -math.inf
         self.listeners: list[Callable[[MAVLinkMessage], None]] = []
         self.lost = False
         self.lost_callbacks: list[Callable[[VehicleLink, bool], None]] = []
@@ -236,6 +246,29 @@ class VehicleLink:
     @property
     def state(self) -> VehicleState:
         return self.tracker.state
+
+    @property
+    def origin_known(self) -> bool:
+        """The vehicle's positions are in the swarm frame (its origin and the swarm's known):
+        until then it is not ready to arm."""
+        return bool(self.tracker._f.get("origin_known", False))
+
+    @property
+    def origin_status(self) -> str:
+        """One line on the vehicle's origin (known and where, what it waits for, what is wrong)."""
+        return str(self.tracker._f.get("origin_status", "no origin yet"))
+
+    def request_origin(self) -> None:
+        """Ask for GPS_GLOBAL_ORIGIN and HOME_POSITION (MAV_CMD_REQUEST_MESSAGE, unacknowledged
+        here: the watchdog asks again every ``origin_request_period_s`` until the origin is
+        known; ArduPilot sets its EKF origin only once GPS is good)."""
+        for msg_id in _ORIGIN_MESSAGES:
+            self.send(
+                mavlink.MAVLink_command_long_message(
+                    self.target_system, self.target_component,
+                    mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0,
+                )
+            )  # fmt: skip
 
     def time_boot_ms(self) -> int:
         """Milliseconds since this link started (our outgoing time_boot_ms)."""
@@ -424,9 +457,18 @@ class VehicleLink:
     ) -> None:
         """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED (z down).
 
-        type_mask 0x0DF8 (position only), yaw used when given (0x09F8), velocity feed-forward
-        when given (clears the velocity-ignore bits).
+        ``pos_ned_m`` and ``vel_ned_mps`` are in the swarm frame (as :attr:`state`) and are
+        converted into the vehicle's own local frame here (FormupError while its origin is not
+        known). type_mask 0x0DF8 (position only), yaw used when given (0x09F8), velocity
+        feed-forward when given (clears the velocity-ignore bits).
         """
+        xf = self.tracker.transform
+        if xf is None:
+            raise FormupError(f"{self.name}: no position target before its origin is known "
+                              f"({self.origin_status})")  # fmt: skip
+        pos_ned_m = xf.pos_to_local(*pos_ned_m)
+        if vel_ned_mps is not None:
+            vel_ned_mps = xf.vel_to_local(*vel_ned_mps)
         mask = 0x0DF8
         if yaw_rad is not None:
             mask &= ~0x0400
@@ -603,6 +645,13 @@ class VehicleLink:
                 r.rates_hz = {k: (v - r.prev.get(k, 0)) / dt for k, v in counts.items()}
                 r.prev = counts
                 r.t_prev_s = now
+            if (
+                self.heartbeat is not None
+                and not self.origin_known
+                and now - self._t_origin_request_s >= self.config.origin_request_period_s
+            ):
+                self._t_origin_request_s = now
+                self.request_origin()
             if self.heartbeat is not None and not self.lost:
                 age = now - self._t_heartbeat_s
                 if age > self.config.lost_timeout_s:
@@ -615,6 +664,7 @@ class VehicleLink:
 _MSG_ID: dict[str, int] = {cls.msgname: i for i, cls in mavlink.mavlink_map.items()}
 #: the message types whose arrival :attr:`VehicleLink.on_telemetry` announces
 _TELEMETRY = frozenset({"ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED"})
+_ORIGIN_MESSAGES = (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
 _MSG_NAME: dict[int, str] = {i: name for name, i in _MSG_ID.items()}
 
 

@@ -71,6 +71,8 @@ METRICS_FULL_N = 100
 #: rounds of message-interval requests before a vehicle's connection fails (each round is the
 #: link's own retries: 3 sends in 1.5 s; seen unanswered once with 500 vehicles on one host)
 STREAM_REQUESTS = 3
+#: seconds from the first position to the vehicle's origin in the swarm frame (GPS_GLOBAL_ORIGIN)
+ORIGIN_TIMEOUT_S = 15.0
 
 
 @dataclass(frozen=True)
@@ -361,6 +363,13 @@ class Supervisor:
             if self.clock.now_s() - t0 > 10.0:
                 raise LinkTimeout(ap.link.name, 10.0, "LOCAL_POSITION_NED and ATTITUDE")
             await asyncio.sleep(0.05)
+        # positions enter the law in the swarm frame: not ready before the origin is known
+        while not ap.link.origin_known:
+            if self.clock.now_s() - t0 > ORIGIN_TIMEOUT_S:
+                what = f"origin in the swarm frame ({ap.link.origin_status})"
+                raise LinkTimeout(ap.link.name, ORIGIN_TIMEOUT_S, what)
+            await asyncio.sleep(0.05)
+        self.say(f"vehicle {h.vehicle_id}: {ap.link.origin_status}")
         self.bus.declare_alive(h.vehicle_id)
 
     async def _arm(self, index: int) -> None:
@@ -433,7 +442,7 @@ class Supervisor:
             f |= StateFlags.ARMED
         if index in self.agent_tasks and not self.agent_tasks[index].done():
             f |= StateFlags.OFFBOARD
-        if s.landed_state in _LANDED_STATES or (not s.armed and -s.pos_ned_m[2] < 0.2):
+        if s.landed_state in _LANDED_STATES or (not s.armed and -s.pos_local_ned_m[2] < 0.2):
             f |= StateFlags.LANDED
         if index == self.plan.graph.leader:
             f |= StateFlags.LEADER
