@@ -386,7 +386,7 @@ class Endpoint:
         if msg_id == pers.MSG_AUTOPILOT_VERSION:
             self.send(self.autopilot_version())
             return mavlink.MAV_RESULT_ACCEPTED
-        if msg_id in tel.COLUMN:
+        if msg_id in tel.COLUMN or msg_id == tel.MSG_GPS_GLOBAL_ORIGIN:
             self.send(tel.build(msg_id, self.index, self.snapshot(), self.tx, self.status))
             return mavlink.MAV_RESULT_ACCEPTED
         return mavlink.MAV_RESULT_UNSUPPORTED
@@ -497,6 +497,9 @@ class Endpoint:
         if pos is None and vel is None:
             self.counters["empty_setpoint"] += 1
             return
+        if pos is not None:  # the vehicle's own local frame -> the fleet's world frame
+            hn, he, hd = self.snapshot().home_ned_m[self.index].tolist()
+            pos = (pos[0] + hn, pos[1] + he, pos[2] + hd)
         if not self.ap.on_position_setpoint(apl.PositionSetpoint(pos, vel, yaw), self.now_s):
             self.counters["ignored_position_target"] += 1
 

@@ -9,6 +9,18 @@ divisor of its interval (:meth:`Schedule.set_interval`), so same-rate streams fa
 same ticks and leave in one datagram, as PX4 sends them.
 
 :class:`Snapshot` is the fleet's state at one tick as the messages need it (NED, SI units).
+
+Frames, as real autopilots report them
+--------------------------------------
+The fleet integrates in one world frame: the tangent plane (NED) at ``origin_*`` (WGS-84,
+:mod:`coordinator.law.geodesy`). Each vehicle has its *own* local frame with its origin at its
+start point (``home_ned_m[i]``, where it stood at boot, as PX4's and ArduPilot's EKF origins):
+LOCAL_POSITION_NED is the world position less ``home_ned_m[i]``; GPS_GLOBAL_ORIGIN and
+HOME_POSITION carry that start point's geodetic position (HOME_POSITION's x, y, z: home in the
+local frame, zero); GLOBAL_POSITION_INT is the world position's geodetic position (its altitude
+is the origin's less the down, ``relative_alt`` above home). The local frames are translations of
+the world frame (not rotated by the ``D / R`` tilt between tangent planes ``D`` apart: 8e-7 rad
+for starts 5 m apart).
 :func:`build` makes one pymavlink message for vehicle ``i`` from a snapshot (the reference).
 :func:`payloads` fills the wire payloads of one message for many vehicles at once (numpy) with
 the same values; :func:`pack_due` packs every frame due in a tick into per-vehicle byte blocks
@@ -28,6 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink
 
+from coordinator.law import geodesy
 from vehiclesim import batchcodec as bc
 from vehiclesim import personality as pers
 
@@ -46,7 +59,7 @@ STREAMED: tuple[int, ...] = (
 )
 COLUMN: dict[int, int] = {m: k for k, m in enumerate(STREAMED)}
 
-EARTH_RADIUS_M = 6_378_137.0
+MSG_GPS_GLOBAL_ORIGIN = 49  # answered on request (MAV_CMD_REQUEST_MESSAGE), not streamed
 
 # SYS_STATUS sensor bits: 3D gyro, accel, mag, abs pressure, GPS, angular rate, attitude,
 # yaw position, z/altitude control, xy position control, motor outputs, AHRS, battery, prearm.
@@ -140,12 +153,12 @@ class Snapshot:
     """The fleet's state for telemetry at one tick (arrays over vehicles)."""
 
     time_s: float
-    pos_ned_m: NDArray[np.float64]  # (N, 3) local frame
+    pos_ned_m: NDArray[np.float64]  # (N, 3) world frame (each vehicle's local: less home_ned_m)
     vel_ned_mps: NDArray[np.float64]  # (N, 3)
     euler_rad: NDArray[np.float64]  # (N, 3) roll, pitch, yaw
     body_rates_radps: NDArray[np.float64]  # (N, 3) p, q, r
     q_wxyz: NDArray[np.float64]  # (N, 4)
-    home_ned_m: NDArray[np.float64]  # (N, 3)
+    home_ned_m: NDArray[np.float64]  # (N, 3) start points in the world frame: the local origins
     origin_lat_deg: float
     origin_lon_deg: float
     origin_alt_m: float
@@ -154,13 +167,24 @@ class Snapshot:
     battery_used_mah: NDArray[np.float64]  # (N,)
     battery_remaining: NDArray[np.float64]  # (N,) 0..1
 
+    @property
+    def origin(self) -> geodesy.Geodetic:
+        """The world frame's origin."""
+        return geodesy.Geodetic(self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m)
+
     def latlon_e7(self, ned: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
-        """Flat-earth lat/lon (degE7) of local NED positions about the origin."""
-        lat = self.origin_lat_deg + np.degrees(ned[..., 0] / EARTH_RADIUS_M)
-        lon = self.origin_lon_deg + np.degrees(
-            ned[..., 1] / (EARTH_RADIUS_M * math.cos(math.radians(self.origin_lat_deg)))
-        )
+        """WGS-84 lat/lon (degE7) of world-frame NED positions (tangent plane at the origin)."""
+        lat, lon, _ = geodesy.ned_to_geodetic(ned, self.origin)
         return np.round(lat * 1e7).astype(np.int64), np.round(lon * 1e7).astype(np.int64)
+
+    def local_ned_m(self, rows: NDArray[np.intp] | int) -> NDArray[np.float64]:
+        """Positions of vehicles ``rows`` in their own local frames (about their start)."""
+        return self.pos_ned_m[rows] - self.home_ned_m[rows]
+
+    def vehicle_origin_e7(self, i: int) -> tuple[int, int, int]:
+        """Vehicle ``i``'s own origin (its start point): lat, lon (degE7), altitude (mm)."""
+        lat, lon = self.latlon_e7(self.home_ned_m[i])
+        return int(lat), int(lon), round((self.origin_alt_m - self.home_ned_m[i, 2]) * 1000.0)
 
 
 def body_rates(euler_rad: NDArray, euler_rate_radps: NDArray) -> NDArray:
@@ -204,7 +228,7 @@ def build(
         wr, wp, wy = snap.body_rates_radps[i]
         return mav.attitude_quaternion_encode(t_ms, w, x, yq, z, wr, wp, wy)
     if msg_id == pers.MSG_LOCAL_POSITION_NED:
-        x, yy, z = snap.pos_ned_m[i]
+        x, yy, z = snap.local_ned_m(i)
         vx, vy, vz = snap.vel_ned_mps[i]
         return mav.local_position_ned_encode(t_ms, x, yy, z, vx, vy, vz)
     if msg_id == pers.MSG_GLOBAL_POSITION_INT:
@@ -222,16 +246,15 @@ def build(
             *(int(np.clip(round(v * 100.0), -32768, 32767)) for v in vel),
             hdg,
         )
+    if msg_id == MSG_GPS_GLOBAL_ORIGIN:
+        return mav.gps_global_origin_encode(*snap.vehicle_origin_e7(i), int(snap.time_s * 1e6))
     if msg_id == pers.MSG_HOME_POSITION:
-        home = snap.home_ned_m[i]
-        lat, lon = snap.latlon_e7(home)
+        # home is the vehicle's origin: at (0, 0, 0) in its own local frame
         return mav.home_position_encode(
-            int(lat),
-            int(lon),
-            round((snap.origin_alt_m - home[2]) * 1000.0),
-            float(home[0]),
-            float(home[1]),
-            float(home[2]),
+            *snap.vehicle_origin_e7(i),
+            0.0,
+            0.0,
+            0.0,
             [1.0, 0.0, 0.0, 0.0],
             0.0,
             0.0,
@@ -324,7 +347,7 @@ def payloads(
         p["q1"], p["q2"], p["q3"], p["q4"] = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
         p["rollspeed"], p["pitchspeed"], p["yawspeed"] = w[:, 0], w[:, 1], w[:, 2]
     elif msg_id == pers.MSG_LOCAL_POSITION_NED:
-        x, v = snap.pos_ned_m[rows], snap.vel_ned_mps[rows]
+        x, v = snap.local_ned_m(rows), snap.vel_ned_mps[rows]
         p["x"], p["y"], p["z"] = x[:, 0], x[:, 1], x[:, 2]
         p["vx"], p["vy"], p["vz"] = v[:, 0], v[:, 1], v[:, 2]
     elif msg_id == pers.MSG_GLOBAL_POSITION_INT:

@@ -79,6 +79,11 @@ class VehicleState:
         return not math.isnan(self.t_attitude_s)
 
 
+#: seconds after the first heartbeat without GPS_GLOBAL_ORIGIN before HOME_POSITION stands in
+HOME_FALLBACK_S = 3.0
+#: a home-derived origin is replaced only by one farther than this (m): smaller moves are noise
+HOME_ORIGIN_JUMP_M = 1.0
+
 _DEFAULTS: dict[str, object] = {f.name: f.default for f in fields(VehicleState)}
 
 
@@ -119,6 +124,8 @@ class StateTracker:
         self.adopt_origin = adopt_origin
         self._xf: geodesy.FrameTransform | None = None
         self._origin_from_gps_origin = False
+        self._home_origin: geodesy.Geodetic | None = None
+        self._t_first_heartbeat_s = math.inf
         if frame is None or frame.shared_local:
             self._xf = geodesy.IDENTITY
             self._f["origin_known"] = True
@@ -220,6 +227,9 @@ class StateTracker:
         f["mode"] = self.mode_name(m.custom_mode, m.base_mode)
         f["system_status"] = m.system_status
         f["t_heartbeat_s"] = t_s
+        if "origin" not in f:
+            self._t_first_heartbeat_s = min(self._t_first_heartbeat_s, t_s)
+            self._try_home_fallback(t_s)
 
     def _extended_sys_state(self, m: MAVLinkMessage, t_s: float) -> None:
         self._f["landed_state"] = m.landed_state
@@ -235,6 +245,11 @@ class StateTracker:
         self._set_origin(geodesy.Geodetic.from_e7(m.latitude, m.longitude, m.altitude))
 
     def _home_position(self, m: MAVLinkMessage, t_s: float) -> None:
+        """Home less its local x, y, z stands in for the origin when no GPS_GLOBAL_ORIGIN came
+        within :data:`HOME_FALLBACK_S` of the first heartbeat (PX4 streams HOME_POSITION at
+        0.5 Hz, and answers GPS_GLOBAL_ORIGIN only on request). The two differ by noise (1-3 cm
+        on PX4 SITL, home being re-set at arming), so once taken it is kept unless a later home
+        puts the origin more than :data:`HOME_ORIGIN_JUMP_M` away."""
         if self._origin_from_gps_origin:
             return  # GPS_GLOBAL_ORIGIN is the origin itself; home only stands in for it
         home = geodesy.Geodetic.from_e7(m.latitude, m.longitude, m.altitude)
@@ -243,7 +258,24 @@ class StateTracker:
         x, y, z = float(m.x), float(m.y), float(m.z)
         if not all(map(math.isfinite, (x, y, z))):
             return
-        self._set_origin(geodesy.shift(home, (-x, -y, -z)))
+        origin = geodesy.shift(home, (-x, -y, -z))
+        current = self._f.get("origin")
+        if isinstance(current, geodesy.Geodetic):
+            jump = math.hypot(*geodesy.offset_ned_m(origin, current)[:2])
+            if jump > HOME_ORIGIN_JUMP_M:
+                self._set_origin(origin)
+            return
+        self._home_origin = origin
+        self._try_home_fallback(t_s)
+
+    def _try_home_fallback(self, t_s: float) -> None:
+        if (
+            self._home_origin is not None
+            and not self._origin_from_gps_origin
+            and "origin" not in self._f
+            and t_s - self._t_first_heartbeat_s >= HOME_FALLBACK_S
+        ):
+            self._set_origin(self._home_origin)
 
     def _set_origin(self, origin: geodesy.Geodetic) -> None:
         f = self._f

@@ -10,6 +10,7 @@ from collections.abc import Iterator
 
 import pytest
 
+from coordinator.law.geodesy import Geodetic, SwarmFrame
 from coordinator.link.profiles import (
     ArduPilotAutopilot,
     AttitudeTarget,
@@ -19,6 +20,7 @@ from coordinator.link.profiles import (
 )
 from coordinator.link.vehicle import LinkConfig, VehicleLink
 from tests.ports import free_udp_block
+from vehiclesim.fleet import PX4_HOME
 
 # real-time flights share one xdist worker, one file after the other (CPU: 2 cores)
 pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
@@ -127,13 +129,19 @@ async def test_ardupilot_personality_enters_guided_nogps_with_raw_thrust() -> No
 @pytest.mark.timeout(40)
 async def test_two_vehicles_with_one_system_id_are_told_apart_by_their_links() -> None:
     """Above 254 vehicles system ids repeat: a vehicle is its link and its system id together.
-    Two simulators each run one PX4 vehicle with system id 7 (at north 0 and north 5 m); each
-    link reads its own vehicle's position, and arming through one link arms that vehicle only."""
+    Two simulators each run one PX4 vehicle with system id 7 (at north 0 and north 5 m, each
+    about its own origin at its start); each link reads its own vehicle's position (in one swarm
+    frame at the simulators' common world origin), and arming through one link arms that
+    vehicle only."""
     with (
         vehiclesim("px4", 1, "--sysid-base", "7", "--positions", "[[0, 0, 0]]") as a,
         vehiclesim("px4", 1, "--sysid-base", "7", "--positions", "[[5, 0, 0]]") as b,
     ):
-        links = [VehicleLink(f"udpout:127.0.0.1:{p}", LinkConfig(target_system=7)) for p in (a, b)]
+        frame = SwarmFrame(origin=Geodetic(*PX4_HOME))
+        links = [
+            VehicleLink(f"udpout:127.0.0.1:{p}", LinkConfig(target_system=7, frame=frame))
+            for p in (a, b)
+        ]
         await asyncio.wait_for(asyncio.gather(*(lk.connect(8.0) for lk in links)), 10.0)
         aps = [autopilot_for(lk, FlightConfig(hover_thrust=0.4)) for lk in links]
         try:
@@ -142,6 +150,11 @@ async def test_two_vehicles_with_one_system_id_are_told_apart_by_their_links() -
             for ap in aps:
                 await asyncio.wait_for(ap.request_streams(50.0), 5.0)
             await asyncio.sleep(0.5)
+            for _ in range(50):  # the origins: requested once a second until answered
+                if all(lk.origin_known for lk in links):
+                    break
+                await asyncio.sleep(0.1)
+            assert [lk.state.pos_local_ned_m[0] for lk in links] == [0.0, 0.0]  # own frames
             north = [lk.state.pos_ned_m[0] for lk in links]
             assert abs(north[0] - 0.0) < 0.05 and abs(north[1] - 5.0) < 0.05, north
             await asyncio.wait_for(aps[0].prepare_offboard(AttitudeTarget(thrust_norm=0.0)), 5.0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from vehiclesim import personality as pers
@@ -59,6 +60,59 @@ def test_global_position_int_fields():
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     m = tel.build(pers.MSG_GLOBAL_POSITION_INT, 0, snap, mav, tel.VehicleStatus())
     assert m.time_boot_ms == 1234
-    assert abs(m.lat - (47.0 + math.degrees(111.32 / tel.EARTH_RADIUS_M)) * 1e7) <= 1
+    # 111.32 m north at 47 deg: on the WGS-84 meridian radius there (plus the 488 m height)
+    e2 = 6.69437999014e-3
+    m_radius = 6_378_137.0 * (1 - e2) / (1 - e2 * math.sin(math.radians(47.0)) ** 2) ** 1.5
+    assert abs(m.lat - (47.0 + math.degrees(111.32 / (m_radius + 488.0))) * 1e7) <= 1
+    assert m.lon == 8 * 10**7
     assert (m.alt, m.relative_alt) == (498000, 10000)
     assert (m.vx, m.vy, m.vz, m.hdg) == (100, -200, 50, 27000)
+
+
+def _snapshot(pos: list[list[float]], home: list[list[float]]) -> tel.Snapshot:
+    n = len(pos)
+    return tel.Snapshot(
+        time_s=2.0,
+        pos_ned_m=np.array(pos, dtype=float),
+        vel_ned_mps=np.tile([0.3, -0.1, 0.2], (n, 1)),
+        euler_rad=np.zeros((n, 3)),
+        body_rates_radps=np.zeros((n, 3)),
+        q_wxyz=np.tile([1.0, 0, 0, 0], (n, 1)),
+        home_ned_m=np.array(home, dtype=float),
+        origin_lat_deg=47.397742,
+        origin_lon_deg=8.545594,
+        origin_alt_m=488.0,
+        battery_v=np.full(n, 16.0),
+        battery_a=np.full(n, 2.0),
+        battery_used_mah=np.full(n, 10.0),
+        battery_remaining=np.full(n, 0.9),
+    )
+
+
+def test_each_vehicle_reports_about_its_own_origin_at_its_start():
+    """Vehicle 1 started 5 m east of vehicle 0: its LOCAL_POSITION_NED is about its start, its
+    GPS_GLOBAL_ORIGIN and HOME_POSITION are that start's geodetic position, and its origin plus
+    its local position (coordinator.law.geodesy) is where its GLOBAL_POSITION_INT says it is."""
+    from coordinator.law import geodesy as geo
+
+    home = [[0.0, 0.0, 0.0], [0.0, 5.0, 0.0]]
+    snap = _snapshot([[1.0, 2.0, -3.0], [1.0, 7.5, -3.0]], home)
+    mav = mavlink.MAVLink(None, srcSystem=2, srcComponent=1)
+    st = tel.VehicleStatus()
+    lp = tel.build(pers.MSG_LOCAL_POSITION_NED, 1, snap, mav, st)
+    assert (lp.x, lp.y, lp.z) == (1.0, 2.5, -3.0)
+    assert (lp.vx, lp.vy, lp.vz) == pytest.approx((0.3, -0.1, 0.2))
+    p = tel.payloads(pers.MSG_LOCAL_POSITION_NED, np.array([0, 1]), snap, [st, st])
+    assert p["y"].tolist() == [2.0, 2.5]  # the batch path agrees
+    go = tel.build(tel.MSG_GPS_GLOBAL_ORIGIN, 1, snap, mav, st)
+    hp = tel.build(pers.MSG_HOME_POSITION, 1, snap, mav, st)
+    assert (go.latitude, go.longitude, go.altitude) == (hp.latitude, hp.longitude, hp.altitude)
+    assert (hp.x, hp.y, hp.z) == (0.0, 0.0, 0.0)
+    world = geo.Geodetic(47.397742, 8.545594, 488.0)
+    origin1 = geo.Geodetic.from_e7(go.latitude, go.longitude, go.altitude)
+    assert geo.offset_ned_m(origin1, world) == pytest.approx((0.0, 5.0, 0.0), abs=0.012)
+    gp = tel.build(pers.MSG_GLOBAL_POSITION_INT, 1, snap, mav, st)
+    fix = geo.geodetic_to_ned(gp.lat * 1e-7, gp.lon * 1e-7, gp.alt * 1e-3, origin1)
+    # degE7 quantisation: 1.1 cm north, 0.75 cm east per unit, at most half of it per point
+    assert fix[:2] == pytest.approx([1.0, 2.5], abs=0.012)
+    assert gp.relative_alt == 3000
