@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from coordinator.errors import ConfigError, FormupError
+from vehiclesim.endpoint import GCS_BIND_PORT_BASE, GCS_REMOTE
 from vehiclesim.fleet import PX4_HOME, Fleet, FleetConfig
 
 
@@ -46,6 +47,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help='initial NED positions, JSON: "[[0,0,0],[0,2,0]]" (default: a line, --spacing)',
     )
     p.add_argument("--spacing", type=float, default=2.0, help="east spacing of the default line")
+    p.add_argument(
+        "--gcs-link",
+        action="store_true",
+        help="also PX4 SITL's GCS link: vehicle i binds --gcs-bind-port-base + i (18570 + i) "
+        "and sends to --gcs-remote (127.0.0.1:14550), for QGroundControl or MAVProxy",
+    )
+    p.add_argument("--gcs-bind-port-base", type=int, default=GCS_BIND_PORT_BASE)
+    p.add_argument("--gcs-remote", default=":".join(map(str, GCS_REMOTE)), help="HOST:PORT")
     p.add_argument("--config", type=Path, default=None, help="TOML file with these options")
     p.add_argument("--home", default=None, help="lat,lon,alt of the origin (PX4 SITL's default)")
     p.add_argument("--hover-thrust", type=float, default=0.5)
@@ -58,7 +67,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 _TOML_KEYS = {
     "count", "autopilot", "sysid_base", "bind_host", "bind_port_base", "remote_host",
     "remote_port_base", "listen_only", "rate", "realtime_factor", "lockstep", "positions",
-    "burst_telemetry", "spacing", "home", "hover_thrust", "params",
+    "burst_telemetry", "spacing", "home", "hover_thrust", "params", "gcs_link",
+    "gcs_bind_port_base", "gcs_remote",
 }  # fmt: skip
 
 
@@ -100,6 +110,9 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
         home = tuple(float(x) for x in home.split(","))
     if len(home) != 3:
         raise ConfigError("<command line>", "--home", "expected lat,lon,alt")
+    gcs_host, _, gcs_port = str(values["gcs_remote"]).rpartition(":")
+    if not gcs_host or not gcs_port.isdigit():
+        raise ConfigError("<command line>", "--gcs-remote", "expected HOST:PORT")
     count = int(values["count"])
     if count < 1:
         raise ConfigError("<command line>", "--count", "must be >= 1")
@@ -124,6 +137,8 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
         home_alt_m=float(home[2]),
         hover_thrust=float(values["hover_thrust"]),
         params=tuple(params.items()),
+        gcs_bind_port_base=int(values["gcs_bind_port_base"]) if values["gcs_link"] else None,
+        gcs_remote=(gcs_host, int(gcs_port)),
     )
 
 
@@ -148,6 +163,10 @@ def run(args: argparse.Namespace) -> int:
                     f"binds {config.bind_host}:{port}, {to}; connect with {url}",
                     flush=True,
                 )
+        if config.gcs_bind_port_base is not None:
+            h, p = config.gcs_remote
+            print(f"GCS link: vehicle i binds {config.bind_host}:{config.gcs_bind_port_base}+i, "
+                  f"sends to {h}:{p}", flush=True)  # fmt: skip
         if args.quiet and config.count > 10:
             print(f"... {config.count - 10} more vehicles", flush=True)
         print("vehiclesim ready", flush=True)

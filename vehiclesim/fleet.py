@@ -50,7 +50,7 @@ from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
 from vehiclesim.attitude import altitude_thrust, attitude_torque
 from vehiclesim.autopilot import AIR_UP_M, ON_GROUND, Autopilot, CtrlKind
-from vehiclesim.endpoint import Endpoint
+from vehiclesim.endpoint import GCS_REMOTE, Endpoint, GcsLinks
 from vehiclesim.params import InnerLoopGains, VehicleParams
 from vehiclesim.position import position_hold
 
@@ -103,6 +103,10 @@ class FleetConfig:
     # in real time (run, not lockstep): each vehicle's datagram of a tick leaves at its own phase
     # within the tick, as independent autopilots' do; False: all at the tick's end (see _tick)
     pace_telemetry: bool = True
+    # PX4 SITL's GCS link (endpoint.GcsLinks): vehicle i binds gcs_bind_port_base + i (18570 + i;
+    # 0: ephemeral ports) and sends to gcs_remote (127.0.0.1:14550); None: no GCS link
+    gcs_bind_port_base: int | None = None
+    gcs_remote: tuple[str, int] = GCS_REMOTE
 
     def sysid(self, i: int) -> int:
         """System id of vehicle ``i`` (1..254, wrapping past 254: MAVLink keeps 255 for ground
@@ -233,6 +237,7 @@ class Fleet:
                 if self.poller is not None:
                     self.poller.register(sock.fileno(), select.EPOLLIN)
                 self._fd_index[sock.fileno()] = i
+            self.gcs = self._gcs_links() if config.gcs_bind_port_base is not None else None
         except BaseException:
             self.close()
             raise
@@ -252,9 +257,18 @@ class Fleet:
             self._refresh_status(i)
 
     # ------------------------------------------------------------------ sockets
-    def _bind(self, i: int) -> socket.socket:
+    def _gcs_links(self) -> GcsLinks:
+        base = self.config.gcs_bind_port_base
+        socks = [self._bind(i, base) for i in range(self.n)]
+        return GcsLinks(
+            self.autopilots, socks, self.config.gcs_remote, self.snapshot, self.statuses,
+            self.sysids,
+        )  # fmt: skip
+
+    def _bind(self, i: int, port_base: int | None = None) -> socket.socket:
         cfg = self.config
-        port = 0 if cfg.bind_port_base == 0 else cfg.bind_port_base + i
+        base = cfg.bind_port_base if port_base is None else port_base
+        port = 0 if base == 0 else base + i
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 18)
@@ -276,6 +290,9 @@ class Fleet:
 
     def close(self) -> None:
         """Close every socket."""
+        gcs = getattr(self, "gcs", None)
+        if gcs is not None:
+            gcs.close()
         for s in self.sockets:
             with contextlib.suppress(OSError):
                 s.close()
@@ -342,6 +359,8 @@ class Fleet:
         self.ticks += 1
         self.now_s = self.ticks * self.dt_s
         self._send_telemetry(self.now_s)
+        if self.gcs is not None:
+            self.gcs.tick(self.now_s)
         if self.now_s >= self._next_report_s:
             self._report()
             self._next_report_s += self.config.report_interval_s
