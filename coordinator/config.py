@@ -43,7 +43,8 @@ Swarm file::
     connection = "udpin:127.0.0.1:14540"
     autopilot = "auto"          # auto | px4 | ardupilot
     initial_pos_ned_m = [0.0, 0.1, 0.0]
-    hover_thrust = 0.5
+    hover_thrust = 0.5          # optional override; default: the autopilot's own, read at
+                                # connect (PX4 MPC_THR_HOVER, ArduPilot MOT_THST_HOVER)
 
 Mission file::
 
@@ -173,7 +174,7 @@ class VehicleConfig:
     connection: str
     autopilot: str = "auto"
     initial_pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    hover_thrust: float = 0.5
+    hover_thrust: float | None = None  # None: the autopilot's own (read at connect)
 
 
 @dataclass(frozen=True)
@@ -484,7 +485,9 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
         pos = vt.vec("initial_pos_ned_m", 3, [0.0, 0.0, 0.0])
         if pos[2] > 0:
             raise vt.error("initial_pos_ned_m", f"down must be <= 0 (above ground), got {pos[2]:g}")
-        hover = vt.num("hover_thrust", 0.5, positive=True, max_value=1.0)
+        hover = (
+            vt.num("hover_thrust", positive=True, max_value=1.0) if vt.has("hover_thrust") else None
+        )
         vt.done()
         vehicles.append(VehicleConfig(vid, sysid, conn, autopilot, pos, hover))  # type: ignore[arg-type]
     if not vehicles:

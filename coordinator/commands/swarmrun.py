@@ -140,7 +140,7 @@ def build_supervisor(
         HostedVehicle(
             index=k, vehicle_id=str(v.id), connection=v.connection, system_id=v.system_id,
             flight=FlightConfig(
-                autopilot=v.autopilot, hover_thrust=v.hover_thrust, estimate_hover=False  # type: ignore[arg-type]
+                autopilot=v.autopilot, hover_thrust=v.hover_thrust or 0.0, estimate_hover=False  # type: ignore[arg-type]
             ),
             link=LinkConfig(target_system=v.system_id, gcs_system_id=swarm.gcs_system_id,
                             frame=frame, adopt_origin=k == 0),

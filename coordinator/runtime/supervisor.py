@@ -47,7 +47,7 @@ from coordinator.bus.codec import (
     VehicleStateMsg,
 )
 from coordinator.bus.session import Bus
-from coordinator.errors import FormupError
+from coordinator.errors import ConfigError, FormupError
 from coordinator.law.frames import ned_to_paper
 from coordinator.law.metrics import edge_errors, formation_errors, weighted_centroid
 from coordinator.link.profiles import AttitudeTarget, Autopilot, FlightConfig, connect_vehicle
@@ -85,6 +85,22 @@ class HostedVehicle:
     system_id: int
     flight: FlightConfig
     link: LinkConfig = field(default_factory=LinkConfig)
+
+
+#: the parameter that holds an autopilot's hover thrust (0..1), by profile name
+HOVER_THRUST_PARAMS = {"px4": "MPC_THR_HOVER", "ardupilot": "MOT_THST_HOVER"}
+
+
+async def autopilot_hover_thrust(ap: Autopilot) -> tuple[str, float]:
+    """Read the autopilot's hover thrust (PARAM_REQUEST_READ of :data:`HOVER_THRUST_PARAMS`)
+    into ``ap.hover``; returns ``(parameter, value)``. ConfigError when it is outside
+    (0.05, 0.95), LinkTimeout when unanswered."""
+    name = HOVER_THRUST_PARAMS[ap.name]
+    value = await ap.link.param_get(name)
+    if not 0.05 < value < 0.95:
+        raise ConfigError(ap.link.name, name, f"hover thrust {value:g} is not in (0.05, 0.95)")
+    ap.hover.hover_thrust = value
+    return name, value
 
 
 #: the recording's memory budget (bytes of sample arrays): past it, see :class:`Recording`
@@ -348,6 +364,9 @@ class Supervisor:
         ap = await connect_vehicle(h.connection, h.flight, h.link, name=f"vehicle {h.vehicle_id}",
                                    timeout_s=15.0)  # fmt: skip
         self.autopilots[h.index] = ap
+        if h.flight.hover_thrust == 0.0:  # no override in the swarm file: the autopilot's own
+            name, value = await autopilot_hover_thrust(ap)
+            self.say(f"vehicle {h.vehicle_id}: hover thrust {value:.3f} ({name})")
         ap.link.lost_callbacks.append(lambda _l, lost, vid=h.vehicle_id: self._on_lost(vid, lost))
         self.say(f"vehicle {h.vehicle_id}: {ap.name} on {h.connection}")
         for attempt in range(1, STREAM_REQUESTS + 1):  # a busy link may miss one round of acks

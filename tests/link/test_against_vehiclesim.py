@@ -165,3 +165,22 @@ async def test_two_vehicles_with_one_system_id_are_told_apart_by_their_links() -
             for ap in aps:
                 with contextlib.suppress(Exception):
                     await ap.close()
+
+
+@pytest.mark.timeout(40)
+async def test_hover_thrust_is_read_from_each_autopilot_when_the_swarm_file_has_none() -> None:
+    """PX4's MPC_THR_HOVER and ArduPilot's MOT_THST_HOVER (vehiclesim at 0.4) become the hover
+    thrust the profile scales by (FlightConfig.hover_thrust 0.0: no override)."""
+    from coordinator.runtime.supervisor import autopilot_hover_thrust
+
+    for kind, param in (("px4", "MPC_THR_HOVER"), ("ardupilot", "MOT_THST_HOVER")):
+        with vehiclesim(kind, 1) as base:
+            (link,) = await _links(base, 1)
+            ap = autopilot_for(link, FlightConfig(hover_thrust=0.0))
+            try:
+                assert ap.hover.hover_thrust == 0.5  # the estimator's neutral start
+                name, value = await asyncio.wait_for(autopilot_hover_thrust(ap), 5.0)
+                assert (name, value) == (param, pytest.approx(0.4))
+                assert ap.thrust_raw(1.0) == pytest.approx(0.4)
+            finally:
+                await ap.close()
