@@ -27,6 +27,14 @@ Swarm file::
     altitude_min_m = 0.5        # m, up; altitude_m and every takeoff inside [min, max]
     altitude_max_m = 50.0
     radius_m = 100.0            # horizontal, about the origin; every vehicle's target inside
+    [frame]                     # one swarm frame (coordinator/law/geodesy.py; defaults shown)
+    kind = "global_origin"      # each vehicle's LOCAL_POSITION_NED through its own origin
+                                # (GPS_GLOBAL_ORIGIN); "shared_local": the vehicles really share
+                                # one local frame (motion capture, RTK base), used as reported
+    # origin = [47.397742, 8.545594, 488.0]  # lat deg, lon deg, alt m; default: vehicle 1's
+    vertical = "own_origin"     # down = height above each vehicle's own origin; "swarm": the
+                                # origins' heights are trusted (RTK, surveyed)
+    max_origin_offset_m = 1000.0  # a vehicle origin farther from the swarm's is refused
     [zenoh]
     config = "../zenoh/loopback.json5"   # relative to this file; must exist
     [[vehicle]]                 # one per vehicle, ids 1..N in order
@@ -35,7 +43,8 @@ Swarm file::
     connection = "udpin:127.0.0.1:14540"
     autopilot = "auto"          # auto | px4 | ardupilot
     initial_pos_ned_m = [0.0, 0.1, 0.0]
-    hover_thrust = 0.5
+    hover_thrust = 0.5          # optional override; default: the autopilot's own, read at
+                                # connect (PX4 MPC_THR_HOVER, ArduPilot MOT_THST_HOVER)
 
 Mission file::
 
@@ -138,6 +147,25 @@ class FenceConfig:
 
 
 @dataclass(frozen=True)
+class FrameConfig:
+    """The swarm frame (see :mod:`coordinator.law.geodesy`): kind, the origin (lat deg, lon deg,
+    alt m; None: vehicle 1's own origin), the vertical mode and the largest origin offset (m)."""
+
+    kind: str = "global_origin"
+    origin: tuple[float, float, float] | None = None
+    vertical: str = "own_origin"
+    max_origin_offset_m: float = 1000.0
+
+    def build(self) -> Any:
+        """A fresh :class:`~coordinator.law.geodesy.SwarmFrame` (one per process: its links
+        share it)."""
+        from coordinator.law import geodesy
+
+        origin = None if self.origin is None else geodesy.Geodetic(*self.origin)
+        return geodesy.SwarmFrame(self.kind, origin, self.vertical, self.max_origin_offset_m)
+
+
+@dataclass(frozen=True)
 class VehicleConfig:
     """One vehicle: 1-based ``id``, MAVLink ``system_id``, pymavlink-style ``connection``."""
 
@@ -146,7 +174,7 @@ class VehicleConfig:
     connection: str
     autopilot: str = "auto"
     initial_pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    hover_thrust: float = 0.5
+    hover_thrust: float | None = None  # None: the autopilot's own (read at connect)
     signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing, 32 bytes
 
 
@@ -165,6 +193,7 @@ class SwarmConfig:
     zenoh_config: Path | None = None
     fence: FenceConfig = field(default_factory=FenceConfig)
     gcs_system_id: int = 255  # the coordinator's own MAVLink system id (its heartbeat, commands)
+    frame: FrameConfig = field(default_factory=FrameConfig)
 
     @property
     def n(self) -> int:
@@ -486,7 +515,9 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
         pos = vt.vec("initial_pos_ned_m", 3, [0.0, 0.0, 0.0])
         if pos[2] > 0:
             raise vt.error("initial_pos_ned_m", f"down must be <= 0 (above ground), got {pos[2]:g}")
-        hover = vt.num("hover_thrust", 0.5, positive=True, max_value=1.0)
+        hover = (
+            vt.num("hover_thrust", positive=True, max_value=1.0) if vt.has("hover_thrust") else None
+        )
         key = _signing_key(vt, base_dir)
         vt.done()
         vehicles.append(VehicleConfig(vid, sysid, conn, autopilot, pos, hover, key))  # type: ignore[arg-type]
@@ -557,6 +588,8 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
             f"[{fence.altitude_min_m:g}, {fence.altitude_max_m:g}] m",
         )
 
+    frame = _parse_frame(top.table("frame", {}))
+
     zenoh_path: Path | None = None
     if top.has("zenoh"):
         zt = top.table("zenoh")
@@ -579,9 +612,30 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
         zenoh_config=zenoh_path,
         gcs_system_id=gcs_sysid,
         fence=fence,
+        frame=frame,
     )
     check_swarm(swarm)
     return swarm
+
+
+def _parse_frame(t: _Table) -> FrameConfig:
+    """The ``[frame]`` table (see the module docstring)."""
+    from coordinator.law import geodesy
+
+    d = FrameConfig()
+    kind = t.str("kind", d.kind, geodesy.FRAME_KINDS)
+    origin = None
+    if t.has("origin"):
+        origin = t.vec("origin", 3)
+        lat, lon, _ = origin
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise t.error("origin", f"lat {lat:g} / lon {lon:g} out of range (degrees)")
+        if kind == "shared_local":
+            raise t.error("origin", "a shared_local frame has no geodetic origin")
+    vertical = t.str("vertical", d.vertical, geodesy.VERTICAL_MODES)
+    max_off = t.num("max_origin_offset_m", d.max_origin_offset_m, positive=True)
+    t.done()
+    return FrameConfig(kind, origin, vertical, max_off)  # type: ignore[arg-type]
 
 
 def check_swarm(swarm: SwarmConfig, graph_kind: str | None = None) -> None:

@@ -135,14 +135,15 @@ def build_supervisor(
 
     ids = [str(v.id) for v in swarm.vehicles]
     wanted = set(hosted_ids) if hosted_ids else {v.id for v in swarm.vehicles}
+    frame = swarm.frame.build()  # one swarm frame shared by this process's links
     hosted = [
         HostedVehicle(
             index=k, vehicle_id=str(v.id), connection=v.connection, system_id=v.system_id,
             flight=FlightConfig(
-                autopilot=v.autopilot, hover_thrust=v.hover_thrust, estimate_hover=False  # type: ignore[arg-type]
+                autopilot=v.autopilot, hover_thrust=v.hover_thrust or 0.0, estimate_hover=False  # type: ignore[arg-type]
             ),
             link=LinkConfig(target_system=v.system_id, gcs_system_id=swarm.gcs_system_id,
-                            signing_key=v.signing_key),
+                            signing_key=v.signing_key, frame=frame, adopt_origin=k == 0),
         )
         for k, v in enumerate(swarm.vehicles)
         if v.id in wanted

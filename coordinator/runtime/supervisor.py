@@ -47,7 +47,7 @@ from coordinator.bus.codec import (
     VehicleStateMsg,
 )
 from coordinator.bus.session import Bus
-from coordinator.errors import FormupError
+from coordinator.errors import ConfigError, FormupError
 from coordinator.law.frames import ned_to_paper
 from coordinator.law.metrics import edge_errors, formation_errors, weighted_centroid
 from coordinator.link.profiles import AttitudeTarget, Autopilot, FlightConfig, connect_vehicle
@@ -71,6 +71,8 @@ METRICS_FULL_N = 100
 #: rounds of message-interval requests before a vehicle's connection fails (each round is the
 #: link's own retries: 3 sends in 1.5 s; seen unanswered once with 500 vehicles on one host)
 STREAM_REQUESTS = 3
+#: seconds from the first position to the vehicle's origin in the swarm frame (GPS_GLOBAL_ORIGIN)
+ORIGIN_TIMEOUT_S = 15.0
 
 
 @dataclass(frozen=True)
@@ -83,6 +85,22 @@ class HostedVehicle:
     system_id: int
     flight: FlightConfig
     link: LinkConfig = field(default_factory=LinkConfig)
+
+
+#: the parameter that holds an autopilot's hover thrust (0..1), by profile name
+HOVER_THRUST_PARAMS = {"px4": "MPC_THR_HOVER", "ardupilot": "MOT_THST_HOVER"}
+
+
+async def autopilot_hover_thrust(ap: Autopilot) -> tuple[str, float]:
+    """Read the autopilot's hover thrust (PARAM_REQUEST_READ of :data:`HOVER_THRUST_PARAMS`)
+    into ``ap.hover``; returns ``(parameter, value)``. ConfigError when it is outside
+    (0.05, 0.95), LinkTimeout when unanswered."""
+    name = HOVER_THRUST_PARAMS[ap.name]
+    value = await ap.link.param_get(name)
+    if not 0.05 < value < 0.95:
+        raise ConfigError(ap.link.name, name, f"hover thrust {value:g} is not in (0.05, 0.95)")
+    ap.hover.hover_thrust = value
+    return name, value
 
 
 #: the recording's memory budget (bytes of sample arrays): past it, see :class:`Recording`
@@ -346,6 +364,9 @@ class Supervisor:
         ap = await connect_vehicle(h.connection, h.flight, h.link, name=f"vehicle {h.vehicle_id}",
                                    timeout_s=15.0)  # fmt: skip
         self.autopilots[h.index] = ap
+        if h.flight.hover_thrust == 0.0:  # no override in the swarm file: the autopilot's own
+            name, value = await autopilot_hover_thrust(ap)
+            self.say(f"vehicle {h.vehicle_id}: hover thrust {value:.3f} ({name})")
         ap.link.lost_callbacks.append(lambda _l, lost, vid=h.vehicle_id: self._on_lost(vid, lost))
         ap.link.transport.peer_callbacks.append(  # issue 16: the link moved to a new address
             lambda old, new, vid=h.vehicle_id: self.event(
@@ -366,6 +387,13 @@ class Supervisor:
             if self.clock.now_s() - t0 > 10.0:
                 raise LinkTimeout(ap.link.name, 10.0, "LOCAL_POSITION_NED and ATTITUDE")
             await asyncio.sleep(0.05)
+        # positions enter the law in the swarm frame: not ready before the origin is known
+        while not ap.link.origin_known:
+            if self.clock.now_s() - t0 > ORIGIN_TIMEOUT_S:
+                what = f"origin in the swarm frame ({ap.link.origin_status})"
+                raise LinkTimeout(ap.link.name, ORIGIN_TIMEOUT_S, what)
+            await asyncio.sleep(0.05)
+        self.say(f"vehicle {h.vehicle_id}: {ap.link.origin_status}")
         self.bus.declare_alive(h.vehicle_id)
 
     async def _arm(self, index: int) -> None:
@@ -438,7 +466,7 @@ class Supervisor:
             f |= StateFlags.ARMED
         if index in self.agent_tasks and not self.agent_tasks[index].done():
             f |= StateFlags.OFFBOARD
-        if s.landed_state in _LANDED_STATES or (not s.armed and -s.pos_ned_m[2] < 0.2):
+        if s.landed_state in _LANDED_STATES or (not s.armed and -s.pos_local_ned_m[2] < 0.2):
             f |= StateFlags.LANDED
         if index == self.plan.graph.leader:
             f |= StateFlags.LEADER
