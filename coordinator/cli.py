@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "dash": ("dash", "the operator's terminal dashboard (Zenoh only)"),
     "mission": ("mission", "check a mission offline, or run it on a running swarm"),
     "cmd": ("cmd", "send one mission step to a running swarm"),
+    "record": ("record", "record a swarm's bus into an MCAP file"),
 }
 
 

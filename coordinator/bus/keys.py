@@ -189,6 +189,11 @@ class SwarmKeys:
         return f"{self.root}/metrics"
 
     @property
+    def everything(self) -> str:
+        """``formup/<swarm>/**``: every key of the swarm (the bus recorder's subscription)."""
+        return f"{self.root}/**"
+
+    @property
     def snapshot(self) -> str:
         """``formup/<swarm>/snapshot``: the queryable answering the latest swarm snapshot."""
         return f"{self.root}/snapshot"

@@ -19,6 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="1-based vehicle id to host (repeatable)")  # fmt: skip
     parser.add_argument("--law", choices=("A", "B"), help="override the swarm's law")
     parser.add_argument("--topology", help="override the swarm's graph kind")
+    swarmrun.add_record_argument(parser)
     swarmrun.add_bus_arguments(parser)
 
 
@@ -30,9 +31,13 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(swarm.path, "vehicle", f"no vehicle with id {vid} (have "
                               f"{sorted(known)})")  # fmt: skip
     bus = swarmrun.open_bus_for(swarm, args)
+    rec = sup = None
     try:
-        sup = swarmrun.build_supervisor(swarm, mission, args.vehicle, bus, args.law, args.topology)
+        rec = swarmrun.start_recording(swarm, args, bus=False)  # its links' tlogs
+        sup = swarmrun.build_supervisor(swarm, mission, args.vehicle, bus, args.law, args.topology,
+                                        on_link=rec.on_link if rec else None)  # fmt: skip
         asyncio.run(swarmrun.fly(sup))
     finally:
+        swarmrun.finish_recording(rec, None)
         bus.close()  # type: ignore[attr-defined]
     return 0

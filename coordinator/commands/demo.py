@@ -300,7 +300,7 @@ def run(args: argparse.Namespace) -> int:
     # with the dashboard on screen, vehiclesim's output goes to a file (shown if it fails)
     sim_log = tempfile.TemporaryFile() if dashboard else None  # noqa: SIM115 (closed below)
     sim = start_vehiclesim(swarm, args.autopilot, sim_log)
-    bus = None
+    bus = rec = sup = None
     try:
         time.sleep(0.5)
         if sim.poll() is not None:
@@ -309,7 +309,9 @@ def run(args: argparse.Namespace) -> int:
                 sys.stderr.write(sim_log.read().decode(errors="replace"))
             raise SystemExit(f"formup demo: vehiclesim exited with {sim.returncode}")
         bus = swarmrun.open_bus_for(swarm, args)
-        sup = swarmrun.build_supervisor(swarm, mission, None, bus, args.law)
+        rec = swarmrun.start_recording(swarm, args)
+        sup = swarmrun.build_supervisor(swarm, mission, None, bus, args.law,
+                                        on_link=rec.on_link if rec else None)  # fmt: skip
         print(f"formup demo: mission {mission.name!r} ({mission.duration_s:.0f} s), swarm "
               f"{swarm.name!r}, law {sup.settings.kind}, {swarm.n} vehicles", flush=True)  # type: ignore[attr-defined]  # fmt: skip
         if dashboard:
@@ -318,10 +320,8 @@ def run(args: argparse.Namespace) -> int:
         else:
             asyncio.run(_fly_with_report(sup))
         print(swarmrun.phase_table(sup, mission), flush=True)
-        if args.record:
-            for path in swarmrun.write_recording(sup, args.record):
-                print(f"wrote {path}", flush=True)
     finally:
+        swarmrun.finish_recording(rec, sup)
         if bus is not None:
             bus.close()  # type: ignore[attr-defined]
         sim.terminate()

@@ -25,16 +25,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     swarm, mission = swarmrun.load_swarm_and_mission(args.swarm, args.mission)
     bus = swarmrun.open_bus_for(swarm, args)
+    rec = sup = None
     try:
+        rec = swarmrun.start_recording(swarm, args)
         sup = swarmrun.build_supervisor(
-            swarm, mission, None, bus, args.law, args.topology, auto_takeoff=not args.no_takeoff
-        )
+            swarm, mission, None, bus, args.law, args.topology, auto_takeoff=not args.no_takeoff,
+            on_link=rec.on_link if rec else None,
+        )  # fmt: skip
         asyncio.run(swarmrun.fly(sup))
         if mission is not None:
             print(swarmrun.phase_table(sup, mission))
-        if args.record:
-            for path in swarmrun.write_recording(sup, args.record):
-                print(f"wrote {path}")
     finally:
+        swarmrun.finish_recording(rec, sup)
         bus.close()  # type: ignore[attr-defined]
     return 0

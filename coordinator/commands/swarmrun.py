@@ -28,12 +28,43 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_record_argument(parser: argparse.ArgumentParser) -> None:
-    """``--record DIR``: the networked run's recording written there at the end."""
+    """``--record DIR`` / ``--no-record``: where the run records (coordinator.record.rundir)."""
     parser.add_argument(
         "--record", metavar="DIR",
-        help="write the flight's recording (20 Hz, mission time) to DIR/flight.npz and "
-        "DIR/flight.csv when the run ends",
+        help="record the run there (default runs/<UTC timestamp>/): one .tlog per vehicle, "
+        "the bus in bus.mcap, and flight.npz/flight.csv (20 Hz, mission time) at the end",
     )  # fmt: skip
+    parser.add_argument("--no-record", action="store_true", help="record nothing")
+
+
+def start_recording(swarm: SwarmConfig, args: argparse.Namespace, bus: bool = True) -> Any:
+    """The run's :class:`~coordinator.record.rundir.RunRecording` (None with ``--no-record``):
+    tlogs, and with ``bus`` a ``formup record`` child on this process's Zenoh endpoints (call
+    it once this process's bus is open)."""
+    if getattr(args, "no_record", False):
+        return None
+    from coordinator.commands.demo import dashboard_endpoints
+    from coordinator.record.rundir import RunRecording, new_run_dir
+
+    where = getattr(args, "record", None)
+    directory = Path(where) if where else new_run_dir()
+    directory.mkdir(parents=True, exist_ok=True)
+    rec = RunRecording(directory)
+    if bus:
+        zpath = zenoh_config_path(swarm, getattr(args, "zenoh", None))
+        mode = getattr(args, "zenoh_mode", None)
+        rec.start_bus_recorder(swarm.name, zpath, dashboard_endpoints(zpath, args), mode)
+    print(f"recording to {directory}", flush=True)
+    return rec
+
+
+def finish_recording(rec: Any, supervisor: object | None) -> None:
+    """Close the run's recording (and write the supervisor's flight.npz/csv into it)."""
+    if rec is None:
+        return
+    paths = write_recording(supervisor, rec.directory) if supervisor is not None else []
+    for path in rec.close() + paths:
+        print(f"wrote {path}", flush=True)
 
 
 def write_recording(supervisor: object, out_dir: str | Path, stem: str = "flight") -> list[Path]:
@@ -121,6 +152,7 @@ def build_supervisor(
     law: str | None = None,
     topology: str | None = None,
     auto_takeoff: bool = True,
+    on_link: Any = None,
 ) -> Any:
     """A Supervisor for the vehicles ``hosted_ids`` (1-based; None: all) of ``swarm``.
 
@@ -141,7 +173,8 @@ def build_supervisor(
             flight=FlightConfig(
                 autopilot=v.autopilot, hover_thrust=v.hover_thrust, estimate_hover=False  # type: ignore[arg-type]
             ),
-            link=LinkConfig(target_system=v.system_id, gcs_system_id=swarm.gcs_system_id),
+            link=LinkConfig(target_system=v.system_id, gcs_system_id=swarm.gcs_system_id,
+                            on_link=on_link),
         )
         for k, v in enumerate(swarm.vehicles)
         if v.id in wanted

@@ -145,6 +145,8 @@ class LinkConfig:
     fast_codec: bool = True
     target_system: int = 0  # 0: the first autopilot HEARTBEAT chooses it
     target_component: int = 1
+    #: called with each new link before it opens (coordinator.link.tlog.TlogSet.attach)
+    on_link: Callable[[Any], None] | None = None
 
 
 @dataclass(frozen=True)
@@ -200,6 +202,8 @@ class VehicleLink:
         self.codec = Codec(self.config.gcs_system_id, self.config.gcs_component_id,
                            fast=self.config.fast_codec)  # fmt: skip
         self.transport: Transport = make_transport(self.spec, self._on_data)
+        if self.config.on_link is not None:
+            self.config.on_link(self)
         self.target_system = self.config.target_system
         self.target_component = self.config.target_component
         self.tracker = StateTracker(self.target_system, mode_name)
