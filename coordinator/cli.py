@@ -26,6 +26,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "mission": ("mission", "check a mission offline, or run it on a running swarm"),
     "cmd": ("cmd", "send one mission step to a running swarm"),
     "record": ("record", "record a swarm's bus into an MCAP file"),
+    "replay": ("replay", "play a recorded run back onto Zenoh (for formup dash)"),
+    "report": ("report", "write a run's report (report.md and PNG figures)"),
 }
 
 

@@ -257,17 +257,42 @@ class TlogSet:
 
 def tap(transport: Any, writer: TlogWriter) -> None:
     """Record every byte ``transport`` delivers and sends into ``writer`` (instance attributes
-    shadow its ``on_data`` and ``send``; the transport calls ``self.on_data`` for each read)."""
+    shadow its ``on_data`` and ``send``; the transport calls ``self.on_data`` for each read).
+
+    The common datagram, one whole unsigned MAVLink 2 frame, is appended here without a call
+    into the writer (~1 us of the loop per datagram instead of ~2.5)."""
     on_data = transport.on_data
     send = transport.send
     rx_dgram, rx_stream, tx = writer.received_datagram, writer.received_stream, writer.sent
+    buf = writer._buf
+    pack = _TS.pack
+    clock_ns = writer.clock_ns
+
+    def one_frame(data: bytes) -> bool:
+        n = len(data)
+        if n < 12 or data[0] != _STX2 or data[2] & 1 or data[1] + 12 != n:
+            return False
+        t = clock_ns()
+        buf.extend(pack(t // 1000))
+        buf.extend(data)
+        if t >= writer._next_flush_ns:
+            writer.flush(t)
+        return True
 
     def on_data_logged(data: bytes, is_datagram: bool) -> None:
-        (rx_dgram if is_datagram else rx_stream)(data)
+        if not is_datagram:
+            rx_stream(data)
+        elif one_frame(data):
+            writer.reads += 1
+        else:
+            rx_dgram(data)
         on_data(data, is_datagram)
 
     def send_logged(data: bytes) -> None:
-        tx(data)
+        if one_frame(data):
+            writer.sends += 1
+        else:
+            tx(data)
         send(data)
 
     transport.on_data = on_data_logged

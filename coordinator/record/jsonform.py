@@ -127,6 +127,34 @@ def dumps(obj: Any) -> bytes:
     return text.encode("utf-8")
 
 
+_STATE_JSON = (
+    '{"vehicle_id":%s,"seq":%d,"stamp_s":%r,"pos_ned_m":[%r,%r,%r],"vel_ned_mps":[%r,%r,%r],'
+    '"euler_rad":[%r,%r,%r],"xi":[%r,%r],"xi_dot":[%r,%r],"flags":%d}'
+)
+_SETPOINT_JSON = (
+    '{"vehicle_id":%s,"seq":%d,"stamp_s":%r,"q_wxyz":[%r,%r,%r,%r],"thrust_norm":%r,'
+    '"consensus_err_m":[%r,%r],"acc_cmd_mps2":[%r,%r],"leader_u_mps2":[%r,%r]}'
+)
+
+
+def message_json(msg: Message) -> bytes:
+    """``dumps(to_obj(msg))``; states and setpoints (every value finite: the codec checks it)
+    are formatted directly, 3-4 times faster (``repr`` of a float is what ``json`` writes)."""
+    if type(msg) is VehicleStateMsg:
+        m: Any = msg
+        return (_STATE_JSON % (
+            json.dumps(m.vehicle_id), m.seq, m.stamp_s, *m.pos_ned_m, *m.vel_ned_mps,
+            *m.euler_rad, *m.xi, *m.xi_dot, m.flags,
+        )).encode()  # fmt: skip
+    if type(msg) is SetpointMsg:
+        m = msg
+        return (_SETPOINT_JSON % (
+            json.dumps(m.vehicle_id), m.seq, m.stamp_s, *m.q_wxyz, m.thrust_norm,
+            *m.consensus_err_m, *m.acc_cmd_mps2, *m.leader_u_mps2,
+        )).encode()  # fmt: skip
+    return dumps(to_obj(msg))
+
+
 def _nulls(x: Any) -> Any:
     if isinstance(x, float):
         return x if math.isfinite(x) else None

@@ -54,8 +54,10 @@ class McapRecording:
         return ch
 
     def add(self, topic: str, schema: str, obj: Any, t_ns: int) -> None:
-        """One message of ``schema`` on ``topic`` received at ``t_ns``."""
-        self._w.add_message(self._channel(topic, schema), t_ns, dumps(obj), t_ns, self.messages)
+        """One message of ``schema`` on ``topic`` received at ``t_ns`` (``obj``: its JSON
+        object, or its JSON text as bytes)."""
+        data = obj if isinstance(obj, bytes) else dumps(obj)
+        self._w.add_message(self._channel(topic, schema), t_ns, data, t_ns, self.messages)
         self.messages += 1
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:

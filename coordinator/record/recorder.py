@@ -21,7 +21,7 @@ import zenoh
 
 from coordinator.bus.codec import BusDecodeError, SnapshotMsg, decode
 from coordinator.bus.keys import KeyNameError, SwarmKeys
-from coordinator.record.jsonform import ALIVE, schema_name, to_obj
+from coordinator.record.jsonform import ALIVE, message_json, schema_name
 from coordinator.record.mcapfile import McapRecording
 
 FLUSH_S = 0.5
@@ -85,7 +85,7 @@ class BusRecorder:
                 continue
             if isinstance(msg, SnapshotMsg):  # a query reply, not a publication
                 continue
-            f.add(key, schema_name(msg), to_obj(msg), t_ns)
+            f.add(key, schema_name(msg), message_json(msg), t_ns)
         self.received += len(items)
         now = time.monotonic()
         if force_flush or now >= self._next_flush:

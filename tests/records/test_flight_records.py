@@ -1,0 +1,259 @@
+"""One real flight, recorded as ``formup run`` records by default, then killed with SIGKILL:
+
+* its tlogs, read by pymavlink, hold ~50 Hz of attitude targets per vehicle up to within one
+  flush interval of the kill; its MCAP (closed by the recorder child once its parent died)
+  lists every message type; a ``formup record`` killed too leaves an MCAP readable to its last
+  flush;
+* replaying the MCAP onto another Zenoh network makes a dashboard model (fed from the bus, as
+  ``formup dash`` is) show the fleet rows and errors the live dashboard model showed at the
+  same instants of the flight.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mcap.reader import make_reader
+from pymavlink import mavutil
+
+from coordinator.bus.session import open_bus, open_session
+from coordinator.dashboard.model import SwarmModel, SwarmView, VehicleRow
+from coordinator.dashboard.source import BusSource
+from coordinator.record.jsonform import SCHEMAS
+from coordinator.record.mcapfile import read_messages
+from coordinator.record.replay import Replayer
+from tests.integration.e2e_helpers import (
+    PY,
+    ProcessGroup,
+    SwarmFiles,
+    run_argv,
+    vehiclesim_argv,
+    write_swarm_files,
+)
+from tests.ports import free_tcp_port
+
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
+
+FLUSH_S = 0.5
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+SNAPSHOTS = 4  #: live dashboard snapshots, SNAPSHOT_EVERY_S apart, while flying
+SNAPSHOT_EVERY_S = 0.8
+
+
+class LoopThread:
+    """An asyncio loop on a thread (the dashboard's), with ``call(fn)`` run on it."""
+
+    def __init__(self) -> None:
+        self.loop = asyncio.new_event_loop()
+        self.thread = threading.Thread(target=self.loop.run_forever, daemon=True)
+        self.thread.start()
+
+    def call(self, fn: Callable[[], Any], timeout_s: float = 5.0) -> Any:
+        async def run() -> Any:
+            return fn()
+
+        return asyncio.run_coroutine_threadsafe(run(), self.loop).result(timeout_s)
+
+    def close(self) -> None:
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join(5.0)
+
+
+def attach_model(endpoint: str, zenoh: Path, swarm: str, clock: Callable[[], float]
+                 ) -> tuple[LoopThread, BusSource, SwarmModel]:  # fmt: skip
+    """A dashboard model fed from the bus at ``endpoint`` (as ``formup dash`` attaches)."""
+    lt = LoopThread()
+    bus = open_bus(zenoh, swarm, listen=[], connect=[endpoint], loop=lt.loop)
+    src = BusSource(bus)
+    model = SwarmModel(swarm, clock=clock)
+    lt.call(lambda: src.start(model))
+    return lt, src, model
+
+
+@dataclass
+class Flight:
+    files: SwarmFiles
+    run_dir: Path
+    rec_dir: Path
+    t_kill: float = math.nan
+    live: list[SwarmView] = field(default_factory=list)  #: live snapshots (clock: UNIX s)
+    output: str = ""
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
+    tmp = tmp_path_factory.mktemp("flight")
+    files = write_swarm_files(
+        tmp, "rec", steps=({"kind": "form", "duration_s": 60.0, "centroid_m": [0.0, 0.0]},)
+    )
+    f = Flight(files, tmp / "run", tmp / "rec")
+    pg = ProcessGroup()
+    lt = src = None
+    try:
+        pg.start("sim", vehiclesim_argv(files))
+        run = pg.start("run", run_argv(files, "--record", str(f.run_dir)))
+        run.wait_line(r"^recording to ", 30.0)
+        rec = pg.start("rec", [
+            PY, "-m", "coordinator", "record", "--swarm", files.name, "--out", str(f.rec_dir),
+            "--zenoh", str(files.zenoh), "--connect", files.endpoint(),
+        ])  # fmt: skip
+        rec.wait_line(r"^recording ", 30.0)
+        lt, src, model = attach_model(files.endpoint(), files.zenoh, files.name, time.time)
+        run.wait_line(r"^mission clock started", 60.0)
+        time.sleep(3.0)  # flying the formation law
+        for _ in range(SNAPSHOTS):
+            f.live.append(lt.call(model.snapshot))
+            time.sleep(SNAPSHOT_EVERY_S)
+        f.t_kill = time.time()
+        os.kill(rec.pid, signal.SIGKILL)
+        os.kill(run.pid, signal.SIGKILL)
+        run.wait_exit(10.0)
+        rec.wait_exit(10.0)
+        f.output = run.text() if hasattr(run, "text") else ""
+        # the run's recorder child sees its parent gone and closes its MCAP properly
+        mcap = f.run_dir / "bus.mcap"
+        t_end = time.monotonic() + 10.0
+        while not mcap.read_bytes().endswith(MCAP_MAGIC) and time.monotonic() < t_end:
+            time.sleep(0.1)
+        yield f
+    finally:
+        if src is not None:
+            src.close()
+        if lt is not None:
+            lt.close()
+        pg.close()
+
+
+def _tlog(path: Path) -> list[tuple[str, float, int]]:
+    log = mavutil.mavlink_connection(str(path))
+    out = []
+    while (m := log.recv_match()) is not None:
+        if m.get_type() != "BAD_DATA":
+            out.append((m.get_type(), m._timestamp, m.get_srcSystem()))
+    return out
+
+
+@pytest.mark.timeout(180)
+def test_tlogs_of_a_killed_run_hold_50_hz_targets_up_to_the_last_flush(flight: Flight) -> None:
+    t_kill = flight.t_kill
+    for k in range(1, flight.files.n + 1):
+        got = _tlog(flight.run_dir / f"vehicle-{k}.tlog")
+        types = Counter(t for t, _, _ in got)
+        assert types["HEARTBEAT"] > 5 and types["ATTITUDE"] > 200, types
+        t_last = max(ts for _, ts, _ in got)
+        assert t_kill - FLUSH_S - 0.3 <= t_last <= t_kill + 0.1, (t_kill, t_last)
+        sat = [ts for t, ts, _ in got if t == "SET_ATTITUDE_TARGET" and ts > t_kill - 4.0]
+        assert 0.8 * 50 * 3.5 <= len(sat) <= 1.05 * 50 * 4.0, len(sat)  # ~50 Hz while flying
+        assert {s for t, _, s in got if t == "SET_ATTITUDE_TARGET"} == {255}  # ours
+        att = [ts for t, ts, s in got if t == "ATTITUDE" and ts > t_kill - 4.0]
+        assert 0.8 * 50 * 3.5 <= len(att) <= 1.05 * 50 * 4.0, len(att)
+
+
+def test_mavlogdump_reads_the_tlogs(flight: Flight) -> None:
+    out = subprocess.run(
+        [PY, str(Path(PY).parent / "mavlogdump.py"), "--types",
+         "HEARTBEAT,ATTITUDE,SET_ATTITUDE_TARGET", str(flight.run_dir / "vehicle-1.tlog")],
+        capture_output=True, text=True, timeout=60, check=True,
+    ).stdout  # fmt: skip
+    counts = Counter(line.split()[2] for line in out.splitlines() if len(line.split()) > 2)
+    assert counts["SET_ATTITUDE_TARGET"] > 200 and counts["ATTITUDE"] > 200, counts
+    assert counts["HEARTBEAT"] > 5
+
+
+def test_the_runs_mcap_lists_every_message_type(flight: Flight) -> None:
+    mcap = flight.run_dir / "bus.mcap"
+    with mcap.open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    assert {s.name for s in summary.schemas.values()} == set(SCHEMAS)
+    assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
+    assert all(c.message_encoding == "json" for c in summary.channels.values())
+    topics = {c.topic for c in summary.channels.values()}
+    name = flight.files.name
+    assert {f"formup/{name}/vehicle/{k}/state" for k in range(1, 4)} <= topics
+    msgs = list(read_messages(mcap))
+    assert len(msgs) == summary.statistics.message_count  # type: ignore[union-attr]
+    states = [m for m in msgs if m.schema == "formup.VehicleState"]
+    assert sum(m.t_ns / 1e9 > flight.t_kill - 4.0 for m in states) > 3 * 50 * 4 * 0.8
+    assert max(m.t_ns for m in msgs) / 1e9 > flight.t_kill - 0.3  # recording at the kill
+
+
+def test_a_killed_recorder_leaves_an_mcap_readable_to_its_last_flush(flight: Flight) -> None:
+    cut = flight.rec_dir / "bus.mcap"
+    assert not cut.read_bytes().endswith(MCAP_MAGIC)  # no summary: it was killed
+    got = list(read_messages(cut))
+    kinds = {m.schema for m in got}
+    assert {"formup.VehicleState", "formup.Setpoint", "formup.Status", "formup.Metrics"} <= kinds
+    t_last = max(m.t_ns for m in got) / 1e9
+    assert flight.t_kill - FLUSH_S - 0.3 <= t_last <= flight.t_kill + 0.1
+
+
+def _same_row(a: VehicleRow, b: VehicleRow) -> list[str]:
+    """What differs between a live row and a replayed one (one message of jitter allowed)."""
+    bad = []
+    for name in ("vehicle_id", "health", "alive", "is_leader", "mode", "armed", "autopilot",
+                 "flags", "dropped"):  # fmt: skip
+        if getattr(a, name) != getattr(b, name):
+            bad.append(f"{name}: {getattr(a, name)!r} != {getattr(b, name)!r}")
+    close = {"alt_m": 0.05, "err_m": 0.05, "battery_frac": 0.01, "state_age_s": 0.1,
+             "thrust_norm": 0.1, "heartbeat_age_s": 0.6}  # fmt: skip
+    for name, tol in close.items():
+        x, y = getattr(a, name), getattr(b, name)
+        if not (abs(x - y) <= tol or (math.isnan(x) and math.isnan(y))):
+            bad.append(f"{name}: {x} vs {y}")
+    if math.dist(a.pos_m, b.pos_m) > 0.05:
+        bad.append(f"pos_m: {a.pos_m} vs {b.pos_m}")
+    if abs(a.state_seq - b.state_seq) > 3:
+        bad.append(f"state_seq: {a.state_seq} vs {b.state_seq}")
+    return bad
+
+
+@pytest.mark.timeout(120)
+def test_replaying_the_mcap_redraws_the_live_fleet_rows(flight: Flight, tmp_path: Path) -> None:
+    live = flight.live
+    assert len(live) == SNAPSHOTS and all(len(v.rows) == 3 for v in live)
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    session = open_session(flight.files.zenoh, listen=[endpoint], connect=[])
+    first = next(iter(read_messages(flight.run_dir / "bus.mcap"))).t_ns / 1e9
+    start_s = live[0].now_s - first - 2.0  # seek: 2 s before the first snapshot
+    rp = Replayer(session, flight.run_dir / "bus.mcap", speed=2.0, start_s=start_s)
+    lt, src, model = attach_model(endpoint, flight.files.zenoh, flight.files.name,
+                                  rp.recording_time_s)  # fmt: skip
+    stop = threading.Event()
+    worker = threading.Thread(target=rp.run, args=(stop,), daemon=True)
+    replayed: list[SwarmView] = []
+    try:
+        time.sleep(1.0)  # the model's session has joined
+        worker.start()
+        assert rp.started.wait(10.0)
+        for v in live:
+            while rp.recording_time_s() < v.now_s:
+                time.sleep(0.002)
+            replayed.append(lt.call(model.snapshot))
+    finally:
+        stop.set()
+        worker.join(5.0)
+        src.close()
+        lt.close()
+        rp.close()
+        session.close()
+    for a, b in zip(live, replayed, strict=True):
+        assert abs(b.now_s - a.now_s) < 0.1
+        assert [r.vehicle_id for r in a.rows] == [r.vehicle_id for r in b.rows]
+        for ra, rb in zip(a.rows, b.rows, strict=True):
+            assert not _same_row(ra, rb), (ra.vehicle_id, _same_row(ra, rb))
+        assert abs(a.centroid_err_m - b.centroid_err_m) < 0.05
+        assert a.phase == b.phase and a.leader == b.leader and a.edges == b.edges
+        assert a.agents_alive == b.agents_alive
