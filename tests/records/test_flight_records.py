@@ -257,3 +257,59 @@ def test_replaying_the_mcap_redraws_the_live_fleet_rows(flight: Flight, tmp_path
         assert abs(a.centroid_err_m - b.centroid_err_m) < 0.05
         assert a.phase == b.phase and a.leader == b.leader and a.edges == b.edges
         assert a.agents_alive == b.agents_alive
+
+
+@pytest.mark.timeout(120)
+def test_formup_report_writes_figures_that_are_not_blank(flight: Flight, tmp_path: Path) -> None:
+    from matplotlib import image
+
+    out = tmp_path / "report"
+    res = subprocess.run(
+        [PY, "-m", "coordinator", "report", str(flight.run_dir), "--out", str(out)],
+        capture_output=True, text=True, timeout=100,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    md = Path(res.stdout.strip().splitlines()[-1])
+    assert md == out / "report.md" and md.is_file()
+    text = md.read_text()
+    pngs = sorted(out.glob("*.png"))
+    assert {p.name for p in pngs} == {
+        "trajectories.png", "errors.png", "altitude_tilt.png", "link.png",
+    }  # fmt: skip
+    for p in pngs:
+        assert f"]({p.name})" in text
+        img = image.imread(p)[..., :3]  # floats in 0..1
+        h, w, _ = img.shape
+        assert h >= 500 and w >= 700, (p.name, img.shape)
+        ink = (img < 0.9).any(axis=2).mean()  # share of pixels that are not (near) white
+        assert img.std() > 0.05 and 0.02 < ink < 0.9, (p.name, img.std(), ink)
+    # the per-phase table (offline.format_table's layout) and the events
+    assert "form rms" in text and "\n1 form " in text
+    assert "mission clock started" in text and "| t (s) | state | detail |" in text
+
+
+@pytest.mark.timeout(120)
+def test_formup_replay_feeds_a_dashboard_model_over_zenoh(flight: Flight) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    name = f"{flight.files.name}-replayed"
+    pg = ProcessGroup()
+    lt = src = None
+    try:
+        rp = pg.start("replay", [
+            PY, "-m", "coordinator", "replay", str(flight.run_dir), "--speed", "4", "--swarm",
+            name, "--zenoh", str(flight.files.zenoh), "--listen", endpoint, "--connect", endpoint,
+        ])  # fmt: skip
+        lt, src, model = attach_model(endpoint, flight.files.zenoh, name, time.monotonic)
+        rp.wait_line(r"^replaying ", 30.0)
+        assert rp.wait_exit(60.0) == 0, rp.text()
+        view = lt.call(model.snapshot)
+    finally:
+        if src is not None:
+            src.close()
+        if lt is not None:
+            lt.close()
+        pg.close()
+    assert [r.vehicle_id for r in view.rows] == ["1", "2", "3"]
+    assert view.counts["state"] > 3 * 50 * 5 and view.counts["metrics"] > 20
+    assert "mission clock started" in "\n".join(e.text for e in view.events)
+    assert "replayed " in rp.text()
