@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("record", "record a swarm's bus into an MCAP file"),
     "replay": ("replay", "play a recorded run back onto Zenoh (for formup dash)"),
     "report": ("report", "write a run's report (report.md and PNG figures)"),
+    "export": ("export", "export a run's recording for spreadsheets (--csv)"),
 }
 
 

@@ -313,3 +313,23 @@ def test_formup_replay_feeds_a_dashboard_model_over_zenoh(flight: Flight) -> Non
     assert view.counts["state"] > 3 * 50 * 5 and view.counts["metrics"] > 20
     assert "mission clock started" in "\n".join(e.text for e in view.events)
     assert "replayed " in rp.text()
+
+
+def test_formup_export_csv_writes_one_row_per_message(flight: Flight, tmp_path: Path) -> None:
+    import csv
+
+    res = subprocess.run(
+        [PY, "-m", "coordinator", "export", str(flight.run_dir), "--csv", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=100,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    msgs = list(read_messages(flight.run_dir / "bus.mcap"))
+    states = [m for m in msgs if m.schema == "formup.VehicleState"]
+    with (tmp_path / "states.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == len(states)
+    assert float(rows[-1]["pos_ned_m_2"]) == states[-1].obj["pos_ned_m"][2]
+    assert rows[-1]["topic"] == states[-1].topic
+    with (tmp_path / "metrics.csv").open() as f:
+        head = next(csv.reader(f))
+    assert {"centroid_err_m", "vehicle_err_m.1", "vehicle_err_m.3", "phase"} <= set(head)
