@@ -1,5 +1,8 @@
 """Flight records: what the tlogs and the bus recording cost, and how big they are.
 
+The micro figures are CPU time of the calling thread (``time.thread_time``), so a loaded machine
+(other processes on the 2 cores) inflates them less than wall time would.
+
 1. **tlog per vehicle-cycle** (micro): one vehicle-cycle of the link's traffic through a tapped
    transport (:func:`coordinator.link.tlog.tap`): the ATTITUDE and LOCAL_POSITION_NED datagrams
    in, the SET_ATTITUDE_TARGET out, and the flushes (``os.write`` every 0.5 s of records),
@@ -69,12 +72,12 @@ def tlog_cycle_us(cycles: int = 50_000, repeats: int = 5) -> tuple[float, float]
             tap(tapped, w)
             for sink, acc in ((plain, base), (tapped, out)):
                 rx, tx = sink.on_data, sink.send
-                t0 = time.perf_counter()
+                t0 = time.thread_time()
                 for _ in range(cycles):
                     rx(att, True)
                     rx(pos, True)
                     tx(sat)
-                acc.append((time.perf_counter() - t0) / cycles * 1e6)
+                acc.append((time.thread_time() - t0) / cycles * 1e6)
             w.close()
     out.sort()
     base.sort()
@@ -141,12 +144,12 @@ def recorder_message_us(seconds: float = 2.0) -> tuple[float, float]:
     with tempfile.TemporaryDirectory(prefix="formup-bench-mcap-") as d:
         rec = BusRecorder(None, keys, Path(d) / "b.mcap")  # type: ignore[arg-type]
         n = 0
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         t_ns = time.time_ns()
-        while time.perf_counter() - t0 < seconds:
+        while time.thread_time() - t0 < seconds:
             rec._pending = [(key, data, t_ns) for key, data in per_s]
             n += rec.pump(force_flush=True)  # one chunk per simulated 0.5 s would be coarser
-        dt = time.perf_counter() - t0
+        dt = time.thread_time() - t0
         rec.close()
     return dt / n * 1e6, float(len(per_s))
 
