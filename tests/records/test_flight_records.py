@@ -333,3 +333,39 @@ def test_formup_export_csv_writes_one_row_per_message(flight: Flight, tmp_path: 
     with (tmp_path / "metrics.csv").open() as f:
         head = next(csv.reader(f))
     assert {"centroid_err_m", "vehicle_err_m.1", "vehicle_err_m.3", "phase"} <= set(head)
+
+
+@pytest.mark.timeout(180)
+def test_formup_demo_headless_records_into_runs_timestamp(tmp_path: Path) -> None:
+    """``formup demo --headless`` (here on a short mission and free ports) leaves
+    ``runs/<UTC timestamp>/`` in its working directory: three tlogs with ~50 Hz attitude
+    targets while flying, and a complete MCAP with every message type."""
+    import re
+
+    files = write_swarm_files(
+        tmp_path, "demo", steps=({"kind": "form", "duration_s": 6.0, "centroid_m": [0.0, 0.0]},)
+    )
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    with ProcessGroup() as pg:
+        demo = pg.start("demo", [
+            PY, "-m", "coordinator", "demo", "--headless", "--mission", str(files.mission),
+            "--zenoh", str(files.zenoh),
+        ], cwd=cwd)  # fmt: skip
+        assert demo.wait_exit(150.0) == 0, demo.text()[-3000:]
+    (run,) = (cwd / "runs").iterdir()
+    assert re.fullmatch(r"\d{8}-\d{6}", run.name)
+    assert sorted(p.name for p in run.glob("*.tlog")) == [f"vehicle-{k}.tlog" for k in (1, 2, 3)]
+    for k in (1, 2, 3):
+        got = _tlog(run / f"vehicle-{k}.tlog")
+        sat = sorted(ts for t, ts, _ in got if t == "SET_ATTITUDE_TARGET")
+        assert len(sat) > 200
+        # while the law flies the vehicle, targets go out at ~50 Hz: any 2 s window of the
+        # middle holds 100 +- 10 of them
+        mid = (sat[0] + sat[-1]) / 2
+        window = sum(mid - 1.0 <= t < mid + 1.0 for t in sat)
+        assert 90 <= window <= 105, window
+    with (run / "bus.mcap").open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None and {s.name for s in summary.schemas.values()} == set(SCHEMAS)
+    assert (run / "flight.npz").is_file() and f"wrote runs/{run.name}/bus.mcap" in demo.text()
