@@ -87,11 +87,20 @@ class Recorded:
     obj: Any
 
 
+MAGIC = b"\x89MCAP0\r\n"
+
+
 def read_messages(path: str | Path) -> Iterator[Recorded]:
-    """Every message of the recording in file order (receive order); a cut tail ends it."""
+    """Every message of the recording in file order (receive order); a cut tail ends it. A file
+    that is not an MCAP raises :class:`~coordinator.errors.ConfigError` naming it."""
+    from coordinator.errors import ConfigError
+
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
     with Path(path).open("rb") as f:
+        if f.read(len(MAGIC)) != MAGIC:
+            raise ConfigError(str(path), "<file>", "not an MCAP file (no MCAP magic at the start)")
+        f.seek(0)
         records = StreamReader(f).records
         while True:
             try:

@@ -32,7 +32,7 @@ from coordinator.bus.session import open_bus, open_session
 from coordinator.dashboard.model import SwarmModel, SwarmView, VehicleRow
 from coordinator.dashboard.source import BusSource
 from coordinator.record.jsonform import SCHEMAS
-from coordinator.record.mcapfile import read_messages
+from coordinator.record.mcapfile import MAGIC, read_messages
 from coordinator.record.replay import Replayer
 from tests.integration.e2e_helpers import (
     PY,
@@ -47,7 +47,7 @@ from tests.ports import free_tcp_port
 pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
 
 FLUSH_S = 0.5
-MCAP_MAGIC = b"\x89MCAP0\r\n"
+MCAP_MAGIC = MAGIC
 SNAPSHOTS = 4  #: live dashboard snapshots, SNAPSHOT_EVERY_S apart, while flying
 SNAPSHOT_EVERY_S = 0.8
 
