@@ -25,6 +25,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "dash": ("dash", "the operator's terminal dashboard (Zenoh only)"),
     "mission": ("mission", "check a mission offline, or run it on a running swarm"),
     "cmd": ("cmd", "send one mission step to a running swarm"),
+    "record": ("record", "record a swarm's bus into an MCAP file"),
+    "replay": ("replay", "play a recorded run back onto Zenoh (for formup dash)"),
+    "report": ("report", "write a run's report (report.md and PNG figures)"),
+    "export": ("export", "export a run's recording for spreadsheets (--csv)"),
 }
 
 

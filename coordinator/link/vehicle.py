@@ -161,6 +161,8 @@ class LinkConfig:
     adopt_origin: bool = False
     #: while the origin is unknown, GPS_GLOBAL_ORIGIN and HOME_POSITION are requested this often
     origin_request_period_s: float = 1.0
+    #: called with each new link before it opens (coordinator.link.tlog.TlogSet.attach)
+    on_link: Callable[[Any], None] | None = None
 
 
 @dataclass(frozen=True)
@@ -216,6 +218,8 @@ class VehicleLink:
         self.codec = Codec(self.config.gcs_system_id, self.config.gcs_component_id,
                            fast=self.config.fast_codec)  # fmt: skip
         self.transport: Transport = make_transport(self.spec, self._on_data)
+        if self.config.on_link is not None:
+            self.config.on_link(self)
         self.target_system = self.config.target_system
         self.target_component = self.config.target_component
         if self.config.signing_key is not None:
