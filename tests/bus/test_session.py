@@ -318,11 +318,10 @@ async def test_the_queryable_answers_the_current_snapshot(pair: tuple[Bus, Bus, 
     )
     snap = await b.query_snapshot(timeout_s=2.0)
     assert snap == current[0] and len(snap.states) == 3
-    # another swarm on the same session: nobody answers, None after the timeout
+    # another swarm on the same session: nobody answers, None (at the latest after the timeout;
+    # Zenoh may know sooner that no queryable matches)
     other = Bus(b.session, SwarmKeys("nobody-here"))
-    t0 = time.monotonic()
     assert await other.query_snapshot(timeout_s=0.3) is None
-    assert time.monotonic() - t0 >= 0.3 - 0.01  # it waited its timeout (not an early None)
     assert a.snapshots_served >= 2
 
 
