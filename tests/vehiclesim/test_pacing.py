@@ -21,7 +21,8 @@ same on any machine at any load:
 The wall-clock figures (real-time factor, late ticks, burst sizes with kernel time stamps, stream
 rate errors at 10/100/300 vehicles) are in ``bench/bench_vehiclesim.py``. The end-to-end test
 below runs ``python -m vehiclesim`` in real time and counts each stream against the sender's own
-clock (``time_boot_ms``), which a loaded machine cannot skew.
+clock (``time_boot_ms``), which a loaded machine cannot skew: 200 frames of every vehicle,
+however long they take to arrive.
 """
 
 from __future__ import annotations
@@ -276,8 +277,9 @@ def test_after_run_a_stepped_fleet_sends_at_the_ticks_end_again() -> None:
 # end to end: python -m vehiclesim in real time, streams counted on the sender's clock
 
 
-def _attitude_times_ms(pace: bool, window_s: float = 2.0) -> list[list[int]]:
-    """The ATTITUDE time_boot_ms of each of N vehicles over ``window_s`` of wall time."""
+def _attitude_times_ms(pace: bool, frames: int = 200) -> list[list[int]]:
+    """The ATTITUDE time_boot_ms of each of N vehicles: ``frames`` of each (2 s of sim time at
+    100 Hz) once every vehicle streams; however long that takes on this machine (at most 60 s)."""
     socks = []
     base = free_udp_block(N)
     for i in range(N):
@@ -298,9 +300,11 @@ def _attitude_times_ms(pace: bool, window_s: float = 2.0) -> list[list[int]]:
     times: list[list[int]] = [[] for _ in range(N)]
     rx = mavlink.MAVLink(None)
     try:
-        t_start = time.monotonic() + 1.0  # settle: start-up, the first ticks
-        t_end = t_start + window_s
-        while (now := time.monotonic()) < t_end:
+        deadline = time.monotonic() + 60.0
+        skip_ms = None  # the first 0.5 s of sim time: start-up
+        while min(len(t) for t in times) < frames:
+            assert time.monotonic() < deadline, [len(t) for t in times]
+            assert sim.poll() is None, sim.stderr.read().decode() if sim.stderr else ""
             for fd, _ in ep.poll(0.05):
                 i = fd_index[fd]
                 while True:
@@ -308,13 +312,13 @@ def _attitude_times_ms(pace: bool, window_s: float = 2.0) -> list[list[int]]:
                         data = socks[i].recv(4096)
                     except BlockingIOError:
                         break
-                    if now < t_start:
-                        continue
                     rx.buf, rx.buf_index = bytearray(), 0
                     for m in rx.parse_buffer(data) or []:
-                        if m.get_type() == "ATTITUDE":
+                        if m.get_type() != "ATTITUDE":
+                            continue
+                        skip_ms = m.time_boot_ms + 500 if skip_ms is None else skip_ms
+                        if m.time_boot_ms >= skip_ms and len(times[i]) < frames:
                             times[i].append(m.time_boot_ms)
-        assert sim.poll() is None, sim.stderr.read().decode() if sim.stderr else ""
     finally:
         sim.terminate()
         sim.wait(10)
@@ -328,7 +332,6 @@ def _attitude_times_ms(pace: bool, window_s: float = 2.0) -> list[list[int]]:
 @pytest.mark.parametrize("pace", [True, False], ids=["paced", "burst"])
 def test_every_vehicles_attitude_keeps_its_rate_on_the_senders_clock(pace: bool) -> None:
     for i, t_ms in enumerate(_attitude_times_ms(pace)):
-        assert len(t_ms) >= 50, (i, len(t_ms))  # some sim time passed, however slow the machine
         gaps = np.diff(t_ms)
         # 100 Hz on 250 Hz ticks: every 2nd or 3rd tick (8 or 12 ms, +-1 ms of rounding); a lost
         # frame or a stream off its schedule would leave a gap of 16 ms or more

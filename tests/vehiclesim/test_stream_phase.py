@@ -146,6 +146,24 @@ def test_vehiclesim_sends_attitude_and_local_position_in_one_datagram() -> None:
                 out.append(_frames(rx, data))
             return out
 
+        def sim_window(
+            s: socket.socket, settle_ms: int, att_frames: int
+        ) -> list[list[mavlink.MAVLink_message]]:
+            out: list[list[mavlink.MAVLink_message]] = []
+            start_ms, deadline = None, time.monotonic() + 60.0
+            while sum(m.get_type() == "ATTITUDE" for f in out for m in f) < att_frames:
+                assert time.monotonic() < deadline, "too few ATTITUDE frames"
+                try:
+                    frames = _frames(rx, s.recv(65535))
+                except TimeoutError:
+                    continue
+                t_ms = [m.time_boot_ms for m in frames if hasattr(m, "time_boot_ms")]
+                if start_ms is None and t_ms:
+                    start_ms = t_ms[0] + settle_ms
+                if start_ms is not None and (min(t_ms) >= start_ms if t_ms else out):
+                    out.append(frames)
+            return out
+
         hb = tx.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         for i, s in enumerate(socks):  # talk first (listen-only), until the vehicle answers
             deadline = time.monotonic() + 20.0
@@ -155,6 +173,8 @@ def test_vehiclesim_sends_attitude_and_local_position_in_one_datagram() -> None:
                 s.sendto(hb.pack(tx), ("127.0.0.1", base + i))
                 if drain(s, 0.1):
                     break
+        for s in socks:  # what was buffered during the hand-shakes: older than the commands
+            drain(s, 0.05)
         for i, s in enumerate(socks):
             for msg_id in (pers.MSG_ATTITUDE, pers.MSG_LOCAL_POSITION_NED):
                 cmd = tx.command_long_encode(
@@ -162,9 +182,9 @@ def test_vehiclesim_sends_attitude_and_local_position_in_one_datagram() -> None:
                 )
                 s.sendto(cmd.pack(tx), ("127.0.0.1", base + i))
                 time.sleep(0.006)  # a few ms apart: different ticks
-        for s in socks:  # settle (the acks, the old phases) and empty the buffers
-            drain(s, 0.3)
-        got = [drain(s, 1.5) for s in socks]  # both are read one after the other: buffered
+        # from 0.3 s of sim time after the commands (the acks, the old phases) 75 ATTITUDE frames
+        # of each vehicle (1.5 s of sim time), however long this machine takes to send them
+        got = [sim_window(s, 300, 75) for s in socks]  # one after the other: buffered
     finally:
         proc.terminate()
         proc.wait(10)
@@ -179,7 +199,7 @@ def test_vehiclesim_sends_attitude_and_local_position_in_one_datagram() -> None:
             if types["LOCAL_POSITION_NED"]:
                 together += types["ATTITUDE"]
             att_ms += [m.time_boot_ms for m in frames if m.get_type() == "ATTITUDE"]
-        assert att_frames >= 40, (i, att_frames)
+        assert att_frames >= 75, (i, att_frames)
         assert together >= 0.9 * att_frames, (i, together, att_frames)
         # 50 Hz in sim time (the time stamps), and about one datagram per ATTITUDE frame
         rate_hz = (len(att_ms) - 1) / ((att_ms[-1] - att_ms[0]) * 1e-3)
