@@ -61,8 +61,9 @@ log = logging.getLogger("vehiclesim")
 
 BATCH_MIN_FRAMES = 12  # "auto": fewer frames due in a tick go through pymavlink
 # paced telemetry: shorter waits are not slept (their datagrams leave together), so a 4 ms tick
-# takes at most 8 sleeps; a sleep costs ~20 us of CPU on a busy 2-core machine (was 5e-5: up to
-# 80 sleeps a tick, ~20 % of a core at 300 vehicles)
+# takes at most 8 sleeps (6 at 50-300 vehicles); a sleep costs ~20 us of CPU on the busy 2-core
+# machine. Was 5e-5: 22 / 29 / 47 sleeps a tick at 50 / 100 / 300 vehicles, ~0.15 CPU s per sim
+# s at 100 -- the pacing's whole cost, and why 50 vehicles fell 13 % behind on a slower machine
 PACE_MIN_SLEEP_S = 5e-4
 
 PX4_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (lat deg, lon deg, alt m)
