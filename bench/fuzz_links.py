@@ -17,7 +17,10 @@ Coordinator (one asyncio loop, the fuzzer sends from the same loop in bursts of 
 waits until the link has read each burst: no kernel drop, so every datagram can be accounted):
 
 1. *foreign*: vehiclesim (a subprocess, PX4 personality) flies one vehicle on its link, armed in
-   OFFBOARD with 50 Hz setpoints, while ``FOREIGN_PORTS`` foreign sockets send fuzz. Checked: the
+   OFFBOARD with 50 Hz setpoints (an altitude hold at 2 m), while ``FOREIGN_PORTS`` foreign
+   sockets send fuzz (mode and altitude are reported at the start and the end: on a machine
+   too loaded for vehiclesim's real time, its offboard-loss failsafe may take it to RTL; the
+   heartbeat losses the link saw are reported too). Checked: the
    link's foreign counter equals the datagrams sent, no byte reaches a foreign socket, the peer
    never moves, no ATTITUDE with the marker ever reaches the state, the codec saw none of them.
 2. *peer*: a scripted vehicle (its own socket, valid heartbeats among the fuzz) is the locked
@@ -279,6 +282,9 @@ async def fuzz_coordinator(n_foreign: int, n_peer: int, seed: int, deadline: flo
 
             flyer = loop.create_task(fly())
             await asyncio.sleep(3.0)
+            mode0, alt0_m = link.state.mode, -link.state.pos_ned_m[2]
+            lost = [0]
+            link.lost_callbacks.append(lambda _l, is_lost: lost.__setitem__(0, lost[0] + is_lost))
             c0 = link.codec.counters.datagrams_in
             r0 = link.transport.counters.reads
             t0 = time.perf_counter()
@@ -302,7 +308,9 @@ async def fuzz_coordinator(n_foreign: int, n_peer: int, seed: int, deadline: flo
                 "sent": sent, "foreign_counted": tc.foreign, "reads": tc.reads - r0,
                 "vehicle_datagrams": vehicle_dgrams, "bytes_to_foreign_ports": leaked,
                 "peer_moved": link.transport.peer != peer0, "spoofed_states": spoofed[0],
+                "mode_at_start": mode0, "altitude_at_start_m": round(alt0_m, 2),
                 "altitude_m": round(alt_m, 2), "mode": link.state.mode, "hangs": hangs,
+                "heartbeat_losses": lost[0],
                 "rate_per_s": round(sent / dt),
             }  # fmt: skip
     finally:

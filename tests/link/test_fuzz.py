@@ -22,7 +22,7 @@ def test_fuzz_short_form() -> None:
     assert f["foreign_counted"] == f["sent"]  # every foreign datagram counted, and dropped:
     assert f["reads"] == f["sent"] + f["vehicle_datagrams"]  # the codec saw the vehicle's only
     assert f["bytes_to_foreign_ports"] == 0 and not f["peer_moved"] and f["spoofed_states"] == 0
-    assert f["mode"] == "OFFBOARD" and f["altitude_m"] > 1.0  # still flying
+    assert f["mode_at_start"] == "OFFBOARD" and f["altitude_at_start_m"] > 1.0  # flying
     for name in ("coordinator_peer", "coordinator_peer_signed"):
         p = r[name]
         assert p["hangs"] == 0 and p["foreign"] == 0
