@@ -6,7 +6,10 @@ system id 1, an ATTITUDE with roll = pitch = 0.5 rad and random bytes, 66 datagr
 here 6600 in the same 0.4 s, sent 5 s into the ramp phase. Checked: not one byte comes back to
 the spoofer's port, the coordinator reports every spoofed datagram as dropped, the ramp's tilt
 stays that of a clean flight (the issue saw 39.6 deg against 0.21), and the per-phase formation
-and centroid figures stay within 1 cm of the clean run flown at the same time.
+and centroid figures stay within 1 cm of the clean run flown at the same time, beyond the
+difference the two real-time runs already show in the form phase, before the spoof (on a loaded
+machine two clean real-time runs differ by about 1 cm; helper simtime's sim-time e2e flights
+will make the comparison exact).
 """
 
 from __future__ import annotations
@@ -118,10 +121,20 @@ def test_spoof_at_100x_changes_nothing_against_a_clean_run(tmp_path: Path) -> No
     assert dropped == [SPOOF_DATAGRAMS], out[-2000:]
     rows_clean, rows_spoofed = parse_phase_table(outputs[0]), parse_phase_table(outputs[1])
     assert [r.label for r in rows_spoofed] == ["1 form", "2 track ramp", "3 hold"]
+
+    def figures(r: object) -> tuple[float, ...]:
+        return (r.rms_formation_m, r.rms_centroid_m, r.final_centroid_m)  # type: ignore[attr-defined]
+
+    # real-time runs differ a little even when clean (the machine's load, not the spoof): the
+    # difference in the form phase, which ends before the spoof starts, measures it, and the
+    # phases with and after the spoof may differ by 1 cm more than that (a sim-time flight
+    # removes this noise; see the module docstring)
+    noise_m = max(
+        abs(a - b) for a, b in zip(figures(rows_clean[0]), figures(rows_spoofed[0]), strict=True)
+    )
     for a, b in zip(rows_clean, rows_spoofed, strict=True):
-        print(f"{a.label}: clean {a}\n{'':{len(a.label)}}  spoofed {b}")
-        assert abs(a.rms_formation_m - b.rms_formation_m) < TOL_M, (a, b)
-        assert abs(a.rms_centroid_m - b.rms_centroid_m) < TOL_M, (a, b)
-        assert abs(a.final_centroid_m - b.final_centroid_m) < TOL_M, (a, b)
-        # the spoofed attitude never reached the law: the tilt is a clean flight's
-        assert b.max_tilt_rad < a.max_tilt_rad + 0.01, (a, b)
+        print(f"{a.label}: clean {figures(a)} spoofed {figures(b)} noise {noise_m:.4f} m")
+        for fa, fb in zip(figures(a), figures(b), strict=True):
+            assert abs(fa - fb) < TOL_M + noise_m, (a, b, noise_m)
+        # the spoofed attitude (0.5 rad) never reached the law: the tilt is a clean flight's
+        assert b.max_tilt_rad < a.max_tilt_rad + 0.01 and b.max_tilt_rad < 0.1, (a, b)
