@@ -18,8 +18,8 @@ Fast path
 With ``fast=True`` each datagram is walked frame by frame (:meth:`Codec._walk`: MAVLink 2 and 1
 headers, CRC per frame); valid frames are fast-decoded (hot ones), counted only (ids outside
 :attr:`Codec.wanted`) or decoded by pymavlink's ``decode``; from the first odd frame (bad CRC or
-prefix, signed, unknown id, truncated) the rest of the datagram goes to pymavlink's robust parser,
-so BAD_DATA, truncation and sequence-gap counts equal the pure-pymavlink path exactly. The hot
+prefix, signed without a key, unknown id, truncated) the rest of the datagram goes to pymavlink's
+robust parser, so BAD_DATA, truncation and sequence-gap counts equal the pure-pymavlink path exactly. The hot
 messages (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED) are decoded by
 :func:`fast_decode_frame` (and the walk) from their fixed layout (MAVLink 2, unsigned) into small
 named tuples with pymavlink's field names and ``get_type()``/``get_srcSystem()``/
@@ -33,6 +33,17 @@ Everything else goes through pymavlink.
 
 CRC is CRC-16/MCRF4XX seeded 0xFFFF over header[1:] + payload + crc_extra; ``fastcrc`` when
 installed, else ``binascii.crc_hqx`` on bit-reversed bytes (the reflected CRC identity).
+
+Whose frames (issue 16)
+-----------------------
+:attr:`Codec.sources` (the vehicle's (system id, component id) pairs, set by the link once the
+target system is known) drops and counts (``foreign_ids``) valid frames of anyone else, in the
+walk before any decode and on the pymavlink path alike. :attr:`Codec.signing` (a
+:class:`~coordinator.link.signing.Signing`) turns on MAVLink 2 signing: the walk takes signed
+frames (``len + 25`` bytes) and checks each signature and timestamp after its CRC, unsigned
+frames are dropped and counted, pymavlink's parser (which holds no key) hands over what it
+parsed for the same check, and both encoders sign what they send. :meth:`Codec.proves` is the
+probe the UDP transport runs on a datagram from an address it has not accepted.
 """
 
 from __future__ import annotations
