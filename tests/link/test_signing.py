@@ -263,3 +263,40 @@ def test_swarm_file_key_inline_or_from_a_file(tmp_path: Any) -> None:
         with pytest.raises(ConfigError) as e:
             swarm(extra)
         assert e.value.field.endswith(field) and "\n" not in str(e.value)
+
+
+@pytest.mark.integration
+@pytest.mark.xdist_group("flights")
+@pytest.mark.timeout(60)
+async def test_a_signed_link_flies_a_signing_vehiclesim_an_unsigned_one_cannot_command() -> None:
+    """The coordinator's signing against vehiclesim's (two implementations, one wire)."""
+    from coordinator.link.profiles import AttitudeTarget, FlightConfig, autopilot_for
+
+    from .test_against_vehiclesim import vehiclesim
+
+    with vehiclesim("px4", 2, "--signing-key", KEY.hex()) as base:
+        # without the key a link reads the signed frames (signing off: nothing is verified) but
+        # the vehicle drops every unsigned command
+        plain = VehicleLink(f"udpout:127.0.0.1:{base}", LinkConfig(target_system=1))
+        try:
+            await plain.connect(8.0)
+            assert plain.heartbeat is not None
+            with pytest.raises(CommandTimeout):
+                await plain.command_long(512, (148,), timeout_s=0.3, attempts=3)
+        finally:
+            await plain.close()
+        link = VehicleLink(
+            f"udpout:127.0.0.1:{base + 1}", LinkConfig(target_system=2, signing_key=KEY)
+        )
+        try:
+            await link.connect(8.0)
+            ap = autopilot_for(link, FlightConfig(hover_thrust=0.4))
+            await asyncio.wait_for(ap.request_streams(50.0), 5.0)
+            await ap.prepare_offboard(AttitudeTarget(thrust_norm=0.0))
+            await ap.arm()
+            assert link.state.armed and link.state.mode == "OFFBOARD"
+            c = link.codec.signing.counters  # type: ignore[union-attr]
+            assert c.accepted > 50 and c.rejected == 0
+            assert link.codec.counters.frames_in == c.accepted
+        finally:
+            await link.close()
