@@ -19,8 +19,8 @@ With ``fast=True`` each datagram is walked frame by frame (:meth:`Codec._walk`: 
 headers, CRC per frame); valid frames are fast-decoded (hot ones), counted only (ids outside
 :attr:`Codec.wanted`) or decoded by pymavlink's ``decode``; from the first odd frame (bad CRC or
 prefix, signed without a key, unknown id, truncated) the rest of the datagram goes to pymavlink's
-robust parser, so BAD_DATA, truncation and sequence-gap counts equal the pure-pymavlink path exactly. The hot
-messages (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED) are decoded by
+robust parser, so BAD_DATA, truncation and sequence-gap counts equal the pure-pymavlink path
+exactly. The hot messages (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED) are decoded by
 :func:`fast_decode_frame` (and the walk) from their fixed layout (MAVLink 2, unsigned) into small
 named tuples with pymavlink's field names and ``get_type()``/``get_srcSystem()``/
 ``get_srcComponent()``, and SET_ATTITUDE_TARGET is encoded by
