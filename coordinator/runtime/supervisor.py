@@ -49,6 +49,7 @@ from coordinator.bus.codec import (
 from coordinator.bus.session import Bus
 from coordinator.errors import ConfigError, FormupError
 from coordinator.law.frames import ned_to_paper
+from coordinator.law.geodesy import Geodetic
 from coordinator.law.metrics import edge_errors, formation_errors, weighted_centroid
 from coordinator.link.profiles import AttitudeTarget, Autopilot, FlightConfig, connect_vehicle
 from coordinator.link.vehicle import CommandTimeout, LinkConfig, LinkTimeout
@@ -102,6 +103,9 @@ async def autopilot_hover_thrust(ap: Autopilot) -> tuple[str, float]:
     ap.hover.hover_thrust = value
     return name, value
 
+
+#: the bus command that carries vehicle 1's origin to the processes hosting the other vehicles
+SWARM_ORIGIN_COMMAND = "swarm_origin"
 
 #: the recording's memory budget (bytes of sample arrays): past it, see :class:`Recording`
 RECORD_BUDGET_BYTES = 256 * 1024 * 1024
@@ -219,6 +223,9 @@ class Supervisor:
         self._alive: Any = None
         self._seq = 0
         self._lambda2 = (-1, 0.0)
+        #: the swarm frame this process's links share (coordinator.law.geodesy.SwarmFrame)
+        self._frame = next((h.link.frame for h in self.hosted if h.link.frame is not None), None)
+        self._origin_clash = False
 
     # -- identity ----------------------------------------------------------------------------
 
@@ -313,6 +320,9 @@ class Supervisor:
             self._check_step(step)
 
     def _on_command(self, msg: CommandMsg) -> None:
+        if msg.command == SWARM_ORIGIN_COMMAND:
+            self._on_swarm_origin(msg)
+            return
         if msg.command == "apply":
             if msg.source != self.process_id:
                 asyncio.get_running_loop().create_task(
@@ -321,6 +331,38 @@ class Supervisor:
             return
         if self.is_coordinator:
             self.executor.submit(msg.command, msg.args, msg.command_id, msg.source)
+
+    # -- the swarm frame's origin across processes ------------------------------------------
+
+    def _announces_origin(self) -> bool:
+        """This process took the swarm origin from a vehicle it hosts (vehicle 1's origin, no
+        origin in the swarm file): it announces it to the processes hosting the others."""
+        f = self._frame
+        return f is not None and f.origin is not None and f.origin_source.startswith("vehicle")
+
+    def _publish_swarm_origin(self) -> None:
+        o = self._frame.origin  # type: ignore[union-attr]
+        args = {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg, "alt_m": o.alt_m}
+        with contextlib.suppress(FormupError):
+            cid = f"{self.process_id}-origin"
+            now = self.clock.now_s()
+            self.bus.publish_command(
+                CommandMsg(SWARM_ORIGIN_COMMAND, cid, args, self.process_id, now)
+            )
+
+    def _on_swarm_origin(self, msg: CommandMsg) -> None:
+        f = self._frame
+        if f is None or f.shared_local or msg.source == self.process_id:
+            return
+        try:
+            origin = Geodetic(float(msg.args["lat_deg"]), float(msg.args["lon_deg"]),
+                              float(msg.args["alt_m"]))  # fmt: skip
+        except (KeyError, TypeError, ValueError):
+            return
+        if not f.adopt(origin, "vehicle 1's origin (announced)") and not self._origin_clash:
+            self._origin_clash = True
+            self.say(f"swarm origin: another process announces {origin}, this one has {f.origin} "
+                     f"({f.origin_source}); keeping this one")  # fmt: skip
 
     async def apply(self, command: str, args: Mapping[str, Any]) -> None:
         """Broadcast a plan or flight command to every process and carry it out here."""
@@ -623,9 +665,12 @@ class Supervisor:
         rate = self.metrics_hz * min(1.0, METRICS_FULL_N / len(self.ids))
         every_metrics = max(1, round(self.record_hz / rate))
         every_status = max(1, round(self.record_hz / 2))
+        every_origin = max(1, round(self.record_hz))  # 1 Hz: late joiners hear it too
         while True:
             await asyncio.sleep(period)
             self._seq += 1
+            if self._seq % every_origin == 0 and self._announces_origin():
+                self._publish_swarm_origin()
             self._publish_idle_states()
             if self.mission_t0_s is not None and self.recording.due():
                 pos, eul = self._positions()
