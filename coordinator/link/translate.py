@@ -37,6 +37,7 @@ from coordinator.link.codec import MAVLinkMessage
 log = logging.getLogger(__name__)
 
 NAN = float("nan")
+_NAN3 = (NAN, NAN, NAN)
 Vec3 = tuple[float, float, float]
 
 
@@ -214,6 +215,8 @@ class StateTracker:
         elif xf is not None:
             f["pos_ned_m"] = xf.pos_to_swarm(x, y, z)
             f["vel_ned_mps"] = xf.vel_to_swarm(vx, vy, vz)
+        else:  # no (longer a) usable origin: no position in the swarm frame, never a stale one
+            f["pos_ned_m"] = f["vel_ned_mps"] = _NAN3
         f["time_boot_ms"] = m.time_boot_ms
         f["t_position_s"] = t_s
 

@@ -106,6 +106,14 @@ def test_an_origin_far_from_the_swarm_is_refused_and_a_shared_frame_is_used_as_r
     s = tr.state
     assert not s.origin_known and "150 m from the swarm origin" in s.origin_status
     assert all(map(math.isnan, s.pos_ned_m))
+    # a vehicle whose origin jumps out of the field mid-flight: NaN, never the stale position
+    ok = StateTracker(3, frame=geo.SwarmFrame(origin=SWARM_ORIGIN, max_offset_m=100.0))
+    _fold(ok, _origin_msg(SWARM_ORIGIN))
+    _fold(ok, _local(1.0, 0.0, -2.0))
+    assert ok.state.pos_ned_m == pytest.approx((1.0, 0.0, -2.0), abs=0.01)
+    _fold(ok, _origin_msg(geo.shift(SWARM_ORIGIN, [500.0, 0.0, 0.0])))
+    _fold(ok, _local(1.0, 0.0, -2.0))
+    assert not ok.state.origin_known and all(map(math.isnan, ok.state.pos_ned_m))
     shared = StateTracker(2, frame=geo.SwarmFrame("shared_local"))
     assert shared.state.origin_known
     _fold(shared, _local(1.0, 2.0, -3.0))
