@@ -34,7 +34,7 @@ Swarm file::
     # origin = [47.397742, 8.545594, 488.0]  # lat deg, lon deg, alt m; default: vehicle 1's
     vertical = "own_origin"     # down = height above each vehicle's own origin; "swarm": the
                                 # origins' heights are trusted (RTK, surveyed)
-    max_origin_offset_m = 1000.0  # a vehicle origin farther from the swarm's is refused
+    max_origin_offset_m = 5000.0  # a vehicle origin farther from the swarm's is refused
     [zenoh]
     config = "../zenoh/loopback.json5"   # relative to this file; must exist
     [[vehicle]]                 # one per vehicle, ids 1..N in order
@@ -154,7 +154,7 @@ class FrameConfig:
     kind: str = "global_origin"
     origin: tuple[float, float, float] | None = None
     vertical: str = "own_origin"
-    max_origin_offset_m: float = 1000.0
+    max_origin_offset_m: float = 5000.0
 
     def build(self) -> Any:
         """A fresh :class:`~coordinator.law.geodesy.SwarmFrame` (one per process: its links

@@ -24,7 +24,7 @@ def test_default_frame_is_global_origin_at_vehicle_1s_and_built_fresh_per_proces
     tmp_path: Path,
 ) -> None:
     s = _load(tmp_path, SWARM)
-    assert s.frame == config.FrameConfig("global_origin", None, "own_origin", 1000.0)
+    assert s.frame == config.FrameConfig("global_origin", None, "own_origin", 5000.0)
     a, b = s.frame.build(), s.frame.build()
     assert a is not b and a.origin is None and not a.shared_local
 

@@ -258,7 +258,7 @@ class SwarmFrame:
         kind: str = "global_origin",
         origin: Geodetic | None = None,
         vertical: str = "own_origin",
-        max_offset_m: float = 1000.0,
+        max_offset_m: float = 5000.0,
     ) -> None:
         if kind not in FRAME_KINDS:
             raise ValueError(f"frame kind {kind!r} is not one of {', '.join(FRAME_KINDS)}")
