@@ -425,7 +425,11 @@ class Supervisor:
                 raise LinkTimeout(ap.link.name, 10.0, "LOCAL_POSITION_NED and ATTITUDE")
             await asyncio.sleep(0.05)
         # positions enter the law in the swarm frame: not ready before the origin is known
+        told = False
         while not ap.link.origin_known:
+            if not told and self.clock.now_s() - t0 > 1.0:
+                told = True
+                self.say(f"vehicle {h.vehicle_id}: not ready: {ap.link.origin_status}")
             if self.clock.now_s() - t0 > ORIGIN_TIMEOUT_S:
                 what = f"origin in the swarm frame ({ap.link.origin_status})"
                 raise LinkTimeout(ap.link.name, ORIGIN_TIMEOUT_S, what)
