@@ -32,6 +32,7 @@ Swarm file::
                                 # (GPS_GLOBAL_ORIGIN); "shared_local": the vehicles really share
                                 # one local frame (motion capture, RTK base), used as reported
     # origin = [47.397742, 8.545594, 488.0]  # lat deg, lon deg, alt m; default: vehicle 1's
+                                # own origin, placed at its initial_pos_ned_m (north, east)
     vertical = "own_origin"     # down = height above each vehicle's own origin; "swarm": the
                                 # origins' heights are trusted (RTK, surveyed)
     max_origin_offset_m = 5000.0  # a vehicle origin farther from the swarm's is refused
@@ -149,7 +150,9 @@ class FenceConfig:
 @dataclass(frozen=True)
 class FrameConfig:
     """The swarm frame (see :mod:`coordinator.law.geodesy`): kind, the origin (lat deg, lon deg,
-    alt m; None: vehicle 1's own origin), the vertical mode and the largest origin offset (m)."""
+    alt m; None: vehicle 1's own origin, placed at vehicle 1's ``initial_pos_ned_m`` north and
+    east, so that a swarm file's start positions and mission points keep their meaning), the
+    vertical mode and the largest origin offset (m)."""
 
     kind: str = "global_origin"
     origin: tuple[float, float, float] | None = None

@@ -143,7 +143,8 @@ def build_supervisor(
                 autopilot=v.autopilot, hover_thrust=v.hover_thrust or 0.0, estimate_hover=False  # type: ignore[arg-type]
             ),
             link=LinkConfig(target_system=v.system_id, gcs_system_id=swarm.gcs_system_id,
-                            frame=frame, adopt_origin=k == 0),
+                            frame=frame, adopt_origin=k == 0,
+                            adopt_at_ned_m=swarm.vehicles[0].initial_pos_ned_m),
         )
         for k, v in enumerate(swarm.vehicles)
         if v.id in wanted

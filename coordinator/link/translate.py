@@ -115,6 +115,7 @@ class StateTracker:
         mode_name: Callable[[int, int], str] | None = None,
         frame: geodesy.SwarmFrame | None = None,
         adopt_origin: bool = False,
+        adopt_at_ned_m: Vec3 = (0.0, 0.0, 0.0),
     ) -> None:
         self.system_id = system_id
         self.mode_name = mode_name or (lambda custom, base: str(custom))
@@ -123,6 +124,9 @@ class StateTracker:
         self.frame = frame
         #: this vehicle's origin becomes the swarm origin when none is configured (vehicle 1)
         self.adopt_origin = adopt_origin
+        #: where this vehicle's origin is in the swarm frame when it gives the swarm origin (the
+        #: swarm file's initial_pos_ned_m of vehicle 1; north and east are used)
+        self.adopt_at_ned_m = adopt_at_ned_m
         self._xf: geodesy.FrameTransform | None = None
         self._origin_from_gps_origin = False
         self._home_origin: geodesy.Geodetic | None = None
@@ -305,7 +309,9 @@ class StateTracker:
         if frame is None or not isinstance(origin, geodesy.Geodetic):
             return False
         if frame.origin is None and self.adopt_origin:
-            frame.adopt(origin, f"vehicle system {self.system_id}'s origin")
+            n, e, _ = self.adopt_at_ned_m
+            swarm_origin = geodesy.shift(origin, (-n, -e, 0.0)) if n or e else origin
+            frame.adopt(swarm_origin, f"vehicle system {self.system_id}'s origin")
         if frame.origin is None:
             f["origin_status"] = "waiting for the swarm origin (vehicle 1's)"
             return False

@@ -150,6 +150,8 @@ class LinkConfig:
     frame: geodesy.SwarmFrame | None = None
     #: this vehicle's origin becomes the swarm origin when the frame has none (vehicle 1)
     adopt_origin: bool = False
+    #: where that vehicle's origin is in the swarm frame (north, east used; m)
+    adopt_at_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     #: while the origin is unknown, GPS_GLOBAL_ORIGIN and HOME_POSITION are requested this often
     origin_request_period_s: float = 1.0
 
@@ -210,8 +212,9 @@ class VehicleLink:
         self.target_system = self.config.target_system
         self.target_component = self.config.target_component
         self.tracker = StateTracker(
-            self.target_system, mode_name, self.config.frame, self.config.adopt_origin
-        )
+            self.target_system, mode_name, self.config.frame, self.config.adopt_origin,
+            self.config.adopt_at_ned_m,
+        )  # fmt: skip
         self._t_origin_request_s = -math.inf
         self.listeners: list[Callable[[MAVLinkMessage], None]] = []
         self.lost = False

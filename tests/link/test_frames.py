@@ -97,6 +97,16 @@ def test_vehicle_1_gives_the_swarm_origin_the_others_wait_for_it() -> None:
     assert frame.origin == geo.Geodetic.from_e7(*_e7(SWARM_ORIGIN)) and t1.state.origin_known
     _fold(t2, _local(0.5, 0.0, 0.0))
     assert t2.state.pos_ned_m == pytest.approx((0.5, 5.0, 0.0), abs=0.007)
+    # vehicle 1 placed at its initial_pos_ned_m (0, 0.1): the swarm origin is 0.1 m west of it
+    frame = geo.SwarmFrame()
+    t1 = StateTracker(1, frame=frame, adopt_origin=True, adopt_at_ned_m=(0.0, 0.1, 0.0))
+    _fold(t1, _origin_msg(SWARM_ORIGIN))
+    _fold(t1, _local(0.0, 0.0, -1.0))
+    assert t1.state.pos_ned_m == pytest.approx((0.0, 0.1, -1.0), abs=1e-6)
+    assert frame.origin is not None
+    assert geo.offset_ned_m(frame.origin, geo.Geodetic.from_e7(*_e7(SWARM_ORIGIN))) == (
+        pytest.approx((0.0, -0.1, 0.0), abs=1e-6)
+    )
 
 
 def test_an_origin_far_from_the_swarm_is_refused_and_a_shared_frame_is_used_as_reported() -> None:
