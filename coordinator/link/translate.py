@@ -37,6 +37,7 @@ from coordinator.link.codec import MAVLinkMessage
 log = logging.getLogger(__name__)
 
 NAN = float("nan")
+_NAN3 = (NAN, NAN, NAN)
 Vec3 = tuple[float, float, float]
 
 
@@ -114,6 +115,7 @@ class StateTracker:
         mode_name: Callable[[int, int], str] | None = None,
         frame: geodesy.SwarmFrame | None = None,
         adopt_origin: bool = False,
+        adopt_at_ned_m: Vec3 = (0.0, 0.0, 0.0),
     ) -> None:
         self.system_id = system_id
         self.mode_name = mode_name or (lambda custom, base: str(custom))
@@ -122,6 +124,9 @@ class StateTracker:
         self.frame = frame
         #: this vehicle's origin becomes the swarm origin when none is configured (vehicle 1)
         self.adopt_origin = adopt_origin
+        #: where this vehicle's origin is in the swarm frame when it gives the swarm origin (the
+        #: swarm file's initial_pos_ned_m of vehicle 1; north and east are used)
+        self.adopt_at_ned_m = adopt_at_ned_m
         self._xf: geodesy.FrameTransform | None = None
         self._origin_from_gps_origin = False
         self._home_origin: geodesy.Geodetic | None = None
@@ -214,6 +219,8 @@ class StateTracker:
         elif xf is not None:
             f["pos_ned_m"] = xf.pos_to_swarm(x, y, z)
             f["vel_ned_mps"] = xf.vel_to_swarm(vx, vy, vz)
+        else:  # no (longer a) usable origin: no position in the swarm frame, never a stale one
+            f["pos_ned_m"] = f["vel_ned_mps"] = _NAN3
         f["time_boot_ms"] = m.time_boot_ms
         f["t_position_s"] = t_s
 
@@ -302,7 +309,9 @@ class StateTracker:
         if frame is None or not isinstance(origin, geodesy.Geodetic):
             return False
         if frame.origin is None and self.adopt_origin:
-            frame.adopt(origin, f"vehicle system {self.system_id}'s origin")
+            n, e, _ = self.adopt_at_ned_m
+            swarm_origin = geodesy.shift(origin, (-n, -e, 0.0)) if n or e else origin
+            frame.adopt(swarm_origin, f"vehicle system {self.system_id}'s origin")
         if frame.origin is None:
             f["origin_status"] = "waiting for the swarm origin (vehicle 1's)"
             return False
