@@ -2,8 +2,9 @@
 
 ``RUN`` is a run directory (its ``*.mcap``) or an MCAP file. The unmodified dashboard shows the
 replay: ``formup replay runs/<t> &`` then ``formup dash --swarm <name>`` (both on the loopback
-configuration by default; ``--listen``/``--connect`` as for every networked command). On a
-terminal, Enter pauses and resumes.
+configuration by default; ``--listen``/``--connect`` as for ``formup dash``: with ``--connect``
+alone it listens on nothing, and waits for the peer before it starts). On a terminal, Enter
+pauses and resumes.
 """
 
 from __future__ import annotations
@@ -45,7 +46,12 @@ def run(args: argparse.Namespace) -> int:
         swarm_name(args.swarm)
     path = find_recording(args.run)
     zpath = args.zenoh or str(resources.files("coordinator.data").joinpath("loopback.json5"))
-    session = open_session(Path(zpath), mode=args.mode, listen=args.listen, connect=args.connect)
+    listen = args.listen
+    if listen is None and args.connect:
+        listen = []  # a pure client of the given endpoints, as the dashboard
+    session = open_session(Path(zpath), mode=args.mode, listen=listen, connect=args.connect)
+    if args.connect:
+        _wait_for_peer(session)
     rp = Replayer(session, path, speed=args.speed, start_s=args.start, end_s=args.end,
                   swarm=args.swarm)  # fmt: skip
     stop = threading.Event()
@@ -61,6 +67,16 @@ def run(args: argparse.Namespace) -> int:
         session.close()
     print(f"replayed {n} messages, up to {rp.position_s():.1f} s", flush=True)
     return 0
+
+
+def _wait_for_peer(session: object, timeout_s: float = 5.0) -> None:
+    """Wait until the session reaches a peer or router (the first messages are not lost)."""
+    import time
+
+    t_end = time.monotonic() + timeout_s
+    info = session.info  # type: ignore[attr-defined]
+    while time.monotonic() < t_end and not (list(info.peers_zid()) or list(info.routers_zid())):
+        time.sleep(0.05)
 
 
 def _pause_on_enter(rp: object, stop: threading.Event) -> None:

@@ -18,7 +18,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
@@ -71,9 +70,11 @@ class RunRecording:
             argv += ["--connect", e]
         if mode:
             argv += ["--mode", mode]
+        # its own session: a Ctrl-C at the terminal stops the run (which then lands every
+        # vehicle, still recorded), not the recorder; close() stops it at the end
         proc = subprocess.Popen(
             argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-            stdin=subprocess.DEVNULL,
+            stdin=subprocess.DEVNULL, start_new_session=True,
         )  # fmt: skip
         self.recorder = proc
         ready = threading.Event()
@@ -87,10 +88,10 @@ class RunRecording:
             ready.set()
 
         threading.Thread(target=read, name="formup-recorder-out", daemon=True).start()
-        t0 = time.monotonic()
-        while not ready.wait(0.05):
-            if time.monotonic() - t0 > ready_timeout_s:
-                break
+        if not ready.wait(ready_timeout_s) or proc.poll() is not None:
+            tail = " / ".join(self.recorder_lines[-3:]) or "no output"
+            print(f"bus recorder not recording after {ready_timeout_s:.0f} s ({tail}); the "
+                  "tlogs are still written", flush=True)  # fmt: skip
 
     def close(self, timeout_s: float = 10.0) -> list[Path]:
         """Flush and close the tlogs, stop the recorder (it writes the MCAP's summary); the
