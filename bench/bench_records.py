@@ -7,8 +7,10 @@ The micro figures are CPU time of the calling thread (``time.thread_time``), so 
    transport (:func:`coordinator.link.tlog.tap`): the ATTITUDE and LOCAL_POSITION_NED datagrams
    in, the SET_ATTITUDE_TARGET out, and the flushes (``os.write`` every 0.5 s of records),
    minus the same calls on the untapped transport; baseline: the loop thread's CPU per
-   vehicle-cycle at 100 flying vehicles measured below.
-2. **the loop at 100 flying vehicles**, with and without the run's recording, with
+   vehicle-cycle at 100 vehicles measured below.
+2. **the loop at 100 parked vehicles** (the coordinator runs its flying loop for them:
+   bench_coordinator's "parked" mode; 0.86-1.01 of the flying cost per cycle, README), with
+   and without the run's recording, with
    bench_coordinator's own set-up (:func:`bench.bench_coordinator.run_swarm`: vehiclesim in its
    own process, the coordinator built by ``formup run``'s composition): run A records nothing,
    run B records what ``formup run`` records by default (tlogs in the loop's process, a
@@ -16,7 +18,7 @@ The micro figures are CPU time of the calling thread (``time.thread_time``), so 
    too (README: 10-20 % between runs), so the micro figure is the precise one and the A/B the
    check that nothing else costs. The hooks are put in by wrapping
    ``swarmrun.build_supervisor`` and ``coordinator.bus.session.open_bus`` (to learn the
-   endpoint) for run B only.
+   endpoint) for run B only. A run whose bring-up fails (a loaded machine) is tried once more.
 3. **sizes**: bytes per vehicle-minute of the tlogs and of the MCAP written in run B.
 4. **the recorder** (micro): :meth:`BusRecorder.pump`'s cost per message (decode, JSON,
    MCAP, zstd) for 100 vehicles' mix of messages, as the share of one core the ``formup
@@ -217,9 +219,13 @@ def main() -> None:
         flush=True,
     )
 
-    a = run_swarm(N, False)
+    def swarm() -> Any:
+        r = run_swarm(N, True)
+        return r if r.ok else run_swarm(N, True)
+
+    a = swarm()
     print(
-        f"run A ({N} flying, no recording): loop {a.loop_per_cycle_us:.1f} us per vehicle-"
+        f"run A ({N} parked, no recording): loop {a.loop_per_cycle_us:.1f} us per vehicle-"
         f"cycle, loop thread {a.cpu_loop * 100:.0f} %, latency p50 "
         f"{_pct(a.latency_s, 50) * 1e3:.2f} ms, missed {a.missed_frac * 100:.2f} % "
         f"{'' if a.ok else a.error}",
@@ -229,9 +235,9 @@ def main() -> None:
         d = Path(tmp)
         found: dict[str, Any] = {}
         with _recording_hooks(d, found):
-            b = run_swarm(N, False)
+            b = swarm()
         print(
-            f"run B ({N} flying, tlogs + formup record): loop {b.loop_per_cycle_us:.1f} us "
+            f"run B ({N} parked, tlogs + formup record): loop {b.loop_per_cycle_us:.1f} us "
             f"per vehicle-cycle, loop thread {b.cpu_loop * 100:.0f} %, latency p50 "
             f"{_pct(b.latency_s, 50) * 1e3:.2f} ms, missed {b.missed_frac * 100:.2f} % "
             f"{'' if b.ok else b.error}",
@@ -254,7 +260,7 @@ def main() -> None:
     base = a.loop_per_cycle_us if a.ok and math.isfinite(a.loop_per_cycle_us) else math.nan
     print(
         f"tlog cost = {tlog_us / base * 100:.1f} % of the loop's {base:.0f} us per "
-        f"vehicle-cycle at {N} flying (budget 5 %); run B / run A loop per cycle = "
+        f"vehicle-cycle at {N} parked (budget 5 %); run B / run A loop per cycle = "
         f"{b.loop_per_cycle_us / a.loop_per_cycle_us:.2f}",
         flush=True,
     )
