@@ -121,7 +121,7 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
         os.kill(run.pid, signal.SIGKILL)
         run.wait_exit(10.0)
         rec.wait_exit(10.0)
-        f.output = run.text() if hasattr(run, "text") else ""
+        f.output = run.text()
         # the run's recorder child sees its parent gone and closes its MCAP properly
         mcap = f.run_dir / "bus.mcap"
         t_end = time.monotonic() + 10.0

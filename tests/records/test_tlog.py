@@ -29,8 +29,6 @@ def _frames() -> list[bytes]:
     hb = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(m)
     att = mavlink.MAVLink_attitude_message(10, 0.1, -0.2, 0.3, 0.0, 0.0, 0.0).pack(m)
     pos = mavlink.MAVLink_local_position_ned_message(10, 1.0, 2.0, -3.0, 0, 0, 0).pack(m)
-    m1 = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    m1.WIRE_PROTOCOL_VERSION = "1.0"
     return [hb, att, pos]
 
 
