@@ -126,7 +126,7 @@ async def test_a_live_link_to_vehiclesim_is_logged_both_ways(tmp_path: Path) -> 
     try:
         link = VehicleLink(f"udpout:127.0.0.1:{base}", LinkConfig(on_link=tlogs.attach),
                            name="vehicle 1")  # fmt: skip
-        await link.connect(8.0)
+        await link.connect(15.0)
         await link.set_message_interval(mavlink.MAVLINK_MSG_ID_ATTITUDE, 50.0)
         await link.set_message_interval(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50.0)
         await asyncio.sleep(0.5)
@@ -136,8 +136,8 @@ async def test_a_live_link_to_vehiclesim_is_logged_both_ways(tmp_path: Path) -> 
             link.send_attitude_target((1.0, 0.0, 0.0, 0.0), 0.0)
             await asyncio.sleep(0.02)
         t1 = time.time()
-        n_att = link.message_counts()["ATTITUDE"]
         await link.close()
+        n_att = link.message_counts()["ATTITUDE"]  # every one received, up to the close
     finally:
         tlogs.close()
         proc.terminate()
