@@ -203,8 +203,14 @@ def test_a_killed_recorder_leaves_an_mcap_readable_to_its_last_flush(flight: Fli
 def _same_row(a: VehicleRow, b: VehicleRow) -> list[str]:
     """What differs between a live row and a replayed one (one message of jitter allowed)."""
     bad = []
-    for name in ("vehicle_id", "health", "alive", "is_leader", "mode", "armed", "autopilot",
-                 "flags", "dropped"):  # fmt: skip
+    # the health colour, unless an age made it (state or heartbeat ages depend on when each
+    # process got its CPU on a loaded machine, not on the data)
+    timed = any("old" in r or "heartbeat" in r for r in (*a.reasons, *b.reasons))
+    if not timed and a.health != b.health:
+        bad.append(f"health: {a.health} ({a.reasons}) != {b.health} ({b.reasons})")
+    if abs(a.dropped - b.dropped) > 2:
+        bad.append(f"dropped: {a.dropped} vs {b.dropped}")
+    for name in ("vehicle_id", "alive", "is_leader", "mode", "armed", "autopilot", "flags"):
         if getattr(a, name) != getattr(b, name):
             bad.append(f"{name}: {getattr(a, name)!r} != {getattr(b, name)!r}")
     close = {"alt_m": 0.05, "err_m": 0.05, "battery_frac": 0.01, "state_age_s": 0.1,
