@@ -10,6 +10,8 @@ Swarm file::
     name = "paper-triangle"
     altitude_m = 2.0            # altitude held by every vehicle (m, up)
     rate_hz = 50                # law rate (default 50)
+    time_base = "wall"          # "vehicle": law, references, mission on the vehicles' clock
+                                # (coordinator.runtime.vehicleclock); "wall" (default)
     [graph]                     # kind: chain | directed_cycle | cycle | complete | star | edges
     kind = "directed_cycle"
     leader = 1                  # 1-based vehicle id (default 1)
@@ -149,6 +151,10 @@ class VehicleConfig:
     hover_thrust: float = 0.5
 
 
+#: the runtime clock of a swarm (``time_base``): its vehicles' telemetry time, or the wall clock
+TIME_BASES = ("vehicle", "wall")
+
+
 @dataclass(frozen=True)
 class SwarmConfig:
     """A validated swarm file (``path`` is the file it came from)."""
@@ -164,6 +170,7 @@ class SwarmConfig:
     zenoh_config: Path | None = None
     fence: FenceConfig = field(default_factory=FenceConfig)
     gcs_system_id: int = 255  # the coordinator's own MAVLink system id (its heartbeat, commands)
+    time_base: str = "wall"  # "vehicle" | "wall": see coordinator.runtime.vehicleclock
 
     @property
     def n(self) -> int:
@@ -404,6 +411,7 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
     altitude_m = top.num("altitude_m", positive=True)
     rate_hz = top.num("rate_hz", 50.0, positive=True, max_value=1000.0)
     gcs_sysid = top.int("gcs_system_id", 255, min_value=1)
+    time_base = top.str("time_base", "wall", choices=TIME_BASES)
     if gcs_sysid > 255:
         raise top.error("gcs_system_id", f"must be in 1..255 (MAVLink's u8), got {gcs_sysid}")
 
@@ -548,6 +556,7 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
         zenoh_config=zenoh_path,
         gcs_system_id=gcs_sysid,
         fence=fence,
+        time_base=time_base,
     )
     check_swarm(swarm)
     return swarm

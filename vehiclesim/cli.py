@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import json
 import logging
+import math
 import signal
 import sys
 import tomllib
@@ -31,7 +32,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="send nothing until a client talks; answer the first datagram's source",
     )
     p.add_argument("--rate", type=float, default=250.0, help="physics rate, Hz (default 250)")
-    p.add_argument("--realtime-factor", type=float, default=1.0)
+    p.add_argument(
+        "--realtime-factor", type=float, default=None,
+        help="sim time per wall time (default 1; with --sync-gcs: a ceiling, none by default)",
+    )  # fmt: skip
+    p.add_argument(
+        "--sync-gcs", action="store_true",
+        help="in step with the ground station: as fast as allowed, each telemetry tick held "
+        "until every vehicle flying attitude targets has the answer to it (vehiclesim.sync)",
+    )  # fmt: skip
+    p.add_argument(
+        "--sync-timeout", type=float, default=0.5,
+        help="--sync-gcs: wall seconds a tick waits for the answers before it goes on",
+    )  # fmt: skip
     p.add_argument("--lockstep", action="store_true", help="run as fast as the CPU allows")
     p.add_argument("--duration", type=float, default=None, help="stop after this sim time, s")
     p.add_argument(
@@ -58,7 +71,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 _TOML_KEYS = {
     "count", "autopilot", "sysid_base", "bind_host", "bind_port_base", "remote_host",
     "remote_port_base", "listen_only", "rate", "realtime_factor", "lockstep", "positions",
-    "burst_telemetry", "spacing", "home", "hover_thrust", "params",
+    "burst_telemetry", "spacing", "home", "hover_thrust", "params", "sync_gcs", "sync_timeout",
 }  # fmt: skip
 
 
@@ -103,6 +116,12 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
     count = int(values["count"])
     if count < 1:
         raise ConfigError("<command line>", "--count", "must be >= 1")
+    sync = bool(values["sync_gcs"])
+    rtf = values["realtime_factor"]
+    if not float(values["sync_timeout"]) > 0:
+        raise ConfigError("<command line>", "--sync-timeout", "must be > 0 s")
+    if rtf is not None and not float(rtf) > 0:
+        raise ConfigError("<command line>", "--realtime-factor", "must be > 0")
     return FleetConfig(
         count=count,
         autopilot=values["autopilot"],
@@ -112,8 +131,11 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
         remote_host=values["remote_host"],
         remote_port_base=None if values["listen_only"] else int(values["remote_port_base"]),
         physics_rate_hz=float(values["rate"]),
-        realtime_factor=float(values["realtime_factor"]),
+        realtime_factor=1.0 if rtf is None else float(rtf),
         lockstep=bool(values["lockstep"]),
+        sync_gcs=sync,
+        sync_timeout_s=float(values["sync_timeout"]),
+        sync_max_speed=math.inf if rtf is None or not sync else float(rtf),
         pace_telemetry=not values["burst_telemetry"],
         positions_ned_m=None
         if positions is None
@@ -154,6 +176,8 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, lambda *_: fleet.stop())
         with contextlib.suppress(KeyboardInterrupt):
             fleet.run(args.duration)
+        if fleet.sync is not None:
+            print(f"vehiclesim: {fleet.sync.summary()}", flush=True)
     finally:
         fleet.close()
     return 0

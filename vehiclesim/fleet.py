@@ -32,6 +32,7 @@ tells them apart.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import select
@@ -53,6 +54,7 @@ from vehiclesim.autopilot import AIR_UP_M, ON_GROUND, Autopilot, CtrlKind
 from vehiclesim.endpoint import Endpoint
 from vehiclesim.params import InnerLoopGains, VehicleParams
 from vehiclesim.position import position_hold
+from vehiclesim.sync import SyncGate
 
 log = logging.getLogger("vehiclesim")
 
@@ -103,6 +105,12 @@ class FleetConfig:
     # in real time (run, not lockstep): each vehicle's datagram of a tick leaves at its own phase
     # within the tick, as independent autopilots' do; False: all at the tick's end (see _tick)
     pace_telemetry: bool = True
+    # in step with the ground station (vehiclesim.sync): the lockstep loop, each tick after
+    # telemetry held until the flying vehicles' answers are in (at most sync_timeout_s of wall
+    # time), at most sync_max_speed times real time
+    sync_gcs: bool = False
+    sync_timeout_s: float = 0.5
+    sync_max_speed: float = math.inf
 
     def sysid(self, i: int) -> int:
         """System id of vehicle ``i`` (1..254, wrapping past 254: MAVLink keeps 255 for ground
@@ -125,6 +133,8 @@ class Fleet:
     """N vehicles with their sockets (see the module docstring)."""
 
     def __init__(self, config: FleetConfig) -> None:
+        if config.sync_gcs and not config.lockstep:  # the gate paces it (vehiclesim.sync)
+            config = dataclasses.replace(config, lockstep=True)
         self.config = config
         n = config.count
         self.n = n
@@ -250,6 +260,10 @@ class Fleet:
         self._overshoot_s = 85e-6  # how late a sleep wakes (measured as the fleet runs)
         for i in range(n):
             self._refresh_status(i)
+        self.sync: SyncGate | None = None
+        if config.sync_gcs:
+            self.sync = SyncGate(self, config.sync_timeout_s, config.sync_max_speed)
+            self.sync.attach()
 
     # ------------------------------------------------------------------ sockets
     def _bind(self, i: int) -> socket.socket:
@@ -342,6 +356,8 @@ class Fleet:
         self.ticks += 1
         self.now_s = self.ticks * self.dt_s
         self._send_telemetry(self.now_s)
+        if self.sync is not None:
+            self.sync.after_tick()
         if self.now_s >= self._next_report_s:
             self._report()
             self._next_report_s += self.config.report_interval_s

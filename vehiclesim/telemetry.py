@@ -174,8 +174,11 @@ def body_rates(euler_rad: NDArray, euler_rate_radps: NDArray) -> NDArray:
 
 
 def time_boot_ms(now_s: float) -> int:
-    """Milliseconds of sim time since boot (uint32 wrap)."""
-    return int(now_s * 1000.0) & 0xFFFFFFFF
+    """Milliseconds of sim time since boot, to the nearest (uint32 wrap): tick k at 250 Hz is
+    ``k * 0.004`` s in floating point, 32.299999... for 32.3, which truncation made 32299 ms
+    (a 50 Hz stream's stamps then jittered by 1 ms, and a ground station on the vehicle's time
+    saw the instant 32.3 s a millisecond early)."""
+    return int(now_s * 1000.0 + 0.5) & 0xFFFFFFFF
 
 
 def build(

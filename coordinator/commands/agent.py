@@ -20,6 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--law", choices=("A", "B"), help="override the swarm's law")
     parser.add_argument("--topology", help="override the swarm's graph kind")
     swarmrun.add_bus_arguments(parser)
+    swarmrun.add_time_base_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -31,7 +32,9 @@ def run(args: argparse.Namespace) -> int:
                               f"{sorted(known)})")  # fmt: skip
     bus = swarmrun.open_bus_for(swarm, args)
     try:
-        sup = swarmrun.build_supervisor(swarm, mission, args.vehicle, bus, args.law, args.topology)
+        sup = swarmrun.build_supervisor(
+            swarm, mission, args.vehicle, bus, args.law, args.topology, time_base=args.time_base
+        )
         asyncio.run(swarmrun.fly(sup))
     finally:
         bus.close()  # type: ignore[attr-defined]

@@ -19,6 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="connect and wait for arm/takeoff commands (formup cmd, dashboard)",
     )
     swarmrun.add_record_argument(parser)
+    swarmrun.add_time_base_argument(parser)
     swarmrun.add_bus_arguments(parser)
 
 
@@ -27,7 +28,14 @@ def run(args: argparse.Namespace) -> int:
     bus = swarmrun.open_bus_for(swarm, args)
     try:
         sup = swarmrun.build_supervisor(
-            swarm, mission, None, bus, args.law, args.topology, auto_takeoff=not args.no_takeoff
+            swarm,
+            mission,
+            None,
+            bus,
+            args.law,
+            args.topology,
+            auto_takeoff=not args.no_takeoff,
+            time_base=args.time_base,
         )
         asyncio.run(swarmrun.fly(sup))
         if mission is not None:

@@ -27,6 +27,16 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--zenoh-mode", choices=("peer", "client"), help="override the mode")
 
 
+def add_time_base_argument(parser: argparse.ArgumentParser) -> None:
+    """``--time-base vehicle|wall``: override the swarm file's ``time_base``."""
+    parser.add_argument(
+        "--time-base", choices=("vehicle", "wall"),
+        help="the clock of the law, references and mission: the vehicles' telemetry time "
+        "(a lockstep SITL at any speed flies as in real time) or the wall clock (default: the "
+        "swarm file's time_base)",
+    )  # fmt: skip
+
+
 def add_record_argument(parser: argparse.ArgumentParser) -> None:
     """``--record DIR``: the networked run's recording written there at the end."""
     parser.add_argument(
@@ -121,6 +131,7 @@ def build_supervisor(
     law: str | None = None,
     topology: str | None = None,
     auto_takeoff: bool = True,
+    time_base: str | None = None,
 ) -> Any:
     """A Supervisor for the vehicles ``hosted_ids`` (1-based; None: all) of ``swarm``.
 
@@ -159,10 +170,14 @@ def build_supervisor(
             slots_m=plan.slots_m(sup.clock.now_s()),
         )  # fmt: skip
 
+    from coordinator.runtime.clock import MonotonicClock
+    from coordinator.runtime.vehicleclock import VehicleClock
+
+    vehicle_time = (time_base or swarm.time_base) == "vehicle"
     sup = Supervisor(
         bus, ids, hosted, plan, mission_commands(mission) if mission is not None else (),  # type: ignore[arg-type]
         auto_takeoff=auto_takeoff, exit_when_done=mission is not None, rate_hz=swarm.rate_hz,
-        check_step=check,
+        check_step=check, clock=VehicleClock() if vehicle_time else MonotonicClock(),
     )  # fmt: skip
     return sup
 

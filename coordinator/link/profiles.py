@@ -217,7 +217,7 @@ class Autopilot:
         self.config = config or FlightConfig()
         self.hover = HoverThrustEstimator(self.config.hover_thrust or 0.5)
         #: the last target sent, as ``(q_wxyz, thrust_norm, body_rates)`` (see :attr:`_target`)
-        self._last: tuple[Any, float, Any] | None = None
+        self._last: tuple[Any, float, Any, int | None] | None = None
         self._t_sent_s = -math.inf
         self._state_t_used_s = math.nan
         link.tracker.mode_name = self.mode_name
@@ -260,11 +260,21 @@ class Autopilot:
         q_wxyz: tuple[float, float, float, float],
         thrust_norm: float,
         body_rates: tuple[float, float, float] | None = None,
+        answers_ms: int | None = None,
     ) -> None:
-        """Send one attitude target (thrust in hover units) and make it the keep-alive target."""
+        """Send one attitude target (thrust in hover units) and make it the keep-alive target.
+
+        The target's ``time_boot_ms`` is the vehicle time of the telemetry it answers:
+        ``answers_ms`` (the law and the take-off climb: the telemetry they read; the keep-alive
+        pump re-sends such a target with the same stamp, so it answers nothing new), else
+        (targets that do not depend on the state: level, hover, zero thrust) the newest
+        telemetry's."""
         self._feed_hover_estimate()
-        self._last = (q_wxyz, thrust_norm, body_rates)  # a plain tuple: 50 Hz per vehicle
-        self.link.send_attitude_target(q_wxyz, self.thrust_raw(thrust_norm), body_rates)
+        self._last = (q_wxyz, thrust_norm, body_rates, answers_ms)  # a plain tuple: 50 Hz
+        stamp = self.link.tracker.time_boot_ms() if answers_ms is None else answers_ms
+        self.link.send_attitude_target(
+            q_wxyz, self.thrust_raw(thrust_norm), body_rates, stamp if stamp > 0 else None
+        )
         self._t_sent_s = self.link.clock()
 
     @property
@@ -315,7 +325,9 @@ class Autopilot:
     def _keepalive_resend(self) -> None:
         t = self._target
         if t is not None:
-            self.send_attitude_target(t.q_wxyz, t.thrust_norm, t.body_rates_radps)
+            self.send_attitude_target(
+                t.q_wxyz, t.thrust_norm, t.body_rates_radps, self._last[3] if self._last else None
+            )
 
     # -- modes and arming --
     async def wait_heartbeat_where(self, pred: object, what: str, timeout_s: float) -> None:
@@ -382,7 +394,9 @@ class Autopilot:
 
         PD on altitude around hover: ``thrust_norm = 1 + kp (z_ref - z) + kd (w_ref - w)`` (z, w
         up), clipped to [0.6, 1.4], ``z_ref`` ramping at ``climb_rate_mps``; level at the current
-        yaw. Done when |z - alt_m| < ``tol_m`` and |w| < 0.3 m/s.
+        yaw. Done when |z - alt_m| < ``tol_m`` and |w| < 0.3 m/s. ``z_ref`` ramps on the
+        telemetry's time stamps (``t_position_s``: the vehicle's own time on the vehicle time
+        base), the ``timeout_s`` on the link's wall clock.
         """
         cfg = self.config
         link = self.link
@@ -392,6 +406,7 @@ class Autopilot:
         if not s.has_position:
             raise LinkTimeout(link.name, 0.0, "LOCAL_POSITION_NED before takeoff")
         z0 = -s.pos_ned_m[2]
+        ts0 = s.t_position_s
         level = self.level_target(1.0)
         while True:
             now = link.clock()
@@ -399,12 +414,14 @@ class Autopilot:
                 raise LinkTimeout(link.name, now - t0, f"altitude {alt_m} m")
             s = link.state
             z, w = -s.pos_ned_m[2], -s.vel_ned_mps[2]
-            z_ref = min(alt_m, z0 + climb_rate_mps * (now - t0))
+            z_ref = min(alt_m, z0 + climb_rate_mps * (s.t_position_s - ts0))
             w_ref = climb_rate_mps if z_ref < alt_m else 0.0
             if abs(z - alt_m) < tol_m and abs(w) < 0.3:
                 return z
             u = 1.0 + cfg.takeoff_kp_per_m * (z_ref - z) + cfg.takeoff_kd_s_per_m * (w_ref - w)
-            self.send_attitude_target(level.q_wxyz, min(max(u, 0.6), 1.4))
+            self.send_attitude_target(
+                level.q_wxyz, min(max(u, 0.6), 1.4), None, link.tracker.time_boot_ms()
+            )
             await asyncio.sleep(period)
 
     async def close(self) -> None:

@@ -11,7 +11,10 @@ Frames and units (as on the wire, nothing converted to the paper's axes here)
   quaternion stream turned off never leaves a stale attitude behind).
 - ``time_boot_ms``: the vehicle's clock of the latest ATTITUDE/LOCAL_POSITION_NED;
   ``t_attitude_s``, ``t_position_s``, ``t_heartbeat_s``: local ``time.monotonic()`` receive times
-  (``nan`` before the first one).
+  (``nan`` before the first one). With a ``stamp`` (:attr:`StateTracker.stamp`, the runtime's
+  vehicle time base: :mod:`coordinator.runtime.vehicleclock`) ``t_attitude_s`` and
+  ``t_position_s`` are instead the vehicle's own ``time_boot_ms`` mapped to the runtime clock;
+  ``t_heartbeat_s`` (link liveness) stays on the wall clock.
 - ``armed``, ``mode``: from HEARTBEAT (base_mode bit 128; mode named by the profile's decoder).
 - ``landed_state``: EXTENDED_SYS_STATE's MAV_LANDED_STATE (0 undefined, 1 on ground, 2 in air,
   3 takeoff, 4 landing). ``battery_v``/``battery_pct``: SYS_STATUS (nan / -1 unknown).
@@ -95,6 +98,9 @@ class StateTracker:
         self._have_quaternion = False
         self._q_time_ms = -1  # time_boot_ms of the latest ATTITUDE_QUATERNION / ATTITUDE
         self._att_time_ms = -1
+        #: ``stamp(time_boot_ms, t_s) -> s``: the time stamp of ATTITUDE and LOCAL_POSITION_NED
+        #: from the vehicle's own clock (None: the receive time ``t_s``)
+        self.stamp: Callable[[int, float], float] | None = None
         self._handlers: dict[str, Callable[[MAVLinkMessage, float], None]] = {
             "ATTITUDE": self._attitude,
             "ATTITUDE_QUATERNION": self._attitude_quaternion,
@@ -128,6 +134,10 @@ class StateTracker:
         f = self._f
         return f.get("t_position_s", NAN), f.get("t_attitude_s", NAN)  # type: ignore[return-value]
 
+    def time_boot_ms(self) -> int:
+        """The vehicle's ``time_boot_ms`` of its newest ATTITUDE/LOCAL_POSITION_NED (0: none)."""
+        return self._f.get("time_boot_ms", 0)  # type: ignore[return-value]
+
     def fold(self, mtype: str, msg: MAVLinkMessage, t_s: float) -> bool:
         """Fold one message of type ``mtype`` (the caller has it already) received at monotonic
         time ``t_s``; False if not a state message."""
@@ -143,7 +153,7 @@ class StateTracker:
         f["euler_rad"] = (m.roll, m.pitch, m.yaw)
         f["rates_radps"] = (m.rollspeed, m.pitchspeed, m.yawspeed)
         f["time_boot_ms"] = self._att_time_ms = m.time_boot_ms
-        f["t_attitude_s"] = t_s
+        f["t_attitude_s"] = t_s if self.stamp is None else self.stamp(m.time_boot_ms, t_s)
 
     def _attitude_quaternion(self, m: MAVLinkMessage, t_s: float) -> None:
         self._have_quaternion = True
@@ -152,14 +162,14 @@ class StateTracker:
         f["q_wxyz"] = (m.q1, m.q2, m.q3, m.q4)
         f["rates_radps"] = (m.rollspeed, m.pitchspeed, m.yawspeed)
         if "t_attitude_s" not in f:
-            f["t_attitude_s"] = t_s
+            f["t_attitude_s"] = t_s if self.stamp is None else self.stamp(m.time_boot_ms, t_s)
 
     def _local_position(self, m: MAVLinkMessage, t_s: float) -> None:
         f = self._f
         f["pos_ned_m"] = (m.x, m.y, m.z)
         f["vel_ned_mps"] = (m.vx, m.vy, m.vz)
         f["time_boot_ms"] = m.time_boot_ms
-        f["t_position_s"] = t_s
+        f["t_position_s"] = t_s if self.stamp is None else self.stamp(m.time_boot_ms, t_s)
 
     def _heartbeat(self, m: MAVLinkMessage, t_s: float) -> None:
         f = self._f

@@ -387,8 +387,13 @@ class VehicleLink:
         q_wxyz: tuple[float, float, float, float],
         thrust: float,
         body_rates_radps: tuple[float, float, float] | None = None,
+        time_boot_ms: int | None = None,
     ) -> None:
         """SET_ATTITUDE_TARGET with the autopilot's raw ``thrust`` (0..1).
+
+        ``time_boot_ms``: the vehicle's time of the telemetry this target answers (PX4 and
+        ArduPilot ignore the field on receipt; vehiclesim's ``--sync-gcs`` waits for it); None:
+        this link's own milliseconds since it started.
 
         type_mask 7 (ignore body rates: quaternion + thrust) without rates, 0 with them; the
         thrust-ignore bit (64) is never set. ``q_wxyz`` (FRD -> NED) is normalised here
@@ -406,7 +411,7 @@ class VehicleLink:
         thrust = min(max(float(thrust), 0.0), 1.0)
         self.transport.send(
             self.codec.encode_set_attitude_target(
-                self.time_boot_ms(),
+                self.time_boot_ms() if time_boot_ms is None else time_boot_ms,
                 self.target_system,
                 self.target_component,
                 mask,

@@ -140,9 +140,17 @@ def io_from_autopilot(autopilot: object) -> VehicleIO:
     def watch(callback: Callable[[], None] | None) -> None:
         link.on_telemetry = callback
 
+    send_target = autopilot.send_attitude_target  # type: ignore[attr-defined]
+    tracker = link.tracker
+
+    def send(q_wxyz: tuple[float, float, float, float], thrust_norm: float) -> None:
+        # stamped with the vehicle time of the telemetry the cycle read (the newest: the cycle
+        # runs synchronously between reading it and sending): see Autopilot.send_attitude_target
+        send_target(q_wxyz, thrust_norm, None, tracker.time_boot_ms())
+
     return VehicleIO(
         state=lambda: link.state,
-        send=autopilot.send_attitude_target,  # type: ignore[attr-defined]
+        send=send,
         times=link.tracker.telemetry_times,
         watch=watch,
     )

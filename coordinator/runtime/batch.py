@@ -192,14 +192,21 @@ class AgentGroup:
     """
 
     def __init__(
-        self, rate_hz: float, clock: Clock, phase_lock: bool = True, on_telemetry: bool = True
+        self,
+        rate_hz: float,
+        clock: Clock,
+        phase_lock: bool = True,
+        on_telemetry: bool = True,
+        margin_s: float | None = None,
     ) -> None:
         self.rate_hz = rate_hz
         self.period_s = 1.0 / rate_hz
         #: how early a cycle opens to telemetry, and the timer's margin after the median arrival
-        #: (s): EARLY_S and PHASE_MARGIN_S, capped at 0.6 T and 0.4 T for fast rates
+        #: (s): EARLY_S and PHASE_MARGIN_S, capped at 0.6 T and 0.4 T for fast rates. On the
+        #: vehicles' time base (:mod:`coordinator.runtime.vehicleclock`) the margin is 0: the
+        #: telemetry's own stamp is the tick, and the clock reaches it when the telemetry is in
         self.early_s = min(EARLY_S, 0.6 * self.period_s)
-        self.margin_s = min(PHASE_MARGIN_S, 0.4 * self.period_s)
+        self.margin_s = min(PHASE_MARGIN_S, 0.4 * self.period_s) if margin_s is None else margin_s
         self.clock = clock
         self.phase_lock = phase_lock
         self.on_telemetry = on_telemetry
@@ -237,7 +244,10 @@ class AgentGroup:
         t_pos, t_att = times() if times is not None else (math.nan, math.nan)
         other = next(iter(self._slots.values()), None)
         if t_pos == t_pos and t_att == t_att:  # the tick after the next telemetry (t_rx + T)
-            base = max(t_pos, t_att) + period + self.margin_s
+            # (margin 0, the vehicles' time base: the newest telemetry itself, answered at once;
+            # a vehicle in step with its ground station waits for that answer)
+            lead = period if self.margin_s > 0 else 0.0
+            base = max(t_pos, t_att) + lead + self.margin_s
             t0 = base + max(0, math.ceil((now - base) / period)) * period - period
         else:
             t0 = now if other is None else other.due_s(period) - period

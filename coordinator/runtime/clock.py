@@ -2,7 +2,8 @@
 
 The runtime never reads the wall clock directly: it asks a :class:`Clock`. ``MonotonicClock``
 is ``time.monotonic`` with ``asyncio.sleep``; ``ManualClock`` advances only when told, so tests
-drive a loop deterministically.
+drive a loop deterministically; :class:`~coordinator.runtime.vehicleclock.VehicleClock` is the
+vehicles' own time (their telemetry's ``time_boot_ms``), the ``time_base = "vehicle"`` setting.
 """
 
 from __future__ import annotations
@@ -58,6 +59,11 @@ class ManualClock:
         for _, fut in due:
             if not fut.done():
                 fut.set_result(None)
+
+
+async def sleep_for(clock: Clock, dt_s: float) -> None:
+    """Wait ``dt_s`` seconds of ``clock``'s time (a step's duration on the runtime's time base)."""
+    await clock.sleep_until(clock.now_s() + max(0.0, dt_s))
 
 
 @dataclass

@@ -43,6 +43,7 @@ from coordinator.law.frames import ned_to_paper
 from coordinator.law.metrics import formation_errors, weighted_centroid
 from coordinator.mission import steps as steps_mod
 from coordinator.mission.references import reference_from_spec
+from coordinator.runtime.clock import Clock, sleep_for
 
 PREEMPTING = ("hold", "land")
 
@@ -152,7 +153,8 @@ class Executor:
     async def _do_takeoff(self, step: Any) -> None:
         await self.sup.apply("takeoff", {"altitude_m": step.altitude_m})
         await self._until(lambda: self.sup.all_flag("OFFBOARD"), 40.0,
-                          f"every vehicle at {step.altitude_m} m with the law on")  # fmt: skip
+                          f"every vehicle at {step.altitude_m} m with the law on",
+                          self.sup.clock)  # fmt: skip
         self.sup.start_mission_clock()
 
     async def _do_land(self, step: Any) -> None:
@@ -165,7 +167,7 @@ class Executor:
 
     async def _do_form(self, step: Any) -> None:
         await self.sup.apply("form", steps_mod.to_command(step)[1])
-        await asyncio.sleep(max(0.0, float(step.transition_s or 0.0)))
+        await sleep_for(self.sup.clock, float(step.transition_s or 0.0))
 
     async def _do_topology(self, step: Any) -> None:
         await self.sup.apply("topology", steps_mod.to_command(step)[1])
@@ -182,21 +184,21 @@ class Executor:
     async def _do_hold(self, step: Any) -> None:
         self.sup.set_reference(ref_mod.Constant(self.sup.reference_point()))
         if step.duration_s is not None:
-            await asyncio.sleep(step.duration_s)
+            await sleep_for(self.sup.clock, step.duration_s)
 
     async def _do_move(self, step: Any) -> None:
         start = self.sup.reference_point()
         self.sup.set_reference(
             ref_mod.Ramp(start, np.asarray(step.point_m, float), step.duration_s)
         )
-        await asyncio.sleep(step.duration_s)
+        await sleep_for(self.sup.clock, step.duration_s)
 
     async def _do_track(self, step: Any) -> None:
         ref = reference_from_spec(
             steps_mod.thaw(step.reference), self.sup.reference_point(), step.duration_s
         )
         self.sup.set_reference(ref)
-        await asyncio.sleep(step.duration_s)
+        await sleep_for(self.sup.clock, step.duration_s)
 
     async def _do_wait(self, step: Any) -> None:
         def holds() -> bool:
@@ -204,7 +206,9 @@ class Executor:
             return math.isfinite(value) and value < step.value_m
 
         try:
-            await self._until(holds, step.timeout_s, f"{step.condition} < {step.value_m} m")
+            await self._until(
+                holds, step.timeout_s, f"{step.condition} < {step.value_m} m", self.sup.clock
+            )
         except StepFailed:
             if step.policy == "land":
                 await self._do_land(step)
@@ -216,12 +220,17 @@ class Executor:
                     self.queue.clear()
             raise
 
-    async def _until(self, pred: Any, timeout_s: float, what: str) -> None:
-        t0 = self.sup.clock.now_s()
+    async def _until(
+        self, pred: Any, timeout_s: float, what: str, clock: Clock | None = None
+    ) -> None:
+        """Poll ``pred`` every 0.05 s of ``clock`` (a mission condition: the runtime clock; by
+        default the wall clock, for what waits on the autopilots: arming, landing)."""
+        clock = clock or self.sup.wall
+        t0 = clock.now_s()
         while not pred():
-            if self.sup.clock.now_s() - t0 > timeout_s:
+            if clock.now_s() - t0 > timeout_s:
                 raise StepFailed(f"{what}: not within {timeout_s:g} s")
-            await asyncio.sleep(0.05)
+            await sleep_for(clock, 0.05)
 
 
 def apply_to_plan(plan: Any, n: int, ids: list[str], command: str, args: Mapping[str, Any],

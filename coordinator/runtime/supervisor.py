@@ -54,10 +54,11 @@ from coordinator.link.profiles import AttitudeTarget, Autopilot, FlightConfig, c
 from coordinator.link.vehicle import CommandTimeout, LinkConfig, LinkTimeout
 from coordinator.runtime.agent import Agent, io_from_autopilot
 from coordinator.runtime.batch import AgentGroup, derived
-from coordinator.runtime.clock import Clock, MonotonicClock
+from coordinator.runtime.clock import Clock, MonotonicClock, Ticker
 from coordinator.runtime.executor import Executor, apply_to_plan, swarm_condition
 from coordinator.runtime.plan import Plan
 from coordinator.runtime.store import LatestStore
+from coordinator.runtime.vehicleclock import VehicleClock
 
 log = logging.getLogger("formup.supervisor")
 
@@ -177,6 +178,10 @@ class Supervisor:
         self.exit_when_done = exit_when_done
         self.rate_hz = rate_hz
         self.clock = clock or MonotonicClock()
+        #: protocol timeouts (connection, liveliness, landing) stay on the wall clock whatever
+        #: the time base (:mod:`coordinator.runtime.vehicleclock`)
+        self.wall: Clock = MonotonicClock()
+        self.vehicle_time = isinstance(self.clock, VehicleClock)
         self.say = on_line
         self.record_hz = record_hz
         self.metrics_hz = metrics_hz
@@ -188,7 +193,14 @@ class Supervisor:
         self.autopilots: dict[int, Autopilot] = {}
         self.agents: dict[int, Agent] = {}
         self.agent_tasks: dict[int, asyncio.Task[None]] = {}
-        self.agent_group = AgentGroup(rate_hz, self.clock)
+        # on vehicle time the agents step on the clock alone, at their telemetry's instant (no
+        # margin): the swarm clock passes it once every vehicle's telemetry of that instant is in,
+        # so one batch steps every agent on the states of one instant (deterministic in sim time)
+        self.agent_group = (
+            AgentGroup(rate_hz, self.clock, on_telemetry=False, margin_s=0.0)
+            if self.vehicle_time
+            else AgentGroup(rate_hz, self.clock)
+        )
         self.recording = Recording(max_samples=Recording.samples_for(len(vehicle_ids)))
         self.mission_t0_s: float | None = None
         self.lost: set[str] = set()
@@ -346,6 +358,8 @@ class Supervisor:
         ap = await connect_vehicle(h.connection, h.flight, h.link, name=f"vehicle {h.vehicle_id}",
                                    timeout_s=15.0)  # fmt: skip
         self.autopilots[h.index] = ap
+        if isinstance(self.clock, VehicleClock):  # states stamped with the vehicle's own time
+            ap.link.tracker.stamp = self.clock.stamper(ap.link.key)
         ap.link.lost_callbacks.append(lambda _l, lost, vid=h.vehicle_id: self._on_lost(vid, lost))
         self.say(f"vehicle {h.vehicle_id}: {ap.name} on {h.connection}")
         for attempt in range(1, STREAM_REQUESTS + 1):  # a busy link may miss one round of acks
@@ -356,9 +370,9 @@ class Supervisor:
                 if attempt == STREAM_REQUESTS:
                     raise
                 self.say(f"vehicle {h.vehicle_id}: stream request unanswered, again ({attempt})")
-        t0 = self.clock.now_s()
+        t0 = self.wall.now_s()
         while not (ap.link.state.has_position and ap.link.state.has_attitude):
-            if self.clock.now_s() - t0 > 10.0:
+            if self.wall.now_s() - t0 > 10.0:
                 raise LinkTimeout(ap.link.name, 10.0, "LOCAL_POSITION_NED and ATTITUDE")
             await asyncio.sleep(0.05)
         self.bus.declare_alive(h.vehicle_id)
@@ -586,6 +600,20 @@ class Supervisor:
                     (0.0, 0.0), self._flags(k),
                 ))  # fmt: skip
 
+    async def _record(self) -> None:
+        """The recording at ``record_hz`` of the runtime clock (vehicle time on that time base:
+        a slow or fast vehicle clock gives the same samples per second of its own time)."""
+        ticker = Ticker(self.record_hz, self.clock)
+        while True:
+            await ticker.wait()
+            if self.mission_t0_s is not None and self.recording.due():
+                pos, eul = self._positions()
+                now = self.clock.now_s()
+                self.recording.append(
+                    now - self.mission_t0_s, pos, eul, self._leader_ref(),
+                    derived(self.plan).slots_m(now).copy(),
+                )  # fmt: skip
+
     async def _telemetry(self) -> None:
         """Record at ``record_hz``; metrics at ``metrics_hz`` up to ``METRICS_FULL_N`` vehicles
         and ``metrics_hz * METRICS_FULL_N / N`` above (one metrics message carries every vehicle
@@ -599,13 +627,6 @@ class Supervisor:
             await asyncio.sleep(period)
             self._seq += 1
             self._publish_idle_states()
-            if self.mission_t0_s is not None and self.recording.due():
-                pos, eul = self._positions()
-                now = self.clock.now_s()
-                self.recording.append(
-                    now - self.mission_t0_s, pos, eul, self._leader_ref(),
-                    derived(self.plan).slots_m(now).copy(),
-                )  # fmt: skip
             if self._seq % every_metrics == 0 and self.is_coordinator and self.agents:
                 with contextlib.suppress(FormupError, ValueError):
                     self.bus.publish_metrics(self.metrics())
@@ -624,9 +645,9 @@ class Supervisor:
 
     async def _wait_alive(self) -> None:
         watch = self.bus.watch_alive()
-        t0 = self.clock.now_s()
+        t0 = self.wall.now_s()
         while not set(self.ids) <= watch.alive:
-            if self.clock.now_s() - t0 > self.alive_timeout_s:
+            if self.wall.now_s() - t0 > self.alive_timeout_s:
                 missing = sorted(set(self.ids) - watch.alive)
                 raise LinkTimeout(f"agents {missing}", self.alive_timeout_s, "liveliness")
             await asyncio.sleep(0.05)
@@ -684,6 +705,7 @@ class Supervisor:
             async with asyncio.TaskGroup() as tg:
                 await asyncio.gather(*(self._connect(h) for h in self.hosted))
                 telemetry = tg.create_task(self._telemetry())
+                record = tg.create_task(self._record())
                 role = tg.create_task(self._coordinate() if self.is_coordinator else self._follow())
                 stopper = tg.create_task(self._stop.wait())
                 done, _ = await asyncio.wait({role, stopper}, return_when=asyncio.FIRST_COMPLETED)
@@ -691,6 +713,7 @@ class Supervisor:
                     role.result()
                 self._stop.set()
                 telemetry.cancel()
+                record.cancel()
                 role.cancel()
         finally:
             if self.is_coordinator:  # Ctrl-C or an error: the other processes land theirs too
@@ -713,8 +736,8 @@ class Supervisor:
                         with contextlib.suppress(FormupError):
                             await ap.hold()
                         await ap.land()
-                    t0 = self.clock.now_s()
-                    while ap.link.state.armed and self.clock.now_s() - t0 < timeout_s:
+                    t0 = self.wall.now_s()
+                    while ap.link.state.armed and self.wall.now_s() - t0 < timeout_s:
                         await asyncio.sleep(0.1)
                 state = "landed" if not ap.link.state.armed else "still armed"
                 self.say(f"{name}: {state}")
