@@ -55,6 +55,7 @@ import asyncio
 import heapq
 import math
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -220,6 +221,9 @@ class AgentGroup:
         self._pending: list[int] = []
         self._flush_scheduled = False
         self._task: asyncio.Task[None] | None = None
+        #: called with the step time after each batch (the supervisor's recording on the
+        #: vehicles' time base: taken at the instant the agents just read)
+        self.after_batch: Callable[[float], None] | None = None
 
     def __len__(self) -> int:
         return len(self._slots)
@@ -377,6 +381,8 @@ class AgentGroup:
                 self._remove(index)
                 continue
             self._after_step(index, slot, due)
+        if self.after_batch is not None:
+            self.after_batch(t_s)
 
     def _after_step(self, index: int, slot: _Slot, due_s: float) -> None:
         t_pos, t_att = slot.used = slot.agent.last_t_pos_att_s

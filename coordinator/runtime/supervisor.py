@@ -202,6 +202,9 @@ class Supervisor:
             else AgentGroup(rate_hz, self.clock)
         )
         self.recording = Recording(max_samples=Recording.samples_for(len(vehicle_ids)))
+        self._record_due_s = math.nan
+        if self.vehicle_time:
+            self.agent_group.after_batch = self._record_at
         self.mission_t0_s: float | None = None
         self.lost: set[str] = set()
         self.events: list[str] = []
@@ -600,19 +603,34 @@ class Supervisor:
                     (0.0, 0.0), self._flags(k),
                 ))  # fmt: skip
 
+    def _record_at(self, now: float) -> None:
+        """Take the recording's sample if its tick (``record_hz`` of the runtime clock, from the
+        mission clock's start) has come by ``now``. Called by the agent group after each batch
+        (on the vehicles' time base: at the telemetry instant every agent just read, whatever
+        the load) and by :meth:`_record` (the wall time base, and while no agent runs)."""
+        if self.mission_t0_s is None:
+            return
+        period = 1.0 / self.record_hz
+        due = self._record_due_s
+        if due != due:
+            due = self.mission_t0_s
+        if now < due - 1e-4:
+            return
+        self._record_due_s = due + period * (math.floor((now + 1e-4 - due) / period) + 1)
+        if self.recording.due():
+            pos, eul = self._positions()
+            self.recording.append(
+                now - self.mission_t0_s, pos, eul, self._leader_ref(),
+                derived(self.plan).slots_m(now).copy(),
+            )  # fmt: skip
+
     async def _record(self) -> None:
         """The recording at ``record_hz`` of the runtime clock (vehicle time on that time base:
         a slow or fast vehicle clock gives the same samples per second of its own time)."""
         ticker = Ticker(self.record_hz, self.clock)
         while True:
             await ticker.wait()
-            if self.mission_t0_s is not None and self.recording.due():
-                pos, eul = self._positions()
-                now = self.clock.now_s()
-                self.recording.append(
-                    now - self.mission_t0_s, pos, eul, self._leader_ref(),
-                    derived(self.plan).slots_m(now).copy(),
-                )  # fmt: skip
+            self._record_at(self.clock.now_s())
 
     async def _telemetry(self) -> None:
         """Record at ``record_hz``; metrics at ``metrics_hz`` up to ``METRICS_FULL_N`` vehicles

@@ -47,7 +47,7 @@ from dataclasses import dataclass
 __all__ = ["SCAN_S", "SHARE_S", "STALE_S", "TOLERANCE_S", "VehicleClock", "VehicleSource"]
 
 #: a vehicle is live while its telemetry arrived within this wall time (s)
-STALE_S = 1.0
+STALE_S = 0.5
 #: a new vehicle within this (s) of an existing offset takes that offset (one simulator)
 SHARE_S = 0.1
 #: ``sleep_until`` wakes this close (s) before its deadline (telemetry stamps are 1 ms)

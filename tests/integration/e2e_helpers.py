@@ -6,6 +6,14 @@ Every networked run gets its own swarm name, its own UDP ports (vehiclesim vehic
 ``bind_base + i`` and sends to ``udp_base + i``, where the coordinator listens with
 ``udpin:127.0.0.1:<udp_base + i>``) and its own Zenoh endpoint on ``tcp/127.0.0.1:<free port>``
 with multicast and gossip scouting off, so concurrent runs (and other helpers' tests) never meet.
+
+Sim time (issue 11): a flight whose figures are asserted runs vehiclesim ``--sync-gcs`` (each
+telemetry tick waits for the coordinator's answers: :mod:`vehiclesim.sync`) against a coordinator
+on the vehicles' time base (``time_base = "vehicle"``: :mod:`coordinator.runtime.vehicleclock`),
+so the closed loop is the same sequence of states and setpoints on any machine at any load, and
+faster than real time where the machine allows (at most :data:`SYNC_MAX_SPEED`). A
+:class:`Probe` with ``sim_time=True`` then stamps what it records with the coordinator's clock
+(the messages' own ``stamp_s``), so durations measured from it are sim seconds too.
 """
 
 from __future__ import annotations
@@ -32,6 +40,10 @@ PY = sys.executable
 
 #: the paper's initial positions (NED, m): vehicle 1 ahead, 2 and 3 two metres behind
 PAPER_POSITIONS_NED_M = ((0.0, 0.1, 0.0), (-2.0, 0.5, 0.0), (-2.0, -0.5, 0.0))
+
+#: the ceiling of a synchronised flight's speed (sim seconds per wall second): free-running
+#: phases (on the ground, waiting for commands) do not take a whole core and flood the coordinator
+SYNC_MAX_SPEED = 4.0
 
 #: the compressed paper scenario: form at (0, 0), smooth ramp to (1.5, 0), hold
 SHORT_MISSION_STEPS = (
@@ -109,6 +121,7 @@ def write_swarm_files(
     altitude_m: float = 2.0,
     law: str = "A",
     sysid_base: int = 1,
+    time_base: str = "vehicle",
 ) -> SwarmFiles:
     """Swarm TOML (paper gains, free udpin ports), mission TOML and a listening Zenoh config."""
     directory.mkdir(parents=True, exist_ok=True)
@@ -124,6 +137,7 @@ def write_swarm_files(
         f'name = "{name}"',
         f"altitude_m = {altitude_m}",
         "rate_hz = 50",
+        f'time_base = "{time_base}"',
         "",
         "[graph]",
         f'kind = "{topology}"',
@@ -296,13 +310,20 @@ def processes() -> Iterator[ProcessGroup]:
 
 
 def vehiclesim_argv(
-    files: SwarmFiles, first: int = 0, count: int | None = None, autopilot: str | None = None
+    files: SwarmFiles,
+    first: int = 0,
+    count: int | None = None,
+    autopilot: str | None = None,
+    sync: bool = False,
 ) -> list[str]:
-    """``python -m vehiclesim`` for vehicles ``first .. first + count - 1`` of ``files``."""
+    """``python -m vehiclesim`` for vehicles ``first .. first + count - 1`` of ``files``; with
+    ``sync``, in step with the coordinator (``--sync-gcs``, at most ``SYNC_MAX_SPEED``)."""
     count = files.n - first if count is None else count
     positions = [list(p) for p in files.positions_ned_m[first : first + count]]
+    extra = ["--sync-gcs", "--realtime-factor", str(SYNC_MAX_SPEED)] if sync else []
     return [
-        PY, "-m", "vehiclesim", "--count", str(count), "--autopilot", autopilot or files.autopilot,
+        PY, "-m", "vehiclesim", *extra, "--count", str(count),
+        "--autopilot", autopilot or files.autopilot,
         "--sysid-base", str(files.sysid_base + first),
         "--remote-port-base", str(files.udp_base + first),
         "--bind-port-base", str(files.bind_base + first),
@@ -382,10 +403,17 @@ def wait_until(
 
 class Probe:
     """A Zenoh session of the test (its own asyncio loop on a thread) recording a swarm's
-    states, events and metrics, each stamped with ``time.monotonic()`` on arrival."""
+    states, events and metrics, each stamped with ``time.monotonic()`` on arrival, or with
+    ``sim_time`` with the message's own ``stamp_s`` (the coordinator's clock: sim time on the
+    vehicles' time base; :meth:`now` is then the newest stamp seen)."""
 
     def __init__(
-        self, swarm: str, zenoh_config: Path, states: bool = True, count_all: bool = False
+        self,
+        swarm: str,
+        zenoh_config: Path,
+        states: bool = True,
+        count_all: bool = False,
+        sim_time: bool = False,
     ) -> None:
         import asyncio
 
@@ -398,10 +426,27 @@ class Probe:
         self.states: list[tuple[float, object]] = []
         self.events: list[tuple[float, str]] = []
         self.metrics: list[tuple[float, object]] = []
+        self.sim_time = sim_time
+        self._newest_s = -math.inf
+        #: every event as (stamp, EventMsg)
+        self.event_msgs: list[tuple[float, object]] = []
+
+        def stamp(m: object) -> float:
+            if not sim_time:
+                return time.monotonic()
+            t = float(m.stamp_s)  # type: ignore[attr-defined]
+            self._newest_s = max(self._newest_s, t)
+            return t
+
+        def on_event(e: object) -> None:
+            t = stamp(e)
+            self.events.append((t, e.detail))  # type: ignore[attr-defined]
+            self.event_msgs.append((t, e))
+
         if states:
-            self.bus.subscribe_states(lambda m: self.states.append((time.monotonic(), m)))
-        self.bus.subscribe_events(lambda e: self.events.append((time.monotonic(), e.detail)))
-        self.bus.subscribe_metrics(lambda m: self.metrics.append((time.monotonic(), m)))
+            self.bus.subscribe_states(lambda m: self.states.append((stamp(m), m)))
+        self.bus.subscribe_events(on_event)
+        self.bus.subscribe_metrics(lambda m: self.metrics.append((stamp(m), m)))
         #: (arrival, key, payload bytes) of every sample under ``formup/<swarm>/**``
         self.samples: list[tuple[float, str, int]] = []
         if count_all:
@@ -412,6 +457,19 @@ class Probe:
                 )
 
             self._raw = self.bus.session.declare_subscriber(f"formup/{swarm}/**", count)
+
+    def now(self) -> float:
+        """The probe's clock: ``time.monotonic()``, or with ``sim_time`` the newest stamp seen."""
+        return self._newest_s if self.sim_time else time.monotonic()
+
+    def wait_sim(self, t_s: float, timeout_s: float = 60.0) -> None:
+        """Block until :meth:`now` has passed ``t_s`` and something was recorded
+        (AssertionError after ``timeout_s`` of wall time)."""
+        t_end = time.monotonic() + timeout_s
+        while not self.now() >= t_s or not math.isfinite(self.now()):
+            if time.monotonic() > t_end:
+                raise AssertionError(f"probe clock {self.now():.2f} s short of {t_s:.2f} s")
+            time.sleep(0.005)
 
     def event_time(self, pattern: str) -> float | None:
         rx = re.compile(pattern)
@@ -426,9 +484,13 @@ class Probe:
 
 @contextlib.contextmanager
 def probe(
-    swarm: str, zenoh_config: Path, states: bool = True, count_all: bool = False
+    swarm: str,
+    zenoh_config: Path,
+    states: bool = True,
+    count_all: bool = False,
+    sim_time: bool = False,
 ) -> Iterator[Probe]:
-    p = Probe(swarm, zenoh_config, states, count_all)
+    p = Probe(swarm, zenoh_config, states, count_all, sim_time)
     try:
         yield p
     finally:

@@ -3,14 +3,21 @@ coordinator run``/``agent`` processes on real Zenoh, the per-phase figures parse
 coordinator prints, and what the vehicles report afterwards through an independent pymavlink
 listener.
 
-The scenario is the paper's, compressed so that a run takes about 50 s of wall time: form the
+The scenario is the paper's, compressed to about 50 s of flight: form the
 triangle with the centroid at (0, 0) for 15 s, a smooth (quintic) ramp of the reference to
 (1.5, 0) over 10 s, hold 12 s. The ramp's peak speed (0.28 m/s) makes the formation lag by tens
 of centimetres while it moves (law A's consensus term acts through k_vel/k_pos ~ 3 s, the offline
 runner shows the same); the formation converges again within the hold.
 
-Every run has its own swarm name, UDP ports and Zenoh endpoint (tcp/127.0.0.1, scouting off),
-so the four configurations of the paper scenario fly concurrently in one fixture.
+Every run has its own swarm name, UDP ports and Zenoh endpoint (tcp/127.0.0.1, scouting off).
+One swarm flies at a time, never several in one test or fixture (issue 11).
+
+Sim time: the flights whose figures are compared (the four configurations of the paper scenario,
+against the offline runner) run vehiclesim ``--sync-gcs`` against a coordinator on the vehicles'
+time base (tests/integration/e2e_helpers.py), so their figures are the same on any machine at
+any load, and they fly faster than real time where the machine allows. A few flights stay in
+real time, one at a time (xdist group "realtime"), with bounds that hold with a CPU hog on one
+of two cores: one per autopilot personality, the distributed agents, the lost vehicle, Ctrl-C.
 """
 
 from __future__ import annotations
@@ -20,7 +27,7 @@ import math
 import os
 import signal
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,7 +38,6 @@ from .e2e_helpers import (
     PY,
     CountingRelay,
     PhaseRow,
-    Probe,
     SwarmFiles,
     latency_figures,
     parse_phase_table,
@@ -43,7 +49,8 @@ from .e2e_helpers import (
     write_zenoh_config,
 )
 
-# real-time flights share one xdist worker, one file after the other (CPU: 2 cores)
+# the sim-time flights of this module share one xdist worker (one module fixture); the real-time
+# ones are in the group "realtime" (one at a time, with test_mission_e2e's)
 pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
 
 #: the formation counts as formed below this (m): the offline runner's threshold
@@ -108,60 +115,67 @@ def _check_converged(f: Flight) -> None:
     assert max(r.max_tilt_rad for r in f.rows) < math.radians(15.0), (tag, "tilt beyond 15 deg")
 
 
-@pytest.fixture(scope="module")
-def flights(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[tuple[str, str], Flight]]:
-    """The four configurations {directed cycle, chain} x {PX4, ArduPilot}, flown concurrently."""
-    tmp = tmp_path_factory.mktemp("e2e-flights")
-    combos = [
-        ("directed_cycle", "px4"),
-        ("chain", "ardupilot"),
-        ("chain", "px4"),
-        ("directed_cycle", "ardupilot"),
-    ]
-    out: dict[tuple[str, str], Flight] = {}
-    with processes() as group, contextlib.ExitStack() as stack:
-        runs = []
+def _fly(tmp: Path, topology: str, autopilot: str, *, sync: bool, record: bool = False) -> Flight:
+    """One ``formup run`` of the short mission against one vehiclesim process: with ``sync``
+    in step with it (``--sync-gcs``, coordinator on vehicle time: the figures are the same on
+    any machine at any load), else both in real time."""
+    tag = f"{topology}-{autopilot}-{'sync' if sync else 'rt'}"
+    files = write_swarm_files(tmp, tag, topology=topology, autopilot=autopilot,
+                              steps=MISSIONS[topology])  # fmt: skip
+    rec = tmp / f"record-{tag}" if record else None
+    with processes() as group:
         t0 = time.monotonic()
-        for topo, ap in combos:
-            files = write_swarm_files(
-                tmp, f"{topo}-{ap}", topology=topo, autopilot=ap, steps=MISSIONS[topo]
-            )
-            sim = group.start(f"sim {topo}/{ap}", vehiclesim_argv(files))
-            runs.append((files, sim))
-        for _, sim in runs:
-            sim.wait_line("vehiclesim ready", 20.0)
-        started = []
-        record = {("directed_cycle", "px4"): tmp / "record-directed_cycle-px4"}
-        for files, _ in runs:
-            rec = record.get((files.topology, files.autopilot))
-            extra = ("--record", str(rec)) if rec is not None else ()
-            co = group.start(f"run {files.topology}/{files.autopilot}", run_argv(files, *extra))
-            started.append((files, co))
-        time.sleep(1.0)  # the coordinators' Zenoh sessions listen: connect the probes
-        probes: list[Probe] = [
-            stack.enter_context(probe(files.name, _probe_config(files, tmp), states=False))
-            for files, _ in started
-        ]
-        for (files, co), pr in zip(started, probes, strict=True):
-            rc = co.wait_exit(100.0)
-            med, mx = latency_figures(pr.metrics)
-            ages = [
-                a
-                for _, m in pr.metrics
-                for per in m.neighbour_age_s.values()  # type: ignore[attr-defined]
-                for a in per.values()
-                if math.isfinite(a)
-            ]
-            out[(files.topology, files.autopilot)] = Flight(
-                files, rc, co.text(), parse_phase_table(co.text()), med, mx,
-                max(ages) if ages else math.nan, time.monotonic() - t0,
-                record.get((files.topology, files.autopilot)),
-            )  # fmt: skip
-    for key, f in out.items():
-        print(f"\n{key}: wall {f.wall_s:.1f} s, loop latency median {f.latency_median_s * 1e3:.2f}"
-              f" ms max {f.latency_max_s * 1e3:.2f} ms, neighbour age max "
-              f"{f.neighbour_age_max_s * 1e3:.0f} ms\n{f.output[-1200:]}")  # fmt: skip
-    yield out
+        sim = group.start(f"sim {tag}", vehiclesim_argv(files, sync=sync))
+        sim.wait_line("vehiclesim ready", 20.0)
+        extra = ("--record", str(rec)) if rec is not None else ()
+        co = group.start(f"run {tag}", run_argv(files, *extra))
+        with probe(files.name, _probe_config(files, tmp), states=False) as pr:
+            rc = co.wait_exit(150.0)
+            wall = time.monotonic() - t0
+            metrics = list(pr.metrics)
+        group.close()
+        sim_out = sim.text()
+    ages = [
+        a
+        for _, m in metrics
+        for per in m.neighbour_age_s.values()  # type: ignore[attr-defined]
+        for a in per.values()
+        if math.isfinite(a)
+    ]
+    med, mx = latency_figures(metrics)
+    f = Flight(files, rc, co.text(), parse_phase_table(co.text()), med, mx,
+               max(ages) if ages else math.nan, wall, rec)  # fmt: skip
+    sync_line = next((ln for ln in sim_out.splitlines() if "sync:" in ln), "")
+    print(f"\n{tag}: wall {wall:.1f} s, neighbour age max {f.neighbour_age_max_s * 1e3:.0f} ms "
+          f"(clock time); {sync_line}\n{f.output[-900:]}")  # fmt: skip
+    return f
+
+
+#: the paper scenario's configurations flown on sim time (each alone, one after the other)
+SYNC_COMBOS = [
+    ("directed_cycle", "px4"),
+    ("chain", "ardupilot"),
+    ("chain", "px4"),
+    ("directed_cycle", "ardupilot"),
+]
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str, str], Flight]:
+    """``flights(topology, autopilot)``: that configuration flown on sim time the first time it
+    is asked for (one swarm at a time, never several at once), the same Flight afterwards; the
+    directed cycle with PX4 runs ``--record``."""
+    tmp = tmp_path_factory.mktemp("e2e-flights")
+    done: dict[tuple[str, str], Flight] = {}
+
+    def get(topology: str, autopilot: str) -> Flight:
+        key = (topology, autopilot)
+        if key not in done:
+            done[key] = _fly(tmp, topology, autopilot, sync=True,
+                             record=key == ("directed_cycle", "px4"))  # fmt: skip
+        return done[key]
+
+    return get
 
 
 # ---------------------------------------------------------------------------------------------
@@ -169,36 +183,38 @@ def flights(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[tuple[str
 
 
 @pytest.mark.timeout(150)
-@pytest.mark.parametrize(
-    "topology,autopilot",
-    [
-        ("directed_cycle", "px4"),
-        ("chain", "ardupilot"),
-        ("chain", "px4"),
-        ("directed_cycle", "ardupilot"),
-    ],
-)
+@pytest.mark.parametrize("topology,autopilot", SYNC_COMBOS)
 def test_paper_scenario_converges_over_udp_and_zenoh(
-    flights: dict[tuple[str, str], Flight], topology: str, autopilot: str
+    flights: Callable[[str, str], Flight], topology: str, autopilot: str
 ) -> None:
-    f = flights[(topology, autopilot)]
+    """On sim time (vehiclesim in step with the coordinator on vehicle time): formed in the
+    form and hold phases, the ramp tracked, no pair closer than 0.5 m; and faster than real
+    time where the machine allows (the mission's 37 s and the take-off and landing in less
+    wall time is not asserted: that is the machine's business)."""
+    f = flights(topology, autopilot)
     _check_converged(f)
-    # the 2-core machine kept up with four swarms at once: the state-in -> setpoint-out latency
-    # stays far below one 20 ms law period, and neighbours' states are fresh (< 0.5 s STALE_S)
-    # (the latency runs from the newest telemetry's arrival, itself 50 Hz and asynchronous to the
-    # 50 Hz tick, to the setpoint's send: 0..20 ms by construction, more only when late)
-    # (bound 50 ms: the suite runs other tests in parallel workers on the same 2 cores)
-    assert f.latency_max_s < 0.050, f.latency_max_s
+    # neighbours' states are fresh on the coordinator's clock (< 0.5 s STALE_S of sim time)
     assert f.neighbour_age_max_s < 0.4, f.neighbour_age_max_s
-    assert f.wall_s < 90.0
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.xdist_group("realtime")
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_paper_scenario_converges_in_real_time(tmp_path: Path, autopilot: str) -> None:
+    """The real thing, in real time (vehiclesim paced by the wall clock, the coordinator on the
+    vehicles' time base): the same convergence as on sim time, one flight per autopilot
+    personality, one at a time (xdist group "realtime"); bounds that hold with a CPU hog on one
+    of two cores."""
+    f = _fly(tmp_path, "directed_cycle", autopilot, sync=False)
+    _check_converged(f)
 
 
 def test_formup_run_record_writes_the_flights_recording(
-    flights: dict[tuple[str, str], Flight],
+    flights: Callable[[str, str], Flight],
 ) -> None:
     """``formup run --record DIR``: DIR/flight.npz and DIR/flight.csv hold the 20 Hz recording of
     the networked flight, whose errors agree with the per-phase table printed by the same run."""
-    f = flights[("directed_cycle", "px4")]
+    f = flights("directed_cycle", "px4")
     assert f.record_dir is not None
     assert f"wrote {f.record_dir / 'flight.npz'}" in f.output
     d = np.load(f.record_dir / "flight.npz")
@@ -207,7 +223,11 @@ def test_formup_run_record_writes_the_flights_recording(
     assert pos.shape == (len(t), n, 3) and d["slots_m"].shape == (len(t), n, 2)
     assert form.shape == (len(t), n) and cm.shape == (len(t),) and int(d["stride"]) == 1
     dt = np.diff(t)
-    assert np.all(dt > 0) and abs(float(np.median(dt)) - 0.05) < 0.005  # 20 Hz, mission time
+    # 20 Hz of mission time: on the vehicles' time base each sample is taken at the first
+    # telemetry instant (50 Hz: a 20 ms grid) at or after its tick, 40 or 60 ms apart
+    flying = t[1:] < f.rows[-1].t1_s  # the mission's steps (the agents fly; then the landing)
+    assert np.all(dt > 0) and abs(float(np.mean(dt[flying])) - 0.05) < 0.002, dt
+    assert float(np.max(dt[flying])) <= 0.0601, dt
     # the mission's 37 s are all there (it lands after the last step)
     assert t[0] < 0.5 and t[-1] > 36.0, (t[0], t[-1])
     hold = f.rows[-1]  # the table's last phase (its times printed to 0.1 s)
@@ -255,9 +275,9 @@ TOL_MAX_M = 0.05
 TOL_FORMED_S = 1.5
 
 
-@pytest.mark.timeout(150)
+@pytest.mark.timeout(400)
 def test_networked_per_phase_figures_match_the_offline_runner(
-    flights: dict[tuple[str, str], Flight],
+    flights: Callable[[str, str], Flight],
 ) -> None:
     """Each phase's figures of the networked run are within a few cm of
     ``coordinator.offline.simulate`` on the same mission file.
@@ -277,7 +297,8 @@ def test_networked_per_phase_figures_match_the_offline_runner(
     5 cm moves the crossing by ~0.4 s). The absolute differences measured are printed.
     """
     worst: dict[str, float] = {}
-    for key, f in flights.items():
+    for key in SYNC_COMBOS:
+        f = flights(*key)
         assert f.rc == 0 and len(f.rows) == 3, f.output[-2000:]
         off = _offline_rows(f.files.mission)
         assert [r.label for r in off] == [r.label for r in f.rows]
@@ -411,6 +432,7 @@ def distributed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Distribute
 
 
 @pytest.mark.timeout(150)
+@pytest.mark.xdist_group("realtime")
 def test_distributed_agents_converge_through_zenoh_only(distributed: Distributed) -> None:
     """Three `formup agent` processes, one per vehicle, reaching each other only through a
     Zenoh router (client mode, no scouting): same convergence as the single-process run."""
@@ -435,6 +457,7 @@ def test_distributed_agents_converge_through_zenoh_only(distributed: Distributed
 
 
 @pytest.mark.timeout(150)
+@pytest.mark.xdist_group("realtime")
 def test_a_follower_process_receives_only_its_in_neighbours_states(
     distributed: Distributed,
 ) -> None:
@@ -488,10 +511,12 @@ LONG_HOLD = (
 
 
 @pytest.mark.timeout(90)
+@pytest.mark.xdist_group("realtime")
 def test_a_vehicle_that_stops_answering_is_reported_lost_within_2_s(tmp_path: Path) -> None:
     """Vehicle 3 flies from its own vehiclesim process; SIGSTOP it mid-flight: ``formup run``
-    prints, and publishes on Zenoh, "vehicle 3: LOST" less than 2 s after the SIGSTOP."""
-    files = write_swarm_files(tmp_path, "lost", steps=LONG_HOLD)
+    prints, and publishes on Zenoh, "vehicle 3: LOST" less than 2 s after the SIGSTOP (link
+    liveness: the wall clock, in real time)."""
+    files = write_swarm_files(tmp_path, "lost", steps=LONG_HOLD, time_base="wall")
     with (
         processes() as group,
         probe(files.name, _probe_config(files, tmp_path), states=False) as pr,
@@ -574,22 +599,35 @@ def _listen_vehicle(port: int, sysid: int, duration_s: float = 3.0) -> dict[str,
 
 
 @pytest.mark.timeout(120)
-def test_ctrl_c_lands_every_vehicle_and_exits_0(tmp_path: Path) -> None:
-    """SIGINT to ``formup run`` mid-flight (a PX4 swarm and an ArduPilot swarm at once): it
-    exits 0 after every vehicle reports landed; a pymavlink listener then sees each vehicle on
-    the ground (EXTENDED_SYS_STATE ON_GROUND, LOCAL_POSITION_NED down ~ 0) and disarmed."""
+@pytest.mark.parametrize(
+    "autopilot,sync",
+    [
+        pytest.param("px4", False, marks=pytest.mark.xdist_group("realtime"), id="px4-realtime"),
+        pytest.param("ardupilot", True, id="ardupilot-simtime"),
+    ],
+)
+def test_ctrl_c_lands_every_vehicle_and_exits_0(tmp_path: Path, autopilot: str, sync: bool) -> None:
+    """SIGINT to ``formup run`` mid-flight (one swarm: PX4 in real time, ArduPilot on sim
+    time): it exits 0 after every vehicle reports landed; a pymavlink listener then sees each
+    vehicle on the ground (EXTENDED_SYS_STATE ON_GROUND, LOCAL_POSITION_NED down ~ 0) and
+    disarmed."""
     from pymavlink import mavutil
 
-    runs = [write_swarm_files(tmp_path, f"ctrlc-{ap}", autopilot=ap, steps=LONG_HOLD)
-            for ap in ("px4", "ardupilot")]  # fmt: skip
+    runs = [write_swarm_files(tmp_path, f"ctrlc-{autopilot}", autopilot=autopilot,
+                              steps=LONG_HOLD)]  # fmt: skip
     with processes() as group:
-        sims = [group.start(f"sim {f.autopilot}", vehiclesim_argv(f)) for f in runs]
+        sims = [group.start(f"sim {f.autopilot}", vehiclesim_argv(f, sync=sync)) for f in runs]
         for s in sims:
             s.wait_line("vehiclesim ready", 15.0)
         cos = [group.start(f"run {f.autopilot}", run_argv(f)) for f in runs]
         for co in cos:
-            t_clock = co.wait_line("mission clock started", 40.0)
-        time.sleep(max(0.0, t_clock + 4.0 - time.monotonic()))
+            co.wait_line(r"step \S+: running: 1 form", 60.0)
+        if sync:  # 4 s into the form phase, on the coordinator's clock
+            with probe(runs[0].name, _probe_config(runs[0], tmp_path), sim_time=True) as pr:
+                pr.wait_sim(-1e300, 20.0)  # the first state in
+                pr.wait_sim(pr.now() + 4.0, 30.0)
+        else:
+            time.sleep(4.0)
         t_int = {}
         for co in cos:
             assert co.popen.poll() is None
