@@ -5,10 +5,13 @@ Every scenario starts ``python -m vehiclesim`` (three PX4 vehicles at the paper'
 ``python -m coordinator run --swarm S --no-takeoff`` (process A: it connects, waits for steps);
 steps then come from a second process (``formup mission run``, ``formup cmd``) or from the Python
 API in the test process. A :class:`~tests.integration.e2e_helpers.Probe` records what the swarm
-publishes on Zenoh (states, events, metrics), stamped on arrival with ``time.monotonic()``.
+publishes on Zenoh (states, events, metrics), stamped with the coordinator's clock.
 
-The scenarios run concurrently: a module fixture starts each one on its own thread (own swarm
-name, UDP ports and Zenoh endpoint), and each test checks its scenario's record.
+Sim time (issue 11): vehiclesim runs ``--sync-gcs`` and the coordinator on the vehicles' time
+base, so every duration asserted here (a step's, a reshape's, a wait's timeout) is sim seconds,
+the same on any machine at any load. One scenario flies at a time: a module fixture runs each
+the first time a test asks for it (own swarm name, UDP ports and Zenoh endpoint), and each test
+checks its scenario's record.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ import signal
 import threading
 import time
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -98,9 +101,9 @@ def _cmd_argv(files: SwarmFiles, cfg: Path, *step: str) -> list[str]:
 
 
 def _start_swarm(group: ProcessGroup, files: SwarmFiles) -> Proc:
-    """vehiclesim + ``formup run --no-takeoff``; returns the coordinator once every vehicle is
-    connected (it then waits for steps)."""
-    sim = group.start(f"sim {files.name}", vehiclesim_argv(files))
+    """vehiclesim (in step with the coordinator) + ``formup run --no-takeoff``; returns the
+    coordinator once every vehicle is connected (it then waits for steps)."""
+    sim = group.start(f"sim {files.name}", vehiclesim_argv(files, sync=True))
     sim.wait_line("vehiclesim ready", 20.0)
     co = group.start(f"run {files.name}", _coordinator_argv(files))
     for k in range(1, files.n + 1):
@@ -154,16 +157,27 @@ def _final_flags(pr: Probe, ids: list[str], after_s: float) -> dict[str, int]:
 
 
 def _wait_grounded(pr: Probe, ids: list[str], timeout_s: float) -> dict[str, int]:
-    """Wait until every vehicle's latest state is LANDED and disarmed; the flags seen."""
+    """Wait (``timeout_s`` of wall time at most) until every vehicle's latest state (of the last
+    second of the probe's clock) is LANDED and disarmed; the flags seen."""
     t_end = time.monotonic() + timeout_s
     while True:
-        now = time.monotonic()
-        flags = _final_flags(pr, ids, now - 1.0)
+        flags = _final_flags(pr, ids, pr.now() - 1.0)
         if len(flags) == len(ids) and all(f & LANDED and not f & ARMED for f in flags.values()):
             return flags
-        if now > t_end:
+        if time.monotonic() > t_end:
             return flags
         time.sleep(0.1)
+
+
+def _event_at(events: list[tuple[float, Any]], state: str, detail: str, after_s: float = -1e300,
+              ) -> float:  # fmt: skip
+    """The stamp (coordinator clock) of the first event in ``state`` whose detail matches the
+    regex ``detail``, after ``after_s``."""
+    rx = re.compile(detail)
+    for t, ev in events:
+        if ev.state == state and t > after_s and rx.search(ev.detail):
+            return t
+    raise AssertionError(f"no {state} event {detail!r}: {[(e.state, e.detail) for _, e in events]}")
 
 
 def _stop(co: Proc, timeout_s: float = 30.0) -> int:
@@ -205,12 +219,15 @@ def scenario_mission(tmp: Path, r: Result) -> None:
     files = write_swarm_files(tmp, "m1")
     mission = write_mission(tmp / "mission-m1-run.toml", files.swarm.name, MISSION_1, "m1")
     ids = [str(k) for k in range(1, files.n + 1)]
-    with processes() as group, probe(files.name, _peer_config(files, tmp, "probe")) as pr:
+    with (
+        processes() as group,
+        probe(files.name, _peer_config(files, tmp, "probe"), sim_time=True) as pr,
+    ):
         co, b = _run_mission(group, files, tmp, mission, r)
         r.figures["grounded"] = _wait_grounded(pr, ids, 10.0)
         r.figures["rc_a"] = _stop(co)
         r.outputs = {"a": co.text(), "b": b.text()}
-        r.figures["b_lines"] = list(b.lines)
+        r.figures["events"] = list(pr.event_msgs)
         r.figures["states"] = list(pr.states)
         r.figures["metrics"] = list(pr.metrics)
 
@@ -220,24 +237,33 @@ def scenario_guard(tmp: Path, r: Result) -> None:
     files = write_swarm_files(tmp, "m2")
     mission = write_mission(tmp / "mission-m2-run.toml", files.swarm.name, MISSION_2, "m2")
     ids = [str(k) for k in range(1, files.n + 1)]
-    with processes() as group, probe(files.name, _peer_config(files, tmp, "probe")) as pr:
+    with (
+        processes() as group,
+        probe(files.name, _peer_config(files, tmp, "probe"), sim_time=True) as pr,
+    ):
         co, b = _run_mission(group, files, tmp, mission, r)
-        r.figures["t_b_exit"] = time.monotonic()
         r.figures["grounded"] = _wait_grounded(pr, ids, 10.0)
         r.figures["rc_a"] = _stop(co)
         r.outputs = {"a": co.text(), "b": b.text()}
-        r.figures["b_lines"] = list(b.lines)
+        r.figures["events"] = list(pr.event_msgs)
         r.figures["states"] = list(pr.states)
 
 
-async def _api_flight(files: SwarmFiles, cfg: Path, r: Result) -> None:
+async def _sim_sleep(pr: Probe, dt_s: float) -> None:
+    """Wait ``dt_s`` seconds of the swarm's clock (as the probe sees it)."""
+    t = pr.now() + dt_s
+    while pr.now() < t:
+        await asyncio.sleep(0.005)
+
+
+async def _api_flight(files: SwarmFiles, cfg: Path, r: Result, pr: Probe) -> None:
     from coordinator.mission import steps as s
     from coordinator.mission.api import StepFailedError, Swarm
 
-    log: list[tuple[float, str, str, Any]] = []  # (arrival, tag, state, EventMsg)
+    log: list[tuple[float, str, str, Any]] = []  # (stamp, tag, state, EventMsg)
 
     def on(tag: str) -> Callable[[Any], None]:
-        return lambda ev: log.append((time.monotonic(), tag, ev.state, ev))
+        return lambda ev: log.append((ev.stamp_s, tag, ev.state, ev))
 
     async with await Swarm.connect(files.name, cfg) as swarm:
         await asyncio.sleep(0.5)  # the session reaches the coordinator before the first put
@@ -250,9 +276,9 @@ async def _api_flight(files: SwarmFiles, cfg: Path, r: Result) -> None:
         move2 = asyncio.create_task(swarm.send(s.MoveTo((1.5, 0.0), 12.0), on_event=on("move2")))
         while not any(tag == "move2" and st == "running" for _, tag, st, _ in log):
             await asyncio.sleep(0.02)
-        await asyncio.sleep(2.0)
+        await _sim_sleep(pr, 2.0)
         hold2 = await swarm.send(s.Hold(None), on_event=on("hold"))
-        await asyncio.sleep(2.0)  # the reference stays where the hold froze it
+        await _sim_sleep(pr, 2.0)  # the reference stays where the hold froze it
         try:
             await move2
             r.figures["move2_error"] = None
@@ -267,10 +293,13 @@ def scenario_queue(tmp: Path, r: Result) -> None:
     """3. queueing and preemption through the Python API in the test process."""
     files = write_swarm_files(tmp, "m3")
     ids = [str(k) for k in range(1, files.n + 1)]
-    with processes() as group, probe(files.name, _peer_config(files, tmp, "probe")) as pr:
+    with (
+        processes() as group,
+        probe(files.name, _peer_config(files, tmp, "probe"), sim_time=True) as pr,
+    ):
         r.groups.append(group)
         co = _start_swarm(group, files)
-        asyncio.run(_api_flight(files, _peer_config(files, tmp, "api"), r))
+        asyncio.run(_api_flight(files, _peer_config(files, tmp, "api"), r, pr))
         r.figures["metrics"] = list(pr.metrics)
         r.figures["grounded"] = _wait_grounded(pr, ids, 10.0)
         r.figures["rc_a"] = _stop(co)
@@ -295,7 +324,10 @@ def scenario_reject_and_land(tmp: Path, r: Result) -> None:
     files = write_swarm_files(tmp, "m45")
     ids = [str(k) for k in range(1, files.n + 1)]
     cfg = _peer_config(files, tmp, "cmd")
-    with processes() as group, probe(files.name, _peer_config(files, tmp, "probe")) as pr:
+    with (
+        processes() as group,
+        probe(files.name, _peer_config(files, tmp, "probe"), sim_time=True) as pr,
+    ):
         r.groups.append(group)
         co = _start_swarm(group, files)
 
@@ -343,27 +375,22 @@ def _run(fn: Callable[[Path, Result], None], tmp: Path, r: Result) -> None:
 
 
 @pytest.fixture(scope="module")
-def scenarios(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Result]]:
-    """Start every scenario at once (threads); each test waits for its own."""
-    results = {k: Result() for k in SCENARIOS}
-    threads = []
-    for k, fn in SCENARIOS.items():
-        tmp = tmp_path_factory.mktemp(f"mission-e2e-{k}")
-        th = threading.Thread(target=_run, args=(fn, tmp, results[k]), daemon=True, name=k)
-        th.start()
-        threads.append(th)
-    yield results
-    for r in results.values():  # a scenario still running (a test timed out): stop it
-        if not r.done.is_set():
-            for g in r.groups:
-                g.close(grace_s=2.0)
-    for th in threads:
-        th.join(30.0)
+def scenarios(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str], Result]:
+    """``scenarios(key)``: that scenario run the first time a test asks for it (one swarm at a
+    time, never several at once), its Result afterwards."""
+    results: dict[str, Result] = {}
+
+    def get(key: str) -> Result:
+        if key not in results:
+            r = results[key] = Result()
+            _run(SCENARIOS[key], tmp_path_factory.mktemp(f"mission-e2e-{key}"), r)
+        return results[key]
+
+    return get
 
 
-def _result(scenarios: dict[str, Result], key: str, timeout_s: float = 170.0) -> Result:
-    r = scenarios[key]
-    assert r.done.wait(timeout_s), f"scenario {key} did not finish in {timeout_s} s"
+def _result(scenarios: Callable[[str], Result], key: str) -> Result:
+    r = scenarios(key)
     for name, out in r.outputs.items():
         print(f"\n--- {key}: process {name} ---\n{out[-2500:]}")
     assert not r.error, r.error
@@ -376,7 +403,9 @@ def _result(scenarios: dict[str, Result], key: str, timeout_s: float = 170.0) ->
 
 
 @pytest.mark.timeout(200)
-def test_mission_from_a_second_process_flies_every_phase(scenarios: dict[str, Result]) -> None:
+def test_mission_from_a_second_process_flies_every_phase(
+    scenarios: Callable[[str], Result],
+) -> None:
     """``formup mission run`` (B) drives ``formup run --no-takeoff`` (A): B exits 0 after
     printing each step's running and done; the centroid reaches the move's end point; the
     reshape to a line takes about its transition_s; every vehicle lands."""
@@ -388,18 +417,18 @@ def test_mission_from_a_second_process_flies_every_phase(scenarios: dict[str, Re
         assert re.search(rf"\] {label}: running", out_b), (label, out_b)
         assert re.search(rf"\] {label}: done", out_b), (label, out_b)
     assert "8 steps done" in out_b, out_b
-    b_lines: list[tuple[float, str]] = f["b_lines"]
+    events: list[tuple[float, Any]] = f["events"]
 
-    def at(pattern: str) -> float:
-        return next(t for t, line in b_lines if re.search(pattern, line))
+    def at(state: str, label: str) -> float:
+        return _event_at(events, state, rf"^{label} (started|done)$")
 
     ids = ["1", "2", "3"]
     by = _states_by_vehicle(f["states"])
     # every vehicle at the take-off altitude (2 m) when the takeoff is done
-    t_takeoff = at(r"\] 2 takeoff: done")
+    t_takeoff = at("done", "2 takeoff")
     alts = [-_last_before(by[v], t_takeoff).pos_ned_m[2] for v in ids]
     # the centroid after the wait: within 10 cm of the move's end point
-    t_wait_done = at(r"\] 5 wait: done")
+    t_wait_done = at("done", "5 wait")
     x = _positions_at(by, ids, t_wait_done + 0.1)
     assert x is not None
     cm_err = float(np.linalg.norm(x.mean(axis=0) - np.array(MOVE_END_M)))
@@ -407,14 +436,14 @@ def test_mission_from_a_second_process_flies_every_phase(scenarios: dict[str, Re
     cm_pub = next(m.centroid_m for t, m in f["metrics"] if t > t_wait_done + 0.1)
     cm_pub_diff = float(np.linalg.norm(np.array(cm_pub) - x.mean(axis=0)))
     # ...and it stayed there during the reshape (the reference is held)
-    t_form_run, t_form_done = at(r"\] 6 form: running"), at(r"\] 6 form: done")
+    t_form_run, t_form_done = at("running", "6 form"), at("done", "6 form")
     cm_reshape = [
         float(np.linalg.norm(xx.mean(axis=0) - np.array(MOVE_END_M)))
         for t in np.arange(t_form_run, t_form_done, 0.25)
         if (xx := _positions_at(by, ids, float(t))) is not None
     ]
     # the move: the centroid leaves the start and moves towards the end point during it
-    t_move_run, t_move_done = at(r"\] 4 move: running"), at(r"\] 4 move: done")
+    t_move_run, t_move_done = at("running", "4 move"), at("done", "4 move")
     x0, x1 = _positions_at(by, ids, t_move_run), _positions_at(by, ids, t_move_done)
     assert x0 is not None and x1 is not None
     d0 = float(np.linalg.norm(x0.mean(axis=0) - np.array(MOVE_END_M)))
@@ -451,7 +480,7 @@ def test_mission_from_a_second_process_flies_every_phase(scenarios: dict[str, Re
     t90 = float(grid[np.argmax(e < 0.1 * e0)] - t_form_run) if np.any(e < 0.1 * e0) else math.inf
     lag_max = float(np.nanmax(e_cmd))
     # the vehicles land
-    land_t = at(r"\] 8 land: done")
+    land_t = at("done", "8 land")
     last = {v: by[v][-1][1] for v in ids}
     print(f"move: centroid {d0:.2f} m from the end point at its start, {d1:.3f} m at its end; "
           f"after the wait {cm_err * 100:.1f} cm; during the reshape max "
@@ -496,20 +525,20 @@ def test_mission_from_a_second_process_flies_every_phase(scenarios: dict[str, Re
 
 
 @pytest.mark.timeout(200)
-def test_a_wait_that_times_out_lands_with_its_reason(scenarios: dict[str, Result]) -> None:
+def test_a_wait_that_times_out_lands_with_its_reason(scenarios: Callable[[str], Result]) -> None:
     """wait formation_below 0.001 m, timeout 3 s, policy land: the step fails with its reason
     (B exits 1 and prints it), every vehicle has landed, the later hold never ran."""
     r = _result(scenarios, "guard")
     f = r.figures
     out_b = r.outputs["b"]
-    b_lines: list[tuple[float, str]] = f["b_lines"]
+    events: list[tuple[float, Any]] = f["events"]
     assert f["rc_b"] == 1, out_b
     reason = "formation_below < 0.001 m: not within 3 s"
     assert f"] 3 wait: failed {reason}" in out_b, out_b
     assert out_b.splitlines()[-1] == f"mission 'm2': wait failed: {reason}", out_b
     assert "4 hold: running" not in out_b, out_b
-    t_run = next(t for t, line in b_lines if "3 wait: running" in line)
-    t_fail = next(t for t, line in b_lines if "3 wait: failed" in line)
+    t_run = _event_at(events, "running", r"^3 wait started$")
+    t_fail = _event_at(events, "failed", re.escape(reason), t_run)
     ids = ["1", "2", "3"]
     by = _states_by_vehicle(f["states"])
     # the policy landed the swarm before the step reported its failure
@@ -537,7 +566,7 @@ def _last_before(seq: list[tuple[float, Any]], t: float) -> Any:
 
 
 @pytest.mark.timeout(200)
-def test_steps_queue_and_hold_preempts(scenarios: dict[str, Result]) -> None:
+def test_steps_queue_and_hold_preempts(scenarios: Callable[[str], Result]) -> None:
     """Through the Python API: a move sent during a 6 s hold is accepted with its queue
     position and runs once the hold is done; an indefinite hold sent while a move runs ends the
     move with "failed: preempted" and runs at once."""
@@ -614,7 +643,7 @@ def test_steps_queue_and_hold_preempts(scenarios: dict[str, Result]) -> None:
 
 
 @pytest.mark.timeout(200)
-def test_steps_the_swarm_cannot_do_are_rejected(scenarios: dict[str, Result]) -> None:
+def test_steps_the_swarm_cannot_do_are_rejected(scenarios: Callable[[str], Result]) -> None:
     """``formup cmd leader 9`` (no vehicle 9) exits 1 with a one-line reason; a form with an
     unknown shape is rejected by the coordinator, the reason naming the field."""
     r = _result(scenarios, "reject_land")
@@ -632,7 +661,7 @@ def test_steps_the_swarm_cannot_do_are_rejected(scenarios: dict[str, Result]) ->
 
 
 @pytest.mark.timeout(200)
-def test_formup_cmd_land_in_flight_lands_every_vehicle(scenarios: dict[str, Result]) -> None:
+def test_formup_cmd_land_in_flight_lands_every_vehicle(scenarios: Callable[[str], Result]) -> None:
     """arm, takeoff and a 20 s move by ``formup cmd``; ``formup cmd land`` while the move runs:
     the move's ``formup cmd`` exits 1 (preempted), the land's exits 0 once every vehicle is
     down, and they report LANDED and disarmed."""
