@@ -49,8 +49,8 @@ from .e2e_helpers import (
     write_zenoh_config,
 )
 
-# real-time flights share one xdist worker, one file after the other (CPU: 2 cores)
-pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
+# the scenarios share one xdist worker (one module fixture), beside the sim-time flights of test_e2e
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("missions")]
 
 ARMED, LANDED = int(StateFlags.ARMED), int(StateFlags.LANDED)
 
