@@ -118,8 +118,17 @@ def _check_converged(f: Flight) -> None:
 def _fly(tmp: Path, topology: str, autopilot: str, *, sync: bool, record: bool = False) -> Flight:
     """One ``formup run`` of the short mission against one vehiclesim process: with ``sync``
     in step with it (``--sync-gcs``, coordinator on vehicle time: the figures are the same on
-    any machine at any load), else both in real time."""
-    tag = f"{topology}-{autopilot}-{'sync' if sync else 'rt'}"
+    any machine at any load), else both in real time. Flown again (new ports) when a port
+    chosen free was taken by another process before the coordinator bound it."""
+    f = _fly_once(tmp, topology, autopilot, sync=sync, record=record)
+    if f.rc != 0 and "PortInUse" in f.output:
+        f = _fly_once(tmp, topology, autopilot, sync=sync, record=record, attempt=2)
+    return f
+
+
+def _fly_once(tmp: Path, topology: str, autopilot: str, *, sync: bool, record: bool,
+              attempt: int = 1) -> Flight:  # fmt: skip
+    tag = f"{topology}-{autopilot}-{'sync' if sync else 'rt'}" + ("" if attempt == 1 else "-2")
     files = write_swarm_files(tmp, tag, topology=topology, autopilot=autopilot,
                               steps=MISSIONS[topology])  # fmt: skip
     rec = tmp / f"record-{tag}" if record else None
