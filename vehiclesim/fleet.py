@@ -27,6 +27,9 @@ tells them apart.
 
 :meth:`Fleet.run` paces the ticks against the wall clock scaled by ``realtime_factor``;
 ``lockstep=True`` runs them back to back (sim time only). Tests drive :meth:`Fleet.step` directly.
+``sync_gcs=True`` runs the lockstep loop in step with the ground station: after a tick that sent
+telemetry, :class:`vehiclesim.sync.SyncGate` holds the next until the flying vehicles' answers are
+in (the one hook: the end of :meth:`Fleet._tick`).
 """
 
 from __future__ import annotations
