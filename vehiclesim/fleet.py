@@ -29,11 +29,15 @@ tells them apart.
 absolute schedule (a late tick never shifts it) and reports how well it keeps it
 (:mod:`vehiclesim.realtime`); ``lockstep=True`` runs them back to back (sim time only). Tests
 drive :meth:`Fleet.step` directly, or :meth:`Fleet.run` on a clock of their own.
+``sync_gcs=True`` runs the lockstep loop in step with the ground station: after a tick that sent
+telemetry, :class:`vehiclesim.sync.SyncGate` holds the next until the flying vehicles' answers are
+in (the one hook: the end of :meth:`Fleet._tick`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import select
@@ -56,6 +60,7 @@ from vehiclesim.endpoint import GCS_REMOTE, Endpoint, GcsLinks
 from vehiclesim.params import InnerLoopGains, VehicleParams
 from vehiclesim.position import position_hold
 from vehiclesim.realtime import STATUS_INTERVAL_S, Clock, RealTimeStatus, WallClock
+from vehiclesim.sync import SyncGate
 
 log = logging.getLogger("vehiclesim")
 
@@ -114,6 +119,12 @@ class FleetConfig:
     # 0: ephemeral ports) and sends to gcs_remote (127.0.0.1:14550); None: no GCS link
     gcs_bind_port_base: int | None = None
     gcs_remote: tuple[str, int] = GCS_REMOTE
+    # in step with the ground station (vehiclesim.sync): the lockstep loop, each tick after
+    # telemetry held until the flying vehicles' answers are in (at most sync_timeout_s of wall
+    # time), at most sync_max_speed times real time
+    sync_gcs: bool = False
+    sync_timeout_s: float = 0.5
+    sync_max_speed: float = math.inf
 
     def sysid(self, i: int) -> int:
         """System id of vehicle ``i`` (1..254, wrapping past 254: MAVLink keeps 255 for ground
@@ -136,6 +147,8 @@ class Fleet:
     """N vehicles with their sockets (see the module docstring)."""
 
     def __init__(self, config: FleetConfig) -> None:
+        if config.sync_gcs and not config.lockstep:  # the gate paces it (vehiclesim.sync)
+            config = dataclasses.replace(config, lockstep=True)
         self.config = config
         n = config.count
         self.n = n
@@ -263,6 +276,10 @@ class Fleet:
         self._overshoot_s = 85e-6  # how late a sleep wakes (measured as the fleet runs)
         for i in range(n):
             self._refresh_status(i)
+        self.sync: SyncGate | None = None
+        if config.sync_gcs:
+            self.sync = SyncGate(self, config.sync_timeout_s, config.sync_max_speed)
+            self.sync.attach()
 
     # ------------------------------------------------------------------ sockets
     def _gcs_links(self) -> GcsLinks:
@@ -369,6 +386,8 @@ class Fleet:
         self._send_telemetry(self.now_s)
         if self.gcs is not None:
             self.gcs.tick(self.now_s)
+        if self.sync is not None:
+            self.sync.after_tick()
         if self.now_s >= self._next_report_s:
             self._report()
             self._next_report_s += self.config.report_interval_s

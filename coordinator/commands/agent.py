@@ -21,6 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--topology", help="override the swarm's graph kind")
     swarmrun.add_record_argument(parser)
     swarmrun.add_bus_arguments(parser)
+    swarmrun.add_time_base_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -35,7 +36,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         rec = swarmrun.start_recording(swarm, args, bus=False)  # its links' tlogs
         sup = swarmrun.build_supervisor(swarm, mission, args.vehicle, bus, args.law, args.topology,
-                                        on_link=rec.on_link if rec else None)  # fmt: skip
+                                        on_link=rec.on_link if rec else None,
+                                        time_base=args.time_base)  # fmt: skip
         asyncio.run(swarmrun.fly(sup))
     finally:
         swarmrun.finish_recording(rec, None)

@@ -19,6 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="connect and wait for arm/takeoff commands (formup cmd, dashboard)",
     )
     swarmrun.add_record_argument(parser)
+    swarmrun.add_time_base_argument(parser)
     swarmrun.add_bus_arguments(parser)
 
 
@@ -30,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
         rec = swarmrun.start_recording(swarm, args)
         sup = swarmrun.build_supervisor(
             swarm, mission, None, bus, args.law, args.topology, auto_takeoff=not args.no_takeoff,
-            on_link=rec.on_link if rec else None,
+            on_link=rec.on_link if rec else None, time_base=args.time_base,
         )  # fmt: skip
         asyncio.run(swarmrun.fly(sup))
         if mission is not None:
