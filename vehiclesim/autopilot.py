@@ -15,6 +15,15 @@ heartbeat; it stays until the user selects a mode or the vehicle disarms. GCS he
 ``COM_DL_LOSS_T`` triggers ``NAV_DLL_ACT`` when non-zero. Auto-disarm after ``COM_DISARM_PRFLT``
 without a takeoff, ``COM_DISARM_LAND`` after landing. ArduPilot: setpoints only in GUIDED and
 GUIDED_NOGPS, thrust as climb rate unless ``GUID_OPTIONS & 8``, ``GUID_TIMEOUT`` levels the copter.
+
+Start-up readiness, as real autopilots boot (``vehiclesim.personality.SIM_PARAMS``):
+:meth:`Autopilot.origin_set` is false for ``SIM_ORIGIN_DELAY`` s of sim time (the fleet sends no
+LOCAL_POSITION_NED until then: ArduPilot's EKF origin; measured on ArduCopter SITL: origin set
+at 20 s, LOCAL_POSITION_NED from 42 s once the EKF uses GPS), :meth:`Autopilot.prearm_ok` for
+``SIM_PREARM_DELAY`` s (the SYS_STATUS pre-arm bit is off, and arming is refused while
+``ARMING_CHECK`` is not 0 (PX4: always), as ArduPilot answers FAILED with a ``PreArm:`` text;
+SITL: the bit at 24-30 s). ``SIM_ENGINE_MUL`` scales the thrust of attitude targets (ArduPilot
+SITL's engine-failure parameter): below the hover thrust's share the vehicle cannot climb.
 """
 
 from __future__ import annotations
@@ -139,6 +148,20 @@ class Autopilot:
     def _say(self, severity: int, text: str) -> None:
         self.events.append((severity, text[:50]))
 
+    def origin_set(self, now_s: float) -> bool:
+        """Whether the simulated EKF has its origin (LOCAL_POSITION_NED is sent)."""
+        return now_s >= self.params.get("SIM_ORIGIN_DELAY", 0.0)
+
+    def prearm_ok(self, now_s: float) -> bool:
+        """Whether the simulated pre-arm checks pass (the SYS_STATUS pre-arm bit)."""
+        return now_s >= self.params.get("SIM_PREARM_DELAY", 0.0)
+
+    @property
+    def ready_until_s(self) -> float:
+        """Sim time after which both start-up delays are over."""
+        p = self.params
+        return max(p.get("SIM_ORIGIN_DELAY", 0.0), p.get("SIM_PREARM_DELAY", 0.0))
+
     def _offboard_fresh(self, now_s: float) -> bool:
         return now_s - self.last_setpoint_s <= self.p("COM_OF_LOSS_T")
 
@@ -169,6 +192,12 @@ class Autopilot:
         if self.armed:
             return ACCEPTED
         if not force:
+            if self.params.get("ARMING_CHECK", 1.0) != 0 and not self.prearm_ok(now_s):
+                if self.is_px4:
+                    self._say(SEV_CRITICAL, "Arming denied: Resolve system health failures")
+                    return TEMPORARILY_REJECTED
+                self._say(SEV_CRITICAL, "PreArm: vehiclesim start-up (SIM_PREARM_DELAY)")
+                return FAILED
             if not self.mode.armable:
                 self._say(SEV_CRITICAL, f"Arming denied: not armable in {self.mode.name}")
                 return TEMPORARILY_REJECTED
@@ -478,8 +507,9 @@ class Autopilot:
             if not self.taken_off:
                 return Command(CtrlKind.IDLE)
             return Command(CtrlKind.POSITION, pos_ned_m=(tn, te, td), pos_used=(True, True, True))
+        mul = self.params.get("SIM_ENGINE_MUL", 1.0)
         if self.is_px4:
-            thrust = 0.0 if sp.thrust_norm is None else sp.thrust_norm
+            thrust = mul * (0.0 if sp.thrust_norm is None else sp.thrust_norm)
             if sp.euler_rad is None:
                 return Command(CtrlKind.RATES, rates_radps=sp.rates_radps, thrust_norm=thrust)
             return Command(
@@ -491,7 +521,7 @@ class Autopilot:
         thrust = 0.5 if sp.thrust_norm is None else sp.thrust_norm
         euler = sp.euler_rad if sp.euler_rad is not None else (0.0, 0.0, self.yaw_rad)
         if int(self.p("GUID_OPTIONS")) & 8:
-            return Command(CtrlKind.ATTITUDE, euler_rad=euler, thrust_norm=thrust)
+            return Command(CtrlKind.ATTITUDE, euler_rad=euler, thrust_norm=mul * thrust)
         if thrust >= 0.5:
             climb = (thrust - 0.5) * 2.0 * self.p("WPNAV_SPEED_UP") / 100.0
         else:

@@ -248,6 +248,10 @@ class Fleet:
         # concatenated frames, frame count)
         self._paced: list[tuple[float, int, bytes | memoryview, int]] = []
         self._overshoot_s = 85e-6  # how late a sleep wakes (measured as the fleet runs)
+        # start-up readiness (Autopilot.origin_set / prearm_ok): LOCAL_POSITION_NED is masked
+        # until the origin is set; checked each supervision until the last delay is over
+        self.origin_set = np.array([ap.origin_set(0.0) for ap in self.autopilots], dtype=bool)
+        self._ready_until_s = max((ap.ready_until_s for ap in self.autopilots), default=0.0)
         for i in range(n):
             self._refresh_status(i)
 
@@ -379,6 +383,8 @@ class Fleet:
         position and yaw stored -- its ``update`` would change nothing else and its status
         already shows its state.
         """
+        if now <= self._ready_until_s + 1.0:
+            self._start_up(now)
         s = self.state
         pos = s[:, dynamics.POS].tolist()
         vel = s[:, dynamics.VEL].tolist()
@@ -406,6 +412,13 @@ class Fleet:
             if ap.events:
                 eps[i].drain_events()
             quiet[i] = True
+
+    def _start_up(self, now: float) -> None:
+        """The start-up delays: the origin mask and the pre-arm bits (vehiclesim.autopilot)."""
+        for i, ap in enumerate(self.autopilots):
+            self.origin_set[i] = ap.origin_set(now)
+            self.statuses[i].prearm_ok = ap.prearm_ok(now)
+        self._ready_until_s = max(ap.ready_until_s for ap in self.autopilots)
 
     def _refresh_status(self, i: int) -> None:
         ap = self.autopilots[i]
@@ -490,6 +503,8 @@ class Fleet:
         before = self.schedule.next_s  # due() replaces the array: these stay the due times
         due = self.schedule.due(now)
         due &= self.remote_known[:, None]
+        if now <= self._ready_until_s + 1.0:  # no LOCAL_POSITION_NED before the origin
+            due[:, tel.COLUMN[pers.MSG_LOCAL_POSITION_NED]] &= self.origin_set
         eps = self.endpoints
         frames = int(np.count_nonzero(due))
         phase: list[float] | None = None

@@ -139,6 +139,17 @@ _PX4_MODES = (
     ModeSpec("TERMINATION", px4_custom_mode(10), Behaviour.IDLE, settable=False, refusal=2),
 )
 
+#: vehiclesim's own start-up and fault parameters, in both personalities (vehiclesim.autopilot):
+#: SIM_ORIGIN_DELAY s after start before LOCAL_POSITION_NED is sent (ArduPilot: its EKF origin,
+#: 20-42 s in SITL), SIM_PREARM_DELAY s before the SYS_STATUS pre-arm bit comes on (and arming
+#: with checks on is refused), SIM_ENGINE_MUL scales the thrust of attitude targets (ArduPilot
+#: SITL's name: 0.5 and the vehicle cannot climb)
+SIM_PARAMS: dict[str, float] = {
+    "SIM_ORIGIN_DELAY": 0.0,
+    "SIM_PREARM_DELAY": 0.0,
+    "SIM_ENGINE_MUL": 1.0,
+}
+
 _PX4_PARAMS: dict[str, float] = {
     "MAV_SYS_ID": 1.0,
     "COM_OF_LOSS_T": 1.0,
@@ -154,6 +165,7 @@ _PX4_PARAMS: dict[str, float] = {
     "MPC_LAND_SPEED": 0.7,
     "MPC_TKO_SPEED": 1.5,
     **_gain_params(),
+    **SIM_PARAMS,
 }
 
 _PX4_RATES_HZ: dict[int, float] = {
@@ -209,6 +221,7 @@ _AP_PARAMS: dict[str, float] = {
     "FS_GCS_TIMEOUT": 5.0,
     "ARMING_CHECK": 0.0,
     **_gain_params(),
+    **SIM_PARAMS,
 }
 
 ARDUPILOT = Personality(

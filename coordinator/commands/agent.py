@@ -19,6 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="1-based vehicle id to host (repeatable)")  # fmt: skip
     parser.add_argument("--law", choices=("A", "B"), help="override the swarm's law")
     parser.add_argument("--topology", help="override the swarm's graph kind")
+    swarmrun.add_ready_argument(parser)
     swarmrun.add_bus_arguments(parser)
 
 
@@ -29,10 +30,15 @@ def run(args: argparse.Namespace) -> int:
         if vid not in known:
             raise ConfigError(swarm.path, "vehicle", f"no vehicle with id {vid} (have "
                               f"{sorted(known)})")  # fmt: skip
+    ready_s = swarmrun.check_ready_timeout(args)
     bus = swarmrun.open_bus_for(swarm, args)
     try:
-        sup = swarmrun.build_supervisor(swarm, mission, args.vehicle, bus, args.law, args.topology)
+        sup = swarmrun.build_supervisor(
+            swarm, mission, args.vehicle, bus, args.law, args.topology, ready_timeout_s=ready_s
+        )
         asyncio.run(swarmrun.fly(sup))
     finally:
         bus.close()  # type: ignore[attr-defined]
+    if sup.failure is not None:  # it hosted the leader: it ran the mission
+        raise sup.failure
     return 0

@@ -48,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="plain metrics lines (also when not on a terminal)")  # fmt: skip
     parser.add_argument("--refresh-hz", type=float, default=8.0,
                         help="dashboard redraw rate, 0.5..30 (default 8)")  # fmt: skip
+    swarmrun.add_ready_argument(parser)
     swarmrun.add_record_argument(parser)
     swarmrun.add_bus_arguments(parser)
 
@@ -309,7 +310,9 @@ def run(args: argparse.Namespace) -> int:
                 sys.stderr.write(sim_log.read().decode(errors="replace"))
             raise SystemExit(f"formup demo: vehiclesim exited with {sim.returncode}")
         bus = swarmrun.open_bus_for(swarm, args)
-        sup = swarmrun.build_supervisor(swarm, mission, None, bus, args.law)
+        sup = swarmrun.build_supervisor(
+            swarm, mission, None, bus, args.law, ready_timeout_s=swarmrun.check_ready_timeout(args)
+        )
         print(f"formup demo: mission {mission.name!r} ({mission.duration_s:.0f} s), swarm "
               f"{swarm.name!r}, law {sup.settings.kind}, {swarm.n} vehicles", flush=True)  # type: ignore[attr-defined]  # fmt: skip
         if dashboard:
@@ -331,4 +334,6 @@ def run(args: argparse.Namespace) -> int:
             sim.kill()
         if sim_log is not None:
             sim_log.close()
+    if sup.failure is not None:
+        raise sup.failure
     return 0

@@ -3,6 +3,8 @@
 ``check`` validates the file, then flies it in the offline runner and prints the timeline and
 the per-phase figures, touching no vehicle. ``run`` sends it to a running coordinator over
 Zenoh, one step at a time, and follows each step; Ctrl-C asks the swarm to hold, then to land.
+``run`` says within a second what it waits for when the coordinator is not there and gives up
+after ``--timeout`` (exit 5); a rejected or failed step ends it with exit 4.
 """
 
 from __future__ import annotations
@@ -11,15 +13,16 @@ import argparse
 import asyncio
 import time
 
-from coordinator.commands import swarmrun
+from coordinator.commands import cmd, swarmrun
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
     check = sub.add_parser("check", help="validate, then fly offline and print the figures")
     check.add_argument("file")
-    run = sub.add_parser("run", help="send the mission to a running coordinator over Zenoh")
+    run = sub.add_parser("run", help="send the mission to a flying swarm, step by step")
     run.add_argument("file")
+    cmd.add_timeout_argument(run)
     swarmrun.add_bus_arguments(run)
 
 
@@ -33,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
 
 async def _run(args: argparse.Namespace) -> int:
     from coordinator import config
+    from coordinator.errors import exit_code
     from coordinator.mission import steps as steps_mod
     from coordinator.mission.api import StepFailedError, StepRejected, StepTimeout, Swarm
 
@@ -42,7 +46,8 @@ async def _run(args: argparse.Namespace) -> int:
     steps = [steps_mod.from_command(c, a) for c, a in commands]
     swarm = await Swarm.connect(
         swarm_cfg.name, swarmrun.zenoh_config_path(swarm_cfg, args.zenoh), mode=args.zenoh_mode,
-        listen=args.listen, connect=args.connect,
+        listen=args.listen, connect=args.connect, timeout_s=cmd.connect_timeout(args),
+        on_wait=cmd.say,
     )  # fmt: skip
     t0 = time.monotonic()
 
@@ -56,7 +61,7 @@ async def _run(args: argparse.Namespace) -> int:
         return 0
     except (StepRejected, StepFailedError, StepTimeout) as exc:
         print(f"mission {mission.name!r}: {exc}", flush=True)
-        return 1
+        return exit_code(exc)
     except asyncio.CancelledError:
         print("interrupted: asking the swarm to hold, then to land", flush=True)
         await swarm.send(steps_mod.Hold(None), timeout_s=10.0)

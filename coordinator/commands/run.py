@@ -1,4 +1,10 @@
-"""``formup run --swarm FILE [--mission FILE]``: every agent of a swarm in one process."""
+"""``formup run --swarm FILE [--mission FILE]``: connect to a swarm's vehicles and fly them.
+
+It waits for each vehicle to be ready (``--ready-timeout``), arms, takes off, flies the
+mission (if any), lands and prints the per-phase table. Exit 0 when the mission ran to its end,
+4 when a step failed (the swarm held or landed as the step says), 3 when a vehicle could not be
+reached or was not ready, 2 for a bad configuration.
+"""
 
 from __future__ import annotations
 
@@ -18,23 +24,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="connect and wait for arm/takeoff commands (formup cmd, dashboard)",
     )
+    swarmrun.add_ready_argument(parser)
     swarmrun.add_record_argument(parser)
     swarmrun.add_bus_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     swarm, mission = swarmrun.load_swarm_and_mission(args.swarm, args.mission)
+    ready_s = swarmrun.check_ready_timeout(args)
     bus = swarmrun.open_bus_for(swarm, args)
     try:
         sup = swarmrun.build_supervisor(
-            swarm, mission, None, bus, args.law, args.topology, auto_takeoff=not args.no_takeoff
-        )
+            swarm, mission, None, bus, args.law, args.topology, auto_takeoff=not args.no_takeoff,
+            ready_timeout_s=ready_s,
+        )  # fmt: skip
         asyncio.run(swarmrun.fly(sup))
         if mission is not None:
-            print(swarmrun.phase_table(sup, mission))
+            print(swarmrun.phase_table(sup, mission), flush=True)
         if args.record:
             for path in swarmrun.write_recording(sup, args.record):
                 print(f"wrote {path}")
     finally:
         bus.close()  # type: ignore[attr-defined]
+    if sup.failure is not None:
+        raise sup.failure
     return 0

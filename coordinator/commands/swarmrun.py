@@ -27,6 +27,25 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--zenoh-mode", choices=("peer", "client"), help="override the mode")
 
 
+def add_ready_argument(parser: argparse.ArgumentParser) -> None:
+    """``--ready-timeout S``: how long each vehicle may take to become ready to arm."""
+    parser.add_argument(
+        "--ready-timeout", type=float, default=90.0, metavar="S",
+        help="seconds each vehicle may take to be ready to arm (EKF origin, position, pre-arm "
+        "checks, GPS; ArduPilot SITL needs ~45 s after boot); default 90",
+    )  # fmt: skip
+
+
+def check_ready_timeout(args: argparse.Namespace) -> float:
+    """The ``--ready-timeout`` value (ConfigError unless positive)."""
+    from coordinator.errors import ConfigError
+
+    value = float(getattr(args, "ready_timeout", 90.0))
+    if not value > 0:
+        raise ConfigError("<command line>", "--ready-timeout", f"{value:g} must be > 0 s")
+    return value
+
+
 def add_record_argument(parser: argparse.ArgumentParser) -> None:
     """``--record DIR``: the networked run's recording written there at the end."""
     parser.add_argument(
@@ -121,6 +140,7 @@ def build_supervisor(
     law: str | None = None,
     topology: str | None = None,
     auto_takeoff: bool = True,
+    ready_timeout_s: float = 90.0,
 ) -> Any:
     """A Supervisor for the vehicles ``hosted_ids`` (1-based; None: all) of ``swarm``.
 
@@ -162,7 +182,7 @@ def build_supervisor(
     sup = Supervisor(
         bus, ids, hosted, plan, mission_commands(mission) if mission is not None else (),  # type: ignore[arg-type]
         auto_takeoff=auto_takeoff, exit_when_done=mission is not None, rate_hz=swarm.rate_hz,
-        check_step=check,
+        check_step=check, ready_timeout_s=ready_timeout_s,
     )  # fmt: skip
     return sup
 

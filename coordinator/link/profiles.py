@@ -40,6 +40,25 @@ The gap between setpoints stays below 1.1 + 0.1 periods plus the loop's latency.
 setpoints stream for ``prefeed_s`` before OFFBOARD is requested; after arming the vehicle must
 leave the ground within COM_DISARM_PRFLT (10 s), which :meth:`takeoff` does.
 
+Readiness
+---------
+:meth:`Autopilot.wait_ready` waits, before anything arms, for the autopilot's own readiness
+(``../shared/AUTOPILOTS.md``), bounded by a timeout, reporting what it still waits for:
+
+- both: ATTITUDE and LOCAL_POSITION_NED arriving, the HEARTBEAT out of BOOT/CALIBRATING, and the
+  pre-arm bit (SYS_STATUS ``onboard_control_sensors_health`` 0x10000000) when the autopilot
+  runs arming checks (PX4: the bit is present; ArduPilot: ``ARMING_CHECK`` is not 0, else the
+  bit never comes on);
+- ArduPilot also: its EKF origin (GPS_GLOBAL_ORIGIN; LOCAL_POSITION_NED appears only once the
+  origin is set and the EKF uses GPS: origin 20 s, position 42 s after boot, measured on
+  ``../shared/ardupilot-sitl``), a healthy EKF (SYS_STATUS AHRS bit, when present) and a GPS 3D
+  fix (GPS_RAW_INT). GPS_RAW_INT and GPS_GLOBAL_ORIGIN are requested at 2 Hz; an autopilot that
+  refuses one (vehiclesim) has that fact left unchecked, and says so. (EKF_STATUS_REPORT would
+  say more, but it is in ArduPilot's dialect, which the codec does not decode.)
+
+A vehicle not ready in time raises :class:`NotReady` naming what is missing (and ArduPilot's
+last ``PreArm:`` text).
+
 Streams
 -------
 :meth:`Autopilot.request_streams` sets ATTITUDE and LOCAL_POSITION_NED to the rate,
@@ -53,16 +72,17 @@ runtime reads (the quaternion is rebuilt from ATTITUDE). A rejected "off" is ign
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import time
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from coordinator.errors import ConfigError, FormupError
+from coordinator.errors import EXIT_VEHICLE, ConfigError, FormupError, VehicleError
 from coordinator.link.codec import MAVLinkMessage
 from coordinator.link.connection import ConnectionSpec
 from coordinator.link.translate import euler_to_q_wxyz
@@ -135,6 +155,7 @@ class FlightConfig:
     climb_gain: float = 0.5
     takeoff_kp_per_m: float = 0.5
     takeoff_kd_s_per_m: float = 0.6
+    takeoff_ki_per_m_s: float = 0.3
     streams_off: tuple[int, ...] = (
         mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
         mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
@@ -163,6 +184,53 @@ class AttitudeTarget:
 
 class ModeTimeout(LinkTimeout):
     """The heartbeat did not show the requested mode (or arming state) in time."""
+
+
+class NotReady(FormupError):
+    """``vehicle`` did not become ready within ``waited_s``; ``missing`` says what it lacked."""
+
+    exit_code = EXIT_VEHICLE
+
+    def __init__(self, vehicle: str, waited_s: float, missing: list[str]) -> None:
+        self.vehicle, self.waited_s, self.missing = vehicle, waited_s, list(missing)
+        super().__init__(
+            f"{vehicle}: not ready within {waited_s:.0f} s: no {'; no '.join(missing)}"
+        )
+
+
+SYS_STATUS_PREARM_CHECK = 0x10000000  # MAV_SYS_STATUS_PREARM_CHECK
+MAV_STATE_BOOT, MAV_STATE_CALIBRATING = 1, 2
+SYS_STATUS_AHRS = 0x200000  # MAV_SYS_STATUS_AHRS: ArduPilot's EKF health
+READY_STREAM_HZ = 2.0
+#: how often :meth:`Autopilot.wait_ready` repeats an unchanged progress line (s)
+READY_REPEAT_S = 5.0
+
+
+@dataclass
+class ReadyFacts:
+    """What the readiness messages said last (None: not received yet; ``unchecked``: the
+    streams the autopilot refused)."""
+
+    sys_present: int | None = None
+    sys_health: int | None = None
+    gps_fix: int | None = None
+    origin_set: bool = False
+    prearm_text: str = ""
+    unchecked: set[str] = field(default_factory=set)
+
+    def observe(self, m: MAVLinkMessage) -> None:
+        t = m.get_type()
+        if t == "SYS_STATUS":
+            self.sys_present = int(m.onboard_control_sensors_present)
+            self.sys_health = int(m.onboard_control_sensors_health)
+        elif t == "GPS_RAW_INT":
+            self.gps_fix = int(m.fix_type)
+        elif t == "GPS_GLOBAL_ORIGIN":
+            self.origin_set = True
+        elif t == "STATUSTEXT":
+            text = m.text.decode(errors="replace") if isinstance(m.text, bytes) else str(m.text)
+            if text.startswith("PreArm:"):
+                self.prearm_text = text.rstrip("\x00")
 
 
 class HoverThrustEstimator:
@@ -220,6 +288,7 @@ class Autopilot:
         self._last: tuple[Any, float, Any] | None = None
         self._t_sent_s = -math.inf
         self._state_t_used_s = math.nan
+        self.ready_facts = ReadyFacts()
         link.tracker.mode_name = self.mode_name
 
     # -- encodings (subclasses) --
@@ -253,6 +322,76 @@ class Autopilot:
                 await self.link.set_message_interval(msg_id, 0.0)  # 0 -> interval -1: off
             except CommandRejected as e:
                 log.info("%s: stream %d not turned off: %s", self.link.name, msg_id, e)
+
+    # -- readiness (see the module docstring) --
+    #: readiness streams this profile requests (message id, what it tells), at READY_STREAM_HZ
+    ready_streams: ClassVar[tuple[tuple[int, str], ...]] = ()
+
+    def _requires_prearm(self) -> bool:
+        """Whether the pre-arm bit must be on (PX4: whenever SYS_STATUS reports it present)."""
+        f = self.ready_facts
+        return f.sys_present is not None and bool(f.sys_present & SYS_STATUS_PREARM_CHECK)
+
+    def missing(self) -> list[str]:
+        """What the vehicle still lacks before it may arm ([] = ready), in words."""
+        s, f = self.link.state, self.ready_facts
+        out: list[str] = []
+        if s.system_status in (MAV_STATE_BOOT, MAV_STATE_CALIBRATING):
+            out.append("end of boot (HEARTBEAT system_status BOOT/CALIBRATING)")
+        if not s.has_attitude:
+            out.append("ATTITUDE")
+        if not s.has_position:
+            out.append(self._position_missing())
+        out += self._estimator_missing()
+        if self._requires_prearm() and not (f.sys_health or 0) & SYS_STATUS_PREARM_CHECK:
+            why = f" (last: {f.prearm_text!r})" if f.prearm_text else ""
+            out.append(f"pre-arm checks passed (SYS_STATUS pre-arm bit){why}")
+        return out
+
+    def _position_missing(self) -> str:
+        return "LOCAL_POSITION_NED (position estimate)"
+
+    def _estimator_missing(self) -> list[str]:
+        return []
+
+    async def _start_ready_streams(self, say: Any) -> None:
+        for msg_id, what in self.ready_streams:
+            try:
+                await self.link.set_message_interval(msg_id, READY_STREAM_HZ)
+            except (CommandRejected, LinkTimeout) as exc:
+                self.ready_facts.unchecked.add(what)
+                say(f"{self.link.name}: {what} not checked (stream {msg_id} refused: {exc})")
+
+    async def wait_ready(self, timeout_s: float, say: Any = None, poll_s: float = 0.1) -> None:
+        """Wait until :meth:`missing` is empty; :class:`NotReady` after ``timeout_s``.
+
+        ``say(line)`` gets one progress line as soon as something is missing, again when what
+        is missing changes, and every :data:`READY_REPEAT_S` seconds: ``vehicle 1: waiting for
+        ... (12 s of 90 s)``; then ``vehicle 1: ready`` after a wait."""
+        say = say or (lambda line: log.info("%s", line))
+        link = self.link
+        link.listeners.append(self.ready_facts.observe)
+        try:
+            await self._start_ready_streams(say)
+            t0 = link.clock()
+            shown, t_shown = None, -math.inf
+            while True:
+                now = link.clock()
+                missing = self.missing()
+                if not missing:
+                    if shown is not None:
+                        say(f"{link.name}: ready after {now - t0:.0f} s")
+                    return
+                if now - t0 > timeout_s:
+                    raise NotReady(link.name, now - t0, missing)
+                if missing != shown or now - t_shown >= READY_REPEAT_S:
+                    say(f"{link.name}: waiting for {'; '.join(missing)} "
+                        f"({now - t0:.0f} s of {timeout_s:.0f} s)")  # fmt: skip
+                    shown, t_shown = missing, now
+                await asyncio.sleep(poll_s)
+        finally:
+            with contextlib.suppress(ValueError):
+                link.listeners.remove(self.ready_facts.observe)
 
     # -- setpoints --
     def send_attitude_target(
@@ -380,9 +519,14 @@ class Autopilot:
     ) -> float:
         """Attitude-target climb to ``alt_m`` above the EKF origin; returns the altitude reached.
 
-        PD on altitude around hover: ``thrust_norm = 1 + kp (z_ref - z) + kd (w_ref - w)`` (z, w
-        up), clipped to [0.6, 1.4], ``z_ref`` ramping at ``climb_rate_mps``; level at the current
-        yaw. Done when |z - alt_m| < ``tol_m`` and |w| < 0.3 m/s.
+        PID on altitude around hover: ``thrust_norm = 1 + kp e + ki int(e) dt + kd (w_ref - w)``
+        with ``e = z_ref - z`` (z, w up), clipped to [0.6, 1.4], ``z_ref`` ramping at
+        ``climb_rate_mps``; level at the current yaw. The integral (``takeoff_ki_per_m_s``,
+        its share clamped to +-0.4) removes the offset a wrong hover thrust leaves: with PD alone
+        a configured hover of 0.5 on an ArduCopter hovering at 0.39 (MOT_THST_HOVER) settles
+        ``(1 - 0.39 / 0.5) / kp`` = 0.44 m high, outside ``tol_m``, and the takeoff never ends
+        (seen on ArduPilot SITL). Done when |z - alt_m| < ``tol_m`` and |w| < 0.3 m/s;
+        otherwise :class:`LinkTimeout` after ``timeout_s`` saying where the vehicle was.
         """
         cfg = self.config
         link = self.link
@@ -392,18 +536,30 @@ class Autopilot:
         if not s.has_position:
             raise LinkTimeout(link.name, 0.0, "LOCAL_POSITION_NED before takeoff")
         z0 = -s.pos_ned_m[2]
+        z, w = z0, 0.0
         level = self.level_target(1.0)
+        integral, t_prev = 0.0, t0
         while True:
             now = link.clock()
-            if now - t0 > timeout_s:
-                raise LinkTimeout(link.name, now - t0, f"altitude {alt_m} m")
             s = link.state
             z, w = -s.pos_ned_m[2], -s.vel_ned_mps[2]
-            z_ref = min(alt_m, z0 + climb_rate_mps * (now - t0))
-            w_ref = climb_rate_mps if z_ref < alt_m else 0.0
             if abs(z - alt_m) < tol_m and abs(w) < 0.3:
                 return z
-            u = 1.0 + cfg.takeoff_kp_per_m * (z_ref - z) + cfg.takeoff_kd_s_per_m * (w_ref - w)
+            if now - t0 > timeout_s:
+                raise LinkTimeout(
+                    link.name, now - t0,
+                    f"altitude {alt_m:.1f} +- {tol_m:.2f} m above its EKF origin (at {z:.2f} m, "
+                    f"{w:+.2f} m/s; it started at {z0:.2f} m)",
+                )  # fmt: skip
+            z_ref = min(alt_m, z0 + climb_rate_mps * (now - t0))
+            w_ref = climb_rate_mps if z_ref < alt_m else 0.0
+            e = z_ref - z
+            integral += e * min(now - t_prev, 2.0 * period)
+            t_prev = now
+            lim = 0.4 / max(cfg.takeoff_ki_per_m_s, 1e-9)
+            integral = min(max(integral, -lim), lim)
+            u = 1.0 + cfg.takeoff_kp_per_m * e + cfg.takeoff_ki_per_m_s * integral
+            u += cfg.takeoff_kd_s_per_m * (w_ref - w)
             self.send_attitude_target(level.q_wxyz, min(max(u, 0.6), 1.4))
             await asyncio.sleep(period)
 
@@ -547,6 +703,40 @@ class ArduPilotAutopilot(Autopilot):
             self.link.request_data_stream(mavlink.MAV_DATA_STREAM_EXTRA1, rate)
             self.link.request_data_stream(mavlink.MAV_DATA_STREAM_EXTENDED_STATUS, 2)
 
+    ready_streams: ClassVar[tuple[tuple[int, str], ...]] = (
+        (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, "GPS fix (GPS_RAW_INT)"),
+        (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, "EKF origin (GPS_GLOBAL_ORIGIN)"),
+    )
+    #: ARMING_CHECK as read at the start of :meth:`wait_ready` (None: not read)
+    arming_check: float | None = None
+
+    async def _start_ready_streams(self, say: Any) -> None:
+        """The readiness streams, and ARMING_CHECK (0: the pre-arm bit never comes on)."""
+        try:
+            self.arming_check = await self.link.param_get("ARMING_CHECK")
+        except LinkTimeout:
+            self.arming_check = None
+        await super()._start_ready_streams(say)
+
+    def _requires_prearm(self) -> bool:
+        if self.arming_check is not None:
+            return self.arming_check != 0
+        return super()._requires_prearm()
+
+    def _position_missing(self) -> str:
+        if self.ready_facts.origin_set:
+            return "LOCAL_POSITION_NED (EKF origin set, no position estimate yet)"
+        return "EKF origin (no LOCAL_POSITION_NED yet)"
+
+    def _estimator_missing(self) -> list[str]:
+        f, out = self.ready_facts, []
+        ahrs = f.sys_present is not None and f.sys_present & SYS_STATUS_AHRS
+        if ahrs and not (f.sys_health or 0) & SYS_STATUS_AHRS:
+            out.append("healthy EKF (SYS_STATUS AHRS bit)")
+        if "GPS fix (GPS_RAW_INT)" not in f.unchecked and (f.gps_fix or 0) < 3:
+            out.append(f"GPS 3D fix (GPS_RAW_INT fix_type {f.gps_fix})")
+        return out
+
     async def configure_thrust(self) -> None:
         """Raw thrust: set GUID_OPTIONS bit 3 and check it by reading it back; hover thrust."""
         if self.config.ardupilot_thrust != "raw":
@@ -601,10 +791,28 @@ async def connect_vehicle(
     name: str | None = None,
     timeout_s: float = 10.0,
 ) -> Autopilot:
-    """Open a link, wait for the heartbeat and return the matching profile."""
+    """Open a link, wait for the heartbeat and return the matching profile.
+
+    No heartbeat of the configured system id within ``timeout_s`` raises
+    :class:`~coordinator.errors.VehicleError` in one line: the heartbeats came from other
+    system ids (named), or nothing came at all (the connection named)."""
     link = VehicleLink(connection, link_config, name=name, clock=time.monotonic)
     try:
         await link.connect(timeout_s)
+    except LinkTimeout:
+        seen = sorted({sysid for sysid, _ in link.codec.counters.last_seq} - {0})
+        await link.close()
+        want = link.target_system
+        if want and seen and want not in seen:
+            ids = ", ".join(str(i) for i in seen)
+            raise VehicleError(
+                f"{link.name}: {link.spec} hears system id {ids}, not {want} (the swarm file's "
+                "system_id, or the autopilot's MAV_SYSID / MAV_SYS_ID, is wrong)"
+            ) from None
+        raise VehicleError(
+            f"{link.name}: no HEARTBEAT on {link.spec} within {timeout_s:.0f} s (is the vehicle "
+            "up, and sending to this port?)"
+        ) from None
     except BaseException:
         await link.close()
         raise

@@ -21,6 +21,12 @@ hosting the leader) answers on ``mission/event`` with ``accepted`` / ``rejected`
 rules). :meth:`Swarm.send` awaits the end of one step and raises a typed error:
 :class:`StepRejected` (invalid for this swarm), :class:`StepFailedError` (it ran and failed, e.g.
 a wait step's timeout) or :class:`StepTimeout` (no answer in time: no coordinator, or it is lost).
+
+Waiting is visible and bounded: :meth:`Swarm.connect` waits (``timeout_s``, default 10 s) for
+the swarm's coordinator (its liveliness token ``formup/<swarm>/alive/coordinator``), tells
+``on_wait`` within its first second what it waits for (``waiting for swarm 'S' on ENDPOINTS: no
+coordinator yet ...``), and raises :class:`~coordinator.errors.SwarmUnreachable` (exit status 5
+in the CLI) when nothing answered.
 """
 
 from __future__ import annotations
@@ -35,17 +41,27 @@ from typing import Any
 
 from coordinator.bus.codec import CommandMsg, EventMsg, MetricsMsg, VehicleStateMsg
 from coordinator.bus.session import Bus, open_bus
-from coordinator.errors import FormupError
+from coordinator.errors import EXIT_MISSION, EXIT_SWARM, FormupError, SwarmUnreachable
 from coordinator.mission import steps as steps_mod
 
 #: seconds added to a step's own duration before :class:`StepTimeout`
 MARGIN_S = 30.0
 #: how long a flight step (arm, takeoff, land, disarm) may take
 FLIGHT_STEP_S = 90.0
+#: the liveliness id the coordinator declares (coordinator.runtime.supervisor)
+COORDINATOR_ID = "coordinator"
+#: how long :meth:`Swarm.connect` waits for the coordinator by default (s)
+CONNECT_TIMEOUT_S = 10.0
+#: the first progress line comes after this long without the coordinator (s), then every
+#: WAIT_REPEAT_S
+FIRST_WAIT_LINE_S = 0.3
+WAIT_REPEAT_S = 5.0
 
 
 class StepRejected(FormupError):
     """The coordinator refused the step (``detail`` names the field and the reason)."""
+
+    exit_code = EXIT_MISSION
 
     def __init__(self, command: str, detail: str) -> None:
         self.command, self.detail = command, detail
@@ -55,6 +71,8 @@ class StepRejected(FormupError):
 class StepFailedError(FormupError):
     """The step ran and failed (``detail`` says why)."""
 
+    exit_code = EXIT_MISSION
+
     def __init__(self, command: str, detail: str) -> None:
         self.command, self.detail = command, detail
         super().__init__(f"{command} failed: {detail}")
@@ -62,6 +80,8 @@ class StepFailedError(FormupError):
 
 class StepTimeout(FormupError):
     """No answer in ``waited_s``: no coordinator on this swarm, or it stopped answering."""
+
+    exit_code = EXIT_SWARM
 
     def __init__(self, command: str, waited_s: float, last_state: str) -> None:
         self.command, self.waited_s, self.last_state = command, waited_s, last_state
@@ -79,6 +99,31 @@ class StepResult:
     command_id: str
     events: tuple[tuple[str, str], ...]
     duration_s: float
+
+
+def describe_endpoints(
+    zenoh_config: str | Path, mode: str | None, listen: list[str] | None,
+    connect: list[str] | None,
+) -> str:  # fmt: skip
+    """The endpoints a session of this configuration reaches, for messages: those it connects
+    to, else those it listens on (``tcp/127.0.0.1:7446``, comma separated)."""
+    import json
+
+    from coordinator.bus.session import load_config
+
+    try:
+        cfg = load_config(str(zenoh_config), mode=mode, listen=listen, connect=connect)
+        found: list[str] = []
+        for key in ("connect/endpoints", "listen/endpoints"):
+            value = json.loads(cfg.get_json(key))
+            if isinstance(value, dict):  # per-mode endpoints
+                value = value.get(json.loads(cfg.get_json("mode")), [])
+            found = [str(e) for e in value]
+            if found:
+                break
+    except (FormupError, ValueError, KeyError):
+        found = []
+    return ", ".join(found) or f"the endpoints of {zenoh_config}"
 
 
 def step_timeout_s(step: Any) -> float:
@@ -102,6 +147,8 @@ class Swarm:
         self._prefix = f"api{os.getpid()}-{id(self) & 0xFFFF:x}"
         self._waiters: dict[str, asyncio.Queue[EventMsg]] = {}
         self._event_listeners: list[Callable[[EventMsg], None]] = []
+        #: the Zenoh endpoints this session uses, for messages ("tcp/127.0.0.1:7446")
+        self.endpoints = "its Zenoh endpoints"
         bus.subscribe_events(self._on_event)
 
     @classmethod
@@ -113,8 +160,12 @@ class Swarm:
         mode: str | None = None,
         listen: list[str] | None = None,
         connect: list[str] | None = None,
+        timeout_s: float | None = CONNECT_TIMEOUT_S,
+        on_wait: Callable[[str], None] | None = None,
     ) -> Swarm:
-        """Open a Zenoh session (default: the packaged loopback configuration) for ``name``."""
+        """Open a Zenoh session (default: the packaged loopback configuration) for ``name`` and
+        wait up to ``timeout_s`` for its coordinator (None: do not wait); progress lines go to
+        ``on_wait``. :class:`~coordinator.errors.SwarmUnreachable` if it does not answer."""
         if zenoh_config is None:
             from importlib import resources
 
@@ -122,21 +173,47 @@ class Swarm:
         bus = open_bus(zenoh_config, name, mode=mode, listen=listen, connect=connect,
                        loop=asyncio.get_running_loop())  # fmt: skip
         swarm = cls(bus, name)
-        await swarm.wait_reachable()
+        swarm.endpoints = describe_endpoints(zenoh_config, mode, listen, connect)
+        if timeout_s is not None:
+            try:
+                await swarm.wait_coordinator(timeout_s, on_wait)
+            except BaseException:
+                await swarm.close()
+                raise
         return swarm
 
-    async def wait_reachable(self, timeout_s: float = 3.0) -> bool:
-        """Wait until an agent's liveliness token is seen (the session has reached the swarm),
-        so that the first step is not published before the coordinator can hear it. False
-        after ``timeout_s``: a step sent then will likely end in :class:`StepTimeout`."""
+    async def wait_coordinator(
+        self, timeout_s: float = CONNECT_TIMEOUT_S, on_wait: Callable[[str], None] | None = None
+    ) -> None:
+        """Wait for the coordinator's liveliness token; say what is missing to ``on_wait``
+        after :data:`FIRST_WAIT_LINE_S` and every :data:`WAIT_REPEAT_S`; raise
+        :class:`~coordinator.errors.SwarmUnreachable` after ``timeout_s``."""
         watch = self.bus.watch_alive()
         loop = asyncio.get_running_loop()
         t0 = loop.time()
-        while not watch.alive:
-            if loop.time() - t0 > timeout_s:
-                return False
-            await asyncio.sleep(0.02)
+        next_line = t0 + FIRST_WAIT_LINE_S
+        try:
+            while COORDINATOR_ID not in watch.alive:
+                now = loop.time()
+                if now - t0 > timeout_s:
+                    raise SwarmUnreachable(self.name, self.endpoints, "coordinator", timeout_s)
+                if on_wait is not None and now >= next_line:
+                    agents = sorted(watch.alive)
+                    seen = f" (agents alive: {', '.join(agents)})" if agents else ""
+                    on_wait(f"waiting for swarm {self.name!r} on {self.endpoints}: no "
+                            f"coordinator yet{seen}; giving up after {timeout_s:g} s")  # fmt: skip
+                    next_line = now + WAIT_REPEAT_S
+                await asyncio.sleep(0.02)
+        finally:
+            watch.close()
         await asyncio.sleep(0.05)  # the session's routes to the coordinator's subscriber
+
+    async def wait_reachable(self, timeout_s: float = 3.0) -> bool:
+        """:meth:`wait_coordinator` as a boolean (False after ``timeout_s``)."""
+        try:
+            await self.wait_coordinator(timeout_s)
+        except SwarmUnreachable:
+            return False
         return True
 
     async def __aenter__(self) -> Swarm:

@@ -19,8 +19,14 @@ Replies (``EventMsg`` on ``mission/event``, with the step's ``command_id``): ``a
 
 Queueing: a step sent while another runs waits its turn (FIFO); ``hold`` and ``land`` preempt:
 they cancel the running step, drop the queue (each dropped step gets ``failed: preempted``) and run
-at once. A wait step that times out applies its policy: ``hold`` (freeze the reference), ``land``
-(land every vehicle) or ``abort`` (hold and drop the queue).
+at once.
+
+A failed step stops the mission: the queue is dropped (each step in it gets ``failed: not run:
+step ... failed``, so no later step reports done for work that did not happen) and the swarm does
+what the step's policy says. A wait step has its own (``hold``: freeze the reference and stay;
+``land``: land every vehicle; ``abort``: as hold); ``arm`` and ``takeoff`` land (some vehicles
+may be armed or in the air); any other step holds. The first failure is kept as the
+supervisor's ``failure`` (:class:`~coordinator.errors.MissionFailed`, exit status 4).
 """
 
 from __future__ import annotations
@@ -35,7 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from coordinator.errors import FormupError
+from coordinator.bus.codec import StateFlags
+from coordinator.errors import EXIT_MISSION, FormupError, MissionFailed
 from coordinator.law import graph as graph_mod
 from coordinator.law import laws
 from coordinator.law import reference as ref_mod
@@ -49,6 +56,12 @@ PREEMPTING = ("hold", "land")
 
 class StepFailed(FormupError):
     """A step could not complete; ``str`` is the one-line reason."""
+
+    exit_code = EXIT_MISSION
+
+
+#: the policy a failed step applies when it has none of its own (a wait step has one)
+FAILURE_POLICY = {"arm": "land", "takeoff": "land", "land": "land", "disarm": "land"}
 
 
 @dataclass
@@ -134,9 +147,34 @@ class Executor:
             except FormupError as exc:
                 result = f"failed: {exc}"
                 self.sup.reply("failed", item.command_id, str(exc))
-            finally:
                 self.timeline.append((label, t0, self.sup.mission_time_s(), result))
                 self.current = None
+                await self._stop_mission(item.step, label, exc)
+            finally:
+                if self.current is item:
+                    self.timeline.append((label, t0, self.sup.mission_time_s(), result))
+                    self.current = None
+
+    async def _stop_mission(self, step: Any, label: str, exc: FormupError) -> None:
+        """After a failed step: drop the queue and apply the step's policy (module docstring)."""
+        kind = steps_mod.to_command(step)[0]
+        policy = getattr(step, "policy", None) or FAILURE_POLICY.get(kind, "hold")
+        for q in self.queue:
+            self.sup.reply("failed", q.command_id, f"not run: step {label!r} failed")
+        self.queue.clear()
+        if getattr(self.sup, "failure", None) is None:
+            kept = "land" if policy == "land" else "hold"
+            self.sup.failure = MissionFailed(label, str(exc), kept)
+        if kind == "wait":
+            return  # _do_wait applied its policy before it raised
+        try:
+            if policy == "land" and kind != "land":
+                self.sup.say(f"step {label!r} failed: landing every vehicle")
+                await self._do_land(step)
+            elif policy == "hold":
+                self.sup.set_reference(ref_mod.Constant(self.sup.reference_point()))
+        except FormupError as e2:  # the policy itself failed: say so, land_all tries again
+            self.sup.say(f"after step {label!r} failed, {policy} failed too: {e2}")
 
     # -- one step ----------------------------------------------------------------------------
 
@@ -147,13 +185,24 @@ class Executor:
 
     async def _do_arm(self, step: Any) -> None:
         await self.sup.apply("arm", {})
-        await self._until(lambda: self.sup.all_flag("ARMED"), 15.0, "every vehicle armed")
+        await self._until_all("ARMED", 15.0, "armed")
 
     async def _do_takeoff(self, step: Any) -> None:
         await self.sup.apply("takeoff", {"altitude_m": step.altitude_m})
-        await self._until(lambda: self.sup.all_flag("OFFBOARD"), 40.0,
-                          f"every vehicle at {step.altitude_m} m with the law on")  # fmt: skip
+        await self._until_all("OFFBOARD", 40.0, f"at {step.altitude_m} m with the law on")
         self.sup.start_mission_clock()
+
+    async def _until_all(self, flag: str, timeout_s: float, what: str) -> None:
+        """Every vehicle's state shows ``flag`` within ``timeout_s``; else name those that do
+        not (hosted elsewhere: their process said why in its own output)."""
+        try:
+            await self._until(lambda: self.sup.all_flag(flag), timeout_s, what)
+        except StepFailed:
+            ids = self.sup.ids
+            missing = [ids[k] for k in range(len(ids)) if not (self.sup._flags_of(k) or 0)
+                       & StateFlags[flag]]  # fmt: skip
+            names = ", ".join(missing)
+            raise StepFailed(f"vehicle {names} not {what} within {timeout_s:g} s") from None
 
     async def _do_land(self, step: Any) -> None:
         await self.sup.apply("land", {})

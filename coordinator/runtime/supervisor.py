@@ -4,7 +4,11 @@ Start-up choreography
 ---------------------
 1. Every hosted vehicle: wait for its HEARTBEAT (``connect_vehicle`` picks the PX4 or ArduPilot
    profile from it or from the configuration), request the streams the law needs (ATTITUDE and
-   LOCAL_POSITION_NED at 50 Hz), announce the agent with a liveliness token.
+   LOCAL_POSITION_NED at 50 Hz), wait for the autopilot's own readiness
+   (:meth:`~coordinator.link.profiles.Autopilot.wait_ready`: EKF origin, position estimate,
+   pre-arm checks, GPS; at most ``ready_timeout_s``, one progress line per change), announce
+   the agent with a liveliness token. A vehicle that fails here (port in use, no heartbeat, not
+   ready) stops the start at once; several not ready are each named.
 2. The coordinator (the process hosting the leader) waits until every vehicle's agent is alive,
    then runs its steps (:mod:`coordinator.runtime.executor`): by default ``arm`` and ``takeoff``
    to the swarm's altitude first, then the mission's steps, then ``land``.
@@ -15,6 +19,12 @@ Start-up choreography
 
 The mission clock (t = 0 of the recording and the per-phase table) starts when the first takeoff
 completes.
+
+A failed step stops the mission (:mod:`coordinator.runtime.executor`): the later steps are
+dropped (each replied ``failed: not run``), the swarm holds or lands as the step's policy says,
+and :attr:`Supervisor.failure` holds the :class:`~coordinator.errors.MissionFailed` that the
+CLI reports (exit 4). Under ``hold`` a mission run (``exit_when_done``) keeps the swarm in the
+air until an operator lands it (``formup cmd land``, Ctrl-C).
 
 Before its agent runs, a hosted vehicle's state is still published (at ``record_hz``) so that the
 coordinator sees every vehicle armed, airborne or landed; ``StateFlags`` carry ARMED, LANDED,
@@ -47,10 +57,16 @@ from coordinator.bus.codec import (
     VehicleStateMsg,
 )
 from coordinator.bus.session import Bus
-from coordinator.errors import FormupError
+from coordinator.errors import EXIT_VEHICLE, FormupError, MissionFailed, VehicleError, exit_code
 from coordinator.law.frames import ned_to_paper
 from coordinator.law.metrics import edge_errors, formation_errors, weighted_centroid
-from coordinator.link.profiles import AttitudeTarget, Autopilot, FlightConfig, connect_vehicle
+from coordinator.link.profiles import (
+    AttitudeTarget,
+    Autopilot,
+    FlightConfig,
+    NotReady,
+    connect_vehicle,
+)
 from coordinator.link.vehicle import CommandTimeout, LinkConfig, LinkTimeout
 from coordinator.runtime.agent import Agent, io_from_autopilot
 from coordinator.runtime.batch import AgentGroup, derived
@@ -64,6 +80,8 @@ log = logging.getLogger("formup.supervisor")
 FLIGHT_COMMANDS = ("arm", "takeoff", "land", "disarm")
 PLAN_COMMANDS = ("form", "topology", "law", "leader")
 _LANDED_STATES = (1,)  # MAV_LANDED_STATE_ON_GROUND
+#: the liveliness id the coordinator process declares (coordinator.mission.api waits for it)
+COORDINATOR_ID = "coordinator"
 #: how often (Hz) an agent publishes its SetpointMsg (law terms, for the dashboard and logs)
 SETPOINT_RATE_HZ = 10.0
 #: swarms above this many vehicles get their metrics proportionally less often (_telemetry)
@@ -166,7 +184,8 @@ class Supervisor:
         record_hz: float = 20.0,
         metrics_hz: float = 10.0,
         check_step: Callable[[Any], None] | None = None,
-        alive_timeout_s: float = 60.0,
+        alive_timeout_s: float | None = None,
+        ready_timeout_s: float = 90.0,
     ) -> None:
         self.bus = bus
         self.ids = vehicle_ids
@@ -181,7 +200,11 @@ class Supervisor:
         self.record_hz = record_hz
         self.metrics_hz = metrics_hz
         self._check_step = check_step
-        self.alive_timeout_s = alive_timeout_s
+        self.ready_timeout_s = ready_timeout_s
+        #: how long the coordinator waits for every agent (others may still wait for readiness)
+        self.alive_timeout_s = alive_timeout_s or ready_timeout_s + 30.0
+        #: why the mission stopped early (None: it did not), set by the executor
+        self.failure: MissionFailed | None = None
         self.process_id = f"p{os.getpid()}-{id(self) & 0xFFFF:x}"
         self.is_coordinator = any(h.index == plan.graph.leader for h in self.hosted)
         self.states: LatestStore[str, VehicleStateMsg] = LatestStore()
@@ -325,20 +348,35 @@ class Supervisor:
                 self._resubscribe()
                 self.say(f"plan: {command} {dict(args)}")
             elif command == "arm":
-                await asyncio.gather(*(self._arm(i) for i in self.autopilots))
+                await self._each(self._arm)
             elif command == "takeoff":
                 alt = float(args["altitude_m"])
                 self.plan.set_settings(replace(self.plan.settings, altitude_m=alt))
-                await asyncio.gather(*(self._takeoff(i, alt) for i in self.autopilots))
+                await self._each(lambda i: self._takeoff(i, alt))
             elif command == "land":
-                await asyncio.gather(*(self._land(i) for i in self.autopilots))
+                await self._each(self._land)
             elif command == "disarm":
-                await asyncio.gather(*(self._disarm(i) for i in self.autopilots))
+                await self._each(self._disarm)
         except FormupError as exc:
             self.say(f"{command}: {exc}")
             if not self.is_coordinator:
                 return
             raise
+
+    async def _each(self, op: Callable[[int], Any]) -> None:
+        """``op(index)`` on every vehicle here at once, waiting for all of them (none is left
+        running, e.g. climbing, after another failed); the failures as one error naming each."""
+        ks = list(self.autopilots)
+        results = await asyncio.gather(*(op(k) for k in ks), return_exceptions=True)
+        errors = [r for r in results if isinstance(r, BaseException)]
+        for e in errors:
+            if not isinstance(e, Exception):
+                raise e
+        if len(errors) == 1 or (errors and not all(isinstance(e, FormupError) for e in errors)):
+            raise errors[0]
+        if errors:  # one line naming each vehicle, with the first one's exit status
+            several = VehicleError if exit_code(errors[0]) == EXIT_VEHICLE else FormupError
+            raise several("; ".join(str(e) for e in errors))
 
     # -- flight operations on this process's vehicles ----------------------------------------
 
@@ -356,12 +394,35 @@ class Supervisor:
                 if attempt == STREAM_REQUESTS:
                     raise
                 self.say(f"vehicle {h.vehicle_id}: stream request unanswered, again ({attempt})")
-        t0 = self.clock.now_s()
-        while not (ap.link.state.has_position and ap.link.state.has_attitude):
-            if self.clock.now_s() - t0 > 10.0:
-                raise LinkTimeout(ap.link.name, 10.0, "LOCAL_POSITION_NED and ATTITUDE")
-            await asyncio.sleep(0.05)
+        await ap.wait_ready(self.ready_timeout_s, self.say)
         self.bus.declare_alive(h.vehicle_id)
+
+    async def _connect_all(self) -> None:
+        """Connect every hosted vehicle at once. The first failure that is not a readiness
+        timeout (a port in use, no heartbeat) cancels the others at once; vehicles that are not
+        ready are all waited for and raised together (one line each)."""
+        tasks = [asyncio.create_task(self._connect(h)) for h in self.hosted]
+        errors: list[BaseException] = []
+        pending: set[asyncio.Task[None]] = set(tasks)
+        try:
+            while pending:
+                done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_EXCEPTION)
+                for t in done:
+                    if t.exception() is not None:
+                        errors.append(t.exception())  # type: ignore[arg-type]
+                if any(not isinstance(e, NotReady) for e in errors):
+                    break
+        finally:
+            for t in pending:
+                t.cancel()
+            for t in pending:
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await t
+        if errors:
+            first = next((e for e in errors if not isinstance(e, NotReady)), errors[0])
+            if isinstance(first, NotReady) and len(errors) > 1:
+                raise ExceptionGroup("vehicles not ready", errors)  # type: ignore[arg-type]
+            raise first
 
     async def _arm(self, index: int) -> None:
         ap = self.autopilots[index]
@@ -645,7 +706,17 @@ class Supervisor:
                 await runner
                 return
             await self._until_idle(runner)
-            self.event("done", "mission done")
+            failure = self.failure
+            if failure is None:
+                self.event("done", "mission done")
+            else:
+                self.event("failed", str(failure))
+                if failure.policy == "hold":  # the operator lands it (formup cmd land, Ctrl-C)
+                    self.say("holding: `formup cmd land` or Ctrl-C lands the swarm")
+                    while self.any_flag("ARMED"):
+                        if runner.done():
+                            runner.result()
+                        await asyncio.sleep(0.2)
             if self.any_flag("ARMED"):  # every process lands its vehicles
                 self.executor.submit("land", {}, preempt=False)
                 await self._until_idle(runner)
@@ -657,7 +728,7 @@ class Supervisor:
 
     def _on_coordinator_event(self, ev: EventMsg) -> None:
         """Followers echo the coordinator's mission events (clock started, mission done)."""
-        if not ev.command_id and ev.state in ("running", "done"):
+        if not ev.command_id and ev.state in ("running", "done", "failed"):
             self.say(f"{ev.detail} (coordinator)")
 
     async def _until_idle(self, runner: asyncio.Task[None]) -> None:
@@ -680,9 +751,11 @@ class Supervisor:
         """Fly until the steps are done (``exit_when_done``) or :meth:`stop`; then land all."""
         self._resubscribe()
         self.bus.subscribe_commands(self._on_command)
+        if self.is_coordinator:  # `formup cmd` and the API wait for this token
+            self.bus.declare_alive(COORDINATOR_ID)
         try:
             async with asyncio.TaskGroup() as tg:
-                await asyncio.gather(*(self._connect(h) for h in self.hosted))
+                await self._connect_all()
                 telemetry = tg.create_task(self._telemetry())
                 role = tg.create_task(self._coordinate() if self.is_coordinator else self._follow())
                 stopper = tg.create_task(self._stop.wait())

@@ -503,7 +503,7 @@ def test_a_wait_that_times_out_lands_with_its_reason(scenarios: dict[str, Result
     f = r.figures
     out_b = r.outputs["b"]
     b_lines: list[tuple[float, str]] = f["b_lines"]
-    assert f["rc_b"] == 1, out_b
+    assert f["rc_b"] == 4, out_b  # mission failed (coordinator.errors)
     reason = "formation_below < 0.001 m: not within 3 s"
     assert f"] 3 wait: failed {reason}" in out_b, out_b
     assert out_b.splitlines()[-1] == f"mission 'm2': wait failed: {reason}", out_b
@@ -621,7 +621,7 @@ def test_steps_the_swarm_cannot_do_are_rejected(scenarios: dict[str, Result]) ->
     rc, out, took = r.figures["leader9"]
     print(f"leader 9: exit {rc} in {took:.1f} s: {out!r}")
     print(f"hexagon: {r.figures['hexagon']}")
-    assert rc == 1, out
+    assert rc == 4, out  # rejected: mission failed (coordinator.errors)
     reason = [line for line in out.splitlines() if line.startswith("formup cmd:")]
     assert len(reason) == 1, out
     assert re.fullmatch(r"formup cmd: leader rejected: leader\.vehicle: .*9.*", reason[0]), reason
@@ -642,7 +642,7 @@ def test_formup_cmd_land_in_flight_lands_every_vehicle(scenarios: dict[str, Resu
         assert f[k][0] == 0, (k, f[k][1])
     move_rc, move_out = f["move"]
     print(f"move (running when land came): exit {move_rc}: {move_out.splitlines()[-1]!r}")
-    assert move_rc == 1 and move_out.splitlines()[-1] == "formup cmd: move failed: preempted"
+    assert move_rc == 4 and move_out.splitlines()[-1] == "formup cmd: move failed: preempted"
     rc, out, took = f["land"]
     by = _states_by_vehicle(f["states"])
     alts = {v: -by[v][-1][1].pos_ned_m[2] for v in ("1", "2", "3")}

@@ -1,0 +1,285 @@
+"""Failures a user meets, end to end (issues #13 item 5, #15 items 3-4): real vehiclesim
+processes on free UDP ports, real ``formup`` processes, real Zenoh on a free loopback port.
+
+Each failure must end in one line naming what failed and the documented exit status
+(:mod:`coordinator.errors`), never a traceback; a mission whose step fails stops there (no later
+step runs), the swarm lands, and the run exits 4. Readiness: an ArduPilot that sends no
+LOCAL_POSITION_NED for its first seconds (vehiclesim ``SIM_ORIGIN_DELAY``, as SITL before its
+EKF origin) and refuses to arm before its pre-arm checks (``SIM_PREARM_DELAY``) is waited for,
+with progress lines, then flown.
+"""
+
+from __future__ import annotations
+
+import re
+import socket
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from coordinator import errors
+
+from .e2e_helpers import (
+    PY,
+    Proc,
+    parse_phase_table,
+    processes,
+    run_argv,
+    vehiclesim_argv,
+    write_swarm_files,
+    write_zenoh_config,
+)
+
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
+
+#: a short mission: form, then hold
+SHORT = (
+    {"kind": "form", "duration_s": 6.0, "centroid_m": [0.0, 0.0]},
+    {"kind": "hold", "duration_s": 3.0},
+)
+#: a mission whose later steps must never run when the takeoff fails
+AFTER_TAKEOFF = (
+    {"kind": "form", "duration_s": 4.0, "centroid_m": [0.0, 0.0]},
+    {"kind": "hold", "duration_s": 2.0},
+    {"kind": "track", "duration_s": 3.0, "reference": {"kind": "ramp", "end_m": [0.5, 0.0]}},
+)
+
+
+def _no_traceback(out: str) -> None:
+    assert "Traceback" not in out and "ExceptionGroup" not in out, out[-3000:]
+
+
+def _error_lines(out: str, command: str = "run") -> list[str]:
+    return [line for line in out.splitlines() if line.startswith(f"formup {command}: ")]
+
+
+def _t(proc: Proc, pattern: str) -> float:
+    rx = re.compile(pattern)
+    return next(t for t, line in proc.lines if rx.search(line))
+
+
+# ---------------------------------------------------------------------------------------------
+# readiness
+
+
+@pytest.mark.timeout(150)
+def test_run_waits_for_an_ardupilot_that_is_not_ready_then_flies(tmp_path: Path) -> None:
+    """Three ArduPilot vehicles with no LOCAL_POSITION_NED for 6 s and the pre-arm bit off for
+    9 s (arming refused meanwhile: ARMING_CHECK 1). ``formup run`` started at once says per
+    vehicle what it waits for, arms only once every vehicle is ready, flies the mission and
+    exits 0 (before: ``LinkTimeout: no LOCAL_POSITION_NED and ATTITUDE within 10 s``)."""
+    files = write_swarm_files(tmp_path, "ready", autopilot="ardupilot", steps=SHORT)
+    sim_args = ["--param", "SIM_ORIGIN_DELAY=6", "--param", "SIM_PREARM_DELAY=9"]
+    sim_args += ["--param", "ARMING_CHECK=1"]
+    with processes() as group:
+        sim = group.start("sim", vehiclesim_argv(files) + sim_args)
+        sim.wait_line("vehiclesim ready", 15.0)
+        co = group.start("run", run_argv(files))
+        rc = co.wait_exit(120.0)
+        out = co.text()
+    print(out[-2500:])
+    assert rc == 0, out[-3000:]
+    _no_traceback(out)
+    for k in (1, 2, 3):
+        waits = [line for _, line in co.lines if line.startswith(f"vehicle {k}: waiting for")]
+        assert waits, out[-3000:]
+        assert "EKF origin (no LOCAL_POSITION_NED yet)" in waits[0], waits
+        assert any("pre-arm checks passed" in w for w in waits), waits
+        assert f"vehicle {k}: ready after" in out, out[-3000:]
+        # it armed and took off only after it was ready
+        assert _t(co, rf"vehicle {k}: ready after") < _t(co, rf"vehicle {k}: at 2\.0 m")
+        assert f"vehicle {k}: landed" in out
+    ready_s = [float(m) for m in re.findall(r"ready after (\d+) s", out)]
+    print(f"ready after {ready_s} s (pre-arm delay 9 s of sim time)")
+    assert len(ready_s) == 3 and min(ready_s) >= 7
+    rows = parse_phase_table(out)
+    assert [r.label for r in rows] == ["1 form", "2 hold"], out[-2000:]
+    assert "mission done" in out
+
+
+@pytest.mark.timeout(90)
+def test_a_vehicle_that_never_becomes_ready_is_named_in_one_line(tmp_path: Path) -> None:
+    """Vehicle 3 never sets its EKF origin: with ``--ready-timeout 4`` the run stops with one
+    line naming vehicle 3 and what it lacks, exit 3; no vehicle armed."""
+    files = write_swarm_files(tmp_path, "never", autopilot="ardupilot", steps=SHORT)
+    with processes() as group:
+        s12 = group.start("sim 1-2", vehiclesim_argv(files, 0, 2))
+        never = ["--param", "SIM_ORIGIN_DELAY=1e6"]
+        s3 = group.start("sim 3", [*vehiclesim_argv(files, 2, 1), *never])
+        s12.wait_line("vehiclesim ready", 15.0)
+        s3.wait_line("vehiclesim ready", 15.0)
+        co = group.start("run", run_argv(files, "--ready-timeout", "4"))
+        rc = co.wait_exit(60.0)
+        out = co.text()
+    print(out)
+    assert rc == errors.EXIT_VEHICLE == 3, out
+    _no_traceback(out)
+    lines = _error_lines(out)
+    assert lines == [
+        "formup run: vehicle 3: not ready within 4 s: no EKF origin (no LOCAL_POSITION_NED yet)"
+    ], out
+    assert "vehicle 1: ready" not in out or "armed" not in out
+    assert "at 2.0 m" not in out
+
+
+# ---------------------------------------------------------------------------------------------
+# a failed step stops the mission
+
+
+@pytest.mark.timeout(150)
+def test_a_vehicle_that_does_not_climb_fails_the_takeoff_and_nothing_later_runs(
+    tmp_path: Path,
+) -> None:
+    """Vehicle 3's engines give 30 % of their thrust (``SIM_ENGINE_MUL``): it cannot leave the
+    ground. The takeoff fails naming vehicle 3, every later step is reported not run (never
+    done), the other vehicles land, and ``formup run`` exits 4 with one line saying so."""
+    files = write_swarm_files(tmp_path, "noclimb", steps=AFTER_TAKEOFF)
+    with processes() as group:
+        s12 = group.start("sim 1-2", vehiclesim_argv(files, 0, 2))
+        s3 = group.start("sim 3", [*vehiclesim_argv(files, 2, 1), "--param", "SIM_ENGINE_MUL=0.3"])
+        s12.wait_line("vehiclesim ready", 15.0)
+        s3.wait_line("vehiclesim ready", 15.0)
+        co = group.start("run", run_argv(files))
+        rc = co.wait_exit(120.0)
+        out = co.text()
+    print(out[-3000:])
+    assert rc == errors.EXIT_MISSION == 4, out[-3000:]
+    _no_traceback(out)
+    assert re.search(r"step local-2: failed: vehicle 3: no altitude 2\.0 \+- 0\.15 m", out), out
+    for later in ("1 form", "2 hold", "3 track ramp"):
+        assert f"{later} started" not in out and f"{later} done" not in out, out[-3000:]
+    not_run = re.findall(r"failed: not run: step 'takeoff' failed", out)
+    assert len(not_run) == 3, out[-3000:]
+    assert "mission done" not in out
+    for k in (1, 2, 3):
+        assert f"vehicle {k}: landed" in out, out[-3000:]
+    last = _error_lines(out)
+    assert len(last) == 1 and last[0].startswith(
+        "formup run: mission failed at step takeoff: vehicle 3: no altitude 2.0 +- 0.15 m"
+    ), out[-2000:]
+    assert out.splitlines()[-1] == last[0]
+
+
+# ---------------------------------------------------------------------------------------------
+# vehicles and links
+
+
+def _run(argv: list[str], timeout_s: float) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s)
+
+
+@pytest.mark.timeout(60)
+def test_a_port_already_in_use_is_one_line_and_exit_3(tmp_path: Path) -> None:
+    """Another process holds vehicle 2's udpin port: one line naming it, exit 3."""
+    files = write_swarm_files(tmp_path, "port", steps=SHORT)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
+        holder.bind(("127.0.0.1", files.udp_base + 1))
+        r = _run(run_argv(files), 45.0)
+    print(r.stdout[-1500:], r.stderr)
+    assert r.returncode == errors.EXIT_VEHICLE, (r.stdout, r.stderr)
+    _no_traceback(r.stdout + r.stderr)
+    assert r.stderr.splitlines() == [
+        f"formup run: udpin:127.0.0.1:{files.udp_base + 1}: cannot listen there "
+        "(Address already in use)"
+    ] or (len(r.stderr.splitlines()) == 1 and "Address already in use" in r.stderr
+          and str(files.udp_base + 1) in r.stderr), r.stderr  # fmt: skip
+
+
+@pytest.mark.timeout(60)
+def test_a_vehicle_that_never_answers_is_one_line_and_exit_3(tmp_path: Path) -> None:
+    """No vehicle at all on the swarm's ports: one line per vehicle naming its connection
+    (``no HEARTBEAT on udpin:...``), exit 3, no traceback."""
+    files = write_swarm_files(tmp_path, "mute", steps=SHORT)
+    r = _run(run_argv(files), 45.0)
+    print(r.stdout[-1500:], r.stderr)
+    assert r.returncode == errors.EXIT_VEHICLE, (r.stdout, r.stderr)
+    _no_traceback(r.stdout + r.stderr)
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1, r.stderr
+    assert re.fullmatch(
+        r"formup run: vehicle \d: no HEARTBEAT on udpin:127\.0\.0\.1:\d+ within 15 s \(is the "
+        r"vehicle up, and sending to this port\?\)",
+        lines[0],
+    ), lines
+
+
+@pytest.mark.timeout(60)
+def test_a_wrong_system_id_names_the_one_heard(tmp_path: Path) -> None:
+    """The vehicles answer with system ids 7-9, the swarm file says 1-3: one line saying which
+    id the link hears, exit 3."""
+    files = write_swarm_files(tmp_path, "sysid", steps=SHORT)
+    argv = vehiclesim_argv(files)
+    argv[argv.index("--sysid-base") + 1] = "7"
+    with processes() as group:
+        sim = group.start("sim", argv)
+        sim.wait_line("vehiclesim ready", 15.0)
+        r = _run(run_argv(files), 45.0)
+    print(r.stdout[-1500:], r.stderr)
+    assert r.returncode == errors.EXIT_VEHICLE, (r.stdout, r.stderr)
+    _no_traceback(r.stdout + r.stderr)
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and re.search(r"hears system id [789], not [123]", lines[0]), lines
+
+
+# ---------------------------------------------------------------------------------------------
+# waiting for a swarm that is not there
+
+
+def _lonely_zenoh(tmp_path: Path) -> Path:
+    """A peer config that connects to a loopback port nobody listens on."""
+    from tests.ports import free_tcp_port
+
+    port = free_tcp_port()
+    return write_zenoh_config(tmp_path / "lonely.json5", "peer", [], [f"tcp/127.0.0.1:{port}"])
+
+
+@pytest.mark.timeout(60)
+def test_formup_cmd_land_with_no_swarm_says_what_it_waits_for_and_gives_up(
+    tmp_path: Path,
+) -> None:
+    """``formup cmd land --timeout 2`` with no swarm running: a line within its first second
+    saying what it waits for (swarm name, endpoint), then one line and exit 5 after the
+    timeout."""
+    cfg = _lonely_zenoh(tmp_path)
+    with processes() as group:
+        p = group.start("cmd", [PY, "-m", "coordinator", "cmd", "--zenoh", str(cfg),
+                                "--timeout", "2", "land"])  # fmt: skip
+        rc = p.wait_exit(30.0)
+        out = p.text()
+    print(out)
+    assert rc == errors.EXIT_SWARM == 5, out
+    _no_traceback(out)
+    lines = out.splitlines()
+    assert lines[0].startswith("waiting for swarm 'paper-triangle' on tcp/127.0.0.1:"), lines
+    assert "coordinator" in lines[0]
+    assert lines[-1].startswith("formup cmd: swarm 'paper-triangle' on tcp/127.0.0.1:"), lines
+    assert "no coordinator within 2 s" in lines[-1], lines
+    assert len(lines) == 2, lines
+    t_first = p.lines[0][0]
+    t_last = p.lines[-1][0]
+    assert t_last - t_first >= 1.5  # it waited its timeout, not less
+
+
+@pytest.mark.timeout(60)
+def test_formup_mission_run_with_no_swarm_gives_up_in_one_line(tmp_path: Path) -> None:
+    files = write_swarm_files(tmp_path, "nomission", steps=SHORT)
+    cfg = _lonely_zenoh(tmp_path)
+    r = _run([PY, "-m", "coordinator", "mission", "run", str(files.mission), "--zenoh", str(cfg),
+              "--timeout", "2"], 30.0)  # fmt: skip
+    print(r.stdout, r.stderr)
+    assert r.returncode == errors.EXIT_SWARM, (r.stdout, r.stderr)
+    _no_traceback(r.stdout + r.stderr)
+    assert r.stdout.splitlines()[0].startswith(f"waiting for swarm {files.name!r} on tcp/")
+    assert len(r.stderr.splitlines()) == 1 and "no coordinator within 2 s" in r.stderr
+
+
+async def test_the_api_raises_a_typed_error_after_its_timeout(tmp_path: Path) -> None:
+    from coordinator.mission.api import Swarm
+
+    cfg = _lonely_zenoh(tmp_path)
+    with pytest.raises(errors.SwarmUnreachable) as info:
+        await Swarm.connect("nobody-here", cfg, timeout_s=1.0)
+    assert info.value.swarm == "nobody-here" and info.value.missing == "coordinator"
+    assert "tcp/127.0.0.1:" in info.value.endpoints
+    assert errors.exit_code(info.value) == 5
