@@ -1,0 +1,70 @@
+"""vehiclesim's start-up readiness and its engine fault (``SIM_ORIGIN_DELAY``,
+``SIM_PREARM_DELAY``, ``SIM_ENGINE_MUL``), as ArduPilot SITL boots: no LOCAL_POSITION_NED before
+the EKF origin, the SYS_STATUS pre-arm bit off and arming refused before the pre-arm checks."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import pytest
+
+from vehiclesim import autopilot as apl
+from vehiclesim.personality import ARDUPILOT, PX4
+
+from .test_endpoint_px4 import Client
+
+PREARM_BIT = 0x10000000
+
+
+def test_the_autopilot_refuses_to_arm_before_its_pre_arm_checks():
+    ap = apl.Autopilot(ARDUPILOT, params={"SIM_PREARM_DELAY": 5.0, "ARMING_CHECK": 1.0})
+    assert ap.set_mode(ARDUPILOT.mode("GUIDED_NOGPS"), 0.0) == apl.ACCEPTED
+    assert not ap.prearm_ok(4.9) and ap.prearm_ok(5.0)
+    assert ap.arm(4.9) == apl.FAILED and not ap.armed
+    assert ap.events[-1][1].startswith("PreArm:")
+    assert ap.arm(5.0) == apl.ACCEPTED and ap.armed
+    # with the checks off (vehiclesim's ArduPilot default) it arms at once, as ArduPilot does
+    off = apl.Autopilot(ARDUPILOT, params={"SIM_PREARM_DELAY": 5.0})
+    off.set_mode(ARDUPILOT.mode("GUIDED_NOGPS"), 0.0)
+    assert off.arm(0.1) == apl.ACCEPTED
+    px4 = apl.Autopilot(PX4, params={"SIM_PREARM_DELAY": 5.0})
+    assert px4.arm(1.0) == apl.TEMPORARILY_REJECTED  # PX4 always runs its checks
+
+
+def test_engine_mul_scales_the_thrust_of_attitude_targets():
+    sp = apl.AttitudeSetpoint((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (False,) * 3, 0.8)
+    for pers, params in ((PX4, {}), (ARDUPILOT, {"GUID_OPTIONS": 8.0})):
+        ap = apl.Autopilot(pers, params={**params, "SIM_ENGINE_MUL": 0.25})
+        ap.set_mode(pers.mode("OFFBOARD" if pers is PX4 else "GUIDED_NOGPS"), 0.0)
+        ap.on_attitude_setpoint(sp, 0.0)
+        assert ap.arm(0.0) == apl.ACCEPTED
+        c = ap.command(0.0)
+        assert c.kind == apl.CtrlKind.ATTITUDE and c.thrust_norm == pytest.approx(0.2)
+
+
+def test_no_local_position_before_the_origin_and_the_prearm_bit_after_its_delay():
+    """Streams asked at once (as formup does): for 3 s of sim time ATTITUDE flows but no
+    LOCAL_POSITION_NED; from 3 s on both; SYS_STATUS shows the pre-arm bit from 4 s."""
+    params = (("SIM_ORIGIN_DELAY", 3.0), ("SIM_PREARM_DELAY", 4.0))
+    gcs = Client(autopilot="ardupilot", params=params)
+    try:
+        gcs.step(1)
+        for msg_id, interval_us in ((30, 20_000), (32, 20_000), (1, 100_000)):
+            assert gcs.command(511, msg_id, interval_us) == 0
+        gcs.recv()
+        gcs.run_for(2.5)
+        early = gcs.recv()
+        counts = Counter(m.get_type() for m in early)
+        assert counts["ATTITUDE"] >= 100 and counts["LOCAL_POSITION_NED"] == 0, counts
+        assert all(not m.onboard_control_sensors_health & PREARM_BIT
+                   for m in early if m.get_type() == "SYS_STATUS")  # fmt: skip
+        gcs.run_for(2.0)  # to 4.5 s
+        late = gcs.recv()
+        lpn = [m for m in late if m.get_type() == "LOCAL_POSITION_NED"]
+        print(f"LOCAL_POSITION_NED: {len(lpn)} in 2 s, first at {lpn[0].time_boot_ms} ms")
+        assert 2900 <= lpn[0].time_boot_ms <= 3100 and len(lpn) >= 70
+        bits = [(m.onboard_control_sensors_health & PREARM_BIT) != 0
+                for m in late if m.get_type() == "SYS_STATUS"]  # fmt: skip
+        assert bits[0] is False and bits[-1] is True, bits
+    finally:
+        gcs.close()
