@@ -150,6 +150,13 @@ SIM_PARAMS: dict[str, float] = {
     "SIM_ENGINE_MUL": 1.0,
 }
 
+#: the start-up of ArduCopter SITL (../shared/ardupilot-sitl, measured from formup's own
+#: readiness lines, 3 instances started together): GPS 3D fix 7-10 s, EKF origin 17-20 s, pre-arm
+#: bit 21-24 s, LOCAL_POSITION_NED 39-42 s after boot. ``--param SIM_ORIGIN_DELAY=40 --param
+#: SIM_PREARM_DELAY=23 --param ARMING_CHECK=1`` gives vehiclesim the same
+#: (tests/sitl/test_ardupilot_sitl.py holds the SITL to these figures)
+ARDUPILOT_SITL_START_UP: dict[str, float] = {"SIM_ORIGIN_DELAY": 40.0, "SIM_PREARM_DELAY": 23.0}
+
 _PX4_PARAMS: dict[str, float] = {
     "MAV_SYS_ID": 1.0,
     "COM_OF_LOSS_T": 1.0,

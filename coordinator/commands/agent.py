@@ -34,7 +34,14 @@ def run(args: argparse.Namespace) -> int:
     bus = swarmrun.open_bus_for(swarm, args)
     try:
         sup = swarmrun.build_supervisor(
-            swarm, mission, args.vehicle, bus, args.law, args.topology, ready_timeout_s=ready_s
+            swarm,
+            mission,
+            args.vehicle,
+            bus,
+            args.law,
+            args.topology,
+            ready_timeout_s=ready_s,
+            command="agent",
         )
         asyncio.run(swarmrun.fly(sup))
     finally:

@@ -311,7 +311,13 @@ def run(args: argparse.Namespace) -> int:
             raise SystemExit(f"formup demo: vehiclesim exited with {sim.returncode}")
         bus = swarmrun.open_bus_for(swarm, args)
         sup = swarmrun.build_supervisor(
-            swarm, mission, None, bus, args.law, ready_timeout_s=swarmrun.check_ready_timeout(args)
+            swarm,
+            mission,
+            None,
+            bus,
+            args.law,
+            ready_timeout_s=swarmrun.check_ready_timeout(args),
+            command="demo",
         )
         print(f"formup demo: mission {mission.name!r} ({mission.duration_s:.0f} s), swarm "
               f"{swarm.name!r}, law {sup.settings.kind}, {swarm.n} vehicles", flush=True)  # type: ignore[attr-defined]  # fmt: skip

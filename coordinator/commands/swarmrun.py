@@ -27,6 +27,24 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--zenoh-mode", choices=("peer", "client"), help="override the mode")
 
 
+def parse_vehicles(swarm: SwarmConfig, text: str | None) -> list[int] | None:
+    """``--vehicles 1,3``: the ids (ConfigError naming an unknown one); None when not given."""
+    from coordinator.errors import ConfigError
+
+    if not text:
+        return None
+    known = {v.id for v in swarm.vehicles}
+    try:
+        ids = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError("<command line>", "--vehicles", f"{text!r}: ids like 1,3") from None
+    for vid in ids:
+        if vid not in known:
+            raise ConfigError(swarm.path, "vehicle", f"no vehicle with id {vid} (have "
+                              f"{sorted(known)})")  # fmt: skip
+    return ids or None
+
+
 def add_ready_argument(parser: argparse.ArgumentParser) -> None:
     """``--ready-timeout S``: how long each vehicle may take to become ready to arm."""
     parser.add_argument(
@@ -141,8 +159,10 @@ def build_supervisor(
     topology: str | None = None,
     auto_takeoff: bool = True,
     ready_timeout_s: float = 90.0,
+    command: str = "run",
 ) -> Any:
-    """A Supervisor for the vehicles ``hosted_ids`` (1-based; None: all) of ``swarm``.
+    """A Supervisor for the vehicles ``hosted_ids`` (1-based; None: every vehicle that no other
+    process flies: :mod:`coordinator.runtime.claims`) of ``swarm``.
 
     With a mission, the coordinator runs its steps after arm and takeoff, lands and returns."""
     from coordinator.law.laws import InnerLoop
@@ -182,7 +202,8 @@ def build_supervisor(
     sup = Supervisor(
         bus, ids, hosted, plan, mission_commands(mission) if mission is not None else (),  # type: ignore[arg-type]
         auto_takeoff=auto_takeoff, exit_when_done=mission is not None, rate_hz=swarm.rate_hz,
-        check_step=check, ready_timeout_s=ready_timeout_s,
+        check_step=check, ready_timeout_s=ready_timeout_s, host_free_only=not hosted_ids,
+        command=command,
     )  # fmt: skip
     return sup
 

@@ -198,7 +198,7 @@ class Swarm:
                 if now - t0 > timeout_s:
                     raise SwarmUnreachable(self.name, self.endpoints, "coordinator", timeout_s)
                 if on_wait is not None and now >= next_line:
-                    agents = sorted(watch.alive)
+                    agents = sorted(a for a in watch.alive if not a.startswith("claim-"))
                     seen = f" (agents alive: {', '.join(agents)})" if agents else ""
                     on_wait(f"waiting for swarm {self.name!r} on {self.endpoints}: no "
                             f"coordinator yet{seen}; giving up after {timeout_s:g} s")  # fmt: skip

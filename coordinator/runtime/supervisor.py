@@ -68,6 +68,7 @@ from coordinator.link.profiles import (
     connect_vehicle,
 )
 from coordinator.link.vehicle import CommandTimeout, LinkConfig, LinkTimeout
+from coordinator.runtime import claims
 from coordinator.runtime.agent import Agent, io_from_autopilot
 from coordinator.runtime.batch import AgentGroup, derived
 from coordinator.runtime.clock import Clock, MonotonicClock
@@ -186,6 +187,8 @@ class Supervisor:
         check_step: Callable[[Any], None] | None = None,
         alive_timeout_s: float | None = None,
         ready_timeout_s: float = 90.0,
+        host_free_only: bool = False,
+        command: str = "formup",
     ) -> None:
         self.bus = bus
         self.ids = vehicle_ids
@@ -201,6 +204,10 @@ class Supervisor:
         self.metrics_hz = metrics_hz
         self._check_step = check_step
         self.ready_timeout_s = ready_timeout_s
+        #: True: host only the vehicles no other process claims (``formup run`` without
+        #: ``--vehicles``); False: a vehicle claimed elsewhere stops this process
+        self.host_free_only = host_free_only
+        self.command = command
         #: how long the coordinator waits for every agent (others may still wait for readiness)
         self.alive_timeout_s = alive_timeout_s or ready_timeout_s + 30.0
         #: why the mission stopped early (None: it did not), set by the executor
@@ -747,8 +754,28 @@ class Supervisor:
                 self._stop.set()
                 return
 
+    async def _claim(self) -> None:
+        """Claim the hosted vehicles before any port opens (:mod:`coordinator.runtime.claims`):
+        drop those another process flies (``host_free_only``), else stop naming it."""
+        lost = await claims.claim(self.bus, [h.vehicle_id for h in self.hosted], self.command)
+        if not lost:
+            return
+        if not self.host_free_only:
+            raise VehicleError("; ".join(
+                f"vehicle {v} is already flown by {c.describe()}: this process opened no port"
+                for v, c in sorted(lost.items())
+            ))  # fmt: skip
+        for v, c in sorted(lost.items()):
+            self.say(f"vehicle {v}: flown by {c.describe()}, not here")
+        self.hosted = [h for h in self.hosted if h.vehicle_id not in lost]
+        if not self.hosted:
+            raise VehicleError("every vehicle of the swarm is flown by another process")
+        self.is_coordinator = any(h.index == self.plan.graph.leader for h in self.hosted)
+        self._sub_version = -1
+
     async def run(self) -> None:
         """Fly until the steps are done (``exit_when_done``) or :meth:`stop`; then land all."""
+        await self._claim()
         self._resubscribe()
         self.bus.subscribe_commands(self._on_command)
         if self.is_coordinator:  # `formup cmd` and the API wait for this token

@@ -283,3 +283,57 @@ async def test_the_api_raises_a_typed_error_after_its_timeout(tmp_path: Path) ->
     assert info.value.swarm == "nobody-here" and info.value.missing == "coordinator"
     assert "tcp/127.0.0.1:" in info.value.endpoints
     assert errors.exit_code(info.value) == 5
+
+
+# ---------------------------------------------------------------------------------------------
+# mixed hosting: agents claim their vehicles, `formup run` flies the rest
+
+
+@pytest.mark.timeout(150)
+def test_run_flies_only_the_vehicles_no_agent_claims_and_a_second_claim_stops(
+    tmp_path: Path,
+) -> None:
+    """The README's several-hosts recipe: a router, ``formup agent --vehicle 2`` and ``3`` in
+    client mode, then ``formup run`` without ``--vehicles``: it leaves 2 and 3 to their agents
+    (before: PortInUse on 2's port), flies vehicle 1 and the mission, every process exits 0. A
+    second ``formup agent --vehicle 2`` stops in one line naming vehicle 2 and the agent that
+    flies it, exit 3, before it opens any port."""
+    files = write_swarm_files(tmp_path, "mixed", steps=SHORT)
+    client = write_zenoh_config(tmp_path / "client.json5", "client", [], [files.endpoint()])
+    base = ["--swarm", str(files.swarm), "--zenoh", str(client)]
+    with processes() as group:
+        router = group.start("router", [PY, "-m", "coordinator", "router", "--listen",
+                                        files.endpoint()])  # fmt: skip
+        sim = group.start("sim", vehiclesim_argv(files))
+        router.wait_line("formup router: listening", 15.0)
+        sim.wait_line("vehiclesim ready", 15.0)
+        agent = [PY, "-m", "coordinator", "agent", *base, "--vehicle"]
+        agents = {k: group.start(f"agent {k}", [*agent, str(k)]) for k in (2, 3)}
+        for k, a in agents.items():
+            a.wait_line(rf"vehicle {k}: px4 on udpin", 30.0)
+        dup = group.start("agent 2 again", [*agent, "2"])
+        rc_dup = dup.wait_exit(30.0)
+        co = group.start("run", [PY, "-m", "coordinator", "run", *base, "--mission",
+                                 str(files.mission)])  # fmt: skip
+        rc = co.wait_exit(100.0)
+        rcs = {k: a.wait_exit(40.0) for k, a in agents.items()}
+        out, dup_out = co.text(), dup.text()
+    print(out[-2500:], "\n--- duplicate agent:\n", dup_out)
+    assert rc_dup == errors.EXIT_VEHICLE, dup_out
+    _no_traceback(dup_out)
+    pid2 = agents[2].pid
+    assert dup_out.splitlines() == [
+        f"formup agent: vehicle 2 is already flown by formup agent (pid {pid2} on host "
+        f"{dup_out.split(' on host ')[1].split(',')[0]}, since "
+        f"{dup_out.split(', since ')[1].split(')')[0]}): this process opened no port"
+    ], dup_out
+    assert rc == 0, out[-3000:]
+    _no_traceback(out)
+    for k in (2, 3):
+        assert re.search(rf"vehicle {k}: flown by formup agent \(pid {agents[k].pid} on host ",
+                         out), out[:2000]  # fmt: skip
+        assert f"vehicle {k}: px4 on" not in out
+        assert rcs[k] == 0, agents[k].text()[-2000:]
+        assert f"vehicle {k}: landed" in agents[k].text()
+    assert "vehicle 1: px4 on udpin" in out and "vehicle 1: landed" in out
+    assert [r.label for r in parse_phase_table(out)] == ["1 form", "2 hold"], out[-2000:]

@@ -1,0 +1,143 @@
+"""formup against three real ArduCopter SITL instances (issue #13: "formup started right after
+the autopilots boot waits for them and then flies").
+
+The SITL is found through ``FORMUP_ARDUPILOT_SITL`` (a directory holding ``start.sh``), else
+``../shared/ardupilot-sitl`` beside the repository; without either the test is skipped with one
+line. It runs on the default ports (``UDP_BASE=14540``: formup listens on 14540-14542) in a
+temporary run directory, one SITL flight at a time in the suite (``xdist_group("sitl")``),
+and the instances are always stopped.
+
+What it checks: ``formup run`` started at once after ``start.sh`` prints, per vehicle, what it
+waits for (EKF origin, position, pre-arm checks), becomes ready tens of seconds after boot
+(~40 s here), then arms, takes off and flies a shortened paper mission (form, ramp, hold) with
+law A, lands every vehicle and exits 0; the per-phase figures are asserted with bounds that
+hold for ArduPilot's own attitude loop (its lag makes the formation worse than on vehiclesim:
+see the module's ``BOUNDS``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.integration.e2e_helpers import parse_phase_table, write_mission, write_zenoh_config
+from tests.ports import free_tcp_port
+from vehiclesim.personality import ARDUPILOT_SITL_START_UP
+
+ROOT = Path(__file__).resolve().parents[2]
+UDP_BASE = 14540
+
+pytestmark = [pytest.mark.sitl, pytest.mark.integration, pytest.mark.xdist_group("sitl")]
+
+#: a shortened paper mission (paper axes, m)
+STEPS = (
+    {"kind": "form", "duration_s": 20.0, "centroid_m": [0.0, 0.0]},
+    {"kind": "track", "duration_s": 15.0,
+     "reference": {"kind": "ramp", "end_m": [1.0, 0.0], "smooth": True}},
+    {"kind": "hold", "duration_s": 15.0},
+)  # fmt: skip
+
+#: per phase: (formation rms max, centroid rms max) in metres, and the closest pair (m) after the
+#: form phase. Measured on this SITL with the whole paper mission (law A, homes together):
+#: formation rms 25 / 36 / 15 cm (form / ramp 2 m in 20 s / hold), centroid rms 19 / 35 / 9 cm,
+#: closest pair 0.77-0.80 m after the form phase; bounds about twice that
+BOUNDS = {"1 form": (0.6, 0.5), "2 track ramp": (0.6, 0.6), "3 hold": (0.35, 0.3)}
+MIN_PAIR_M = 0.3
+#: how far (s) the SITL's start-up may be from vehiclesim's model of it
+START_UP_TOLERANCE_S = 12.0
+
+
+def _start_up_s(out: str, k: int) -> tuple[float, float]:
+    """(pre-arm bit on, ready) in seconds of formup's readiness wait for vehicle ``k``: the
+    first progress line that no longer lists the pre-arm checks, and "ready after"."""
+    ready = float(re.search(rf"vehicle {k}: ready after (\d+) s", out)[1])  # type: ignore[index]
+    rx = re.compile(rf"vehicle {k}: waiting for (?P<w>.*) \((?P<t>\d+) s of")
+    later = [float(m["t"]) for m in rx.finditer(out) if "pre-arm" not in m["w"]]
+    return (later[0] if later else ready), ready
+
+
+def _sitl_dir() -> Path | None:
+    env = os.environ.get("FORMUP_ARDUPILOT_SITL")
+    for cand in ([Path(env)] if env else []) + [ROOT.parent / "shared" / "ardupilot-sitl"]:
+        if (cand / "start.sh").is_file():
+            return cand
+    return None
+
+
+def _swarm_file(directory: Path, name: str) -> Path:
+    text = (ROOT / "configs" / "swarms" / "paper-triangle.toml").read_text()
+    text = text.replace('name = "paper-triangle"', f'name = "{name}"')
+    text = text.replace('autopilot = "auto"', 'autopilot = "ardupilot"')
+    text = text.replace("hover_thrust = 0.5", "hover_thrust = 0.39")  # MOT_THST_HOVER in SITL
+    for k in range(3):
+        text = text.replace(f"udpin:127.0.0.1:{14540 + k}", f"udpin:127.0.0.1:{UDP_BASE + k}")
+    path = directory / "ardupilot-sitl.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.timeout(420)
+def test_formup_waits_for_ardupilot_sitl_after_boot_then_flies(tmp_path: Path) -> None:
+    sitl = _sitl_dir()
+    if sitl is None:
+        pytest.skip("no ArduCopter SITL (set FORMUP_ARDUPILOT_SITL, or ../shared/ardupilot-sitl)")
+    name = f"ap-sitl-{os.getpid()}"
+    swarm = _swarm_file(tmp_path, name)
+    mission = write_mission(tmp_path / "mission.toml", swarm.name, STEPS, name="short-ap")
+    zport = free_tcp_port()
+    zenoh = write_zenoh_config(tmp_path / "zenoh.json5", "peer", [f"tcp/127.0.0.1:{zport}"], [])
+    run_dir = tmp_path / "sitl"
+    env = dict(os.environ, UDP_BASE=str(UDP_BASE), PYTHONUNBUFFERED="1")
+    subprocess.run([str(sitl / "start.sh"), "3", str(run_dir)], env=env, check=True,
+                   capture_output=True, timeout=60)  # fmt: skip
+    t_boot = time.monotonic()
+    co = None
+    try:
+        co = subprocess.Popen(
+            [sys.executable, "-m", "coordinator", "run", "--swarm", str(swarm), "--mission",
+             str(mission), "--zenoh", str(zenoh)],
+            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
+        out, _ = co.communicate(timeout=360)
+        rc = co.returncode
+    finally:
+        if co is not None and co.poll() is None:
+            co.kill()
+            co.wait(10)
+        with contextlib.suppress(Exception):
+            subprocess.run([str(sitl / "stop.sh"), str(run_dir)], timeout=30)
+    print(out[-6000:])
+    print(f"flight took {time.monotonic() - t_boot:.0f} s from boot")
+    assert rc == 0, out[-4000:]
+    assert "Traceback" not in out and "ExceptionGroup" not in out
+    ready = [int(s) for s in re.findall(r"vehicle \d: ready after (\d+) s", out)]
+    print(f"ready after {ready} s")
+    assert len(ready) == 3 and all(10 <= r <= 85 for r in ready), out[:3000]
+    model = ARDUPILOT_SITL_START_UP
+    for k in (1, 2, 3):
+        assert re.search(rf"vehicle {k}: waiting for EKF origin \(no LOCAL_POSITION_NED yet\)",
+                         out), out[:3000]  # fmt: skip
+        assert f"vehicle {k}: landed" in out, out[-3000:]
+        prearm_s, ready_s = _start_up_s(out, k)
+        print(f"vehicle {k}: pre-arm bit after {prearm_s:.0f} s, LOCAL_POSITION_NED (ready) "
+              f"after {ready_s:.0f} s of the wait; vehiclesim's model {model}")  # fmt: skip
+        assert abs(prearm_s - model["SIM_PREARM_DELAY"]) < START_UP_TOLERANCE_S
+        assert abs(ready_s - model["SIM_ORIGIN_DELAY"]) < START_UP_TOLERANCE_S
+    rows = {r.label: r for r in parse_phase_table(out)}
+    print(json.dumps({k: [round(r.rms_formation_m, 3), round(r.rms_centroid_m, 3),
+                          round(r.min_distance_m, 3)] for k, r in rows.items()}))  # fmt: skip
+    assert list(rows) == list(BOUNDS), out[-3000:]
+    for label, (form_max, cm_max) in BOUNDS.items():
+        r = rows[label]
+        assert r.rms_formation_m < form_max and r.rms_centroid_m < cm_max, (label, r)
+        if label != "1 form":
+            assert r.min_distance_m > MIN_PAIR_M, (label, r)
+    assert "mission done" in out
