@@ -521,9 +521,10 @@ class Autopilot:
 
         PID on altitude around hover: ``thrust_norm = 1 + kp e + ki int(e) dt + kd (w_ref - w)``
         with ``e = z_ref - z`` (z, w up), clipped to [0.6, 1.4], ``z_ref`` ramping at
-        ``climb_rate_mps``; level at the current yaw. The integral (``takeoff_ki_per_m_s``,
-        its share clamped to +-0.4) removes the offset a wrong hover thrust leaves: with PD alone
-        a configured hover of 0.5 on an ArduCopter hovering at 0.39 (MOT_THST_HOVER) settles
+        ``climb_rate_mps``; level at the current yaw. The integral (``takeoff_ki_per_m_s``, from
+        the end of the ramp on, its share clamped to +-0.4) removes the offset a wrong hover
+        thrust leaves: with PD alone a configured hover of 0.5 on an ArduCopter hovering at 0.39
+        (MOT_THST_HOVER) settles
         ``(1 - 0.39 / 0.5) / kp`` = 0.44 m high, outside ``tol_m``, and the takeoff never ends
         (seen on ArduPilot SITL). Done when |z - alt_m| < ``tol_m`` and |w| < 0.3 m/s;
         otherwise :class:`LinkTimeout` after ``timeout_s`` saying where the vehicle was.
@@ -554,7 +555,8 @@ class Autopilot:
             z_ref = min(alt_m, z0 + climb_rate_mps * (now - t0))
             w_ref = climb_rate_mps if z_ref < alt_m else 0.0
             e = z_ref - z
-            integral += e * min(now - t_prev, 2.0 * period)
+            if z_ref >= alt_m:  # integrate once the ramp is over: no wind-up while climbing
+                integral += e * min(now - t_prev, 2.0 * period)
             t_prev = now
             lim = 0.4 / max(cfg.takeoff_ki_per_m_s, 1e-9)
             integral = min(max(integral, -lim), lim)

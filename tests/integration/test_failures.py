@@ -161,6 +161,26 @@ def test_a_vehicle_that_does_not_climb_fails_the_takeoff_and_nothing_later_runs(
     assert out.splitlines()[-1] == last[0]
 
 
+@pytest.mark.timeout(120)
+def test_a_wrong_hover_thrust_no_longer_fails_the_takeoff(tmp_path: Path) -> None:
+    """Issue #13's ``takeoff: vehicle 3: no altitude 2.0 m within 20 s`` on ArduPilot: the swarm
+    file says hover 0.5, the copters hover at 0.39 (MOT_THST_HOVER in SITL). With PD alone the
+    climb settled (1 - 0.39 / 0.5) / 0.5 = 0.44 m high and never ended; the takeoff's integral
+    brings every vehicle to 2.0 +- 0.15 m and the mission flies."""
+    files = write_swarm_files(tmp_path, "hover", autopilot="ardupilot", steps=SHORT)
+    with processes() as group:
+        sim = group.start("sim", [*vehiclesim_argv(files), "--hover-thrust", "0.39"])
+        sim.wait_line("vehiclesim ready", 15.0)
+        co = group.start("run", run_argv(files))
+        rc = co.wait_exit(100.0)
+        out = co.text()
+    print(out[-2000:])
+    assert rc == 0, out[-3000:]
+    for k in (1, 2, 3):
+        assert f"vehicle {k}: at 2.0 m, formation law on" in out, out[-3000:]
+    assert "takeoff done" in out and "mission done" in out
+
+
 # ---------------------------------------------------------------------------------------------
 # vehicles and links
 
