@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 import traceback
 from collections.abc import Sequence
@@ -46,6 +47,9 @@ def build_parser(argv: Sequence[str]) -> tuple[argparse.ArgumentParser, str | No
     return parser, chosen
 
 
+_RUST_WHERE = re.compile(r"\s+at \S+\.rs:\d+\.?$")
+
+
 def _debug(argv: list[str]) -> bool:
     """``--debug`` anywhere on the command line (removed from it) or ``FORMUP_DEBUG=1``."""
     flag = "--debug" in argv
@@ -66,6 +70,7 @@ def report(command: str, exc: BaseException, debug: bool = False) -> int:
     for e in errors:
         code = exit_code(e)
         text = str(e).splitlines()[0] if str(e) else type(e).__name__
+        text = _RUST_WHERE.sub("", text)  # Zenoh's "... at /root/.cargo/.../x.rs:447."
         if code == 1:
             text = f"internal error: {type(e).__name__}: {text} (a bug; --debug shows where)"
         if text not in shown:

@@ -282,6 +282,26 @@ def test_formup_cmd_land_with_no_swarm_says_what_it_waits_for_and_gives_up(
 
 
 @pytest.mark.timeout(60)
+def test_a_zenoh_router_that_does_not_answer_is_one_line_and_exit_5(tmp_path: Path) -> None:
+    """Client mode towards a router nobody runs: ``formup run`` and ``formup cmd`` each stop at
+    once with one line naming the Zenoh config and the endpoint, exit 5."""
+    from tests.ports import free_tcp_port
+
+    dead = f"tcp/127.0.0.1:{free_tcp_port()}"
+    cfg = write_zenoh_config(tmp_path / "client.json5", "client", [], [dead])
+    files = write_swarm_files(tmp_path, "norouter", steps=SHORT)
+    for command in ([*run_argv(files)[:-2], "--zenoh", str(cfg)],
+                    [PY, "-m", "coordinator", "cmd", "--zenoh", str(cfg), "land"]):  # fmt: skip
+        r = _run(command, 30.0)
+        print(r.stdout, r.stderr)
+        assert r.returncode == errors.EXIT_SWARM, (r.stdout, r.stderr)
+        _no_traceback(r.stdout + r.stderr)
+        lines = r.stderr.splitlines()
+        assert len(lines) == 1 and f"cannot open a Zenoh session from {cfg}" in lines[0], lines
+        assert dead.split("/")[1] in lines[0] and ".rs:" not in lines[0], lines
+
+
+@pytest.mark.timeout(60)
 def test_formup_mission_run_with_no_swarm_gives_up_in_one_line(tmp_path: Path) -> None:
     files = write_swarm_files(tmp_path, "nomission", steps=SHORT)
     cfg = _lonely_zenoh(tmp_path)
