@@ -47,8 +47,10 @@ Readiness
 
 - both: ATTITUDE and LOCAL_POSITION_NED arriving, the HEARTBEAT out of BOOT/CALIBRATING, and the
   pre-arm bit (SYS_STATUS ``onboard_control_sensors_health`` 0x10000000) when the autopilot
-  runs arming checks (PX4: the bit is present; ArduPilot: ``ARMING_CHECK`` is not 0, else the
-  bit never comes on);
+  runs arming checks (PX4: always; it sets the bit in ``health`` only, not in ``present``, ~5 s
+  after boot in SITL, with "Preflight Fail: ..." texts before; ArduPilot: unless
+  ``ARMING_CHECK`` is 0, when the bit never comes on; another autopilot: when it reports the
+  bit present);
 - ArduPilot also: its EKF origin (GPS_GLOBAL_ORIGIN; LOCAL_POSITION_NED appears only once the
   origin is set and the EKF uses GPS: origin 20 s, position 42 s after boot, measured on
   ``../shared/ardupilot-sitl``), a healthy EKF (SYS_STATUS AHRS bit, when present) and a GPS 3D
@@ -229,8 +231,8 @@ class ReadyFacts:
             self.origin_set = True
         elif t == "STATUSTEXT":
             text = m.text.decode(errors="replace") if isinstance(m.text, bytes) else str(m.text)
-            if text.startswith("PreArm:"):
-                self.prearm_text = text.rstrip("\x00")
+            if text.startswith(("PreArm:", "Preflight Fail:")):  # ArduPilot, PX4
+                self.prearm_text = text.rstrip("\x00").strip()
 
 
 class HoverThrustEstimator:
@@ -660,6 +662,9 @@ class Px4Autopilot(Autopilot):
 
     def mode_name(self, custom_mode: int, base_mode: int = 0) -> str:
         return px4_mode_name(custom_mode, base_mode)
+
+    def _requires_prearm(self) -> bool:
+        return True  # PX4 always runs its arming checks (the bit is in health, not in present)
 
     async def prepare_offboard(self, initial_target: AttitudeTarget | None = None) -> None:
         """Stream the initial target for ``prefeed_s``, then DO_SET_MODE(1, 6, 0)."""

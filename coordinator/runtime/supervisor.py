@@ -401,7 +401,8 @@ class Supervisor:
                 if attempt == STREAM_REQUESTS:
                     raise
                 self.say(f"vehicle {h.vehicle_id}: stream request unanswered, again ({attempt})")
-        await ap.wait_ready(self.ready_timeout_s, self.say)
+        # progress lines also go out as events: the dashboard's log shows what each one waits for
+        await ap.wait_ready(self.ready_timeout_s, lambda line: self.event("info", line))
         self.bus.declare_alive(h.vehicle_id)
 
     async def _connect_all(self) -> None:
