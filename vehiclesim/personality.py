@@ -139,6 +139,24 @@ _PX4_MODES = (
     ModeSpec("TERMINATION", px4_custom_mode(10), Behaviour.IDLE, settable=False, refusal=2),
 )
 
+#: vehiclesim's own start-up and fault parameters, in both personalities (vehiclesim.autopilot):
+#: SIM_ORIGIN_DELAY s after start before LOCAL_POSITION_NED is sent (ArduPilot: its EKF origin,
+#: 20-42 s in SITL), SIM_PREARM_DELAY s before the SYS_STATUS pre-arm bit comes on (and arming
+#: with checks on is refused), SIM_ENGINE_MUL scales the thrust of attitude targets (ArduPilot
+#: SITL's name: 0.5 and the vehicle cannot climb)
+SIM_PARAMS: dict[str, float] = {
+    "SIM_ORIGIN_DELAY": 0.0,
+    "SIM_PREARM_DELAY": 0.0,
+    "SIM_ENGINE_MUL": 1.0,
+}
+
+#: the start-up of ArduCopter SITL (../shared/ardupilot-sitl, measured from formup's own
+#: readiness lines, 3 instances started together): GPS 3D fix 7-10 s, EKF origin 17-20 s, pre-arm
+#: bit 21-24 s, LOCAL_POSITION_NED 39-42 s after boot. ``--param SIM_ORIGIN_DELAY=40 --param
+#: SIM_PREARM_DELAY=23 --param ARMING_CHECK=1`` gives vehiclesim the same
+#: (tests/sitl/test_ardupilot_sitl.py holds the SITL to these figures)
+ARDUPILOT_SITL_START_UP: dict[str, float] = {"SIM_ORIGIN_DELAY": 40.0, "SIM_PREARM_DELAY": 23.0}
+
 _PX4_PARAMS: dict[str, float] = {
     "MAV_SYS_ID": 1.0,
     "COM_OF_LOSS_T": 1.0,
@@ -154,6 +172,7 @@ _PX4_PARAMS: dict[str, float] = {
     "MPC_LAND_SPEED": 0.7,
     "MPC_TKO_SPEED": 1.5,
     **_gain_params(),
+    **SIM_PARAMS,
 }
 
 _PX4_RATES_HZ: dict[int, float] = {
@@ -209,6 +228,7 @@ _AP_PARAMS: dict[str, float] = {
     "FS_GCS_TIMEOUT": 5.0,
     "ARMING_CHECK": 0.0,
     **_gain_params(),
+    **SIM_PARAMS,
 }
 
 ARDUPILOT = Personality(

@@ -20,6 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--law", choices=("A", "B"), help="override the swarm's law")
     parser.add_argument("--topology", help="override the swarm's graph kind")
     swarmrun.add_record_argument(parser)
+    swarmrun.add_ready_argument(parser)
     swarmrun.add_bus_arguments(parser)
     swarmrun.add_time_base_argument(parser)
 
@@ -31,15 +32,19 @@ def run(args: argparse.Namespace) -> int:
         if vid not in known:
             raise ConfigError(swarm.path, "vehicle", f"no vehicle with id {vid} (have "
                               f"{sorted(known)})")  # fmt: skip
+    ready_s = swarmrun.check_ready_timeout(args)
     bus = swarmrun.open_bus_for(swarm, args)
     rec = sup = None
     try:
         rec = swarmrun.start_recording(swarm, args, bus=False)  # its links' tlogs
         sup = swarmrun.build_supervisor(swarm, mission, args.vehicle, bus, args.law, args.topology,
                                         on_link=rec.on_link if rec else None,
-                                        time_base=args.time_base)  # fmt: skip
+                                        time_base=args.time_base, ready_timeout_s=ready_s,
+                                        command="agent")  # fmt: skip
         asyncio.run(swarmrun.fly(sup))
     finally:
         swarmrun.finish_recording(rec, None)
         bus.close()  # type: ignore[attr-defined]
+    if sup.failure is not None:  # it hosted the leader: it ran the mission
+        raise sup.failure
     return 0

@@ -37,6 +37,43 @@ def add_time_base_argument(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+def parse_vehicles(swarm: SwarmConfig, text: str | None) -> list[int] | None:
+    """``--vehicles 1,3``: the ids (ConfigError naming an unknown one); None when not given."""
+    from coordinator.errors import ConfigError
+
+    if not text:
+        return None
+    known = {v.id for v in swarm.vehicles}
+    try:
+        ids = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError("<command line>", "--vehicles", f"{text!r}: ids like 1,3") from None
+    for vid in ids:
+        if vid not in known:
+            raise ConfigError(swarm.path, "vehicle", f"no vehicle with id {vid} (have "
+                              f"{sorted(known)})")  # fmt: skip
+    return ids or None
+
+
+def add_ready_argument(parser: argparse.ArgumentParser) -> None:
+    """``--ready-timeout S``: how long each vehicle may take to become ready to arm."""
+    parser.add_argument(
+        "--ready-timeout", type=float, default=90.0, metavar="S",
+        help="seconds each vehicle may take to be ready to arm (EKF origin, position, pre-arm "
+        "checks, GPS; ArduPilot SITL needs ~45 s after boot); default 90",
+    )  # fmt: skip
+
+
+def check_ready_timeout(args: argparse.Namespace) -> float:
+    """The ``--ready-timeout`` value (ConfigError unless positive)."""
+    from coordinator.errors import ConfigError
+
+    value = float(getattr(args, "ready_timeout", 90.0))
+    if not value > 0:
+        raise ConfigError("<command line>", "--ready-timeout", f"{value:g} must be > 0 s")
+    return value
+
+
 def add_record_argument(parser: argparse.ArgumentParser) -> None:
     """``--record DIR`` / ``--no-record``: where the run records (coordinator.record.rundir)."""
     parser.add_argument(
@@ -164,8 +201,11 @@ def build_supervisor(
     auto_takeoff: bool = True,
     on_link: Any = None,
     time_base: str | None = None,
+    ready_timeout_s: float = 90.0,
+    command: str = "run",
 ) -> Any:
-    """A Supervisor for the vehicles ``hosted_ids`` (1-based; None: all) of ``swarm``.
+    """A Supervisor for the vehicles ``hosted_ids`` (1-based; None: every vehicle that no other
+    process flies: :mod:`coordinator.runtime.claims`) of ``swarm``.
 
     With a mission, the coordinator runs its steps after arm and takeoff, lands and returns."""
     from coordinator.law.laws import InnerLoop
@@ -214,6 +254,7 @@ def build_supervisor(
         bus, ids, hosted, plan, mission_commands(mission) if mission is not None else (),  # type: ignore[arg-type]
         auto_takeoff=auto_takeoff, exit_when_done=mission is not None, rate_hz=swarm.rate_hz,
         check_step=check, clock=VehicleClock() if vehicle_time else MonotonicClock(),
+        ready_timeout_s=ready_timeout_s, host_free_only=not hosted_ids, command=command,
     )  # fmt: skip
     return sup
 
