@@ -6,11 +6,18 @@ message is its dataclass fields with these changes, all undone by :func:`from_js
 
 * non-finite floats (NaN: unknown) become ``null`` (JSON has no NaN, and Foxglove's parser
   rejects it);
-* ``MetricsMsg.edge_err_m`` (keyed by ``(i, j)``) becomes a list of ``{"i", "j", "err_m"}``;
+* ``MetricsMsg.edge_err_m`` (keyed by ``(i, j)``) becomes a list of ``{"i", "j", "err_m"}``
+  and ``MetricsMsg.edges`` a list of ``{"i", "j"}``;
 * an agent's liveliness change, which is not a message, is ``{"agent_id", "alive"}``
   (:data:`ALIVE`).
 
 Floats round-trip exactly (``repr``), so a replayed message encodes to the bytes recorded.
+
+The schemas keep to what Foxglove's JSON Schema reader takes (its ``parseJsonSchema``): one
+``type`` string per field (no ``["number", "null"]`` union: a null is still read, as a missing
+value), ``properties`` on every object (``{}`` for the maps keyed by vehicle id, whose values
+are then read as they are but not listed by name), and arrays of booleans, strings, numbers or
+objects only (no arrays of arrays).
 """
 
 from __future__ import annotations
@@ -45,11 +52,11 @@ NAMES: dict[type, str] = {
 }
 _BY_NAME: dict[str, type] = {v: k for k, v in NAMES.items()}
 
-_NUM: dict[str, Any] = {"type": ["number", "null"]}
+_NUM: dict[str, Any] = {"type": "number"}
 _INT: dict[str, Any] = {"type": "integer"}
 _STR: dict[str, Any] = {"type": "string"}
 _BOOL: dict[str, Any] = {"type": "boolean"}
-_OBJ: dict[str, Any] = {"type": "object"}
+_OBJ: dict[str, Any] = {"type": "object", "properties": {}}
 
 
 def _vec(n: int, what: str) -> dict[str, Any]:
@@ -57,7 +64,7 @@ def _vec(n: int, what: str) -> dict[str, Any]:
 
 
 def _map(value: dict[str, Any], what: str) -> dict[str, Any]:
-    return {"type": "object", "additionalProperties": value, "description": what}
+    return {"type": "object", "properties": {}, "additionalProperties": value, "description": what}
 
 
 def _schema(title: str, props: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -92,7 +99,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "loop_jitter_s": _map(_NUM, "per vehicle (s)"),
         "centroid_m": _vec(2, "paper axes (m)"), "reference_m": _vec(2, "paper axes (m)"),
         "desired_m": _map(_vec(2, ""), "centroid + slot (m)"),
-        "edges": {"type": "array", "items": {"type": "array", "items": _STR}},
+        "edges": {"type": "array", "items": _schema("graph_edge", {"i": _STR, "j": _STR})},
         "leader": _STR, "phase": _STR,
     }),
     "formup.Command": _schema("formup.Command", {
@@ -115,6 +122,7 @@ def to_obj(msg: Message) -> dict[str, Any]:
     obj = {f.name: getattr(msg, f.name) for f in fields(msg)}  # type: ignore[arg-type]
     if isinstance(msg, MetricsMsg):
         obj["edge_err_m"] = [{"i": i, "j": j, "err_m": e} for (i, j), e in msg.edge_err_m.items()]
+        obj["edges"] = [{"i": i, "j": j} for i, j in msg.edges]
     return obj
 
 
@@ -199,11 +207,17 @@ def from_obj(name: str, obj: dict[str, Any]) -> Message:
         o["centroid_m"] = _floats(obj["centroid_m"])
         o["reference_m"] = _floats(obj["reference_m"])
         o["desired_m"] = {i: _floats(p) for i, p in obj["desired_m"].items()}
-        o["edges"] = tuple((str(i), str(j)) for i, j in obj["edges"])
+        o["edges"] = tuple(_pair_ij(e) for e in obj["edges"])
         for k in ("centroid_err_m", "lambda2", "stamp_s"):
             o[k] = _nan1(obj[k])
         return MetricsMsg(**o)
     return cls(**obj)  # type: ignore[no-any-return]
+
+
+def _pair_ij(e: Any) -> tuple[str, str]:
+    """An edge ``{"i", "j"}`` (or ``[i, j]``, as recordings before the Foxglove-readable schema
+    had it)."""
+    return (str(e["i"]), str(e["j"])) if isinstance(e, dict) else (str(e[0]), str(e[1]))
 
 
 def _nan1(v: Any) -> float:

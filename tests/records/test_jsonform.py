@@ -54,9 +54,9 @@ def _no_nan(text: str) -> None:
 
 def _valid(value: Any, schema: dict[str, Any], where: str = "") -> None:
     """The subset of JSON Schema our schemas use: type, properties, required, items,
-    additionalProperties, minItems, maxItems."""
+    additionalProperties, minItems, maxItems; ``null`` stands for NaN in a number."""
     types = schema.get("type")
-    if types is not None:
+    if types is not None and not (value is None and types == "number"):
         names = types if isinstance(types, list) else [types]
         py = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None),
               "integer": int, "number": (int, float)}  # fmt: skip
@@ -136,3 +136,26 @@ def test_a_cut_mcap_reads_up_to_its_last_complete_chunk(tmp_path: Path) -> None:
         assert [(r.topic, r.schema) for r in got] == sent[: len(got)]
         counts.append(len(got))
     assert counts == sorted(counts) and counts[0] < counts[-1] and counts[-2] >= 200
+
+
+def _foxglove_rules(schema: dict[str, Any], where: str) -> None:
+    """What Foxglove's JSON Schema reader (parseJsonSchema) takes: every field one ``type``
+    string, ``properties`` on every object, array items of boolean, string, number, integer or
+    object (an array of arrays, or a ``["number", "null"]`` union, stops it reading the
+    channel)."""
+    t = schema.get("type")
+    assert isinstance(t, str), f"{where}: type {t!r}"
+    if t == "object":
+        assert isinstance(schema.get("properties"), dict), f"{where}: object without properties"
+        for k, sub in schema["properties"].items():
+            _foxglove_rules(sub, f"{where}.{k}")
+    if t == "array":
+        items = schema["items"]
+        assert items.get("type") in ("boolean", "string", "number", "integer", "object"), where
+        _foxglove_rules(items, f"{where}[]")
+
+
+@pytest.mark.parametrize("name", sorted(SCHEMAS))
+def test_every_schema_is_one_foxglove_reads(name: str) -> None:
+    assert SCHEMAS[name]["type"] == "object"
+    _foxglove_rules(SCHEMAS[name], name)
