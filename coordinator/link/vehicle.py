@@ -169,6 +169,9 @@ class LinkHealth:
     lost_frames: int
     frames_out: int
     send_dropped: int
+    foreign: int = 0  # datagrams from foreign addresses (and before the peer proved itself)
+    foreign_ids: int = 0  # frames of other (system, component) ids
+    signing_rejected: int = 0  # unsigned, badly signed, replayed or stale frames
 
 
 @dataclass
@@ -607,7 +610,9 @@ class VehicleLink:
             heartbeat_age_s=self.heartbeat_age_s(), lost=self.lost, rates_hz=self.rates_hz(),
             frames_in=c.frames_in, bad_data=c.bad_data, truncated=c.truncated,
             lost_frames=c.lost_frames, frames_out=c.frames_out,
-            send_dropped=t.send_dropped + t.send_errors,
+            send_dropped=t.send_dropped + t.send_errors, foreign=t.foreign + t.unproven,
+            foreign_ids=c.foreign_ids,
+            signing_rejected=self.codec.signing.counters.rejected if self.codec.signing else 0,
         )  # fmt: skip
 
     async def _heartbeat_loop(self) -> None:

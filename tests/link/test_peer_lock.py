@@ -107,6 +107,7 @@ async def test_spoofer_at_100x_the_issue_rate_gets_nothing_and_changes_nothing()
         assert link.state.euler_rad[0] == pytest.approx(0.01, abs=1e-6)
         assert link.transport.counters.peer_changes == 1
         assert link.transport.peer == vehicle.addr
+        assert link.health().foreign == sent
     finally:
         await link.close()
         vehicle.close()
