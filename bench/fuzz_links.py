@@ -31,6 +31,10 @@ vehiclesim (in process, lockstep): the GCS socket locks the vehicle's remote; wi
 foreign fuzz must leave mode, arming and remote unchanged; then unsigned fuzz from the GCS's own
 address. Every datagram read is counted (``Endpoint.poll`` returns how many).
 
+Before the fuzz, :func:`costs` prints what the protection costs on the hot path, measured in the
+same run: a datagram drained from the peer vs one dropped from a foreign address, one vehicle's
+second of telemetry unsigned vs signed, a setpoint encoded unsigned vs signed.
+
 "crashes" counts exceptions that reached the event loop's handler (the reactor hands it every
 exception of a receive callback) or escaped the vehiclesim endpoint; "hangs" counts bursts not
 absorbed within ``HANG_S``.
@@ -438,6 +442,93 @@ def fuzz_vehiclesim(n_foreign: int, n_peer: int, seed: int, deadline: float) -> 
     return out
 
 
+# ---- what the protection costs on the hot path (loop-thread CPU, min over repeats) ------------
+
+
+def _cpu_us(fn: Any, reps: int = 15) -> float:
+    best = math.inf
+    for _ in range(reps):
+        t0 = time.thread_time()
+        fn()
+        best = min(best, (time.thread_time() - t0) * 1e6)
+    return best
+
+
+def costs() -> dict:
+    """Per datagram drained by the UDP transport, from the peer and from a foreign address (the
+    same socket, the same frames); per second of one vehicle's ATTITUDE + LOCAL_POSITION_NED at
+    50 Hz (one datagram per tick, 101 frames with the heartbeat) through ``VehicleLink._on_data``,
+    unsigned and signed; per SET_ATTITUDE_TARGET encoded, unsigned and signed."""
+    from coordinator.link.connection import ConnectionSpec
+    from coordinator.link.transport import UdpTransport
+    from coordinator.link.vehicle import LinkConfig, VehicleLink
+
+    out: dict[str, float] = {}
+
+    async def drain(foreign: bool, n: int = 1000) -> float:
+        t = UdpTransport(ConnectionSpec("udpin", "127.0.0.1", 0), lambda d, g: None)
+        await t.open()
+        port = t.local_address[1]  # type: ignore[index]
+        mav = _mav(1, 1)
+        att = mav.attitude_encode(1, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav)
+        peer, other = _udp(), _udp()
+        peer.sendto(mav.heartbeat_encode(2, 12, 0x59, 0, 3, 3).pack(mav), ("127.0.0.1", port))
+        await asyncio.sleep(0.05)
+        t._read_ready()
+        src = other if foreign else peer
+        best = math.inf
+        for _ in range(15):
+            for _ in range(n):
+                src.sendto(att, ("127.0.0.1", port))
+            c = t.counters
+            r0 = c.reads
+            t0 = time.thread_time()
+            while True:
+                k = c.reads
+                t._read_ready()
+                if c.reads == k:
+                    break
+            got = c.reads - r0
+            if got >= n // 2:
+                best = min(best, (time.thread_time() - t0) / got * 1e6)
+        t.close()
+        peer.close()
+        other.close()
+        return best
+
+    out["drain_peer_us"] = asyncio.run(drain(False))
+    out["drain_foreign_us"] = asyncio.run(drain(True))
+
+    def second(key: bytes | None) -> list[bytes]:
+        m = _mav(1, 1, key)
+        d = [m.heartbeat_encode(2, 12, 0x59, 0, 3, 3).pack(m)]
+        for k in range(50):
+            d.append(m.attitude_encode(k, 0.01, 0.02, 0.3, 0, 0, 0.1).pack(m)
+                     + m.local_position_ned_encode(k, 1, 2, -3, 0, 0, 0).pack(m))  # fmt: skip
+        return d
+
+    for key, name in ((None, "unsigned"), (KEY, "signed")):
+        best = math.inf
+        for _ in range(15):
+            link = VehicleLink("udpin:127.0.0.1:0", LinkConfig(target_system=1, signing_key=key))
+            data = second(key)  # fresh timestamps: a repeat would be a replay
+            t0 = time.thread_time()
+            for x in data:
+                link._on_data(x, True)
+            best = min(best, (time.thread_time() - t0) * 1e6)
+            assert link.codec.counters.frames_in == 101
+        out[f"receive_vehicle_second_{name}_us"] = best
+        link = VehicleLink("udpin:127.0.0.1:0", LinkConfig(target_system=1, signing_key=key))
+        enc = link.codec.encode_set_attitude_target
+
+        def encode_2000(enc: Any = enc) -> None:
+            for _ in range(2000):
+                enc(1, 1, 1, 7, (1.0, 0, 0, 0), (0, 0, 0), 0.5)
+
+        out[f"encode_setpoint_{name}_us"] = _cpu_us(encode_2000) / 2000
+    return {k: round(v, 2) for k, v in out.items()}
+
+
 def run(datagrams: int = 1_000_000, seed: int = 16, time_limit_s: float = 900.0) -> dict:
     """Fuzz both targets with ``datagrams`` each (half foreign, half from the peer; the peer's
     half split between the plain and the signed link at the coordinator)."""
@@ -456,7 +547,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--datagrams", type=int, default=1_000_000, help="per target (default 10^6)")
     p.add_argument("--seed", type=int, default=16)
     p.add_argument("--time-limit", type=float, default=900.0, help="seconds in all")
+    p.add_argument("--costs-only", action="store_true", help="only the hot-path costs")
     a = p.parse_args(argv)
+    print("hot-path costs (loop-thread CPU, us):", costs(), flush=True)
+    if a.costs_only:
+        return
     res = run(a.datagrams, a.seed, a.time_limit)
     for k, v in res.items():
         if isinstance(v, dict):
