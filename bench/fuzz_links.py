@@ -385,8 +385,12 @@ def fuzz_vehiclesim(n_foreign: int, n_peer: int, seed: int, deadline: float) -> 
             while True:
                 gcs.recv(65535)
 
-    def run(socks: list[socket.socket], gen: Iterator[bytes], n: int) -> tuple[int, int, float]:
-        nonlocal crashes, first
+    resets = 0
+
+    def run(
+        socks: list[socket.socket], gen: Iterator[bytes], n: int, keep_signing_off: bool = False
+    ) -> tuple[int, int, float]:
+        nonlocal crashes, first, resets
         sent = read = 0
         t0 = time.perf_counter()
         while sent < n and time.monotonic() < deadline:
@@ -401,6 +405,11 @@ def fuzz_vehiclesim(n_foreign: int, n_peer: int, seed: int, deadline: float) -> 
                     got += ep.poll(fleet.now_s)
                 read += got
                 fleet.step(1)
+                if keep_signing_off and ep.signing is not None:
+                    # a fuzzed SETUP_SIGNING turned signing on (PX4 would too): off again, so
+                    # that the rest of the peer's fuzz still reaches every handler
+                    ep.enable_signing(bytes(32))
+                    resets += 1
             except Exception as exc:  # a crash: counted, reported
                 crashes += 1
                 first = first or repr(exc)
@@ -427,9 +436,10 @@ def fuzz_vehiclesim(n_foreign: int, n_peer: int, seed: int, deadline: float) -> 
             s.close()
         ep.enable_signing(bytes(32))  # off: the peer's fuzz reaches every handler
         ep.counters.clear()
-        sent, read, dt = run([gcs], iter(Mutator(seed + 4)), n_peer)
+        sent, read, dt = run([gcs], iter(Mutator(seed + 4)), n_peer, keep_signing_off=True)
         out["vehiclesim_peer"] = {
             "sent": sent, "read": read, "rate_per_s": round(sent / dt),
+            "signing_turned_on_by_fuzz": resets,
             "state_finite": bool(all(map(math.isfinite, fleet.state.ravel().tolist()))),
             **{k: v for k, v in sorted(ep.counters.items()) if k != "send_error"},
         }  # fmt: skip
