@@ -76,3 +76,28 @@ def test_scalar_quaternion_to_euler_equals_the_vectorised_one() -> None:
     ref = quat_wxyz_to_euler(qs)
     got = np.array([quat_wxyz_to_euler_scalar(*map(float, q)) for q in qs])
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
+
+
+def test_a_signed_frame_is_decoded_only_when_signing_is_on() -> None:
+    """One signed SET_ATTITUDE_TARGET frame (13 bytes longer): decoded with ``signed=True``
+    (the endpoint then checks the signature), None without; an unsigned one the other way."""
+    import time as _time
+
+    signer = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    signer.signing.secret_key = bytes(range(32))
+    signer.signing.sign_outgoing = True
+    signer.signing.timestamp = int((_time.time() - 1420070400) * 1e5)
+    plain = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    args = (123, 1, 1, 7, [0.9, 0.1, 0.2, 0.3], 0.0, 0.0, 0.0, 0.6)
+    signed = signer.set_attitude_target_encode(*args).pack(signer)
+    unsigned = plain.set_attitude_target_encode(*args).pack(plain)
+    assert len(signed) == len(unsigned) + 13 and signed[2] == 1
+    m = decode_attitude_target(signed, signed=True)
+    assert m is not None and m.time_boot_ms == 123 and abs(m.thrust - 0.6) < 1e-6
+    assert m.q == pytest.approx((0.9, 0.1, 0.2, 0.3))
+    assert decode_attitude_target(signed) is None
+    assert decode_attitude_target(unsigned, signed=True) is None
+    assert decode_attitude_target(unsigned) is not None
+    bad = bytearray(signed)
+    bad[12] ^= 1  # payload changed: the CRC fails
+    assert decode_attitude_target(bytes(bad), signed=True) is None
