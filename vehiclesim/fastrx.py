@@ -13,7 +13,9 @@ crc0 crc1``; the CRC is CRC-16/MCRF4XX seeded 0xFFFF over ``len .. payload`` and
 CRC_EXTRA byte; MAVLink 2 trims trailing zero bytes of the payload, so it is zero-extended to the
 base layout ``<I 4f f f f f B B B`` (time_boot_ms, q, body roll/pitch/yaw rate, thrust, target
 system, target component, type_mask; 39 bytes) before unpacking; the ``thrust_body`` extension
-is not read.
+is not read. With signing on (vehiclesim/signing.py) the endpoint asks for one *signed* frame
+instead (incompatibility flags 0x01, 13 signature bytes after the CRC) and checks its signature
+itself; an unsigned one then goes to pymavlink and is rejected there.
 """
 
 from __future__ import annotations
