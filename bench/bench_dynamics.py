@@ -9,12 +9,11 @@ repeats: microseconds per step and nanoseconds per vehicle-step.
 from __future__ import annotations
 
 import math
-import statistics
-import time
 from collections.abc import Callable
 
 import numpy as np
 
+from bench.reference import per_call_us
 from vehiclesim import dynamics as dyn
 from vehiclesim.params import VehicleParams
 
@@ -63,13 +62,7 @@ def scalar_step(states: list[list[float]], thrust: list[float], cmd: list[list[f
 
 
 def _median_us(fn: Callable[[], object], steps: int, repeats: int) -> float:
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            fn()
-        samples.append((time.perf_counter() - t0) / steps * 1e6)
-    return statistics.median(samples)
+    return per_call_us(fn, steps, repeats)
 
 
 def _setup(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
