@@ -1,0 +1,156 @@
+"""The noise floor: each PX4 holds a position by itself (OFFBOARD position setpoints), over the wire.
+
+    python tools/px4_floor.py N [--hold 60] [--out floor.npz]
+
+Instances 0..N-1 (API links 14540+i). Each arms, takes off (MIS_TAKEOFF_ALT), then flies OFFBOARD
+SET_POSITION_TARGET_LOCAL_NED (type_mask 0x0DF8, position only) at 20 Hz to its slot of the paper's
+1 m triangle (vehicle 1 ahead on +x, 2 and 3 behind at +-y; 2 m up), holds ``--hold`` seconds and
+lands. Prints, after a 10 s settling time, each vehicle's position error from its setpoint (RMS and
+max, horizontal), the formation error as formup's table computes it (slot deviation about the
+centroid: RMS over time of the max over vehicles, and of each) and the pairwise distance range,
+from LOCAL_POSITION_NED; and each instance's real-time factor.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+from pymavlink import mavutil
+
+SLOTS = np.array([[2 / 3 * math.sqrt(3) / 2, 0.0], [-math.sqrt(3) / 6, 0.5], [-math.sqrt(3) / 6, -0.5]])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("n", type=int)
+    ap.add_argument("--hold", type=float, default=60.0)
+    ap.add_argument("--out", default="")
+    ap.add_argument("--alt", type=float, default=2.0)
+    args = ap.parse_args()
+    n = args.n
+    links = [mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + i}", source_system=255) for i in range(n)]
+    for m in links:
+        m.wait_heartbeat(timeout=20)
+    last = [None] * n
+    boot = [[] for _ in range(n)]
+    rec = [[] for _ in range(n)]
+    truth = [[] for _ in range(n)]
+    t0 = time.monotonic()
+
+    def drain() -> None:
+        for i, m in enumerate(links):
+            while True:
+                msg = m.recv_match(blocking=False)
+                if msg is None:
+                    break
+                if msg.get_type() == "LOCAL_POSITION_NED":
+                    last[i] = msg
+                    tw = time.monotonic() - t0
+                    boot[i].append((tw, msg.time_boot_ms / 1e3))
+                    rec[i].append((tw, msg.time_boot_ms / 1e3, msg.x, msg.y, msg.z, msg.vx, msg.vy))
+                elif msg.get_type() == "HIL_STATE_QUATERNION":  # PX4 SIH: the ground truth
+                    truth[i].append((time.monotonic() - t0, msg.lat * 1e-7, msg.lon * 1e-7))
+
+    def pump(d: float) -> None:
+        end = time.monotonic() + d
+        while time.monotonic() < end:
+            drain()
+            time.sleep(0.005)
+
+    def cmd(i: int, c: int, *p: float) -> None:
+        p = list(p) + [0.0] * (7 - len(p))
+        links[i].mav.command_long_send(i + 1, 1, c, 0, *p)
+
+    pump(2.0)
+    for i in range(n):
+        cmd(i, 511, 32, 2e4)
+        cmd(i, 511, 115, 2e4)
+        cmd(i, 400, 1)
+    pump(1.0)
+    nan = float("nan")
+    for i in range(n):
+        cmd(i, 22, 0, 0, 0, nan, nan, nan, nan)
+    pump(12.0)
+    home = [np.array([last[i].x, last[i].y]) for i in range(n)]
+    base = np.mean(home, axis=0)
+    targets = [base + SLOTS[i % 3] for i in range(n)]
+
+    def send_targets() -> None:
+        for i in range(n):
+            x, y = targets[i]
+            links[i].mav.set_position_target_local_ned_send(
+                0, i + 1, 1, 1, 0x0DF8, x, y, -args.alt, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+
+    for _ in range(20):
+        send_targets()
+        pump(0.05)
+    for i in range(n):
+        cmd(i, 176, 1, 6)
+    t_hold = time.monotonic()
+    mark = len(rec[0]), time.monotonic() - t0
+    while time.monotonic() - t_hold < args.hold + 10:
+        send_targets()
+        pump(0.05)
+    for i in range(n):
+        cmd(i, 21, 0, 0, 0, nan, nan, nan, nan)
+    pump(1.0)
+    # analysis after 10 s settling
+    t_a = mark[1] + 10.0
+    grid = np.arange(t_a, t_a + args.hold, 0.05)
+    pos = np.empty((len(grid), n, 2))
+    for i in range(n):
+        r = np.array(rec[i])
+        for k in range(2):
+            pos[:, i, k] = np.interp(grid, r[:, 0], r[:, 2 + k])
+    tg = np.array(targets)
+    err = np.linalg.norm(pos - tg, axis=2)
+    print("vehicle  pos err rms cm  max cm   rtf")
+    for i in range(n):
+        b = np.array(boot[i])
+        sel = b[:, 0] > t_a
+        rtf = np.polyfit(b[sel, 0], b[sel, 1], 1)[0]
+        print(f"{i + 1:7d}  {np.sqrt(np.mean(err[:, i] ** 2)) * 100:13.1f}  {err[:, i].max() * 100:6.1f}  {rtf:.3f}")
+    cm = pos.mean(axis=1, keepdims=True)
+    slots = tg - tg.mean(axis=0)
+    ferr = np.linalg.norm(pos - cm - slots, axis=2)
+    fmax = ferr.max(axis=1)
+    print(f"formation error (formup's: max over vehicles) rms {np.sqrt(np.mean(fmax**2)) * 100:.1f} cm, "
+          f"max {fmax.max() * 100:.1f} cm; per vehicle rms "
+          + " ".join(f"{np.sqrt(np.mean(ferr[:, i] ** 2)) * 100:.1f}" for i in range(n)))
+    for i in range(n):
+        for j in range(i + 1, n):
+            d = np.linalg.norm(pos[:, i] - pos[:, j], axis=1)
+            print(f"pair {i + 1}-{j + 1}: {d.min():.3f} .. {d.max():.3f} m (set {np.linalg.norm(tg[i] - tg[j]):.3f})")
+    if all(len(t) > 10 for t in truth):
+        lat0 = truth[0][0][1]
+        gt = np.empty_like(pos)
+        for i in range(n):
+            r = np.array(truth[i])
+            north = np.radians(r[:, 1] - lat0) * 6378137.0
+            east = np.radians(r[:, 2] - truth[0][0][2]) * 6378137.0 * math.cos(math.radians(lat0))
+            gt[:, i, 0] = np.interp(grid, r[:, 0], north)
+            gt[:, i, 1] = np.interp(grid, r[:, 0], east)
+        est_err = pos - gt
+        est_err -= est_err.mean(axis=0)
+        print("estimate - truth (mean removed) rms cm: " + " ".join(
+            f"{np.sqrt(np.mean(np.sum(est_err[:, i] ** 2, axis=1))) * 100:.1f}" for i in range(n)))
+        gcm = gt.mean(axis=1, keepdims=True)
+        gferr = np.linalg.norm(gt - gcm - slots, axis=2)
+        gmax = gferr.max(axis=1)
+        print(f"truth formation error rms {np.sqrt(np.mean(gmax**2)) * 100:.1f} cm, max {gmax.max() * 100:.1f}")
+        for i in range(n):
+            for j in range(i + 1, n):
+                d = np.linalg.norm(gt[:, i] - gt[:, j], axis=1)
+                print(f"truth pair {i + 1}-{j + 1}: {d.min():.3f} .. {d.max():.3f} m")
+    else:
+        gt = np.zeros_like(pos)
+    if args.out:
+        np.savez_compressed(args.out, grid=grid, pos=pos, targets=tg, truth=gt)
+
+
+if __name__ == "__main__":
+    main()
