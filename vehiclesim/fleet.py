@@ -45,7 +45,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.errors import ConfigError, FormupError
 from coordinator.law.frames import euler_to_quat_wxyz
-from vehiclesim import dynamics
+from vehiclesim import dynamics, inner
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
 from vehiclesim.attitude import altitude_thrust, attitude_torque
@@ -97,6 +97,7 @@ class FleetConfig:
     params: tuple[tuple[str, float], ...] = ()
     vehicle: VehicleParams | None = None
     gains: InnerLoopGains = field(default_factory=InnerLoopGains)
+    inner_loop: str | None = None  # vehiclesim.inner model; None: the personality's
     report_interval_s: float = 10.0
     seed: int = 0
     telemetry_encoder: str = "auto"  # "auto", "batch" (numpy) or "pymavlink" (reference)
@@ -148,8 +149,10 @@ class Fleet:
             config.telemetry_encoder
         ]
         self.vehicle = vp
-        self.gains = config.gains
+        self.inner_model = inner.model(config.inner_loop or self.personality.inner_loop)
+        self.gains = inner.inner_gains(config.gains, self.inner_model)
         self.dt_s = 1.0 / config.physics_rate_hz
+        self.inner_loop_state = inner.InnerLoopState(n, self.inner_model, self.dt_s)
         self.now_s = 0.0
         self.ticks = 0
         start = config.start_positions()
@@ -471,6 +474,10 @@ class Fleet:
             nan_down = np.full(self.n, np.nan)
             f = altitude_thrust(s, nan_down, g, vp.g_mps2, -self.climb_up)
             thrust = np.where(climb, f, thrust)
+        if not self.inner_loop_state.passthrough:
+            roll_d, pitch_d, yaw_d, thrust = self.inner_loop_state.step(
+                roll_d, pitch_d, yaw_d, thrust
+            )
         tau = attitude_torque(s, roll_d, pitch_d, yaw_d, g, self.yaw_ff)
         rates = kind == CtrlKind.RATES
         if rates.any():

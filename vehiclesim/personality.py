@@ -93,6 +93,9 @@ class Personality:
     params: MappingProxyType[str, float]
     default_rates_hz: MappingProxyType[int, float]
     offboard_modes: frozenset[str] = field(default_factory=frozenset)
+    inner_loop: str = "paper"
+    """The closed attitude loop it flies (:mod:`vehiclesim.inner`): ``px4`` is the model fitted on
+    PX4 SITL; ``paper`` the paper's saturated loop (ArduPilot's is not identified yet)."""
 
     def mode(self, name: str) -> ModeSpec:
         """The mode called ``name`` (KeyError if unknown)."""
@@ -177,6 +180,7 @@ PX4 = Personality(
     params=MappingProxyType(_PX4_PARAMS),
     default_rates_hz=MappingProxyType(_PX4_RATES_HZ),
     offboard_modes=frozenset({"OFFBOARD"}),
+    inner_loop="px4",
 )
 
 _AP_MODES = (

@@ -1,6 +1,6 @@
-"""The noise floor: each PX4 holds a position by itself (OFFBOARD position setpoints), over the wire.
+"""The noise floor: each PX4 holds a position by itself (OFFBOARD position setpoints).
 
-    python tools/px4_floor.py N [--hold 60] [--out floor.npz]
+    python tests/data/px4_floor.py N [--hold 60] [--out floor.npz]
 
 Instances 0..N-1 (API links 14540+i). Each arms, takes off (MIS_TAKEOFF_ALT), then flies OFFBOARD
 SET_POSITION_TARGET_LOCAL_NED (type_mask 0x0DF8, position only) at 20 Hz to its slot of the paper's
@@ -20,7 +20,9 @@ import time
 import numpy as np
 from pymavlink import mavutil
 
-SLOTS = np.array([[2 / 3 * math.sqrt(3) / 2, 0.0], [-math.sqrt(3) / 6, 0.5], [-math.sqrt(3) / 6, -0.5]])
+SLOTS = np.array(
+    [[2 / 3 * math.sqrt(3) / 2, 0.0], [-math.sqrt(3) / 6, 0.5], [-math.sqrt(3) / 6, -0.5]]
+)
 
 
 def main() -> None:
@@ -31,7 +33,10 @@ def main() -> None:
     ap.add_argument("--alt", type=float, default=2.0)
     args = ap.parse_args()
     n = args.n
-    links = [mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + i}", source_system=255) for i in range(n)]
+    links = [
+        mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + i}", source_system=255)
+        for i in range(n)
+    ]
     for m in links:
         m.wait_heartbeat(timeout=20)
     last = [None] * n
@@ -113,18 +118,27 @@ def main() -> None:
         b = np.array(boot[i])
         sel = b[:, 0] > t_a
         rtf = np.polyfit(b[sel, 0], b[sel, 1], 1)[0]
-        print(f"{i + 1:7d}  {np.sqrt(np.mean(err[:, i] ** 2)) * 100:13.1f}  {err[:, i].max() * 100:6.1f}  {rtf:.3f}")
+        print(
+            f"{i + 1:7d}  {np.sqrt(np.mean(err[:, i] ** 2)) * 100:13.1f}  "
+            f"{err[:, i].max() * 100:6.1f}  {rtf:.3f}"
+        )
     cm = pos.mean(axis=1, keepdims=True)
     slots = tg - tg.mean(axis=0)
     ferr = np.linalg.norm(pos - cm - slots, axis=2)
     fmax = ferr.max(axis=1)
-    print(f"formation error (formup's: max over vehicles) rms {np.sqrt(np.mean(fmax**2)) * 100:.1f} cm, "
-          f"max {fmax.max() * 100:.1f} cm; per vehicle rms "
-          + " ".join(f"{np.sqrt(np.mean(ferr[:, i] ** 2)) * 100:.1f}" for i in range(n)))
+    print(
+        "formation error (formup's: max over vehicles) rms "
+        f"{np.sqrt(np.mean(fmax**2)) * 100:.1f} cm, "
+        f"max {fmax.max() * 100:.1f} cm; per vehicle rms "
+        + " ".join(f"{np.sqrt(np.mean(ferr[:, i] ** 2)) * 100:.1f}" for i in range(n))
+    )
     for i in range(n):
         for j in range(i + 1, n):
             d = np.linalg.norm(pos[:, i] - pos[:, j], axis=1)
-            print(f"pair {i + 1}-{j + 1}: {d.min():.3f} .. {d.max():.3f} m (set {np.linalg.norm(tg[i] - tg[j]):.3f})")
+            print(
+                f"pair {i + 1}-{j + 1}: {d.min():.3f} .. {d.max():.3f} m "
+                f"(set {np.linalg.norm(tg[i] - tg[j]):.3f})"
+            )
     if all(len(t) > 10 for t in truth):
         lat0 = truth[0][0][1]
         gt = np.empty_like(pos)
@@ -136,12 +150,20 @@ def main() -> None:
             gt[:, i, 1] = np.interp(grid, r[:, 0], east)
         est_err = pos - gt
         est_err -= est_err.mean(axis=0)
-        print("estimate - truth (mean removed) rms cm: " + " ".join(
-            f"{np.sqrt(np.mean(np.sum(est_err[:, i] ** 2, axis=1))) * 100:.1f}" for i in range(n)))
+        print(
+            "estimate - truth (mean removed) rms cm: "
+            + " ".join(
+                f"{np.sqrt(np.mean(np.sum(est_err[:, i] ** 2, axis=1))) * 100:.1f}"
+                for i in range(n)
+            )
+        )
         gcm = gt.mean(axis=1, keepdims=True)
         gferr = np.linalg.norm(gt - gcm - slots, axis=2)
         gmax = gferr.max(axis=1)
-        print(f"truth formation error rms {np.sqrt(np.mean(gmax**2)) * 100:.1f} cm, max {gmax.max() * 100:.1f}")
+        print(
+            f"truth formation error rms {np.sqrt(np.mean(gmax**2)) * 100:.1f} cm, "
+            f"max {gmax.max() * 100:.1f}"
+        )
         for i in range(n):
             for j in range(i + 1, n):
                 d = np.linalg.norm(gt[:, i] - gt[:, j], axis=1)

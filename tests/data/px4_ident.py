@@ -2,13 +2,13 @@
 
 Run against one PX4 SITL instance (API link: PX4 sends to 127.0.0.1:14540, listens on 14580)::
 
-    python tools/px4_ident.py OUT.npz [--port 14540] [--sysid 1]
+    python tests/data/px4_ident.py OUT.npz [--port 14540] [--sysid 1]
 
-It arms, takes off (MAV_CMD_NAV_TAKEOFF, MIS_TAKEOFF_ALT), streams SET_ATTITUDE_TARGET (type_mask 7)
-at 50 Hz and switches to OFFBOARD. The targets are a gentle horizontal position hold and altitude hold
-(so the vehicle stays put) plus an excitation schedule: roll / pitch doublets, yaw steps, roll / pitch
-chirps, thrust pulses, and a random-step segment for validation. It records every target sent (wall
-time), PX4's own ATTITUDE_TARGET echo, ATTITUDE and LOCAL_POSITION_NED (PX4's time_boot_ms and the
+It arms, takes off (MAV_CMD_NAV_TAKEOFF, MIS_TAKEOFF_ALT), streams SET_ATTITUDE_TARGET
+(type_mask 7) at 50 Hz and switches to OFFBOARD. The targets are a gentle horizontal position hold
+and altitude hold (so the vehicle stays put) plus an excitation schedule: roll / pitch doublets, yaw
+steps, roll / pitch chirps, thrust pulses, and a random-step segment for validation. It records
+every target sent (wall time), PX4's own ATTITUDE_TARGET echo, ATTITUDE and LOCAL_POSITION_NED (PX4's time_boot_ms and the
 wall time of arrival), then lands. Prints the SITL's real-time factor (d time_boot / d wall).
 """
 
@@ -138,12 +138,22 @@ def main() -> None:
             typ = msg.get_type()
             if typ == "ATTITUDE":
                 rows["att"].append(
-                    (tw, msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw,
-                     msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+                    (
+                        tw,
+                        msg.time_boot_ms,
+                        msg.roll,
+                        msg.pitch,
+                        msg.yaw,
+                        msg.rollspeed,
+                        msg.pitchspeed,
+                        msg.yawspeed,
+                    )
                 )
                 state["att"] = rows["att"][-1]
             elif typ == "LOCAL_POSITION_NED":
-                rows["pos"].append((tw, msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
+                rows["pos"].append(
+                    (tw, msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+                )
                 state["pos"] = rows["pos"][-1]
             elif typ == "ATTITUDE_TARGET":
                 r, p, y = euler_from_q(list(msg.q))
@@ -237,8 +247,10 @@ def main() -> None:
         sent=np.array(rows["sent"]),
         rtf=rtf,
     )
-    print(f"real-time factor {rtf:.4f}; att {len(att)} pos {len(rows['pos'])} "
-          f"echo {len(rows['tgt_echo'])} sent {len(rows['sent'])}")
+    print(
+        f"real-time factor {rtf:.4f}; att {len(att)} pos {len(rows['pos'])} "
+        f"echo {len(rows['tgt_echo'])} sent {len(rows['sent'])}"
+    )
 
 
 if __name__ == "__main__":

@@ -38,7 +38,11 @@ cols += [hold(eb, echo[:, k]) for k in (2, 3)]
 cols.append(hold(eb, np.unwrap(echo[:, 4])))
 cols.append(hold(eb, echo[:, 5]))
 ab = att[:, 1] / 1e3
-cols += [np.interp(t, ab, att[:, 2]), np.interp(t, ab, att[:, 3]), np.interp(t, ab, np.unwrap(att[:, 4]))]
+cols += [
+    np.interp(t, ab, att[:, 2]),
+    np.interp(t, ab, att[:, 3]),
+    np.interp(t, ab, np.unwrap(att[:, 4])),
+]
 pb = pos[:, 1] / 1e3
 cols += [np.interp(t, pb, pos[:, k]) for k in range(2, 8)]
 np.savez_compressed(

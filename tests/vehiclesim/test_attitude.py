@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from coordinator.errors import GainError
 from vehiclesim import dynamics as dyn
+from vehiclesim import inner
 from vehiclesim.attitude import altitude_thrust, attitude_torque
 from vehiclesim.params import InnerLoopGains, VehicleParams
 
@@ -159,3 +161,100 @@ def test_vertical_velocity_hold_with_nan_height():
         f = altitude_thrust(s, math.nan, GAINS, 9.81, vel_down_d_mps=-1.0)
         s = dyn.step(s, f, np.zeros(3), 0.01, SI)
     assert s[0, 5] == pytest.approx(-1.0, abs=1e-6)
+
+
+# ---------------------------------------------------------------------------------------------
+# the px4 inner loop against PX4 SITL (tests/data/px4_sitl_attitude.npz, see its README)
+
+TRACE = Path(__file__).resolve().parents[1] / "data" / "px4_sitl_attitude.npz"
+PHYSICS_SUBSTEPS = 5  # 250 Hz physics under the trace's 50 Hz, as vehiclesim's fleet runs
+
+
+def replay_attitude(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """vehiclesim's attitude (roll, pitch, yaw) fed PX4's own targets, and PX4's (rad, (T, 3))."""
+    tr = np.load(TRACE)["trace"].astype(float)
+    tgt, att, pos, vel = tr[:, 1:5], tr[:, 5:8], tr[:, 8:11], tr[:, 11:14]
+    model = inner.model(name)
+    vp = VehicleParams(drag_per_s=1.0, thrust_max_mps2=20.0)  # SIH: KDV 1 N s/m, 4 x 5 N, 1 kg
+    gains = inner.inner_gains(GAINS, model)
+    dt = 0.02 / PHYSICS_SUBSTEPS
+    state = dyn.initial_state(pos[0])
+    state[0, dyn.VEL] = vel[0]
+    state[0, dyn.ATT] = att[0]
+    loop = inner.InnerLoopState(1, model, dt)
+    out = np.empty_like(att)
+    for k in range(len(tr)):
+        out[k] = state[0, dyn.ATT]
+        for _ in range(PHYSICS_SUBSTEPS):
+            r, p, y, f = loop.step(tgt[k, 0], tgt[k, 1], tgt[k, 2], tgt[k, 3] * vp.thrust_max_mps2)
+            state = dyn.step(state, f, attitude_torque(state, r, p, y, gains), dt, vp)
+    return out, att
+
+
+def test_px4_inner_loop_flies_the_sitl_trace_within_a_quarter_degree():
+    """Same targets as PX4 SITL got (89 s: doublets, yaw steps, chirps to 3 Hz, random steps):
+    roll and pitch within 0.25 deg RMS, yaw within 0.45 deg, each under 15 % of the motion; the
+    paper's ideal loop on the same trace is 1.2 times further off in roll and pitch (its lag,
+    2 zeta / wn = 0.25 s, is PX4's 56 ms + 0.19 s) and 3 times in yaw."""
+    sim, sitl = replay_attitude("px4")
+    rms = np.degrees(np.sqrt(np.mean((sim - sitl) ** 2, axis=0)))
+    motion = np.degrees(np.std(sitl, axis=0))
+    print(f"px4 model vs SITL: rms {rms.round(3)} deg of motion {motion.round(2)} deg")
+    assert rms[0] < 0.25 and rms[1] < 0.25 and rms[2] < 0.45
+    assert np.all(rms < 0.15 * motion)
+    paper, _ = replay_attitude("paper")
+    rms_paper = np.degrees(np.sqrt(np.mean((paper - sitl) ** 2, axis=0)))
+    print(f"paper loop vs SITL: rms {rms_paper.round(3)} deg")
+    assert np.all(rms_paper[:2] > 1.2 * rms[:2]) and rms_paper[2] > 3 * rms[2]
+
+
+def test_inner_loop_state_delays_by_whole_steps_and_lags_thrust_first_order():
+    m = inner.model("px4")
+    dt = 0.004
+    loop = inner.InnerLoopState(2, m, dt)
+    loop.step(0.0, 0.0, 0.0, 9.81)
+    seen, thrust = [], []
+    for _ in range(100):
+        r, _, _, f = loop.step([0.1, 0.2], 0.0, 0.0, 19.62)
+        seen.append(r.copy())
+        thrust.append(f[0])
+    first = next(k for k, r in enumerate(seen) if r[0] > 0)  # steps after the change
+    assert first == round(m.delay_s / dt) == 14
+    k_t = round(m.thrust_delay_s / dt)
+    k_tau = k_t + round(m.thrust_lag_s / dt)
+    assert thrust[k_t - 1] == pytest.approx(9.81)
+    assert (thrust[k_tau - 1] - 9.81) / 9.81 == pytest.approx(1 - math.exp(-1), abs=0.03)
+    assert seen[-1].tolist() == [0.1, 0.2]
+
+
+def test_paper_inner_loop_is_the_saturated_loop_itself():
+    assert inner.inner_gains(GAINS, inner.model("paper")) is GAINS
+    assert inner.InnerLoopState(3, inner.model("paper"), 0.004).passthrough
+    g = inner.inner_gains(GAINS, inner.model("px4"))
+    assert g.k_angle == pytest.approx(9.5**2) and g.k_rate == pytest.approx(2 * 0.9 * 9.5)
+    with pytest.raises(ValueError, match="unknown inner loop"):
+        inner.model("betaflight")
+
+
+def test_the_fleet_flies_its_personalitys_inner_loop_unless_told():
+    from vehiclesim.fleet import Fleet, FleetConfig
+
+    for autopilot, override, want in (
+        ("px4", None, "px4"),
+        ("px4", "paper", "paper"),
+        ("ardupilot", None, "paper"),
+    ):
+        fleet = Fleet(
+            FleetConfig(
+                count=2,
+                autopilot=autopilot,
+                bind_port_base=0,
+                remote_port_base=None,
+                inner_loop=override,
+            )
+        )
+        try:
+            assert fleet.inner_model.name == want
+            assert fleet.gains == inner.inner_gains(GAINS, inner.model(want))
+        finally:
+            fleet.close()

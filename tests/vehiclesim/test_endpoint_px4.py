@@ -26,6 +26,7 @@ class Client:
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
         port = self.sock.getsockname()[1]
+        kw.setdefault("inner_loop", "paper")  # wire tests: thrust and tilt act at once (no lag)
         cfg = FleetConfig(
             count=count, autopilot=autopilot, bind_port_base=0, remote_port_base=port, **kw
         )
