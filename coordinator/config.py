@@ -85,7 +85,7 @@ from coordinator.errors import ConfigError, FormupError, GainError
 from coordinator.law import formation as formation_mod
 from coordinator.law import graph as graph_mod
 from coordinator.law import reference as ref_mod
-from coordinator.law.laws import LawAGains, LawBGains
+from coordinator.law.laws import LawAGains, LawBGains, profile_gains
 
 GRAPH_KINDS = ("chain", "directed_cycle", "cycle", "complete", "star", "edges")
 SHAPES = ("triangle", "line", "v", "polygon", "circle", "grid")
@@ -355,8 +355,9 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(str(path), "(syntax)", f"invalid TOML: {exc}") from None
 
 
-def _gains(t: _Table, cls: type, validate: Callable[[Any], None]) -> Any:
-    kwargs = {f.name: t.num(f.name, getattr(cls(), f.name), positive=True) for f in fields(cls)}
+def _gains(t: _Table, cls: type, validate: Callable[[Any], None], base: Any = None) -> Any:
+    base = cls() if base is None else base
+    kwargs = {f.name: t.num(f.name, getattr(base, f.name), positive=True) for f in fields(cls)}
     t.done()
     gains = cls(**kwargs)
     try:
@@ -502,8 +503,9 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
 
     lt = top.table("law", {})
     law_kind = lt.str("kind", "A", LAW_KINDS)
-    a = _gains(lt.table("a", {}), LawAGains, lambda g: g.validate())
-    b = _gains(lt.table("b", {}), LawBGains, lambda g: g.validate())
+    base_a, base_b = profile_gains(v.autopilot for v in vehicles)  # per autopilot profile
+    a = _gains(lt.table("a", {}), LawAGains, lambda g: g.validate(), base_a)
+    b = _gains(lt.table("b", {}), LawBGains, lambda g: g.validate(), base_b)
     lt.done()
 
     fence_t = top.table("fence", {})
@@ -556,6 +558,7 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
 def check_swarm(swarm: SwarmConfig, graph_kind: str | None = None) -> None:
     """Build the graph, formation and law once; their errors become ConfigErrors."""
     from coordinator.law.laws import InnerLoop, check_law_b_stability
+    from coordinator.law.margins import check_laws
 
     try:
         g = swarm.build_graph(graph_kind)
@@ -576,6 +579,11 @@ def check_swarm(swarm: SwarmConfig, graph_kind: str | None = None) -> None:
         swarm.law.a.validate(InnerLoop(), laplacian_eigs=np.linalg.eigvals(g.laplacian()))
     except GainError as exc:
         raise ConfigError(swarm.path, f"law.a.{exc.gain}", exc.reason) from None
+    try:  # condition (8) extended with each autopilot's inner-loop lag (law.margins)
+        autopilots = [v.autopilot for v in swarm.vehicles]
+        check_laws(swarm.law.a, swarm.law.b, InnerLoop().k_angle, g, autopilots)
+    except GainError as exc:
+        raise ConfigError(swarm.path, f"law.{exc.gain}", exc.reason) from None
 
 
 def load_swarm(path: str | Path) -> SwarmConfig:

@@ -240,6 +240,30 @@ class LawBGains:
         _positive(self)
 
 
+#: Default gains per autopilot profile, chosen from its inner-loop model by the margins of
+#: :mod:`coordinator.law.margins` on the paper's triangle (directed cycle, leader 1). A velocity
+#: estimate biased by ``b`` offsets a mode by ``k_v b / k_p`` (law A: ``k_vel / (k_pos mu)``; law
+#: B: ``1/kappa + 1/mu``), so each profile takes the stiffest position loop its lag allows:
+#: ``px4`` (PX4 SITL's EKF velocity wanders by ~0.2 m/s) k_pos 6, k_cm 2 (law A: damping 0.66,
+#: phase margin 37 deg, bias gain 3.3 -> 1.25 s) and kappa 1.25, k_cm 1.5 (law B: damping 0.49,
+#: 38 deg, 2.0 -> 1.47 s); ``paper`` and ``ardupilot`` (not identified: the paper's loop plus
+#: 50 ms) keep the class defaults, whose margins also hold on the paper's chain.
+PROFILE_GAINS: dict[str, tuple[LawAGains, LawBGains]] = {
+    "paper": (LawAGains(), LawBGains()),
+    "px4": (LawAGains(k_pos=6.0, k_cm=2.0), LawBGains(kappa=1.25, k_cm=1.5)),
+    "ardupilot": (LawAGains(), LawBGains()),
+}
+
+
+def profile_gains(autopilots: Any) -> tuple[LawAGains, LawBGains]:
+    """Default (law A, law B) gains for a swarm's autopilots (``auto`` is px4). One profile: its
+    gains; a mix: the class defaults (the softest set)."""
+    names = {"px4" if a == "auto" else str(a) for a in autopilots}
+    if len(names) == 1:
+        return PROFILE_GAINS.get(names.pop(), PROFILE_GAINS["paper"])
+    return PROFILE_GAINS["paper"]
+
+
 @dataclass(frozen=True)
 class LawOutput:
     """One evaluation of a law for every vehicle (paper axes, shapes ``(..., N, 2)``).

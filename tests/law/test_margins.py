@@ -1,0 +1,143 @@
+"""coordinator.law.margins: condition (8) extended with the inner loop's lag; the config check."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from coordinator.config import load_swarm, parse_swarm
+from coordinator.errors import ConfigError, GainError
+from coordinator.law import margins as mg
+from coordinator.law.laws import PROFILE_GAINS, LawAGains, LawBGains, profile_gains
+
+ROOT = Path(__file__).resolve().parents[2]
+PX4 = mg.INNER_LOOPS["px4"]
+IDEAL = mg.InnerLoopModel("ideal", 1e4, 1.0, 0.0, 1e4, 1.0)
+
+
+def test_an_ideal_inner_loop_gives_the_double_integrator_damping():
+    """G = 1: poles of s^2 + k_v s + k_p; condition (8)'s boundary k_v^2 = 2 k_p is zeta 0.707."""
+    m = mg.mode_margins(2.0, 2.0, IDEAL)
+    assert m.damping == pytest.approx(1 / math.sqrt(2), abs=2e-3)
+    # s^2 + 2 s + 2: |L(jw)| = 1 at w^4 = 4 w^2 + 4 -> w_c^2 = 2 + 2 sqrt(2)
+    wc = math.sqrt(2 + 2 * math.sqrt(2))
+    assert m.crossover_radps == pytest.approx(wc, rel=2e-3)
+    assert m.phase_margin_deg == pytest.approx(math.degrees(math.atan2(2 * wc, 2)), abs=0.2)
+
+
+def test_a_pure_delay_eats_the_phase_margin_at_the_crossover():
+    """Same loop with 0.1 s of delay: the margin drops by w_c tau (rad); the delay margin is
+    PM / w_c (how much more delay the loop takes)."""
+    base = mg.mode_margins(2.0, 2.0, IDEAL)
+    late = mg.mode_margins(2.0, 2.0, mg.InnerLoopModel("late", 1e4, 1.0, 0.1, 1e4, 1.0))
+    drop = math.degrees(base.crossover_radps * 0.1)
+    assert base.phase_margin_deg - late.phase_margin_deg == pytest.approx(drop, abs=0.3)
+    assert late.delay_margin_s == pytest.approx(math.radians(late.phase_margin_deg) / 2.197, 0.01)
+    # and the loop with exactly its delay margin added is on the edge: damping ~ 0
+    edge = mg.InnerLoopModel("edge", 1e4, 1.0, 0.1 + late.delay_margin_s, 1e4, 1.0)
+    assert abs(mg.mode_margins(2.0, 2.0, edge).damping) < 0.01
+
+
+def test_poles_agree_with_a_time_domain_simulation_of_the_lagged_loop():
+    """The slowest mode's decay from the Pade poles equals the decay of x'' = g theta with theta
+    following k_v, k_p through PX4's delay and second-order lag (simulated, 1 ms Euler)."""
+    k_v, k_p = 2.0, 1.8
+    dt = 1e-3
+    delay = round(PX4.delay_s / dt)
+    wn, z = PX4.wn_radps, PX4.zeta
+    x, v, th, om = 1.0, 0.0, 0.0, 0.0
+    hist = [0.0] * (delay + 1)
+    peaks = []
+    for k in range(int(30 / dt)):
+        cmd = -(k_v * v + k_p * x)
+        hist.append(cmd)
+        u = hist[-1 - delay]
+        om += (wn * wn * (u - th) - 2 * z * wn * om) * dt
+        th += om * dt
+        v += th * dt
+        x += v * dt
+        if k % 10 == 0:
+            peaks.append((k * dt, abs(x)))
+    t = np.array([p[0] for p in peaks])
+    ax = np.array([p[1] for p in peaks])
+    late = (t > 10) & (t < 25)
+    env = np.maximum.accumulate(ax[late][::-1])[::-1]
+    rate = -np.polyfit(t[late], np.log(env), 1)[0]
+    poles = mg.mode_poles(k_v, k_p, PX4)
+    assert rate == pytest.approx(float(np.min(-poles.real)), rel=0.1)
+
+
+def paper_triangle():
+    sw = load_swarm(ROOT / "configs/swarms/paper-triangle.toml")
+    return sw, sw.build_graph(None)
+
+
+def test_the_paper_gains_hold_on_px4s_loop_and_the_profile_gains_keep_their_margins():
+    """Printed figures (the report's): both laws, paper and px4 profiles, the paper's triangle."""
+    _sw, g = paper_triangle()
+    lap, w, ld, par = g.laplacian(), g.centroid_weights(), g.leader, tuple(g.parent_tree())
+    for name, (a, b) in PROFILE_GAINS.items():
+        model = mg.INNER_LOOPS[name]
+        ma = mg.law_a_margins(a.k_pos, a.k_vel, a.k_cm, 64.0, lap, w, ld, model)
+        mb = mg.law_b_margins(b.kappa, b.gamma, b.k_cm, lap, w, ld, par, model)
+        print(f"{name}: law A {ma.describe()}; law B {mb.describe()}")
+        assert ma.damping >= 0.45 and ma.phase_margin_deg >= 35
+        assert mb.damping >= 0.4 and mb.phase_margin_deg >= 35
+    px4_a, px4_b = PROFILE_GAINS["px4"]
+    # the px4 profile is stiffer in position than the paper's: a smaller velocity-bias gain
+    assert px4_a.k_vel / (px4_a.k_pos * px4_a.k_cm) < LawAGains().k_vel / LawAGains().k_pos / 2
+    assert px4_b.kappa > LawBGains().kappa
+
+
+def test_profile_gains_by_autopilot():
+    assert profile_gains(["px4", "auto"]) == PROFILE_GAINS["px4"]
+    assert profile_gains(["ardupilot"]) == PROFILE_GAINS["ardupilot"]
+    assert profile_gains(["px4", "ardupilot"]) == PROFILE_GAINS["paper"]
+
+
+def test_stiffer_gains_are_refused_with_the_gain_and_margin_named():
+    _sw, g = paper_triangle()
+    with pytest.raises(GainError) as info:
+        mg.check_laws(LawAGains(k_pos=20.0, k_vel=30.0), LawBGains(), 64.0, g, ["px4"])
+    assert info.value.gain.startswith("a.")
+    assert "phase margin" in info.value.reason and "px4 inner loop" in info.value.reason
+    with pytest.raises(GainError) as info:
+        mg.check_laws(LawAGains(), LawBGains(kappa=3.0, gamma=4.0), 64.0, g, ["auto"])
+    assert info.value.gain.startswith("b.") and "unstable" in info.value.reason
+    mg.check_laws(LawAGains(), LawBGains(), 64.0, g, ["px4", "ardupilot"])  # the paper's pass
+
+
+def swarm_dict(law_a: dict, autopilot: str = "px4") -> dict:
+    import tomllib
+
+    data = tomllib.loads((ROOT / "configs/swarms/paper-triangle.toml").read_text())
+    data["law"]["a"] = law_a
+    for v in data["vehicle"]:
+        v["autopilot"] = autopilot
+    return data
+
+
+def test_a_swarm_file_with_unstable_gains_is_refused_in_one_line_naming_the_gain():
+    with pytest.raises(ConfigError) as info:
+        parse_swarm(swarm_dict({"k_pos": 20.0, "k_vel": 30.0}), "swarm.toml")
+    msg = str(info.value)
+    print(msg)
+    assert "\n" not in msg and "swarm.toml" in msg and "law.a.k_" in msg
+    assert "damping ratio" in msg and "phase margin" in msg
+
+
+def test_omitted_gains_come_from_the_autopilot_profile():
+    sw = parse_swarm(swarm_dict({}), "swarm.toml")
+    assert sw.law.a == PROFILE_GAINS["px4"][0]
+    sw = parse_swarm(swarm_dict({}, "ardupilot"), "swarm.toml")
+    assert sw.law.a == PROFILE_GAINS["ardupilot"][0]
+    sw = parse_swarm(swarm_dict({"k_pos": 5.0}), "swarm.toml")  # a given gain overrides
+    assert sw.law.a.k_pos == 5.0 and sw.law.a.k_cm == PROFILE_GAINS["px4"][0].k_cm
+
+
+def test_every_shipped_swarm_passes_the_check():
+    for path in sorted((ROOT / "configs/swarms").glob("*.toml")):
+        load_swarm(path)
