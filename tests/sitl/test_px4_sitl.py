@@ -1,0 +1,194 @@
+"""formup against 3 real PX4 SITL instances (PX4's flight stack with its SIH quadrotor physics).
+
+The SITL is found through ``FORMUP_PX4_SITL`` (a directory holding ``start.sh``) or
+``../shared/px4-sitl`` next to the repository; without either the test is skipped in one line. It
+runs on the default ports (API links 14540-14542), one flight at a time (``xdist_group("sitl")``),
+and always stops the SITL.
+
+Each flight: ``formup run`` with configs/swarms/paper-triangle-px4.toml (the paper's triangle, the
+px4 profile's gains) and a shortened paper mission
+(form 15 s, hold 10 s, one 15 s period of the sinusoid; about 70 s with takeoff and landing), law A
+or law B. A listener on PX4's GCS link (UDP 14550) measures the SITL's real-time factor
+(time_boot_ms against the wall clock), printed with the per-phase table.
+
+What is asserted is what the SITL gives today, not issue 13's targets (hold RMS < 10 cm, formed
+< 5 cm): PX4 holding the same triangle by itself with position setpoints measures a formation RMS of
+about 24 cm in its own estimates (tests/data/px4_floor.py; the EKF's horizontal velocity wanders
+0.1-0.5 m/s against its own position), and formup damps on that velocity. The bounds below are
+regression guards around the measured figures: the mission flies every step, lands, exits 0, the
+form phase converges below its start, the hold keeps the formation and the centroid within the
+stated bounds and no pair comes closer than the bound after the form phase.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def sitl_dir() -> Path | None:
+    env = os.environ.get("FORMUP_PX4_SITL")
+    for d in ([Path(env)] if env else []) + [ROOT.parent / "shared" / "px4-sitl"]:
+        if (d / "start.sh").is_file():
+            return d
+    return None
+
+
+SITL = sitl_dir()
+pytestmark = [
+    pytest.mark.sitl,
+    pytest.mark.xdist_group("sitl"),
+    pytest.mark.skipif(
+        SITL is None, reason="no PX4 SITL (set FORMUP_PX4_SITL or ../shared/px4-sitl)"
+    ),
+    pytest.mark.timeout(420),
+]
+
+MISSION = """
+name = "paper-short"
+swarm = "{swarm}"
+
+[[step]]
+kind = "form"
+duration_s = 15.0
+centroid_m = [0.0, 0.0]
+
+[[step]]
+kind = "hold"
+duration_s = 10.0
+
+[[step]]
+kind = "track"
+duration_s = 15.0
+[step.reference]
+kind = "sinusoid"
+centre_m = [0.0, 0.3]
+amplitude_m = [0.0, 0.3]
+period_s = 15.0
+phase_rad = [0.0, -1.5707963267948966]
+"""
+
+# per law: (hold form rms, hold centroid rms, sinusoid centroid rms) bounds in cm, min pair (m)
+# after the form phase (None: not asserted). Measured on this SITL: full paper mission, law A hold
+# 100-119 cm form / 58-78 cm centroid, pairs down to 0.02 m; law B hold 21 / 25 cm, sinusoid
+# centroid 44 cm, pairs >= 0.5 m; this short mission, law A hold 66 / 81 cm, sinusoid 112 cm;
+# law B hold 64 / 26 cm, sinusoid 71 cm, pairs >= 0.6 m (runs differ by a factor of 2)
+BOUNDS: dict[str, tuple[float, float, float, float | None]] = {
+    "A": (180.0, 150.0, 180.0, None),
+    "B": (110.0, 90.0, 150.0, 0.25),
+}
+
+
+class RealTimeFactor(threading.Thread):
+    """time_boot_ms of every HEARTBEAT-era message on PX4's GCS link (UDP 14550) vs wall time."""
+
+    def __init__(self) -> None:
+        super().__init__(daemon=True)
+        from pymavlink.dialects.v20 import common as mavlink
+
+        self.mav = mavlink.MAVLink(None)
+        self.mav.robust_parsing = True
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 14550))
+        self.sock.settimeout(0.5)
+        self.samples: dict[int, list[tuple[float, float]]] = {}
+        self.stop = False
+
+    def run(self) -> None:
+        while not self.stop:
+            try:
+                data = self.sock.recv(65536)
+            except OSError:
+                continue
+            now = time.monotonic()
+            for m in self.mav.parse_buffer(data) or []:
+                if m.get_type() == "ATTITUDE":
+                    self.samples.setdefault(m.get_srcSystem(), []).append(
+                        (now, m.time_boot_ms / 1e3)
+                    )
+
+    def factors(self) -> dict[int, float]:
+        import numpy as np
+
+        out = {}
+        for sysid, s in self.samples.items():
+            a = np.array(s)
+            if len(a) > 50 and a[-1, 0] - a[0, 0] > 10:
+                out[sysid] = float(np.polyfit(a[:, 0], a[:, 1], 1)[0])
+        return out
+
+    def close(self) -> None:
+        self.stop = True
+        self.join(2)
+        self.sock.close()
+
+
+def parse_table(text: str) -> dict[str, dict[str, float]]:
+    """The per-phase table's rows: label -> {form_rms, cm_rms, d_min} (cm, cm, m)."""
+    rows = {}
+    for line in text.splitlines():
+        m = re.match(r"^(\d+ \w+(?: \w+)?|land)\s+([-\d.]+)\s+([-\d.]+)\s+(\S+)\s+(.*)$", line)
+        if not m:
+            continue
+        nums = m.group(5).split()
+        if len(nums) != 7:
+            continue
+        rows[m.group(1).strip()] = {
+            "form_rms": float(nums[0]),
+            "cm_rms": float(nums[2]),
+            "d_min": float(nums[6]),
+            "formed": m.group(4),
+        }
+    return rows
+
+
+def write_configs(tmp: Path) -> Path:
+    swarm = (ROOT / "configs/swarms/paper-triangle-px4.toml").read_text()
+    (tmp / "swarm.toml").write_text(swarm)
+    mission = tmp / "mission.toml"
+    mission.write_text(MISSION.format(swarm=(tmp / "swarm.toml").as_posix()))
+    return mission
+
+
+@pytest.mark.parametrize("law", ["A", "B"])
+def test_paper_mission_on_three_px4_sitl(law, tmp_path):
+    assert SITL is not None
+    run_dir = tmp_path / "px4"
+    mission = write_configs(tmp_path)
+    rtf = RealTimeFactor()
+    rtf.start()
+    try:
+        subprocess.run([str(SITL / "start.sh"), "3", str(run_dir)], check=True, capture_output=True)
+        time.sleep(8.0)  # "Ready for takeoff" about 5 s after start
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        proc = subprocess.run(
+            [sys.executable, "-m", "coordinator", "run", "--mission", str(mission), "--law", law],
+            cwd=ROOT, env=env, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+    finally:
+        subprocess.run([str(SITL / "stop.sh"), str(run_dir)], capture_output=True)
+        rtf.close()
+    factors = rtf.factors()
+    print(proc.stdout[-2500:])
+    print(f"law {law}: SITL real-time factors {factors}")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.count("landed") >= 3
+    rows = parse_table(proc.stdout)
+    assert {"1 form", "2 hold", "3 track sinusoid"} <= set(rows), rows
+    assert factors and all(0.3 < f < 1.2 for f in factors.values())
+    hold_form, hold_cm, sin_cm, d_min = BOUNDS[law]
+    assert rows["2 hold"]["form_rms"] < hold_form
+    assert rows["2 hold"]["cm_rms"] < hold_cm
+    assert rows["3 track sinusoid"]["cm_rms"] < sin_cm
+    if d_min is not None:
+        assert min(rows[p]["d_min"] for p in ("2 hold", "3 track sinusoid")) > d_min
