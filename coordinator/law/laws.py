@@ -247,7 +247,10 @@ class LawBGains:
 #: ``px4`` (PX4 SITL's EKF velocity wanders by ~0.2 m/s) k_pos 6, k_cm 2 (law A: damping 0.66,
 #: phase margin 37 deg, bias gain 3.3 -> 1.25 s) and kappa 1.25, k_cm 1.5 (law B: damping 0.49,
 #: 38 deg, 2.0 -> 1.47 s); ``paper`` and ``ardupilot`` (not identified: the paper's loop plus
-#: 50 ms) keep the class defaults, whose margins also hold on the paper's chain.
+#: 50 ms) keep the class defaults, whose margins also hold on the paper's chain. On PX4 SITL the
+#: px4 set needs a velocity consistent with the position: with the EKF's own velocity it flew
+#: worse than the paper's (law B hold 38 vs 21 cm), with a filtered position derivative better
+#: (15 vs 22 cm; coordinator.law.margins, "What the margins say about PX4").
 PROFILE_GAINS: dict[str, tuple[LawAGains, LawBGains]] = {
     "paper": (LawAGains(), LawBGains()),
     "px4": (LawAGains(k_pos=6.0, k_cm=2.0), LawBGains(kappa=1.25, k_cm=1.5)),

@@ -54,8 +54,19 @@ long directed cycle's slow modes are lightly damped whatever the inner loop)
 
 for the swarm's graph and its autopilot's inner loop (:func:`check_margins`). Large tilts saturate
 the laws (``sat`` in eqs. 23-28); the linear margins hold the small-signal loop that forms and
-holds the formation, and a loop that fails them does not form (a limit cycle bounded by the
-saturation levels: measured on PX4 SITL with law A at k_vel = 13, k_pos = 3.9).
+holds the formation.
+
+What the margins say about PX4: its loop's lag (0.25 s) is the paper's ideal loop's (k3 = 64,
+k4 = 16: ``2 zeta / wn`` = 0.25 s) plus 56 ms, so the paper's gains keep their margins on it (law
+A on the triangle: damping 0.66, 49 deg; law B: 0.56, 42 deg). The lag does not explain the
+formation that never forms on PX4 SITL. What does (measured, tests/data/README.md): PX4's EKF
+horizontal velocity disagrees with the derivative of its own position by 0.1-0.5 m/s over seconds,
+and each mode turns a velocity bias ``b`` into a position offset ``k_v b / k_p`` (the *bias gain*:
+law A ``k_vel / (k_pos mu)``, 3.3 s at the paper's gains for the centroid mode; law B
+``1/kappa + 1/mu``, 2 s). The stiffest position loops the margins allow lower it
+(:data:`coordinator.law.laws.PROFILE_GAINS`), which pays off once the law damps on a velocity
+consistent with the position (a filtered derivative of LOCAL_POSITION_NED: law B then held the
+triangle at 15 cm RMS on PX4 SITL, below PX4's own position hold, 24 cm).
 """
 
 from __future__ import annotations
