@@ -9,7 +9,8 @@ It arms, takes off (MAV_CMD_NAV_TAKEOFF, MIS_TAKEOFF_ALT), streams SET_ATTITUDE_
 and altitude hold (so the vehicle stays put) plus an excitation schedule: roll / pitch doublets, yaw
 steps, roll / pitch chirps, thrust pulses, and a random-step segment for validation. It records
 every target sent (wall time), PX4's own ATTITUDE_TARGET echo, ATTITUDE and LOCAL_POSITION_NED
-(PX4's time_boot_ms and the wall time of arrival), then lands. Prints the SITL's real-time factor (d time_boot / d wall).
+(PX4's time_boot_ms and the wall time of arrival), then lands. Prints the SITL's real-time
+factor (d time_boot / d wall).
 """
 
 from __future__ import annotations
