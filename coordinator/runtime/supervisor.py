@@ -105,7 +105,10 @@ async def autopilot_hover_thrust(ap: Autopilot) -> tuple[str, float]:
 
 
 #: the bus command that carries vehicle 1's origin to the processes hosting the other vehicles
+#: (sent once when known, then in answer to SWARM_ORIGIN_REQUEST, which a process waiting for
+#: the swarm origin sends once a second: no traffic once every process has it)
 SWARM_ORIGIN_COMMAND = "swarm_origin"
+SWARM_ORIGIN_REQUEST = "swarm_origin?"
 
 #: the recording's memory budget (bytes of sample arrays): past it, see :class:`Recording`
 RECORD_BUDGET_BYTES = 256 * 1024 * 1024
@@ -323,6 +326,10 @@ class Supervisor:
         if msg.command == SWARM_ORIGIN_COMMAND:
             self._on_swarm_origin(msg)
             return
+        if msg.command == SWARM_ORIGIN_REQUEST:
+            if msg.source != self.process_id and self._announces_origin():
+                self._publish_swarm_origin()
+            return
         if msg.command == "apply":
             if msg.source != self.process_id:
                 asyncio.get_running_loop().create_task(
@@ -336,19 +343,20 @@ class Supervisor:
 
     def _announces_origin(self) -> bool:
         """This process took the swarm origin from a vehicle it hosts (vehicle 1's origin, no
-        origin in the swarm file): it announces it to the processes hosting the others."""
+        origin in the swarm file): it tells the processes hosting the others."""
         f = self._frame
         return f is not None and f.origin is not None and f.origin_source.startswith("vehicle")
 
     def _publish_swarm_origin(self) -> None:
         o = self._frame.origin  # type: ignore[union-attr]
         args = {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg, "alt_m": o.alt_m}
+        self._publish_origin_command(SWARM_ORIGIN_COMMAND, args)
+
+    def _publish_origin_command(self, command: str, args: dict[str, Any]) -> None:
         with contextlib.suppress(FormupError):
-            cid = f"{self.process_id}-origin"
+            cid = f"{self.process_id}-{command}"
             now = self.clock.now_s()
-            self.bus.publish_command(
-                CommandMsg(SWARM_ORIGIN_COMMAND, cid, args, self.process_id, now)
-            )
+            self.bus.publish_command(CommandMsg(command, cid, args, self.process_id, now))
 
     def _on_swarm_origin(self, msg: CommandMsg) -> None:
         f = self._frame
@@ -425,9 +433,13 @@ class Supervisor:
                 raise LinkTimeout(ap.link.name, 10.0, "LOCAL_POSITION_NED and ATTITUDE")
             await asyncio.sleep(0.05)
         # positions enter the law in the swarm frame: not ready before the origin is known
-        told = False
+        told, t_asked = False, -math.inf
         while not ap.link.origin_known:
-            if not told and self.clock.now_s() - t0 > 1.0:
+            now = self.clock.now_s()
+            if self._frame is not None and self._frame.origin is None and now - t_asked >= 1.0:
+                t_asked = now  # the process hosting vehicle 1 answers with the swarm origin
+                self._publish_origin_command(SWARM_ORIGIN_REQUEST, {})
+            if not told and now - t0 > 1.0:
                 told = True
                 self.say(f"vehicle {h.vehicle_id}: not ready: {ap.link.origin_status}")
             if self.clock.now_s() - t0 > ORIGIN_TIMEOUT_S:
@@ -435,6 +447,8 @@ class Supervisor:
                 raise LinkTimeout(ap.link.name, ORIGIN_TIMEOUT_S, what)
             await asyncio.sleep(0.05)
         self.say(f"vehicle {h.vehicle_id}: {ap.link.origin_status}")
+        if h.link.adopt_origin and self._announces_origin():
+            self._publish_swarm_origin()  # once; then on request (SWARM_ORIGIN_REQUEST)
         self.bus.declare_alive(h.vehicle_id)
 
     async def _arm(self, index: int) -> None:
@@ -669,12 +683,9 @@ class Supervisor:
         rate = self.metrics_hz * min(1.0, METRICS_FULL_N / len(self.ids))
         every_metrics = max(1, round(self.record_hz / rate))
         every_status = max(1, round(self.record_hz / 2))
-        every_origin = max(1, round(self.record_hz))  # 1 Hz: late joiners hear it too
         while True:
             await asyncio.sleep(period)
             self._seq += 1
-            if self._seq % every_origin == 0 and self._announces_origin():
-                self._publish_swarm_origin()
             self._publish_idle_states()
             if self.mission_t0_s is not None and self.recording.due():
                 pos, eul = self._positions()
