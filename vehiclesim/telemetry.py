@@ -32,6 +32,7 @@ the batch path where :func:`build` raises.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -181,10 +182,47 @@ class Snapshot:
         """Positions of vehicles ``rows`` in their own local frames (about their start)."""
         return self.pos_ned_m[rows] - self.home_ned_m[rows]
 
+    def fix_e7(
+        self, rows: NDArray[np.intp] | int, ned: NDArray[np.float64]
+    ) -> tuple[NDArray, NDArray]:
+        """GLOBAL_POSITION_INT's lat/lon (degE7) of vehicles ``rows`` at world positions ``ned``.
+
+        The hot path (50 Hz per vehicle): each vehicle's own origin exactly
+        (:func:`_origins`, cached), then its local displacement ``(n, e)`` by the WGS-84 radii
+        of curvature there: ``lat = lat_i + n / (M_i + h)``, ``lon = lon_i + e / ((N_i + h)
+        cos lat_i)``. Against the exact tangent-plane inverse this is off by about ``d^2 tan(lat)
+        / (2 R)`` at a distance ``d`` from the vehicle's own origin (0.9 mm at 100 m, 8.6 cm at
+        1 km), where the exact conversion costs ~0.4 ms a call for 50 vehicles.
+        """
+        lat_i, lon_i, m_i, n_i = _origins(
+            self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m,
+            self.home_ned_m.tobytes(), len(self.home_ned_m),
+        )  # fmt: skip
+        local = ned - self.home_ned_m[rows]
+        lat = lat_i[rows] + np.degrees(local[..., 0] * m_i[rows])
+        lon = lon_i[rows] + np.degrees(local[..., 1] * n_i[rows])
+        return np.round(lat * 1e7).astype(np.int64), np.round(lon * 1e7).astype(np.int64)
+
     def vehicle_origin_e7(self, i: int) -> tuple[int, int, int]:
         """Vehicle ``i``'s own origin (its start point): lat, lon (degE7), altitude (mm)."""
         lat, lon = self.latlon_e7(self.home_ned_m[i])
         return int(lat), int(lon), round((self.origin_alt_m - self.home_ned_m[i, 2]) * 1000.0)
+
+
+@functools.lru_cache(maxsize=8)
+def _origins(
+    lat0_deg: float, lon0_deg: float, alt0_m: float, home_bytes: bytes, n: int
+) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Each vehicle's own origin (lat, lon, deg; exact WGS-84 from its start point in the world
+    tangent plane) and its inverse radii of curvature (1 / (M + h) and 1 / ((N + h) cos lat),
+    rad/m), cached on the world origin and the start points."""
+    home = np.frombuffer(home_bytes, dtype=np.float64).reshape(n, 3)
+    lat, lon, alt = geodesy.ned_to_geodetic(home, geodesy.Geodetic(lat0_deg, lon0_deg, alt0_m))
+    s2 = np.sin(np.radians(lat)) ** 2
+    w = np.sqrt(1.0 - geodesy.WGS84_E2 * s2)
+    m = geodesy.WGS84_A_M * (1.0 - geodesy.WGS84_E2) / w**3 + alt
+    nn = geodesy.WGS84_A_M / w + alt
+    return lat, lon, 1.0 / m, 1.0 / (nn * np.cos(np.radians(lat)))
 
 
 def body_rates(euler_rad: NDArray, euler_rate_radps: NDArray) -> NDArray:
@@ -233,7 +271,7 @@ def build(
         return mav.local_position_ned_encode(t_ms, x, yy, z, vx, vy, vz)
     if msg_id == pers.MSG_GLOBAL_POSITION_INT:
         pos = snap.pos_ned_m[i]
-        lat, lon = snap.latlon_e7(pos)
+        lat, lon = snap.fix_e7(i, pos)
         vel = snap.vel_ned_mps[i]
         hdg = round(math.degrees(snap.euler_rad[i, 2]) * 100.0) % 36000
         rel = snap.home_ned_m[i, 2] - pos[2]
@@ -353,7 +391,7 @@ def payloads(
     elif msg_id == pers.MSG_GLOBAL_POSITION_INT:
         pos, vel = snap.pos_ned_m[rows], snap.vel_ned_mps[rows]
         with np.errstate(invalid="ignore"):
-            lat, lon = snap.latlon_e7(np.where(np.isfinite(pos), pos, 0.0))
+            lat, lon = snap.fix_e7(rows, np.where(np.isfinite(pos), pos, 0.0))
             p["lat"], p["lon"] = lat, lon
             p["alt"] = _round_int((snap.origin_alt_m - pos[:, 2]) * 1000.0)
             p["relative_alt"] = _round_int((snap.home_ned_m[rows, 2] - pos[:, 2]) * 1000.0)

@@ -49,6 +49,17 @@ class _Station:
                     out.append(m)
         return out
 
+    def flush(self) -> None:
+        """Drop what waits in the socket (older than now)."""
+        self.sock.setblocking(False)
+        try:
+            while True:
+                self.sock.recvfrom(65535)
+        except BlockingIOError:
+            pass
+        finally:
+            self.sock.settimeout(0.05)
+
     def send(self, sysid: int, msg: Any) -> None:
         self.sock.sendto(msg.pack(self.tx), self.sources[sysid])
 
@@ -85,6 +96,7 @@ def test_gcs_link_streams_every_vehicle_to_one_ground_station_and_answers_it() -
         gcs.receive(0.5)
         window = gcs.receive(4.0)
         counts = Counter((m.get_srcSystem(), m.get_type()) for m in window)
+        onboard.flush()  # what queued while the test read the GCS link
         api_after = Counter(m.get_type() for m in onboard.receive(1.0))
         assert api_after["ATTITUDE"] == 0 and api_after["LOCAL_POSITION_NED"] >= 20, api_after
         for sysid in (1, 2):

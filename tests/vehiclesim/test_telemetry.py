@@ -116,3 +116,30 @@ def test_each_vehicle_reports_about_its_own_origin_at_its_start():
     # degE7 quantisation: 1.1 cm north, 0.75 cm east per unit, at most half of it per point
     assert fix[:2] == pytest.approx([1.0, 2.5], abs=0.012)
     assert gp.relative_alt == 3000
+
+
+def test_fast_global_fix_is_within_a_millimetre_of_the_exact_inverse_within_100_m():
+    """GLOBAL_POSITION_INT's lat/lon (linear about each vehicle's own origin) against the exact
+    WGS-84 tangent-plane inverse, before the degE7 rounding: d^2 tan(lat) / (2 R) at 100 m."""
+    from coordinator.law import geodesy as geo
+
+    home = [[0.0, 0.0, 0.0], [30.0, -40.0, 0.0]]
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        offset = rng.uniform(-70.0, 70.0, 2)
+        pos = np.array(home) + np.array([offset[0], offset[1], -5.0])
+        snap = _snapshot(pos.tolist(), home)
+        rows = np.array([0, 1])
+        lat_i, lon_i, m_i, n_i = tel._origins(
+            snap.origin_lat_deg, snap.origin_lon_deg, snap.origin_alt_m,
+            snap.home_ned_m.tobytes(), 2,
+        )  # fmt: skip
+        local = pos - snap.home_ned_m
+        lat = lat_i + np.degrees(local[:, 0] * m_i)
+        lon = lon_i + np.degrees(local[:, 1] * n_i)
+        back = geo.geodetic_to_ned(lat, lon, snap.origin_alt_m + 5.0, snap.origin)
+        assert np.max(np.abs(back[:, :2] - pos[:, :2])) < 1e-3
+        lat_e7, lon_e7 = snap.fix_e7(rows, pos)
+        assert np.array_equal(lat_e7, np.round(lat * 1e7)) and np.array_equal(
+            lon_e7, np.round(lon * 1e7)
+        )
