@@ -74,7 +74,7 @@ def test_run_waits_for_an_ardupilot_that_is_not_ready_then_flies(tmp_path: Path)
     sim_args += ["--param", "ARMING_CHECK=1"]
     with processes() as group:
         sim = group.start("sim", vehiclesim_argv(files) + sim_args)
-        sim.wait_line("vehiclesim ready", 15.0)
+        t_boot = sim.wait_line("vehiclesim ready", 15.0)  # its sim time 0, in real time
         co = group.start("run", run_argv(files))
         rc = co.wait_exit(120.0)
         out = co.text()
@@ -90,9 +90,10 @@ def test_run_waits_for_an_ardupilot_that_is_not_ready_then_flies(tmp_path: Path)
         # it armed and took off only after it was ready
         assert _t(co, rf"vehicle {k}: ready after") < _t(co, rf"vehicle {k}: at 2\.0 m")
         assert f"vehicle {k}: landed" in out
-    ready_s = [float(m) for m in re.findall(r"ready after (\d+) s", out)]
-    print(f"ready after {ready_s} s (pre-arm delay 9 s of sim time)")
-    assert len(ready_s) == 3 and min(ready_s) >= 7
+    ready_s = [_t(co, rf"vehicle {k}: ready after") - t_boot for k in (1, 2, 3)]
+    print(f"ready {[round(r, 2) for r in ready_s]} s after the vehicles started (pre-arm delay "
+          "9 s of sim time, real-time factor 1)")  # fmt: skip
+    assert min(ready_s) >= 8.9  # not before the last condition came true
     rows = parse_phase_table(out)
     assert [r.label for r in rows] == ["1 form", "2 hold"], out[-2000:]
     assert "mission done" in out
