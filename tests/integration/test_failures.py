@@ -14,6 +14,7 @@ from __future__ import annotations
 import re
 import socket
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -378,3 +379,43 @@ def test_run_flies_only_the_vehicles_no_agent_claims_and_a_second_claim_stops(
         assert f"vehicle {k}: landed" in agents[k].text()
     assert "vehicle 1: px4 on udpin" in out and "vehicle 1: landed" in out
     assert [r.label for r in parse_phase_table(out)] == ["1 form", "2 hold"], out[-2000:]
+
+
+@pytest.mark.timeout(150)
+def test_a_wait_that_fails_under_hold_keeps_the_swarm_up_until_an_operator_lands_it(
+    tmp_path: Path,
+) -> None:
+    """A wait step that cannot hold (formation below 1 mm in 2 s, policy hold): the later hold
+    step is reported not run, the swarm stays in the air and ``formup run`` says how to land
+    it; ``formup cmd land`` lands it, then the run exits 4 with one line naming the step."""
+    steps = (
+        {"kind": "form", "duration_s": 3.0, "centroid_m": [0.0, 0.0]},
+        {"kind": "wait", "condition": "formation_below", "value_m": 0.001, "timeout_s": 2.0,
+         "policy": "hold"},
+        {"kind": "hold", "duration_s": 5.0},
+    )  # fmt: skip
+    files = write_swarm_files(tmp_path, "holdpolicy", steps=steps)
+    peer = write_zenoh_config(tmp_path / "peer.json5", "peer", [], [files.endpoint()])
+    with processes() as group:
+        sim = group.start("sim", vehiclesim_argv(files))
+        sim.wait_line("vehiclesim ready", 15.0)
+        co = group.start("run", run_argv(files))
+        t_hold = co.wait_line(r"holding: `formup cmd land` or Ctrl-C lands the swarm", 60.0)
+        time.sleep(2.0)
+        assert co.popen.poll() is None, co.text()[-2000:]  # still flying, holding
+        land = group.start("land", [PY, "-m", "coordinator", "cmd", "--swarm", str(files.swarm),
+                                    "--zenoh", str(peer), "land"])  # fmt: skip
+        rc_land = land.wait_exit(60.0)
+        rc = co.wait_exit(60.0)
+        out = co.text()
+    print(out[-2500:], "\n--- cmd land:\n", land.text()[-500:])
+    assert rc_land == 0, land.text()
+    assert rc == errors.EXIT_MISSION, out[-3000:]
+    _no_traceback(out)
+    assert "3 hold started" not in out and "failed: not run: step '2 wait' failed" in out
+    assert _t(co, r"step .*: running: land started") > t_hold
+    for k in (1, 2, 3):
+        assert f"vehicle {k}: landed" in out
+    assert _error_lines(out) == [
+        "formup run: mission failed at step 2 wait: formation_below < 0.001 m: not within 2 s"
+    ], out[-2000:]
