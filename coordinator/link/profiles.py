@@ -58,8 +58,10 @@ Readiness
   refuses one (vehiclesim) has that fact left unchecked, and says so. (EKF_STATUS_REPORT would
   say more, but it is in ArduPilot's dialect, which the codec does not decode.)
 
-A vehicle not ready in time raises :class:`NotReady` naming what is missing (and ArduPilot's
-last ``PreArm:`` text).
+Every :data:`READY_REPEAT_S` the streams behind what is still missing are asked for again (a
+request can be lost, or ignored by an autopilot still booting). A vehicle not ready in time
+raises :class:`NotReady` naming what is missing (and the last ``PreArm:`` / ``Preflight Fail:``
+text).
 
 Streams
 -------
@@ -206,6 +208,9 @@ SYS_STATUS_AHRS = 0x200000  # MAV_SYS_STATUS_AHRS: ArduPilot's EKF health
 READY_STREAM_HZ = 2.0
 #: how often :meth:`Autopilot.wait_ready` repeats an unchanged progress line (s)
 READY_REPEAT_S = 5.0
+#: a vehicle ready within this long (s) prints no progress line (its first SYS_STATUS may take
+#: a few hundred ms: a fleet of vehiclesim or PX4 vehicles starts silently)
+READY_QUIET_S = 0.5
 
 
 @dataclass
@@ -364,11 +369,27 @@ class Autopilot:
                 self.ready_facts.unchecked.add(what)
                 say(f"{self.link.name}: {what} not checked (stream {msg_id} refused: {exc})")
 
+    async def _ask_again(self) -> None:
+        """Ask again for the streams behind what is still missing (a request may be lost, or
+        ignored by an autopilot still booting); a refusal or silence is left to the timeout."""
+        s, f = self.link.state, self.ready_facts
+        wants = []
+        if not s.has_attitude:
+            wants.append((mavlink.MAVLINK_MSG_ID_ATTITUDE, self.config.stream_rate_hz))
+        if not s.has_position:
+            wants.append((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.config.stream_rate_hz))
+        if f.sys_health is None or not f.sys_health & SYS_STATUS_PREARM_CHECK:
+            wants.append((mavlink.MAVLINK_MSG_ID_SYS_STATUS, READY_STREAM_HZ))
+        for msg_id, rate in wants:
+            with contextlib.suppress(CommandRejected, LinkTimeout):
+                await self.link.set_message_interval(msg_id, rate)
+
     async def wait_ready(self, timeout_s: float, say: Any = None, poll_s: float = 0.1) -> None:
         """Wait until :meth:`missing` is empty; :class:`NotReady` after ``timeout_s``.
 
-        ``say(line)`` gets one progress line as soon as something is missing, again when what
-        is missing changes, and every :data:`READY_REPEAT_S` seconds: ``vehicle 1: waiting for
+        ``say(line)`` gets one progress line once something has been missing for
+        :data:`READY_QUIET_S`, again when what is missing changes, and every
+        :data:`READY_REPEAT_S` seconds: ``vehicle 1: waiting for
         ... (12 s of 90 s)``; then ``vehicle 1: ready`` after a wait."""
         say = say or (lambda line: log.info("%s", line))
         link = self.link
@@ -376,7 +397,7 @@ class Autopilot:
         try:
             await self._start_ready_streams(say)
             t0 = link.clock()
-            shown, t_shown = None, -math.inf
+            shown, t_shown, t_asked = None, -math.inf, t0
             while True:
                 now = link.clock()
                 missing = self.missing()
@@ -386,7 +407,11 @@ class Autopilot:
                     return
                 if now - t0 > timeout_s:
                     raise NotReady(link.name, now - t0, missing)
-                if missing != shown or now - t_shown >= READY_REPEAT_S:
+                if now - t_asked >= READY_REPEAT_S:
+                    t_asked = now
+                    await self._ask_again()
+                quiet = now - t0 < READY_QUIET_S  # ready at once (the usual case): no lines
+                if not quiet and (missing != shown or now - t_shown >= READY_REPEAT_S):
                     say(f"{link.name}: waiting for {'; '.join(missing)} "
                         f"({now - t0:.0f} s of {timeout_s:.0f} s)")  # fmt: skip
                     shown, t_shown = missing, now

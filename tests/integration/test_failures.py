@@ -79,7 +79,7 @@ def test_run_waits_for_an_ardupilot_that_is_not_ready_then_flies(tmp_path: Path)
         co = group.start("run", run_argv(files))
         rc = co.wait_exit(120.0)
         out = co.text()
-    print(out[-2500:])
+    print(out)
     assert rc == 0, out[-3000:]
     _no_traceback(out)
     for k in (1, 2, 3):
