@@ -190,6 +190,10 @@ class ModeTimeout(LinkTimeout):
     """The heartbeat did not show the requested mode (or arming state) in time."""
 
 
+class VehicleUnreachable(VehicleError):
+    """No HEARTBEAT of the configured system id on a connection within the timeout."""
+
+
 class NotReady(FormupError):
     """``vehicle`` did not become ready within ``waited_s``; ``missing`` says what it lacked."""
 
@@ -841,7 +845,7 @@ async def connect_vehicle(
                 f"{link.name}: {link.spec} hears system id {ids}, not {want} (the swarm file's "
                 "system_id, or the autopilot's MAV_SYSID / MAV_SYS_ID, is wrong)"
             ) from None
-        raise VehicleError(
+        raise VehicleUnreachable(
             f"{link.name}: no HEARTBEAT on {link.spec} within {timeout_s:.0f} s (is the vehicle "
             "up, and sending to this port?)"
         ) from None

@@ -65,6 +65,7 @@ from coordinator.link.profiles import (
     Autopilot,
     FlightConfig,
     NotReady,
+    VehicleUnreachable,
     connect_vehicle,
 )
 from coordinator.link.vehicle import CommandTimeout, LinkConfig, LinkTimeout
@@ -81,6 +82,8 @@ log = logging.getLogger("formup.supervisor")
 FLIGHT_COMMANDS = ("arm", "takeoff", "land", "disarm")
 PLAN_COMMANDS = ("form", "topology", "law", "leader")
 _LANDED_STATES = (1,)  # MAV_LANDED_STATE_ON_GROUND
+#: connection failures that are bounded waits: every vehicle's is waited for and reported
+_WAITS = (NotReady, VehicleUnreachable)
 #: the liveliness id the coordinator process declares (coordinator.mission.api waits for it)
 COORDINATOR_ID = "coordinator"
 #: how often (Hz) an agent publishes its SetpointMsg (law terms, for the dashboard and logs)
@@ -406,9 +409,9 @@ class Supervisor:
         self.bus.declare_alive(h.vehicle_id)
 
     async def _connect_all(self) -> None:
-        """Connect every hosted vehicle at once. The first failure that is not a readiness
-        timeout (a port in use, no heartbeat) cancels the others at once; vehicles that are not
-        ready are all waited for and raised together (one line each)."""
+        """Connect every hosted vehicle at once. The first failure that is not a bounded wait (a
+        port in use) cancels the others at once; vehicles that do not answer or are not ready
+        are all waited for and raised together (one line each)."""
         tasks = [asyncio.create_task(self._connect(h)) for h in self.hosted]
         errors: list[BaseException] = []
         pending: set[asyncio.Task[None]] = set(tasks)
@@ -418,7 +421,7 @@ class Supervisor:
                 for t in done:
                     if t.exception() is not None:
                         errors.append(t.exception())  # type: ignore[arg-type]
-                if any(not isinstance(e, NotReady) for e in errors):
+                if any(not isinstance(e, _WAITS) for e in errors):
                     break
         finally:
             for t in pending:
@@ -427,8 +430,8 @@ class Supervisor:
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await t
         if errors:
-            first = next((e for e in errors if not isinstance(e, NotReady)), errors[0])
-            if isinstance(first, NotReady) and len(errors) > 1:
+            first = next((e for e in errors if not isinstance(e, _WAITS)), errors[0])
+            if isinstance(first, _WAITS) and len(errors) > 1:
                 raise ExceptionGroup("vehicles not ready", errors)  # type: ignore[arg-type]
             raise first
 

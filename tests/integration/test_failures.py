@@ -218,12 +218,12 @@ def test_a_vehicle_that_never_answers_is_one_line_and_exit_3(tmp_path: Path) -> 
     assert r.returncode == errors.EXIT_VEHICLE, (r.stdout, r.stderr)
     _no_traceback(r.stdout + r.stderr)
     lines = r.stderr.splitlines()
-    assert len(lines) == 1, r.stderr
-    assert re.fullmatch(
-        r"formup run: vehicle \d: no HEARTBEAT on udpin:127\.0\.0\.1:\d+ within 15 s \(is the "
-        r"vehicle up, and sending to this port\?\)",
-        lines[0],
-    ), lines
+    assert len(lines) == 3, r.stderr
+    for k, line in enumerate(sorted(lines)):
+        assert line == (
+            f"formup run: vehicle {k + 1}: no HEARTBEAT on udpin:127.0.0.1:{files.udp_base + k} "
+            "within 15 s (is the vehicle up, and sending to this port?)"
+        ), lines
 
 
 @pytest.mark.timeout(60)
