@@ -14,6 +14,7 @@ from __future__ import annotations
 import re
 import socket
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -74,11 +75,11 @@ def test_run_waits_for_an_ardupilot_that_is_not_ready_then_flies(tmp_path: Path)
     sim_args += ["--param", "ARMING_CHECK=1"]
     with processes() as group:
         sim = group.start("sim", vehiclesim_argv(files) + sim_args)
-        sim.wait_line("vehiclesim ready", 15.0)
+        t_boot = sim.wait_line("vehiclesim ready", 15.0)  # its sim time 0, in real time
         co = group.start("run", run_argv(files))
         rc = co.wait_exit(120.0)
         out = co.text()
-    print(out[-2500:])
+    print(out)
     assert rc == 0, out[-3000:]
     _no_traceback(out)
     for k in (1, 2, 3):
@@ -90,9 +91,10 @@ def test_run_waits_for_an_ardupilot_that_is_not_ready_then_flies(tmp_path: Path)
         # it armed and took off only after it was ready
         assert _t(co, rf"vehicle {k}: ready after") < _t(co, rf"vehicle {k}: at 2\.0 m")
         assert f"vehicle {k}: landed" in out
-    ready_s = [float(m) for m in re.findall(r"ready after (\d+) s", out)]
-    print(f"ready after {ready_s} s (pre-arm delay 9 s of sim time)")
-    assert len(ready_s) == 3 and min(ready_s) >= 7
+    ready_s = [_t(co, rf"vehicle {k}: ready after") - t_boot for k in (1, 2, 3)]
+    print(f"ready {[round(r, 2) for r in ready_s]} s after the vehicles started (pre-arm delay "
+          "9 s of sim time, real-time factor 1)")  # fmt: skip
+    assert min(ready_s) >= 8.9  # not before the last condition came true
     rows = parse_phase_table(out)
     assert [r.label for r in rows] == ["1 form", "2 hold"], out[-2000:]
     assert "mission done" in out
@@ -216,12 +218,12 @@ def test_a_vehicle_that_never_answers_is_one_line_and_exit_3(tmp_path: Path) -> 
     assert r.returncode == errors.EXIT_VEHICLE, (r.stdout, r.stderr)
     _no_traceback(r.stdout + r.stderr)
     lines = r.stderr.splitlines()
-    assert len(lines) == 1, r.stderr
-    assert re.fullmatch(
-        r"formup run: vehicle \d: no HEARTBEAT on udpin:127\.0\.0\.1:\d+ within 15 s \(is the "
-        r"vehicle up, and sending to this port\?\)",
-        lines[0],
-    ), lines
+    assert len(lines) == 3, r.stderr
+    for k, line in enumerate(sorted(lines)):
+        assert line == (
+            f"formup run: vehicle {k + 1}: no HEARTBEAT on udpin:127.0.0.1:{files.udp_base + k} "
+            "within 15 s (is the vehicle up, and sending to this port?)"
+        ), lines
 
 
 @pytest.mark.timeout(60)
@@ -377,3 +379,43 @@ def test_run_flies_only_the_vehicles_no_agent_claims_and_a_second_claim_stops(
         assert f"vehicle {k}: landed" in agents[k].text()
     assert "vehicle 1: px4 on udpin" in out and "vehicle 1: landed" in out
     assert [r.label for r in parse_phase_table(out)] == ["1 form", "2 hold"], out[-2000:]
+
+
+@pytest.mark.timeout(150)
+def test_a_wait_that_fails_under_hold_keeps_the_swarm_up_until_an_operator_lands_it(
+    tmp_path: Path,
+) -> None:
+    """A wait step that cannot hold (formation below 1 mm in 2 s, policy hold): the later hold
+    step is reported not run, the swarm stays in the air and ``formup run`` says how to land
+    it; ``formup cmd land`` lands it, then the run exits 4 with one line naming the step."""
+    steps = (
+        {"kind": "form", "duration_s": 3.0, "centroid_m": [0.0, 0.0]},
+        {"kind": "wait", "condition": "formation_below", "value_m": 0.001, "timeout_s": 2.0,
+         "policy": "hold"},
+        {"kind": "hold", "duration_s": 5.0},
+    )  # fmt: skip
+    files = write_swarm_files(tmp_path, "holdpolicy", steps=steps)
+    peer = write_zenoh_config(tmp_path / "peer.json5", "peer", [], [files.endpoint()])
+    with processes() as group:
+        sim = group.start("sim", vehiclesim_argv(files))
+        sim.wait_line("vehiclesim ready", 15.0)
+        co = group.start("run", run_argv(files))
+        t_hold = co.wait_line(r"holding: `formup cmd land` or Ctrl-C lands the swarm", 60.0)
+        time.sleep(2.0)
+        assert co.popen.poll() is None, co.text()[-2000:]  # still flying, holding
+        land = group.start("land", [PY, "-m", "coordinator", "cmd", "--swarm", str(files.swarm),
+                                    "--zenoh", str(peer), "land"])  # fmt: skip
+        rc_land = land.wait_exit(60.0)
+        rc = co.wait_exit(60.0)
+        out = co.text()
+    print(out[-2500:], "\n--- cmd land:\n", land.text()[-500:])
+    assert rc_land == 0, land.text()
+    assert rc == errors.EXIT_MISSION, out[-3000:]
+    _no_traceback(out)
+    assert "3 hold started" not in out and "failed: not run: step '2 wait' failed" in out
+    assert _t(co, r"step .*: running: land started") > t_hold
+    for k in (1, 2, 3):
+        assert f"vehicle {k}: landed" in out
+    assert _error_lines(out) == [
+        "formup run: mission failed at step 2 wait: formation_below < 0.001 m: not within 2 s"
+    ], out[-2000:]
