@@ -36,6 +36,8 @@ def run(args: argparse.Namespace) -> int:
             swarm, mission, args.vehicle, bus, args.law, args.topology, time_base=args.time_base
         )
         asyncio.run(swarmrun.fly(sup))
+        if mission is not None and sup.is_coordinator:  # the leader's process: its recording
+            print(swarmrun.phase_table(sup, mission))
     finally:
         bus.close()  # type: ignore[attr-defined]
     return 0

@@ -17,7 +17,8 @@ against the offline runner) run vehiclesim ``--sync-gcs`` against a coordinator 
 time base (tests/integration/e2e_helpers.py), so their figures are the same on any machine at
 any load, and they fly faster than real time where the machine allows. A few flights stay in
 real time, one at a time (xdist group "realtime"), with bounds that hold with a CPU hog on one
-of two cores: one per autopilot personality, the distributed agents, the lost vehicle, Ctrl-C.
+of two cores: one per autopilot personality, the lost vehicle, Ctrl-C with PX4. The distributed
+agents (one process per vehicle, each on its own vehicle's time) fly on sim time too.
 """
 
 from __future__ import annotations
@@ -352,45 +353,22 @@ class Distributed:
     window_s: tuple[float, float]
     samples: list[tuple[float, str, int]]
     neighbour_of_3: list[str]
+    #: the span of vehicle 1's own state stamps (its process's clock) inside the window (s)
+    stamp_span_1_s: float
 
 
-def _recorded_rows(
-    files: SwarmFiles, states: list[tuple[float, object]], t0: float, horizon_s: float
-) -> list[PhaseRow]:
-    """Per-phase figures from the probe's record of every vehicle's published state, over the
-    leader's mission time ``[0, horizon_s]`` (phases cut there)."""
-    from coordinator import config, offline
-    from coordinator.law.frames import ned_to_paper
-
-    mission = config.load_mission(files.mission)
-    swarm = mission.swarm
-    graph = swarm.build_graph()
-    w = np.asarray(graph.centroid_weights(), dtype=float)
-    slots = np.asarray(swarm.build_formation().centred(w).slots_m, dtype=float)
-    grid = np.arange(0.0, horizon_s + 1e-9, 0.05)
-    phases = [(lbl, a, min(b, horizon_s)) for lbl, a, b in mission.phases() if a < horizon_s]
-    pos = np.full((len(grid), files.n, 3), np.nan)
-    eul = np.full((len(grid), files.n, 3), np.nan)
-    for k in range(files.n):
-        mine = [(t, m) for t, m in states if m.vehicle_id == str(k + 1)]  # type: ignore[attr-defined]
-        ts = np.array([t - t0 for t, _ in mine])
-        ps = np.array([m.pos_ned_m for _, m in mine])  # type: ignore[attr-defined]
-        es = np.array([m.euler_rad for _, m in mine])  # type: ignore[attr-defined]
-        idx = np.searchsorted(ts, grid, side="right") - 1
-        ok = idx >= 0
-        pos[ok, k] = ps[idx[ok]]
-        eul[ok, k] = es[idx[ok]]
-    assert np.all(np.isfinite(pos)), "a vehicle's state was missing from the record"
-    ref = np.array([mission.reference.sample(t).pos_m for t in grid])
-    tilt = np.arccos(np.clip(np.cos(eul[..., 0]) * np.cos(eul[..., 1]), -1.0, 1.0))
-    metrics = offline.phase_metrics(grid, ned_to_paper(pos), ref, slots, w, phases, tilt_rad=tilt)
-    return [_row(m) for m in metrics]
+def _stamp_span(states: list[tuple[float, object]], vid: str, window: tuple[float, float]) -> float:
+    """Seconds of the sender's clock covered by vehicle ``vid``'s states that arrived inside the
+    wall-clock ``window``."""
+    ts = [m.stamp_s for t, m in states if m.vehicle_id == vid and window[0] <= t < window[1]]  # type: ignore[attr-defined]
+    return max(ts) - min(ts) if len(ts) > 1 else 0.0
 
 
 @pytest.fixture(scope="module")
 def distributed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Distributed]:
     """A Zenoh router, three ``formup agent`` processes in client mode (vehicle 3's behind a
-    byte-counting relay), one vehiclesim process, and a probe recording every state."""
+    byte-counting relay), one vehiclesim process in step with the three, and a probe recording
+    every state."""
     tmp = tmp_path_factory.mktemp("e2e-distributed")
     files = write_swarm_files(tmp, "dist", steps=MISSIONS["directed_cycle"])
     from coordinator import config
@@ -405,7 +383,7 @@ def distributed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Distribute
         router = group.start(
             "router", [PY, "-m", "coordinator", "router", "--listen", files.endpoint()]
         )
-        sim = group.start("sim", vehiclesim_argv(files))
+        sim = group.start("sim", vehiclesim_argv(files, sync=True))
         router.wait_line("formup router: listening", 15.0)
         sim.wait_line("vehiclesim ready", 15.0)
         relay = CountingRelay(router_port)
@@ -430,43 +408,42 @@ def distributed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Distribute
         ends = {k: a.wait_line("mission done", 1.0) - t0 for k, a in agents.items()}
         down = relay.bytes_between(relay.down, *window)
         # each process runs its own mission clock: evaluate while every agent still flies it
-        rows = _recorded_rows(files, list(pr.states), t0, min(ends.values()))
+        # the coordinating process (the leader's) prints the per-phase table of its recording:
+        # every vehicle's state as it had it, on its vehicle's time (the others' states come
+        # through Zenoh, at most a cycle old)
+        rows = parse_phase_table(agents[1].text())
         samples = list(pr.samples)
+        span_1 = _stamp_span(pr.states, "1", window)
         outputs = {k: a.text() for k, a in agents.items()}
     for k, o in outputs.items():
         print(f"\nagent {k} (rc {rcs[k]}, clock start {starts[k] - t0:+.3f} s, mission done "
               f"{ends[k]:.3f} s):\n{o[-800:]}")  # fmt: skip
     yield Distributed(files, rcs, outputs, rows, {k: s - t0 for k, s in starts.items()}, ends,
-                      down, window, samples, nb3)  # fmt: skip
+                      down, window, samples, nb3, span_1)  # fmt: skip
 
 
 @pytest.mark.timeout(150)
-@pytest.mark.xdist_group("realtime")
 def test_distributed_agents_converge_through_zenoh_only(distributed: Distributed) -> None:
     """Three `formup agent` processes, one per vehicle, reaching each other only through a
-    Zenoh router (client mode, no scouting): same convergence as the single-process run."""
+    Zenoh router (client mode, no scouting), each on its own vehicle's time, vehiclesim in step
+    with all three: same convergence as the single-process run (the leader's process's table)."""
     d = distributed
     assert d.rcs == {1: 0, 2: 0, 3: 0}, d.outputs
     for k, out in d.outputs.items():
         assert f"vehicle {k}: landed" in out and "still armed" not in out, out[-2000:]
-    # each process starts its own mission clock once the states it reads are present (the
-    # leader: all of them), and ends it after the mission's duration: the ends differ by the
-    # spread of the take-offs (measured 0.01 .. 1.0 s on 2 cores); evaluated up to the first end
-    horizon = min(d.mission_ends_s.values())
-    assert horizon > 37.0 - 2.0, d.mission_ends_s
-    print("clock starts", d.clock_starts_s, "mission ends", d.mission_ends_s)
+        assert "mission done" in out, out[-2000:]
+    print("clock starts (wall)", d.clock_starts_s, "mission ends (wall)", d.mission_ends_s)
     print("distributed per-phase figures:", *d.rows, sep="\n")
-    f = Flight(d.files, 0, "", d.rows, math.nan, math.nan, math.nan, 0.0)
+    f = Flight(d.files, 0, d.outputs[1], d.rows, math.nan, math.nan, math.nan, 0.0)
     _check_converged(f)
     off = _offline_rows(d.files.mission)
-    for net, ref in list(zip(d.rows, off, strict=True))[:2]:  # the phases evaluated in full
+    for net, ref in zip(d.rows, off, strict=True):
         assert abs(net.final_centroid_m - ref.final_centroid_m) < TOL_FINAL_CENTROID_M
         assert abs(net.rms_formation_m - ref.rms_formation_m) < TOL_RMS_M, (net, ref)
         assert abs(net.rms_centroid_m - ref.rms_centroid_m) < TOL_RMS_M, (net, ref)
 
 
 @pytest.mark.timeout(150)
-@pytest.mark.xdist_group("realtime")
 def test_a_follower_process_receives_only_its_in_neighbours_states(
     distributed: Distributed,
 ) -> None:
@@ -498,7 +475,9 @@ def test_a_follower_process_receives_only_its_in_neighbours_states(
     print(f"window {t1 - t0:.0f} s: relay -> agent 3 {d.relay_down_bytes} B; vehicle 1 states "
           f"{n_nb} samples {bytes_nb} B (+{extra / n_nb:.1f} B/sample framing); other streams "
           f"{sum(other.values())} B: {other}")  # fmt: skip
-    assert n_nb > 0.8 * 50 * (t1 - t0)  # vehicle 1 published at ~50 Hz during the window
+    # vehicle 1 published at ~50 Hz of its own clock during the window (sim time: the window's
+    # wall seconds may hold more or fewer of them)
+    assert d.stamp_span_1_s > 5.0 and n_nb > 0.8 * 50 * d.stamp_span_1_s, (n_nb, d.stamp_span_1_s)
     assert d.relay_down_bytes >= 0.9 * bytes_nb  # its states did reach agent 3's process...
     assert extra <= allowance  # ...and nothing else of the swarm did
     # the check can fail: had any other stream of the swarm (states of 2 and 3 at 50 Hz,
