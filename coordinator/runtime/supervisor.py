@@ -633,7 +633,8 @@ class Supervisor:
             self._record_at(self.clock.now_s())
 
     async def _telemetry(self) -> None:
-        """Record at ``record_hz``; metrics at ``metrics_hz`` up to ``METRICS_FULL_N`` vehicles
+        """Idle states at ``record_hz`` (the recording: :meth:`_record`); metrics at
+        ``metrics_hz`` up to ``METRICS_FULL_N`` vehicles
         and ``metrics_hz * METRICS_FULL_N / N`` above (one metrics message carries every vehicle
         and every edge: ~190 kB and ~7 ms of the loop at 1000 vehicles, so 1 Hz there);
         statuses at 2 Hz."""

@@ -315,12 +315,13 @@ def vehiclesim_argv(
     count: int | None = None,
     autopilot: str | None = None,
     sync: bool = False,
+    max_speed: float = SYNC_MAX_SPEED,
 ) -> list[str]:
     """``python -m vehiclesim`` for vehicles ``first .. first + count - 1`` of ``files``; with
-    ``sync``, in step with the coordinator (``--sync-gcs``, at most ``SYNC_MAX_SPEED``)."""
+    ``sync``, in step with the coordinator (``--sync-gcs``, at most ``max_speed``)."""
     count = files.n - first if count is None else count
     positions = [list(p) for p in files.positions_ned_m[first : first + count]]
-    extra = ["--sync-gcs", "--realtime-factor", str(SYNC_MAX_SPEED)] if sync else []
+    extra = ["--sync-gcs", "--realtime-factor", str(max_speed)] if sync else []
     return [
         PY, "-m", "vehiclesim", *extra, "--count", str(count),
         "--autopilot", autopilot or files.autopilot,

@@ -383,7 +383,9 @@ def distributed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Distribute
         router = group.start(
             "router", [PY, "-m", "coordinator", "router", "--listen", files.endpoint()]
         )
-        sim = group.start("sim", vehiclesim_argv(files, sync=True))
+        # in step with the three processes, at most real time: what crosses Zenoh between them
+        # (the leader's centroid input) is not held for, so a faster sim would make it older
+        sim = group.start("sim", vehiclesim_argv(files, sync=True, max_speed=1.0))
         router.wait_line("formup router: listening", 15.0)
         sim.wait_line("vehiclesim ready", 15.0)
         relay = CountingRelay(router_port)

@@ -384,6 +384,9 @@ def scenarios(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str], Resul
         if key not in results:
             r = results[key] = Result()
             _run(SCENARIOS[key], tmp_path_factory.mktemp(f"mission-e2e-{key}"), r)
+            if "PortInUse" in r.error:  # a port chosen free was taken first: again, new ports
+                r = results[key] = Result()
+                _run(SCENARIOS[key], tmp_path_factory.mktemp(f"mission-e2e-{key}-2"), r)
         return results[key]
 
     return get
