@@ -26,6 +26,13 @@ def test_shipped_files_load() -> None:
         assert config.load_swarm(ROOT / f"configs/swarms/{name}.toml").n in (3, 10)
 
 
+def test_time_base_defaults_to_wall_and_reads_vehicle(tmp_path: Path) -> None:
+    assert config.load_swarm(ROOT / "configs/swarms/paper-triangle.toml").time_base == "wall"
+    p = tmp_path / "s.toml"
+    p.write_text(SWARM.replace("rate_hz = 50 ", 'rate_hz = 50\ntime_base = "vehicle" ', 1))
+    assert config.load_swarm(p).time_base == "vehicle"
+
+
 def _swarm_error(tmp_path: Path, text: str) -> ConfigError:
     p = tmp_path / "bad.toml"
     p.write_text(text)
@@ -40,6 +47,7 @@ def _swarm_error(tmp_path: Path, text: str) -> ConfigError:
     ("old", "new", "field", "reason"),
     [
         ("rate_hz = 50 ", "rate_hz = 50\nspeed = 3 ", "speed", "unknown key"),
+        ("rate_hz = 50 ", 'rate_hz = 50\ntime_base = "gps" ', "time_base", "not one of"),
         ('name = "paper-triangle"', "", "name", "required key is missing"),
         ("altitude_m = 2.0", 'altitude_m = "high"', "altitude_m", "expected a finite number"),
         ("altitude_m = 2.0", "altitude_m = -1.0", "altitude_m", "must be positive"),
