@@ -42,6 +42,8 @@ def run(args: argparse.Namespace) -> int:
                                         time_base=args.time_base, ready_timeout_s=ready_s,
                                         command="agent")  # fmt: skip
         asyncio.run(swarmrun.fly(sup))
+        if mission is not None and sup.is_coordinator:  # the leader's process: its recording
+            print(swarmrun.phase_table(sup, mission))
     finally:
         swarmrun.finish_recording(rec, None)
         bus.close()  # type: ignore[attr-defined]
