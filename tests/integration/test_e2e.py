@@ -283,14 +283,24 @@ TOL_FINAL_CENTROID_M = 0.03
 TOL_RMS_M = 0.05
 TOL_MAX_M = 0.05
 TOL_FORMED_S = 1.5
+#: the same on sim time (single process, vehiclesim in step): see the test's docstring
+TOL_SIM_M = 0.015
+TOL_SIM_FORMED_S = 0.5
 
 
 @pytest.mark.timeout(400)
 def test_networked_per_phase_figures_match_the_offline_runner(
     flights: Callable[[str, str], Flight],
 ) -> None:
-    """Each phase's figures of the networked run are within a few cm of
-    ``coordinator.offline.simulate`` on the same mission file.
+    """Each phase's figures of the networked run are within 1.5 cm (and the formed time within
+    0.5 s) of ``coordinator.offline.simulate`` on the same mission file.
+
+    On sim time the telemetry is never late and the law reads every vehicle's state of one
+    instant (vehiclesim holds each tick for the answers), so what is left of the differences
+    below is the start from the hover positions after a real take-off and the one cycle of the
+    neighbours' published states; measured, identical in every run with and without a CPU hog:
+    0.55 cm (final centroid), 0.49 cm (RMS), 0.61 cm (max), 0.14 s (formed). The bounds of the
+    real-time runs (TOL_* above: still those of the distributed flight) came from this:
 
     Why they differ at all: offline, the 50 Hz law reads the exact states of the same tick and
     its output is held (ZOH) over the 250 Hz physics; on the wire the law reads MAVLink telemetry
@@ -324,14 +334,11 @@ def test_networked_per_phase_figures_match_the_offline_runner(
                   + ", ".join(f"{k} {v * 100:.2f} cm" for k, v in diffs.items()))  # fmt: skip
             for k, v in diffs.items():
                 worst[k] = max(worst.get(k, 0.0), v)
-            assert diffs["final_centroid_m"] < TOL_FINAL_CENTROID_M, (key, net.label, diffs)
-            assert diffs["rms_formation_m"] < TOL_RMS_M, (key, net.label, diffs)
-            assert diffs["rms_centroid_m"] < TOL_RMS_M, (key, net.label, diffs)
-            assert diffs["max_formation_m"] < TOL_MAX_M, (key, net.label, diffs)
-            assert diffs["max_centroid_m"] < TOL_MAX_M, (key, net.label, diffs)
+            for k, v in diffs.items():
+                assert v < TOL_SIM_M, (key, net.label, k, diffs)
             assert math.isfinite(net.formed_s) == math.isfinite(ref.formed_s), (key, net, ref)
             if math.isfinite(ref.formed_s):
-                assert abs(net.formed_s - ref.formed_s) < TOL_FORMED_S, (key, net, ref)
+                assert abs(net.formed_s - ref.formed_s) < TOL_SIM_FORMED_S, (key, net, ref)
     print(
         "worst networked-offline differences:", {k: f"{v * 100:.2f} cm" for k, v in worst.items()}
     )
