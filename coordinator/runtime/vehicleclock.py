@@ -175,7 +175,3 @@ class VehicleClock:
             _, _, fut = heapq.heappop(w)
             if not fut.done():
                 fut.set_result(None)
-
-    def forget(self, key: object) -> None:
-        """Stop counting vehicle ``key`` (its link closed)."""
-        self.sources.pop(key, None)
