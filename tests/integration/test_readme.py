@@ -1,0 +1,355 @@
+"""README.md's command blocks, run as written (issue #15, item 2).
+
+The blocks are parsed from README.md at test time (fenced ```sh and ```python blocks); nothing of
+them is copied here. Each command runs as the README prints it, with only these substitutions
+(:func:`substitute`):
+
+- ``formup`` -> ``<this python> -m coordinator`` (the same entry point, without needing .venv/bin
+  on the PATH);
+- hosts: ``GROUND`` and ``0.0.0.0`` -> ``127.0.0.1`` (one machine plays every host);
+- ports: ``7447`` -> a free TCP port (other tests and helpers run routers too);
+- paths: ``S`` (the swarm) -> a copy of ``configs/swarms/paper-triangle.toml`` in tmp_path whose
+  ``udpin:`` ports are vehiclesim's free ports (the connection ports only, plus ``time_base``
+  for the flight's clock), ``M`` (the mission) -> a short mission in tmp_path;
+- ``--no-record`` appended to the commands that record (``run``, ``agent``), so that tests leave
+  nothing in ``runs/``.
+
+Commands that take minutes (``make demo``, ``make test``, and every ``make X`` the README names)
+are not run themselves: the test asserts that the Makefile has the target and that what the
+target runs exists (``formup demo --help`` answers, ``ruff``, ``lint-imports`` and pytest are
+installed, ``python -m bench`` is a module).
+
+The several-hosts recipe is flown end to end against vehiclesim: a router, ``formup agent`` for
+vehicles 2 and 3 (client mode), then ``formup run`` which hosts only vehicle 1 (the others are
+claimed by the agents over Zenoh liveliness: :mod:`coordinator.runtime.claims`); the per-phase
+table printed by ``formup run`` and the three processes' exit codes are asserted.
+"""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import json
+import math
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from tests.integration.e2e_helpers import (
+    PAPER_POSITIONS_NED_M,
+    PY,
+    ROOT,
+    parse_phase_table,
+    processes,
+    write_mission,
+)
+from tests.ports import free_tcp_port, free_udp_block
+
+README = ROOT / "README.md"
+MAKEFILE = ROOT / "Makefile"
+PAPER_SWARM = ROOT / "configs" / "swarms" / "paper-triangle.toml"
+
+#: the README's router port, replaced by a free one
+README_PORT = "7447"
+
+
+# ---------------------------------------------------------------------------------------------
+# parsing README.md
+
+
+def fenced_blocks(lang: str, text: str | None = None) -> list[str]:
+    """The bodies of README.md's fenced blocks tagged ``lang`` (```sh, ```python), in order."""
+    text = README.read_text() if text is None else text
+    rx = re.compile(r"^```" + re.escape(lang) + r"[ \t]*\n(.*?)^```[ \t]*$", re.M | re.S)
+    return [m.group(1) for m in rx.finditer(text)]
+
+
+def commands(block: str) -> list[list[str]]:
+    """A shell block's commands as argv lists (comments and blank lines dropped)."""
+    out = []
+    for line in block.splitlines():
+        argv = shlex.split(line, comments=True)
+        if argv:
+            out.append(argv)
+    return out
+
+
+def sh_commands() -> list[list[str]]:
+    return [argv for block in fenced_blocks("sh") for argv in commands(block)]
+
+
+def substitute(argv: list[str], subs: dict[str, str]) -> list[str]:
+    """``argv`` with the documented substitutions: ``formup`` -> this Python's ``-m
+    coordinator``; whole words (``S``, ``M``) replaced; ``GROUND``, ``0.0.0.0`` and the
+    README's port replaced inside endpoints."""
+    out = [PY, "-m", "coordinator"] if argv[0] == "formup" else [argv[0]]
+    for arg in argv[1:]:
+        if arg in subs:
+            out.append(subs[arg])
+            continue
+        if arg.startswith("tcp/"):
+            host, _, port = arg[4:].rpartition(":")
+            host = "127.0.0.1" if host in ("GROUND", "0.0.0.0") else host
+            port = subs.get(port, port)
+            arg = f"tcp/{host}:{port}"
+        out.append(arg)
+    return out
+
+
+def test_the_readme_has_the_blocks_this_module_runs() -> None:
+    """Every ```sh command is one this module runs (make X, or the several-hosts recipe): a new
+    block must come with its test."""
+    argvs = sh_commands()
+    assert argvs, "README.md has no ```sh block"
+    for argv in argvs:
+        assert argv[0] in ("make", "formup"), f"README command not covered by a test: {argv}"
+        if argv[0] == "formup":
+            assert argv[1] in ("router", "agent", "run"), f"not covered by a test: {argv}"
+    assert len(fenced_blocks("python")) >= 1
+
+
+# ---------------------------------------------------------------------------------------------
+# make targets: checked, not run
+
+
+def make_targets() -> dict[str, list[str]]:
+    """The Makefile's targets and their recipe lines."""
+    targets: dict[str, list[str]] = {}
+    current: str | None = None
+    for line in MAKEFILE.read_text().splitlines():
+        if line.startswith("\t") and current is not None:
+            targets[current].append(line.strip())
+            continue
+        m = re.match(r"^([A-Za-z0-9_.$()/-]+)\s*:(?!=)\s*(.*)$", line)
+        current = None
+        if m and not m.group(1).startswith("."):
+            current = m.group(1)
+            targets[current] = []
+            targets.setdefault(f"{current}:deps", []).extend(m.group(2).split())
+    return targets
+
+
+def _venv_bin(name: str) -> Path:
+    return Path(PY).parent / name
+
+
+#: what each long target runs, checked to exist (the target is not run: minutes of CPU)
+def _check_demo() -> None:
+    r = subprocess.run([PY, "-m", "coordinator", "demo", "--help"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert r.returncode == 0 and "--law" in r.stdout, r.stderr
+
+
+def _check_test() -> None:
+    for tool in ("ruff", "lint-imports"):
+        assert _venv_bin(tool).exists() or shutil.which(tool), f"{tool} is not installed"
+    r = subprocess.run([PY, "-m", "pytest", "--version"], capture_output=True, text=True,
+                       timeout=60)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    import xdist  # noqa: F401  (make pytest runs -n 2 --dist loadgroup)
+
+
+def _check_module(module: str) -> None:
+    import importlib.util
+
+    assert importlib.util.find_spec(module) is not None, f"python -m {module}: no such module"
+
+
+def test_every_make_target_the_readme_names_exists_and_what_it_runs_is_there() -> None:
+    """``make demo`` and ``make test`` (the first block), and the ``make X`` named in the text:
+    the target exists; for demo/test/bench/fuzz what the recipe runs is installed."""
+    targets = make_targets()
+    block_targets = [argv[1] for argv in sh_commands() if argv[0] == "make"]
+    text_targets = re.findall(r"`make ([a-z]+)`", README.read_text())
+    assert "demo" in block_targets and "test" in block_targets, block_targets
+    for t in sorted(set(block_targets + text_targets)):
+        assert t in targets, f"README names `make {t}`: no such Makefile target"
+    assert "$(BIN)/formup demo" in targets["demo"]
+    _check_demo()
+    assert {"lint", "layering", "pytest"} <= set(targets["test:deps"])
+    _check_test()
+    if "bench" in text_targets:
+        assert any("-m bench" in r for r in targets["bench"])
+        _check_module("bench")
+    if "fuzz" in text_targets:
+        assert any("-m bench.fuzz_links" in r for r in targets["fuzz"])
+        _check_module("bench.fuzz_links")
+
+
+# ---------------------------------------------------------------------------------------------
+# the Python API block
+
+
+def test_the_python_api_example_names_real_api_with_matching_signatures() -> None:
+    """The ```python block compiles (top-level ``async with``/``await``); every name it uses
+    from ``s.`` (coordinator.mission.steps) and ``Swarm`` exists, and each call binds to the
+    real signature; the exceptions the text names exist."""
+    from coordinator.mission import api
+    from coordinator.mission import steps as steps_mod
+
+    (block,) = fenced_blocks("python")
+    compile(block, "README.md", "exec", flags=ast.PyCF_ALLOW_TOP_LEVEL_AWAIT)
+    tree = ast.parse(block)
+    imports = [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    for imp in imports:
+        mod = __import__(imp.module, fromlist=[a.name for a in imp.names])
+        for a in imp.names:
+            assert hasattr(mod, a.name), f"from {imp.module} import {a.name}: no such name"
+    calls = 0
+    for node in ast.walk(tree):
+        if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)):
+            continue
+        owner = node.func.value
+        if not isinstance(owner, ast.Name):
+            continue
+        target = {"s": steps_mod, "Swarm": api.Swarm}.get(owner.id)
+        if target is None:
+            continue
+        fn = getattr(target, node.func.attr, None)
+        assert fn is not None, f"{owner.id}.{node.func.attr}: no such name"
+        args = [ast.literal_eval(a) for a in node.args]
+        kwargs = {k.arg: ast.literal_eval(k.value) for k in node.keywords if k.arg}
+        inspect.signature(fn).bind(*args, **kwargs)  # TypeError if the README's call is wrong
+        if owner.id == "s":
+            fn(*args, **kwargs)  # the step itself validates
+        calls += 1
+    assert calls >= 6, calls
+    for method in ("run", "metrics"):
+        assert callable(getattr(api.Swarm, method, None)), f"Swarm.{method}"
+    for exc in re.findall(r"`(Step\w+)`", README.read_text()):
+        assert issubclass(getattr(api, exc), Exception), exc
+
+
+# ---------------------------------------------------------------------------------------------
+# the several-hosts recipe, flown
+
+
+#: the short mission (mission time, s): form the triangle at (0, 0), a short move, hold, land.
+#: Offline the formation is formed (< 5 cm) 11.8 s after the start of the form step
+#: (the README's table)
+MISSION_STEPS = (
+    {"kind": "form", "duration_s": 16.0, "centroid_m": [0.0, 0.0]},
+    {"kind": "move", "point_m": [1.0, 0.0], "duration_s": 8.0},
+    {"kind": "hold", "duration_s": 10.0},
+    {"kind": "land"},
+)
+
+
+def several_hosts_recipe() -> list[list[str]]:
+    """The ```sh block that starts ``formup router``: its commands in the README's order."""
+    for block in fenced_blocks("sh"):
+        argvs = commands(block)
+        if any(a[:2] == ["formup", "router"] for a in argvs):
+            return argvs
+    raise AssertionError("README.md has no ```sh block with `formup router`")
+
+
+def swarm_copy(tmp: Path, udp_base: int, time_base: str) -> Path:
+    """configs/swarms/paper-triangle.toml with vehicle k's ``udpin:`` port -> udp_base + k."""
+    text = PAPER_SWARM.read_text()
+    ports = re.findall(r'connection = "udpin:127\.0\.0\.1:(\d+)"', text)
+    assert len(ports) == 3, ports
+    for k, p in enumerate(ports):
+        text = text.replace(f"udpin:127.0.0.1:{p}", f"udpin:127.0.0.1:{udp_base + k}")
+    assert "time_base" not in text
+    text = text.replace("rate_hz = 50", f'rate_hz = 50\ntime_base = "{time_base}"', 1)
+    path = tmp / "paper-triangle.toml"
+    path.write_text(text)
+    return path
+
+
+@dataclass
+class Recipe:
+    rcs: dict[str, int]
+    outputs: dict[str, str]
+
+
+def fly_recipe(tmp: Path, sync: bool) -> Recipe:
+    """The README's several-hosts commands (substituted) against one vehiclesim process."""
+    udp_base = free_udp_block(3)
+    bind_base = free_udp_block(3)
+    while abs(bind_base - udp_base) < 3:
+        bind_base = free_udp_block(3)
+    port = str(free_tcp_port())
+    swarm = swarm_copy(tmp, udp_base, "vehicle" if sync else "wall")
+    mission = write_mission(tmp / "mission.toml", swarm.name, MISSION_STEPS, name="readme")
+    subs = {"S": str(swarm), "M": str(mission), README_PORT: port}
+    recipe = several_hosts_recipe()
+    positions = json.dumps([list(p) for p in PAPER_POSITIONS_NED_M])
+    sim_argv = [PY, "-m", "vehiclesim", "--count", "3", "--bind-port-base", str(bind_base),
+                "--remote-port-base", str(udp_base), "--positions", positions,
+                "--quiet"]  # fmt: skip
+    if sync:  # in step with the ground station, at most 4x real time
+        sim_argv[3:3] = ["--sync-gcs", "--realtime-factor", "4"]
+    with processes() as group:
+        sim = group.start("vehiclesim", sim_argv)
+        sim.wait_line("vehiclesim ready", 20.0)
+        procs = {}
+        for argv in recipe:  # in the README's order, each once the previous one is up
+            argv = substitute(argv, subs)
+            name = argv[3]
+            if name in ("run", "agent"):
+                argv.append("--no-record")
+            if name == "agent":
+                name += " " + argv[argv.index("--vehicle") + 1]
+            procs[name] = p = group.start(name, argv)
+            if name == "router":
+                p.wait_line("formup router: listening", 15.0)
+            elif name.startswith("agent"):  # its claim is declared before it opens its port
+                p.wait_line(r"vehicle \d: \S+ on udpin:", 20.0)
+        assert set(procs) == {"router", "agent 2", "agent 3", "run"}, list(procs)
+        rcs = {"run": procs["run"].wait_exit(200.0)}
+        rcs |= {n: procs[n].wait_exit(60.0) for n in ("agent 2", "agent 3")}
+        group.close()  # SIGTERM: the router stops
+        rcs["router"] = procs["router"].popen.returncode
+        outputs = {n: p.text() for n, p in procs.items()}
+        outputs["vehiclesim"] = sim.text()
+    for n, o in outputs.items():
+        print(f"\n--- {n} (rc {rcs.get(n)}):\n{o[-2500:]}")
+    return Recipe(rcs, outputs)
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(300)
+@pytest.mark.xdist_group("realtime")
+def test_the_several_hosts_recipe_flies_a_mission(tmp_path: Path) -> None:
+    """Router, two agents (vehicles 2 and 3), then ``formup run`` hosting only vehicle 1 and
+    running the mission: every process exits 0, the run's per-phase table shows the triangle
+    formed in the form and hold phases and the move tracked."""
+    r = fly_recipe(tmp_path, sync=False)
+    run = r.outputs["run"]
+    assert all(rc == 0 for rc in r.rcs.values()), r.rcs
+    # formup run hosted only vehicle 1: 2 and 3 were claimed by the agents before it started
+    assert "vehicle 2: flown by formup agent" in run and "vehicle 3: flown by formup agent" in run
+    assert "vehicle 1: px4 on udpin:" in run, run[-2000:]
+    assert not re.search(r"vehicle [23]: px4 on", run), run[-2000:]
+    for k in (2, 3):
+        agent = r.outputs[f"agent {k}"]
+        assert f"vehicle {k}: landed" in agent and "still armed" not in agent, agent[-2000:]
+        assert "mission clock started (coordinator)" in agent, agent[-2000:]
+    assert "vehicle 1: landed" in run and "still armed" not in run, run[-2000:]
+    rows = parse_phase_table(run)
+    assert [row.label for row in rows][:3] == ["1 form", "2 move", "3 hold"], run[-3000:]
+    form, move, hold = rows[:3]
+    for row in (form, hold):
+        # formed (< 5 cm until the phase's end) at least 2 s before its end
+        assert math.isfinite(row.formed_s) and row.formed_s <= row.t1_s - row.t0_s - 2.0, row
+        assert row.final_centroid_m < 0.10, row
+    assert form.max_formation_m > 0.5  # it started 1-2 m away from its slots
+    # the move is tracked: the formation deforms (law A's lag) and the centroid lags, bounded
+    assert move.max_formation_m < 1.0 and move.max_centroid_m < 0.8, move
+    # the hold starts with the move's deformation and reduces it
+    assert hold.max_formation_m < move.max_formation_m + 0.05, (move, hold)
+    assert min(row.min_distance_m for row in rows) > 0.5
+    assert max(row.max_tilt_rad for row in rows) < math.radians(15.0)
+    print(*rows, sep="\n")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(pytest.main([__file__, "-s"]))
