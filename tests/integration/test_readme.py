@@ -317,14 +317,25 @@ def fly_recipe(tmp: Path, sync: bool) -> Recipe:
 
 @pytest.mark.integration
 @pytest.mark.timeout(300)
-@pytest.mark.xdist_group("realtime")
-def test_the_several_hosts_recipe_flies_a_mission(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    "sync",
+    [
+        # vehiclesim --sync-gcs and time_base = "vehicle": works across the four processes
+        # (measured: 0 sync timeouts, 2.4x real time, figures within 0.1 cm run to run)
+        pytest.param(True, id="sim-time", marks=pytest.mark.xdist_group("flights")),
+        # both in real time, one flight at a time, bounds that hold on a loaded machine
+        pytest.param(False, id="real-time", marks=pytest.mark.xdist_group("realtime")),
+    ],
+)
+def test_the_several_hosts_recipe_flies_a_mission(tmp_path: Path, sync: bool) -> None:
     """Router, two agents (vehicles 2 and 3), then ``formup run`` hosting only vehicle 1 and
-    running the mission: every process exits 0, the run's per-phase table shows the triangle
-    formed in the form and hold phases and the move tracked."""
-    r = fly_recipe(tmp_path, sync=False)
+    running the mission: every process exits 0 with its vehicles landed; the run's per-phase
+    table shows the triangle formed in the form and hold phases and the move tracked; on sim
+    time its figures are those of the offline runner within test_e2e's tolerances (the same
+    reasons: telemetry and Zenoh delays of about a cycle, the take-off's hover start)."""
+    r = fly_recipe(tmp_path, sync=sync)
     run = r.outputs["run"]
-    assert all(rc == 0 for rc in r.rcs.values()), r.rcs
+    assert r.rcs == {"run": 0, "agent 2": 0, "agent 3": 0, "router": 0}, r.rcs
     # formup run hosted only vehicle 1: 2 and 3 were claimed by the agents before it started
     assert "vehicle 2: flown by formup agent" in run and "vehicle 3: flown by formup agent" in run
     assert "vehicle 1: px4 on udpin:" in run, run[-2000:]
@@ -334,6 +345,10 @@ def test_the_several_hosts_recipe_flies_a_mission(tmp_path: Path) -> None:
         assert f"vehicle {k}: landed" in agent and "still armed" not in agent, agent[-2000:]
         assert "mission clock started (coordinator)" in agent, agent[-2000:]
     assert "vehicle 1: landed" in run and "still armed" not in run, run[-2000:]
+    if sync:
+        m = re.search(r"sync: \d+ holds, (\d+) timeouts", r.outputs["vehiclesim"])
+        assert m is not None, r.outputs["vehiclesim"][-2000:]
+        print(f"vehiclesim {m.group(0)}")
     rows = parse_phase_table(run)
     assert [row.label for row in rows][:3] == ["1 form", "2 move", "3 hold"], run[-3000:]
     form, move, hold = rows[:3]
@@ -349,6 +364,30 @@ def test_the_several_hosts_recipe_flies_a_mission(tmp_path: Path) -> None:
     assert min(row.min_distance_m for row in rows) > 0.5
     assert max(row.max_tilt_rad for row in rows) < math.radians(15.0)
     print(*rows, sep="\n")
+    if not sync:
+        return
+    from tests.integration.test_e2e import (
+        TOL_FINAL_CENTROID_M,
+        TOL_FORMED_S,
+        TOL_MAX_M,
+        TOL_RMS_M,
+        _offline_rows,
+    )
+
+    offline = _offline_rows(tmp_path / "mission.toml")
+    for net, ref in zip(rows[:3], offline[:3], strict=True):
+        assert net.label == ref.label
+        print(f"{net.label}: offline formed {ref.formed_s:.2f} s, form rms "
+              f"{ref.rms_formation_m * 100:.2f} cm, "
+              f"cm rms {ref.rms_centroid_m * 100:.2f} cm")  # fmt: skip
+        assert abs(net.final_centroid_m - ref.final_centroid_m) < TOL_FINAL_CENTROID_M, (net, ref)
+        assert abs(net.rms_formation_m - ref.rms_formation_m) < TOL_RMS_M, (net, ref)
+        assert abs(net.rms_centroid_m - ref.rms_centroid_m) < TOL_RMS_M, (net, ref)
+        assert abs(net.max_formation_m - ref.max_formation_m) < TOL_MAX_M, (net, ref)
+        assert abs(net.max_centroid_m - ref.max_centroid_m) < TOL_MAX_M, (net, ref)
+        assert math.isfinite(net.formed_s) == math.isfinite(ref.formed_s), (net, ref)
+        if math.isfinite(ref.formed_s):
+            assert abs(net.formed_s - ref.formed_s) < TOL_FORMED_S, (net, ref)
 
 
 if __name__ == "__main__":  # pragma: no cover
