@@ -34,6 +34,7 @@ import math
 import re
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -388,6 +389,70 @@ def test_the_several_hosts_recipe_flies_a_mission(tmp_path: Path, sync: bool) ->
         assert math.isfinite(net.formed_s) == math.isfinite(ref.formed_s), (net, ref)
         if math.isfinite(ref.formed_s):
             assert abs(net.formed_s - ref.formed_s) < TOL_FORMED_S, (net, ref)
+
+
+def api_script(block: str, zenoh_config: Path) -> str:
+    """The README's ```python block as a script: its body in ``async def main()`` run by
+    ``asyncio.run``, with one path substitution: ``Swarm.connect(NAME)`` ->
+    ``Swarm.connect(NAME, <the test's Zenoh config>)`` (the packaged loopback configuration's
+    port 7446 is shared by every helper on this machine)."""
+    call = re.search(r"Swarm\.connect\((\"[^\"]+\")\)", block)
+    assert call is not None, block
+    body = block.replace(call.group(0), f"Swarm.connect({call.group(1)}, {str(zenoh_config)!r})")
+    head = [line for line in body.splitlines() if line.startswith(("from ", "import "))]
+    rest = [line for line in body.splitlines() if not line.startswith(("from ", "import "))]
+    lines = ["import asyncio", *head, "", "", "async def main() -> None:"]
+    lines += ["    " + line for line in rest] + ["", "", "asyncio.run(main())", ""]
+    return "\n".join(lines)
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(300)
+@pytest.mark.xdist_group("flights")
+def test_the_python_api_example_flies_a_live_swarm(tmp_path: Path) -> None:
+    """The ```python block, run against ``formup run`` (no mission: it takes off and waits for
+    steps; the block's Takeoff(2.0) then finds the swarm at 2 m) on vehiclesim in step with it
+    (sim time): it exits 0 having printed 10 centroid errors below 10 cm, every vehicle landed,
+    and ``formup run`` exits 0 on SIGINT."""
+    from tests.integration.e2e_helpers import write_zenoh_config
+
+    udp_base = free_udp_block(3)
+    bind_base = free_udp_block(3)
+    while abs(bind_base - udp_base) < 3:
+        bind_base = free_udp_block(3)
+    zport = free_tcp_port()
+    swarm = swarm_copy(tmp_path, udp_base, "vehicle")
+    cfg = write_zenoh_config(tmp_path / "peer.json5", "peer", [f"tcp/127.0.0.1:{zport}"], [])
+    client = write_zenoh_config(tmp_path / "api.json5", "peer", [], [f"tcp/127.0.0.1:{zport}"])
+    (block,) = fenced_blocks("python")
+    script = tmp_path / "api_example.py"
+    script.write_text(api_script(block, client))
+    positions = json.dumps([list(p) for p in PAPER_POSITIONS_NED_M])
+    with processes() as group:
+        sim = group.start("vehiclesim", [
+            PY, "-m", "vehiclesim", "--sync-gcs", "--realtime-factor", "4", "--count", "3",
+            "--bind-port-base", str(bind_base), "--remote-port-base", str(udp_base),
+            "--positions", positions, "--quiet"])  # fmt: skip
+        sim.wait_line("vehiclesim ready", 20.0)
+        run = group.start("run", [PY, "-m", "coordinator", "run", "--swarm", str(swarm),
+                                  "--zenoh", str(cfg), "--no-record"])  # fmt: skip
+        run.wait_line("vehicle 1: at 2.0 m, formation law on", 60.0)
+        api = group.start("api", [PY, str(script)])
+        api_rc = api.wait_exit(200.0)
+        run.popen.send_signal(signal.SIGINT)  # Ctrl-C: holds, lands, exits 0
+        run_rc = run.wait_exit(60.0)
+        api_out, run_out = api.text(), run.text()
+    print(f"--- api (rc {api_rc}):\n{api_out[-2000:]}\n--- run (rc {run_rc}):\n{run_out[-2500:]}")
+    assert api_rc == 0, api_out[-3000:]
+    errs = [float(x) for x in re.findall(r"^(-?\d+\.\d+(?:e-?\d+)?)$", api_out, re.M)]
+    assert len(errs) == 10, api_out[-2000:]
+    # WaitUntil("centroid_within", 0.05) passed before Land, and landing moves the centroid
+    # by at most a few cm (measured: 4.3 cm on the ground)
+    assert all(0.0 <= e < 0.10 for e in errs), errs
+    assert run_rc == 0, run_out[-3000:]
+    for k in (1, 2, 3):
+        assert f"vehicle {k}: landed" in run_out, run_out[-2000:]
+    assert "still armed" not in run_out
 
 
 if __name__ == "__main__":  # pragma: no cover
