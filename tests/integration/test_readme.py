@@ -22,7 +22,14 @@ installed, ``python -m bench`` is a module).
 The several-hosts recipe is flown end to end against vehiclesim: a router, ``formup agent`` for
 vehicles 2 and 3 (client mode), then ``formup run`` which hosts only vehicle 1 (the others are
 claimed by the agents over Zenoh liveliness: :mod:`coordinator.runtime.claims`); the per-phase
-table printed by ``formup run`` and the three processes' exit codes are asserted.
+table printed by ``formup run`` and the four processes' exit codes are asserted. It flies twice:
+on sim time (vehiclesim ``--sync-gcs``, ``time_base = "vehicle"``: in step across the four
+processes, compared with the offline runner) and in real time (the swarm file's default clock,
+xdist group "realtime", bounds that hold when the machine is loaded).
+
+The Python API block is checked statically (names, signatures) and run as a script against
+``formup run`` on vehiclesim (sim time), with the test's Zenoh configuration passed to
+``Swarm.connect`` (a path substitution).
 """
 
 from __future__ import annotations
