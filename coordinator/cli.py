@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("simulate", "fly a mission offline, without vehicles, and print its figures"),
     "sim": ("sim", "simulate MAVLink vehicles on UDP ports, to fly formup against"),
     "run": ("run", "connect to a swarm's vehicles, take off and fly them (and a mission)"),
+    "check": ("check", "check before a flight that every vehicle of a swarm can fly (no arming)"),
     "agent": ("agent", "fly one vehicle of a swarm from this computer (e.g. a companion)"),
     "router": ("router", "relay Zenoh between hosts, for a swarm flown from several computers"),
     "dash": ("dash", "watch and command a flying swarm in the terminal"),
