@@ -224,10 +224,11 @@ def _describe_heartbeat(hb: Any) -> str:
 
 
 async def probe_vehicle(
-    swarm: SwarmConfig, k: int, v: VehicleConfig, frame: Any, deadline_s: float
+    swarm: SwarmConfig, k: int, v: VehicleConfig, frame: Any, deadline_s: float, budget_s: float
 ) -> VehicleReport:
-    """Connect to vehicle ``v`` (index ``k``), request its streams, wait for its readiness until
-    ``deadline_s`` (monotonic) and report; never arms, changes mode or sends a setpoint."""
+    """Connect to vehicle ``v`` (index ``k``), request its streams, wait for its readiness
+    until ``deadline_s`` (monotonic; ``budget_s``: the whole check's, for messages) and report;
+    never arms, changes mode or sends a setpoint."""
     from coordinator.errors import ConfigError, FormupError
     from coordinator.link.profiles import FlightConfig, NotReady, connect_vehicle
     from coordinator.link.transport import PortInUse
@@ -250,8 +251,10 @@ async def probe_vehicle(
         row.problems.append(f"port in use{f' by {who}' if who else ''} ({v.connection})")
         return row
     except FormupError as exc:
-        text = str(exc).removeprefix(f"{row.vehicle}: ")
-        row.problems.append(text.split(" (is the vehicle")[0])
+        text = str(exc).removeprefix(f"{row.vehicle}: ").split(" (is the vehicle")[0]
+        if text.startswith("no HEARTBEAT"):  # within what was left of the check: say the whole
+            text = f"no HEARTBEAT on {v.connection} within the check's {budget_s:g} s"
+        row.problems.append(text)
         return row
     link = ap.link
     counts = {name: StreamCount() for name in STREAMS}
@@ -360,7 +363,7 @@ async def check(swarm: SwarmConfig, args: argparse.Namespace, timeout_s: float) 
         if claim is not None:
             rows[k] = VehicleReport(f"vehicle {v.id}", v.connection, flown_by=claim.describe())
         else:
-            tasks[k] = asyncio.create_task(probe_vehicle(swarm, k, v, frame, deadline))
+            tasks[k] = asyncio.create_task(probe_vehicle(swarm, k, v, frame, deadline, timeout_s))
     for k, task in tasks.items():
         rows[k] = await task
     table = [rows[k] for k in sorted(rows)]

@@ -1,0 +1,184 @@
+"""``formup check`` (issue #15 item 5), end to end: real vehiclesim processes on free UDP ports,
+real ``formup check`` / ``formup agent`` processes, real Zenoh on a free loopback port.
+
+The table has one row per vehicle; each row's figures are asserted: the heartbeat (autopilot,
+type, system/component id), the rates of ATTITUDE and LOCAL_POSITION_NED counted on the
+vehicle's time_boot_ms (vehiclesim streams 50 Hz when asked), the hover thrust, the mode and
+the armed state. A vehicle that never answers, a port another process holds, and an ArduPilot
+still booting (vehiclesim ``SIM_ORIGIN_DELAY`` / ``SIM_PREARM_DELAY``) each make the verdict "not
+ready" with exit 3 and say why in the row; a vehicle a running ``formup agent`` has claimed is
+reported flown by it, and is not connected. Nothing is armed.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import socket
+from pathlib import Path
+
+import pytest
+
+from coordinator import errors
+
+from .e2e_helpers import PY, Proc, processes, vehiclesim_argv, write_swarm_files, write_zenoh_config
+
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
+
+COLUMNS = ("vehicle", "connection", "heartbeat", "mode", "armed", "signing", "ATT Hz",
+           "LPOS Hz", "hover thrust", "origin", "link", "status")  # fmt: skip
+
+
+def check_argv(swarm: Path, zenoh: Path, timeout_s: float = 6.0) -> list[str]:
+    return [PY, "-m", "coordinator", "check", "--swarm", str(swarm), "--zenoh", str(zenoh),
+            "--timeout", str(timeout_s)]  # fmt: skip
+
+
+def parse_table(out: str) -> dict[str, dict[str, str]]:
+    """The table's rows by vehicle id, each as ``{column: cell}`` (cells cut at the header's
+    column offsets: the table pads every column to its widest cell)."""
+    lines = out.splitlines()
+    k = next(i for i, line in enumerate(lines) if line.startswith("vehicle  "))
+    head = lines[k]
+    starts = [head.index(c) for c in COLUMNS]
+    rows: dict[str, dict[str, str]] = {}
+    for line in lines[k + 1 :]:
+        if not line.startswith("vehicle "):
+            break
+        cells = [line[a:b].strip() for a, b in zip(starts, [*starts[1:], None], strict=True)]
+        row = dict(zip(COLUMNS, cells, strict=True))
+        rows[row["vehicle"].removeprefix("vehicle ")] = row
+    return rows
+
+
+def run_check(proc: Proc, timeout_s: float = 30.0) -> tuple[int, str]:
+    rc = proc.wait_exit(timeout_s)
+    out = proc.text()
+    print(out)
+    assert "Traceback" not in out and "ExceptionGroup" not in out, out
+    return rc, out
+
+
+def _assert_ready_px4(row: dict[str, str], sysid: int) -> None:
+    assert row["heartbeat"] == f"PX4 QUADROTOR {sysid}/1", row
+    assert row["armed"] == "disarmed", row
+    assert row["mode"].startswith("AUTO."), row  # vehiclesim PX4 boots in AUTO.LOITER
+    assert row["signing"] == "off", row
+    assert row["hover thrust"] == "0.500 (swarm file)", row
+    assert row["origin"] == "known", row
+    # vehiclesim streams 50 Hz when asked; counted on its own time_boot_ms: exact to the message
+    assert 45.0 <= float(row["ATT Hz"]) <= 55.0, row
+    assert 45.0 <= float(row["LPOS Hz"]) <= 55.0, row
+    assert re.fullmatch(r"0 foreign, 0 bad", row["link"]), row
+    assert row["status"] == "ready", row
+
+
+@pytest.mark.timeout(60)
+def test_check_passes_a_ready_swarm_and_names_a_vehicle_that_never_answers(tmp_path: Path) -> None:
+    """Vehicles 1 and 2 of a 3-vehicle swarm are served; vehicle 3's port is not. First with
+    all three served: exit 0, every row ready. Then with vehicle 3 missing: its row says no
+    HEARTBEAT on its connection, the verdict names it, exit 3."""
+    files = write_swarm_files(tmp_path, "check")
+    with processes() as group:
+        sim = group.start("sim", vehiclesim_argv(files))
+        sim.wait_line("vehiclesim ready", 15.0)
+        rc, out = run_check(group.start("check", check_argv(files.swarm, files.zenoh)))
+    assert rc == 0, out
+    rows = parse_table(out)
+    assert sorted(rows) == ["1", "2", "3"]
+    for k in (1, 2, 3):
+        _assert_ready_px4(rows[str(k)], k)
+    assert re.search(r"^verdict: ready to fly: 3 vehicle\(s\) ready", out, re.M), out
+    assert "coordinator not running, agents alive: none; vehicles claimed: none" in out
+
+    with processes() as group:
+        sim = group.start("sim 1-2", vehiclesim_argv(files, 0, 2))
+        sim.wait_line("vehiclesim ready", 15.0)
+        rc, out = run_check(group.start("check", check_argv(files.swarm, files.zenoh, 4.0)))
+    assert rc == errors.EXIT_VEHICLE == 3, out
+    rows = parse_table(out)
+    for k in (1, 2):
+        _assert_ready_px4(rows[str(k)], k)
+    v3 = rows["3"]
+    assert v3["status"] == (
+        f"no HEARTBEAT on udpin:127.0.0.1:{files.udp_base + 2} within the check's 4 s"
+    ), v3
+    assert v3["heartbeat"] == v3["ATT Hz"] == "-"
+    assert re.search(r"^verdict: NOT ready to fly: vehicle 3 not ready", out, re.M), out
+
+
+@pytest.mark.timeout(60)
+def test_check_says_what_a_booting_ardupilot_waits_for(tmp_path: Path) -> None:
+    """ArduPilot vehicles with no EKF origin (no LOCAL_POSITION_NED) for 60 s and the pre-arm
+    bit off (ARMING_CHECK 1): each row says "waiting for" the EKF origin and the pre-arm
+    checks, ATTITUDE still at 50 Hz, no position rate; verdict not ready, exit 3."""
+    files = write_swarm_files(tmp_path, "boot", autopilot="ardupilot")
+    delays = ["--param", "SIM_ORIGIN_DELAY=60", "--param", "SIM_PREARM_DELAY=60"]
+    with processes() as group:
+        sim = group.start("sim", [*vehiclesim_argv(files), *delays, "--param", "ARMING_CHECK=1"])
+        sim.wait_line("vehiclesim ready", 15.0)
+        rc, out = run_check(group.start("check", check_argv(files.swarm, files.zenoh, 5.0)))
+    assert rc == errors.EXIT_VEHICLE, out
+    rows = parse_table(out)
+    for k in (1, 2, 3):
+        row = rows[str(k)]
+        assert row["heartbeat"] == f"ArduPilot QUADROTOR {k}/1", row
+        assert row["armed"] == "disarmed" and row["mode"] == "STABILIZE", row
+        assert row["status"].startswith("waiting for "), row
+        assert "LOCAL_POSITION_NED" in row["status"], row
+        assert "pre-arm checks passed" in row["status"], row
+        assert 45.0 <= float(row["ATT Hz"]) <= 55.0, row
+        assert row["LPOS Hz"] == "-", row
+    assert re.search(r"^verdict: NOT ready to fly: vehicle 1, 2, 3 not ready", out, re.M), out
+
+
+@pytest.mark.timeout(60)
+def test_check_names_the_process_that_holds_a_port(tmp_path: Path) -> None:
+    """This test process holds vehicle 2's udpin port: the row names it (pid), exit 3."""
+    files = write_swarm_files(tmp_path, "port")
+    holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    holder.bind(("127.0.0.1", files.udp_base + 1))
+    try:
+        with processes() as group:
+            sim = group.start("sim", vehiclesim_argv(files))
+            sim.wait_line("vehiclesim ready", 15.0)
+            rc, out = run_check(group.start("check", check_argv(files.swarm, files.zenoh, 4.0)))
+    finally:
+        holder.close()
+    assert rc == errors.EXIT_VEHICLE, out
+    rows = parse_table(out)
+    status = rows["2"]["status"]
+    assert re.fullmatch(
+        rf"port in use by pid {os.getpid()} \(\S+\) \(udpin:127\.0\.0\.1:{files.udp_base + 1}\)",
+        status,
+    ), status
+    _assert_ready_px4(rows["1"], 1)
+    _assert_ready_px4(rows["3"], 3)
+
+
+@pytest.mark.timeout(90)
+def test_check_leaves_a_vehicle_flown_by_an_agent_to_it(tmp_path: Path) -> None:
+    """A ``formup agent --vehicle 2`` runs: the check does not connect to vehicle 2 (its port is
+    the agent's), reports it flown by that agent, and passes with vehicles 1 and 3 ready."""
+    files = write_swarm_files(tmp_path, "claim")
+    client = write_zenoh_config(tmp_path / "check.json5", "peer", [], [files.endpoint()])
+    with processes() as group:
+        sim = group.start("sim", vehiclesim_argv(files))
+        sim.wait_line("vehiclesim ready", 15.0)
+        agent = group.start("agent", [
+            PY, "-m", "coordinator", "agent", "--swarm", str(files.swarm), "--vehicle", "2",
+            "--zenoh", str(files.zenoh), "--no-record",
+        ])  # fmt: skip
+        agent.wait_line(r"vehicle 2: px4 on udpin", 30.0)
+        rc, out = run_check(group.start("check", check_argv(files.swarm, client, 5.0)))
+        assert agent.popen.poll() is None, agent.text()  # the check did not disturb it
+    assert rc == 0, out
+    rows = parse_table(out)
+    pid = agent.pid
+    assert re.fullmatch(rf"flown by formup agent \(pid {pid} on host \S+, since [\d:]+\)",
+                        rows["2"]["status"]), rows["2"]  # fmt: skip
+    assert rows["2"]["heartbeat"] == "-", rows["2"]  # not connected
+    _assert_ready_px4(rows["1"], 1)
+    _assert_ready_px4(rows["3"], 3)
+    assert "vehicles claimed: 2 (formup agent" in out, out
+    assert re.search(r"^verdict: ready to fly: 2 vehicle\(s\) ready, 1 flown by", out, re.M), out
