@@ -289,15 +289,18 @@ async def probe_vehicle(
             await asyncio.sleep(0.1)
         if not missing:  # ready before the rates were measured: still ready?
             missing = ap.missing()
-        s = link.state
-        row.mode = s.mode
-        row.armed = "armed" if s.armed else "disarmed"
+        s, hb = link.state, link.heartbeat  # the newest autopilot HEARTBEAT
+        row.mode = ap.mode_name(hb.custom_mode, hb.base_mode)
+        armed = bool(hb.base_mode & 128)
+        row.armed = "armed" if armed else "disarmed"
         h = link.health()
         row.signing = f"on ({h.signing_rejected} rejected)" if v.signing_key else "off"
-        # foreign: datagrams of another address once the link locked onto the vehicle, frames
-        # of other ids; the vehicle's own datagrams before its first HEARTBEAT are not counted
-        foreign = link.transport.counters.foreign + h.foreign_ids
-        row.counters = f"{foreign} foreign, {h.bad_data + h.truncated} bad"
+        # foreign: datagrams of another address once the link locked onto the vehicle (the
+        # vehicle's own before its first HEARTBEAT are not counted); other ids: valid frames of
+        # other (system, component) pairs (PX4 SITL sends some), dropped; bad: bad or cut frames
+        foreign = link.transport.counters.foreign
+        bad = h.bad_data + h.truncated
+        row.counters = f"{foreign} foreign, {h.foreign_ids} other ids, {bad} bad"
         row.origin = "known" if link.origin_known else "unknown"
         need = RATE_FRACTION * swarm.rate_hz
         for name, c in counts.items():
@@ -309,7 +312,7 @@ async def probe_vehicle(
                 row.problems.append(f"{name} at {got} (need >= {need:.0f} Hz)")
         if missing:
             row.problems.insert(0, f"waiting for {'; '.join(missing)}")
-        if s.armed:
+        if armed:
             row.problems.append("armed already (another ground station flying it?)")
         return row
     finally:
@@ -322,7 +325,7 @@ async def probe_vehicle(
 
 
 def _fmt_rate(r: float) -> str:
-    return "-" if math.isnan(r) else f"{r:.0f}"
+    return "-" if math.isnan(r) else f"{r:.1f}"
 
 
 def format_table(rows: list[VehicleReport]) -> str:

@@ -69,7 +69,7 @@ def _assert_ready_px4(row: dict[str, str], sysid: int) -> None:
     # vehiclesim streams 50 Hz when asked; counted on its own time_boot_ms: exact to the message
     assert 45.0 <= float(row["ATT Hz"]) <= 55.0, row
     assert 45.0 <= float(row["LPOS Hz"]) <= 55.0, row
-    assert re.fullmatch(r"0 foreign, 0 bad", row["link"]), row
+    assert row["link"] == "0 foreign, 0 other ids, 0 bad", row
     assert row["status"] == "ready", row
 
 
