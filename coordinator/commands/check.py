@@ -186,7 +186,9 @@ async def probe_bus(swarm: SwarmConfig, args: argparse.Namespace, settle_s: floa
     except FormupError as exc:
         if exc.exit_code == 2:  # a bad Zenoh file is a configuration error, not a probe result
             raise
-        report.error = str(exc)
+        from coordinator.cli import _RUST_WHERE  # Zenoh's "... at /root/.cargo/.../x.rs:447."
+
+        report.error = _RUST_WHERE.sub("", str(exc).splitlines()[0])
         return report
     try:
         watch = bus.watch_alive()

@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from coordinator import errors
+from tests.ports import free_tcp_port
 
 from .e2e_helpers import PY, Proc, processes, vehiclesim_argv, write_swarm_files, write_zenoh_config
 
@@ -182,3 +183,24 @@ def test_check_leaves_a_vehicle_flown_by_an_agent_to_it(tmp_path: Path) -> None:
     _assert_ready_px4(rows["3"], 3)
     assert "vehicles claimed: 2 (formup agent" in out, out
     assert re.search(r"^verdict: ready to fly: 2 vehicle\(s\) ready, 1 flown by", out, re.M), out
+
+
+@pytest.mark.timeout(60)
+def test_check_without_zenoh_is_not_ready_with_exit_5(tmp_path: Path) -> None:
+    """Every vehicle ready, but a client-mode Zenoh whose router is not there: the Zenoh line
+    says so (one line, no Rust source location), the verdict names Zenoh, exit 5."""
+    files = write_swarm_files(tmp_path, "nozenoh")
+    nobody = f"tcp/127.0.0.1:{free_tcp_port()}"
+    client = write_zenoh_config(tmp_path / "client.json5", "client", [], [nobody])
+    with processes() as group:
+        sim = group.start("sim", vehiclesim_argv(files))
+        sim.wait_line("vehiclesim ready", 15.0)
+        rc, out = run_check(group.start("check", check_argv(files.swarm, client, 4.0)))
+    assert rc == errors.EXIT_SWARM == 5, out
+    rows = parse_table(out)
+    for k in (1, 2, 3):
+        _assert_ready_px4(rows[str(k)], k)
+    zline = next(line for line in out.splitlines() if line.startswith("zenoh: "))
+    assert zline.startswith(f"zenoh: {nobody}: not reachable: "), zline
+    assert ".rs:" not in zline, zline
+    assert re.search(r"^verdict: NOT ready to fly: Zenoh not reachable", out, re.M), out
