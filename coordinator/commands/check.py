@@ -366,7 +366,11 @@ async def check(swarm: SwarmConfig, args: argparse.Namespace, timeout_s: float) 
     for k, v in enumerate(swarm.vehicles):
         claim = bus.claims.get(str(v.id))
         if claim is not None:
-            rows[k] = VehicleReport(f"vehicle {v.id}", v.connection, flown_by=claim.describe())
+            # its agent's token comes once the vehicle is ready (it may wait for vehicle 1's
+            # origin, which only a running coordinator sends): said, not held against it
+            up = "" if str(v.id) in bus.agents else ", its agent not ready yet"
+            rows[k] = VehicleReport(f"vehicle {v.id}", v.connection,
+                                    flown_by=claim.describe() + up)  # fmt: skip
         else:
             tasks[k] = asyncio.create_task(probe_vehicle(swarm, k, v, frame, deadline, timeout_s))
     for k, task in tasks.items():
@@ -385,8 +389,13 @@ async def check(swarm: SwarmConfig, args: argparse.Namespace, timeout_s: float) 
         print(f"verdict: NOT ready to fly: Zenoh not reachable ({took:.1f} s)", flush=True)
         return EXIT_SWARM
     here = len(table) - flown
-    extra = f", {flown} flown by other formup processes" if flown else ""
-    print(f"verdict: ready to fly: {here} vehicle(s) ready{extra} ({took:.1f} s)", flush=True)
+    if not here:
+        what = "every vehicle flown by a running formup process"
+    else:
+        what = f"{here} vehicle(s) ready"
+        what += f", {flown} flown by other formup processes" if flown else ""
+    what += "; its coordinator is running" if bus.coordinator else ""
+    print(f"verdict: ready to fly: {what} ({took:.1f} s)", flush=True)
     return EXIT_OK
 
 

@@ -176,8 +176,9 @@ def test_check_leaves_a_vehicle_flown_by_an_agent_to_it(tmp_path: Path) -> None:
     assert rc == 0, out
     rows = parse_table(out)
     pid = agent.pid
-    assert re.fullmatch(rf"flown by formup agent \(pid {pid} on host \S+, since [\d:]+\)",
-                        rows["2"]["status"]), rows["2"]  # fmt: skip
+    # its agent waits for vehicle 1's origin, which only a coordinator sends: not alive yet
+    flown = rf"flown by formup agent \(pid {pid} on host \S+, since [\d:]+\)"
+    assert re.fullmatch(flown + ", its agent not ready yet", rows["2"]["status"]), rows["2"]
     assert rows["2"]["heartbeat"] == "-", rows["2"]  # not connected
     _assert_ready_px4(rows["1"], 1)
     _assert_ready_px4(rows["3"], 3)
