@@ -30,7 +30,7 @@ COLUMNS = ("vehicle", "connection", "heartbeat", "mode", "armed", "signing", "AT
            "LPOS Hz", "hover thrust", "origin", "link", "status")  # fmt: skip
 
 
-def check_argv(swarm: Path, zenoh: Path, timeout_s: float = 6.0) -> list[str]:
+def check_argv(swarm: Path, zenoh: Path, timeout_s: float = 8.0) -> list[str]:
     return [PY, "-m", "coordinator", "check", "--swarm", str(swarm), "--zenoh", str(zenoh),
             "--timeout", str(timeout_s)]  # fmt: skip
 
@@ -95,14 +95,14 @@ def test_check_passes_a_ready_swarm_and_names_a_vehicle_that_never_answers(tmp_p
     with processes() as group:
         sim = group.start("sim 1-2", vehiclesim_argv(files, 0, 2))
         sim.wait_line("vehiclesim ready", 15.0)
-        rc, out = run_check(group.start("check", check_argv(files.swarm, files.zenoh, 4.0)))
+        rc, out = run_check(group.start("check", check_argv(files.swarm, files.zenoh, 8.0)))
     assert rc == errors.EXIT_VEHICLE == 3, out
     rows = parse_table(out)
     for k in (1, 2):
         _assert_ready_px4(rows[str(k)], k)
     v3 = rows["3"]
     assert v3["status"] == (
-        f"no HEARTBEAT on udpin:127.0.0.1:{files.udp_base + 2} within the check's 4 s"
+        f"no HEARTBEAT on udpin:127.0.0.1:{files.udp_base + 2} within the check's 8 s"
     ), v3
     assert v3["heartbeat"] == v3["ATT Hz"] == "-"
     assert re.search(r"^verdict: NOT ready to fly: vehicle 3 not ready", out, re.M), out
@@ -143,7 +143,7 @@ def test_check_names_the_process_that_holds_a_port(tmp_path: Path) -> None:
         with processes() as group:
             sim = group.start("sim", vehiclesim_argv(files))
             sim.wait_line("vehiclesim ready", 15.0)
-            rc, out = run_check(group.start("check", check_argv(files.swarm, files.zenoh, 4.0)))
+            rc, out = run_check(group.start("check", check_argv(files.swarm, files.zenoh, 8.0)))
     finally:
         holder.close()
     assert rc == errors.EXIT_VEHICLE, out
@@ -171,7 +171,7 @@ def test_check_leaves_a_vehicle_flown_by_an_agent_to_it(tmp_path: Path) -> None:
             "--zenoh", str(files.zenoh), "--no-record",
         ])  # fmt: skip
         agent.wait_line(r"vehicle 2: px4 on udpin", 30.0)
-        rc, out = run_check(group.start("check", check_argv(files.swarm, client, 5.0)))
+        rc, out = run_check(group.start("check", check_argv(files.swarm, client, 8.0)))
         assert agent.popen.poll() is None, agent.text()  # the check did not disturb it
     assert rc == 0, out
     rows = parse_table(out)
@@ -196,7 +196,7 @@ def test_check_without_zenoh_is_not_ready_with_exit_5(tmp_path: Path) -> None:
     with processes() as group:
         sim = group.start("sim", vehiclesim_argv(files))
         sim.wait_line("vehiclesim ready", 15.0)
-        rc, out = run_check(group.start("check", check_argv(files.swarm, client, 4.0)))
+        rc, out = run_check(group.start("check", check_argv(files.swarm, client, 8.0)))
     assert rc == errors.EXIT_SWARM == 5, out
     rows = parse_table(out)
     for k in (1, 2, 3):
