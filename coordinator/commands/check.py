@@ -256,6 +256,8 @@ async def probe_vehicle(
         text = str(exc).removeprefix(f"{row.vehicle}: ").split(" (is the vehicle")[0]
         if text.startswith("no HEARTBEAT"):  # within what was left of the check: say the whole
             text = f"no HEARTBEAT on {v.connection} within the check's {budget_s:g} s"
+            if v.signing_key is not None:  # unsigned or badly signed frames are dropped
+                text += " (signing on: does the vehicle sign with this key?)"
         row.problems.append(text)
         return row
     link = ap.link
@@ -296,6 +298,7 @@ async def probe_vehicle(
         armed = bool(hb.base_mode & 128)
         row.armed = "armed" if armed else "disarmed"
         h = link.health()
+        # with a key only frames signed with it pass: a HEARTBEAT proves the vehicle signs
         row.signing = f"on ({h.signing_rejected} rejected)" if v.signing_key else "off"
         # foreign: datagrams of another address once the link locked onto the vehicle (the
         # vehicle's own before its first HEARTBEAT are not counted); other ids: valid frames of

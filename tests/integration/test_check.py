@@ -205,3 +205,35 @@ def test_check_without_zenoh_is_not_ready_with_exit_5(tmp_path: Path) -> None:
     assert zline.startswith(f"zenoh: {nobody}: not reachable: "), zline
     assert ".rs:" not in zline, zline
     assert re.search(r"^verdict: NOT ready to fly: Zenoh not reachable", out, re.M), out
+
+
+KEY_HEX = "5c" * 32
+
+
+@pytest.mark.timeout(60)
+def test_check_reports_signing_and_a_vehicle_that_signs_with_another_key(tmp_path: Path) -> None:
+    """The swarm file gives every vehicle a signing key; vehiclesim signs vehicles 1-2 with it
+    and vehicle 3 with another key: rows 1-2 "on (0 rejected)" and ready, row 3 no HEARTBEAT
+    with the signing hint; exit 3."""
+    files = write_swarm_files(tmp_path, "sign")
+    text = files.swarm.read_text().replace(
+        "hover_thrust = 0.5", f'hover_thrust = 0.5\nsigning_key = "{KEY_HEX}"'
+    )
+    files.swarm.write_text(text)
+    with processes() as group:
+        s12 = group.start("sim 1-2", [*vehiclesim_argv(files, 0, 2), "--signing-key", KEY_HEX])
+        s3 = group.start("sim 3", [*vehiclesim_argv(files, 2, 1), "--signing-key", "a7" * 32])
+        s12.wait_line("vehiclesim ready", 15.0)
+        s3.wait_line("vehiclesim ready", 15.0)
+        rc, out = run_check(group.start("check", check_argv(files.swarm, files.zenoh)))
+    assert rc == errors.EXIT_VEHICLE, out
+    rows = parse_table(out)
+    for k in (1, 2):
+        row = rows[str(k)]
+        assert row["signing"] == "on (0 rejected)", row
+        assert row["status"] == "ready", row
+        assert 45.0 <= float(row["ATT Hz"]) <= 55.0, row
+    assert rows["3"]["status"] == (
+        f"no HEARTBEAT on udpin:127.0.0.1:{files.udp_base + 2} within the check's 8 s "
+        "(signing on: does the vehicle sign with this key?)"
+    ), rows["3"]
