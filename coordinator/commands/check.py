@@ -232,6 +232,7 @@ async def probe_vehicle(
     until ``deadline_s`` (monotonic; ``budget_s``: the whole check's, for messages) and report;
     never arms, changes mode or sends a setpoint."""
     from coordinator.errors import ConfigError, FormupError
+    from coordinator.link.connection import parse_connection
     from coordinator.link.profiles import FlightConfig, NotReady, connect_vehicle
     from coordinator.link.transport import PortInUse
     from coordinator.link.vehicle import LinkConfig, LinkTimeout
@@ -248,8 +249,8 @@ async def probe_vehicle(
         ap = await connect_vehicle(v.connection, flight, link_cfg, name=row.vehicle,
                                    timeout_s=max(0.5, deadline_s - time.monotonic()))  # fmt: skip
     except PortInUse:
-        port = int(v.connection.rsplit(":", 1)[-1]) if v.connection.startswith("udpin:") else 0
-        who = holder_of_udp_port(port) if port else ""
+        spec = parse_connection(v.connection)
+        who = holder_of_udp_port(spec.port) if spec.kind == "udpin" else ""
         row.problems.append(f"port in use{f' by {who}' if who else ''} ({v.connection})")
         return row
     except FormupError as exc:
@@ -268,27 +269,35 @@ async def probe_vehicle(
         if c is not None and m.get_srcSystem() == link.target_system:
             c.add(int(m.time_boot_ms))
 
+    def left() -> float:
+        """Seconds left of the check (at least 0.1: a last look)."""
+        return max(0.1, deadline_s - time.monotonic())
+
     link.listeners.append(count)
     try:
         row.heartbeat = _describe_heartbeat(link.heartbeat)
-        with contextlib.suppress(FormupError):  # unanswered: the rates below say so
-            await asyncio.wait_for(ap.request_streams(max(50.0, swarm.rate_hz)),
-                                   max(0.1, deadline_s - time.monotonic()))  # fmt: skip
+        with contextlib.suppress(FormupError, TimeoutError):  # unanswered: the rates say so
+            await asyncio.wait_for(ap.request_streams(max(50.0, swarm.rate_hz)), left())
         if flight.hover_thrust:
             row.hover = f"{flight.hover_thrust:.3f} (swarm file)"
         else:
             try:
-                name, value = await autopilot_hover_thrust(ap)
+                name, value = await asyncio.wait_for(autopilot_hover_thrust(ap), left())
                 row.hover = f"{value:.3f} ({name})"
             except (ConfigError, LinkTimeout) as exc:
                 row.hover = "unknown"
                 row.problems.append(f"no hover thrust: {str(exc).removeprefix(f'{row.vehicle}: ')}")
+            except TimeoutError:
+                row.hover = "unknown"
+                row.problems.append("no hover thrust: its parameter unread within the check")
         missing: list[str] = []
         waits: list[str] = []
-        try:
-            await ap.wait_ready(max(0.0, deadline_s - time.monotonic() - 0.2), waits.append)
+        try:  # bounded twice: its own timeout, and the requests it makes before it counts
+            await asyncio.wait_for(ap.wait_ready(max(0.0, left() - 0.2), waits.append), left())
         except NotReady as exc:
             missing = exc.missing
+        except TimeoutError:
+            missing = ap.missing()
         while time.monotonic() < deadline_s and min(c.span_s for c in counts.values()) < SPAN_S:
             await asyncio.sleep(0.1)
         if not missing:  # ready before the rates were measured: still ready?

@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import re
 import socket
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -237,3 +238,20 @@ def test_check_reports_signing_and_a_vehicle_that_signs_with_another_key(tmp_pat
         f"no HEARTBEAT on udpin:127.0.0.1:{files.udp_base + 2} within the check's 8 s "
         "(signing on: does the vehicle sign with this key?)"
     ), rows["3"]
+
+
+def test_check_with_a_bad_swarm_file_or_timeout_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    """No such swarm file, or ``--timeout 0``: one ``formup check:`` line naming the file or the
+    option, exit 2, nothing probed."""
+    missing = tmp_path / "nope.toml"
+    argv = [PY, "-m", "coordinator", "check", "--swarm", str(missing)]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    assert done.returncode == errors.EXIT_CONFIG == 2, done
+    assert done.stdout == "", done.stdout
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"formup check: {missing}"), done.stderr
+    files = write_swarm_files(tmp_path, "zero")
+    done = subprocess.run([*check_argv(files.swarm, files.zenoh, 0.0)], capture_output=True,
+                          text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 2, done
+    assert done.stderr.splitlines() == ["formup check: <command line>: --timeout: 0 must be > 0 s"]
