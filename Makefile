@@ -38,5 +38,17 @@ bench: $(STAMP)
 fuzz: $(STAMP)
 	$(BIN)/python -m bench.fuzz_links --datagrams 1000000 --seed 16 --time-limit 900
 
+# the demo against 3 real SITL autopilots instead of vehiclesim: AUTOPILOT=px4 (../shared/px4-sitl
+# or $$FORMUP_PX4_SITL) or AUTOPILOT=ardupilot (../shared/ardupilot-sitl or $$FORMUP_ARDUPILOT_SITL);
+# they run in .sitl/ and are stopped at the end (docs/real-autopilots.md says how to build them)
+AUTOPILOT ?= px4
+SITL_VAR := FORMUP_$(shell echo $(AUTOPILOT) | tr a-z A-Z)_SITL
+sitl-demo: $(STAMP)
+	@case "$(AUTOPILOT)" in px4|ardupilot) ;; *) echo "AUTOPILOT must be px4 or ardupilot"; exit 2;; esac; \
+	d="$${$(SITL_VAR):-../shared/$(AUTOPILOT)-sitl}"; \
+	test -x "$$d/start.sh" || { echo "no $(AUTOPILOT) SITL in $$d: set $(SITL_VAR) to a directory with start.sh"; exit 2; }; \
+	UDP_BASE=14540 "$$d/start.sh" 3 .sitl/$(AUTOPILOT) >/dev/null && trap '"$$d/stop.sh" .sitl/$(AUTOPILOT) >/dev/null' EXIT; \
+	$(BIN)/formup run --swarm configs/swarms/paper-triangle-$(AUTOPILOT).toml --mission configs/missions/paper.toml
+
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
