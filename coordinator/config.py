@@ -48,6 +48,10 @@ Swarm file::
     initial_pos_ned_m = [0.0, 0.1, 0.0]
     hover_thrust = 0.5          # optional override; default: the autopilot's own, read at
                                 # connect (PX4 MPC_THR_HOVER, ArduPilot MOT_THST_HOVER)
+    velocity_source = "auto"    # horizontal velocity the law damps on: "autopilot" (its
+                                # LOCAL_POSITION_NED vx, vy) | "position" (the filtered derivative
+                                # of its position, coordinator.link.posvel) | "auto" (default:
+                                # the autopilot profile's, VELOCITY_SOURCE_DEFAULTS)
 
 Mission file::
 
@@ -103,6 +107,10 @@ GRAPH_KINDS = ("chain", "directed_cycle", "cycle", "complete", "star", "edges")
 SHAPES = ("triangle", "line", "v", "polygon", "circle", "grid")
 AUTOPILOTS = ("auto", "px4", "ardupilot")
 LAW_KINDS = ("A", "B")
+#: ``velocity_source = "auto"`` per autopilot profile: PX4's EKF velocity disagrees with its own
+#: position's derivative by 0.1-0.5 m/s for tens of seconds (measured on PX4 SITL, issue 13), so
+#: a px4 vehicle damps on its position's derivative; the others on the autopilot's velocity
+VELOCITY_SOURCE_DEFAULTS = {"px4": "position", "ardupilot": "autopilot", "auto": "autopilot"}
 
 _REQUIRED = object()
 
@@ -181,6 +189,7 @@ class VehicleConfig:
     initial_pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     hover_thrust: float | None = None  # None: the autopilot's own (read at connect)
     signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing, 32 bytes
+    velocity_source: str = "autopilot"  # "autopilot" | "position" (resolved from "auto")
 
 
 #: the runtime clock of a swarm (``time_base``): its vehicles' telemetry time, or the wall clock
@@ -531,8 +540,11 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
             vt.num("hover_thrust", positive=True, max_value=1.0) if vt.has("hover_thrust") else None
         )
         key = _signing_key(vt, base_dir)
+        vsrc = vt.str("velocity_source", "auto", ("auto", "autopilot", "position"))
+        if vsrc == "auto":
+            vsrc = VELOCITY_SOURCE_DEFAULTS[autopilot]
         vt.done()
-        vehicles.append(VehicleConfig(vid, sysid, conn, autopilot, pos, hover, key))  # type: ignore[arg-type]
+        vehicles.append(VehicleConfig(vid, sysid, conn, autopilot, pos, hover, key, vsrc))  # type: ignore[arg-type]
     if not vehicles:
         raise top.error("vehicle", "at least one [[vehicle]] table is required")
     n = len(vehicles)

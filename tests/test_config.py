@@ -85,6 +85,12 @@ def _swarm_error(tmp_path: Path, text: str) -> ConfigError:
         ),
         ("hover_thrust = 0.5", "hover_thrust = 1.5", "vehicle[0].hover_thrust", "<= 1"),
         (
+            "hover_thrust = 0.5",
+            'velocity_source = "gps"',
+            "vehicle[0].velocity_source",
+            "'gps' is not one of auto, autopilot, position",
+        ),
+        (
             "[formation]",
             '[zenoh]\nconfig = "nope.json5"\n\n[formation]',
             "zenoh.config",

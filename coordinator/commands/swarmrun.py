@@ -228,7 +228,7 @@ def build_supervisor(
             link=LinkConfig(target_system=v.system_id, gcs_system_id=swarm.gcs_system_id,
                             signing_key=v.signing_key, frame=frame, adopt_origin=k == 0,
                             adopt_at_ned_m=swarm.vehicles[0].initial_pos_ned_m,
-                            on_link=on_link),
+                            on_link=on_link, velocity_source=v.velocity_source),
         )
         for k, v in enumerate(swarm.vehicles)
         if v.id in wanted

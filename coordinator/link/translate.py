@@ -8,6 +8,13 @@ Frames and units (as on the wire, nothing converted to the paper's axes here)
   With a ``shared_local`` frame (or no frame: a bare link) they are the local values as received.
 - ``pos_local_ned_m``, ``vel_local_ned_mps``: LOCAL_POSITION_NED as received, about the vehicle's
   own EKF origin (its height above that origin is ``-pos_local_ned_m[2]``).
+- ``velocity_source`` (:attr:`StateTracker.velocity_source`): ``"autopilot"`` (default): the
+  horizontal ``vel_ned_mps`` is LOCAL_POSITION_NED vx, vy; ``"position"``: it is the derivative of
+  the vehicle's own position (:class:`coordinator.link.posvel.PositionDerivative`, stepped on its
+  ``time_boot_ms``). The local position is differentiated and the result mapped like a velocity
+  (``R v``): the same derivative as the swarm-frame position's, since ``t + R l`` is affine, and
+  continuous when the origin (``t``) is updated. The vertical velocity is always the autopilot's;
+  ``vel_local_ned_mps`` stays as received.
 - ``origin``: the vehicle's own origin (:class:`~coordinator.law.geodesy.Geodetic`, None unknown)
   from GPS_GLOBAL_ORIGIN, or else from HOME_POSITION (home's geodetic position less its local
   x, y, z); ``origin_known``: its positions are in the swarm frame; ``origin_status``: one line.
@@ -36,6 +43,7 @@ from dataclasses import dataclass, fields
 
 from coordinator.law import geodesy
 from coordinator.link.codec import MAVLinkMessage
+from coordinator.link.posvel import DEFAULT_TAU_S, VELOCITY_SOURCES, PositionDerivative
 
 log = logging.getLogger(__name__)
 
@@ -119,8 +127,17 @@ class StateTracker:
         frame: geodesy.SwarmFrame | None = None,
         adopt_origin: bool = False,
         adopt_at_ned_m: Vec3 = (0.0, 0.0, 0.0),
+        velocity_source: str = "autopilot",
+        velocity_tau_s: float = DEFAULT_TAU_S,
     ) -> None:
+        if velocity_source not in VELOCITY_SOURCES:
+            raise ValueError(
+                f"velocity_source must be one of {VELOCITY_SOURCES}, got {velocity_source!r}"
+            )
         self.system_id = system_id
+        #: where the horizontal velocity comes from (see the module docstring)
+        self.velocity_source = velocity_source
+        self._deriv = PositionDerivative(velocity_tau_s) if velocity_source == "position" else None
         self.mode_name = mode_name or (lambda custom, base: str(custom))
         self._f: dict[str, object] = {"system_id": system_id}
         #: the swarm frame (shared by the process's links); None or shared_local: identity
@@ -223,6 +240,8 @@ class StateTracker:
         x, y, z, vx, vy, vz = m.x, m.y, m.z, m.vx, m.vy, m.vz
         f["pos_local_ned_m"] = (x, y, z)
         f["vel_local_ned_mps"] = (vx, vy, vz)
+        if self._deriv is not None:  # velocity_source "position": d/dt of the local position
+            vx, vy = self._deriv.update(m.time_boot_ms * 1e-3, x, y, vx, vy)
         if xf is geodesy.IDENTITY:
             f["pos_ned_m"] = (x, y, z)
             f["vel_ned_mps"] = (vx, vy, vz)

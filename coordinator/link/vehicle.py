@@ -47,6 +47,7 @@ from coordinator.errors import FormupError
 from coordinator.law import geodesy
 from coordinator.link.codec import Codec, MAVLinkMessage
 from coordinator.link.connection import ConnectionSpec, parse_connection
+from coordinator.link.posvel import DEFAULT_TAU_S
 from coordinator.link.signing import Signing
 from coordinator.link.translate import StateTracker, VehicleState
 from coordinator.link.transport import Transport, UdpTransport, make_transport
@@ -165,6 +166,10 @@ class LinkConfig:
     origin_request_period_s: float = 1.0
     #: called with each new link before it opens (coordinator.link.tlog.TlogSet.attach)
     on_link: Callable[[Any], None] | None = None
+    #: horizontal velocity: "autopilot" (LOCAL_POSITION_NED vx, vy) or "position" (the filtered
+    #: derivative of its position, coordinator.link.posvel; time constant velocity_tau_s)
+    velocity_source: str = "autopilot"
+    velocity_tau_s: float = DEFAULT_TAU_S
 
 
 @dataclass(frozen=True)
@@ -237,7 +242,7 @@ class VehicleLink:
         self._accept_sources()
         self.tracker = StateTracker(
             self.target_system, mode_name, self.config.frame, self.config.adopt_origin,
-            self.config.adopt_at_ned_m,
+            self.config.adopt_at_ned_m, self.config.velocity_source, self.config.velocity_tau_s,
         )  # fmt: skip
         self._t_origin_request_s = -math.inf
         self.listeners: list[Callable[[MAVLinkMessage], None]] = []
