@@ -13,11 +13,13 @@ or law B. A listener on PX4's GCS link (UDP 14550) measures the SITL's real-time
 
 What is asserted is what the SITL gives today, not issue 13's targets (hold RMS < 10 cm, formed
 < 5 cm): PX4 holding the same triangle by itself with position setpoints measures a formation RMS of
-about 24 cm in its own estimates (tests/data/px4_floor.py; the EKF's horizontal velocity wanders
-0.1-0.5 m/s against its own position), and formup damps on that velocity. The bounds below are
-regression guards around the measured figures: the mission flies every step, lands, exits 0, the
-form phase converges below its start, the hold keeps the formation and the centroid within the
-stated bounds and no pair comes closer than the bound after the form phase.
+about 24 cm in its own estimates (tests/data/px4_floor.py). PX4's EKF horizontal velocity wanders
+0.1-0.5 m/s against its own position; the px4 profile's vehicles therefore damp on the derivative
+of their position (``velocity_source = "position"``, coordinator/link/posvel.py), which brought the
+hold from 64-119 cm to 18-31 cm. The bounds below are regression guards around the measured figures
+(about 2x, for run-to-run variation): the mission flies every step, lands, exits 0, the hold keeps
+the formation and the centroid within the stated bounds and no pair comes closer than the bound
+after the form phase.
 """
 
 from __future__ import annotations
@@ -79,13 +81,15 @@ phase_rad = [0.0, -1.5707963267948966]
 """
 
 # per law: (hold form rms, hold centroid rms, sinusoid centroid rms) bounds in cm, min pair (m)
-# after the form phase (None: not asserted). Measured on this SITL: full paper mission, law A hold
-# 100-119 cm form / 58-78 cm centroid, pairs down to 0.02 m; law B hold 21 / 25 cm, sinusoid
-# centroid 44 cm, pairs >= 0.5 m; this short mission, law A hold 66 / 81 cm, sinusoid 112 cm;
-# law B hold 64 / 26 cm, sinusoid 71 cm, pairs >= 0.6 m (runs differ by a factor of 2)
+# after the form phase. Measured on this SITL with velocity_source = "position" (the px4 default):
+# this short mission, law A hold 9.3 / 7.5 cm, sinusoid centroid 14.0 cm, pairs >= 0.76 m; law B
+# hold 8.5 / 9.2 cm, sinusoid 6.9 cm, pairs >= 0.79 m; the full paper mission, law A hold 30.5 /
+# 13.8 cm, sinusoid 28.7 cm, pairs >= 0.30 m; law B hold 17.8 / 15.6 cm, sinusoid 20.4 cm, pairs
+# >= 0.77 m. The bounds are about 2x the worse of the two. (With the autopilot's velocity, before:
+# law A hold 66-119 cm, pairs down to 0.02 m; law B hold 21-64 cm, sinusoid 44-71 cm.)
 BOUNDS: dict[str, tuple[float, float, float, float | None]] = {
-    "A": (180.0, 150.0, 180.0, None),
-    "B": (110.0, 90.0, 150.0, 0.25),
+    "A": (60.0, 30.0, 60.0, 0.15),
+    "B": (40.0, 35.0, 40.0, 0.4),
 }
 
 
