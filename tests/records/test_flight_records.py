@@ -136,13 +136,27 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
         pg.close()
 
 
-def _tlog(path: Path) -> list[tuple[str, float, int]]:
+def _tlog(path: Path) -> list[tuple[str, float, int, int]]:
+    """(type, tlog stamp in UNIX s, source system, time_boot_ms or -1) per message."""
     log = mavutil.mavlink_connection(str(path))
     out = []
     while (m := log.recv_match()) is not None:
         if m.get_type() != "BAD_DATA":
-            out.append((m.get_type(), m._timestamp, m.get_srcSystem()))
+            tb = int(getattr(m, "time_boot_ms", -1))
+            out.append((m.get_type(), m._timestamp, m.get_srcSystem(), tb))
     return out
+
+
+def _stamps_ms(got: list[tuple[str, float, int, int]], mtype: str, after_s: float) -> list[int]:
+    """time_boot_ms of the ``mtype`` messages logged after ``after_s`` (tlog stamp)."""
+    return [tb for t, ts, _, tb in got if t == mtype and ts > after_s]
+
+
+def _distinct_rate_hz(stamps_ms: list[int]) -> float:
+    """Distinct vehicle times per second of vehicle time over the span of ``stamps_ms``."""
+    d = sorted(set(stamps_ms))
+    assert len(d) >= 2, stamps_ms
+    return (len(d) - 1) / ((d[-1] - d[0]) / 1000.0)
 
 
 @pytest.mark.timeout(180)
@@ -150,15 +164,20 @@ def test_tlogs_of_a_killed_run_hold_50_hz_targets_up_to_the_last_flush(flight: F
     t_kill = flight.t_kill
     for k in range(1, flight.files.n + 1):
         got = _tlog(flight.run_dir / f"vehicle-{k}.tlog")
-        types = Counter(t for t, _, _ in got)
+        types = Counter(t for t, _, _, _ in got)
         assert types["HEARTBEAT"] > 5 and types["ATTITUDE"] > 200, types
-        t_last = max(ts for _, ts, _ in got)
+        t_last = max(ts for _, ts, _, _ in got)
         assert t_kill - FLUSH_S - 0.3 <= t_last <= t_kill + 0.1, (t_kill, t_last)
-        sat = [ts for t, ts, _ in got if t == "SET_ATTITUDE_TARGET" and ts > t_kill - 4.0]
-        assert 0.8 * 50 * 3.5 <= len(sat) <= 1.25 * 50 * 4.0, len(sat)  # ~50 Hz while flying
-        assert {s for t, _, s in got if t == "SET_ATTITUDE_TARGET"} == {255}  # ours
-        att = [ts for t, ts, s in got if t == "ATTITUDE" and ts > t_kill - 4.0]
-        assert 0.8 * 50 * 3.5 <= len(att) <= 1.1 * 50 * 4.0, len(att)
+        # rates over the last 4 s before the kill, on the vehicle's clock (time_boot_ms), so
+        # they hold however slowly a loaded machine runs the simulation: ATTITUDE streams at
+        # 50 Hz of vehicle time, and the law answers it at 50 Hz (each SET_ATTITUDE_TARGET
+        # carries the time_boot_ms of the telemetry it answers; keep-alive re-sends repeat it)
+        sat = _stamps_ms(got, "SET_ATTITUDE_TARGET", t_kill - 4.0)
+        assert 0.8 * 50 <= _distinct_rate_hz(sat) <= 1.1 * 50, sat
+        assert {s for t, _, s, _ in got if t == "SET_ATTITUDE_TARGET"} == {255}  # ours
+        att = _stamps_ms(got, "ATTITUDE", t_kill - 4.0)
+        assert 0.9 * 50 <= _distinct_rate_hz(att) <= 1.1 * 50, att
+        assert len(att) == len(set(att))  # one ATTITUDE per vehicle tick
 
 
 def test_mavlogdump_reads_the_tlogs(flight: Flight) -> None:
@@ -374,12 +393,13 @@ def test_formup_demo_headless_records_into_runs_timestamp(tmp_path: Path) -> Non
     assert sorted(p.name for p in run.glob("*.tlog")) == [f"vehicle-{k}.tlog" for k in (1, 2, 3)]
     for k in (1, 2, 3):
         got = _tlog(run / f"vehicle-{k}.tlog")
-        sat = sorted(ts for t, ts, _ in got if t == "SET_ATTITUDE_TARGET")
+        sat = [(ts, tb) for t, ts, _, tb in got if t == "SET_ATTITUDE_TARGET"]
         assert len(sat) > 200
-        # while the law flies the vehicle (the form step: mission clock + 1..5 s), targets go
-        # out at ~50 Hz (40-62.5 Hz: the loop catches up after a stall on a loaded machine)
-        window = sum(t_clock + 1.0 <= t < t_clock + 5.0 for t in sat)
-        assert 160 <= window <= 250, window
+        # while the law flies the vehicle (the form step: mission clock + 1..5 s), it answers
+        # the vehicle's 50 Hz telemetry: 40-55 distinct answered vehicle times per second of
+        # vehicle time (time_boot_ms), at any speed of the machine
+        window = [tb for ts, tb in sat if t_clock + 1.0 <= ts < t_clock + 5.0]
+        assert 0.8 * 50 <= _distinct_rate_hz(window) <= 1.1 * 50, window
     with (run / "bus.mcap").open("rb") as fh:
         summary = make_reader(fh).get_summary()
     assert summary is not None and {s.name for s in summary.schemas.values()} == set(SCHEMAS)

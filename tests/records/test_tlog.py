@@ -146,8 +146,11 @@ async def test_a_live_link_to_vehiclesim_is_logged_both_ways(tmp_path: Path) -> 
     types = Counter(t for t, _, _ in got)
     assert types["SET_ATTITUDE_TARGET"] == 100
     assert types["ATTITUDE"] == n_att  # every received frame, no more
-    att_window = sum(1 for t, ts, _ in got if t == "ATTITUDE" and t0 <= ts <= t1)
-    assert 40 * (t1 - t0) <= att_window <= 60 * (t1 - t0)  # ~50 Hz
+    att = [m for t, ts, m in got if t == "ATTITUDE" and t0 <= ts <= t1]
+    att_window = len(att)
+    # ~50 Hz on the vehicle's own clock (ATTITUDE time_boot_ms), at any speed of the machine
+    span_s = (att[-1].time_boot_ms - att[0].time_boot_ms) / 1000.0  # type: ignore[attr-defined]
+    assert 40 * span_s <= att_window - 1 <= 60 * span_s, (att_window, span_s)
     assert n_att - n0 >= att_window - 5
     gcs = [m for t, _, m in got if t == "HEARTBEAT" and m.get_srcSystem() == 255]
     assert gcs and any(m.get_srcSystem() == 1 for t, _, m in got if t == "HEARTBEAT")
