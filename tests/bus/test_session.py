@@ -123,18 +123,15 @@ async def test_states_cross_between_two_peer_sessions(pair: tuple[Bus, Bus, int]
         await warm_up(a, lambda: sub.stats.received > 0, 1)
         while not queue.empty():
             queue.get_nowait()
-        sent = []
+        sent, got = [], []
         for seq in range(100, 120):
             m = state(1, seq, x=seq * 0.5)
             sent.append(m)
             a.publish_state(m)
-            await asyncio.sleep(0.004)
-        got = [await asyncio.wait_for(queue.get(), 2.0)]
-        while got[-1].seq != 119:
-            got.append(await asyncio.wait_for(queue.get(), 2.0))
-        assert [m.seq for m in got] == sorted(m.seq for m in got)
-        assert got[-1] == sent[-1]  # exact, values are float32-representable
-        assert len(got) >= 15  # 4 ms apart: the loop keeps up, little or no coalescing
+            # each state is awaited before the next goes out (generous timeout): none can be
+            # coalesced away, however slowly a loaded machine runs the loop
+            got.append(await asyncio.wait_for(queue.get(), 10.0))
+        assert got == sent  # every state, in order, exact (values are float32-representable)
         assert sub.latest == sent[-1]
         assert sub.stats.decode_errors == 0
     finally:
@@ -153,9 +150,13 @@ async def test_latest_wins_while_the_loop_is_busy(pair: tuple[Bus, Bus, int]) ->
         for seq in range(1000, 1100):  # the loop is blocked while these arrive
             a.publish_state(state(4, seq))
             time.sleep(0.0005)  # paced: a back-to-back burst may overflow Zenoh's DROP queue
-        t0 = time.monotonic()
-        while sub.stats.received < base + 100 and time.monotonic() - t0 < 1.0:
-            time.sleep(0.01)  # deliberately block the loop
+        # deliberately block the loop until all 100 have arrived, or none has for 1 s (Zenoh
+        # shed the rest): a count awaited, not counted in a fixed window of wall clock
+        t_last, n_last = time.monotonic(), sub.stats.received
+        while sub.stats.received < base + 100 and time.monotonic() - t_last < 1.0:
+            time.sleep(0.01)
+            if sub.stats.received != n_last:
+                t_last, n_last = time.monotonic(), sub.stats.received
         received = sub.stats.received - base
         await until(lambda: bool(seen), 2.0)
         await asyncio.sleep(0.05)
