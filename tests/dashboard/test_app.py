@@ -34,7 +34,9 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-async def until(pilot: Pilot, pred: Callable[[], bool], timeout_s: float = 3.0) -> float:
+async def until(pilot: Pilot, pred: Callable[[], bool], timeout_s: float = 20.0) -> float:
+    """Wait for ``pred()``; the generous timeout only bounds a broken run (a loaded machine
+    may take seconds), it asserts no latency."""
     t0 = time.monotonic()
     while not pred():
         if time.monotonic() - t0 > timeout_s:
@@ -50,7 +52,7 @@ class Rig:
     pilot: Pilot
     commands: list[CommandMsg]
 
-    async def wait_commands(self, n: int, timeout_s: float = 3.0) -> list[CommandMsg]:
+    async def wait_commands(self, n: int, timeout_s: float = 20.0) -> list[CommandMsg]:
         await until(self.pilot, lambda: len(self.commands) >= n, timeout_s)
         return self.commands
 
@@ -80,7 +82,7 @@ async def rig() -> AsyncIterator[Rig]:
                     )
                 seq += 1
                 await pilot.pause(0.02)
-                assert time.monotonic() - t0 < 5.0, "the dashboard never saw the runtime"
+                assert time.monotonic() - t0 < 30.0, "the dashboard never saw the runtime"
             await pilot.pause(0.1)
             yield Rig(runtime, app, pilot, commands)
     finally:

@@ -48,7 +48,7 @@ async def test_serial_over_pty_carries_mavlink_both_ways() -> None:
         t.send(out)
         echoed = b""
         loop = asyncio.get_running_loop()
-        deadline = loop.time() + 2.0
+        deadline = loop.time() + 10.0  # a bound on a broken run, not a latency
         while len(echoed) < len(out) and loop.time() < deadline:
             echoed += await asyncio.wait_for(loop.run_in_executor(None, os.read, master, 64), 2.0)
         assert echoed == out
@@ -88,7 +88,7 @@ async def test_udpin_replies_to_the_address_that_spoke_and_batches_datagrams() -
         for i in range(200):
             peer.sendto(bytes([i]) * 20, t.local_address)
         loop = asyncio.get_running_loop()
-        deadline = loop.time() + 2.0
+        deadline = loop.time() + 10.0  # a bound on a broken run, not a latency
         while len(got) < 200 and loop.time() < deadline:
             await asyncio.sleep(0.01)
         assert [d[0] for d in got] == list(range(200))
