@@ -12,11 +12,14 @@ Figures (medians over repeats, microseconds unless said; baselines measured in t
    ATTITUDE + LOCAL_POSITION_NED to each at 50 Hz, the loop sends SET_ATTITUDE_TARGET to each at
    50 Hz; loop-thread CPU per vehicle-tick -> vehicles/core = 1 / (50 Hz x cost). pymavlink
    codec vs the fast path.
+5. Keep-alive gaps on the wall clock: three links, the agent silent, the pump re-sending at
+   1.1 periods of 50 Hz; the receiver thread's gaps (median, p99, max) in ms and periods.
 """
 
 from __future__ import annotations
 
 import asyncio
+import itertools
 import socket
 import statistics
 import subprocess
@@ -311,11 +314,66 @@ def bench_multi_frame() -> None:
     )
 
 
+async def _keepalive_gaps_ms(n: int, dur_s: float) -> list[float]:
+    """n links (udpout to one UDP socket) with the agent silent: the keep-alive pump re-sends
+    each vehicle's target at 1.1 periods of 50 Hz; the gaps (ms) as the receiver's thread sees
+    them on the wall clock, every vehicle's pooled."""
+    from coordinator.link.profiles import AttitudeTarget, FlightConfig, Px4Autopilot
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(0.05)
+    port = rx.getsockname()[1]
+    arrivals: dict[tuple[str, int], list[float]] = {}
+    stop = threading.Event()
+
+    def receive() -> None:
+        while not stop.is_set():
+            try:
+                _, addr = rx.recvfrom(2048)
+            except TimeoutError:
+                continue
+            arrivals.setdefault(addr, []).append(time.monotonic())
+
+    th = threading.Thread(target=receive, daemon=True)
+    th.start()
+    links = [VehicleLink(f"udpout:127.0.0.1:{port}", LinkConfig()) for _ in range(n)]
+    aps = [Px4Autopilot(lk, FlightConfig(setpoint_rate_hz=50.0)) for lk in links]
+    try:
+        for k, (lk, ap) in enumerate(zip(links, aps, strict=True)):
+            await lk.open()
+            ap.start_keepalive(AttitudeTarget(thrust_norm=0.5))
+            await asyncio.sleep(0.007 * k)
+        await asyncio.sleep(dur_s)
+    finally:
+        for ap in aps:
+            await ap.close()
+        stop.set()
+        th.join(1.0)
+        rx.close()
+    # HEARTBEATs (1 Hz) share the socket: a 1 Hz datagram splits at most one gap a second
+    return [1e3 * (b - a) for ts in arrivals.values() for a, b in itertools.pairwise(ts)]
+
+
+def bench_keepalive() -> None:
+    """The wall-clock figure the keep-alive tests no longer assert (they count on the link's
+    clock): gaps between re-sends at the receiver, agent silent, 50 Hz (22 ms scheduled)."""
+    gaps = sorted(asyncio.run(_keepalive_gaps_ms(3, 3.0)))
+    p99 = gaps[int(0.99 * (len(gaps) - 1))]
+    print(
+        f"keep-alive 3 vehicles at 50 Hz, agent silent: receiver gaps median "
+        f"{statistics.median(gaps):.1f} ms (scheduled 22.0), p99 {p99:.1f} ms, max "
+        f"{gaps[-1]:.1f} ms = {gaps[-1] / 20.0:.2f} periods (idle machine: < 3; PX4 "
+        f"COM_OF_LOSS_T 500 ms); {len(gaps)} gaps"
+    )
+
+
 def main() -> None:
     bench_codec()
     bench_multi_frame()
     bench_receive()
     bench_fleet()
+    bench_keepalive()
 
 
 if __name__ == "__main__":
