@@ -63,7 +63,7 @@ async def _locked_link(vehicle: FarEnd, **cfg: object) -> tuple[VehicleLink, int
     await link.open()
     port = link.transport.local_address[1]  # type: ignore[index]
     vehicle.send(vehicle.heartbeat() + vehicle.attitude(0.01, -0.02), port)
-    await link.wait_heartbeat(2.0)
+    await link.wait_heartbeat(10.0)  # a bound on a broken run, not a latency
     return link, port
 
 
@@ -77,11 +77,11 @@ async def test_spoofer_at_100x_the_issue_rate_gets_nothing_and_changes_nothing()
     rolls: list[float] = []
     link.on_telemetry = lambda: rolls.append(link.state.euler_rad[0])
     try:
-        loop = asyncio.get_running_loop()
-        t_end = loop.time() + 0.4
-        sent = tick = setpoints = 0
+        sent = setpoints = 0
         spoof = [spoofer.heartbeat(), spoofer.attitude(0.5, 0.5)]
-        while loop.time() < t_end:
+        # 100 ticks (0.4 s on an idle machine): a count of datagrams, not a window of wall
+        # clock, so a loaded machine sends as many, only more slowly
+        for tick in range(100):
             for _ in range(66):  # 66 datagrams every 4 ms = 16 500/s (100 x 165/s)
                 k = sent % 3
                 data = spoof[k] if k < 2 else rng.randbytes(rng.randint(1, 300))
@@ -92,11 +92,10 @@ async def test_spoofer_at_100x_the_issue_rate_gets_nothing_and_changes_nothing()
             if tick % 5 == 0:
                 link.send_attitude_target((1.0, 0.0, 0.0, 0.0), 0.5)
                 setpoints += 1
-            tick += 1
             await asyncio.sleep(0.004)
         await _until(lambda: link.transport.counters.foreign >= sent, 5.0)
         await asyncio.sleep(0.05)
-        assert sent >= 3000
+        assert sent == 6600 and setpoints == 20
         assert link.transport.counters.foreign == sent  # every spoofed datagram counted
         assert spoofer.drain() == []  # not one setpoint (nor heartbeat) to the foreign port
         got = vehicle.drain()
@@ -155,7 +154,7 @@ async def test_a_gcs_heartbeat_or_another_system_does_not_lock_the_link() -> Non
         await _until(lambda: link.transport.counters.unproven == 3)
         assert link.transport.peer is None and not link.state.has_attitude
         vehicle.send(vehicle.heartbeat(), port)
-        await link.wait_heartbeat(2.0)
+        await link.wait_heartbeat(10.0)  # a bound on a broken run, not a latency
         assert link.transport.peer == vehicle.addr
     finally:
         await link.close()
@@ -192,7 +191,7 @@ async def test_udpout_accepts_its_configured_address_only() -> None:
         ours = link.transport.local_address[1]  # type: ignore[index]
         spoofer.send(spoofer.heartbeat() + spoofer.attitude(0.5, 0.5), ours)
         vehicle.send(vehicle.heartbeat() + vehicle.attitude(0.01, 0.0), ours)
-        await link.wait_heartbeat(2.0)
+        await link.wait_heartbeat(10.0)  # a bound on a broken run, not a latency
         await _until(lambda: link.transport.counters.foreign == 1)
         assert link.state.euler_rad[0] == pytest.approx(0.01)
     finally:
