@@ -70,6 +70,12 @@ BATCH_MIN_FRAMES = 12  # "auto": fewer frames due in a tick go through pymavlink
 # machine. Was 5e-5: 22 / 29 / 47 sleeps a tick at 50 / 100 / 300 vehicles, ~0.15 CPU s per sim
 # s at 100 -- the pacing's whole cost, and why 50 vehicles fell 13 % behind on a slower machine
 PACE_MIN_SLEEP_S = 5e-4
+#: the most a paced run catches up back to back (s of schedule); further behind, the schedule
+#: slips by the rest. Unbounded, a run that fell 1.7 s behind at start-up (CPU starved on a
+#: loaded machine) flew that backlog in 0.47 s of wall time while the ground station was
+#: starved too: 1.7 s of sim time without a setpoint, PX4's offboard-loss failsafe (RTL to 30 m)
+#: after a 0.47 s stall that real PX4 (COM_OF_LOSS_T 1 s) rides out
+CATCH_UP_MAX_S = 0.1
 
 PX4_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (lat deg, lon deg, alt m)
 
@@ -703,8 +709,12 @@ class Fleet:
         ``clock`` (the wall clock unless a test gives its own). A tick that ends before its
         deadline spreads its datagrams up to it (:meth:`_send_paced`) and sleeps the rest; a
         late tick (computed after its deadline) sends at once and the next starts at once, so
-        the loop catches up and lateness never shifts the schedule (``late_ticks``,
-        ``max_lag_s``). ``on_status`` gets the window's figures every ``status_interval_s`` of
+        the loop catches up and a lateness up to :data:`CATCH_UP_MAX_S` never shifts the
+        schedule (``late_ticks``, ``max_lag_s``). A tick later than that shifts the schedule by
+        the excess (the run slips; its real-time factor shows it): sim time never runs more than
+        ``CATCH_UP_MAX_S`` ahead of the wall clock's pace, so a ground station stalled together
+        with the simulator misses at most its stall plus that much of sim time, as on a real
+        vehicle. ``on_status`` gets the window's figures every ``status_interval_s`` of
         ``clock`` time.
         """
         cfg = self.config
@@ -717,6 +727,7 @@ class Fleet:
         self.late_ticks, self.max_lag_s = 0, 0.0
         last = self.status(0.0)
         window_lag_s = 0.0
+        slip_s = 0.0  # how far the schedule has slipped (CATCH_UP_MAX_S)
         next_status = t0_wall + status_interval_s
         end = math.inf if duration_s is None else self.now_s + duration_s
         self.pacing = cfg.pace_telemetry and not cfg.lockstep
@@ -725,10 +736,13 @@ class Fleet:
                 self._tick()
                 t = now_s()
                 if not cfg.lockstep:
-                    deadline = t0_wall + (self.now_s - t0_sim) / cfg.realtime_factor
+                    deadline = t0_wall + slip_s + (self.now_s - t0_sim) / cfg.realtime_factor
                     if t > deadline:
                         self.late_ticks += 1
                         window_lag_s = max(window_lag_s, t - deadline)
+                        if t - deadline > CATCH_UP_MAX_S:  # too far behind to sprint: slip
+                            slip_s += t - deadline - CATCH_UP_MAX_S
+                            deadline = t - CATCH_UP_MAX_S
                     if self._paced:
                         self._send_paced(t, deadline, clock)
                         t = now_s()

@@ -2,9 +2,10 @@
 
 :meth:`vehiclesim.fleet.Fleet.run` paces physics tick ``k`` to end at the wall time
 ``t0 + k dt / realtime_factor`` (an absolute schedule: a late tick sends its datagrams at once and
-the next ticks follow back to back until the loop is on time again; lateness never shifts the
-schedule). Over a window of wall time ``W`` in which the fleet advanced ``S`` seconds of sim time,
-the *real-time factor* is ``S / W`` (1.0 in real time; below 1 every stream a ground station
+the next ticks follow back to back until the loop is on time again; a lateness up to
+``fleet.CATCH_UP_MAX_S`` never shifts the schedule, a larger one shifts it by the excess).
+Over a window of wall time ``W`` in which the fleet advanced ``S`` seconds of sim time, the
+*real-time factor* is ``S / W`` (1.0 in real time; below 1 every stream a ground station
 receives is slower by that factor, in wall-clock terms). A *late tick* is one whose computation
 ended after its deadline: its datagrams left at once instead of at their phases. A run whose factor
 falls below :data:`WARN_FACTOR` of the requested ``realtime_factor`` says so.

@@ -41,7 +41,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from tests.ports import free_udp_block
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
-from vehiclesim.fleet import PACE_MIN_SLEEP_S, Fleet, FleetConfig
+from vehiclesim.fleet import CATCH_UP_MAX_S, PACE_MIN_SLEEP_S, Fleet, FleetConfig
 from vehiclesim.realtime import RealTimeStatus
 
 N = 50
@@ -351,3 +351,28 @@ def test_formup_sim_prints_its_status_every_interval_and_at_exit() -> None:
     # (and a warning after it if this machine was too busy to keep real time)
     assert " late ticks of 250 " in lines[-1] and ", 0 datagrams/s" in lines[-1]
     assert all("real-time factor" in x and "datagrams/s" in x for x in lines)
+
+
+def test_a_tick_far_behind_slips_the_schedule_instead_of_sprinting() -> None:
+    """A tick 496 ms late (a process starved on a loaded machine) catches up only
+    ``CATCH_UP_MAX_S`` back to back; the rest of the backlog slips the schedule. Unbounded, the
+    run flew the whole backlog at once: 0.5 s of sim time (1.7 s seen at start-up under load)
+    in a few ms of wall time, no setpoint read in between (an offboard-loss failsafe)."""
+
+    def cost(k: int) -> float:
+        return 500e-3 if k == 100 else 1e-3
+
+    fleet, clock, status, t0 = _fly_on_test_clock(cost)
+    dt = fleet.dt_s
+    # tick 100 ends 496 ms late: the schedule slips 396 ms, the next ticks catch up the 100 ms
+    # left at 3 ms a tick (97, 94, ..., 1 ms late): 34 late ticks, then on time again
+    assert status.max_lag_s == pytest.approx(496e-3, abs=1e-9)
+    assert status.late_ticks == 1 + 33
+    assert status.ticks == 250
+    assert status.wall_s == pytest.approx(1.0 + 0.396, abs=1e-9)
+    # after the stall, sim time ran at most CATCH_UP_MAX_S ahead of the clock's (plus one tick:
+    # a paced datagram leaves up to dt - cost before its tick's deadline)
+    sent = [(t, _tick_of(fr, dt)) for t, _, fr in clock.received if _tick_of(fr, dt) > 100]
+    t_100 = t0 + 99 * dt + 500e-3
+    ahead = [(k - 100) * dt - (t - t_100) for t, k in sent]
+    assert CATCH_UP_MAX_S - 1e-9 <= max(ahead) <= CATCH_UP_MAX_S + dt - 1e-3 + 1e-9
