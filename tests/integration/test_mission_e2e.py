@@ -272,6 +272,10 @@ async def _api_flight(files: SwarmFiles, cfg: Path, r: Result, pr: Probe) -> Non
         hold = asyncio.create_task(swarm.send(s.Hold(6.0), on_event=on("hold6")))
         move = asyncio.create_task(swarm.send(s.MoveTo((0.5, 0.0), 4.0), on_event=on("move1")))
         await asyncio.gather(hold, move)
+        # the reference at rest at the move's end for 1 s of sim time before the next step: the
+        # metrics that carry it go out at 10 Hz of wall time, ~0.4 s of sim time apart at the
+        # sync speed (up to 4x), so a window of 0.3 s before the move's done may hold no sample
+        await _sim_sleep(pr, 1.0)
         # a long move, and while it runs an indefinite hold: the move is preempted
         move2 = asyncio.create_task(swarm.send(s.MoveTo((1.5, 0.0), 12.0), on_event=on("move2")))
         while not any(tag == "move2" and st == "running" for _, tag, st, _ in log):
@@ -611,10 +615,13 @@ def test_steps_queue_and_hold_preempts(scenarios: Callable[[str], Result]) -> No
         f"was accepted; hold running {1000 * (hp_run.stamp_s - hp_acc.stamp_s):.0f} ms after; "
         f"hold round trip {f['hold2_duration_s'] * 1000:.0f} ms; final flags {f['grounded']}"
     )
-    # what the reference did: still during the hold, at the move's end point after the move;
+    # what the reference did: still during the hold, at the move's end point from the move's
+    # done on (every sample stamped between it and move2's start, 1 s of sim time later: the
+    # metrics' stamps and the events' are the runtime clock's; was a window from 0.3 s before
+    # the done, whose one sample could be that early: 0.4931 m on the ramp's 4 s to 0.5 m);
     # frozen short of move2's end (1.5, 0) after the preempting hold
     r_hold = refs(arrival("hold6", "running") + 0.2, arrival("hold6", "done") - 0.2)
-    r_move = refs(arrival("move1", "done") - 0.3, arrival("move2", "running"), 1)
+    r_move = refs(arrival("move1", "done"), arrival("move2", "running"), 1)
     r_frozen = refs(arrival("hold", "done") + 0.2, arrival("hold", "done") + 1.8)
     hold_spread = float(np.ptp(r_hold, axis=0).max())
     frozen_spread = float(np.ptp(r_frozen, axis=0).max())
@@ -623,7 +630,7 @@ def test_steps_queue_and_hold_preempts(scenarios: Callable[[str], Result]) -> No
           f"{r_frozen[-1].round(4).tolist()} (spread {frozen_spread * 1000:.2f} mm) after the "
           f"preemption")  # fmt: skip
     assert hold_spread < 1e-3, r_hold
-    assert float(np.linalg.norm(r_move[-1] - (0.5, 0.0))) < 3e-3, r_move  # ramp end
+    assert float(np.linalg.norm(r_move - (0.5, 0.0), axis=1).max()) < 1e-6, r_move  # ramp end
     assert frozen_spread < 1e-3, r_frozen
     assert 0.501 < r_frozen[-1][0] < 0.7 and abs(r_frozen[-1][1]) < 1e-3, r_frozen[-1]
     assert queue_pos in (1, 2), m_acc  # 1 if the hold was already running, else 2
