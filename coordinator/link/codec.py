@@ -44,6 +44,10 @@ frames (``len + 25`` bytes) and checks each signature and timestamp after its CR
 frames are dropped and counted, pymavlink's parser (which holds no key) hands over what it
 parsed for the same check, and both encoders sign what they send. :meth:`Codec.proves` is the
 probe the UDP transport runs on a datagram from an address it has not accepted.
+:attr:`Codec.other_heartbeats` remembers the identity (system id, component id -> autopilot) of
+every vehicle HEARTBEAT dropped so (another id, unsigned or badly signed, or from an address
+that never proved itself), nothing else of it: the link's connect timeout names the system ids
+it hears instead of the one it wants.
 """
 
 from __future__ import annotations
@@ -255,6 +259,9 @@ for _cls in (
     _layout = struct.Struct(_cls.unpacker.format)
     _WALK[_cls.id] = (bytes((_cls.crc_extra,)), _layout, _plain_tuple_type(_cls))
 _tuple_new = tuple.__new__
+_HEARTBEAT = struct.Struct(mavlink.MAVLink_heartbeat_message.unpacker.format)
+#: at most this many identities in Codec.other_heartbeats (a flood of spoofed ids stays small)
+OTHER_HEARTBEATS_MAX = 16
 _SAT_ID = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 _SAT = struct.Struct("<IffffffffBBB")
 _SAT_CRC_EXTRA = bytes((mavlink.MAVLink_set_attitude_target_message.crc_extra,))
@@ -312,6 +319,23 @@ class Codec:
         #: MAVLink 2 signing (None: off); when on, unsigned and badly signed frames are counted
         #: in ``signing.counters`` and dropped, and every frame we send is signed
         self.signing: Signing | None = None
+        #: (system id, component id) -> MAV_AUTOPILOT of the vehicle HEARTBEATs dropped (other
+        #: ids, signing, unproven address; see the module doc), at most OTHER_HEARTBEATS_MAX
+        self.other_heartbeats: dict[tuple[int, int], int] = {}
+
+    def _note_heartbeat(self, sysid: int, compid: int, payload: bytes | memoryview) -> None:
+        """Note a dropped HEARTBEAT (its ``payload``, MAVLink 2 truncation allowed) in
+        :attr:`other_heartbeats` when it is a vehicle's: of a type other than GCS and an
+        autopilot other than INVALID."""
+        hb = _HEARTBEAT.unpack(bytes(payload).ljust(_HEARTBEAT.size, b"\x00")[: _HEARTBEAT.size])
+        self._note(sysid, compid, hb[1], hb[2])  # custom_mode, type, autopilot, ...
+
+    def _note(self, sysid: int, compid: int, mav_type: int, autopilot: int) -> None:
+        if mav_type == mavlink.MAV_TYPE_GCS or autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+            return
+        heard = self.other_heartbeats
+        if (sysid, compid) in heard or len(heard) < OTHER_HEARTBEATS_MAX:
+            heard[(sysid, compid)] = autopilot
 
     # ---- receive -------------------------------------------------------------------------
     def feed_datagram(self, data: bytes) -> list[MAVLinkMessage]:
@@ -421,14 +445,20 @@ class Codec:
             src = (sysid, compid)
             if sources is not None and src not in sources:
                 foreign += 1
+                if msgid == 0:
+                    self._note_heartbeat(sysid, compid, mv[p0:crc_at])
                 i = end
                 continue
             if signing is not None:
                 if not incompat:
                     signing.counters.unsigned += 1
+                    if msgid == 0:
+                        self._note_heartbeat(sysid, compid, mv[p0:crc_at])
                     i = end
                     continue
                 if signing.check(data, i, end) != _SIG_OK:
+                    if msgid == 0:
+                        self._note_heartbeat(sysid, compid, mv[p0:crc_at])
                     i = end
                     continue
             # sequence accounting (CodecCounters.note_seq inlined)
@@ -489,25 +519,35 @@ class Codec:
             src = (hdr.srcSystem, hdr.srcComponent)
             if sources is not None and src not in sources:
                 c.foreign_ids += 1
+                self._note_dropped(m, src)
                 continue
             if signing is not None:  # pymavlink holds no key: it passed the frame unverified
                 if not hdr.incompat_flags & 1:
                     signing.counters.unsigned += 1
+                    self._note_dropped(m, src)
                     continue
                 buf = m.get_msgbuf()
                 if signing.check(buf, 0, len(buf)) != _SIG_OK:
+                    self._note_dropped(m, src)
                     continue
             c.frames_in += 1
             c.note_seq(src, hdr.seq)
             out.append(m)
         return out
 
+    def _note_dropped(self, m: MAVLinkMessage, src: tuple[int, int]) -> None:
+        """A dropped message of pymavlink's parser: noted when it is a vehicle's HEARTBEAT."""
+        if m.get_msgId() == 0:
+            self._note(*src, m.type, m.autopilot)
+
     def proves(self, data: bytes, system_id: int, component_id: int) -> bool:
         """Whether ``data`` holds a valid autopilot HEARTBEAT of ``system_id`` (0: any) from
         ``component_id``: complete, CRC-valid, of a type other than GCS and an autopilot other
         than INVALID, and, with :attr:`signing`, correctly signed and fresh. Nothing is counted or
-        recorded (a probe of a datagram from an address the link has not accepted: the datagram
-        is fed afterwards if it proves the peer)."""
+        parsed into state (a probe of a datagram from an address the link has not accepted: the
+        datagram is fed afterwards if it proves the peer); a vehicle HEARTBEAT that does not
+        prove (another system or component id, unsigned, badly signed) is noted in
+        :attr:`other_heartbeats` by its identity alone."""
         n, i = len(data), 0
         mv = memoryview(data)
         signing = self.signing
@@ -530,18 +570,18 @@ class Codec:
             crc = _mcrf4xx_chain(spec[0], _mcrf4xx_chain(mv[i + 1 : crc_at], 0xFFFF))
             if crc != data[crc_at] | (data[crc_at + 1] << 8):
                 return False
-            if (
-                msgid == 0
-                and compid == component_id
-                and system_id in (0, sysid)
-                and (signing is None or (incompat and signing.check(data, i, end, False) == 0))
-            ):
-                unpacker = spec[1]
-                assert unpacker is not None
-                hb = unpacker.unpack(bytes(mv[p0:crc_at]).ljust(unpacker.size, b"\x00"))
-                # custom_mode, type, autopilot, ...
-                if hb[1] != mavlink.MAV_TYPE_GCS and hb[2] != mavlink.MAV_AUTOPILOT_INVALID:
-                    return True
+            if msgid == 0:
+                ours = compid == component_id and system_id in (0, sysid)
+                signed = signing is None or (incompat and signing.check(data, i, end, False) == 0)
+                if ours and signed:
+                    unpacker = spec[1]
+                    assert unpacker is not None
+                    hb = unpacker.unpack(bytes(mv[p0:crc_at]).ljust(unpacker.size, b"\x00"))
+                    # custom_mode, type, autopilot, ...
+                    if hb[1] != mavlink.MAV_TYPE_GCS and hb[2] != mavlink.MAV_AUTOPILOT_INVALID:
+                        return True
+                else:
+                    self._note_heartbeat(sysid, compid, mv[p0:crc_at])
             i = end
         return False
 

@@ -852,13 +852,17 @@ async def connect_vehicle(
     """Open a link, wait for the heartbeat and return the matching profile.
 
     No heartbeat of the configured system id within ``timeout_s`` raises
-    :class:`~coordinator.errors.VehicleError` in one line: the heartbeats came from other
-    system ids (named), or nothing came at all (the connection named)."""
+    :class:`~coordinator.errors.VehicleError` in one line: the vehicle heartbeats came from
+    other system ids (named from :attr:`Codec.other_heartbeats`: a wrong id is a configuration
+    error, not a wait), or none came at all (:class:`VehicleUnreachable`, the connection
+    named)."""
     link = VehicleLink(connection, link_config, name=name, clock=time.monotonic)
     try:
         await link.connect(timeout_s)
     except LinkTimeout:
-        seen = sorted({sysid for sysid, _ in link.codec.counters.last_seq} - {0})
+        # the vehicle HEARTBEATs the link dropped (another id, or an unproven address: nothing
+        # of them was parsed into state), by identity alone
+        seen = sorted({sysid for sysid, _ in link.codec.other_heartbeats} - {0})
         await link.close()
         want = link.target_system
         if want and seen and want not in seen:

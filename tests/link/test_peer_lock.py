@@ -154,6 +154,9 @@ async def test_a_gcs_heartbeat_or_another_system_does_not_lock_the_link() -> Non
         vehicle.send(vehicle.attitude(0.1, 0.1), port)  # the vehicle, before its heartbeat
         await _until(lambda: link.transport.counters.unproven == 3)
         assert link.transport.peer is None and not link.state.has_attitude
+        # the other system's HEARTBEAT is remembered by its identity alone, the GCS's not at all
+        assert link.codec.other_heartbeats == {(7, 1): 12}
+        assert link.heartbeat is None and link.codec.counters.frames_in == 0
         vehicle.send(vehicle.heartbeat(), port)
         await link.wait_heartbeat(2.0)
         assert link.transport.peer == vehicle.addr
@@ -175,11 +178,45 @@ async def test_frames_of_other_ids_from_the_peer_are_dropped_and_counted() -> No
         vehicle.send(wrong_sys.heartbeat_encode(2, 12, 0x81, 0, 4, 3).pack(wrong_sys), port)
         await _until(lambda: link.codec.counters.foreign_ids == 3)
         await _until(lambda: abs(link.state.euler_rad[0] - 0.05) < 1e-6)
+        assert link.codec.other_heartbeats == {(2, 1): 12}
         assert link.codec.counters.frames_in == frames_before + 1
         assert link.target_system == 1 and link.heartbeat.get_srcSystem() == 1
     finally:
         await link.close()
         vehicle.close()
+
+
+async def test_a_vehicle_of_another_system_id_is_named_by_the_connect_timeout() -> None:
+    """The swarm file says system 1, the vehicle on the port is system 7: its HEARTBEATs never
+    lock the link (nothing of it parsed, nothing sent to it), and the connect timeout says which
+    id it hears (a configuration error, not a wait: VehicleError, not VehicleUnreachable)."""
+    from coordinator.errors import VehicleError
+    from coordinator.link.profiles import VehicleUnreachable, connect_vehicle
+    from tests.ports import free_udp_block
+
+    port = free_udp_block(1)
+    other = FarEnd(7, 1)
+    stop = asyncio.Event()
+
+    async def beat() -> None:
+        while not stop.is_set():
+            other.send(other.heartbeat() + other.attitude(0.3, 0.3), port)
+            await asyncio.sleep(0.1)
+
+    task = asyncio.create_task(beat())
+    try:
+        with pytest.raises(VehicleError) as info:
+            await connect_vehicle(f"udpin:127.0.0.1:{port}", link_config=LinkConfig(
+                target_system=1), name="vehicle 1", timeout_s=1.0)  # fmt: skip
+        assert not isinstance(info.value, VehicleUnreachable)
+        assert str(info.value).startswith(
+            f"vehicle 1: udpin:127.0.0.1:{port} hears system id 7, not 1 ("
+        ), info.value
+        assert other.drain() == []  # nothing was sent to the unproven address
+    finally:
+        stop.set()
+        await task
+        other.close()
 
 
 async def test_udpout_accepts_its_configured_address_only() -> None:
