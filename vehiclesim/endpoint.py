@@ -443,17 +443,23 @@ class Endpoint:
             self.send(self.autopilot_version())
             return mavlink.MAV_RESULT_ACCEPTED
         if msg_id in tel.COLUMN or msg_id == tel.MSG_GPS_GLOBAL_ORIGIN:
-            self.send(tel.build(msg_id, self.index, self.snapshot(), self.tx, self.status))
+            self._send_requested(msg_id)
             return mavlink.MAV_RESULT_ACCEPTED
         return mavlink.MAV_RESULT_UNSUPPORTED
+
+    def _send_requested(self, msg_id: int) -> None:
+        """Send one requested message, unless it needs the EKF origin the vehicle does not have
+        yet (:data:`telemetry.NEEDS_ORIGIN`: accepted, and nothing sent, as ArduPilot)."""
+        if msg_id in tel.NEEDS_ORIGIN and not self.ap.origin_set(self.now_s):
+            return
+        self.send(tel.build(msg_id, self.index, self.snapshot(), self.tx, self.status))
 
     def _cmd_request_capabilities(self, msg: Any, p: tuple[float, ...]) -> int:
         self.send(self.autopilot_version())
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _cmd_get_home(self, msg: Any, p: tuple[float, ...]) -> int:
-        snap = self.snapshot()
-        self.send(tel.build(pers.MSG_HOME_POSITION, self.index, snap, self.tx, self.status))
+        self._send_requested(pers.MSG_HOME_POSITION)
         return mavlink.MAV_RESULT_ACCEPTED
 
     def autopilot_version(self) -> Any:

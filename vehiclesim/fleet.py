@@ -277,8 +277,9 @@ class Fleet:
         # concatenated frames, frame count)
         self._paced: list[tuple[float, int, bytes | memoryview, int]] = []
         self._overshoot_s = 85e-6  # how late a sleep wakes (measured as the fleet runs)
-        # start-up readiness (Autopilot.origin_set / prearm_ok): LOCAL_POSITION_NED is masked
-        # until the origin is set; checked each supervision until the last delay is over
+        # start-up readiness (Autopilot.origin_set / prearm_ok): LOCAL_POSITION_NED and
+        # HOME_POSITION (telemetry.NEEDS_ORIGIN) are masked until the origin is set; checked
+        # each supervision until the last delay is over
         self.origin_set = np.array([ap.origin_set(0.0) for ap in self.autopilots], dtype=bool)
         self._ready_until_s = max((ap.ready_until_s for ap in self.autopilots), default=0.0)
         for i in range(n):
@@ -556,8 +557,8 @@ class Fleet:
         before = self.schedule.next_s  # due() replaces the array: these stay the due times
         due = self.schedule.due(now)
         due &= self.remote_known[:, None]
-        if now <= self._ready_until_s + 1.0:  # no LOCAL_POSITION_NED before the origin
-            due[:, tel.COLUMN[pers.MSG_LOCAL_POSITION_NED]] &= self.origin_set
+        if now <= self._ready_until_s + 1.0:  # no LOCAL_POSITION_NED, home before the origin
+            due[:, tel.NEEDS_ORIGIN_COLUMNS] &= self.origin_set[:, None]
         eps = self.endpoints
         frames = int(np.count_nonzero(due))
         phase: list[float] | None = None

@@ -61,6 +61,14 @@ STREAMED: tuple[int, ...] = (
 COLUMN: dict[int, int] = {m: k for k, m in enumerate(STREAMED)}
 
 MSG_GPS_GLOBAL_ORIGIN = 49  # answered on request (MAV_CMD_REQUEST_MESSAGE), not streamed
+#: what a vehicle without its EKF origin (``Autopilot.origin_set`` false: ``SIM_ORIGIN_DELAY``)
+#: never sends, streamed or requested: ArduPilot's GPS_GLOBAL_ORIGIN and HOME_POSITION senders
+#: return with nothing while the AHRS has no origin and no home (Copter sets home with the
+#: origin), and its LOCAL_POSITION_NED waits for the origin; a request is ACCEPTED all the same
+NEEDS_ORIGIN = frozenset({pers.MSG_LOCAL_POSITION_NED, pers.MSG_HOME_POSITION,
+                          MSG_GPS_GLOBAL_ORIGIN})  # fmt: skip
+#: the streamed columns of :data:`NEEDS_ORIGIN` (masked by the fleet until the origin is set)
+NEEDS_ORIGIN_COLUMNS = sorted(COLUMN[m] for m in NEEDS_ORIGIN if m in COLUMN)
 
 # SYS_STATUS sensor bits: 3D gyro, accel, mag, abs pressure, GPS, angular rate, attitude,
 # yaw position, z/altitude control, xy position control, motor outputs, AHRS, battery, prearm.

@@ -68,3 +68,47 @@ def test_no_local_position_before_the_origin_and_the_prearm_bit_after_its_delay(
         assert bits[0] is False and bits[-1] is True, bits
     finally:
         gcs.close()
+
+
+def _ask(gcs: Client, cmd: int, *params: float) -> tuple[int, Counter[str]]:
+    """One COMMAND_LONG: its result and the count of every other message that came with it."""
+    p = [*params] + [0.0] * (7 - len(params))
+    gcs.recv()
+    gcs.send(gcs.mav.command_long_encode(1, 1, cmd, 0, *p))
+    gcs.step(4)
+    got = gcs.recv()
+    acks = [m.result for m in got if m.get_type() == "COMMAND_ACK" and m.command == cmd]
+    assert len(acks) == 1, got
+    return acks[0], Counter(m.get_type() for m in got if m.get_type() != "COMMAND_ACK")
+
+
+ORIGIN_MESSAGES = ("GPS_GLOBAL_ORIGIN", "HOME_POSITION", "LOCAL_POSITION_NED")
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_no_origin_home_or_local_position_before_the_origin_even_on_request(autopilot: str):
+    """As ArduPilot before its EKF origin: MAV_CMD_REQUEST_MESSAGE of GPS_GLOBAL_ORIGIN,
+    HOME_POSITION or LOCAL_POSITION_NED and MAV_CMD_GET_HOME_POSITION are ACCEPTED and answered
+    with nothing, and HOME_POSITION is not streamed (10 Hz asked); from SIM_ORIGIN_DELAY on each
+    request gets its message and home streams."""
+    gcs = Client(autopilot=autopilot, params=(("SIM_ORIGIN_DELAY", 3.0),))
+    requests = [(512, 49.0), (512, 242.0), (512, 32.0), (410,)]
+    try:
+        gcs.step(1)
+        assert gcs.command(511, 242, 100_000) == 0
+        for req in requests:
+            result, got = _ask(gcs, *req)
+            assert result == 0 and not any(got[t] for t in ORIGIN_MESSAGES), (req, got)
+        gcs.run_for(2.0)  # to about 2 s
+        early = Counter(m.get_type() for m in gcs.recv())
+        assert not any(early[t] for t in ORIGIN_MESSAGES), early
+        assert early["ATTITUDE"] + early["HEARTBEAT"] > 0, early
+        gcs.run_for(1.1)  # past 3 s
+        answers = [_ask(gcs, *req) for req in requests]
+        assert [r for r, _ in answers] == [0, 0, 0, 0]
+        for (_, got), want in zip(answers, [*ORIGIN_MESSAGES, "HOME_POSITION"], strict=True):
+            assert got[want] >= 1, (want, got)
+        gcs.run_for(1.0)
+        assert Counter(m.get_type() for m in gcs.recv())["HOME_POSITION"] >= 8
+    finally:
+        gcs.close()
