@@ -34,18 +34,20 @@ def run(args: argparse.Namespace) -> int:
                               f"{sorted(known)})")  # fmt: skip
     ready_s = swarmrun.check_ready_timeout(args)
     bus = swarmrun.open_bus_for(swarm, args)
-    rec = sup = None
+    # its links' tlogs, once its vehicles are claimed (a second agent of one vehicle stops
+    # before: one line, no run directory)
+    rec = swarmrun.ClaimedRecording(swarm, args, bus=False)
+    sup = None
     try:
-        rec = swarmrun.start_recording(swarm, args, bus=False)  # its links' tlogs
         sup = swarmrun.build_supervisor(swarm, mission, args.vehicle, bus, args.law, args.topology,
-                                        on_link=rec.on_link if rec else None,
-                                        time_base=args.time_base, ready_timeout_s=ready_s,
-                                        command="agent")  # fmt: skip
+                                        on_link=rec.on_link, time_base=args.time_base,
+                                        ready_timeout_s=ready_s, command="agent")  # fmt: skip
+        rec.attach(sup)
         asyncio.run(swarmrun.fly(sup))
         if mission is not None and sup.is_coordinator:  # the leader's process: its recording
             print(swarmrun.phase_table(sup, mission))
     finally:
-        swarmrun.finish_recording(rec, None)
+        swarmrun.finish_recording(rec.rec, None)
         bus.close()  # type: ignore[attr-defined]
     if sup.failure is not None:  # it hosted the leader: it ran the mission
         raise sup.failure

@@ -41,19 +41,20 @@ def run(args: argparse.Namespace) -> int:
     ready_s = swarmrun.check_ready_timeout(args)
     hosted = swarmrun.parse_vehicles(swarm, args.vehicles)
     bus = swarmrun.open_bus_for(swarm, args)
-    rec = sup = None
+    rec = swarmrun.ClaimedRecording(swarm, args)  # starts once the vehicles are claimed
+    sup = None
     try:
-        rec = swarmrun.start_recording(swarm, args)
         sup = swarmrun.build_supervisor(
             swarm, mission, hosted, bus, args.law, args.topology, auto_takeoff=not args.no_takeoff,
-            on_link=rec.on_link if rec else None, time_base=args.time_base,
-            ready_timeout_s=ready_s, command="run",
+            on_link=rec.on_link, time_base=args.time_base, ready_timeout_s=ready_s,
+            command="run",
         )  # fmt: skip
+        rec.attach(sup)
         asyncio.run(swarmrun.fly(sup))
         if mission is not None:
             print(swarmrun.phase_table(sup, mission), flush=True)
     finally:
-        swarmrun.finish_recording(rec, sup)
+        swarmrun.finish_recording(rec.rec, sup)
         bus.close()  # type: ignore[attr-defined]
     if sup.failure is not None:
         raise sup.failure

@@ -105,6 +105,30 @@ def start_recording(swarm: SwarmConfig, args: argparse.Namespace, bus: bool = Tr
     return rec
 
 
+class ClaimedRecording:
+    """The run's recording (:func:`start_recording`), started only once the supervisor has
+    claimed its vehicles (its ``on_claimed``): a process that stops at its claim (a second
+    ``formup agent --vehicle 2``) creates no run directory and prints only its one line.
+    :meth:`on_link` is the links' ``LinkConfig.on_link`` (they open after the claim);
+    :attr:`rec` the :class:`~coordinator.record.rundir.RunRecording` (None: not started, or
+    ``--no-record``)."""
+
+    def __init__(self, swarm: SwarmConfig, args: argparse.Namespace, bus: bool = True) -> None:
+        self.swarm, self.args, self.bus = swarm, args, bus
+        self.rec: Any = None
+
+    def attach(self, supervisor: Any) -> None:
+        supervisor.on_claimed = self.start
+
+    def start(self) -> None:
+        if self.rec is None:
+            self.rec = start_recording(self.swarm, self.args, self.bus)
+
+    def on_link(self, link: object) -> None:
+        if self.rec is not None:
+            self.rec.on_link(link)
+
+
 def finish_recording(rec: Any, supervisor: object | None) -> None:
     """Close the run's recording (and write the supervisor's flight.npz/csv into it)."""
     if rec is None:

@@ -246,6 +246,10 @@ class Supervisor:
         #: ``--vehicles``); False: a vehicle claimed elsewhere stops this process
         self.host_free_only = host_free_only
         self.command = command
+        #: called (in a thread: it may block) once the claims are settled, before any port
+        #: opens: the command's recording starts there, so a process that stops at its claim
+        #: records nothing and prints only its one line
+        self.on_claimed: Callable[[], None] | None = None
         #: how long the coordinator waits for every agent (others may still wait for readiness)
         self.alive_timeout_s = alive_timeout_s or ready_timeout_s + 30.0
         #: why the mission stopped early (None: it did not), set by the executor
@@ -920,6 +924,8 @@ class Supervisor:
     async def run(self) -> None:
         """Fly until the steps are done (``exit_when_done``) or :meth:`stop`; then land all."""
         await self._claim()
+        if self.on_claimed is not None:
+            await asyncio.to_thread(self.on_claimed)
         self._resubscribe()
         self.bus.subscribe_commands(self._on_command)
         if self.is_coordinator:  # `formup cmd` and the API wait for this token
