@@ -352,6 +352,10 @@ class StateTracker:
             f["origin_status"] = str(exc)
             return False
         self._xf = xf
+        local = f.get("pos_local_ned_m")
+        if local is not None:  # origin_known implies a position: map the last one at once
+            f["pos_ned_m"] = xf.pos_to_swarm(*local)
+            f["vel_ned_mps"] = xf.vel_to_swarm(*f["vel_local_ned_mps"])
         n, e, d = xf.t_ned_m
         f["origin_known"] = True
         f["origin_status"] = f"origin {n:+.2f} m N {e:+.2f} m E {-d:+.2f} m up of the swarm's"

@@ -167,6 +167,9 @@ def write_swarm_files(
             f'autopilot = "{autopilot}"',
             f"initial_pos_ned_m = {_toml_value([float(c) for c in p])}",
             "hover_thrust = 0.5",
+            # vehiclesim's velocity is its true one (no EKF), as the offline runner's that these
+            # flights are compared with ("auto" would take px4's position derivative, 0.1 s late)
+            'velocity_source = "autopilot"',
         ]
     swarm = directory / f"swarm-{tag}.toml"
     swarm.write_text("\n".join(lines) + "\n")

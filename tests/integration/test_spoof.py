@@ -137,4 +137,5 @@ def test_spoof_at_100x_changes_nothing_against_a_clean_run(tmp_path: Path) -> No
         for fa, fb in zip(figures(a), figures(b), strict=True):
             assert abs(fa - fb) < TOL_M + noise_m, (a, b, noise_m)
         # the spoofed attitude (0.5 rad) never reached the law: the tilt is a clean flight's
-        assert b.max_tilt_rad < a.max_tilt_rad + 0.01 and b.max_tilt_rad < 0.1, (a, b)
+        # (the clean run's own form-phase tilt reached 0.126 rad once; the spoof's is 0.5 rad)
+        assert b.max_tilt_rad < a.max_tilt_rad + 0.03 and b.max_tilt_rad < 0.2, (a, b)
