@@ -28,8 +28,12 @@ layering: $(STAMP)
 tmux:
 	command -v tmux >/dev/null || (apt-get update -qq && apt-get install -y -qq tmux)
 
+# the real autopilots (marker sitl: PX4 and ArduPilot SITL flights, found in ../shared or through
+# FORMUP_PX4_SITL / FORMUP_ARDUPILOT_SITL) fly after the rest, alone on the machine: a lockstep SITL
+# and its coordinator starved by the other worker's flights gave one law B run 6 m of formation error
 pytest: $(STAMP) tmux
-	$(BIN)/python -m pytest -n 2 --dist loadgroup
+	$(BIN)/python -m pytest -n 2 --dist loadgroup -m "not sitl"
+	$(BIN)/python -m pytest -m sitl
 
 bench: $(STAMP)
 	$(BIN)/python -m bench
