@@ -587,7 +587,6 @@ class Autopilot:
             raise LinkTimeout(link.name, 0.0, "LOCAL_POSITION_NED before takeoff")
         z0 = -s.pos_ned_m[2]
         ts0 = s.t_position_s
-        z, w = z0, 0.0
         level = self.level_target(1.0)
         integral, t_prev = 0.0, ts0
         while True:
