@@ -37,7 +37,7 @@ from coordinator.errors import FormupError
 from coordinator.law import reference as ref_mod
 from coordinator.law.graph import Graph
 from coordinator.law.laws import InnerLoop, LawA, LawAGains, LawB, LawBGains, law_a_torque_feed
-from coordinator.law.metrics import centroid_errors, formation_errors, min_distances
+from coordinator.law.metrics import centroid_errors, formation_errors, min_distances, tilt_rad
 from coordinator.law.outer import OuterGains, thrust_norm, tilt_targets
 from vehiclesim import dynamics
 from vehiclesim.attitude import altitude_thrust
@@ -504,7 +504,7 @@ def metrics_of(traj: Trajectory) -> list[PhaseMetrics]:
     """:func:`phase_metrics` of a trajectory (paper horizontal axes; 3D distances)."""
     pos = traj.pos_ned_m
     e = traj.euler_rad
-    tilt = np.arccos(np.clip(np.cos(e[..., 0]) * np.cos(e[..., 1]), -1.0, 1.0))
+    tilt = tilt_rad(e)
     return phase_metrics(
         traj.t_s, pos, traj.ref_pos_m, traj.slots_m, traj.weights, traj.phases, tilt
     )
@@ -666,7 +666,7 @@ class MissionRun:
     def metrics(self) -> list[PhaseMetrics]:
         """Per-phase figures; phases are the steps that took time."""
         e = self.traj.euler_rad
-        tilt = np.arccos(np.clip(np.cos(e[..., 0]) * np.cos(e[..., 1]), -1.0, 1.0))
+        tilt = tilt_rad(e)
         return phase_metrics(
             self.traj.t_s,
             self.traj.pos_ned_m,

@@ -308,6 +308,7 @@ def phase_table(supervisor: object, mission: MissionConfig) -> str:
     import numpy as np
 
     from coordinator.law.frames import ned_to_paper
+    from coordinator.law.metrics import tilt_rad
     from coordinator.offline import format_table, phase_metrics
 
     rec = supervisor.recording  # type: ignore[attr-defined]
@@ -315,7 +316,7 @@ def phase_table(supervisor: object, mission: MissionConfig) -> str:
         return "(no recording: the mission clock never started)"
     pos = ned_to_paper(np.array(rec.pos_ned_m))
     eul = np.array(rec.euler_rad)
-    tilt = np.arccos(np.clip(np.cos(eul[..., 0]) * np.cos(eul[..., 1]), -1.0, 1.0))
+    tilt = tilt_rad(eul)
     ref = np.array(rec.ref_m)
     phases = [(label, t0, t1) for label, t0, t1, _ in supervisor.executor.timeline  # type: ignore[attr-defined]
               if np.isfinite(t0) and t1 - t0 > 0.5]  # fmt: skip

@@ -57,6 +57,13 @@ def centroid_errors(pos_m: ArrayLike, ref_pos_m: ArrayLike, weights: ArrayLike) 
     return np.linalg.norm(x_cm - ref, axis=-1)
 
 
+def tilt_rad(euler_rad: ArrayLike) -> FloatArray:
+    """Tilt of the body z axis from the vertical, ``arccos(cos(roll) cos(pitch))`` (ZYX Euler
+    angles ``(..., 3)`` -> ``(...)``, radians; yaw does not enter)."""
+    e = np.asarray(euler_rad, dtype=float)
+    return np.arccos(np.clip(np.cos(e[..., 0]) * np.cos(e[..., 1]), -1.0, 1.0))
+
+
 def min_distances(pos_m: ArrayLike) -> FloatArray:
     """Smallest distance between two vehicles, ``(...)`` for ``pos_m`` ``(..., N, D)``."""
     x = np.asarray(pos_m, dtype=float)

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from coordinator.law.frames import ned_to_paper
+from coordinator.law.metrics import tilt_rad
 from coordinator.record.rundata import RunData
 
 FIG_DPI = 110
@@ -37,7 +38,7 @@ def phase_table(d: RunData) -> str:
     if len(d.metrics_t_s) < 2 or not phases:
         return "(no mission phases in the recording)"
     pos_ned, eul = d.sampled()
-    tilt = np.arccos(np.clip(np.cos(eul[..., 0]) * np.cos(eul[..., 1]), -1.0, 1.0))
+    tilt = tilt_rad(eul)
     n = len(d.ids)
     with np.errstate(invalid="ignore"):
         metrics = phase_metrics(
@@ -125,7 +126,7 @@ def figures(d: RunData, out: Path) -> list[Path]:
         if not v.t_s:
             continue
         p, e = np.asarray(v.pos_ned_m), np.asarray(v.euler_rad)
-        tilt = np.degrees(np.arccos(np.clip(np.cos(e[:, 0]) * np.cos(e[:, 1]), -1, 1)))
+        tilt = np.degrees(tilt_rad(e))
         a1.plot(v.t_s, -p[:, 2], color=f"C{i % 10}", label=f"vehicle {vid}")
         a2.plot(v.t_s, tilt, color=f"C{i % 10}")
     a1.set_ylabel("altitude (m)")
