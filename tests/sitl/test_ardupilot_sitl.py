@@ -8,11 +8,13 @@ temporary run directory, one SITL flight at a time in the suite (``xdist_group("
 and the instances are always stopped.
 
 What it checks: ``formup run`` started at once after ``start.sh`` prints, per vehicle, what it
-waits for (EKF origin, position, pre-arm checks), becomes ready tens of seconds after boot
-(~40 s here), then arms, takes off and flies a shortened paper mission (form, ramp, hold) with
+waits for (EKF origin, position, pre-arm checks), becomes ready tens of seconds of the SITL's
+time after boot (~40 s here), then arms, takes off and flies a shortened paper mission (form, ramp, hold) with
 law A, lands every vehicle and exits 0; the per-phase figures are asserted with bounds that
 hold for ArduPilot's own attitude loop (its lag makes the formation worse than on vehiclesim:
-see the module's ``BOUNDS``).
+see the module's ``BOUNDS``). The SITL runs ``SPEEDUP`` times faster than real time and formup
+flies it on the vehicles' clock, so the flight takes about 40 s of wall time (120 s at 1x); at
+3x the figures were those of 1x within run-to-run variation (hold 12 / 9 cm, against 15 / 9).
 """
 
 from __future__ import annotations
@@ -51,16 +53,23 @@ STEPS = (
 #: closest pair 0.77-0.80 m after the form phase; bounds about twice that
 BOUNDS = {"1 form": (0.6, 0.5), "2 track ramp": (0.6, 0.6), "3 hold": (0.35, 0.3)}
 MIN_PAIR_M = 0.3
-#: how far (s) the SITL's start-up may be from vehiclesim's model of it
+#: how far (s of the SITL's own time) its start-up may be from vehiclesim's model of it
 START_UP_TOLERANCE_S = 12.0
+#: the SITL runs this many times faster than real time (``SPEEDUP``) and formup flies it on the
+#: vehicles' own clock (``--time-base vehicle``): the law, the mission and its figures are in the
+#: SITL's time, only the readiness wait and the links' timeouts are wall time
+SPEEDUP = 3
 
 
 def _start_up_s(out: str, k: int) -> tuple[float, float]:
-    """(pre-arm bit on, ready) in seconds of formup's readiness wait for vehicle ``k``: the
-    first progress line that no longer lists the pre-arm checks, and "ready after"."""
+    """(pre-arm bit on, ready) in wall seconds of formup's readiness wait for vehicle ``k``: the
+    first progress line after the last one that lists the pre-arm checks (the bit may flicker on
+    while the checks start), and "ready after"."""
     ready = float(re.search(rf"vehicle {k}: ready after (\d+) s", out)[1])  # type: ignore[index]
     rx = re.compile(rf"vehicle {k}: waiting for (?P<w>.*) \((?P<t>\d+) s of")
-    later = [float(m["t"]) for m in rx.finditer(out) if "pre-arm" not in m["w"]]
+    lines = [(float(m["t"]), "pre-arm" in m["w"]) for m in rx.finditer(out)]
+    last = max((i for i, (_, pre) in enumerate(lines) if pre), default=-1)
+    later = [t for t, _ in lines[last + 1 :]]
     return (later[0] if later else ready), ready
 
 
@@ -95,7 +104,7 @@ def test_formup_waits_for_ardupilot_sitl_after_boot_then_flies(tmp_path: Path) -
     zport = free_tcp_port()
     zenoh = write_zenoh_config(tmp_path / "zenoh.json5", "peer", [f"tcp/127.0.0.1:{zport}"], [])
     run_dir = tmp_path / "sitl"
-    env = dict(os.environ, UDP_BASE=str(UDP_BASE), PYTHONUNBUFFERED="1")
+    env = dict(os.environ, UDP_BASE=str(UDP_BASE), SPEEDUP=str(SPEEDUP), PYTHONUNBUFFERED="1")
     subprocess.run([str(sitl / "start.sh"), "3", str(run_dir)], env=env, check=True,
                    capture_output=True, timeout=60)  # fmt: skip
     t_boot = time.monotonic()
@@ -103,7 +112,7 @@ def test_formup_waits_for_ardupilot_sitl_after_boot_then_flies(tmp_path: Path) -
     try:
         co = subprocess.Popen(
             [sys.executable, "-m", "coordinator", "run", "--swarm", str(swarm), "--mission",
-             str(mission), "--zenoh", str(zenoh)],
+             str(mission), "--zenoh", str(zenoh), "--time-base", "vehicle"],
             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         )  # fmt: skip
         out, _ = co.communicate(timeout=360)
@@ -120,15 +129,15 @@ def test_formup_waits_for_ardupilot_sitl_after_boot_then_flies(tmp_path: Path) -
     assert "Traceback" not in out and "ExceptionGroup" not in out
     ready = [int(s) for s in re.findall(r"vehicle \d: ready after (\d+) s", out)]
     print(f"ready after {ready} s")
-    assert len(ready) == 3 and all(10 <= r <= 85 for r in ready), out[:3000]
+    assert len(ready) == 3 and all(10 <= r * SPEEDUP <= 85 for r in ready), out[:3000]
     model = ARDUPILOT_SITL_START_UP
     for k in (1, 2, 3):
         assert re.search(rf"vehicle {k}: waiting for EKF origin \(no LOCAL_POSITION_NED yet\)",
                          out), out[:3000]  # fmt: skip
         assert f"vehicle {k}: landed" in out, out[-3000:]
-        prearm_s, ready_s = _start_up_s(out, k)
+        prearm_s, ready_s = (SPEEDUP * t for t in _start_up_s(out, k))
         print(f"vehicle {k}: pre-arm bit after {prearm_s:.0f} s, LOCAL_POSITION_NED (ready) "
-              f"after {ready_s:.0f} s of the wait; vehiclesim's model {model}")  # fmt: skip
+              f"after {ready_s:.0f} s (SITL time); vehiclesim's model {model}")  # fmt: skip
         assert abs(prearm_s - model["SIM_PREARM_DELAY"]) < START_UP_TOLERANCE_S
         assert abs(ready_s - model["SIM_ORIGIN_DELAY"]) < START_UP_TOLERANCE_S
     rows = {r.label: r for r in parse_phase_table(out)}
