@@ -9,12 +9,13 @@ and the instances are always stopped.
 
 What it checks: ``formup run`` started at once after ``start.sh`` prints, per vehicle, what it
 waits for (EKF origin, position, pre-arm checks), becomes ready tens of seconds of the SITL's
-time after boot (~40 s here), then arms, takes off and flies a shortened paper mission (form, ramp, hold) with
-law A, lands every vehicle and exits 0; the per-phase figures are asserted with bounds that
-hold for ArduPilot's own attitude loop (its lag makes the formation worse than on vehiclesim:
-see the module's ``BOUNDS``). The SITL runs ``SPEEDUP`` times faster than real time and formup
-flies it on the vehicles' clock, so the flight takes about 40 s of wall time (120 s at 1x); at
-3x the figures were those of 1x within run-to-run variation (hold 12 / 9 cm, against 15 / 9).
+time after boot (~40 s here), then arms, takes off and flies a shortened paper mission (form,
+ramp, hold) with law A, lands every vehicle and exits 0; the per-phase figures are asserted
+with bounds that hold for ArduPilot's own attitude loop (its lag makes the formation worse than
+on vehiclesim: see the module's ``BOUNDS``). The SITL runs ``SPEEDUP`` times faster than real
+time and formup flies it on the vehicles' clock, so the flight takes about 40 s of wall time
+(120 s at 1x); at 3x the figures were those of 1x within run-to-run variation (hold 12 / 9 cm,
+against 15 / 9).
 """
 
 from __future__ import annotations
