@@ -26,6 +26,11 @@ KEY = bytes.fromhex("3a" * 32)
 
 pytestmark = [pytest.mark.sitl, pytest.mark.xdist_group("sitl")]
 
+#: ArduCopter SITL runs this many times faster than real time (``SPEEDUP``): its start-up (EKF
+#: origin ~18 s, ready ~40 s of its own time) then takes a third of the wall time; every figure
+#: the tests read is counted on its own clock
+ARDUPILOT_SPEEDUP = 3
+
 
 def _find(env: str, name: str) -> Path | None:
     candidates = (
@@ -48,6 +53,7 @@ def _sitl(kind: str, run_dir: Path) -> Iterator[str]:
     env = dict(os.environ)
     if kind == "ardupilot":
         env["UDP_BASE"] = "14540"  # SERIAL1 -> udpin:127.0.0.1:14540 (not SERIAL0: USB-like)
+        env["SPEEDUP"] = str(ARDUPILOT_SPEEDUP)
     subprocess.run([str(path / "start.sh"), "1", str(run_dir)], check=True, env=env,
                    capture_output=True, timeout=60)  # fmt: skip
     try:
