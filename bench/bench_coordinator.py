@@ -765,9 +765,9 @@ def run_swarm(
 ) -> RunResult:
     """Bring up ``n`` simulated vehicles and the coordinator; measure one window (see module);
     ``burst``: vehiclesim's ``--burst-telemetry``."""
-    from coordinator import config
     from coordinator.bus.session import open_bus
     from coordinator.commands import swarmrun
+    from coordinator.mission import file as mission_file
 
     graph = "complete" if n <= 10 else "cycle"
     res = RunResult(n, parked=parked, burst=burst, graph=graph)
@@ -784,7 +784,7 @@ def run_swarm(
                 ports = _free_udp_block(2 * n)
                 remote_base, bind_base = ports, ports + n
                 mission_path, positions = write_swarm(d, n, remote_base, graph)
-                mission = config.load_mission(mission_path)  # before the simulator: fail fast
+                mission = mission_file.load_mission(mission_path)  # before the simulator: fail fast
                 sim = start_sim(n, remote_base, bind_base, positions, err, burst)
                 endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
                 bus = open_bus(LOOPBACK, mission.swarm.name, listen=[endpoint], connect=[])

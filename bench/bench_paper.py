@@ -16,15 +16,16 @@ import time
 
 import numpy as np
 
-from coordinator import config, offline
+from coordinator import offline
 from coordinator.law.laws import LawB
+from coordinator.mission import file as mission_file
 from vehiclesim import dynamics
 from vehiclesim.params import InnerLoopGains, VehicleParams
 
 
 def _paper_speed(law: str, repeats: int = 3, duration_s: float = 60.0) -> tuple[float, float]:
     """(wall, CPU) simulated seconds per second, medians."""
-    mission = config.load_default_mission()
+    mission = mission_file.load_default_mission()
     wall, cpu = [], []
     for _ in range(repeats):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -36,7 +37,7 @@ def _paper_speed(law: str, repeats: int = 3, duration_s: float = 60.0) -> tuple[
 
 def _physics_ceiling(repeats: int = 3, steps: int = 5000) -> float:
     """Simulated s per wall s of the 3-vehicle physics alone at 250 Hz (no law, no inner loop)."""
-    state = dynamics.initial_state(config.load_default_mission().swarm.initial_pos_ned_m())
+    state = dynamics.initial_state(mission_file.load_default_mission().swarm.initial_pos_ned_m())
     stepper, params = dynamics.stepper(3), VehicleParams()
     thrust, tau = np.full(3, params.g_mps2), np.zeros((3, 3))
     speeds = []
@@ -49,7 +50,7 @@ def _physics_ceiling(repeats: int = 3, steps: int = 5000) -> float:
 
 
 def _batch_speed(n_scen: int = 333, duration_s: float = 4.0, repeats: int = 3) -> float:
-    mission = config.load_default_mission()
+    mission = mission_file.load_default_mission()
     sw = mission.swarm
     rng = np.random.default_rng(0)
     starts = np.repeat(sw.initial_pos_ned_m()[None], n_scen, axis=0)
@@ -73,7 +74,7 @@ def _batch_speed(n_scen: int = 333, duration_s: float = 4.0, repeats: int = 3) -
 
 def _loop_baseline(n_vehicles: int = 999, ticks: int = 4) -> float:
     """Per-vehicle loop: each vehicle's law, inner loop and dynamics step called one by one."""
-    mission = config.load_default_mission()
+    mission = mission_file.load_default_mission()
     sw = mission.swarm
     graph = sw.build_graph()
     law = LawB(graph, sw.build_formation(), sw.law.b)

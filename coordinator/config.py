@@ -1,9 +1,9 @@
-"""Swarm and mission files (TOML), validated once into frozen dataclasses.
+"""Swarm files (TOML), validated once into frozen dataclasses.
 
 Every problem is a :class:`~coordinator.errors.ConfigError` ``(path, field, reason)`` whose ``str``
-is one line: the file, the dotted field (``graph.kind``, ``vehicle[1].connection``,
-``step[2].reference.period_s``; array indices 0-based) and what is wrong. An unknown key is an
-error, never a silent default.
+is one line: the file, the dotted field (``graph.kind``, ``vehicle[1].connection``; array indices
+0-based) and what is wrong (:mod:`coordinator.tomlread`). An unknown key is an error, never a
+silent default.
 
 Swarm file::
 
@@ -12,13 +12,14 @@ Swarm file::
     rate_hz = 50                # law rate (default 50)
     time_base = "wall"          # "vehicle": law, references, mission on the vehicles' clock
                                 # (coordinator.runtime.vehicleclock); "wall" (default)
-    [graph]                     # kind: chain | directed_cycle | cycle | complete | star | edges
+    [graph]                     # kind: chain | directed_cycle | cycle | complete | star |
+                                # directed_star | edges
     kind = "directed_cycle"
     leader = 1                  # 1-based vehicle id (default 1)
     # edges = [[1, 2], [2, 3]]  # kind = "edges": pairs (i, j) "i receives from j", 1-based ids
     # directed = true           # kind = "edges" only (default true)
     [formation]
-    shape = "triangle"          # triangle | line | v | polygon | circle | grid
+    shape = "triangle"          # triangle | line | v | polygon | circle | grid (SHAPES)
     size_m = 1.0
     rotation_deg = 0.0
     [law]
@@ -53,22 +54,7 @@ Swarm file::
                                 # of its position, coordinator.link.posvel) | "auto" (default:
                                 # the autopilot profile's, VELOCITY_SOURCE_DEFAULTS)
 
-Mission file::
-
-    name = "paper"
-    swarm = "../swarms/paper-triangle.toml"   # relative to this file
-    [overrides]
-    law = "B"
-    [[step]]                    # see coordinator/mission/file.py for every step kind
-    kind = "form"               # arm | takeoff | form | topology | law | leader | hold | move |
-    duration_s = 20             # track | wait | land | disarm
-    centroid_m = [0.0, 0.0]     # form only (default [0, 0])
-    [[step]]
-    kind = "track"
-    duration_s = 10
-    [step.reference]            # constant | ramp | sinusoid | circle | waypoints | piecewise
-    kind = "ramp"
-    end_m = [3.0, 0.0]          # start_m defaults to the previous point, duration_s to the step's
+Mission files are :mod:`coordinator.mission.file`'s (they name a swarm file).
 
 References are in the paper's horizontal axes (x north, y east), metres.
 
@@ -88,10 +74,8 @@ any free port) is exempt. Connection strings are compared with the scheme in low
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -100,20 +84,21 @@ import numpy as np
 from coordinator.errors import ConfigError, FormupError, GainError
 from coordinator.law import formation as formation_mod
 from coordinator.law import graph as graph_mod
-from coordinator.law import reference as ref_mod
 from coordinator.law.laws import LawAGains, LawBGains, profile_gains
+from coordinator.tomlread import Table, read_toml
 
-GRAPH_KINDS = ("chain", "directed_cycle", "cycle", "complete", "star", "edges")
-SHAPES = ("triangle", "line", "v", "polygon", "circle", "grid")
+#: the vocabularies of swarm and mission files, each defined once: a graph kind is the law's
+#: (:data:`coordinator.law.graph.KINDS`) or "edges" (the file's own pairs: the law's "custom");
+#: a shape the law's (:data:`coordinator.law.formation.SHAPES`, which names the paper's triangle
+#: and the V by their function names too)
+GRAPH_KINDS = (*(k for k in graph_mod.KINDS if k != "custom"), "edges")
+SHAPES = formation_mod.SHAPES
 AUTOPILOTS = ("auto", "px4", "ardupilot")
 LAW_KINDS = ("A", "B")
 #: ``velocity_source = "auto"`` per autopilot profile: PX4's EKF velocity disagrees with its own
 #: position's derivative by 0.1-0.5 m/s for tens of seconds (measured on PX4 SITL, issue 13), so
 #: a px4 vehicle damps on its position's derivative; the others on the autopilot's velocity
 VELOCITY_SOURCE_DEFAULTS = {"px4": "position", "ardupilot": "autopilot", "auto": "autopilot"}
-
-_REQUIRED = object()
-
 
 # ---------------------------------------------------------------------------------------------
 # dataclasses
@@ -241,170 +226,11 @@ class SwarmConfig:
         return np.array([v.initial_pos_ned_m for v in self.vehicles], dtype=float)
 
 
-@dataclass(frozen=True)
-class ReferenceSpec:
-    """A reference table as read: ``kind`` and its fields (see coordinator.mission.references)."""
-
-    kind: str
-    params: tuple[tuple[str, Any], ...]
-
-
-@dataclass(frozen=True)
-class MissionConfig:
-    """A validated mission file, with its swarm loaded (and overrides applied).
-
-    ``steps`` are :mod:`coordinator.mission.steps` steps (``step_origin[i]``: the index of the
-    ``[[step]]`` table step i came from); ``reference`` and ``phase_list`` are the nominal
-    schedule (:func:`coordinator.mission.file.nominal_timeline`: untimed steps take no time).
-    """
-
-    path: str
-    name: str
-    swarm: SwarmConfig
-    steps: tuple[Any, ...]
-    reference: ref_mod.Reference = field(repr=False)
-    phase_list: tuple[tuple[str, float, float], ...] = ()
-    step_origin: tuple[int, ...] = ()
-
-    @property
-    def duration_s(self) -> float:
-        return float(self.phase_list[-1][2]) if self.phase_list else 0.0
-
-    def phases(self) -> list[tuple[str, float, float]]:
-        """``(label, t_start_s, t_end_s)`` of each timed step, e.g. ``("2 track ramp", 20, 30)``."""
-        return list(self.phase_list)
-
-
 # ---------------------------------------------------------------------------------------------
-# a checked reader over one TOML table
+# gains tables
 
 
-def _type_name(v: object) -> str:
-    return {bool: "a boolean", str: "a string", int: "an integer", float: "a number"}.get(
-        type(v), "a table" if isinstance(v, dict) else "an array" if isinstance(v, list) else "?"
-    )
-
-
-class Table:
-    """Reads keys from one table, recording the field path; :meth:`done` rejects leftovers."""
-
-    def __init__(self, data: Any, path: str, prefix: str = "") -> None:
-        self.path = path
-        self.prefix = prefix
-        if not isinstance(data, dict):
-            raise self.error("", f"expected a table, got {_type_name(data)}")
-        self.data: dict[str, Any] = data
-        self.used: set[str] = set()
-
-    def name(self, key: str) -> str:
-        if not key:
-            return self.prefix or "(top level)"
-        return f"{self.prefix}.{key}" if self.prefix else key
-
-    def error(self, key: str, reason: str) -> ConfigError:
-        return ConfigError(self.path, self.name(key), reason)
-
-    def has(self, key: str) -> bool:
-        return key in self.data
-
-    def raw(self, key: str, default: Any = _REQUIRED) -> Any:
-        self.used.add(key)
-        if key not in self.data:
-            if default is _REQUIRED:
-                raise self.error(key, "required key is missing")
-            return default
-        return self.data[key]
-
-    def str(self, key: str, default: Any = _REQUIRED, choices: tuple[str, ...] = ()) -> str:
-        v = self.raw(key, default)
-        if not isinstance(v, str):
-            raise self.error(key, f"expected a string, got {_type_name(v)} {v!r}")
-        if choices and v not in choices:
-            raise self.error(key, f"{v!r} is not one of {', '.join(choices)}")
-        return v
-
-    def num(
-        self,
-        key: str,
-        default: Any = _REQUIRED,
-        *,
-        positive: bool = False,
-        min_value: float | None = None,
-        max_value: float | None = None,
-    ) -> float:
-        v = self.raw(key, default)
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise self.error(key, f"expected a finite number, got {_type_name(v)} {v!r}")
-        v = float(v)
-        if positive and not v > 0:
-            raise self.error(key, f"must be positive, got {v:g}")
-        if min_value is not None and v < min_value:
-            raise self.error(key, f"must be >= {min_value:g}, got {v:g}")
-        if max_value is not None and v > max_value:
-            raise self.error(key, f"must be <= {max_value:g}, got {v:g}")
-        return v
-
-    def int(self, key: str, default: Any = _REQUIRED, *, min_value: int | None = None) -> int:
-        v = self.raw(key, default)
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise self.error(key, f"expected an integer, got {_type_name(v)} {v!r}")
-        if min_value is not None and v < min_value:
-            raise self.error(key, f"must be >= {min_value}, got {v}")
-        return v
-
-    def bool(self, key: str, default: Any = _REQUIRED) -> bool:
-        v = self.raw(key, default)
-        if not isinstance(v, bool):
-            raise self.error(key, f"expected true or false, got {_type_name(v)} {v!r}")
-        return v
-
-    def vec(self, key: str, n: int, default: Any = _REQUIRED) -> tuple[float, ...]:
-        v = self.raw(key, default)
-        if (
-            not isinstance(v, list | tuple)
-            or len(v) != n
-            or not all(
-                isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-                for x in v
-            )
-        ):
-            raise self.error(key, f"expected an array of {n} finite numbers, got {v!r}")
-        return tuple(float(x) for x in v)
-
-    def table(self, key: str, default: Any = _REQUIRED) -> Table:
-        v = self.raw(key, default)
-        return Table(v, self.path, self.name(key))
-
-    def tables(self, key: str) -> list[Table]:
-        v = self.raw(key, [])
-        if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
-            raise self.error(key, f"expected an array of tables ([[{key}]]), got {_type_name(v)}")
-        return [Table(x, self.path, f"{self.name(key)}[{k}]") for k, x in enumerate(v)]
-
-    def done(self) -> None:
-        extra = sorted(set(self.data) - self.used)
-        if extra:
-            known = ", ".join(sorted(self.used)) or "none"
-            raise self.error(extra[0], f"unknown key (known keys here: {known})")
-
-
-_Table = Table
-
-
-def _read_toml(path: Path) -> dict[str, Any]:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(str(path), "(file)", "no such file") from None
-    except OSError as exc:
-        raise ConfigError(str(path), "(file)", f"cannot read: {exc.strerror or exc}") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(path), "(syntax)", f"invalid TOML: {exc}") from None
-
-
-def _gains(t: _Table, cls: type, validate: Callable[[Any], None], base: Any = None) -> Any:
+def _gains(t: Table, cls: type, validate: Callable[[Any], None], base: Any = None) -> Any:
     base = cls() if base is None else base
     kwargs = {f.name: t.num(f.name, getattr(base, f.name), positive=True) for f in fields(cls)}
     t.done()
@@ -478,7 +304,7 @@ def _signing_key(vt: Table, base_dir: Path | None) -> bytes | None:
 
 def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None) -> SwarmConfig:
     """Validate a parsed swarm table; ``base_dir`` resolves relative paths (zenoh config)."""
-    top = _Table(dict(data), path)
+    top = Table(dict(data), path)
     name = top.str("name")
     altitude_m = top.num("altitude_m", positive=True)
     rate_hz = top.num("rate_hz", 50.0, positive=True, max_value=1000.0)
@@ -644,7 +470,7 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
     return swarm
 
 
-def _parse_frame(t: _Table) -> FrameConfig:
+def _parse_frame(t: Table) -> FrameConfig:
     """The ``[frame]`` table (see the module docstring)."""
     from coordinator.law import geodesy
 
@@ -698,56 +524,4 @@ def check_swarm(swarm: SwarmConfig, graph_kind: str | None = None) -> None:
 def load_swarm(path: str | Path) -> SwarmConfig:
     """Read and validate a swarm file."""
     p = Path(path)
-    return parse_swarm(_read_toml(p), str(p), p.parent)
-
-
-# ---------------------------------------------------------------------------------------------
-# mission
-
-
-def build_reference(spec: ReferenceSpec, start_m: Any = (0.0, 0.0)) -> ref_mod.Reference:
-    """The :mod:`coordinator.law.reference` object of a reference spec
-    (:func:`coordinator.mission.references.reference_from_spec`)."""
-    from coordinator.mission.references import reference_from_spec
-
-    return reference_from_spec((("kind", spec.kind), *spec.params), start_m)
-
-
-def parse_mission(
-    data: Mapping[str, Any],
-    path: str,
-    base_dir: Path | None = None,
-    swarm_loader: Callable[[str], SwarmConfig] | None = None,
-) -> MissionConfig:
-    """Validate a parsed mission table (:func:`coordinator.mission.file.parse_mission`)."""
-    from coordinator.mission import file
-
-    return file.parse_mission(data, path, base_dir, swarm_loader)
-
-
-def load_mission(path: str | Path) -> MissionConfig:
-    """Read and validate a mission file and the swarm file it names."""
-    p = Path(path)
-    return parse_mission(_read_toml(p), str(p), p.parent)
-
-
-def load_default_mission() -> MissionConfig:
-    """The embedded paper mission (``coordinator/data/paper.toml`` and its swarm)."""
-    pkg = resources.files("coordinator.data")
-
-    def swarm_loader(rel: str) -> SwarmConfig:
-        res = pkg / rel
-        data = tomllib.loads(res.read_text(encoding="utf-8"))
-        return parse_swarm(data, f"<formup>/data/{rel}", None)
-
-    data = tomllib.loads((pkg / "paper.toml").read_text(encoding="utf-8"))
-    return parse_mission(data, "<formup>/data/paper.toml", None, swarm_loader)
-
-
-def load(path: str | Path) -> MissionConfig | SwarmConfig:
-    """A mission file (has ``[[step]]``/``swarm``) or a swarm file, by its content."""
-    p = Path(path)
-    data = _read_toml(p)
-    if "swarm" in data or "step" in data:
-        return parse_mission(data, str(p), p.parent)
-    return parse_swarm(data, str(p), p.parent)
+    return parse_swarm(read_toml(p), str(p), p.parent)

@@ -32,13 +32,13 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from coordinator.config import MissionConfig
 from coordinator.errors import FormupError
 from coordinator.law import reference as ref_mod
 from coordinator.law.graph import Graph
 from coordinator.law.laws import InnerLoop, LawA, LawAGains, LawB, LawBGains, law_a_torque_feed
 from coordinator.law.metrics import centroid_errors, formation_errors, min_distances, tilt_rad
 from coordinator.law.outer import OuterGains, thrust_norm, tilt_targets
+from coordinator.mission.file import MissionConfig
 from vehiclesim import dynamics
 from vehiclesim.attitude import altitude_thrust
 from vehiclesim.params import InnerLoopGains, VehicleParams

@@ -8,19 +8,20 @@ import pytest
 
 from coordinator import config
 from coordinator.errors import ConfigError
+from coordinator.mission import file as mission_file
 
 ROOT = Path(__file__).resolve().parents[1]
 SWARM = (ROOT / "configs/swarms/paper-triangle.toml").read_text()
 
 
 def test_shipped_files_load() -> None:
-    m = config.load_mission(ROOT / "configs/missions/paper.toml")
+    m = mission_file.load_mission(ROOT / "configs/missions/paper.toml")
     assert m.swarm.n == 3 and m.swarm.graph.kind == "directed_cycle"
     assert [s.kind for s in m.steps] == ["track", "track", "hold", "track", "track"]
     assert [p[0] for p in m.phases()][:3] == ["1 form", "2 track ramp", "3 hold"]
     assert all(dp < 1e-12 and dv < 1e-12 for _, dp, dv in m.reference.jumps())
     assert m.swarm.build_graph().neighbours == ((1,), (2,), (0,))  # 1<-2, 2<-3, 3<-1
-    d = config.load_default_mission()
+    d = mission_file.load_default_mission()
     assert d.duration_s == m.duration_s and d.swarm.vehicles == m.swarm.vehicles
     for name in ("paper-chain", "ten-random"):
         assert config.load_swarm(ROOT / f"configs/swarms/{name}.toml").n in (3, 10)
@@ -129,7 +130,7 @@ def _mission_error(tmp_path: Path, body: str) -> ConfigError:
     p = tmp_path / "m.toml"
     p.write_text('name = "m"\nswarm = "s.toml"\n' + body)
     with pytest.raises(ConfigError) as exc:
-        config.load_mission(p)
+        mission_file.load_mission(p)
     assert str(exc.value).startswith(f"{p}: {exc.value.field}: ")
     return exc.value
 
@@ -172,7 +173,7 @@ def test_missing_swarm_file(tmp_path: Path) -> None:
     p = tmp_path / "m.toml"
     p.write_text('name = "m"\nswarm = "absent.toml"\n[[step]]\nkind = "hold"\nduration_s = 1\n')
     with pytest.raises(ConfigError, match=r"m.toml: swarm: no such swarm file"):
-        config.load_mission(p)
+        mission_file.load_mission(p)
 
 
 def test_override_and_ramp_default_start(tmp_path: Path) -> None:
@@ -184,7 +185,7 @@ def test_override_and_ramp_default_start(tmp_path: Path) -> None:
         '[[step]]\nkind = "track"\nduration_s = 4\n[step.reference]\nkind = "ramp"\n'
         "end_m = [3, 2]\n"
     )
-    m = config.load_mission(p)
+    m = mission_file.load_mission(p)
     assert m.swarm.law.kind == "B"
     assert list(m.reference.sample(2.0).pos_m) == [1.0, 2.0]
     assert list(m.reference.sample(6.0).pos_m) == [3.0, 2.0]

@@ -14,6 +14,7 @@ from coordinator import config, offline
 from coordinator.law import formation as F
 from coordinator.law import graph as G
 from coordinator.law import reference as R
+from coordinator.mission import file as mission_file
 from vehiclesim import dynamics
 from vehiclesim.attitude import attitude_torque
 from vehiclesim.params import InnerLoopGains
@@ -24,7 +25,9 @@ MISSION = ROOT / "configs/missions/paper.toml"
 
 @cache
 def _run(law: str, topology: str, inner: str = "split") -> offline.Trajectory:
-    traj = offline.simulate(config.load_mission(MISSION), law=law, topology=topology, inner=inner)
+    traj = offline.simulate(
+        mission_file.load_mission(MISSION), law=law, topology=topology, inner=inner
+    )
     assert traj is not None
     return traj
 
@@ -88,7 +91,7 @@ def test_split_and_torque_forms_agree() -> None:
     thrust at 50 Hz instead of 250 Hz. On the paper's 1-2 m manoeuvres that bounds the position
     difference to a few centimetres: we assert 5 cm, and that the torque form forms just as fast.
     """
-    mission = config.load_mission(MISSION)
+    mission = mission_file.load_mission(MISSION)
     split = offline.simulate(mission, law="A", inner="split", duration_s=40.0)
     torque = offline.simulate(mission, law="A", inner="torque", duration_s=40.0)
     assert split is not None and torque is not None

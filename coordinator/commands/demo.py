@@ -161,25 +161,6 @@ class SupervisorThread(threading.Thread):
             self.loop.call_soon_threadsafe(self.supervisor.stop)
 
 
-def dashboard_endpoints(zenoh_path: object, args: argparse.Namespace) -> list[str]:
-    """Where the dashboard's session connects: the endpoints the supervisor's session listens
-    on, then those it connects to (command-line overrides first, else the config file's)."""
-    from coordinator.bus.session import load_config
-
-    cfg = load_config(
-        str(zenoh_path), mode=getattr(args, "zenoh_mode", None),
-        listen=getattr(args, "listen", None), connect=getattr(args, "connect", None),
-    )  # fmt: skip
-    out: list[str] = []
-    for key in ("listen/endpoints", "connect/endpoints"):
-        value = json.loads(cfg.get_json(key))
-        if isinstance(value, dict):  # per-mode endpoints: {router: [...], peer: [...], ...}
-            mode = json.loads(cfg.get_json("mode"))
-            value = value.get(mode, [])
-        out += [str(e) for e in value if str(e) not in out]
-    return out
-
-
 def _worse(a: float, b: float) -> float:
     """The larger of ``a`` and ``b``, NaN meaning "none yet"."""
     return b if not a >= b else a
@@ -239,7 +220,7 @@ def run_with_dashboard(sup: Any, swarm: Any, args: argparse.Namespace, zenoh_pat
     worker = SupervisorThread(sup)
     dash_bus = open_bus(
         str(zenoh_path), swarm.name, mode=getattr(args, "zenoh_mode", None), listen=[],
-        connect=dashboard_endpoints(zenoh_path, args),
+        connect=swarmrun.dashboard_endpoints(zenoh_path, args),
     )  # fmt: skip
     tag = f"demo{os.getpid()}"
     source = BusSource(dash_bus, agent_id=tag)
@@ -281,11 +262,11 @@ def run_with_dashboard(sup: Any, swarm: Any, args: argparse.Namespace, zenoh_pat
 
 
 def _load(args: argparse.Namespace) -> tuple[Any, Any]:
-    from coordinator import config
+    from coordinator.mission import file as mission_file
 
     swarm, mission = swarmrun.load_swarm_and_mission(args.swarm, args.mission)
     if mission is None:
-        mission = config.load_default_mission()
+        mission = mission_file.load_default_mission()
         if not args.swarm:
             swarm = mission.swarm
     return swarm, mission

@@ -35,12 +35,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 async def _run(args: argparse.Namespace) -> int:
-    from coordinator import config
     from coordinator.errors import exit_code
+    from coordinator.mission import file as mission_file
     from coordinator.mission import steps as steps_mod
     from coordinator.mission.api import StepFailedError, StepRejected, StepTimeout, Swarm
 
-    mission = config.load_mission(args.file)
+    mission = mission_file.load_mission(args.file)
     swarm_cfg = mission.swarm
     commands = swarmrun.mission_commands(mission)
     steps = [steps_mod.from_command(c, a) for c, a in commands]

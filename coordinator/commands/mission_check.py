@@ -20,11 +20,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_check(path: str) -> int:
     """Validate and fly ``path`` offline; print the timeline and the figures. Exit code."""
-    from coordinator import config, offline
+    from coordinator import offline
     from coordinator.errors import FormupError
+    from coordinator.mission import file as mission_file
 
     try:
-        mission = config.load_mission(path)
+        mission = mission_file.load_mission(path)
     except FormupError as exc:
         print(f"formup mission check: {exc}", file=sys.stderr)
         return 2

@@ -34,11 +34,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from coordinator import config, offline
     from coordinator.errors import ConfigError
+    from coordinator.mission import file as mission_file
 
     if args.file is None:
-        mission = config.load_default_mission()
+        mission = mission_file.load_default_mission()
     else:
-        loaded = config.load(args.file)
+        loaded = mission_file.load(args.file)
         if isinstance(loaded, config.SwarmConfig):
             raise ConfigError(
                 args.file,

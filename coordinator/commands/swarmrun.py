@@ -15,7 +15,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from coordinator.config import MissionConfig, SwarmConfig
+from coordinator.config import SwarmConfig
+from coordinator.mission.file import MissionConfig
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -84,13 +85,33 @@ def add_record_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-record", action="store_true", help="record nothing")
 
 
+def dashboard_endpoints(zenoh_path: object, args: argparse.Namespace) -> list[str]:
+    """Where the dashboard's session connects: the endpoints the supervisor's session listens
+    on, then those it connects to (command-line overrides first, else the config file's)."""
+    import json
+
+    from coordinator.bus.session import load_config
+
+    cfg = load_config(
+        str(zenoh_path), mode=getattr(args, "zenoh_mode", None),
+        listen=getattr(args, "listen", None), connect=getattr(args, "connect", None),
+    )  # fmt: skip
+    out: list[str] = []
+    for key in ("listen/endpoints", "connect/endpoints"):
+        value = json.loads(cfg.get_json(key))
+        if isinstance(value, dict):  # per-mode endpoints: {router: [...], peer: [...], ...}
+            mode = json.loads(cfg.get_json("mode"))
+            value = value.get(mode, [])
+        out += [str(e) for e in value if str(e) not in out]
+    return out
+
+
 def start_recording(swarm: SwarmConfig, args: argparse.Namespace, bus: bool = True) -> Any:
     """The run's :class:`~coordinator.record.rundir.RunRecording` (None with ``--no-record``):
     tlogs, and with ``bus`` a ``formup record`` child on this process's Zenoh endpoints (call
     it once this process's bus is open)."""
     if getattr(args, "no_record", False):
         return None
-    from coordinator.commands.demo import dashboard_endpoints
     from coordinator.record.rundir import RunRecording, new_run_dir
 
     where = getattr(args, "record", None)
@@ -189,14 +210,15 @@ def load_swarm_and_mission(
 ) -> tuple[SwarmConfig, MissionConfig | None]:
     """Load --swarm and/or --mission (a mission names its swarm; --swarm then overrides it)."""
     from coordinator import config
+    from coordinator.mission import file as mission_file
 
-    mission = config.load_mission(mission_path) if mission_path else None
+    mission = mission_file.load_mission(mission_path) if mission_path else None
     if swarm_path:
         swarm = config.load_swarm(swarm_path)
     elif mission is not None:
         swarm = mission.swarm
     else:
-        swarm = config.load_default_mission().swarm
+        swarm = mission_file.load_default_mission().swarm
     return swarm, mission
 
 

@@ -41,25 +41,48 @@ swarm's fence, a vehicle id that does not exist, bad gains, a reference leaving 
 
 from __future__ import annotations
 
+import tomllib
 from collections.abc import Callable, Mapping
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from coordinator.config import (
-    LAW_KINDS,
-    MissionConfig,
-    SwarmConfig,
-    Table,
-    check_swarm,
-    load_swarm,
-)
+from coordinator.config import LAW_KINDS, SwarmConfig, check_swarm, load_swarm, parse_swarm
 from coordinator.errors import ConfigError
 from coordinator.law import reference as ref_mod
 from coordinator.mission import steps as st
 from coordinator.mission.references import reference_from_spec
+from coordinator.tomlread import Table, read_toml
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """A validated mission file, with its swarm loaded (and overrides applied).
+
+    ``steps`` are :mod:`coordinator.mission.steps` steps (``step_origin[i]``: the index of the
+    ``[[step]]`` table step i came from); ``reference`` and ``phase_list`` are the nominal
+    schedule (:func:`nominal_timeline`: untimed steps take no time).
+    """
+
+    path: str
+    name: str
+    swarm: SwarmConfig
+    steps: tuple[st.Step, ...]
+    reference: ref_mod.Reference = field(repr=False)
+    phase_list: tuple[tuple[str, float, float], ...] = ()
+    step_origin: tuple[int, ...] = ()
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.phase_list[-1][2]) if self.phase_list else 0.0
+
+    def phases(self) -> list[tuple[str, float, float]]:
+        """``(label, t_start_s, t_end_s)`` of each timed step, e.g. ``("2 track ramp", 20, 30)``."""
+        return list(self.phase_list)
+
 
 #: the kinds a file's step table may have
 FILE_KINDS = tuple(st.COMMANDS)
@@ -228,3 +251,31 @@ def parse_mission(
     top.done()
     reference, phases = nominal_timeline(steps)
     return MissionConfig(path, name, swarm, steps, reference, phases, origin)
+
+
+def load_mission(path: str | Path) -> MissionConfig:
+    """Read and validate a mission file and the swarm file it names."""
+    p = Path(path)
+    return parse_mission(read_toml(p), str(p), p.parent)
+
+
+def load_default_mission() -> MissionConfig:
+    """The embedded paper mission (``coordinator/data/paper.toml`` and its swarm): what
+    ``formup demo`` and ``formup simulate`` fly from an install without ``configs/``."""
+    pkg = resources.files("coordinator.data")
+
+    def swarm_loader(rel: str) -> SwarmConfig:
+        data = tomllib.loads((pkg / rel).read_text(encoding="utf-8"))
+        return parse_swarm(data, f"<formup>/data/{rel}", None)
+
+    data = tomllib.loads((pkg / "paper.toml").read_text(encoding="utf-8"))
+    return parse_mission(data, "<formup>/data/paper.toml", None, swarm_loader)
+
+
+def load(path: str | Path) -> MissionConfig | SwarmConfig:
+    """A mission file (has ``[[step]]``/``swarm``) or a swarm file, by its content."""
+    p = Path(path)
+    data = read_toml(p)
+    if "swarm" in data or "step" in data:
+        return parse_mission(data, str(p), p.parent)
+    return parse_swarm(data, str(p), p.parent)

@@ -34,9 +34,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from coordinator.config import Table
 from coordinator.errors import ConfigError, FormupError
 from coordinator.law import reference as ref_mod
+from coordinator.tomlread import Table
 
 KINDS = ("constant", "ramp", "sinusoid", "circle", "waypoints", "piecewise")
 

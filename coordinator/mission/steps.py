@@ -38,7 +38,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike
 
-from coordinator.config import FenceConfig, SwarmConfig, Table
+from coordinator.config import FenceConfig, SwarmConfig
 from coordinator.errors import ConfigError, FormupError, GainError
 from coordinator.law import formation as formation_mod
 from coordinator.law import graph as graph_mod
@@ -51,6 +51,7 @@ from coordinator.mission.references import (
     reference_from_spec,
     thaw,
 )
+from coordinator.tomlread import Table
 
 SHAPES = ("triangle", "line", "v", "polygon", "circle", "grid")
 TOPOLOGY_KINDS = ("chain", "directed_cycle", "cycle", "complete", "star", "directed_star", "edges")

@@ -256,10 +256,11 @@ def test_formup_run_record_writes_the_flights_recording(
 
 
 def _offline_rows(mission_path: Path) -> list[PhaseRow]:
-    from coordinator import config, offline
+    from coordinator import offline
     from coordinator.law.frames import ned_to_paper
+    from coordinator.mission import file as mission_file
 
-    mission = config.load_mission(mission_path)
+    mission = mission_file.load_mission(mission_path)
     tr = offline.simulate(mission)
     assert tr is not None
     metrics = offline.phase_metrics(

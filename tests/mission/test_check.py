@@ -9,6 +9,7 @@ import pytest
 
 from coordinator import config, offline
 from coordinator.commands.mission_check import run_check
+from coordinator.mission import file as mission_file
 from coordinator.mission import steps as st
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -16,7 +17,7 @@ PAPER = ROOT / "configs/missions/paper.toml"
 
 
 def test_the_step_runner_flies_the_paper_exactly_as_simulate() -> None:
-    m = config.load_mission(PAPER)
+    m = mission_file.load_mission(PAPER)
     run = offline.fly_mission(m)
     traj = offline.simulate(m)
     assert traj is not None and run.ok
@@ -40,7 +41,7 @@ def test_check_prints_timeline_and_figures(capsys: pytest.CaptureFixture[str]) -
 
 
 def test_reshape_flies_every_change() -> None:
-    m = config.load_mission(ROOT / "configs/missions/reshape.toml")
+    m = mission_file.load_mission(ROOT / "configs/missions/reshape.toml")
     run = offline.fly_mission(m)
     assert run.ok and all(e.result == "done" for e in run.events)
     ev = {e.label: e for e in run.events}

@@ -10,6 +10,7 @@ import pytest
 
 from coordinator import config
 from coordinator.errors import ConfigError
+from coordinator.mission import file as mission_file
 from coordinator.mission import steps as st
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -21,7 +22,7 @@ def _error(tmp_path: Path, body: str, swarm: str = SWARM) -> ConfigError:
     p = tmp_path / "m.toml"
     p.write_text('name = "m"\nswarm = "s.toml"\n' + body)
     with pytest.raises(ConfigError) as exc:
-        config.load_mission(p)
+        mission_file.load_mission(p)
     msg = str(exc.value)
     assert "\n" not in msg and msg.startswith(f"{p}: {exc.value.field}: "), msg
     return exc.value
@@ -34,17 +35,17 @@ def _check(tmp_path: Path, body: str, field: str, reason: str, swarm: str = SWAR
 
 
 def test_shipped_missions_load() -> None:
-    paper = config.load_mission(ROOT / "configs/missions/paper.toml")
+    paper = mission_file.load_mission(ROOT / "configs/missions/paper.toml")
     assert [p[0] for p in paper.phases()] == [
         "1 form", "2 track ramp", "3 hold", "4 track sinusoid", "5 track constant"
     ]  # fmt: skip
     assert paper.duration_s == 115.0
     assert np.allclose(paper.reference.sample(40.0).pos_m, [2.0, 0.0])
     assert all(dp < 1e-12 and dv < 1e-12 for _, dp, dv in paper.reference.jumps())
-    reshape = config.load_mission(ROOT / "configs/missions/reshape.toml")
+    reshape = mission_file.load_mission(ROOT / "configs/missions/reshape.toml")
     kinds = {s.kind for s in reshape.steps}
     assert {"form", "topology", "leader", "law", "move", "wait", "track"} <= kinds
-    assert config.load_mission(ROOT / "configs/missions/ten-random.toml").swarm.n == 10
+    assert mission_file.load_mission(ROOT / "configs/missions/ten-random.toml").swarm.n == 10
 
 
 def test_unknown_step_kind(tmp_path: Path) -> None:
@@ -133,7 +134,7 @@ def test_paper_form_keeps_its_meaning(tmp_path: Path) -> None:
         'name = "m"\nswarm = "s.toml"\n[[step]]\nkind = "form"\nduration_s = 4\n'
         'centroid_m = [1, 2]\nshape = "line"\n[[step]]\nkind = "hold"\nduration_s = 2\n'
     )
-    m = config.load_mission(p)
+    m = mission_file.load_mission(p)
     assert [type(s) for s in m.steps] == [st.Form, st.Track, st.Hold]
     assert m.steps[0] == st.Form("line", 1.0) and m.step_origin == (0, 0, 1)
     assert list(m.reference.sample(5.0).pos_m) == [1.0, 2.0] and m.duration_s == 6.0
