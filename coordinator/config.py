@@ -177,6 +177,24 @@ class VehicleConfig:
     velocity_source: str = "autopilot"  # "autopilot" | "position" (resolved from "auto")
 
 
+def make_graph(
+    kind: str,
+    n: int,
+    leader: int,
+    edges: tuple[tuple[int, int], ...] = (),
+    directed: bool = True,
+) -> graph_mod.Graph:
+    """The graph of a file's ``kind`` over ``n`` agents, checked: 0-based ``leader``; for kind
+    "edges" the 1-based pairs ``(i, j)`` (i receives from j), ``directed`` or not."""
+    if kind == "edges":
+        pairs = [(i - 1, j - 1) for i, j in edges]
+        out = graph_mod.from_edges(n, pairs, leader, directed, "edges")
+    else:
+        out = graph_mod.make(kind, n, leader)
+    out.validate()
+    return out
+
+
 #: the runtime clock of a swarm (``time_base``): its vehicles' telemetry time, or the wall clock
 TIME_BASES = ("vehicle", "wall")
 
@@ -206,15 +224,7 @@ class SwarmConfig:
     def build_graph(self, kind: str | None = None) -> graph_mod.Graph:
         """The communication graph (0-based agents); ``kind`` overrides the file's topology."""
         g = self.graph
-        kind = kind or g.kind
-        leader = g.leader - 1
-        if kind == "edges":
-            edges = [(i - 1, j - 1) for i, j in g.edges]
-            out = graph_mod.from_edges(self.n, edges, leader, g.directed, "edges")
-        else:
-            out = graph_mod.make(kind, self.n, leader)
-        out.validate()
-        return out
+        return make_graph(kind or g.kind, self.n, g.leader - 1, g.edges, g.directed)
 
     def build_formation(self) -> formation_mod.Formation:
         """The formation slots (paper axes, m)."""

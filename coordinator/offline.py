@@ -39,6 +39,7 @@ from coordinator.law.laws import InnerLoop, LawA, LawAGains, LawB, LawBGains, la
 from coordinator.law.metrics import centroid_errors, formation_errors, min_distances, tilt_rad
 from coordinator.law.outer import OuterGains, thrust_norm, tilt_targets
 from coordinator.mission.file import MissionConfig
+from coordinator.mission.interpreter import StepEvent
 from vehiclesim import dynamics
 from vehiclesim.attitude import altitude_thrust
 from vehiclesim.params import InnerLoopGains, VehicleParams
@@ -630,20 +631,6 @@ def plot_outputs(traj: Trajectory, out_dir: str | Path, stem: str = "trajectory"
 
 
 @dataclass(frozen=True)
-class StepEvent:
-    """One step as it flew: ``index`` into the step list, times from the mission start (s),
-    ``result`` ``done`` | ``failed`` | ``skipped`` and, when not done, why (one line)."""
-
-    index: int
-    label: str
-    kind: str
-    t_start_s: float
-    t_end_s: float
-    result: str
-    reason: str = ""
-
-
-@dataclass(frozen=True)
 class MissionRun:
     """A step list flown offline: the trajectory, the timeline and the errors recorded as flown.
 
@@ -697,6 +684,126 @@ TAKEOFF_VZ_TOL_MPS = 0.25  # ...and climbing slower than this
 LANDED_M = 0.02  # landing ends when every vehicle is this close to the ground
 
 
+class _SimSwarm:
+    """The simulated swarm a step list flies: the interpreter's
+    :class:`~coordinator.mission.port.SwarmPort` over the dynamics' state ``(N, 12)``.
+
+    It holds what the steps change: the swarm configuration (graph, law, leader), the formation
+    slots (a Form's transition moves them linearly, tick by tick), the law object built from
+    them, the centroid reference (sampled at each tick: :attr:`point`), the altitude target and
+    the armed / airborne flags. ``k`` is the law tick (set by the loop).
+    """
+
+    def __init__(
+        self, swarm: Any, state: FloatArray, rate_hz: float, il: InnerLoop, tilt_max_rad: float,
+        g_mps2: float, in_the_air: bool,
+    ) -> None:  # fmt: skip
+        self.cur = swarm
+        self.state = state
+        self.n = state.shape[0]
+        self.rate_hz = rate_hz
+        self.il, self.tilt_max_rad, self.g = il, tilt_max_rad, g_mps2
+        self.k = 0
+        self.is_armed = self.is_airborne = in_the_air
+        self.alt_d = float(swarm.altitude_m) if in_the_air else 0.0
+        self.slots = np.asarray(swarm.build_formation().slots_m, dtype=float)
+        self.graph = swarm.build_graph()
+        self.ctrl = self.build(self.slots)
+        self.point = np.zeros(2)
+        self.seg_ref: ref_mod.Reference = ref_mod.Constant(self.point)
+        self.k_seg = 0
+        self.transition: tuple[FloatArray, FloatArray, int, int] | None = None  # old, new, k0, n
+
+    def build(self, slots_m: FloatArray) -> LawA | LawB:
+        fm = _Slots(slots_m)
+        if self.cur.law.kind == "A":
+            return LawA(self.graph, fm, self.cur.law.a, self.il, self.g)
+        return LawB(self.graph, fm, self.cur.law.b, self.tilt_max_rad, self.g)
+
+    def up_m(self) -> FloatArray:
+        return -self.state[:, dynamics.DOWN]
+
+    # -- the loop
+
+    def end_transition(self) -> None:
+        """A Form's transition whose time is up leaves the slots at the new ones exactly."""
+        if self.transition is not None and self.k >= self.transition[2] + self.transition[3]:
+            self.slots = self.transition[1]
+            self.transition = None
+            self.ctrl = self.build(self.slots)
+
+    def follow(self) -> ref_mod.RefSample:
+        """This tick's slots along a transition, and the reference sample (sets :attr:`point`)."""
+        if self.transition is not None:
+            old, new, k0, ticks = self.transition
+            f = min(1.0, (self.k - k0) / ticks)
+            self.slots = old + f * (new - old)
+            self.ctrl = self.build(self.slots)
+        ref = self.seg_ref.sample((self.k - self.k_seg) / self.rate_hz)
+        self.point = np.asarray(ref.pos_m, dtype=float)
+        return ref
+
+    # -- SwarmPort
+
+    def reference_point(self) -> FloatArray:
+        return self.point
+
+    def set_reference(self, reference: ref_mod.Reference) -> None:
+        self.seg_ref, self.k_seg = reference, self.k
+
+    def apply(self, step: Any) -> None:
+        self.cur = step.apply(self.cur)
+        if step.kind != "form":  # graph, law or leader: the law object anew
+            self.graph = self.cur.build_graph()
+            self.ctrl = self.build(self.slots)
+            return
+        new = np.asarray(step.formation(self.n).slots_m, dtype=float)
+        ticks = round(step.transition_s * self.rate_hz)
+        if ticks <= 0:
+            self.slots = new
+            self.ctrl = self.build(self.slots)
+        else:
+            self.transition = (self.slots.copy(), new, self.k, ticks)
+
+    def arm(self) -> None:
+        self.is_armed = True
+
+    def disarm(self) -> None:
+        self.is_armed = False
+
+    def takeoff(self, altitude_m: float) -> None:
+        self.is_airborne = True
+        self.alt_d = altitude_m
+
+    def land(self) -> None:
+        self.alt_d = 0.0
+
+    def armed(self) -> bool:
+        return self.is_armed
+
+    def airborne(self) -> bool:
+        return self.is_airborne
+
+    def at_altitude(self) -> bool:
+        vz_up = -self.state[:, 5]
+        return bool(
+            np.all(np.abs(self.up_m() - self.alt_d) < TAKEOFF_TOL_M)
+            and np.all(np.abs(vz_up) < TAKEOFF_VZ_TOL_MPS)
+        )
+
+    def landed(self) -> bool:
+        if np.all(self.up_m() < LANDED_M):
+            self.is_airborne = False
+            return True
+        return False
+
+    def condition_value(self, condition: str) -> float:
+        xy, w = self.state[:, 0:2], self.ctrl.weights
+        if condition == "formation_below":
+            return float(formation_errors(xy, self.ctrl.slots_m, w).max())
+        return float(centroid_errors(xy[None], self.point[None], w)[0])
+
+
 def fly_steps(
     swarm: Any,
     steps: Sequence[Any],
@@ -714,29 +821,24 @@ def fly_steps(
     """Fly a list of :mod:`coordinator.mission.steps` steps on ``swarm`` (a SwarmConfig): the
     law against the dynamics (split inner loop: what flies on the wire), one scenario.
 
-    Semantics, at the law rate (every transition happens on a law tick):
-
-    * graph, law and leader changes rebuild the law objects at once; Form rebuilds them with its
-      slots, interpolated linearly from the old slots over ``transition_s`` (reference held);
-    * Hold / MoveTo / Track set the leader's centroid reference (step-local time) for their
-      duration, starting from the current reference point; a Hold without duration takes none;
-    * WaitUntil holds the reference and evaluates its condition on the simulated swarm every
-      tick; on timeout it fails and its policy applies (hold: stop here; land; abort: stop);
-    * Takeoff sets the altitude target and ends when every vehicle is within
-      :data:`TAKEOFF_TOL_M`; Land sets it to 0 and ends on touchdown, then the thrust is cut;
-      Arm / Disarm are instant (disarm in the air fails; takeoff needs arming).
+    The steps run in :class:`~coordinator.mission.interpreter.Interpreter` on the law ticks
+    (its module docstring gives the semantics) against the simulated swarm: graph, law and
+    leader changes rebuild the law objects at once; a Form moves the slots linearly over its
+    transition; Takeoff ends when every vehicle is within :data:`TAKEOFF_TOL_M` of the altitude
+    and slower than :data:`TAKEOFF_VZ_TOL_MPS`; Land when every vehicle is below
+    :data:`LANDED_M`, then the thrust is cut; disarm in the air fails; takeoff needs arming.
 
     Without a Takeoff step the vehicles are armed and hold ``swarm.altitude_m`` from t = 0 (the
     paper's scenario: they climb while forming). A failed step stops the mission.
     """
     from coordinator.mission import steps as st
+    from coordinator.mission.interpreter import Interpreter, Timeouts
 
     rate_hz = float(swarm.rate_hz)
     vehicle, inner_gains, outer, substeps, dt, il = _setup(
         vehicle, inner_gains, outer, physics_hz, rate_hz
     )
     g = vehicle.g_mps2
-    labels = list(labels) if labels is not None else [st.describe(s) for s in steps]
 
     p0 = np.asarray(
         swarm.initial_pos_ned_m() if initial_pos_ned_m is None else initial_pos_ned_m, float
@@ -750,203 +852,33 @@ def fly_steps(
     xy, vxy = state[:, 0:2], state[:, 3:5]
     yaw, roll, pitch = state[:, dynamics.YAW], state[:, dynamics.ROLL], state[:, dynamics.PITCH]
 
-    has_takeoff = any(isinstance(s, st.Takeoff) for s in steps)
-    armed = airborne = not has_takeoff
-    alt_d = float(swarm.altitude_m) if not has_takeoff else 0.0
+    in_the_air = not any(isinstance(s, st.Takeoff) for s in steps)
+    sim = _SimSwarm(swarm, state, rate_hz, il, inner_gains.tilt_max_rad, g, in_the_air)
+    interp = Interpreter(
+        steps, sim, lambda: sim.k / rate_hz, labels=labels,
+        timeouts=Timeouts(takeoff_timeout_s, land_timeout_s),
+    )  # fmt: skip
 
-    cur = swarm
-    slots = np.asarray(swarm.build_formation().slots_m, dtype=float)
-    graph = swarm.build_graph()
-
-    def build(slots_m: FloatArray) -> LawA | LawB:
-        fm = _Slots(slots_m)
-        if cur.law.kind == "A":
-            return LawA(graph, fm, cur.law.a, il, g)
-        return LawB(graph, fm, cur.law.b, inner_gains.tilt_max_rad, g)
-
-    ctrl = build(slots)
-    point = np.zeros(2)
-    seg_ref: ref_mod.Reference = ref_mod.Constant(point)
-    k_seg = 0
-    transition: tuple[FloatArray, FloatArray, int, int] | None = None  # old, new, k0, ticks
-
-    events: list[StepEvent] = []
-    phases: list[tuple[str, float, float]] = []
     rec: dict[str, list[Any]] = {
         k: [] for k in ("t", "pos", "vel", "att", "acc", "thr", "ref", "refv", "form", "cm")
     }
-    active: Any = None  # (index, step, k_start, end_tick | None, timeout_tick | None)
-    i_next = 0
-    outcome = "completed"
-    stop = False
-    landing_after_timeout = False
     max_ticks = int(max_duration_s * rate_hz)
     k = 0
     zero_acc = np.zeros((n, 2))
-
-    def close(result: str, reason: str = "") -> None:
-        nonlocal active
-        idx, step, k0 = active[0], active[1], active[2]
-        t0, t1 = k0 / rate_hz, k / rate_hz
-        events.append(StepEvent(idx, labels[idx], step.kind, t0, t1, result, reason))
-        if k > k0:
-            phases.append((f"{len(phases) + 1} {labels[idx]}", t0, t1))
-        active = None
-
-    def hold_here() -> None:
-        nonlocal seg_ref, k_seg
-        seg_ref = ref_mod.Constant(point.copy())
-        k_seg = k
-
     while True:
         t = k / rate_hz
+        sim.k = k
+        sim.end_transition()
+        done = interp.tick() or k >= max_ticks
+        ref = sim.follow()
+        point, ctrl, alt_d = sim.point, sim.ctrl, sim.alt_d
         up = -state[:, dynamics.DOWN]
         vz_up = -state[:, 5]
-        w = ctrl.weights
-        # 1. does the active step end at this tick?
-        if active is not None:
-            idx, step, k0, end_tick, timeout_tick = active
-            if isinstance(step, st.WaitUntil):
-                if step.condition == "formation_below":
-                    err = float(formation_errors(xy, ctrl.slots_m, w).max())
-                else:
-                    err = float(centroid_errors(xy[None], point[None], w)[0])
-                met = (
-                    err < step.value_m
-                    if step.condition == "formation_below"
-                    else (err <= step.value_m)
-                )
-                if met:
-                    close("done")
-                elif k >= timeout_tick:
-                    what = (
-                        "formation error"
-                        if step.condition == "formation_below"
-                        else ("centroid error")
-                    )
-                    close(
-                        "failed",
-                        f"timeout after {step.timeout_s:g} s: {what} {err:.3f} m, bound "
-                        f"{step.value_m:g} m; policy {step.policy}",
-                    )
-                    if step.policy == "land":
-                        landing_after_timeout = True
-                        alt_d = 0.0
-                        hold_here()
-                        active = (
-                            idx,
-                            st.Land(label="land (policy)"),
-                            k,
-                            None,
-                            k + int(land_timeout_s * rate_hz),
-                        )
-                    else:
-                        outcome = "held" if step.policy == "hold" else "aborted"
-                        stop = True
-            elif isinstance(step, st.Takeoff):
-                near = np.all(np.abs(up - alt_d) < TAKEOFF_TOL_M) and np.all(
-                    np.abs(vz_up) < TAKEOFF_VZ_TOL_MPS
-                )
-                if near:
-                    close("done")
-                elif k >= timeout_tick:
-                    close("failed", f"not at {alt_d:g} m after {takeoff_timeout_s:g} s")
-                    outcome, stop = "failed", True
-            elif isinstance(step, st.Land):
-                if np.all(up < LANDED_M):
-                    airborne = False
-                    close("done")
-                    if landing_after_timeout:
-                        outcome, stop = "landed", True
-                elif k >= timeout_tick:
-                    close("failed", f"not on the ground after {land_timeout_s:g} s")
-                    outcome, stop = "failed", True
-            elif end_tick is not None and k >= end_tick:
-                if transition is not None:
-                    slots = transition[1]
-                    transition = None
-                    ctrl = build(slots)
-                close("done")
-        # 2. start the next steps (instant ones complete at once)
-        while active is None and not stop and i_next < len(steps):
-            idx, step = i_next, steps[i_next]
-            i_next += 1
-            d = st.duration_of(step)
-            active = (idx, step, k, None, None)
-            if isinstance(step, st.Arm):
-                armed = True
-                close("done")
-            elif isinstance(step, st.Disarm):
-                if airborne:
-                    close("failed", "the vehicles are airborne (land first)")
-                    outcome, stop = "failed", True
-                else:
-                    armed = False
-                    close("done")
-            elif isinstance(step, st.Takeoff):
-                if not armed:
-                    close("failed", "not armed (arm first)")
-                    outcome, stop = "failed", True
-                else:
-                    airborne = True
-                    alt_d = step.altitude_m
-                    hold_here()
-                    active = (idx, step, k, None, k + int(takeoff_timeout_s * rate_hz))
-            elif isinstance(step, st.Land):
-                alt_d = 0.0
-                hold_here()
-                active = (idx, step, k, None, k + int(land_timeout_s * rate_hz))
-            elif isinstance(step, st.Topology | st.SetLeader | st.SetLaw):
-                cur = st.apply(step, cur)
-                graph = cur.build_graph()
-                ctrl = build(slots)
-                close("done")
-            elif isinstance(step, st.Form):
-                new = np.asarray(st.build_formation(step, n).slots_m, dtype=float)
-                cur = st.apply(step, cur)
-                ticks = round(step.transition_s * rate_hz)
-                if ticks <= 0:
-                    slots = new
-                    ctrl = build(slots)
-                    close("done")
-                else:
-                    transition = (slots.copy(), new, k, ticks)
-                    hold_here()
-                    active = (idx, step, k, k + ticks, None)
-            elif isinstance(step, st.WaitUntil):
-                hold_here()
-                active = (idx, step, k, None, k + round(step.timeout_s * rate_hz))
-            elif isinstance(step, st.Hold | st.MoveTo | st.Track):
-                if not d:
-                    hold_here()
-                    close("done")
-                else:
-                    from coordinator.mission.file import segment_reference
-
-                    ref_new = segment_reference(step, point.copy())
-                    assert ref_new is not None
-                    seg_ref, k_seg = ref_new, k
-                    active = (idx, step, k, k + round(d * rate_hz), None)
-            else:
-                close("skipped", f"not a step: {step!r}")
-        done = stop or (active is None and i_next >= len(steps)) or k >= max_ticks
-        # 3. command
-        if transition is not None:
-            old, new, k0, ticks = transition
-            f = min(1.0, (k - k0) / ticks)
-            slots = old + f * (new - old)
-            ctrl = build(slots)
-        ref = seg_ref.sample((k - k_seg) / rate_hz)
-        point = np.asarray(ref.pos_m, dtype=float)
-        if airborne:
+        if sim.is_airborne:
             acc = ctrl.acc_cmd(xy, vxy, ref)
             angle_d[:, 0], angle_d[:, 1] = tilt_targets(acc, yaw, outer.tilt_max_rad, g)
             thr = thrust_norm(up, vz_up, alt_d, roll, pitch, outer, g)
-            if (
-                not isinstance(active and active[1], st.Land)
-                and np.all(up < LANDED_M)
-                and (alt_d == 0.0)
-            ):
+            if not isinstance(interp.active, st.Land) and np.all(up < LANDED_M) and alt_d == 0.0:
                 thr = np.zeros(n)
         else:
             acc = zero_acc
@@ -963,13 +895,7 @@ def fly_steps(
         rec["form"].append(formation_errors(xy, ctrl.slots_m, ctrl.weights))
         rec["cm"].append(float(centroid_errors(xy[None], point[None], ctrl.weights)[0]))
         if done:
-            if active is not None:
-                close("failed", f"mission longer than max_duration_s {max_duration_s:g} s")
-                outcome = "failed"
-            for j in range(i_next, len(steps)):
-                events.append(
-                    StepEvent(j, labels[j], steps[j].kind, t, t, "skipped", f"mission {outcome}")
-                )
+            interp.finish(f"mission longer than max_duration_s {max_duration_s:g} s")
             break
         thrust = np.asarray(thr) * g
         for _ in range(substeps):
@@ -986,19 +912,23 @@ def fly_steps(
         ref_vel_mps=np.asarray(rec["refv"], dtype=float),
         acc_cmd_mps2=np.stack(rec["acc"]),
         thrust_norm=np.stack(rec["thr"]),
-        slots_m=np.asarray(ctrl.slots_m),
-        weights=np.asarray(ctrl.weights),
-        phases=tuple(phases) or (("all", 0.0, float(rec["t"][-1])),),
+        slots_m=np.asarray(sim.ctrl.slots_m),
+        weights=np.asarray(sim.ctrl.weights),
+        phases=tuple(interp.phases) or (("all", 0.0, float(rec["t"][-1])),),
         meta={
-            "law": cur.law.kind,
+            "law": sim.cur.law.kind,
             "inner": "split",
-            "graph": graph.name,
+            "graph": sim.graph.name,
             "rate_hz": rate_hz,
             "physics_hz": physics_hz,
         },
     )
     return MissionRun(
-        traj, tuple(events), np.stack(rec["form"]), np.asarray(rec["cm"], dtype=float), outcome
+        traj,
+        tuple(interp.events),
+        np.stack(rec["form"]),
+        np.asarray(rec["cm"], dtype=float),
+        interp.outcome,
     )
 
 
@@ -1013,7 +943,5 @@ def fly_mission(mission: MissionConfig, **kwargs: Any) -> MissionRun:
     """:func:`fly_steps` of a mission file's steps, labelled ``step[K] <label>``."""
     labels = None
     if mission.step_origin:
-        from coordinator.mission.steps import describe
-
-        labels = [describe(s) for s in mission.steps]
+        labels = [s.describe() for s in mission.steps]
     return fly_steps(mission.swarm, mission.steps, labels=labels, **kwargs)

@@ -54,7 +54,6 @@ from coordinator.config import LAW_KINDS, SwarmConfig, check_swarm, load_swarm, 
 from coordinator.errors import ConfigError
 from coordinator.law import reference as ref_mod
 from coordinator.mission import steps as st
-from coordinator.mission.references import reference_from_spec
 from coordinator.tomlread import Table, read_toml
 
 
@@ -87,52 +86,20 @@ class MissionConfig:
 #: the kinds a file's step table may have
 FILE_KINDS = tuple(st.COMMANDS)
 
-#: file keys renamed to the command's argument names (a table's ``kind`` is the step's)
-_RENAMED = {"topology": ("graph", "kind"), "law": ("law", "kind")}
-
 
 def _step_tables(
     k: int, t: Table, swarm: SwarmConfig
 ) -> tuple[str, list[tuple[str, dict[str, Any]]]]:
     """``(kind, [(command, args), ...])`` of one step table (the paper's form gives two)."""
     kind = t.str("kind")
-    if kind not in FILE_KINDS:
+    cls = st.COMMANDS.get(kind)
+    if cls is None:
         raise ConfigError(
             t.path,
             f"step[{k}] ({kind}).kind",
             f"unknown step {kind!r}: not one of {', '.join(FILE_KINDS)}",
         )
-    args = {key: v for key, v in t.data.items() if key != "kind"}
-    if kind in _RENAMED:
-        old, new = _RENAMED[kind]
-        if new in args:
-            raise ConfigError(
-                t.path, f"step[{k}] ({kind}).{new}", f"use {old} = ... (kind names the step)"
-            )
-        if old in args:
-            args[new] = args.pop(old)
-    if kind == "hold" and "duration_s" not in args:
-        raise ConfigError(
-            t.path, f"step[{k}] ({kind}).duration_s", "required key is missing (in a file)"
-        )
-    if kind == "form" and ("duration_s" in args or "centroid_m" in args or "shape" not in args):
-        # the paper's form: hold the formation with the centroid at centroid_m for duration_s
-        ft = Table(args, t.path, f"step[{k}] ({kind})")
-        duration = ft.num("duration_s", positive=True)
-        centroid = list(ft.vec("centroid_m", 2, [0.0, 0.0]))
-        label = ft.str("label", "form")
-        out: list[tuple[str, dict[str, Any]]] = []
-        if ft.has("shape"):
-            form_args = {key: args[key] for key in args if key not in ("duration_s", "centroid_m")}
-            form_args.setdefault("size_m", swarm.formation.size_m)
-            out.append(("form", form_args))
-            for key in form_args:
-                ft.raw(key, None)
-        ft.done()
-        ref = {"kind": "constant", "point_m": centroid}
-        out.append(("track", {"reference": ref, "duration_s": duration, "label": label}))
-        return kind, out
-    return kind, [(kind, args)]
+    return kind, cls.file_commands(f"step[{k}] ({kind})", t, swarm)
 
 
 def parse_steps(
@@ -153,42 +120,17 @@ def parse_steps(
             where = f"step[{k}] ({kind})"
             try:
                 step = st.from_command(command, args)
-                st.check_step(step, swarm, None, start_m=point, slots_m=slots)
+                step.check(st.Situation(swarm, None, point, slots))
             except st.StepError as exc:
-                fld = exc.field
-                if kind in _RENAMED and fld == _RENAMED[kind][1]:
-                    fld = _RENAMED[kind][0]
+                fld = st.COMMANDS[kind].file_field(exc.field)
                 raise ConfigError(path, f"{where}.{fld}" if fld else where, exc.reason) from None
-            swarm = st.apply(step, swarm)
+            swarm = step.apply(swarm)
             if isinstance(step, st.Form):
-                slots = np.asarray(st.build_formation(step, swarm.n).slots_m)
-            point = _end_point(step, point)
+                slots = np.asarray(step.formation(swarm.n).slots_m)
+            point = step.end_point(point)
             out.append(step)
             origin.append(k)
     return tuple(out), tuple(origin)
-
-
-def _end_point(step: st.Step, point: np.ndarray) -> np.ndarray:
-    if isinstance(step, st.MoveTo):
-        return np.asarray(step.point_m, dtype=float)
-    if isinstance(step, st.Track):
-        ref = reference_from_spec(step.reference, point, step.duration_s)
-        return np.asarray(ref.sample(step.duration_s).pos_m, dtype=float)
-    return point
-
-
-def segment_reference(step: st.Step, point: np.ndarray) -> ref_mod.Reference | None:
-    """The reference a timed step flies from ``point`` (step-local time), None if it sets none.
-
-    Hold, Form (during its transition) and WaitUntil: the point held; MoveTo: the quintic ramp;
-    Track: its reference."""
-    if isinstance(step, st.MoveTo):
-        return ref_mod.Ramp(point, step.point_m, step.duration_s, True)
-    if isinstance(step, st.Track):
-        return reference_from_spec(step.reference, point, step.duration_s)
-    if isinstance(step, st.Hold | st.Form | st.WaitUntil):
-        return ref_mod.Constant(point)
-    return None
 
 
 def nominal_timeline(
@@ -203,14 +145,14 @@ def nominal_timeline(
     point = np.zeros(2)
     t = 0.0
     for step in steps:
-        d = st.duration_of(step)
+        d = step.duration()
         if d:
-            ref = segment_reference(step, point)
+            ref = step.reference_from(point)
             assert ref is not None
             segments.append((d, ref))
-            phases.append((f"{len(phases) + 1} {st.describe(step)}", t, t + d))
+            phases.append((f"{len(phases) + 1} {step.describe()}", t, t + d))
             t += d
-        point = _end_point(step, point)
+        point = step.end_point(point)
     reference: ref_mod.Reference = (
         ref_mod.Piecewise(segments) if segments else ref_mod.Constant(point)
     )

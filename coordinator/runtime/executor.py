@@ -36,15 +36,13 @@ import itertools
 import math
 from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from coordinator.bus.codec import StateFlags
 from coordinator.errors import EXIT_MISSION, FormupError, MissionFailed
-from coordinator.law import graph as graph_mod
-from coordinator.law import laws
 from coordinator.law import reference as ref_mod
 from coordinator.law.frames import ned_to_paper
 from coordinator.law.metrics import formation_errors, weighted_centroid
@@ -287,45 +285,15 @@ class Executor:
 
 def apply_to_plan(plan: Any, n: int, ids: list[str], command: str, args: Mapping[str, Any],
                   now_s: float) -> None:  # fmt: skip
-    """Apply a plan change (form, topology, law, leader) to ``plan``: the same in every process.
+    """Apply a plan change (form, topology, law, leader) to ``plan``: the same in every process
+    (the step's own :meth:`~coordinator.mission.steps.StepBase.apply_to_plan`).
 
     Raises :class:`FormupError` if the change is invalid for this swarm (the coordinator checks
     before it broadcasts, so a follower process raising here means mismatched swarm files).
     """
-    if command == "form":
-        step = steps_mod.from_command("form", args)
-        plan.set_formation(steps_mod.build_formation(step, n), now_s, float(step.transition_s or 0))
-    elif command == "topology":
-        kind = str(args["kind"])
-        leader = plan.graph.leader
-        if kind == "edges":
-            edges = [(int(i) - 1, int(j) - 1) for i, j in args.get("edges", ())]
-            g = graph_mod.from_edges(n, edges, leader, bool(args.get("directed", True)), "edges")
-        else:
-            g = graph_mod.make(kind, n, leader)
-        if plan.settings.kind == "B":
-            laws.check_law_b_stability(g, plan.settings.b)
-        plan.set_graph(g)
-    elif command == "law":
-        st = plan.settings
-        kind = str(args.get("kind", st.kind))
-        gains = dict(args.get("gains", {}) or {})
-        a_fields = {f for f in laws.LawAGains.__dataclass_fields__}
-        b_fields = {f for f in laws.LawBGains.__dataclass_fields__}
-        a = replace(st.a, **{k: float(v) for k, v in gains.items() if k in a_fields and
-                             kind == "A"})  # fmt: skip
-        b = replace(st.b, **{k: float(v) for k, v in gains.items() if k in b_fields and
-                             kind == "B"})  # fmt: skip
-        lap_eigs = np.linalg.eigvals(np.asarray(plan.graph.laplacian(), dtype=float))
-        a.validate(st.inner, st.g_mps2, lap_eigs)
-        b.validate()
-        if kind == "B":
-            laws.check_law_b_stability(plan.graph, b)
-        plan.set_settings(replace(st, kind=kind, a=a, b=b))
-    elif command == "leader":
-        plan.set_leader(ids.index(str(args["vehicle"])))
-    else:  # pragma: no cover - the caller dispatches only plan commands here
+    if command not in steps_mod.PLAN_COMMANDS:
         raise StepFailed(f"not a plan command: {command}")
+    steps_mod.from_command(command, args).apply_to_plan(plan, ids, now_s)
 
 
 def swarm_condition(plan: Any, pos_ned_m: np.ndarray, now_s: float, ref_m: np.ndarray,
