@@ -42,8 +42,10 @@ from coordinator.dashboard.screens import (
     PromptScreen,
 )
 from coordinator.dashboard.source import DashSource
-from coordinator.law.formation import SHAPES
-from coordinator.law.graph import KINDS
+from coordinator.mission.steps import SHAPES, TOPOLOGY_KINDS, StepError, from_command
+
+#: the graph kinds the topology prompt offers (those without an edge list)
+PROMPT_GRAPH_KINDS = tuple(k for k in TOPOLOGY_KINDS if k != "edges")
 
 #: reference kinds the track prompt knows, and the argument its "point" field fills
 REFERENCE_POINT = {
@@ -94,13 +96,14 @@ class CommandInputError(ValueError):
         super().__init__(f"{field}: {reason}")
 
 
-def _float(values: dict[str, str], name: str, *, positive: bool = False) -> float:
+def _float(values: dict[str, str], name: str) -> float:
+    """A prompt field as a number (its range is the step registry's to check)."""
     try:
         x = float(values[name])
     except (KeyError, ValueError):
         raise CommandInputError(name, f"{values.get(name)!r} is not a number") from None
-    if not math.isfinite(x) or (positive and x <= 0):
-        raise CommandInputError(name, f"{x} must be {'positive' if positive else 'finite'}")
+    if not math.isfinite(x):
+        raise CommandInputError(name, f"{x} must be finite")
     return x
 
 
@@ -116,27 +119,23 @@ def _point(text: str, name: str) -> list[float]:
 
 def takeoff_args(values: dict[str, str]) -> dict[str, Any]:
     """``{altitude_m}`` from the takeoff prompt."""
-    return {"altitude_m": _float(values, "altitude_m", positive=True)}
+    return {"altitude_m": _float(values, "altitude_m")}
 
 
 def form_args(values: dict[str, str]) -> dict[str, Any]:
-    """``{shape, size_m, rotation_deg}`` from the form prompt (shape checked against the law's)."""
-    shape = values.get("shape", "")
-    if shape not in SHAPES:
-        raise CommandInputError("shape", f"{shape!r} is not one of {', '.join(SHAPES)}")
+    """``{shape, size_m, rotation_deg}`` from the form prompt."""
     return {
-        "shape": shape,
-        "size_m": _float(values, "size_m", positive=True),
+        "shape": values.get("shape", ""),
+        "size_m": _float(values, "size_m"),
         "rotation_deg": _float(values, "rotation_deg"),
     }
 
 
 def topology_args(values: dict[str, str]) -> dict[str, Any]:
-    """``{kind}`` from the topology prompt (one of the law's graph kinds but ``custom``)."""
+    """``{kind}`` from the topology prompt (:data:`PROMPT_GRAPH_KINDS`)."""
     kind = values.get("kind", "")
-    known = [k for k in KINDS if k != "custom"]
-    if kind not in known:
-        raise CommandInputError("kind", f"{kind!r} is not one of {', '.join(known)}")
+    if kind not in PROMPT_GRAPH_KINDS:
+        raise CommandInputError("kind", f"{kind!r} is not one of {', '.join(PROMPT_GRAPH_KINDS)}")
     return {"kind": kind}
 
 
@@ -157,7 +156,17 @@ def track_args(values: dict[str, str]) -> dict[str, Any]:
         if not isinstance(more, dict):
             raise CommandInputError("extra", f"{extra!r} is not a JSON object")
         ref.update(more)
-    return {"reference": ref, "duration_s": _float(values, "duration_s", positive=True)}
+    return {"reference": ref, "duration_s": _float(values, "duration_s")}
+
+
+def checked_args(command: str, args: dict[str, Any]) -> dict[str, Any]:
+    """``args`` once the step registry accepts them (:func:`~coordinator.mission.steps.
+    from_command`: every field's type, range and choices, as the coordinator checks them)."""
+    try:
+        from_command(command, args)
+    except StepError as exc:
+        raise CommandInputError(exc.field or command, exc.reason) from None
+    return args
 
 
 class DashApp(App[int]):
@@ -266,7 +275,7 @@ class DashApp(App[int]):
             if values is None:
                 return
             try:
-                args = build(values)
+                args = checked_args(command, build(values))
             except CommandInputError as exc:
                 self.notify(f"{command} not sent: {exc}", severity="error")
                 return
@@ -306,7 +315,7 @@ class DashApp(App[int]):
 
     def action_topology(self) -> None:
         """Prompt for the graph kind, send ``topology``."""
-        kinds = ", ".join(k for k in KINDS if k != "custom")
+        kinds = ", ".join(PROMPT_GRAPH_KINDS)
         self._prompted(
             "topology",
             "Communication graph",

@@ -944,6 +944,7 @@ __all__ = [
     "CONDITIONS",
     "PLAN_COMMANDS",
     "POLICIES",
+    "SHAPES",
     "STEP_TYPES",
     "TOPOLOGY_KINDS",
     "Arm",
