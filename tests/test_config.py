@@ -27,6 +27,32 @@ def test_shipped_files_load() -> None:
         assert config.load_swarm(ROOT / f"configs/swarms/{name}.toml").n in (3, 10)
 
 
+#: the package's copies of configs/ (what an install without the repository flies), each the
+#: same text as its source but for the mission's relative swarm path
+PACKAGED = {
+    "paper.toml": "configs/missions/paper.toml",
+    "paper-triangle.toml": "configs/swarms/paper-triangle.toml",
+    "loopback.json5": "configs/zenoh/loopback.json5",
+}
+
+
+@pytest.mark.parametrize("name", sorted(PACKAGED))
+def test_the_packaged_data_is_configs(name: str) -> None:
+    packaged = (ROOT / "coordinator/data" / name).read_text().splitlines()
+    source = (ROOT / PACKAGED[name]).read_text().splitlines()
+    if name == "paper.toml":
+        moved = 'swarm = "../swarms/paper-triangle.toml"'
+        assert source.count(moved) == 1 and packaged.count('swarm = "paper-triangle.toml"') == 1
+        source = [line if line != moved else 'swarm = "paper-triangle.toml"' for line in source]
+    assert packaged == source, f"coordinator/data/{name} differs from {PACKAGED[name]}"
+    data = (ROOT / "coordinator/data").iterdir()
+    assert sorted(p.name for p in data if p.suffix in (".toml", ".json5")) == [
+        "loopback.json5",
+        "paper-triangle.toml",
+        "paper.toml",
+    ]
+
+
 def test_time_base_defaults_to_wall_and_reads_vehicle(tmp_path: Path) -> None:
     assert config.load_swarm(ROOT / "configs/swarms/paper-triangle.toml").time_base == "wall"
     p = tmp_path / "s.toml"
