@@ -47,7 +47,6 @@ from coordinator.law import reference as ref_mod
 from coordinator.law.frames import ned_to_paper
 from coordinator.law.metrics import formation_errors, weighted_centroid
 from coordinator.mission import steps as steps_mod
-from coordinator.mission.references import reference_from_spec
 from coordinator.runtime.clock import Clock, sleep_for
 
 PREEMPTING = ("hold", "land")
@@ -237,17 +236,11 @@ class Executor:
             await sleep_for(self.sup.clock, step.duration_s)
 
     async def _do_move(self, step: Any) -> None:
-        start = self.sup.reference_point()
-        self.sup.set_reference(
-            ref_mod.Ramp(start, np.asarray(step.point_m, float), step.duration_s)
-        )
+        self.sup.set_reference(step.reference_from(self.sup.reference_point()))
         await sleep_for(self.sup.clock, step.duration_s)
 
     async def _do_track(self, step: Any) -> None:
-        ref = reference_from_spec(
-            steps_mod.thaw(step.reference), self.sup.reference_point(), step.duration_s
-        )
-        self.sup.set_reference(ref)
+        self.sup.set_reference(step.reference_from(self.sup.reference_point()))
         await sleep_for(self.sup.clock, step.duration_s)
 
     async def _do_wait(self, step: Any) -> None:
