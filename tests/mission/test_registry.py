@@ -34,8 +34,8 @@ def test_every_step_kind_is_one_registered_class() -> None:
     assert all(st.COMMANDS[k].kind == k for k in kinds)
     assert tuple(st.COMMANDS.values()) == st.STEP_TYPES
     assert st.PLAN_COMMANDS == ("form", "topology", "law", "leader")
-    with pytest.raises(ValueError, match="twice"):
-        st.register(st.Hold)
+    modules = {cls.__module__.rpartition(".")[2] for cls in st.STEP_TYPES}
+    assert modules == {"flight", "plansteps", "motion"}  # each kind in one class, one module
 
 
 def test_the_vocabularies_are_defined_once_and_agree() -> None:
