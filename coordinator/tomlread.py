@@ -26,7 +26,10 @@ def _type_name(v: object) -> str:
 
 
 class Table:
-    """Reads keys from one table, recording the field path; :meth:`done` rejects leftovers."""
+    """Reads keys from one table, recording the field path; :meth:`done` rejects leftovers.
+
+    (:meth:`bool`, :meth:`int` and :meth:`str` come last: their names would shadow the
+    builtins in the annotations of the methods after them.)"""
 
     def __init__(self, data: Any, path: str, prefix: str = "") -> None:
         self.path = path
@@ -55,14 +58,6 @@ class Table:
             return default
         return self.data[key]
 
-    def str(self, key: str, default: Any = _REQUIRED, choices: tuple[str, ...] = ()) -> str:
-        v = self.raw(key, default)
-        if not isinstance(v, str):
-            raise self.error(key, f"expected a string, got {_type_name(v)} {v!r}")
-        if choices and v not in choices:
-            raise self.error(key, f"{v!r} is not one of {', '.join(choices)}")
-        return v
-
     def num(
         self,
         key: str,
@@ -82,20 +77,6 @@ class Table:
             raise self.error(key, f"must be >= {min_value:g}, got {v:g}")
         if max_value is not None and v > max_value:
             raise self.error(key, f"must be <= {max_value:g}, got {v:g}")
-        return v
-
-    def int(self, key: str, default: Any = _REQUIRED, *, min_value: int | None = None) -> int:
-        v = self.raw(key, default)
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise self.error(key, f"expected an integer, got {_type_name(v)} {v!r}")
-        if min_value is not None and v < min_value:
-            raise self.error(key, f"must be >= {min_value}, got {v}")
-        return v
-
-    def bool(self, key: str, default: Any = _REQUIRED) -> bool:
-        v = self.raw(key, default)
-        if not isinstance(v, bool):
-            raise self.error(key, f"expected true or false, got {_type_name(v)} {v!r}")
         return v
 
     def vec(self, key: str, n: int, default: Any = _REQUIRED) -> tuple[float, ...]:
@@ -126,6 +107,28 @@ class Table:
         if extra:
             known = ", ".join(sorted(self.used)) or "none"
             raise self.error(extra[0], f"unknown key (known keys here: {known})")
+
+    def bool(self, key: str, default: Any = _REQUIRED) -> bool:
+        v = self.raw(key, default)
+        if not isinstance(v, bool):
+            raise self.error(key, f"expected true or false, got {_type_name(v)} {v!r}")
+        return v
+
+    def int(self, key: str, default: Any = _REQUIRED, *, min_value: int | None = None) -> int:
+        v = self.raw(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.error(key, f"expected an integer, got {_type_name(v)} {v!r}")
+        if min_value is not None and v < min_value:
+            raise self.error(key, f"must be >= {min_value}, got {v}")
+        return v
+
+    def str(self, key: str, default: Any = _REQUIRED, choices: tuple[str, ...] = ()) -> str:
+        v = self.raw(key, default)
+        if not isinstance(v, str):
+            raise self.error(key, f"expected a string, got {_type_name(v)} {v!r}")
+        if choices and v not in choices:
+            raise self.error(key, f"{v!r} is not one of {', '.join(choices)}")
+        return v
 
 
 def read_toml(path: Path) -> dict[str, Any]:

@@ -129,12 +129,11 @@ def describe_endpoints(
 def step_timeout_s(step: Any) -> float:
     """How long to wait for ``step`` before :class:`StepTimeout` (s)."""
     command = steps_mod.to_command(step)[0]
-    if command in ("arm", "takeoff", "land", "disarm"):
+    if command in steps_mod.FLIGHT_COMMANDS:
         return FLIGHT_STEP_S
-    if command == "wait":
+    if isinstance(step, steps_mod.WaitUntil):
         return float(step.timeout_s) + MARGIN_S
-    duration = steps_mod.duration_of(step)
-    return (duration or 0.0) + MARGIN_S
+    return (step.duration() or 0.0) + MARGIN_S
 
 
 class Swarm:

@@ -138,7 +138,7 @@ def _check(t: Table, in_segment: bool) -> Spec:
     return tuple(out.items())
 
 
-def check_reference(spec: Mapping[str, Any], field: str = "reference") -> Spec:
+def check_reference(spec: Spec | Mapping[str, Any], field: str = "reference") -> Spec:
     """Check a reference table (JSON object) and freeze it; :class:`ReferenceError` naming the
     dotted field (``reference.period_s``) otherwise."""
     try:

@@ -78,6 +78,8 @@ STEP_TYPES: tuple[type[StepBase], ...] = (
 COMMANDS: dict[str, type[StepBase]] = {cls.kind: cls for cls in STEP_TYPES}
 if len(COMMANDS) != len(STEP_TYPES):  # pragma: no cover - a kind registered twice
     raise ImportError("two step classes share a kind")
+#: the commands the autopilots carry out (they take seconds, and may land the swarm on failure)
+FLIGHT_COMMANDS = tuple(cls.kind for cls in (Arm, Takeoff, Land, Disarm))
 #: the commands that change the plan every process flies
 PLAN_COMMANDS = tuple(c for c, cls in COMMANDS.items() if cls.changes_plan)
 
@@ -166,6 +168,7 @@ def check_step(
 __all__ = [
     "COMMANDS",
     "CONDITIONS",
+    "FLIGHT_COMMANDS",
     "PLAN_COMMANDS",
     "POLICIES",
     "SHAPES",
