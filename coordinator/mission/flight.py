@@ -7,8 +7,8 @@ from typing import Any, ClassVar, Self
 
 from coordinator.config import SwarmConfig
 from coordinator.mission import checks
+from coordinator.mission.base import Situation, StepBase, hold_here
 from coordinator.mission.port import Ended, SwarmPort, Timeouts
-from coordinator.mission.step import Situation, StepBase, hold_here
 from coordinator.tomlread import Table
 
 

@@ -13,6 +13,7 @@ from coordinator.config import SwarmConfig
 from coordinator.errors import ConfigError
 from coordinator.law import reference as ref_mod
 from coordinator.mission import checks
+from coordinator.mission.base import Situation, StepBase, hold_here
 from coordinator.mission.checks import StepError
 from coordinator.mission.flight import Land
 from coordinator.mission.port import Ended, SwarmPort, Timeouts
@@ -23,7 +24,6 @@ from coordinator.mission.references import (
     reference_from_spec,
     thaw,
 )
-from coordinator.mission.step import Situation, StepBase, hold_here
 from coordinator.tomlread import Table
 
 CONDITIONS = ("formation_below", "centroid_within")

@@ -24,9 +24,9 @@ from coordinator.law import formation as formation_mod
 from coordinator.law import reference as ref_mod
 from coordinator.law.laws import LawAGains, LawBGains, check_law_b_stability
 from coordinator.mission import checks
+from coordinator.mission.base import PlanLike, Situation, StepBase, array_of, hold_here, is_int
 from coordinator.mission.checks import StepError
 from coordinator.mission.port import Ended, SwarmPort
-from coordinator.mission.step import PlanLike, Situation, StepBase, array_of, hold_here, is_int
 from coordinator.tomlread import Table
 
 #: the graph kinds a topology step names: the swarm file's

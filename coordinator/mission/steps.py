@@ -48,11 +48,11 @@ from coordinator.config import SHAPES, SwarmConfig
 from coordinator.errors import ConfigError
 from coordinator.law import formation as formation_mod
 from coordinator.law.graph import Graph
+from coordinator.mission.base import Situation, StepBase
 from coordinator.mission.checks import StepError
 from coordinator.mission.flight import Arm, Disarm, Land, Takeoff
 from coordinator.mission.motion import CONDITIONS, POLICIES, Hold, MoveTo, Track, WaitUntil
 from coordinator.mission.plansteps import TOPOLOGY_KINDS, Form, SetLaw, SetLeader, Topology
-from coordinator.mission.step import Situation, StepBase
 from coordinator.tomlread import Table
 
 Step = (
