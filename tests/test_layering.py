@@ -182,6 +182,6 @@ def test_the_tree_has_no_import_cycle() -> None:
 @pytest.mark.parametrize("cycle", sorted(KNOWN_CYCLES, key=sorted), ids=lambda c: "<->".join(
     m.rpartition(".")[2] for m in sorted(c)))  # fmt: skip
 def test_known_cycle_is_gone(cycle: frozenset[str]) -> None:
-    """xfail while another branch's cycle is in the tree; xpass (strict) once it is gone."""
+    """xfail while another branch's cycle is in the tree; passes once it is gone."""
     if cycle in import_cycles(import_graph()):
         pytest.xfail(f"{' <-> '.join(sorted(cycle))}: {KNOWN_CYCLES[cycle]} (issue 12)")
