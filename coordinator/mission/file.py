@@ -41,31 +41,50 @@ swarm's fence, a vehicle id that does not exist, bad gains, a reference leaving 
 
 from __future__ import annotations
 
+import tomllib
 from collections.abc import Callable, Mapping
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from coordinator.config import (
-    LAW_KINDS,
-    MissionConfig,
-    SwarmConfig,
-    Table,
-    check_swarm,
-    load_swarm,
-)
+from coordinator.config import LAW_KINDS, SwarmConfig, check_swarm, load_swarm, parse_swarm
 from coordinator.errors import ConfigError
 from coordinator.law import reference as ref_mod
 from coordinator.mission import steps as st
-from coordinator.mission.references import reference_from_spec
+from coordinator.tomlread import Table, read_toml
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """A validated mission file, with its swarm loaded (and overrides applied).
+
+    ``steps`` are :mod:`coordinator.mission.steps` steps (``step_origin[i]``: the index of the
+    ``[[step]]`` table step i came from); ``reference`` and ``phase_list`` are the nominal
+    schedule (:func:`nominal_timeline`: untimed steps take no time).
+    """
+
+    path: str
+    name: str
+    swarm: SwarmConfig
+    steps: tuple[st.Step, ...]
+    reference: ref_mod.Reference = field(repr=False)
+    phase_list: tuple[tuple[str, float, float], ...] = ()
+    step_origin: tuple[int, ...] = ()
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.phase_list[-1][2]) if self.phase_list else 0.0
+
+    def phases(self) -> list[tuple[str, float, float]]:
+        """``(label, t_start_s, t_end_s)`` of each timed step, e.g. ``("2 track ramp", 20, 30)``."""
+        return list(self.phase_list)
+
 
 #: the kinds a file's step table may have
 FILE_KINDS = tuple(st.COMMANDS)
-
-#: file keys renamed to the command's argument names (a table's ``kind`` is the step's)
-_RENAMED = {"topology": ("graph", "kind"), "law": ("law", "kind")}
 
 
 def _step_tables(
@@ -73,43 +92,14 @@ def _step_tables(
 ) -> tuple[str, list[tuple[str, dict[str, Any]]]]:
     """``(kind, [(command, args), ...])`` of one step table (the paper's form gives two)."""
     kind = t.str("kind")
-    if kind not in FILE_KINDS:
+    cls = st.COMMANDS.get(kind)
+    if cls is None:
         raise ConfigError(
             t.path,
             f"step[{k}] ({kind}).kind",
             f"unknown step {kind!r}: not one of {', '.join(FILE_KINDS)}",
         )
-    args = {key: v for key, v in t.data.items() if key != "kind"}
-    if kind in _RENAMED:
-        old, new = _RENAMED[kind]
-        if new in args:
-            raise ConfigError(
-                t.path, f"step[{k}] ({kind}).{new}", f"use {old} = ... (kind names the step)"
-            )
-        if old in args:
-            args[new] = args.pop(old)
-    if kind == "hold" and "duration_s" not in args:
-        raise ConfigError(
-            t.path, f"step[{k}] ({kind}).duration_s", "required key is missing (in a file)"
-        )
-    if kind == "form" and ("duration_s" in args or "centroid_m" in args or "shape" not in args):
-        # the paper's form: hold the formation with the centroid at centroid_m for duration_s
-        ft = Table(args, t.path, f"step[{k}] ({kind})")
-        duration = ft.num("duration_s", positive=True)
-        centroid = list(ft.vec("centroid_m", 2, [0.0, 0.0]))
-        label = ft.str("label", "form")
-        out: list[tuple[str, dict[str, Any]]] = []
-        if ft.has("shape"):
-            form_args = {key: args[key] for key in args if key not in ("duration_s", "centroid_m")}
-            form_args.setdefault("size_m", swarm.formation.size_m)
-            out.append(("form", form_args))
-            for key in form_args:
-                ft.raw(key, None)
-        ft.done()
-        ref = {"kind": "constant", "point_m": centroid}
-        out.append(("track", {"reference": ref, "duration_s": duration, "label": label}))
-        return kind, out
-    return kind, [(kind, args)]
+    return kind, cls.file_commands(f"step[{k}] ({kind})", t, swarm)
 
 
 def parse_steps(
@@ -130,42 +120,17 @@ def parse_steps(
             where = f"step[{k}] ({kind})"
             try:
                 step = st.from_command(command, args)
-                st.check_step(step, swarm, None, start_m=point, slots_m=slots)
+                step.check(st.Situation(swarm, None, point, slots))
             except st.StepError as exc:
-                fld = exc.field
-                if kind in _RENAMED and fld == _RENAMED[kind][1]:
-                    fld = _RENAMED[kind][0]
+                fld = st.COMMANDS[kind].file_field(exc.field)
                 raise ConfigError(path, f"{where}.{fld}" if fld else where, exc.reason) from None
-            swarm = st.apply(step, swarm)
+            swarm = step.apply(swarm)
             if isinstance(step, st.Form):
-                slots = np.asarray(st.build_formation(step, swarm.n).slots_m)
-            point = _end_point(step, point)
+                slots = np.asarray(step.formation(swarm.n).slots_m)
+            point = step.end_point(point)
             out.append(step)
             origin.append(k)
     return tuple(out), tuple(origin)
-
-
-def _end_point(step: st.Step, point: np.ndarray) -> np.ndarray:
-    if isinstance(step, st.MoveTo):
-        return np.asarray(step.point_m, dtype=float)
-    if isinstance(step, st.Track):
-        ref = reference_from_spec(step.reference, point, step.duration_s)
-        return np.asarray(ref.sample(step.duration_s).pos_m, dtype=float)
-    return point
-
-
-def segment_reference(step: st.Step, point: np.ndarray) -> ref_mod.Reference | None:
-    """The reference a timed step flies from ``point`` (step-local time), None if it sets none.
-
-    Hold, Form (during its transition) and WaitUntil: the point held; MoveTo: the quintic ramp;
-    Track: its reference."""
-    if isinstance(step, st.MoveTo):
-        return ref_mod.Ramp(point, step.point_m, step.duration_s, True)
-    if isinstance(step, st.Track):
-        return reference_from_spec(step.reference, point, step.duration_s)
-    if isinstance(step, st.Hold | st.Form | st.WaitUntil):
-        return ref_mod.Constant(point)
-    return None
 
 
 def nominal_timeline(
@@ -180,14 +145,14 @@ def nominal_timeline(
     point = np.zeros(2)
     t = 0.0
     for step in steps:
-        d = st.duration_of(step)
+        d = step.duration()
         if d:
-            ref = segment_reference(step, point)
+            ref = step.reference_from(point)
             assert ref is not None
             segments.append((d, ref))
-            phases.append((f"{len(phases) + 1} {st.describe(step)}", t, t + d))
+            phases.append((f"{len(phases) + 1} {step.describe()}", t, t + d))
             t += d
-        point = _end_point(step, point)
+        point = step.end_point(point)
     reference: ref_mod.Reference = (
         ref_mod.Piecewise(segments) if segments else ref_mod.Constant(point)
     )
@@ -228,3 +193,31 @@ def parse_mission(
     top.done()
     reference, phases = nominal_timeline(steps)
     return MissionConfig(path, name, swarm, steps, reference, phases, origin)
+
+
+def load_mission(path: str | Path) -> MissionConfig:
+    """Read and validate a mission file and the swarm file it names."""
+    p = Path(path)
+    return parse_mission(read_toml(p), str(p), p.parent)
+
+
+def load_default_mission() -> MissionConfig:
+    """The embedded paper mission (``coordinator/data/paper.toml`` and its swarm): what
+    ``formup demo`` and ``formup simulate`` fly from an install without ``configs/``."""
+    pkg = resources.files("coordinator.data")
+
+    def swarm_loader(rel: str) -> SwarmConfig:
+        data = tomllib.loads((pkg / rel).read_text(encoding="utf-8"))
+        return parse_swarm(data, f"<formup>/data/{rel}", None)
+
+    data = tomllib.loads((pkg / "paper.toml").read_text(encoding="utf-8"))
+    return parse_mission(data, "<formup>/data/paper.toml", None, swarm_loader)
+
+
+def load(path: str | Path) -> MissionConfig | SwarmConfig:
+    """A mission file (has ``[[step]]``/``swarm``) or a swarm file, by its content."""
+    p = Path(path)
+    data = read_toml(p)
+    if "swarm" in data or "step" in data:
+        return parse_mission(data, str(p), p.parent)
+    return parse_swarm(data, str(p), p.parent)
