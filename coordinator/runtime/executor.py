@@ -35,7 +35,7 @@ import asyncio
 import itertools
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -51,6 +51,7 @@ from coordinator.law.metrics import formation_errors, weighted_centroid
 from coordinator.mission import steps as steps_mod
 from coordinator.mission.references import reference_from_spec
 from coordinator.runtime.clock import Clock, sleep_for
+from coordinator.runtime.port import SwarmPort
 
 PREEMPTING = ("hold", "land")
 
@@ -75,15 +76,17 @@ class Queued:
 
 
 class Executor:
-    """Runs steps against a :class:`~coordinator.runtime.supervisor.Supervisor`."""
+    """Runs steps against a :class:`~coordinator.runtime.port.SwarmPort` (the supervisor)."""
 
-    def __init__(self, supervisor: Any) -> None:
-        self.sup = supervisor
+    def __init__(self, swarm: SwarmPort) -> None:
+        self.swarm = swarm
         self.queue: deque[Queued] = deque()
         self.current: Queued | None = None
         self._task: asyncio.Task[None] | None = None
         self._wake = asyncio.Event()
         self._ids = itertools.count(1)
+        #: why the running step was failed from outside (:meth:`fault`), None: it was not
+        self._fault: str | None = None
         self.timeline: list[tuple[str, float, float, str]] = []  # (label, t0, t1, result)
 
     # -- intake ------------------------------------------------------------------------------
@@ -97,9 +100,9 @@ class Executor:
         command_id = command_id or f"local-{next(self._ids)}"
         try:
             step = steps_mod.from_command(command, args)
-            self.sup.check_step(step)
+            self.swarm.check_step(step)
         except FormupError as exc:
-            self.sup.reply("rejected", command_id, str(exc))
+            self.swarm.reply("rejected", command_id, str(exc))
             return False
         item = Queued(command_id, step, source)
         if preempt and command in PREEMPTING:
@@ -107,16 +110,27 @@ class Executor:
             self.queue.appendleft(item)
         else:
             self.queue.append(item)
-        self.sup.reply("accepted", command_id, f"{command} queued", {"queue": len(self.queue)})
+        self.swarm.reply("accepted", command_id, f"{command} queued", {"queue": len(self.queue)})
         self._wake.set()
         return True
 
     def _preempt(self) -> None:
         for q in self.queue:
-            self.sup.reply("failed", q.command_id, "preempted")
+            self.swarm.reply("failed", q.command_id, "preempted")
         self.queue.clear()
         if self._task is not None and not self._task.done():
             self._task.cancel()
+
+    def fault(self, reason: str) -> bool:
+        """Fail the running step from outside (a vehicle's autopilot left the law's mode on its
+        own: a failsafe): it ends ``failed: reason`` and the step's policy applies, as if the
+        step itself had failed. False when no step runs (nothing to fail)."""
+        if self.current is None or self._task is None or self._task.done():
+            return False
+        if self._fault is None:
+            self._fault = reason
+            self._task.cancel()
+        return True
 
     def idle(self) -> bool:
         return self.current is None and not self.queue
@@ -131,51 +145,61 @@ class Executor:
                 await self._wake.wait()
             item = self.queue.popleft()
             self.current = item
+            self._fault = None
             name = steps_mod.to_command(item.step)[0]
             label = getattr(item.step, "label", "") or name
-            t0 = self.sup.mission_time_s()
-            self.sup.reply("running", item.command_id, f"{label} started")
+            t0 = self.swarm.mission_time_s()
+            self.swarm.reply("running", item.command_id, f"{label} started")
             self._task = asyncio.create_task(self.execute(item.step))
             result = "done"
+            failed: FormupError | None = None
             try:
                 await self._task
-                self.sup.reply("done", item.command_id, f"{label} done")
+                self.swarm.reply("done", item.command_id, f"{label} done")
             except asyncio.CancelledError:
-                result = "failed: preempted"
-                self.sup.reply("failed", item.command_id, "preempted")
-                if asyncio.current_task().cancelling():  # type: ignore[union-attr]
-                    raise
+                runner_cancelled = asyncio.current_task().cancelling()  # type: ignore[union-attr]
+                if self._fault is not None and not runner_cancelled:
+                    failed = StepFailed(self._fault)
+                else:
+                    result = "failed: preempted"
+                    self.swarm.reply("failed", item.command_id, "preempted")
+                    if runner_cancelled:
+                        raise
             except FormupError as exc:
-                result = f"failed: {exc}"
-                self.sup.reply("failed", item.command_id, str(exc))
-                self.timeline.append((label, t0, self.sup.mission_time_s(), result))
-                self.current = None
-                await self._stop_mission(item.step, label, exc)
+                failed = exc
             finally:
-                if self.current is item:
-                    self.timeline.append((label, t0, self.sup.mission_time_s(), result))
+                if self.current is item and failed is None:
+                    self.timeline.append((label, t0, self.swarm.mission_time_s(), result))
                     self.current = None
+            if failed is not None:
+                self.swarm.reply("failed", item.command_id, str(failed))
+                self.timeline.append((label, t0, self.swarm.mission_time_s(), f"failed: {failed}"))
+                self.current = None
+                await self._stop_mission(item.step, label, failed, self._fault is not None)
 
-    async def _stop_mission(self, step: Any, label: str, exc: FormupError) -> None:
-        """After a failed step: drop the queue and apply the step's policy (module docstring)."""
+    async def _stop_mission(
+        self, step: Any, label: str, exc: FormupError, faulted: bool = False
+    ) -> None:
+        """After a failed step: drop the queue and apply the step's policy (module docstring).
+        ``faulted``: failed from outside (:meth:`fault`), so a wait step did not apply its own."""
         kind = steps_mod.to_command(step)[0]
         policy = getattr(step, "policy", None) or FAILURE_POLICY.get(kind, "hold")
         for q in self.queue:
-            self.sup.reply("failed", q.command_id, f"not run: step {label!r} failed")
+            self.swarm.reply("failed", q.command_id, f"not run: step {label!r} failed")
         self.queue.clear()
-        if getattr(self.sup, "failure", None) is None:
+        if self.swarm.failure is None:
             kept = "land" if policy == "land" else "hold"
-            self.sup.failure = MissionFailed(label, str(exc), kept)
-        if kind == "wait":
+            self.swarm.failure = MissionFailed(label, str(exc), kept)
+        if kind == "wait" and not faulted:
             return  # _do_wait applied its policy before it raised
         try:
-            if policy == "land" and kind != "land":
-                self.sup.say(f"step {label!r} failed: landing every vehicle")
+            if policy == "land" and (kind != "land" or faulted):
+                self.swarm.say(f"step {label!r} failed: landing every vehicle")
                 await self._do_land(step)
-            elif policy == "hold":
-                self.sup.set_reference(ref_mod.Constant(self.sup.reference_point()))
+            elif policy != "land":  # hold, and a wait's abort (the queue is already dropped)
+                self.swarm.set_reference(ref_mod.Constant(self.swarm.reference_point()))
         except FormupError as e2:  # the policy itself failed: say so, land_all tries again
-            self.sup.say(f"after step {label!r} failed, {policy} failed too: {e2}")
+            self.swarm.say(f"after step {label!r} failed, {policy} failed too: {e2}")
 
     # -- one step ----------------------------------------------------------------------------
 
@@ -185,14 +209,14 @@ class Executor:
         await handler(step)
 
     async def _do_arm(self, step: Any) -> None:
-        await self.sup.apply("arm", {})
+        await self.swarm.apply("arm", {})
         await self._until_all("ARMED", 15.0, "armed")
 
     async def _do_takeoff(self, step: Any) -> None:
-        await self.sup.apply("takeoff", {"altitude_m": step.altitude_m})
+        await self.swarm.apply("takeoff", {"altitude_m": step.altitude_m})
         await self._until_all("OFFBOARD", 40.0, f"at {step.altitude_m} m with the law on",
-                              self.sup.clock)  # fmt: skip
-        self.sup.start_mission_clock()
+                              self.swarm.clock)  # fmt: skip
+        self.swarm.start_mission_clock()
 
     async def _until_all(
         self, flag: str, timeout_s: float, what: str, clock: Clock | None = None
@@ -201,83 +225,83 @@ class Executor:
         :meth:`_until`); else name those that do not (hosted elsewhere: their process said why
         in its own output)."""
         try:
-            await self._until(lambda: self.sup.all_flag(flag), timeout_s, what, clock)
+            await self._until(lambda: self.swarm.all_flag(flag), timeout_s, what, clock)
         except StepFailed:
-            ids = self.sup.ids
-            missing = [ids[k] for k in range(len(ids)) if not (self.sup._flags_of(k) or 0)
+            ids = self.swarm.ids
+            missing = [ids[k] for k in range(len(ids)) if not (self.swarm.flags_of(k) or 0)
                        & StateFlags[flag]]  # fmt: skip
             names = ", ".join(missing)
             raise StepFailed(f"vehicle {names} not {what} within {timeout_s:g} s") from None
 
     async def _do_land(self, step: Any) -> None:
-        await self.sup.apply("land", {})
-        await self._until(lambda: self.sup.all_landed(), 60.0, "every vehicle landed")
+        await self.swarm.apply("land", {})
+        await self._until(lambda: self.swarm.all_landed(), 60.0, "every vehicle landed")
 
     async def _do_disarm(self, step: Any) -> None:
-        await self.sup.apply("disarm", {})
-        await self._until(lambda: not self.sup.any_flag("ARMED"), 10.0, "every vehicle disarmed")
+        await self.swarm.apply("disarm", {})
+        await self._until(lambda: not self.swarm.any_flag("ARMED"), 10.0, "every vehicle disarmed")
 
     async def _do_form(self, step: Any) -> None:
-        await self.sup.apply("form", steps_mod.to_command(step)[1])
-        await sleep_for(self.sup.clock, float(step.transition_s or 0.0))
+        await self.swarm.apply("form", steps_mod.to_command(step)[1])
+        await sleep_for(self.swarm.clock, float(step.transition_s or 0.0))
 
     async def _do_topology(self, step: Any) -> None:
-        await self.sup.apply("topology", steps_mod.to_command(step)[1])
+        await self.swarm.apply("topology", steps_mod.to_command(step)[1])
 
     async def _do_law(self, step: Any) -> None:
-        await self.sup.apply("law", steps_mod.to_command(step)[1])
+        await self.swarm.apply("law", steps_mod.to_command(step)[1])
 
     async def _do_leader(self, step: Any) -> None:
-        index = self.sup.index_of(step.vehicle)
-        if index not in self.sup.hosted_indices():
+        index = self.swarm.index_of(step.vehicle)
+        if index not in self.swarm.hosted_indices():
             raise StepFailed(f"vehicle {step.vehicle} is not hosted by the coordinator process")
-        await self.sup.apply("leader", {"vehicle": step.vehicle})
+        await self.swarm.apply("leader", {"vehicle": step.vehicle})
 
     async def _do_hold(self, step: Any) -> None:
-        self.sup.set_reference(ref_mod.Constant(self.sup.reference_point()))
+        self.swarm.set_reference(ref_mod.Constant(self.swarm.reference_point()))
         if step.duration_s is not None:
-            await sleep_for(self.sup.clock, step.duration_s)
+            await sleep_for(self.swarm.clock, step.duration_s)
 
     async def _do_move(self, step: Any) -> None:
-        start = self.sup.reference_point()
-        self.sup.set_reference(
+        start = self.swarm.reference_point()
+        self.swarm.set_reference(
             ref_mod.Ramp(start, np.asarray(step.point_m, float), step.duration_s)
         )
-        await sleep_for(self.sup.clock, step.duration_s)
+        await sleep_for(self.swarm.clock, step.duration_s)
 
     async def _do_track(self, step: Any) -> None:
         ref = reference_from_spec(
-            steps_mod.thaw(step.reference), self.sup.reference_point(), step.duration_s
+            steps_mod.thaw(step.reference), self.swarm.reference_point(), step.duration_s
         )
-        self.sup.set_reference(ref)
-        await sleep_for(self.sup.clock, step.duration_s)
+        self.swarm.set_reference(ref)
+        await sleep_for(self.swarm.clock, step.duration_s)
 
     async def _do_wait(self, step: Any) -> None:
         def holds() -> bool:
-            value = self.sup.condition_value(step.condition)
+            value = self.swarm.condition_value(step.condition)
             return math.isfinite(value) and value < step.value_m
 
         try:
             await self._until(
-                holds, step.timeout_s, f"{step.condition} < {step.value_m} m", self.sup.clock
+                holds, step.timeout_s, f"{step.condition} < {step.value_m} m", self.swarm.clock
             )
         except StepFailed:
             if step.policy == "land":
                 await self._do_land(step)
             else:
-                self.sup.set_reference(ref_mod.Constant(self.sup.reference_point()))
+                self.swarm.set_reference(ref_mod.Constant(self.swarm.reference_point()))
                 if step.policy == "abort":
                     for q in self.queue:
-                        self.sup.reply("failed", q.command_id, "mission aborted")
+                        self.swarm.reply("failed", q.command_id, "mission aborted")
                     self.queue.clear()
             raise
 
     async def _until(
-        self, pred: Any, timeout_s: float, what: str, clock: Clock | None = None
+        self, pred: Callable[[], bool], timeout_s: float, what: str, clock: Clock | None = None
     ) -> None:
         """Poll ``pred`` every 0.05 s of ``clock`` (a mission condition: the runtime clock; by
         default the wall clock, for what waits on the autopilots: arming, landing)."""
-        clock = clock or self.sup.wall
+        clock = clock or self.swarm.wall
         t0 = clock.now_s()
         while not pred():
             if clock.now_s() - t0 > timeout_s:

@@ -632,7 +632,7 @@ class Supervisor:
             f |= StateFlags.LEADER
         return f
 
-    def _flags_of(self, k: int) -> int | None:
+    def flags_of(self, k: int) -> int | None:
         if k in self.autopilots:
             return self._flags(k)
         e = self.states.get(self.ids[k])
@@ -640,12 +640,12 @@ class Supervisor:
 
     def all_flag(self, name: str) -> bool:
         bit = StateFlags[name]
-        flags = [self._flags_of(k) for k in range(len(self.ids))]
+        flags = [self.flags_of(k) for k in range(len(self.ids))]
         return all(f is not None and f & bit for f in flags)
 
     def any_flag(self, name: str) -> bool:
         bit = StateFlags[name]
-        return any((f or 0) & bit for f in (self._flags_of(k) for k in range(len(self.ids))))
+        return any((f or 0) & bit for f in (self.flags_of(k) for k in range(len(self.ids))))
 
     def all_landed(self) -> bool:
         return self.all_flag("LANDED") or not self.any_flag("ARMED")
