@@ -27,6 +27,14 @@ what the step's policy says. A wait step has its own (``hold``: freeze the refer
 ``land``: land every vehicle; ``abort``: as hold); ``arm`` and ``takeoff`` land (some vehicles
 may be armed or in the air); any other step holds. The first failure is kept as the
 supervisor's ``failure`` (:class:`~coordinator.errors.MissionFailed`, exit status 4).
+
+A step may also fail from outside (:meth:`Executor.fault`): the coordinator does so when a vehicle
+stops being flown by the law without a land (its autopilot left the law's mode on its own: a
+failsafe, a pilot's switch); the step ends ``failed`` with that reason and its policy applies as
+above (a wait step's own policy included).
+
+The executor reaches the swarm only through :class:`~coordinator.runtime.port.SwarmPort`
+(``tests/runtime/test_executor.py`` runs it on a manual clock against a small implementation).
 """
 
 from __future__ import annotations

@@ -34,11 +34,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import logging
 import math
 import os
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -50,14 +48,15 @@ from coordinator.link.profiles import Autopilot
 from coordinator.runtime import claims
 from coordinator.runtime.agent import Agent
 from coordinator.runtime.batch import AgentGroup, derived
+from coordinator.runtime.broadcast import ApplyBroadcast
 from coordinator.runtime.clock import Clock, MonotonicClock
-from coordinator.runtime.executor import Executor, apply_to_plan
+from coordinator.runtime.executor import Executor
 from coordinator.runtime.origin import SWARM_ORIGIN_COMMAND, SWARM_ORIGIN_REQUEST, OriginExchange
 from coordinator.runtime.plan import Plan
 from coordinator.runtime.port import Reference
 from coordinator.runtime.recording import RECORD_BUDGET_BYTES, Recorder, Recording
 from coordinator.runtime.roles import COORDINATOR_ID, Coordinator, Follower
-from coordinator.runtime.store import LatestStore
+from coordinator.runtime.states import StateExchange
 from coordinator.runtime.telemetry import METRICS_FULL_N, Telemetry
 from coordinator.runtime.vehicleclock import VehicleClock
 from coordinator.runtime.vehicles import (
@@ -77,11 +76,6 @@ __all__ = [  # the names other packages import from here
     "SETPOINT_RATE_HZ", "STREAM_REQUESTS", "SWARM_ORIGIN_COMMAND", "SWARM_ORIGIN_REQUEST",
     "HostedVehicle", "Recording", "Supervisor", "autopilot_hover_thrust",
 ]  # fmt: skip
-
-log = logging.getLogger("formup.supervisor")
-
-FLIGHT_COMMANDS = ("arm", "takeoff", "land", "disarm")
-PLAN_COMMANDS = ("form", "topology", "law", "leader")
 
 
 class Supervisor:
@@ -142,12 +136,12 @@ class Supervisor:
         #: why the mission stopped early (None: it did not), set by the executor
         self.failure: MissionFailed | None = None
         self.process_id = f"p{os.getpid()}-{id(self) & 0xFFFF:x}"
-        self.states: LatestStore[str, VehicleStateMsg] = LatestStore()
+        self.exchange = StateExchange(bus, vehicle_ids, plan, self.clock)
+        #: the latest state of every vehicle this process reads
+        self.states = self.exchange.store
         self.mission_t0_s: float | None = None
         self.events: list[str] = []
         self._stop = asyncio.Event()
-        self._subs: dict[str, Any] = {}
-        self._sub_version = -1
 
         def say(line: str) -> None:
             self.say(line)
@@ -169,6 +163,10 @@ class Supervisor:
             bus, vehicle_ids, plan, self.clock, self.view, self.fleet, self.publish_state,
             self.phase_name, lambda: self.is_coordinator, record_hz=record_hz,
             metrics_hz=metrics_hz,
+        )  # fmt: skip
+        self.broadcast = ApplyBroadcast(
+            bus, self.process_id, vehicle_ids, plan, self.clock, self.fleet, say,
+            lambda: self.is_coordinator, self._resubscribe,
         )  # fmt: skip
         self.executor = Executor(self)
         self.coordinator: Coordinator | None = None
@@ -303,90 +301,32 @@ class Supervisor:
             self.bus.publish_event(EventMsg(state, "", detail, {}, self.clock.now_s()))
 
     async def apply(self, command: str, args: Mapping[str, Any]) -> None:
-        """Broadcast a plan or flight command to every process and carry it out here."""
+        """Broadcast a plan or flight command to every process and carry it out here
+        (:mod:`coordinator.runtime.broadcast`)."""
         if command in ("land", "disarm") and self.coordinator is not None:
             self.coordinator.landing()  # the vehicles leaving the law are told to
-        with contextlib.suppress(FormupError):
-            self.bus.publish_command(
-                CommandMsg(
-                    "apply",
-                    f"{self.process_id}-{command}",
-                    {"command": command, "args": dict(args)},
-                    self.process_id,
-                    self.clock.now_s(),
-                )
-            )
-        await self._apply_local(command, args)
+        await self.broadcast.send(command, args)
 
-    # -- states in and out -------------------------------------------------------------------
+    # -- states in and out (coordinator.runtime.states) -------------------------------------
 
     def sources(self) -> list[str]:
-        """Vehicle ids this process subscribes to: its agents' in-neighbours, and every vehicle
-        when it hosts the leader (the centroid) or coordinates (the steps' conditions); never a
-        vehicle hosted here, whose state its agent hands over in-process
-        (:meth:`publish_state`)."""
-        g = self.plan.graph
-        hosted = {h.vehicle_id for h in self.fleet.hosted}
-        if self.is_coordinator or any(h.index == g.leader for h in self.fleet.hosted):
-            return [v for v in self.ids if v not in hosted]
-        wanted: set[str] = set()
-        for h in self.fleet.hosted:
-            wanted.update(self.ids[j] for j in g.neighbours[h.index])
-        return sorted(wanted - hosted)
+        """Vehicle ids this process subscribes to (:meth:`StateExchange.sources`)."""
+        return self.exchange.sources(sorted(self.hosted_indices()), self.is_coordinator)
 
     def publish_state(self, msg: VehicleStateMsg) -> None:
-        """A hosted vehicle's state: into this process's store as it is (the in-process
-        hand-over: no encode, no Zenoh round trip, no thread hop), and onto Zenoh for every other
-        process. An agent here reads a hosted neighbour's state exactly as published."""
-        self.states.put(msg.vehicle_id, msg, self.clock.now_s())
-        self.bus.publish_state(msg)
+        """A hosted vehicle's state, to this process's agents and every other process."""
+        self.exchange.publish(msg)
 
-    def _resubscribe(self) -> None:
-        """Match the state subscriptions to :meth:`sources` (after a plan change)."""
-        if self._sub_version == self.plan.version:
-            return
-        self._sub_version = self.plan.version
-        want = set(self.sources())
-        for vid in list(self._subs):
-            if vid not in want:
-                self._subs.pop(vid).close()
-        for vid in want:
-            if vid not in self._subs:
-                self._subs[vid] = self.bus.subscribe_state(vid, self._on_state)
-
-    def _on_state(self, msg: VehicleStateMsg) -> None:
-        self.states.put(msg.vehicle_id, msg, self.clock.now_s())
+    def _resubscribe(self, force: bool = False) -> None:
+        self.exchange.resubscribe(self.sources, force)
 
     # -- commands from the bus ---------------------------------------------------------------
 
     def _on_command(self, msg: CommandMsg) -> None:
-        if self.origin.on_command(msg):
+        if self.origin.on_command(msg) or self.broadcast.on_command(msg):
             return
-        if msg.command == "apply":
-            if msg.source != self.process_id:
-                asyncio.get_running_loop().create_task(
-                    self._apply_local(str(msg.args.get("command")), msg.args.get("args", {}))
-                )
-            return
-        if self.is_coordinator:
+        if self.is_coordinator:  # a step from `formup cmd`, the API, the dashboard
             self.executor.submit(msg.command, msg.args, msg.command_id, msg.source)
-
-    async def _apply_local(self, command: str, args: Mapping[str, Any]) -> None:
-        try:
-            if command in PLAN_COMMANDS:
-                apply_to_plan(self.plan, len(self.ids), self.ids, command, args, self.clock.now_s())
-                self._resubscribe()
-                self.say(f"plan: {command} {dict(args)}")
-            elif command in FLIGHT_COMMANDS:
-                if command == "takeoff":
-                    alt = float(args["altitude_m"])
-                    self.plan.set_settings(replace(self.plan.settings, altitude_m=alt))
-                await self.fleet.command(command, dict(args))
-        except FormupError as exc:
-            self.say(f"{command}: {exc}")
-            if not self.is_coordinator:
-                return
-            raise
 
     # -- run and shutdown --------------------------------------------------------------------
 
@@ -412,7 +352,7 @@ class Supervisor:
         if not fleet.hosted:
             raise VehicleError("every vehicle of the swarm is flown by another process")
         self.is_coordinator = any(h.index == self.plan.graph.leader for h in fleet.hosted)
-        self._sub_version = -1
+        self._resubscribe(force=True)
 
     def _role(self) -> Coordinator | Follower:
         if not self.is_coordinator:

@@ -1,0 +1,105 @@
+"""A vehicle whose autopilot leaves the law's mode on its own fails the running step, end to end.
+
+Real vehiclesim (three PX4 vehicles, with PX4 SITL's second MAVLink link, the ground station's:
+``--gcs-link``), a real ``formup run`` and Zenoh on loopback. While the swarm holds, the test acts
+as QGroundControl on vehicle 2's ground-station link and switches it to AUTO.LOITER (what a
+pilot, or PX4's offboard-loss failsafe with ``COM_OBL_RC_ACT = 5``, does): formup did not ask for
+it. The run must say so (one event naming the vehicle and both modes), stop the vehicle's agent,
+fail the hold step with that reason (no later step runs), keep the others holding (the hold
+step's policy), then land every vehicle on ``formup cmd land`` and exit 4 with one line.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from coordinator import errors
+from coordinator.link.profiles import PX4_AUTO, PX4_AUTO_LOITER
+from tests.integration.e2e_helpers import (
+    PY,
+    processes,
+    run_argv,
+    vehiclesim_argv,
+    write_swarm_files,
+    write_zenoh_config,
+)
+from tests.ports import free_udp_block
+
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
+
+STEPS = (
+    {"kind": "form", "duration_s": 3.0, "centroid_m": [0.0, 0.0]},
+    {"kind": "hold", "duration_s": 60.0},
+    {"kind": "hold", "duration_s": 5.0},
+)
+LEFT = ("vehicle 2: the autopilot left OFFBOARD for AUTO.LOITER on its own (a failsafe?): "
+        "the formation law no longer flies it")  # fmt: skip
+
+
+def _switch_to_loiter(gcs_port: int, target_system: int, timeout_s: float = 20.0) -> bool:
+    """As a ground station on ``gcs_port``: DO_SET_MODE AUTO.LOITER until the vehicle's
+    heartbeat on this link shows it (True) or ``timeout_s`` passes (False)."""
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_port}", source_system=255)
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
+            gcs.mav.command_long_send(
+                target_system, 1, 176, 0, 1.0, float(PX4_AUTO), float(PX4_AUTO_LOITER),
+                0, 0, 0, 0,
+            )  # fmt: skip
+            hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
+            if (
+                hb is not None
+                and (hb.custom_mode >> 16) & 0xFF == PX4_AUTO
+                and (hb.custom_mode >> 24) & 0xFF == PX4_AUTO_LOITER
+            ):
+                return True
+        return False
+    finally:
+        gcs.close()
+
+
+@pytest.mark.timeout(180)
+def test_a_vehicle_switched_out_of_offboard_fails_the_step_and_the_swarm_holds(
+    tmp_path: Path,
+) -> None:
+    files = write_swarm_files(tmp_path, "failsafe", steps=STEPS)
+    peer = write_zenoh_config(tmp_path / "peer.json5", "peer", [], [files.endpoint()])
+    gcs_base = free_udp_block(files.n)
+    qgc_port = free_udp_block(1)
+    with processes() as group:
+        sim = group.start("sim", [
+            *vehiclesim_argv(files), "--gcs-link", "--gcs-bind-port-base", str(gcs_base),
+            "--gcs-remote", f"127.0.0.1:{qgc_port}",
+        ])  # fmt: skip
+        sim.wait_line("vehiclesim ready", 15.0)
+        co = group.start("run", run_argv(files))
+        co.wait_line(r"step .*: running: 2 hold started", 90.0)
+        time.sleep(1.0)
+        assert _switch_to_loiter(gcs_base + 1, files.sysid_base + 1), co.text()[-2000:]
+        t_left = co.wait_line(r"vehicle 2: the autopilot left OFFBOARD", 20.0)
+        t_hold = co.wait_line(r"holding: `formup cmd land` or Ctrl-C lands the swarm", 20.0)
+        time.sleep(2.0)
+        assert co.popen.poll() is None, co.text()[-2000:]  # the others still up, holding
+        land = group.start("land", [PY, "-m", "coordinator", "cmd", "--swarm", str(files.swarm),
+                                    "--zenoh", str(peer), "land"])  # fmt: skip
+        rc_land = land.wait_exit(60.0)
+        rc = co.wait_exit(90.0)
+        out = co.text()
+    print(out[-3000:])
+    assert rc_land == 0, land.text()
+    assert rc == errors.EXIT_MISSION, out[-3000:]
+    assert "Traceback" not in out, out[-3000:]
+    assert t_hold >= t_left
+    assert LEFT in out
+    assert f"failed: {LEFT}" in out  # the hold step failed with the event's reason
+    assert "3 hold started" not in out and "failed: not run: step '2 hold' failed" in out
+    for k in (1, 2, 3):
+        assert f"vehicle {k}: landed" in out
+    errors_out = [line for line in out.splitlines() if line.startswith("formup run: ")]
+    assert errors_out == [f"formup run: mission failed at step 2 hold: {LEFT}"], out[-2000:]
