@@ -126,6 +126,7 @@ class Executor:
         for q in self.queue:
             self.swarm.reply("failed", q.command_id, "preempted")
         self.queue.clear()
+        self._fault = None  # the operator's hold or land runs, whatever failed the step
         if self._task is not None and not self._task.done():
             self._task.cancel()
 

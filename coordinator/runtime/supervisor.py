@@ -143,8 +143,10 @@ class Supervisor:
         self.events: list[str] = []
         self._stop = asyncio.Event()
 
-        def say(line: str) -> None:
+        def say(line: str) -> None:  # the parts log through whatever ``self.say`` is then
             self.say(line)
+
+        self._log = say
 
         hosted = list(hosted)
         frame = next((h.link.frame for h in hosted if h.link.frame is not None), None)
@@ -356,9 +358,9 @@ class Supervisor:
 
     def _role(self) -> Coordinator | Follower:
         if not self.is_coordinator:
-            return Follower(self.bus, self.fleet, self.say, self._stop)
+            return Follower(self.bus, self.fleet, self._log, self._stop)
         self.coordinator = Coordinator(
-            self.executor, self.bus, self.view, self.fleet, self.wall, self.say, self.event,
+            self.executor, self.bus, self.view, self.fleet, self.wall, self._log, self.event,
             self._stop, steps=self.initial_steps,
             altitude_m=lambda: self.plan.settings.altitude_m, auto_takeoff=self.auto_takeoff,
             exit_when_done=self.exit_when_done, alive_timeout_s=self.alive_timeout_s,

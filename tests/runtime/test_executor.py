@@ -589,3 +589,17 @@ async def test_a_fault_during_a_wait_applies_the_waits_own_policy() -> None:
     assert all(v.landed for v in r.swarm.vehicles)
     assert r.swarm.failure is not None and r.swarm.failure.policy == "land"
     await r.close()
+
+
+async def test_an_operators_land_in_the_same_instant_as_a_fault_still_runs() -> None:
+    r = Run()
+    r.submit("move", {"point_m": [8.0, 0.0], "duration_s": 8.0}, cid="move")
+    await r.until(2.0)
+    assert r.ex.fault("vehicle 3: left the law's mode")
+    r.submit("land", cid="land", preempt=True)  # before the loop has seen the fault
+    await r.until(10.0)
+    assert r.swarm.reply_of("move", "failed").detail == "preempted"
+    assert [s for s, _ in r.swarm.of("land")] == ["accepted", "running", "done"]
+    assert r.swarm.applied[0] == (2.0, "land", {})
+    assert r.swarm.failure is None
+    await r.close()
