@@ -138,11 +138,11 @@ class Telemetry:
             s = ap.link.state
             if not s.has_position:
                 continue
+            roll, pitch, yaw = (0.0 if math.isnan(c) else c for c in s.euler_rad)
             with contextlib.suppress(FormupError, ValueError):
                 self.publish_state(VehicleStateMsg(
-                    self.ids[k], self.seq, now, s.pos_ned_m, s.vel_ned_mps,
-                    tuple(0.0 if math.isnan(c) else c for c in s.euler_rad), (0.0, 0.0),
-                    (0.0, 0.0), self.fleet.flags(k),
+                    self.ids[k], self.seq, now, s.pos_ned_m, s.vel_ned_mps, (roll, pitch, yaw),
+                    (0.0, 0.0), (0.0, 0.0), self.fleet.flags(k),
                 ))  # fmt: skip
 
     async def run(self) -> None:

@@ -196,12 +196,16 @@ class Fleet:
         if h.flight.hover_thrust == 0.0:  # no override in the swarm file: the autopilot's own
             name, value = await autopilot_hover_thrust(ap)
             self.say(f"vehicle {h.vehicle_id}: hover thrust {value:.3f} ({name})")
-        ap.link.lost_callbacks.append(lambda _l, lost, vid=h.vehicle_id: self._on_lost(vid, lost))
-        ap.link.transport.peer_callbacks.append(  # issue 16: the link moved to a new address
-            lambda old, new, vid=h.vehicle_id: self.event(
-                "info", f"vehicle {vid}: link moved from {old and old[:2]} to {new[:2]}"
-            )
-        )
+        vid = h.vehicle_id
+
+        def on_lost(_link: object, lost: bool) -> None:
+            self._on_lost(vid, lost)
+
+        def on_moved(old: Any, new: Any) -> None:  # issue 16: the link moved to a new address
+            self.event("info", f"vehicle {vid}: link moved from {old and old[:2]} to {new[:2]}")
+
+        ap.link.lost_callbacks.append(on_lost)
+        ap.link.transport.peer_callbacks.append(on_moved)
         self.say(f"vehicle {h.vehicle_id}: {ap.name} on {h.connection}")
         for attempt in range(1, STREAM_REQUESTS + 1):  # a busy link may miss one round of acks
             try:

@@ -236,10 +236,11 @@ def _near(t: float, expected: float, late_s: float = 0.0) -> bool:
 
 async def test_steps_run_one_at_a_time_in_order_with_their_durations() -> None:
     r = Run()
-    plan = [("arm", {}), ("takeoff", {"altitude_m": 5.0}), ("hold", {"duration_s": 2.0}),
-            ("move", {"point_m": [3.0, 4.0], "duration_s": 3.0}),
-            ("form", {"shape": "line", "size_m": 2.0, "transition_s": 1.5}),
-            ("land", {})]  # fmt: skip
+    plan: list[tuple[str, dict[str, Any]]] = [
+        ("arm", {}), ("takeoff", {"altitude_m": 5.0}), ("hold", {"duration_s": 2.0}),
+        ("move", {"point_m": [3.0, 4.0], "duration_s": 3.0}),
+        ("form", {"shape": "line", "size_m": 2.0, "transition_s": 1.5}), ("land", {}),
+    ]  # fmt: skip
     for k, (command, args) in enumerate(plan):
         assert r.submit(command, args, cid=f"s{k}")
     # accepted in order, each with its queue position
