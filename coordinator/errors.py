@@ -137,6 +137,8 @@ def leaves(exc: BaseException) -> list[BaseException]:
             out += leaves(e)
         # asyncio.CancelledError is a BaseException (this module imports no asyncio: the law
         # imports it), KeyboardInterrupt is kept
-        real = [e for e in out if isinstance(e, (Exception, KeyboardInterrupt))]
+        real: list[BaseException] = [
+            e for e in out if isinstance(e, (Exception, KeyboardInterrupt))
+        ]
         return real or out
     return [exc]

@@ -92,4 +92,5 @@ def altitude_thrust(
         pos_term = np.where(np.isnan(pos_term), 0.0, pos_term)
     vertical = g_mps2 - sat(gains.k_z_vel * vz_err, gains.m_z_vel) - pos_term
     tilt_cos = np.maximum(np.cos(s[:, ROLL]) * np.cos(s[:, PITCH]), _MIN_TILT_COS)
-    return np.maximum(vertical / tilt_cos, 0.0)
+    thrust: FloatArray = np.maximum(vertical / tilt_cos, 0.0)
+    return thrust

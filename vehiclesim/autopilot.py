@@ -130,7 +130,8 @@ class Autopilot:
         merged.update(self.params)
         self.params = merged
         self.mode = self.intent = self.personality.mode(self.personality.initial_mode)
-        self.pos_ned_m = tuple(self.home_ned_m)  # type: ignore[assignment]
+        hn, he, hd = self.home_ned_m  # a copy (a caller may pass an array row)
+        self.pos_ned_m = (hn, he, hd)
 
     # ---------------------------------------------------------------- helpers
     @property
@@ -491,13 +492,13 @@ class Autopilot:
             )
         # OFFBOARD / GUIDED
         if self.position_sp is not None and (self.attitude_sp is None or not self.is_px4):
-            sp = self.position_sp
+            psp = self.position_sp
             return Command(
                 CtrlKind.POSITION,
-                pos_ned_m=sp.pos_ned_m if sp.pos_ned_m is not None else (0.0, 0.0, 0.0),
-                pos_used=(sp.pos_ned_m is not None,) * 3,
-                vel_ned_mps=sp.vel_ned_mps if sp.vel_ned_mps is not None else (0.0, 0.0, 0.0),
-                yaw_rad=sp.yaw_rad if sp.yaw_rad is not None else self._target_yaw_rad,
+                pos_ned_m=psp.pos_ned_m if psp.pos_ned_m is not None else (0.0, 0.0, 0.0),
+                pos_used=(psp.pos_ned_m is not None,) * 3,
+                vel_ned_mps=psp.vel_ned_mps if psp.vel_ned_mps is not None else (0.0, 0.0, 0.0),
+                yaw_rad=psp.yaw_rad if psp.yaw_rad is not None else self._target_yaw_rad,
             )
         sp = self.attitude_sp
         if sp is None:

@@ -98,6 +98,13 @@ _TOML_KEYS = {
 }  # fmt: skip
 
 
+def _ned3(p: Sequence[float]) -> tuple[float, float, float]:
+    """One ``--positions`` entry: [north, east, down] m."""
+    if len(p) != 3:
+        raise ConfigError("<command line>", "--positions", f"{p!r} is not [north, east, down]")
+    return (float(p[0]), float(p[1]), float(p[2]))
+
+
 def config_from_args(args: argparse.Namespace) -> FleetConfig:
     """Build the :class:`FleetConfig` (a ``--config`` TOML file gives defaults)."""
     values = dict(vars(args))
@@ -163,9 +170,7 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
         sync_timeout_s=float(values["sync_timeout"]),
         sync_max_speed=math.inf if rtf is None or not sync else float(rtf),
         pace_telemetry=not values["burst_telemetry"],
-        positions_ned_m=None
-        if positions is None
-        else tuple(tuple(map(float, p)) for p in positions),
+        positions_ned_m=None if positions is None else tuple(_ned3(p) for p in positions),
         spacing_m=float(values["spacing"]),
         home_lat_deg=float(home[0]),
         home_lon_deg=float(home[1]),

@@ -76,7 +76,9 @@ def accel_ned(state: ArrayLike, thrust_mps2: ArrayLike, params: VehicleParams) -
     if params.model == "zyx":
         body_thrust = np.zeros((n, 3))
         body_thrust[:, 2] = -f
-        acc = np.einsum("nij,nj->ni", rotation_ned_from_frd(roll, pitch, yaw), body_thrust)
+        acc: FloatArray = np.einsum(
+            "nij,nj->ni", rotation_ned_from_frd(roll, pitch, yaw), body_thrust
+        )
     elif params.model == "paper":
         a_fwd = -f * np.sin(pitch)
         a_right = f * np.cos(pitch) * np.sin(roll)

@@ -531,12 +531,12 @@ class Endpoint:
             if not 0.0 <= thrust <= 1.0:
                 self.counters["thrust_out_of_range"] += 1
             thrust_norm = min(max(thrust, 0.0), 1.0)
-        sp = apl.AttitudeSetpoint(
-            euler,  # type: ignore[arg-type]
-            tuple(r if u else 0.0 for r, u in zip(rates, rates_used, strict=True)),  # type: ignore[arg-type]
-            rates_used,  # type: ignore[arg-type]
-            thrust_norm,
+        rates_sp = (
+            rates[0] if rates_used[0] else 0.0,
+            rates[1] if rates_used[1] else 0.0,
+            rates[2] if rates_used[2] else 0.0,
         )
+        sp = apl.AttitudeSetpoint(euler, rates_sp, rates_used, thrust_norm)
         ap.on_attitude_setpoint(sp, self.now_s)
         qq = q if att_used else (1.0, 0.0, 0.0, 0.0)
         self.status.attitude_target = (mask, qq, *sp.rates_radps, thrust_norm or 0.0)

@@ -237,7 +237,7 @@ class Fleet:
                 ap = Autopilot(
                     self.personality,
                     sysid=sysid,
-                    home_ned_m=tuple(start[i]),  # type: ignore[arg-type]
+                    home_ned_m=tuple(start[i]),
                     params={k: v for k, v in params.items() if k in self.personality.params},
                 )
                 sock = self._bind(i)
@@ -458,10 +458,10 @@ class Fleet:
                 and not ap.events
                 and not eps[i].counters
             ):
-                ap.pos_ned_m = tuple(pos[i])  # type: ignore[assignment]
+                ap.pos_ned_m = tuple(pos[i])
                 ap.yaw_rad = yaw[i]
                 continue
-            ap.update(now, tuple(pos[i]), tuple(vel[i]), yaw[i])  # type: ignore[arg-type]
+            ap.update(now, tuple(pos[i]), tuple(vel[i]), yaw[i])
             if ap.dirty:
                 self._apply_command(i, now)
             self._refresh_status(i)

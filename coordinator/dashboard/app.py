@@ -26,7 +26,7 @@ import json
 import math
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from textual.app import App
 from textual.binding import Binding, BindingType
@@ -38,6 +38,7 @@ from coordinator.dashboard.model import SwarmModel, SwarmView
 from coordinator.dashboard.screens import (
     ConfirmScreen,
     DashboardScreen,
+    DashHost,
     DetailScreen,
     PromptScreen,
 )
@@ -353,3 +354,7 @@ class DashApp(App[int]):
             self.notify("no vehicle selected", severity="warning")
             return
         self.push_screen(DetailScreen(vehicle_id))
+
+
+if TYPE_CHECKING:  # DashApp is what the screens expect of their app
+    _HOST: type[DashHost] = DashApp

@@ -7,7 +7,7 @@ screen on the stack.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import ClassVar
+from typing import Any, ClassVar, Protocol, cast
 
 from rich.text import Text
 from textual.app import ComposeResult
@@ -17,7 +17,7 @@ from textual.css.query import NoMatches
 from textual.screen import ModalScreen, Screen
 from textual.widgets import Button, DataTable, Footer, Header, Input, Label, Static
 
-from coordinator.dashboard.model import HEALTH, SwarmView
+from coordinator.dashboard.model import HEALTH, SwarmModel, SwarmView
 from coordinator.dashboard.widgets import (
     HEALTH_STYLE,
     ErrorPlot,
@@ -29,6 +29,22 @@ from coordinator.dashboard.widgets import (
     centroid_series,
     formation_series,
 )
+
+
+class DashHost(Protocol):
+    """What the screens call on their app (:class:`coordinator.dashboard.app.DashApp`, which
+    imports this module)."""
+
+    model: SwarmModel
+
+    def redraw(self, force: bool = False) -> None: ...
+
+    def action_detail(self, vehicle_id: str | None = None) -> None: ...
+
+
+def host(screen: Screen[Any]) -> DashHost:
+    """The app of ``screen``, as the screens use it."""
+    return cast(DashHost, screen.app)
 
 
 def status_line(view: SwarmView) -> Text:
@@ -81,7 +97,7 @@ class DashboardScreen(Screen[None]):
     def on_mount(self) -> None:
         self.query_one(FleetTable).focus()
         self.ready = True
-        self.app.redraw(force=True)  # type: ignore[attr-defined]
+        host(self).redraw(force=True)
 
     def show(self, view: SwarmView) -> None:
         """Redraw every panel from ``view`` (once composed; not while the app tears the screen
@@ -110,7 +126,7 @@ class DashboardScreen(Screen[None]):
     def on_data_table_row_selected(self, event: DataTable.RowSelected) -> None:
         """Enter on a row opens the vehicle's detail view."""
         if event.row_key.value is not None:
-            self.app.action_detail(str(event.row_key.value))  # type: ignore[attr-defined]
+            host(self).action_detail(str(event.row_key.value))
 
 
 class DetailScreen(ModalScreen[None]):
@@ -134,14 +150,14 @@ class DetailScreen(ModalScreen[None]):
 
     def on_mount(self) -> None:
         self.ready = True
-        self.app.redraw(force=True)  # type: ignore[attr-defined]
+        host(self).redraw(force=True)
 
     def show(self, view: SwarmView) -> None:
         """Redraw from ``view`` (once composed)."""
         if not self.ready:
             return
         self.query_one(VehicleCard).show(view)
-        hist = self.app.model.error_history(self.vehicle_id)  # type: ignore[attr-defined]
+        hist = host(self).model.error_history(self.vehicle_id)
         self.query_one(ErrorPlot).set_series(view, [("|pi-pc-di|", "red", hist)])
 
 

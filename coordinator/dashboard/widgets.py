@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
+from typing import Any
 
 from rich.text import Text
 from textual.widget import Widget
@@ -166,8 +167,8 @@ class FormationView(Widget):
     FormationView { height: 1fr; min-height: 8; text-wrap: nowrap; text-overflow: clip; }
     """
 
-    def __init__(self, *, track_points: int = 80, **kw: object) -> None:
-        super().__init__(**kw)  # type: ignore[arg-type]
+    def __init__(self, *, track_points: int = 80, **kw: Any) -> None:
+        super().__init__(**kw)
         self.view: SwarmView | None = None
         self.track_points = track_points
 
@@ -242,8 +243,8 @@ class ErrorPlot(Widget):
     ErrorPlot { height: 1fr; min-height: 5; text-wrap: nowrap; text-overflow: clip; }
     """
 
-    def __init__(self, title: str, *, window_s: float = 60.0, **kw: object) -> None:
-        super().__init__(**kw)  # type: ignore[arg-type]
+    def __init__(self, title: str, *, window_s: float = 60.0, **kw: Any) -> None:
+        super().__init__(**kw)
         self.title = title
         self.window_s = window_s
         self.view: SwarmView | None = None
@@ -357,7 +358,7 @@ def centroid_series(view: SwarmView) -> list[tuple[str, str, Sequence[tuple[floa
     return [("|pc-r|", "yellow", view.centroid_err_hist)]
 
 
-class FleetTable(DataTable):  # type: ignore[type-arg]
+class FleetTable(DataTable):
     """One row per vehicle; the id and health cells carry the health colour. A refresh
     updates only the cells whose text changed."""
 
@@ -376,8 +377,8 @@ class FleetTable(DataTable):  # type: ignore[type-arg]
         ("battery", "bat", 4),
     )
 
-    def __init__(self, **kw: object) -> None:
-        super().__init__(  # type: ignore[arg-type]
+    def __init__(self, **kw: Any) -> None:
+        super().__init__(
             cursor_type="row", zebra_stripes=True, cell_padding=0, **kw
         )
         self._cells: dict[str, tuple[str, ...]] = {}
@@ -452,8 +453,8 @@ class GraphPanel(Static):
     GraphPanel { height: 6; text-wrap: nowrap; text-overflow: ellipsis; }
     """
 
-    def __init__(self, *, max_links: int = 6, **kw: object) -> None:
-        super().__init__("", **kw)  # type: ignore[arg-type]
+    def __init__(self, *, max_links: int = 6, **kw: Any) -> None:
+        super().__init__("", **kw)
         self.max_links = max_links
 
     def show(self, view: SwarmView) -> None:
@@ -493,8 +494,8 @@ class GraphPanel(Static):
 class EventLog(RichLog):
     """Mission events and command replies, newest at the bottom (appended incrementally)."""
 
-    def __init__(self, **kw: object) -> None:
-        super().__init__(max_lines=500, wrap=False, markup=False, **kw)  # type: ignore[arg-type]
+    def __init__(self, **kw: Any) -> None:
+        super().__init__(max_lines=500, wrap=False, markup=False, **kw)
         self._written = 0
 
     def show(self, view: SwarmView) -> None:
@@ -514,8 +515,8 @@ class EventLog(RichLog):
 class VehicleCard(Static):
     """Every field of one vehicle."""
 
-    def __init__(self, vehicle_id: str, **kw: object) -> None:
-        super().__init__("", **kw)  # type: ignore[arg-type]
+    def __init__(self, vehicle_id: str, **kw: Any) -> None:
+        super().__init__("", **kw)
         self.vehicle_id = vehicle_id
 
     def show(self, view: SwarmView) -> None:

@@ -116,7 +116,8 @@ class Formation:
 
     def offset(self, i: int, j: int) -> FloatArray:
         """Desired ``x_i - x_j = s_i - s_j`` (m, shape (2,))."""
-        return self.slots_m[i] - self.slots_m[j]
+        d: FloatArray = self.slots_m[i] - self.slots_m[j]
+        return d
 
     def edge_offsets(self, edges: Sequence[tuple[int, int]]) -> dict[tuple[int, int], FloatArray]:
         """``{(i, j): s_i - s_j}`` for each edge (e.g. ``graph.edges()``)."""
@@ -169,7 +170,8 @@ class Formation:
             raise FormationError(
                 f"centroid weights must be {self.n} non-negative numbers with a positive sum"
             )
-        return w / w.sum()
+        w_norm: FloatArray = w / w.sum()
+        return w_norm
 
 
 # ---------------------------------------------------------------------- shapes

@@ -238,8 +238,9 @@ def transform_between(
         ned_rotation(swarm_origin.lat_deg, swarm_origin.lon_deg)
         @ ned_rotation(vehicle_origin.lat_deg, vehicle_origin.lon_deg).T
     )
-    rows = tuple(tuple(float(v) for v in row) for row in r)
-    return FrameTransform(rows, offset_ned_m(vehicle_origin, swarm_origin), vertical)  # type: ignore[arg-type]
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r.tolist()
+    rows = ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22))
+    return FrameTransform(rows, offset_ned_m(vehicle_origin, swarm_origin), vertical)
 
 
 class SwarmFrame:

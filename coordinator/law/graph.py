@@ -211,9 +211,9 @@ class Graph:
         if not self.is_directed():
             vals = np.linalg.eigvalsh(lap)
             return float(max(vals[1], 0.0))
-        vals = np.linalg.eigvals(lap)
-        order = np.argsort(np.abs(vals))
-        rest = vals[order[1:]]  # drop the one zero eigenvalue (smallest modulus)
+        eig = np.linalg.eigvals(lap)
+        order = np.argsort(np.abs(eig))
+        rest = eig[order[1:]]  # drop the one zero eigenvalue (smallest modulus)
         return float(max(np.min(rest.real), 0.0))
 
     def centroid_weights(self) -> FloatArray:

@@ -22,7 +22,9 @@ FloatArray = NDArray[np.float64]
 
 def weighted_centroid(pos_m: ArrayLike, weights: ArrayLike) -> FloatArray:
     """``sum_i w_i x_i`` over the agent axis (``(..., N, D)`` -> ``(..., D)``)."""
-    return np.einsum("i,...ik->...k", np.asarray(weights, dtype=float), np.asarray(pos_m, float))
+    w = np.asarray(weights, dtype=float)
+    x_cm: FloatArray = np.einsum("i,...ik->...k", w, np.asarray(pos_m, float))
+    return x_cm
 
 
 def formation_errors(pos_m: ArrayLike, slots_m: ArrayLike, weights: ArrayLike) -> FloatArray:
@@ -34,7 +36,8 @@ def formation_errors(pos_m: ArrayLike, slots_m: ArrayLike, weights: ArrayLike) -
     s = np.asarray(slots_m, dtype=float)
     s = s - weighted_centroid(s, w)[..., None, :]
     x_cm = weighted_centroid(x, w)
-    return np.linalg.norm(x - x_cm[..., None, :] - s, axis=-1)
+    err: FloatArray = np.linalg.norm(x - x_cm[..., None, :] - s, axis=-1)
+    return err
 
 
 def edge_errors(
@@ -46,7 +49,8 @@ def edge_errors(
     if not edges:
         return np.zeros((*x.shape[:-2], 0))
     i, j = (np.array(k) for k in zip(*edges, strict=True))
-    return np.linalg.norm((x[..., i, :] - x[..., j, :]) - (s[i] - s[j]), axis=-1)
+    err: FloatArray = np.linalg.norm((x[..., i, :] - x[..., j, :]) - (s[i] - s[j]), axis=-1)
+    return err
 
 
 def centroid_errors(pos_m: ArrayLike, ref_pos_m: ArrayLike, weights: ArrayLike) -> FloatArray:
@@ -54,14 +58,16 @@ def centroid_errors(pos_m: ArrayLike, ref_pos_m: ArrayLike, weights: ArrayLike) 
     x_cm = weighted_centroid(np.asarray(pos_m, dtype=float)[..., :2], weights)
     ref = np.asarray(ref_pos_m, dtype=float)
     ref = ref.reshape(ref.shape[:1] + (1,) * (x_cm.ndim - 2) + (2,))
-    return np.linalg.norm(x_cm - ref, axis=-1)
+    err: FloatArray = np.linalg.norm(x_cm - ref, axis=-1)
+    return err
 
 
 def tilt_rad(euler_rad: ArrayLike) -> FloatArray:
     """Tilt of the body z axis from the vertical, ``arccos(cos(roll) cos(pitch))`` (ZYX Euler
     angles ``(..., 3)`` -> ``(...)``, radians; yaw does not enter)."""
     e = np.asarray(euler_rad, dtype=float)
-    return np.arccos(np.clip(np.cos(e[..., 0]) * np.cos(e[..., 1]), -1.0, 1.0))
+    tilt: FloatArray = np.arccos(np.clip(np.cos(e[..., 0]) * np.cos(e[..., 1]), -1.0, 1.0))
+    return tilt
 
 
 def min_distances(pos_m: ArrayLike) -> FloatArray:
@@ -71,4 +77,5 @@ def min_distances(pos_m: ArrayLike) -> FloatArray:
     if n < 2:
         return np.full(x.shape[:-2], np.inf)
     i, j = np.triu_indices(n, 1)
-    return np.min(np.linalg.norm(x[..., i, :] - x[..., j, :], axis=-1), axis=-1)
+    d: FloatArray = np.min(np.linalg.norm(x[..., i, :] - x[..., j, :], axis=-1), axis=-1)
+    return d

@@ -363,10 +363,11 @@ class TcpTransport(Transport):
         self._task: asyncio.Task[None] | None = None
 
     async def open(self) -> None:
-        self._reader, self._writer = await asyncio.wait_for(
+        self._reader, writer = await asyncio.wait_for(
             asyncio.open_connection(self.spec.host, self.spec.port), self.connect_timeout_s
         )
-        sock = self._writer.get_extra_info("socket")
+        self._writer = writer
+        sock = writer.get_extra_info("socket")
         if sock is not None:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._task = asyncio.get_running_loop().create_task(self._read_loop())

@@ -119,7 +119,7 @@ def schema_name(msg: Message) -> str:
 
 def to_obj(msg: Message) -> dict[str, Any]:
     """The JSON object of ``msg`` (NaN kept: :func:`dumps` turns it into ``null``)."""
-    obj = {f.name: getattr(msg, f.name) for f in fields(msg)}  # type: ignore[arg-type]
+    obj = {f.name: getattr(msg, f.name) for f in fields(msg)}
     if isinstance(msg, MetricsMsg):
         obj["edge_err_m"] = [{"i": i, "j": j, "err_m": e} for (i, j), e in msg.edge_err_m.items()]
         obj["edges"] = [{"i": i, "j": j} for i, j in msg.edges]
@@ -194,7 +194,7 @@ def from_obj(name: str, obj: dict[str, Any]) -> Message:
             _floats(obj["acc_cmd_mps2"]), _floats(obj["leader_u_mps2"]),
         ))  # fmt: skip
     if cls is StatusMsg:
-        o = {k: (math.nan if v is None else v) for k, v in obj.items()}
+        o: dict[str, Any] = {k: (math.nan if v is None else v) for k, v in obj.items()}
         return StatusMsg(**o)
     if cls is MetricsMsg:
         o = dict(obj)
@@ -211,7 +211,7 @@ def from_obj(name: str, obj: dict[str, Any]) -> Message:
         for k in ("centroid_err_m", "lambda2", "stamp_s"):
             o[k] = _nan1(obj[k])
         return MetricsMsg(**o)
-    return cls(**obj)  # type: ignore[no-any-return]
+    return cls(**obj)
 
 
 def _pair_ij(e: Any) -> tuple[str, str]:

@@ -20,12 +20,17 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from coordinator.law.frames import ned_to_paper
 from coordinator.law.metrics import tilt_rad
 from coordinator.record.rundata import RunData
+
+if TYPE_CHECKING:  # matplotlib (the plot extra) is imported when the figures are made
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 FIG_DPI = 110
 
@@ -50,10 +55,10 @@ def phase_table(d: RunData) -> str:
     return format_table(metrics)
 
 
-def _shade(ax: object, phases: list[tuple[str, float, float]]) -> None:
+def _shade(ax: Axes, phases: list[tuple[str, float, float]]) -> None:
     for k, (label, t0, t1) in enumerate(phases):
-        ax.axvspan(t0, t1, color=f"C{k % 10}", alpha=0.12, lw=0)  # type: ignore[attr-defined]
-        ax.text(t0, 1.0, f" {label}", transform=ax.get_xaxis_transform(),  # type: ignore[attr-defined]
+        ax.axvspan(t0, t1, color=f"C{k % 10}", alpha=0.12, lw=0)
+        ax.text(t0, 1.0, f" {label}", transform=ax.get_xaxis_transform(),
                 va="top", fontsize=7, color="0.3")  # fmt: skip
 
 
@@ -70,11 +75,11 @@ def figures(d: RunData, out: Path) -> list[Path]:
     paths: list[Path] = []
     phases = d.phases()
 
-    def save(fig: object, name: str) -> None:
+    def save(fig: Figure, name: str) -> None:
         p = out / name
-        fig.tight_layout()  # type: ignore[attr-defined]
-        fig.savefig(p, dpi=FIG_DPI)  # type: ignore[attr-defined]
-        plt.close(fig)  # type: ignore[arg-type]
+        fig.tight_layout()
+        fig.savefig(p, dpi=FIG_DPI)
+        plt.close(fig)
         paths.append(p)
 
     # top-down: east to the right, north up

@@ -29,6 +29,11 @@ def _num(x: Any) -> float:
     return math.nan if x is None else _F(x)
 
 
+def _num3(x: Any) -> tuple[float, float, float]:
+    a, b, c = x
+    return (_num(a), _num(b), _num(c))
+
+
 @dataclass
 class VehicleSeries:
     """One vehicle's states and statuses (``t_s`` mission time)."""
@@ -120,8 +125,8 @@ def load_run(path: str | Path) -> RunData:
         if r.schema == "formup.VehicleState":
             v = vehicles[o["vehicle_id"]]
             v.t_s.append(t)
-            v.pos_ned_m.append(tuple(_num(c) for c in o["pos_ned_m"]))  # type: ignore[arg-type]
-            v.euler_rad.append(tuple(_num(c) for c in o["euler_rad"]))  # type: ignore[arg-type]
+            v.pos_ned_m.append(_num3(o["pos_ned_m"]))
+            v.euler_rad.append(_num3(o["euler_rad"]))
         elif r.schema == "formup.Status":
             v = vehicles[o["vehicle_id"]]
             v.status_t_s.append(t)
