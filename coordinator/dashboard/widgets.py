@@ -378,9 +378,7 @@ class FleetTable(DataTable):
     )
 
     def __init__(self, **kw: Any) -> None:
-        super().__init__(
-            cursor_type="row", zebra_stripes=True, cell_padding=0, **kw
-        )
+        super().__init__(cursor_type="row", zebra_stripes=True, cell_padding=0, **kw)
         self._cells: dict[str, tuple[str, ...]] = {}
         self.cell_updates = 0  #: cells rewritten so far (the bench reads it)
 
