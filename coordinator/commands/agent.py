@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
             print(swarmrun.phase_table(sup, mission))
     finally:
         swarmrun.finish_recording(rec.rec, None)
-        bus.close()  # type: ignore[attr-defined]
+        bus.close()
     if sup.failure is not None:  # it hosted the leader: it ran the mission
         raise sup.failure
     return 0

@@ -303,6 +303,7 @@ async def probe_vehicle(
         if not missing:  # ready before the rates were measured: still ready?
             missing = ap.missing()
         s, hb = link.state, link.heartbeat  # the newest autopilot HEARTBEAT
+        assert hb is not None  # connect_vehicle returned on the first one
         row.mode = ap.mode_name(hb.custom_mode, hb.base_mode)
         armed = bool(hb.base_mode & 128)
         row.armed = "armed" if armed else "disarmed"

@@ -67,13 +67,13 @@ def run(args: argparse.Namespace) -> int:
     if not 0.5 <= args.refresh_hz <= 30.0:
         raise ConfigError("<command line>", "--refresh-hz", "must be in 0.5..30")
     from coordinator.dashboard.app import DashApp
-    from coordinator.dashboard.source import BusSource, RecordedSource, Scenario
+    from coordinator.dashboard.source import BusSource, DashSource, RecordedSource, Scenario
 
     tag = f"dash{os.getpid()}"
     if args.replay:
         if args.vehicles < 1:
             raise ConfigError("<command line>", "--vehicles", "must be at least 1")
-        source = RecordedSource(
+        source: DashSource = RecordedSource(
             Scenario(n_vehicles=args.vehicles), swarm=args.swarm or "replay", realtime=True
         )
     else:

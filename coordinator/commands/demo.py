@@ -33,9 +33,13 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
-from typing import IO, Any, ClassVar
+from typing import IO, TYPE_CHECKING, Any, ClassVar
 
 from coordinator.commands import swarmrun
+
+if TYPE_CHECKING:
+    from coordinator.config import SwarmConfig
+    from coordinator.runtime.supervisor import Supervisor
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,11 +62,11 @@ def _port(connection: str) -> int:
 
 
 def start_vehiclesim(
-    swarm: object, autopilot: str, output: IO[bytes] | None = None
+    swarm: SwarmConfig, autopilot: str, output: IO[bytes] | None = None
 ) -> subprocess.Popen[bytes]:
     """``python -m vehiclesim`` for the swarm's vehicles (their udpin ports as remote ports);
     its stdout and stderr go to ``output`` (None: inherited)."""
-    vehicles = swarm.vehicles  # type: ignore[attr-defined]
+    vehicles = swarm.vehicles
     ports = [_port(v.connection) for v in vehicles]
     if ports != list(range(ports[0], ports[0] + len(ports))):
         raise SystemExit("formup demo: the swarm's vehicles need consecutive udpin ports")
@@ -77,14 +81,15 @@ def start_vehiclesim(
     return subprocess.Popen(cmd, stdout=output, stderr=output)
 
 
-async def _report(sup: object, period_s: float = 2.0) -> None:
+async def _report(sup: Supervisor, period_s: float = 2.0) -> None:
     """One line of metrics every ``period_s`` while the mission runs."""
     while True:
         await asyncio.sleep(period_s)
-        if sup.mission_t0_s is None:  # type: ignore[attr-defined]
+        t0_s = sup.mission_t0_s
+        if t0_s is None:
             continue
-        m = sup.metrics()  # type: ignore[attr-defined]
-        t = time.monotonic() - sup.mission_t0_s  # type: ignore[attr-defined]
+        m = sup.metrics()
+        t = time.monotonic() - t0_s
         worst = max(m.vehicle_err_m.values()) if m.vehicle_err_m else math.nan
         lat = [v for v in m.loop_latency_s.values() if not math.isnan(v)]
         print(
@@ -95,7 +100,7 @@ async def _report(sup: object, period_s: float = 2.0) -> None:
         )
 
 
-async def _fly_with_report(sup: object) -> None:
+async def _fly_with_report(sup: Supervisor) -> None:
     reporter = asyncio.create_task(_report(sup))
     try:
         await swarmrun.fly(sup)
@@ -316,7 +321,7 @@ def run(args: argparse.Namespace) -> int:
                                         ready_timeout_s=swarmrun.check_ready_timeout(args),
                                         command="demo")  # fmt: skip
         print(f"formup demo: mission {mission.name!r} ({mission.duration_s:.0f} s), swarm "
-              f"{swarm.name!r}, law {sup.settings.kind}, {swarm.n} vehicles", flush=True)  # type: ignore[attr-defined]  # fmt: skip
+              f"{swarm.name!r}, law {sup.settings.kind}, {swarm.n} vehicles", flush=True)  # fmt: skip
         if dashboard:
             zpath = swarmrun.zenoh_config_path(swarm, getattr(args, "zenoh", None))
             run_with_dashboard(sup, swarm, args, zpath)
@@ -326,7 +331,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         swarmrun.finish_recording(rec, sup)
         if bus is not None:
-            bus.close()  # type: ignore[attr-defined]
+            bus.close()
         sim.terminate()
         try:
             sim.wait(5)

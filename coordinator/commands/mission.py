@@ -12,8 +12,13 @@ from __future__ import annotations
 import argparse
 import asyncio
 import time
+from typing import TYPE_CHECKING
 
 from coordinator.commands import cmd, swarmrun
+
+if TYPE_CHECKING:  # imported where they are used (the CLI starts without them)
+    from coordinator.bus.codec import EventMsg
+    from coordinator.mission.steps import Step
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,9 +56,9 @@ async def _run(args: argparse.Namespace) -> int:
     )  # fmt: skip
     t0 = time.monotonic()
 
-    def show(step: object, ev: object) -> None:
-        print(f"[{time.monotonic() - t0:7.1f} s] {steps_mod.describe(step)}: "  # type: ignore[arg-type]
-              f"{ev.state} {ev.detail}", flush=True)  # type: ignore[attr-defined]  # fmt: skip
+    def show(step: Step, ev: EventMsg) -> None:
+        print(f"[{time.monotonic() - t0:7.1f} s] {steps_mod.describe(step)}: "
+              f"{ev.state} {ev.detail}", flush=True)  # fmt: skip
 
     try:
         await swarm.run(steps, on_event=show)

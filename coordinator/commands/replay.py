@@ -13,6 +13,12 @@ import argparse
 import signal
 import sys
 import threading
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # imported where they are used (the CLI starts without them)
+    import zenoh
+
+    from coordinator.record.replay import Replayer
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -69,23 +75,23 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _wait_for_peer(session: object, timeout_s: float = 5.0) -> None:
+def _wait_for_peer(session: zenoh.Session, timeout_s: float = 5.0) -> None:
     """Wait until the session reaches a peer or router (the first messages are not lost)."""
     import time
 
     t_end = time.monotonic() + timeout_s
-    info = session.info  # type: ignore[attr-defined]
+    info = session.info
     while time.monotonic() < t_end and not (list(info.peers_zid()) or list(info.routers_zid())):
         time.sleep(0.05)
 
 
-def _pause_on_enter(rp: object, stop: threading.Event) -> None:
+def _pause_on_enter(rp: Replayer, stop: threading.Event) -> None:
     for _ in sys.stdin:
         if stop.is_set():
             return
-        if rp.paused:  # type: ignore[attr-defined]
-            rp.resume()  # type: ignore[attr-defined]
-            print(f"resumed at {rp.position_s():.1f} s", flush=True)  # type: ignore[attr-defined]
+        if rp.paused:
+            rp.resume()
+            print(f"resumed at {rp.position_s():.1f} s", flush=True)
         else:
-            rp.pause()  # type: ignore[attr-defined]
-            print(f"paused at {rp.position_s():.1f} s (Enter resumes)", flush=True)  # type: ignore[attr-defined]
+            rp.pause()
+            print(f"paused at {rp.position_s():.1f} s (Enter resumes)", flush=True)

@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
             print(swarmrun.phase_table(sup, mission), flush=True)
     finally:
         swarmrun.finish_recording(rec.rec, sup)
-        bus.close()  # type: ignore[attr-defined]
+        bus.close()
     if sup.failure is not None:
         raise sup.failure
     return 0

@@ -13,9 +13,13 @@ import contextlib
 import signal
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from coordinator.config import MissionConfig, SwarmConfig
+
+if TYPE_CHECKING:  # imported where they are used (the CLI starts without the runtime)
+    from coordinator.bus.session import Bus
+    from coordinator.runtime.supervisor import Supervisor
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -129,7 +133,7 @@ class ClaimedRecording:
             self.rec.on_link(link)
 
 
-def finish_recording(rec: Any, supervisor: object | None) -> None:
+def finish_recording(rec: Any, supervisor: Supervisor | None) -> None:
     """Close the run's recording (and write the supervisor's flight.npz/csv into it)."""
     if rec is None:
         return
@@ -138,7 +142,9 @@ def finish_recording(rec: Any, supervisor: object | None) -> None:
         print(f"wrote {path}", flush=True)
 
 
-def write_recording(supervisor: object, out_dir: str | Path, stem: str = "flight") -> list[Path]:
+def write_recording(
+    supervisor: Supervisor, out_dir: str | Path, stem: str = "flight"
+) -> list[Path]:
     """Write the supervisor's :class:`~coordinator.runtime.supervisor.Recording` as
     ``<stem>.npz`` (``t_s`` (T,), ``pos_ned_m``/``euler_rad`` (T, N, 3), ``ref_m`` (T, 2) and
     ``slots_m`` (T, N, 2) in the paper's axes, ``weights`` (N,), ``formation_error_m`` (T, N),
@@ -151,7 +157,7 @@ def write_recording(supervisor: object, out_dir: str | Path, stem: str = "flight
     from coordinator.law.metrics import centroid_errors, formation_errors
     from coordinator.offline import write_csv
 
-    rec = supervisor.recording  # type: ignore[attr-defined]
+    rec = supervisor.recording
     if not rec.t_s:
         return []
     out = Path(out_dir)
@@ -160,7 +166,7 @@ def write_recording(supervisor: object, out_dir: str | Path, stem: str = "flight
     pos = np.asarray(rec.pos_ned_m, dtype=float)
     ref = np.asarray(rec.ref_m, dtype=float)
     slots = np.asarray(rec.slots_m, dtype=float)
-    w = np.asarray(supervisor.weights, dtype=float)  # type: ignore[attr-defined]
+    w = np.asarray(supervisor.weights, dtype=float)
     with np.errstate(invalid="ignore"):
         form = formation_errors(pos[..., :2], slots, w)  # paper x, y = NED north, east
         cm = centroid_errors(pos[..., :2], ref, w)
@@ -219,7 +225,7 @@ def build_supervisor(
     swarm: SwarmConfig,
     mission: MissionConfig | None,
     hosted_ids: list[int] | None,
-    bus: object,
+    bus: Bus,
     law: str | None = None,
     topology: str | None = None,
     auto_takeoff: bool = True,
@@ -275,7 +281,7 @@ def build_supervisor(
 
     vehicle_time = (time_base or swarm.time_base) == "vehicle"
     sup = Supervisor(
-        bus, ids, hosted, plan, mission_commands(mission) if mission is not None else (),  # type: ignore[arg-type]
+        bus, ids, hosted, plan, mission_commands(mission) if mission is not None else (),
         auto_takeoff=auto_takeoff, exit_when_done=mission is not None, rate_hz=swarm.rate_hz,
         check_step=check, clock=VehicleClock() if vehicle_time else MonotonicClock(),
         ready_timeout_s=ready_timeout_s, host_free_only=not hosted_ids, command=command,
@@ -283,7 +289,7 @@ def build_supervisor(
     return sup
 
 
-def open_bus_for(swarm: SwarmConfig, args: argparse.Namespace) -> object:
+def open_bus_for(swarm: SwarmConfig, args: argparse.Namespace) -> Bus:
     """Open the Zenoh bus with the command line's overrides."""
     from coordinator.bus.session import open_bus
 
@@ -294,16 +300,16 @@ def open_bus_for(swarm: SwarmConfig, args: argparse.Namespace) -> object:
     )  # fmt: skip
 
 
-async def fly(supervisor: object) -> None:
+async def fly(supervisor: Supervisor) -> None:
     """Run the supervisor; SIGINT/SIGTERM ask it to stop (then it holds and lands)."""
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(NotImplementedError, RuntimeError):
-            loop.add_signal_handler(sig, supervisor.stop)  # type: ignore[attr-defined]
-    await supervisor.run()  # type: ignore[attr-defined]
+            loop.add_signal_handler(sig, supervisor.stop)
+    await supervisor.run()
 
 
-def phase_table(supervisor: object, mission: MissionConfig) -> str:
+def phase_table(supervisor: Supervisor, mission: MissionConfig) -> str:
     """The per-phase table of the offline runner, on the networked run's recording."""
     import numpy as np
 
@@ -311,17 +317,17 @@ def phase_table(supervisor: object, mission: MissionConfig) -> str:
     from coordinator.law.metrics import tilt_rad
     from coordinator.offline import format_table, phase_metrics
 
-    rec = supervisor.recording  # type: ignore[attr-defined]
+    rec = supervisor.recording
     if len(rec.t_s) < 2:
         return "(no recording: the mission clock never started)"
     pos = ned_to_paper(np.array(rec.pos_ned_m))
     eul = np.array(rec.euler_rad)
     tilt = tilt_rad(eul)
     ref = np.array(rec.ref_m)
-    phases = [(label, t0, t1) for label, t0, t1, _ in supervisor.executor.timeline  # type: ignore[attr-defined]
+    phases = [(label, t0, t1) for label, t0, t1, _ in supervisor.executor.timeline
               if np.isfinite(t0) and t1 - t0 > 0.5]  # fmt: skip
     metrics = phase_metrics(
-        np.array(rec.t_s), pos, ref, supervisor.slots, supervisor.weights,  # type: ignore[attr-defined]
+        np.array(rec.t_s), pos, ref, supervisor.slots, supervisor.weights,
         phases, tilt_rad=tilt,
     )  # fmt: skip
     return format_table(metrics)

@@ -81,6 +81,7 @@ import logging
 import math
 import time
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
@@ -457,7 +458,7 @@ class Autopilot:
         last = self._last
         if last is None:
             return None
-        return AttitudeTarget(tuple(last[0]), float(last[1]), last[2])  # type: ignore[arg-type]
+        return AttitudeTarget(tuple(last[0]), float(last[1]), last[2])
 
     def _feed_hover_estimate(self) -> None:
         last = self._last  # the previous target (not the _target property: no object built)
@@ -504,13 +505,15 @@ class Autopilot:
             )
 
     # -- modes and arming --
-    async def wait_heartbeat_where(self, pred: object, what: str, timeout_s: float) -> None:
+    async def wait_heartbeat_where(
+        self, pred: Callable[[MAVLinkMessage], bool], what: str, timeout_s: float
+    ) -> None:
         """Wait for a HEARTBEAT satisfying ``pred`` (ModeTimeout otherwise)."""
         t0 = self.link.clock()
         hb = self.link.heartbeat
-        if hb is not None and pred(hb):  # type: ignore[operator]
+        if hb is not None and pred(hb):
             return
-        fut = self.link.expect("HEARTBEAT", pred)  # type: ignore[arg-type]
+        fut = self.link.expect("HEARTBEAT", pred)
         try:
             await asyncio.wait_for(fut, timeout_s)
         except TimeoutError:
