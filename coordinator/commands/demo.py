@@ -321,7 +321,8 @@ def run(args: argparse.Namespace) -> int:
                                         ready_timeout_s=swarmrun.check_ready_timeout(args),
                                         command="demo")  # fmt: skip
         print(f"formup demo: mission {mission.name!r} ({mission.duration_s:.0f} s), swarm "
-              f"{swarm.name!r}, law {sup.settings.kind}, {swarm.n} vehicles", flush=True)  # fmt: skip
+              f"{swarm.name!r}, law {sup.settings.kind}, {swarm.n} vehicles",
+              flush=True)  # fmt: skip
         if dashboard:
             zpath = swarmrun.zenoh_config_path(swarm, getattr(args, "zenoh", None))
             run_with_dashboard(sup, swarm, args, zpath)
