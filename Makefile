@@ -20,6 +20,7 @@ test: $(STAMP) lint layering pytest
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 
 layering: $(STAMP)
 	$(BIN)/lint-imports
@@ -55,4 +56,4 @@ sitl-demo: $(STAMP)
 	$(BIN)/formup run --swarm configs/swarms/paper-triangle-$(AUTOPILOT).toml --mission configs/missions/paper.toml
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache

@@ -43,7 +43,7 @@ import math
 import select
 import socket
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -412,12 +412,13 @@ class Fleet:
                 events = self.poller.poll(0)
             except OSError:
                 return
-            polled = []
+            ready: list[int] = []
             for fd, _ in events:
                 i = self._fd_index.get(fd)
                 if i is not None:
                     self.endpoints[i].poll(now)
-                    polled.append(i)
+                    ready.append(i)
+            polled: Sequence[int] = ready
         else:
             for ep in self.endpoints:
                 ep.poll(now)
