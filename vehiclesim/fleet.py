@@ -43,7 +43,7 @@ import math
 import select
 import socket
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -237,7 +237,7 @@ class Fleet:
                 ap = Autopilot(
                     self.personality,
                     sysid=sysid,
-                    home_ned_m=tuple(start[i]),  # type: ignore[arg-type]
+                    home_ned_m=tuple(start[i]),
                     params={k: v for k, v in params.items() if k in self.personality.params},
                 )
                 sock = self._bind(i)
@@ -412,12 +412,13 @@ class Fleet:
                 events = self.poller.poll(0)
             except OSError:
                 return
-            polled = []
+            ready: list[int] = []
             for fd, _ in events:
                 i = self._fd_index.get(fd)
                 if i is not None:
                     self.endpoints[i].poll(now)
-                    polled.append(i)
+                    ready.append(i)
+            polled: Sequence[int] = ready
         else:
             for ep in self.endpoints:
                 ep.poll(now)
@@ -458,10 +459,10 @@ class Fleet:
                 and not ap.events
                 and not eps[i].counters
             ):
-                ap.pos_ned_m = tuple(pos[i])  # type: ignore[assignment]
+                ap.pos_ned_m = tuple(pos[i])
                 ap.yaw_rad = yaw[i]
                 continue
-            ap.update(now, tuple(pos[i]), tuple(vel[i]), yaw[i])  # type: ignore[arg-type]
+            ap.update(now, tuple(pos[i]), tuple(vel[i]), yaw[i])
             if ap.dirty:
                 self._apply_command(i, now)
             self._refresh_status(i)
