@@ -63,3 +63,25 @@ def run_vehiclesim(count: int = 1, *extra: str, timeout_s: float = 15.0) -> Iter
 def vehiclesim_factory():
     """``with vehiclesim_factory(count, *args) as sim: ...``"""
     return run_vehiclesim
+
+
+@pytest.fixture(scope="session")
+def flights(tmp_path_factory: pytest.TempPathFactory):
+    """``flights(topology, autopilot)``: the paper scenario's short mission
+    (``e2e_helpers.MISSIONS[topology]``) flown on sim time the first time it is asked for (one
+    swarm at a time, never several at once), the same :class:`~e2e_helpers.Flight` afterwards;
+    the directed cycle with PX4 runs ``--record``. Per session (per xdist worker: the tests
+    that read it are in the group "flights"), so test_e2e and test_spoof share its flights."""
+    from tests.integration.e2e_helpers import Flight, fly
+
+    tmp = tmp_path_factory.mktemp("e2e-flights")
+    done: dict[tuple[str, str], Flight] = {}
+
+    def get(topology: str, autopilot: str) -> Flight:
+        key = (topology, autopilot)
+        if key not in done:
+            done[key] = fly(tmp, topology, autopilot, sync=True,
+                            record=key == ("directed_cycle", "px4"))  # fmt: skip
+        return done[key]
+
+    return get

@@ -43,7 +43,7 @@ PAPER_POSITIONS_NED_M = ((0.0, 0.1, 0.0), (-2.0, 0.5, 0.0), (-2.0, -0.5, 0.0))
 
 #: the ceiling of a synchronised flight's speed (sim seconds per wall second): free-running
 #: phases (on the ground, waiting for commands) do not take a whole core and flood the coordinator
-SYNC_MAX_SPEED = 4.0
+SYNC_MAX_SPEED = 10.0
 
 #: the compressed paper scenario: form at (0, 0), smooth ramp to (1.5, 0), hold
 SHORT_MISSION_STEPS = (
@@ -336,10 +336,13 @@ def vehiclesim_argv(
 
 
 def run_argv(files: SwarmFiles, *extra: str) -> list[str]:
-    """``python -m coordinator run`` on the run's swarm, mission and Zenoh config."""
+    """``python -m coordinator run`` on the run's swarm, mission and Zenoh config; with
+    ``--no-record`` unless ``extra`` asks for ``--record`` (the recorder is a process of its own
+    whose start-up each flight would pay; tests/records tests the recording)."""
+    record = () if "--record" in extra or "--no-record" in extra else ("--no-record",)
     return [
         PY, "-m", "coordinator", "run", "--swarm", str(files.swarm), "--mission",
-        str(files.mission), "--zenoh", str(files.zenoh), *extra,
+        str(files.mission), "--zenoh", str(files.zenoh), *extra, *record,
     ]  # fmt: skip
 
 
@@ -567,3 +570,114 @@ class CountingRelay:
         for s in self._socks:
             with contextlib.suppress(OSError):
                 s.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# one `formup run` of a short mission against one vehiclesim process
+
+
+def paper_steps(form_s: float, hold_s: float) -> tuple[dict[str, object], ...]:
+    """The compressed paper scenario: form at (0, 0), a 10 s quintic ramp to (1.5, 0), hold."""
+    return (
+        {"kind": "form", "duration_s": form_s, "centroid_m": [0.0, 0.0]},
+        {"kind": "track", "duration_s": 10.0, "reference": {"kind": "ramp", "end_m": [1.5, 0.0]}},
+        {"kind": "hold", "duration_s": hold_s},
+    )
+
+
+#: the short missions: the chain (lambda2 = 1) converges slower than the directed cycle
+#: (Re lambda2 = 1.5): offline, formed (< 5 cm) after 11.7 s vs 16.6 s from the paper's start
+#: and 7.6 s vs 12.2 s after the ramp; each constant segment leaves >= 2.8 s of margin
+MISSIONS = {"directed_cycle": paper_steps(15.0, 12.0), "chain": paper_steps(20.0, 15.0)}
+
+
+@dataclass
+class Flight:
+    """One finished ``formup run`` of a short mission."""
+
+    files: SwarmFiles
+    rc: int
+    output: str
+    rows: list[PhaseRow]
+    latency_median_s: float
+    latency_max_s: float
+    neighbour_age_max_s: float
+    wall_s: float
+    record_dir: Path | None = None  # formup run --record (the directed cycle with PX4)
+    #: what vehiclesim printed (its ``sync: N holds, M timeouts`` line on sim time)
+    sim_output: str = ""
+
+
+def probe_config(files: SwarmFiles, tmp: Path) -> Path:
+    """A peer config of the test's probe, connecting to the run's endpoint."""
+    return write_zenoh_config(tmp / f"probe-{files.name}.json5", "peer", [], [files.endpoint()])
+
+
+def fly(
+    tmp: Path,
+    topology: str,
+    autopilot: str,
+    *,
+    sync: bool,
+    record: bool = False,
+    steps: Sequence[dict[str, object]] | None = None,
+    tag: str = "",
+    during: Callable[[SwarmFiles, Probe], None] | None = None,
+) -> Flight:
+    """One ``formup run`` of ``steps`` (default ``MISSIONS[topology]``) against one vehiclesim
+    process: with ``sync`` in step with it (``--sync-gcs``, coordinator on vehicle time: the
+    figures are the same on any machine at any load), else both in real time. ``during(files,
+    probe)`` runs while it flies (the probe records metrics on the coordinator's clock with
+    ``sync``). Flown again (new ports) when a port chosen free was taken by another process
+    before the coordinator bound it."""
+    f = _fly_once(tmp, topology, autopilot, sync, record, steps, tag, during, 1)
+    if f.rc != 0 and "PortInUse" in f.output:
+        f = _fly_once(tmp, topology, autopilot, sync, record, steps, tag, during, 2)
+    return f
+
+
+def _fly_once(
+    tmp: Path,
+    topology: str,
+    autopilot: str,
+    sync: bool,
+    record: bool,
+    steps: Sequence[dict[str, object]] | None,
+    tag: str,
+    during: Callable[[SwarmFiles, Probe], None] | None,
+    attempt: int,
+) -> Flight:
+    tag = (tag or f"{topology}-{autopilot}-{'sync' if sync else 'rt'}") + (
+        "" if attempt == 1 else "-2"
+    )
+    files = write_swarm_files(tmp, tag, topology=topology, autopilot=autopilot,
+                              steps=MISSIONS[topology] if steps is None else steps)  # fmt: skip
+    rec = tmp / f"record-{tag}" if record else None
+    with processes() as group:
+        t0 = time.monotonic()
+        sim = group.start(f"sim {tag}", vehiclesim_argv(files, sync=sync))
+        sim.wait_line("vehiclesim ready", 20.0)
+        extra = ("--record", str(rec)) if rec is not None else ()
+        co = group.start(f"run {tag}", run_argv(files, *extra))
+        with probe(files.name, probe_config(files, tmp), states=False, sim_time=sync) as pr:
+            if during is not None:
+                during(files, pr)
+            rc = co.wait_exit(150.0)
+            wall = time.monotonic() - t0
+            metrics = list(pr.metrics)
+        group.close()
+        sim_out = sim.text()
+    ages = [
+        a
+        for _, m in metrics
+        for per in m.neighbour_age_s.values()  # type: ignore[attr-defined]
+        for a in per.values()
+        if math.isfinite(a)
+    ]
+    med, mx = latency_figures(metrics)
+    f = Flight(files, rc, co.text(), parse_phase_table(co.text()), med, mx,
+               max(ages) if ages else math.nan, wall, rec, sim_out)  # fmt: skip
+    sync_line = next((ln for ln in sim_out.splitlines() if "sync:" in ln), "")
+    print(f"\n{tag}: wall {wall:.1f} s, neighbour age max {f.neighbour_age_max_s * 1e3:.0f} ms "
+          f"(clock time); {sync_line}\n{f.output[-900:]}")  # fmt: skip
+    return f

@@ -38,9 +38,10 @@ import pytest
 from .e2e_helpers import (
     PY,
     CountingRelay,
+    Flight,
     PhaseRow,
     SwarmFiles,
-    latency_figures,
+    fly,
     parse_phase_table,
     probe,
     processes,
@@ -49,6 +50,7 @@ from .e2e_helpers import (
     write_swarm_files,
     write_zenoh_config,
 )
+from .e2e_helpers import probe_config as _probe_config
 
 # the sim-time flights of this module share one xdist worker (one module fixture); the real-time
 # ones are in the group "realtime" (one at a time, with test_mission_e2e's)
@@ -62,103 +64,43 @@ FORMATION_BOUND_M = 0.10
 CENTROID_END_M = 0.05
 
 
-def _steps(form_s: float, hold_s: float) -> tuple[dict[str, object], ...]:
-    return (
-        {"kind": "form", "duration_s": form_s, "centroid_m": [0.0, 0.0]},
-        {"kind": "track", "duration_s": 10.0, "reference": {"kind": "ramp", "end_m": [1.5, 0.0]}},
-        {"kind": "hold", "duration_s": hold_s},
-    )
-
-
-#: the short missions: the chain (lambda2 = 1) converges slower than the directed cycle
-#: (Re lambda2 = 1.5): offline, formed (< 5 cm) after 11.7 s vs 16.6 s from the paper's start
-#: and 7.6 s vs 12.2 s after the ramp; each constant segment leaves >= 2.8 s of margin
-MISSIONS = {"directed_cycle": _steps(15.0, 12.0), "chain": _steps(20.0, 15.0)}
-
-
-@dataclass
-class Flight:
-    """One finished ``formup run`` of the short mission."""
-
-    files: SwarmFiles
-    rc: int
-    output: str
-    rows: list[PhaseRow]
-    latency_median_s: float
-    latency_max_s: float
-    neighbour_age_max_s: float
-    wall_s: float
-    record_dir: Path | None = None  # formup run --record (the directed cycle with PX4)
-
-
-def _probe_config(files: SwarmFiles, tmp: Path) -> Path:
-    return write_zenoh_config(tmp / f"probe-{files.name}.json5", "peer", [], [files.endpoint()])
+#: the real-time flights' mission (issue 11: the suite stays short): the directed cycle's form
+#: phase as above (offline formed after 11.7 s of its 15 s; the real-time flights' bounds are
+#: those of the sim-time ones, which held with a CPU hog), then a 3 s hold: formed from its
+#: start on (the form phase ends formed), 1 s more than the 2 s _check_converged asks for. The
+#: ramp and its recovery are the sim-time flights' (the same law on the same wire)
+REALTIME_STEPS = (
+    {"kind": "form", "duration_s": 15.0, "centroid_m": [0.0, 0.0]},
+    {"kind": "hold", "duration_s": 3.0},
+)
 
 
 def _check_converged(f: Flight) -> None:
     """Formation formed (< 5 cm, hence < 10 cm) in the form and hold phases and the centroid
-    within 5 cm of the constant reference at their ends; the ramp tracked (bounded errors)."""
+    within 5 cm of the constant reference at their ends; the ramp, if the mission has one,
+    tracked (bounded errors); without a ramp the hold stays formed (below 10 cm throughout)."""
     tag = f"{f.files.topology}/{f.files.autopilot}"
     assert f.rc == 0, f"{tag}: formup run exited {f.rc}:\n{f.output[-3000:]}"
-    assert [r.label for r in f.rows] == ["1 form", "2 track ramp", "3 hold"], f.output[-3000:]
-    form, ramp, hold = f.rows
+    labels = [r.label for r in f.rows]
+    assert labels in (["1 form", "2 track ramp", "3 hold"], ["1 form", "2 hold"]), f.output[-3000:]
+    form, hold = f.rows[0], f.rows[-1]
     for row in (form, hold):
         end = row.t1_s - row.t0_s
         # formed at formed_s and below FORMED_M until the phase end, at least the last 2 s
         assert math.isfinite(row.formed_s) and row.formed_s <= end - 2.0, (tag, row)
         assert row.final_centroid_m < CENTROID_END_M, (tag, row)
     assert FORMED_M < FORMATION_BOUND_M
-    # the ramp is tracked: the formation stays bounded, the centroid lag stays below 0.8 m
-    assert ramp.max_formation_m < 1.0 and ramp.max_centroid_m < 0.8, (tag, ramp)
     # the transient of the form phase starts at the initial 1-2 m offsets and decreases
-    assert form.max_formation_m > 0.5 and hold.max_formation_m < ramp.max_formation_m + 0.05
+    assert form.max_formation_m > 0.5, (tag, form)
+    if len(f.rows) == 3:
+        ramp = f.rows[1]
+        # the ramp is tracked: the formation stays bounded, the centroid lag stays below 0.8 m
+        assert ramp.max_formation_m < 1.0 and ramp.max_centroid_m < 0.8, (tag, ramp)
+        assert hold.max_formation_m < ramp.max_formation_m + 0.05, (tag, ramp, hold)
+    else:  # the hold right after the form phase, which ended formed: it stays formed
+        assert hold.max_formation_m < FORMATION_BOUND_M, (tag, hold)
     assert min(r.min_distance_m for r in f.rows) > 0.5, (tag, "vehicles came closer than 0.5 m")
     assert max(r.max_tilt_rad for r in f.rows) < math.radians(15.0), (tag, "tilt beyond 15 deg")
-
-
-def _fly(tmp: Path, topology: str, autopilot: str, *, sync: bool, record: bool = False) -> Flight:
-    """One ``formup run`` of the short mission against one vehiclesim process: with ``sync``
-    in step with it (``--sync-gcs``, coordinator on vehicle time: the figures are the same on
-    any machine at any load), else both in real time. Flown again (new ports) when a port
-    chosen free was taken by another process before the coordinator bound it."""
-    f = _fly_once(tmp, topology, autopilot, sync=sync, record=record)
-    if f.rc != 0 and "PortInUse" in f.output:
-        f = _fly_once(tmp, topology, autopilot, sync=sync, record=record, attempt=2)
-    return f
-
-
-def _fly_once(tmp: Path, topology: str, autopilot: str, *, sync: bool, record: bool,
-              attempt: int = 1) -> Flight:  # fmt: skip
-    tag = f"{topology}-{autopilot}-{'sync' if sync else 'rt'}" + ("" if attempt == 1 else "-2")
-    files = write_swarm_files(tmp, tag, topology=topology, autopilot=autopilot,
-                              steps=MISSIONS[topology])  # fmt: skip
-    rec = tmp / f"record-{tag}" if record else None
-    with processes() as group:
-        t0 = time.monotonic()
-        sim = group.start(f"sim {tag}", vehiclesim_argv(files, sync=sync))
-        sim.wait_line("vehiclesim ready", 20.0)
-        extra = ("--record", str(rec)) if rec is not None else ()
-        co = group.start(f"run {tag}", run_argv(files, *extra))
-        with probe(files.name, _probe_config(files, tmp), states=False) as pr:
-            rc = co.wait_exit(150.0)
-            wall = time.monotonic() - t0
-            metrics = list(pr.metrics)
-        group.close()
-        sim_out = sim.text()
-    ages = [
-        a
-        for _, m in metrics
-        for per in m.neighbour_age_s.values()  # type: ignore[attr-defined]
-        for a in per.values()
-        if math.isfinite(a)
-    ]
-    med, mx = latency_figures(metrics)
-    f = Flight(files, rc, co.text(), parse_phase_table(co.text()), med, mx,
-               max(ages) if ages else math.nan, wall, rec)  # fmt: skip
-    sync_line = next((ln for ln in sim_out.splitlines() if "sync:" in ln), "")
-    print(f"\n{tag}: wall {wall:.1f} s, neighbour age max {f.neighbour_age_max_s * 1e3:.0f} ms "
-          f"(clock time); {sync_line}\n{f.output[-900:]}")  # fmt: skip
-    return f
 
 
 #: the paper scenario's configurations flown on sim time (each alone, one after the other)
@@ -168,24 +110,6 @@ SYNC_COMBOS = [
     ("chain", "px4"),
     ("directed_cycle", "ardupilot"),
 ]
-
-
-@pytest.fixture(scope="module")
-def flights(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str, str], Flight]:
-    """``flights(topology, autopilot)``: that configuration flown on sim time the first time it
-    is asked for (one swarm at a time, never several at once), the same Flight afterwards; the
-    directed cycle with PX4 runs ``--record``."""
-    tmp = tmp_path_factory.mktemp("e2e-flights")
-    done: dict[tuple[str, str], Flight] = {}
-
-    def get(topology: str, autopilot: str) -> Flight:
-        key = (topology, autopilot)
-        if key not in done:
-            done[key] = _fly(tmp, topology, autopilot, sync=True,
-                             record=key == ("directed_cycle", "px4"))  # fmt: skip
-        return done[key]
-
-    return get
 
 
 # ---------------------------------------------------------------------------------------------
@@ -215,7 +139,7 @@ def test_paper_scenario_converges_in_real_time(tmp_path: Path, autopilot: str) -
     vehicles' time base): the same convergence as on sim time, one flight per autopilot
     personality, one at a time (xdist group "realtime"); bounds that hold with a CPU hog on one
     of two cores."""
-    f = _fly(tmp_path, "directed_cycle", autopilot, sync=False)
+    f = fly(tmp_path, "directed_cycle", autopilot, sync=False, steps=REALTIME_STEPS)
     _check_converged(f)
 
 
@@ -377,7 +301,7 @@ def distributed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Distribute
     byte-counting relay), one vehiclesim process in step with the three, and a probe recording
     every state."""
     tmp = tmp_path_factory.mktemp("e2e-distributed")
-    files = write_swarm_files(tmp, "dist", steps=MISSIONS["directed_cycle"])
+    files = write_swarm_files(tmp, "dist", steps=REALTIME_STEPS)
     from coordinator import config
 
     swarm = config.load_swarm(files.swarm)
@@ -412,7 +336,8 @@ def distributed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Distribute
             )  # fmt: skip
         starts = {k: a.wait_line("mission clock started", 40.0) for k, a in agents.items()}
         t0 = starts[1]  # the leader's: the reference's t = 0
-        window = (t0 + 5.0, t0 + 30.0)
+        # steady flight inside the 18 s mission (every agent flies it until at least t0 + 18)
+        window = (t0 + 5.0, t0 + 17.0)
         rcs = {k: a.wait_exit(90.0) for k, a in agents.items()}
         ends = {k: a.wait_line("mission done", 1.0) - t0 for k, a in agents.items()}
         down = relay.bytes_between(relay.down, *window)
@@ -459,11 +384,12 @@ def test_a_follower_process_receives_only_its_in_neighbours_states(
     """What reaches vehicle 3's agent process (counted on the TCP connection between the router
     and it) is its in-neighbour's state stream and nothing else of the swarm's traffic.
 
-    In the directed cycle 1 <- 2 <- 3 <- 1 vehicle 3 receives from vehicle 1 only. Over a 25 s
+    In the directed cycle 1 <- 2 <- 3 <- 1 vehicle 3 receives from vehicle 1 only. Over a 12 s
     window of steady flight the probe (subscribed to ``formup/<swarm>/**`` on the router)
     counts every sample of the swarm and its payload size; the bytes that crossed the relay
     towards agent 3 must cover vehicle 1's state samples and exceed them by at most a Zenoh
     framing overhead per sample plus keep-alives, far less than any other stream would add.
+    (The window was 25 s of a 37 s mission; 12 s of the 18 s real-time mission now.)
     """
     d = distributed
     assert d.neighbour_of_3 == ["1"]
@@ -478,7 +404,7 @@ def test_a_follower_process_receives_only_its_in_neighbours_states(
     other = {k: b for k, (_, b) in keys.items() if k != nb_key}
     # Zenoh frames each sample with at most its key expression (the router sends it in full)
     # and a few header bytes (measured: 41 B a sample for a 43-character key); keep-alives and
-    # declarations over 25 s stay well below 4 kB
+    # declarations over the window stay well below 4 kB
     allowance = n_nb * (len(nb_key) + 4) + 4096
     extra = d.relay_down_bytes - bytes_nb
     print(f"window {t1 - t0:.0f} s: relay -> agent 3 {d.relay_down_bytes} B; vehicle 1 states "

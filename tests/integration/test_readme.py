@@ -22,10 +22,9 @@ installed, ``python -m bench`` is a module).
 The several-hosts recipe is flown end to end against vehiclesim: a router, ``formup agent`` for
 vehicles 2 and 3 (client mode), then ``formup run`` which hosts only vehicle 1 (the others are
 claimed by the agents over Zenoh liveliness: :mod:`coordinator.runtime.claims`); the per-phase
-table printed by ``formup run`` and the four processes' exit codes are asserted. It flies twice:
-on sim time (vehiclesim ``--sync-gcs``, ``time_base = "vehicle"``: in step across the four
-processes, compared with the offline runner) and in real time (the swarm file's default clock,
-xdist group "realtime", bounds that hold when the machine is loaded).
+table printed by ``formup run`` and the four processes' exit codes are asserted. It flies on sim
+time (vehiclesim ``--sync-gcs``, ``time_base = "vehicle"``: in step across the four processes,
+compared with the offline runner); the real-time distributed flight is test_e2e's (issue 11).
 
 The Python API block is checked statically (names, signatures) and run as a script against
 ``formup run`` on vehiclesim (sim time), with the test's Zenoh configuration passed to
@@ -53,6 +52,7 @@ from tests.integration.e2e_helpers import (
     PAPER_POSITIONS_NED_M,
     PY,
     ROOT,
+    SYNC_MAX_SPEED,
     parse_phase_table,
     processes,
     write_mission,
@@ -293,8 +293,8 @@ def fly_recipe(tmp: Path, sync: bool) -> Recipe:
     sim_argv = [PY, "-m", "vehiclesim", "--count", "3", "--bind-port-base", str(bind_base),
                 "--remote-port-base", str(udp_base), "--positions", positions,
                 "--quiet"]  # fmt: skip
-    if sync:  # in step with the ground station, at most 4x real time
-        sim_argv[3:3] = ["--sync-gcs", "--realtime-factor", "4"]
+    if sync:  # in step with the ground station, at most SYNC_MAX_SPEED x real time
+        sim_argv[3:3] = ["--sync-gcs", "--realtime-factor", str(SYNC_MAX_SPEED)]
     with processes() as group:
         sim = group.start("vehiclesim", sim_argv)
         sim.wait_line("vehiclesim ready", 20.0)
@@ -329,10 +329,11 @@ def fly_recipe(tmp: Path, sync: bool) -> Recipe:
     "sync",
     [
         # vehiclesim --sync-gcs and time_base = "vehicle": works across the four processes
-        # (measured: 0 sync timeouts, 2.4x real time, figures within 0.1 cm run to run)
+        # (measured: 0 sync timeouts, 2.4x real time, figures within 0.1 cm run to run). The
+        # real-time variant (both in real time, xdist group "realtime") is gone (issue 11: one
+        # real-time distributed flight): test_e2e's distributed agents fly that, through a
+        # router and client-mode agents as here; fly_recipe(sync=False) still flies it
         pytest.param(True, id="sim-time", marks=pytest.mark.xdist_group("flights")),
-        # both in real time, one flight at a time, bounds that hold on a loaded machine
-        pytest.param(False, id="real-time", marks=pytest.mark.xdist_group("realtime")),
     ],
 )
 def test_the_several_hosts_recipe_flies_a_mission(tmp_path: Path, sync: bool) -> None:
@@ -449,7 +450,8 @@ def test_the_python_api_example_flies_a_live_swarm(tmp_path: Path) -> None:
     positions = json.dumps([list(p) for p in PAPER_POSITIONS_NED_M])
     with processes() as group:
         sim = group.start("vehiclesim", [
-            PY, "-m", "vehiclesim", "--sync-gcs", "--realtime-factor", "4", "--count", "3",
+            PY, "-m", "vehiclesim", "--sync-gcs", "--realtime-factor", str(SYNC_MAX_SPEED),
+            "--count", "3",
             "--bind-port-base", str(bind_base), "--remote-port-base", str(udp_base),
             "--positions", positions, "--quiet"])  # fmt: skip
         sim.wait_line("vehiclesim ready", 20.0)

@@ -6,37 +6,42 @@ system id 1, an ATTITUDE with roll = pitch = 0.5 rad and random bytes, 66 datagr
 here 6600 in the same 0.4 s, sent 5 s into the ramp phase. Checked: not one byte comes back to
 the spoofer's port, the coordinator reports every spoofed datagram as dropped, the ramp's tilt
 stays that of a clean flight (the issue saw 39.6 deg against 0.21), and the per-phase formation
-and centroid figures stay within 1 cm of the clean run flown at the same time, beyond the
-difference the two real-time runs already show in the form phase, before the spoof (on a loaded
-machine two clean real-time runs differ by about 1 cm; helper simtime's sim-time e2e flights
-will make the comparison exact).
+and centroid figures are those of a clean run of the same mission.
+
+Sim time (issue 11): both runs fly on sim time (vehiclesim ``--sync-gcs``, the coordinator on
+the vehicles' time base), one after the other; the clean run is test_e2e's directed cycle with
+PX4 (the session fixture ``flights``: the same mission, flown once per worker). A sim-time
+flight is the same sequence of states and setpoints on any machine at any load, so a spoof that
+changes nothing leaves every printed figure of the spoofed run equal to the clean run's (the
+table prints 0.01 cm: the tolerance is 0.1 mm), provided no tick of either run went on without
+its answers (vehiclesim's ``sync: ... 0 timeouts``). Before, the two ran side by side in real
+time and were compared within 1 cm beyond the form phase's run-to-run difference.
 """
 
 from __future__ import annotations
 
+import math
 import random
 import re
 import socket
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from .e2e_helpers import (
-    parse_phase_table,
-    processes,
-    run_argv,
-    vehiclesim_argv,
-    write_swarm_files,
-)
+from .e2e_helpers import Flight, PhaseRow, Probe, SwarmFiles, fly
 
 pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
 
 SPOOF_DATAGRAMS = 6600  # 100 x the issue's 66
 SPOOF_S = 0.4
-TOL_M = 0.01
+#: the figures' tolerance (m): the table's precision (0.01 cm), twice
+TOL_M = 1e-4
+#: the spoof starts this far into the mission (s of sim time): 5 s into the ramp (15 s .. 25 s)
+SPOOF_AT_S = 20.0
 
 
 class Spoofer:
@@ -87,55 +92,65 @@ class Spoofer:
         self.sock.close()
 
 
+def _sync_timeouts(f: Flight) -> int:
+    m = re.search(r"sync: \d+ holds, (\d+) timeouts", f.sim_output)
+    assert m is not None, f.sim_output[-2000:]
+    return int(m.group(1))
+
+
 @pytest.mark.timeout(200)
-def test_spoof_at_100x_changes_nothing_against_a_clean_run(tmp_path: Path) -> None:
-    clean = write_swarm_files(tmp_path, "clean")
-    spoofed = write_swarm_files(tmp_path, "spoofed")
-    spoofer = Spoofer(spoofed.udp_base)  # vehicle 1's link
+def test_spoof_at_100x_changes_nothing_against_a_clean_run(
+    tmp_path: Path, flights: Callable[[str, str], Flight]
+) -> None:
+    spoofers: list[Spoofer] = []
+
+    def spoof(files: SwarmFiles, pr: Probe) -> None:
+        spoofer = Spoofer(files.udp_base)  # vehicle 1's link
+        spoofers.append(spoofer)
+        # the mission clock's start, on the coordinator's clock (sim time), then 20 s of it
+        t_end = time.monotonic() + 90.0
+        while (t_clock := pr.event_time(r"^mission clock started$")) is None:
+            assert time.monotonic() < t_end, pr.events[-20:]
+            time.sleep(0.01)
+        pr.wait_sim(t_clock + SPOOF_AT_S, 90.0)
+        spoofer.spoof()
+
     try:
-        with processes() as group:
-            sims = [group.start(f"sim {f.name}", vehiclesim_argv(f)) for f in (clean, spoofed)]
-            for s in sims:
-                s.wait_line("vehiclesim ready", 20.0)
-            runs = [group.start(f"run {f.name}", run_argv(f)) for f in (clean, spoofed)]
-            t_clock = runs[1].wait_line("mission clock started", 60.0)
-            # the ramp phase runs from 15 s to 25 s of the mission clock: spoof at 20 s
-            time.sleep(max(0.0, t_clock + 20.0 - time.monotonic()))
-            spoofer.spoof()
-            rcs = [r.wait_exit(120.0) for r in runs]
-            outputs = [r.text() for r in runs]
+        spoofed = fly(tmp_path, "directed_cycle", "px4", sync=True, tag="spoofed", during=spoof)
         time.sleep(0.2)
     finally:
-        spoofer.close()
-    assert rcs == [0, 0], [o[-2000:] for o in outputs]
+        for sp in spoofers:
+            sp.close()
+    clean = flights("directed_cycle", "px4")
+    (spoofer,) = spoofers
+    assert clean.rc == 0 and spoofed.rc == 0, (clean.output[-2000:], spoofed.output[-2000:])
     assert spoofer.sent == SPOOF_DATAGRAMS
     assert spoofer.received == 0  # no setpoint (nor anything else) to the foreign port
-    out = outputs[1]
+    out = spoofed.output
     assert f"dropping datagrams from 127.0.0.1:{spoofer.port}" in out, out[-2000:]
     dropped = [
         int(m[1])
         for m in re.finditer(
-            rf"udpin:127\.0\.0\.1:{spoofed.udp_base}: (\d+) datagrams from foreign addresses", out
+            rf"udpin:127\.0\.0\.1:{spoofed.files.udp_base}: (\d+) datagrams from foreign "
+            "addresses",
+            out,
         )
     ]
     assert dropped == [SPOOF_DATAGRAMS], out[-2000:]
-    rows_clean, rows_spoofed = parse_phase_table(outputs[0]), parse_phase_table(outputs[1])
+    # both runs in step throughout: every tick had its answers (else the runs may differ)
+    assert _sync_timeouts(clean) == 0 and _sync_timeouts(spoofed) == 0
+    rows_clean, rows_spoofed = clean.rows, spoofed.rows
     assert [r.label for r in rows_spoofed] == ["1 form", "2 track ramp", "3 hold"]
+    assert [r.label for r in rows_clean] == [r.label for r in rows_spoofed]
 
-    def figures(r: object) -> tuple[float, ...]:
-        return (r.rms_formation_m, r.rms_centroid_m, r.final_centroid_m)  # type: ignore[attr-defined]
+    def figures(r: PhaseRow) -> tuple[float, ...]:
+        return (r.formed_s, r.rms_formation_m, r.max_formation_m, r.rms_centroid_m,
+                r.max_centroid_m, r.final_centroid_m, r.max_tilt_rad, r.min_distance_m)  # fmt: skip
 
-    # real-time runs differ a little even when clean (the machine's load, not the spoof): the
-    # difference in the form phase, which ends before the spoof starts, measures it, and the
-    # phases with and after the spoof may differ by 1 cm more than that (a sim-time flight
-    # removes this noise; see the module docstring)
-    noise_m = max(
-        abs(a - b) for a, b in zip(figures(rows_clean[0]), figures(rows_spoofed[0]), strict=True)
-    )
     for a, b in zip(rows_clean, rows_spoofed, strict=True):
-        print(f"{a.label}: clean {figures(a)} spoofed {figures(b)} noise {noise_m:.4f} m")
+        print(f"{a.label}: clean {figures(a)} spoofed {figures(b)}")
         for fa, fb in zip(figures(a), figures(b), strict=True):
-            assert abs(fa - fb) < TOL_M + noise_m, (a, b, noise_m)
-        # the spoofed attitude (0.5 rad) never reached the law: the tilt is a clean flight's
-        # (the clean run's own form-phase tilt reached 0.126 rad once; the spoof's is 0.5 rad)
-        assert b.max_tilt_rad < a.max_tilt_rad + 0.03 and b.max_tilt_rad < 0.2, (a, b)
+            assert (math.isnan(fa) and math.isnan(fb)) or abs(fa - fb) < TOL_M, (a, b)
+        # the spoofed attitude (0.5 rad) never reached the law: the tilt is the clean flight's
+        # (0.097 rad at most, in its form phase)
+        assert b.max_tilt_rad < 0.2, (a, b)
