@@ -25,6 +25,8 @@ from .e2e_helpers import (
     PY,
     Proc,
     parse_phase_table,
+    probe,
+    probe_config,
     processes,
     run_argv,
     vehiclesim_argv,
@@ -64,21 +66,54 @@ def _t(proc: Proc, pattern: str) -> float:
 # readiness
 
 
+#: the readiness delays (s of the vehicles' sim time): the EKF origin, then the pre-arm bit
+ORIGIN_DELAY_S, PREARM_DELAY_S = 20.0, 30.0
+
+
+def _udp_bound(port: int) -> bool:
+    """Whether a process already listens on 127.0.0.1:``port`` (UDP)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return True
+    return False
+
+
 @pytest.mark.timeout(150)
 def test_run_waits_for_an_ardupilot_that_is_not_ready_then_flies(tmp_path: Path) -> None:
-    """Three ArduPilot vehicles with no LOCAL_POSITION_NED for 6 s and the pre-arm bit off for
-    9 s (arming refused meanwhile: ARMING_CHECK 1). ``formup run`` started at once says per
-    vehicle what it waits for, arms only once every vehicle is ready, flies the mission and
-    exits 0 (before: ``LinkTimeout: no LOCAL_POSITION_NED and ATTITUDE within 10 s``)."""
+    """Three ArduPilot vehicles with no LOCAL_POSITION_NED for their first 20 s and the pre-arm
+    bit off for 30 s (arming refused meanwhile: ARMING_CHECK 1). ``formup run``, listening
+    before the vehicles start, says per vehicle what it waits for, arms only once every vehicle
+    is ready, flies the mission and exits 0 (before: ``LinkTimeout: no LOCAL_POSITION_NED and
+    ATTITUDE within 10 s``).
+
+    On sim time (issue 11): vehiclesim ``--sync-gcs`` runs free on the ground at up to
+    SYNC_MAX_SPEED, so its delays are sim seconds (20 s and 30 s take 2 s and 3 s of wall time
+    at 10x, above the 0.5 s of wall time the coordinator waits before its first progress line);
+    the coordinator runs first, so that the vehicles' sim time 0 is its first contact (a
+    coordinator started after them would meet vehicles already seconds of sim time old). That
+    it was ready no earlier than the pre-arm bit came is measured on the coordinator's clock
+    (the vehicles' time): its first progress line without the EKF origin comes when the
+    position appears (at 20 s), its "ready" line 10 s of sim time later (before: >= 8.9 s of
+    wall time after the start, in real time)."""
     files = write_swarm_files(tmp_path, "ready", autopilot="ardupilot", steps=SHORT)
-    sim_args = ["--param", "SIM_ORIGIN_DELAY=6", "--param", "SIM_PREARM_DELAY=9"]
-    sim_args += ["--param", "ARMING_CHECK=1"]
-    with processes() as group:
-        sim = group.start("sim", vehiclesim_argv(files) + sim_args)
-        t_boot = sim.wait_line("vehiclesim ready", 15.0)  # its sim time 0, in real time
+    sim_args = ["--param", f"SIM_ORIGIN_DELAY={ORIGIN_DELAY_S:g}", "--param",
+                f"SIM_PREARM_DELAY={PREARM_DELAY_S:g}", "--param", "ARMING_CHECK=1"]  # fmt: skip
+    with (
+        processes() as group,
+        probe(files.name, probe_config(files, tmp_path), sim_time=True) as pr,
+    ):
         co = group.start("run", run_argv(files))
+        t_end = time.monotonic() + 30.0
+        while not all(_udp_bound(files.udp_base + k) for k in range(files.n)):
+            assert co.popen.poll() is None and time.monotonic() < t_end, co.text()
+            time.sleep(0.02)
+        sim = group.start("sim", vehiclesim_argv(files, sync=True) + sim_args)
+        sim.wait_line("vehiclesim ready", 15.0)
         rc = co.wait_exit(120.0)
         out = co.text()
+        events = list(pr.events)
     print(out)
     assert rc == 0, out[-3000:]
     _no_traceback(out)
@@ -91,10 +126,19 @@ def test_run_waits_for_an_ardupilot_that_is_not_ready_then_flies(tmp_path: Path)
         # it armed and took off only after it was ready
         assert _t(co, rf"vehicle {k}: ready after") < _t(co, rf"vehicle {k}: at 2\.0 m")
         assert f"vehicle {k}: landed" in out
-    ready_s = [_t(co, rf"vehicle {k}: ready after") - t_boot for k in (1, 2, 3)]
-    print(f"ready {[round(r, 2) for r in ready_s]} s after the vehicles started (pre-arm delay "
-          "9 s of sim time, real-time factor 1)")  # fmt: skip
-    assert min(ready_s) >= 8.9  # not before the last condition came true
+
+        def stamp(pattern: str, k: int = k) -> float:
+            rx = re.compile(rf"^vehicle {k}: " + pattern)
+            return next(t for t, d in events if rx.search(d))
+
+        # the position came at 20 s (the first progress line without the EKF origin), the
+        # ready at 30 s of sim time: >= 9 s later on the coordinator's clock (the progress lines
+        # are polled every 0.1 s of wall time: <= 1 s of sim time at 10x; measured 9.6 s)
+        t_origin = stamp(r"waiting for (?!EKF origin)")
+        t_ready = stamp(r"ready after")
+        print(f"vehicle {k}: origin in at {t_origin:.2f}, ready at {t_ready:.2f} "
+              f"(coordinator clock, s): {t_ready - t_origin:.2f} s later")  # fmt: skip
+        assert t_ready - t_origin >= PREARM_DELAY_S - ORIGIN_DELAY_S - 1.0
     rows = parse_phase_table(out)
     assert [r.label for r in rows] == ["1 form", "2 hold"], out[-2000:]
     assert "mission done" in out
@@ -138,8 +182,10 @@ def test_a_vehicle_that_does_not_climb_fails_the_takeoff_and_nothing_later_runs(
     done), the other vehicles land, and ``formup run`` exits 4 with one line saying so."""
     files = write_swarm_files(tmp_path, "noclimb", steps=AFTER_TAKEOFF)
     with processes() as group:
-        s12 = group.start("sim 1-2", vehiclesim_argv(files, 0, 2))
-        s3 = group.start("sim 3", [*vehiclesim_argv(files, 2, 1), "--param", "SIM_ENGINE_MUL=0.3"])
+        # on sim time (issue 11), each process in step with the coordinator
+        s12 = group.start("sim 1-2", vehiclesim_argv(files, 0, 2, sync=True))
+        s3 = group.start("sim 3", [*vehiclesim_argv(files, 2, 1, sync=True),
+                                   "--param", "SIM_ENGINE_MUL=0.3"])  # fmt: skip
         s12.wait_line("vehiclesim ready", 15.0)
         s3.wait_line("vehiclesim ready", 15.0)
         co = group.start("run", run_argv(files))
@@ -171,7 +217,8 @@ def test_a_wrong_hover_thrust_no_longer_fails_the_takeoff(tmp_path: Path) -> Non
     brings every vehicle to 2.0 +- 0.15 m and the mission flies."""
     files = write_swarm_files(tmp_path, "hover", autopilot="ardupilot", steps=SHORT)
     with processes() as group:
-        sim = group.start("sim", [*vehiclesim_argv(files), "--hover-thrust", "0.39"])
+        # on sim time (issue 11): the climb and the mission in step with the coordinator
+        sim = group.start("sim", [*vehiclesim_argv(files, sync=True), "--hover-thrust", "0.39"])
         sim.wait_line("vehiclesim ready", 15.0)
         co = group.start("run", run_argv(files))
         rc = co.wait_exit(100.0)
@@ -292,7 +339,9 @@ def test_a_zenoh_router_that_does_not_answer_is_one_line_and_exit_5(tmp_path: Pa
     dead = f"tcp/127.0.0.1:{free_tcp_port()}"
     cfg = write_zenoh_config(tmp_path / "client.json5", "client", [], [dead])
     files = write_swarm_files(tmp_path, "norouter", steps=SHORT)
-    for command in ([*run_argv(files)[:-2], "--zenoh", str(cfg)],
+    run = run_argv(files)
+    run[run.index("--zenoh") + 1] = str(cfg)
+    for command in (run,
                     [PY, "-m", "coordinator", "cmd", "--zenoh", str(cfg), "land"]):  # fmt: skip
         r = _run(command, 30.0)
         print(r.stdout, r.stderr)
@@ -346,7 +395,9 @@ def test_run_flies_only_the_vehicles_no_agent_claims_and_a_second_claim_stops(
     with processes() as group:
         router = group.start("router", [PY, "-m", "coordinator", "router", "--listen",
                                         files.endpoint()])  # fmt: skip
-        sim = group.start("sim", vehiclesim_argv(files))
+        # on sim time (issue 11): in step with the coordinator and both agents (as the README
+        # recipe's flight, tests/integration/test_readme.py)
+        sim = group.start("sim", vehiclesim_argv(files, sync=True))
         router.wait_line("formup router: listening", 15.0)
         sim.wait_line("vehiclesim ready", 15.0)
         agent = [PY, "-m", "coordinator", "agent", *base, "--vehicle"]
@@ -397,7 +448,7 @@ def test_a_wait_that_fails_under_hold_keeps_the_swarm_up_until_an_operator_lands
     files = write_swarm_files(tmp_path, "holdpolicy", steps=steps)
     peer = write_zenoh_config(tmp_path / "peer.json5", "peer", [], [files.endpoint()])
     with processes() as group:
-        sim = group.start("sim", vehiclesim_argv(files))
+        sim = group.start("sim", vehiclesim_argv(files, sync=True))  # on sim time (issue 11)
         sim.wait_line("vehiclesim ready", 15.0)
         co = group.start("run", run_argv(files))
         t_hold = co.wait_line(r"holding: `formup cmd land` or Ctrl-C lands the swarm", 60.0)
