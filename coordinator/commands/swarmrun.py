@@ -64,6 +64,24 @@ def add_ready_argument(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+def add_takeoff_timeout_argument(parser: argparse.ArgumentParser) -> None:
+    """``--takeoff-timeout S``: how long each vehicle's take-off climb may take."""
+    parser.add_argument(
+        "--takeoff-timeout", type=float, default=20.0, metavar="S",
+        help="seconds each vehicle may take to climb to the swarm's altitude; default 20",
+    )  # fmt: skip
+
+
+def check_takeoff_timeout(args: argparse.Namespace) -> float:
+    """The ``--takeoff-timeout`` value (ConfigError unless positive)."""
+    from coordinator.errors import ConfigError
+
+    value = float(getattr(args, "takeoff_timeout", 20.0))
+    if not value > 0:
+        raise ConfigError("<command line>", "--takeoff-timeout", f"{value:g} must be > 0 s")
+    return value
+
+
 def check_ready_timeout(args: argparse.Namespace) -> float:
     """The ``--ready-timeout`` value (ConfigError unless positive)."""
     from coordinator.errors import ConfigError
@@ -227,6 +245,7 @@ def build_supervisor(
     time_base: str | None = None,
     ready_timeout_s: float = 90.0,
     command: str = "run",
+    takeoff_timeout_s: float = 20.0,
 ) -> Any:
     """A Supervisor for the vehicles ``hosted_ids`` (1-based; None: every vehicle that no other
     process flies: :mod:`coordinator.runtime.claims`) of ``swarm``.
@@ -247,7 +266,8 @@ def build_supervisor(
         HostedVehicle(
             index=k, vehicle_id=str(v.id), connection=v.connection, system_id=v.system_id,
             flight=FlightConfig(
-                autopilot=v.autopilot, hover_thrust=v.hover_thrust or 0.0, estimate_hover=False  # type: ignore[arg-type]
+                autopilot=v.autopilot, hover_thrust=v.hover_thrust or 0.0, estimate_hover=False,  # type: ignore[arg-type]
+                takeoff_timeout_s=takeoff_timeout_s,
             ),
             link=LinkConfig(target_system=v.system_id, gcs_system_id=swarm.gcs_system_id,
                             signing_key=v.signing_key, frame=frame, adopt_origin=k == 0,

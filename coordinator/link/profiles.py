@@ -160,6 +160,8 @@ class FlightConfig:
     takeoff_kp_per_m: float = 0.5
     takeoff_kd_s_per_m: float = 0.6
     takeoff_ki_per_m_s: float = 0.3
+    #: wall seconds the take-off climb may take (``formup run --takeoff-timeout``)
+    takeoff_timeout_s: float = 20.0
     streams_off: tuple[int, ...] = (
         mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
         mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
@@ -562,7 +564,7 @@ class Autopilot:
         alt_m: float,
         climb_rate_mps: float = 1.0,
         tol_m: float = 0.15,
-        timeout_s: float = 20.0,
+        timeout_s: float | None = None,
     ) -> float:
         """Attitude-target climb to ``alt_m`` above the EKF origin; returns the altitude reached.
 
@@ -574,12 +576,14 @@ class Autopilot:
         (MOT_THST_HOVER) settles
         ``(1 - 0.39 / 0.5) / kp`` = 0.44 m high, outside ``tol_m``, and the takeoff never ends
         (seen on ArduPilot SITL). Done when |z - alt_m| < ``tol_m`` and |w| < 0.3 m/s;
-        otherwise :class:`LinkTimeout` after ``timeout_s`` saying where the vehicle was.
+        otherwise :class:`LinkTimeout` after ``timeout_s`` (default the configuration's
+        ``takeoff_timeout_s``) saying where the vehicle was.
         ``z_ref`` and the integral run on the telemetry's time stamps (``t_position_s``: the
         vehicle's own time on the vehicle time base), the ``timeout_s`` on the link's wall clock.
         """
         cfg = self.config
         link = self.link
+        timeout_s = cfg.takeoff_timeout_s if timeout_s is None else timeout_s
         period = 1.0 / cfg.setpoint_rate_hz
         t0 = link.clock()
         s = link.state

@@ -42,8 +42,16 @@ PY = sys.executable
 PAPER_POSITIONS_NED_M = ((0.0, 0.1, 0.0), (-2.0, 0.5, 0.0), (-2.0, -0.5, 0.0))
 
 #: the ceiling of a synchronised flight's speed (sim seconds per wall second): free-running
-#: phases (on the ground, waiting for commands) do not take a whole core and flood the coordinator
+#: phases (on the ground, waiting for commands) do not take a whole core and flood the
+#: coordinator. Was 4; a 2-core machine loaded by other test workers sustained 3-6x in the
+#: air either way (the closed loop's CPU: coordinator and vehiclesim), so the ceiling only
+#: bites on an idle machine, and the figures do not depend on it (measured: the same table at
+#: 4x and 12x, to the printed 0.01 cm)
 SYNC_MAX_SPEED = 10.0
+#: the ceiling where what crosses Zenoh between processes is not held for (agents in other
+#: processes, a mission's metrics at 10 Hz of wall time): sim seconds per wall second stay
+#: those the bounds of those tests were measured at
+SYNC_MAX_SPEED_ZENOH = 4.0
 
 #: the compressed paper scenario: form at (0, 0), smooth ramp to (1.5, 0), hold
 SHORT_MISSION_STEPS = (

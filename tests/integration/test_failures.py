@@ -179,7 +179,11 @@ def test_a_vehicle_that_does_not_climb_fails_the_takeoff_and_nothing_later_runs(
 ) -> None:
     """Vehicle 3's engines give 30 % of their thrust (``SIM_ENGINE_MUL``): it cannot leave the
     ground. The takeoff fails naming vehicle 3, every later step is reported not run (never
-    done), the other vehicles land, and ``formup run`` exits 4 with one line saying so."""
+    done), the other vehicles land, and ``formup run`` exits 4 with one line saying so.
+
+    ``--takeoff-timeout 5`` (default 20 s; issue 11: the suite stays short): the others are at
+    2 m within 3-4 s of sim time (a 2 s climb at 1 m/s, then settling), and vehicle 3 stays on
+    the ground whatever the timeout, so 5 s proves the same as 20."""
     files = write_swarm_files(tmp_path, "noclimb", steps=AFTER_TAKEOFF)
     with processes() as group:
         # on sim time (issue 11), each process in step with the coordinator
@@ -188,7 +192,7 @@ def test_a_vehicle_that_does_not_climb_fails_the_takeoff_and_nothing_later_runs(
                                    "--param", "SIM_ENGINE_MUL=0.3"])  # fmt: skip
         s12.wait_line("vehiclesim ready", 15.0)
         s3.wait_line("vehiclesim ready", 15.0)
-        co = group.start("run", run_argv(files))
+        co = group.start("run", run_argv(files, "--takeoff-timeout", "5"))
         rc = co.wait_exit(120.0)
         out = co.text()
     print(out[-3000:])

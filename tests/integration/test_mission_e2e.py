@@ -37,6 +37,7 @@ from coordinator.bus.codec import StateFlags
 
 from .e2e_helpers import (
     PY,
+    SYNC_MAX_SPEED_ZENOH,
     Probe,
     Proc,
     ProcessGroup,
@@ -103,7 +104,9 @@ def _cmd_argv(files: SwarmFiles, cfg: Path, *step: str) -> list[str]:
 def _start_swarm(group: ProcessGroup, files: SwarmFiles) -> Proc:
     """vehiclesim (in step with the coordinator) + ``formup run --no-takeoff``; returns the
     coordinator once every vehicle is connected (it then waits for steps)."""
-    sim = group.start(f"sim {files.name}", vehiclesim_argv(files, sync=True))
+    # at most 4x: the metrics the tests read go out at 10 Hz of wall time (their windows)
+    argv = vehiclesim_argv(files, sync=True, max_speed=SYNC_MAX_SPEED_ZENOH)
+    sim = group.start(f"sim {files.name}", argv)
     sim.wait_line("vehiclesim ready", 20.0)
     co = group.start(f"run {files.name}", _coordinator_argv(files))
     for k in range(1, files.n + 1):

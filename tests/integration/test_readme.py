@@ -53,6 +53,7 @@ from tests.integration.e2e_helpers import (
     PY,
     ROOT,
     SYNC_MAX_SPEED,
+    SYNC_MAX_SPEED_ZENOH,
     parse_phase_table,
     processes,
     write_mission,
@@ -293,8 +294,8 @@ def fly_recipe(tmp: Path, sync: bool) -> Recipe:
     sim_argv = [PY, "-m", "vehiclesim", "--count", "3", "--bind-port-base", str(bind_base),
                 "--remote-port-base", str(udp_base), "--positions", positions,
                 "--quiet"]  # fmt: skip
-    if sync:  # in step with the ground station, at most SYNC_MAX_SPEED x real time
-        sim_argv[3:3] = ["--sync-gcs", "--realtime-factor", str(SYNC_MAX_SPEED)]
+    if sync:  # in step with the ground station (agents in other processes: at most 4x)
+        sim_argv[3:3] = ["--sync-gcs", "--realtime-factor", str(SYNC_MAX_SPEED_ZENOH)]
     with processes() as group:
         sim = group.start("vehiclesim", sim_argv)
         sim.wait_line("vehiclesim ready", 20.0)
