@@ -333,6 +333,11 @@ def vehiclesim_argv(
     count = files.n - first if count is None else count
     positions = [list(p) for p in files.positions_ned_m[first : first + count]]
     extra = ["--sync-gcs", "--realtime-factor", str(max_speed)] if sync else []
+    if (autopilot or files.autopilot) == "ardupilot":
+        # ArduPilot disarms DISARM_DELAY after touch-down (default 10 s, vehiclesim as the real
+        # one); 2 s, PX4's COM_DISARM_LAND: the coordinator waits for the disarm either way,
+        # and every ArduPilot landing of the suite is 8 s (of sim time) shorter
+        extra += ["--param", "DISARM_DELAY=2"]
     return [
         PY, "-m", "vehiclesim", *extra, "--count", str(count),
         "--autopilot", autopilot or files.autopilot,

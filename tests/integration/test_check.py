@@ -96,14 +96,16 @@ def test_check_passes_a_ready_swarm_and_names_a_vehicle_that_never_answers(tmp_p
     with processes() as group:
         sim = group.start("sim 1-2", vehiclesim_argv(files, 0, 2))
         sim.wait_line("vehiclesim ready", 15.0)
-        rc, out = run_check(group.start("check", check_argv(files.swarm, files.zenoh, 8.0)))
+        # the check waits its whole timeout for vehicle 3: 5 s (the ArduPilot boot test's; the
+        # served vehicles' rows need about 1 s of it)
+        rc, out = run_check(group.start("check", check_argv(files.swarm, files.zenoh, 5.0)))
     assert rc == errors.EXIT_VEHICLE == 3, out
     rows = parse_table(out)
     for k in (1, 2):
         _assert_ready_px4(rows[str(k)], k)
     v3 = rows["3"]
     assert v3["status"] == (
-        f"no HEARTBEAT on udpin:127.0.0.1:{files.udp_base + 2} within the check's 8 s"
+        f"no HEARTBEAT on udpin:127.0.0.1:{files.udp_base + 2} within the check's 5 s"
     ), v3
     assert v3["heartbeat"] == v3["ATT Hz"] == "-"
     assert re.search(r"^verdict: NOT ready to fly: vehicle 3 not ready", out, re.M), out
@@ -226,7 +228,8 @@ def test_check_reports_signing_and_a_vehicle_that_signs_with_another_key(tmp_pat
         s3 = group.start("sim 3", [*vehiclesim_argv(files, 2, 1), "--signing-key", "a7" * 32])
         s12.wait_line("vehiclesim ready", 15.0)
         s3.wait_line("vehiclesim ready", 15.0)
-        rc, out = run_check(group.start("check", check_argv(files.swarm, files.zenoh)))
+        # vehicle 3 is waited for the check's whole timeout: 5 s (as above)
+        rc, out = run_check(group.start("check", check_argv(files.swarm, files.zenoh, 5.0)))
     assert rc == errors.EXIT_VEHICLE, out
     rows = parse_table(out)
     for k in (1, 2):
@@ -235,7 +238,7 @@ def test_check_reports_signing_and_a_vehicle_that_signs_with_another_key(tmp_pat
         assert row["status"] == "ready", row
         assert 45.0 <= float(row["ATT Hz"]) <= 55.0, row
     assert rows["3"]["status"] == (
-        f"no HEARTBEAT on udpin:127.0.0.1:{files.udp_base + 2} within the check's 8 s "
+        f"no HEARTBEAT on udpin:127.0.0.1:{files.udp_base + 2} within the check's 5 s "
         "(signing on: does the vehicle sign with this key?)"
     ), rows["3"]
 

@@ -5,7 +5,7 @@ listener.
 
 The scenario is the paper's, compressed to about 50 s of flight: form the
 triangle with the centroid at (0, 0) for 15 s, a smooth (quintic) ramp of the reference to
-(1.5, 0) over 10 s, hold 12 s. The ramp's peak speed (0.28 m/s) makes the formation lag by tens
+(1.5, 0) over 10 s, hold 12 s (the real-time flights: the same form phase and a 3 s hold). The ramp's peak speed (0.28 m/s) makes the formation lag by tens
 of centimetres while it moves (law A's consensus term acts through k_vel/k_pos ~ 3 s, the offline
 runner shows the same); the formation converges again within the hold.
 
@@ -17,8 +17,10 @@ against the offline runner) run vehiclesim ``--sync-gcs`` against a coordinator 
 time base (tests/integration/e2e_helpers.py), so their figures are the same on any machine at
 any load, and they fly faster than real time where the machine allows. A few flights stay in
 real time, one at a time (xdist group "realtime"), with bounds that hold with a CPU hog on one
-of two cores: one per autopilot personality, the lost vehicle, Ctrl-C with PX4. The distributed
-agents (one process per vehicle, each on its own vehicle's time) fly on sim time too.
+of two cores: one per autopilot personality (form and a short hold), the lost vehicle, Ctrl-C
+with PX4. The distributed agents (one process per vehicle, each on its own vehicle's time) fly
+in step with vehiclesim at most at real time (what crosses Zenoh between them is not held
+for): the suite's real-time distributed flight (the README recipe's flies on sim time).
 """
 
 from __future__ import annotations
@@ -332,7 +334,7 @@ def distributed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Distribute
             agents[k] = group.start(
                 f"agent {k}",
                 [PY, "-m", "coordinator", "agent", "--swarm", str(files.swarm), "--mission",
-                 str(files.mission), "--vehicle", str(k), "--zenoh", str(cfg)],
+                 str(files.mission), "--vehicle", str(k), "--zenoh", str(cfg), "--no-record"],
             )  # fmt: skip
         starts = {k: a.wait_line("mission clock started", 40.0) for k, a in agents.items()}
         t0 = starts[1]  # the leader's: the reference's t = 0
@@ -404,8 +406,10 @@ def test_a_follower_process_receives_only_its_in_neighbours_states(
     other = {k: b for k, (_, b) in keys.items() if k != nb_key}
     # Zenoh frames each sample with at most its key expression (the router sends it in full)
     # and a few header bytes (measured: 41 B a sample for a 43-character key); keep-alives and
-    # declarations over the window stay well below 4 kB
-    allowance = n_nb * (len(nb_key) + 4) + 4096
+    # declarations over the window stay well below 2 kB (measured: 41.5 B a sample all
+    # included; was 4 kB over a 25 s window, where the smallest other stream, a vehicle's 10 Hz
+    # setpoints, 7.3 kB over 12 s, would no longer break the allowance below)
+    allowance = n_nb * (len(nb_key) + 4) + 2048
     extra = d.relay_down_bytes - bytes_nb
     print(f"window {t1 - t0:.0f} s: relay -> agent 3 {d.relay_down_bytes} B; vehicle 1 states "
           f"{n_nb} samples {bytes_nb} B (+{extra / n_nb:.1f} B/sample framing); other streams "
