@@ -3,11 +3,12 @@ coordinator run``/``agent`` processes on real Zenoh, the per-phase figures parse
 coordinator prints, and what the vehicles report afterwards through an independent pymavlink
 listener.
 
-The scenario is the paper's, compressed to about 50 s of flight: form the
-triangle with the centroid at (0, 0) for 15 s, a smooth (quintic) ramp of the reference to
-(1.5, 0) over 10 s, hold 12 s (the real-time flights: the same form phase and a 3 s hold). The ramp's peak speed (0.28 m/s) makes the formation lag by tens
-of centimetres while it moves (law A's consensus term acts through k_vel/k_pos ~ 3 s, the offline
-runner shows the same); the formation converges again within the hold.
+The scenario is the paper's, compressed to about 50 s of flight: form the triangle with the
+centroid at (0, 0) for 15 s, a smooth (quintic) ramp of the reference to (1.5, 0) over 10 s,
+hold 12 s (the real-time flights: the same form phase and a 3 s hold). The ramp's peak speed
+(0.28 m/s) makes the formation lag by tens of centimetres while it moves (law A's consensus
+term acts through k_vel/k_pos ~ 3 s, the offline runner shows the same); the formation
+converges again within the hold.
 
 Every run has its own swarm name, UDP ports and Zenoh endpoint (tcp/127.0.0.1, scouting off).
 One swarm flies at a time, never several in one test or fixture (issue 11).
