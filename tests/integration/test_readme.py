@@ -326,24 +326,20 @@ def fly_recipe(tmp: Path, sync: bool) -> Recipe:
 
 @pytest.mark.integration
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize(
-    "sync",
-    [
-        # vehiclesim --sync-gcs and time_base = "vehicle": works across the four processes
-        # (measured: 0 sync timeouts, 2.4x real time, figures within 0.1 cm run to run). The
-        # real-time variant (both in real time, xdist group "realtime") is gone (issue 11: one
-        # real-time distributed flight): test_e2e's distributed agents fly that, through a
-        # router and client-mode agents as here; fly_recipe(sync=False) still flies it
-        pytest.param(True, id="sim-time", marks=pytest.mark.xdist_group("flights")),
-    ],
-)
-def test_the_several_hosts_recipe_flies_a_mission(tmp_path: Path, sync: bool) -> None:
+@pytest.mark.xdist_group("flights")
+def test_the_several_hosts_recipe_flies_a_mission(tmp_path: Path) -> None:
     """Router, two agents (vehicles 2 and 3), then ``formup run`` hosting only vehicle 1 and
     running the mission: every process exits 0 with its vehicles landed; the run's per-phase
-    table shows the triangle formed in the form and hold phases and the move tracked; on sim
-    time its figures are those of the offline runner within test_e2e's tolerances (the same
-    reasons: telemetry and Zenoh delays of about a cycle, the take-off's hover start)."""
-    r = fly_recipe(tmp_path, sync=sync)
+    table shows the triangle formed in the form and hold phases and the move tracked; its
+    figures are those of the offline runner within test_e2e's tolerances (the same reasons:
+    telemetry and Zenoh delays of about a cycle, the take-off's hover start).
+
+    On sim time: vehiclesim --sync-gcs and time_base = "vehicle" work across the four processes
+    (measured: 0 sync timeouts, 2.4x real time, figures within 0.1 cm run to run). Its real-time
+    variant (both in real time, xdist group "realtime", looser bounds) is gone (issue 11: one
+    real-time distributed flight in the suite): test_e2e's distributed agents fly that, through
+    a router and client-mode agents as here."""
+    r = fly_recipe(tmp_path, sync=True)
     run = r.outputs["run"]
     assert r.rcs == {"run": 0, "agent 2": 0, "agent 3": 0, "router": 0}, r.rcs
     # formup run hosted only vehicle 1: 2 and 3 were claimed by the agents before it started
@@ -355,39 +351,26 @@ def test_the_several_hosts_recipe_flies_a_mission(tmp_path: Path, sync: bool) ->
         assert f"vehicle {k}: landed" in agent and "still armed" not in agent, agent[-2000:]
         assert "mission clock started (coordinator)" in agent, agent[-2000:]
     assert "vehicle 1: landed" in run and "still armed" not in run, run[-2000:]
-    if sync:
-        m = re.search(r"sync: \d+ holds, (\d+) timeouts", r.outputs["vehiclesim"])
-        assert m is not None, r.outputs["vehiclesim"][-2000:]
-        print(f"vehiclesim {m.group(0)}")
+    m = re.search(r"sync: \d+ holds, (\d+) timeouts", r.outputs["vehiclesim"])
+    assert m is not None, r.outputs["vehiclesim"][-2000:]
+    print(f"vehiclesim {m.group(0)}")
     rows = parse_phase_table(run)
     assert [row.label for row in rows][:3] == ["1 form", "2 move", "3 hold"], run[-3000:]
     form, move, hold = rows[:3]
     print(*rows, sep="\n")
     assert form.max_formation_m > 0.5  # it started 1-2 m away from its slots
-    if sync:
-        for row in (form, hold):
-            # formed (< 5 cm until the phase's end) at least 2 s before its end (offline: 11.7 s
-            # and 7.4 s after the phase's start)
-            assert math.isfinite(row.formed_s) and row.formed_s <= row.t1_s - row.t0_s - 2.0, row
-            assert row.final_centroid_m < 0.10, row
-    else:
-        # real time on the wall clock: when the machine is loaded, vehiclesim falls behind real
-        # time (measured 0.6-0.76 of it at a load average of 15 on 2 cores) and the swarm
-        # converges later in mission time; bounds that hold then: each constant phase ends
-        # with the centroid within 25 cm, the hold's formation RMS below the form phase's
-        for row in (form, hold):
-            assert row.final_centroid_m < 0.25, row
-        assert hold.rms_formation_m < form.rms_formation_m, (form, hold)
+    for row in (form, hold):
+        # formed (< 5 cm until the phase's end) at least 2 s before its end (offline: 11.7 s
+        # and 7.4 s after the phase's start)
+        assert math.isfinite(row.formed_s) and row.formed_s <= row.t1_s - row.t0_s - 2.0, row
+        assert row.final_centroid_m < 0.10, row
     # the move is tracked: the formation deforms (law A's lag) and the centroid lags, bounded
-    # (offline 0.54 m and 0.53 m; real time: the move's 1 m, which the centroid did follow)
-    lag_m = 0.8 if sync else 1.0
-    assert move.max_formation_m < 1.0 and move.max_centroid_m < lag_m, move
+    # (offline 0.54 m and 0.53 m)
+    assert move.max_formation_m < 1.0 and move.max_centroid_m < 0.8, move
     # the hold starts with the move's deformation and reduces it
     assert hold.max_formation_m < move.max_formation_m + 0.05, (move, hold)
     assert min(row.min_distance_m for row in rows) > 0.5
     assert max(row.max_tilt_rad for row in rows) < math.radians(15.0)
-    if not sync:
-        return
     from tests.integration.test_e2e import (
         TOL_FINAL_CENTROID_M,
         TOL_FORMED_S,
