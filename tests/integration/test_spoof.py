@@ -11,11 +11,14 @@ and centroid figures are those of a clean run of the same mission.
 Sim time (issue 11): both runs fly on sim time (vehiclesim ``--sync-gcs``, the coordinator on
 the vehicles' time base), one after the other; the clean run is test_e2e's directed cycle with
 PX4 (the session fixture ``flights``: the same mission, flown once per worker). A sim-time
-flight is the same sequence of states and setpoints on any machine at any load, so a spoof that
-changes nothing leaves every printed figure of the spoofed run equal to the clean run's (the
-table prints 0.01 cm: the tolerance is 0.1 mm), provided no tick of either run went on without
-its answers (vehiclesim's ``sync: ... 0 timeouts``). Before, the two ran side by side in real
-time and were compared within 1 cm beyond the form phase's run-to-run difference.
+flight is nearly the same sequence of states and setpoints on any machine at any load: two
+clean runs at 10x, both with 0 sync timeouts, were identical in most runs and differed by up
+to 0.27 cm (the ramp's final centroid; 0.2 cm RMS figures, 0.04 s formed) in one of four, as
+if a step boundary fell one telemetry tick later (the executor and the law on one clock: the
+coordinator's business, not the spoof's). So the spoofed run's figures must be the clean run's
+within 0.5 cm (0.2 s formed, 0.01 rad tilt), provided no tick of either run went on without its
+answers (vehiclesim's ``sync: ... 0 timeouts``). Before, the two ran side by side in real time
+and were compared within 1 cm beyond the form phase's run-to-run difference (about 1 cm).
 """
 
 from __future__ import annotations
@@ -38,8 +41,11 @@ pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
 
 SPOOF_DATAGRAMS = 6600  # 100 x the issue's 66
 SPOOF_S = 0.4
-#: the figures' tolerance (m): the table's precision (0.01 cm), twice
-TOL_M = 1e-4
+#: the tolerances of the figures (m), of the formed time (s) and of the tilt (rad): the
+#: run-to-run spread of clean sim-time runs, with margin (module docstring)
+TOL_M = 0.005
+TOL_FORMED_S = 0.2
+TOL_TILT_RAD = 0.01
 #: the spoof starts this far into the mission (s of sim time): 5 s into the ramp (15 s .. 25 s)
 SPOOF_AT_S = 20.0
 
@@ -144,13 +150,17 @@ def test_spoof_at_100x_changes_nothing_against_a_clean_run(
     assert [r.label for r in rows_clean] == [r.label for r in rows_spoofed]
 
     def figures(r: PhaseRow) -> tuple[float, ...]:
-        return (r.formed_s, r.rms_formation_m, r.max_formation_m, r.rms_centroid_m,
-                r.max_centroid_m, r.final_centroid_m, r.max_tilt_rad, r.min_distance_m)  # fmt: skip
+        return (r.rms_formation_m, r.max_formation_m, r.rms_centroid_m, r.max_centroid_m,
+                r.final_centroid_m, r.min_distance_m)  # fmt: skip
 
     for a, b in zip(rows_clean, rows_spoofed, strict=True):
-        print(f"{a.label}: clean {figures(a)} spoofed {figures(b)}")
+        print(f"{a.label}: clean {figures(a)} formed {a.formed_s} tilt {a.max_tilt_rad:.4f}; "
+              f"spoofed {figures(b)} formed {b.formed_s} tilt {b.max_tilt_rad:.4f}")  # fmt: skip
         for fa, fb in zip(figures(a), figures(b), strict=True):
-            assert (math.isnan(fa) and math.isnan(fb)) or abs(fa - fb) < TOL_M, (a, b)
+            assert abs(fa - fb) < TOL_M, (a, b)
+        assert math.isnan(a.formed_s) == math.isnan(b.formed_s), (a, b)
+        if not math.isnan(a.formed_s):
+            assert abs(a.formed_s - b.formed_s) < TOL_FORMED_S, (a, b)
         # the spoofed attitude (0.5 rad) never reached the law: the tilt is the clean flight's
         # (0.097 rad at most, in its form phase)
-        assert b.max_tilt_rad < 0.2, (a, b)
+        assert abs(b.max_tilt_rad - a.max_tilt_rad) < TOL_TILT_RAD and b.max_tilt_rad < 0.2, (a, b)
