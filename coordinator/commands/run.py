@@ -31,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="connect and wait for arm/takeoff commands (formup cmd, dashboard)",
     )
     swarmrun.add_ready_argument(parser)
-    swarmrun.add_takeoff_timeout_argument(parser)
+    swarmrun.add_timeout_arguments(parser)
     swarmrun.add_record_argument(parser)
     swarmrun.add_time_base_argument(parser)
     swarmrun.add_bus_arguments(parser)
@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     swarm, mission = swarmrun.load_swarm_and_mission(args.swarm, args.mission)
     ready_s = swarmrun.check_ready_timeout(args)
-    takeoff_s = swarmrun.check_takeoff_timeout(args)
+    timeouts = swarmrun.check_timeouts(args)
     hosted = swarmrun.parse_vehicles(swarm, args.vehicles)
     bus = swarmrun.open_bus_for(swarm, args)
     rec = swarmrun.ClaimedRecording(swarm, args)  # starts once the vehicles are claimed
@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
         sup = swarmrun.build_supervisor(
             swarm, mission, hosted, bus, args.law, args.topology, auto_takeoff=not args.no_takeoff,
             on_link=rec.on_link, time_base=args.time_base, ready_timeout_s=ready_s,
-            command="run", takeoff_timeout_s=takeoff_s,
+            command="run", timeouts=timeouts,
         )  # fmt: skip
         rec.attach(sup)
         asyncio.run(swarmrun.fly(sup))

@@ -64,22 +64,31 @@ def add_ready_argument(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
-def add_takeoff_timeout_argument(parser: argparse.ArgumentParser) -> None:
-    """``--takeoff-timeout S``: how long each vehicle's take-off climb may take."""
+def add_timeout_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--connect-timeout S``, ``--takeoff-timeout S``: how long each vehicle may take to send
+    its first HEARTBEAT, and to climb to the swarm's altitude."""
+    parser.add_argument(
+        "--connect-timeout", type=float, default=15.0, metavar="S",
+        help="seconds each vehicle may take to send its first HEARTBEAT; default 15",
+    )  # fmt: skip
     parser.add_argument(
         "--takeoff-timeout", type=float, default=20.0, metavar="S",
         help="seconds each vehicle may take to climb to the swarm's altitude; default 20",
     )  # fmt: skip
 
 
-def check_takeoff_timeout(args: argparse.Namespace) -> float:
-    """The ``--takeoff-timeout`` value (ConfigError unless positive)."""
+def check_timeouts(args: argparse.Namespace) -> dict[str, float]:
+    """``{"connect_timeout_s": ..., "takeoff_timeout_s": ...}`` of the command line
+    (ConfigError unless positive)."""
     from coordinator.errors import ConfigError
 
-    value = float(getattr(args, "takeoff_timeout", 20.0))
-    if not value > 0:
-        raise ConfigError("<command line>", "--takeoff-timeout", f"{value:g} must be > 0 s")
-    return value
+    out = {}
+    for name, default in (("connect", 15.0), ("takeoff", 20.0)):
+        value = float(getattr(args, f"{name}_timeout", default))
+        if not value > 0:
+            raise ConfigError("<command line>", f"--{name}-timeout", f"{value:g} must be > 0 s")
+        out[f"{name}_timeout_s"] = value
+    return out
 
 
 def check_ready_timeout(args: argparse.Namespace) -> float:
@@ -245,7 +254,7 @@ def build_supervisor(
     time_base: str | None = None,
     ready_timeout_s: float = 90.0,
     command: str = "run",
-    takeoff_timeout_s: float = 20.0,
+    timeouts: dict[str, float] | None = None,
 ) -> Any:
     """A Supervisor for the vehicles ``hosted_ids`` (1-based; None: every vehicle that no other
     process flies: :mod:`coordinator.runtime.claims`) of ``swarm``.
@@ -267,7 +276,7 @@ def build_supervisor(
             index=k, vehicle_id=str(v.id), connection=v.connection, system_id=v.system_id,
             flight=FlightConfig(
                 autopilot=v.autopilot, hover_thrust=v.hover_thrust or 0.0, estimate_hover=False,  # type: ignore[arg-type]
-                takeoff_timeout_s=takeoff_timeout_s,
+                **(timeouts or {}),
             ),
             link=LinkConfig(target_system=v.system_id, gcs_system_id=swarm.gcs_system_id,
                             signing_key=v.signing_key, frame=frame, adopt_origin=k == 0,

@@ -162,6 +162,8 @@ class FlightConfig:
     takeoff_ki_per_m_s: float = 0.3
     #: wall seconds the take-off climb may take (``formup run --takeoff-timeout``)
     takeoff_timeout_s: float = 20.0
+    #: wall seconds the vehicle may take to send its first HEARTBEAT (``--connect-timeout``)
+    connect_timeout_s: float = 15.0
     streams_off: tuple[int, ...] = (
         mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
         mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,

@@ -484,7 +484,7 @@ class Supervisor:
 
     async def _connect(self, h: HostedVehicle) -> None:
         ap = await connect_vehicle(h.connection, h.flight, h.link, name=f"vehicle {h.vehicle_id}",
-                                   timeout_s=15.0)  # fmt: skip
+                                   timeout_s=h.flight.connect_timeout_s)  # fmt: skip
         self.autopilots[h.index] = ap
         if isinstance(self.clock, VehicleClock):  # states stamped with the vehicle's own time
             ap.link.tracker.stamp = self.clock.stamper(ap.link.key)

@@ -262,9 +262,10 @@ def test_a_port_already_in_use_is_one_line_and_exit_3(tmp_path: Path) -> None:
 @pytest.mark.timeout(60)
 def test_a_vehicle_that_never_answers_is_one_line_and_exit_3(tmp_path: Path) -> None:
     """No vehicle at all on the swarm's ports: one line per vehicle naming its connection
-    (``no HEARTBEAT on udpin:...``), exit 3, no traceback."""
+    (``no HEARTBEAT on udpin:...``), exit 3, no traceback. ``--connect-timeout 3`` (default
+    15 s; issue 11: the suite stays short): no vehicle answers whatever the wait."""
     files = write_swarm_files(tmp_path, "mute", steps=SHORT)
-    r = _run(run_argv(files), 45.0)
+    r = _run(run_argv(files, "--connect-timeout", "3"), 45.0)
     print(r.stdout[-1500:], r.stderr)
     assert r.returncode == errors.EXIT_VEHICLE, (r.stdout, r.stderr)
     _no_traceback(r.stdout + r.stderr)
@@ -273,21 +274,22 @@ def test_a_vehicle_that_never_answers_is_one_line_and_exit_3(tmp_path: Path) -> 
     for k, line in enumerate(sorted(lines)):
         assert line == (
             f"formup run: vehicle {k + 1}: no HEARTBEAT on udpin:127.0.0.1:{files.udp_base + k} "
-            "within 15 s (is the vehicle up, and sending to this port?)"
+            "within 3 s (is the vehicle up, and sending to this port?)"
         ), lines
 
 
 @pytest.mark.timeout(60)
 def test_a_wrong_system_id_names_the_one_heard(tmp_path: Path) -> None:
     """The vehicles answer with system ids 7-9, the swarm file says 1-3: one line saying which
-    id the link hears, exit 3."""
+    id the link hears, exit 3. ``--connect-timeout 3`` (default 15 s): the vehicles stream
+    before the run starts, their HEARTBEATs (1 Hz) are heard within the first second."""
     files = write_swarm_files(tmp_path, "sysid", steps=SHORT)
     argv = vehiclesim_argv(files)
     argv[argv.index("--sysid-base") + 1] = "7"
     with processes() as group:
         sim = group.start("sim", argv)
         sim.wait_line("vehiclesim ready", 15.0)
-        r = _run(run_argv(files), 45.0)
+        r = _run(run_argv(files, "--connect-timeout", "3"), 45.0)
     print(r.stdout[-1500:], r.stderr)
     assert r.returncode == errors.EXIT_VEHICLE, (r.stdout, r.stderr)
     _no_traceback(r.stdout + r.stderr)
