@@ -28,7 +28,6 @@ from tests.integration.e2e_helpers import PY, ROOT, parse_phase_table, write_swa
 
 TMUX = shutil.which("tmux")
 pytestmark = [
-    pytest.mark.xdist_group("flights"),
     pytest.mark.skipif(
         TMUX is None, reason="tmux is not installed (apt-get install tmux; `make test` installs it)"
     ),

@@ -25,7 +25,9 @@ from tests.ports import free_tcp_port
 
 from .e2e_helpers import PY, Proc, processes, vehiclesim_argv, write_swarm_files, write_zenoh_config
 
-pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
+# no xdist group (issue 11: the suite stays short): independent tests, one vehicle or swarm each;
+# xdist spreads them over both workers (a group keeps a shared fixture's tests on one worker)
+pytestmark = [pytest.mark.integration]
 
 COLUMNS = ("vehicle", "connection", "heartbeat", "mode", "armed", "signing", "ATT Hz",
            "LPOS Hz", "hover thrust", "origin", "link", "status")  # fmt: skip

@@ -34,7 +34,9 @@ from .e2e_helpers import (
     write_zenoh_config,
 )
 
-pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
+# no xdist group (issue 11: the suite stays short): independent tests (no shared fixture), one
+# swarm each, on sim time where they fly; xdist spreads them over both workers
+pytestmark = [pytest.mark.integration]
 
 #: a short mission: form, then hold
 SHORT = (

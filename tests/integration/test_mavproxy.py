@@ -12,8 +12,9 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-# real-time flights share one xdist worker, one file after the other (CPU: 2 cores)
-pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
+# no xdist group (issue 11: the suite stays short): independent tests, one vehicle or swarm each;
+# xdist spreads them over both workers (a group keeps a shared fixture's tests on one worker)
+pytestmark = [pytest.mark.integration]
 
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 

@@ -14,8 +14,9 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from mavsdk.plugins.offboard import Attitude  # noqa: E402
 
-# real-time flights share one xdist worker, one file after the other (CPU: 2 cores)
-pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
+# no xdist group (issue 11: the suite stays short): independent tests, one vehicle or swarm each;
+# xdist spreads them over both workers (a group keeps a shared fixture's tests on one worker)
+pytestmark = [pytest.mark.integration]
 
 
 async def _until(pred, timeout_s: float, period_s: float = 0.05):

@@ -326,7 +326,6 @@ def fly_recipe(tmp: Path, sync: bool) -> Recipe:
 
 @pytest.mark.integration
 @pytest.mark.timeout(300)
-@pytest.mark.xdist_group("flights")
 def test_the_several_hosts_recipe_flies_a_mission(tmp_path: Path) -> None:
     """Router, two agents (vehicles 2 and 3), then ``formup run`` hosting only vehicle 1 and
     running the mission: every process exits 0 with its vehicles landed; the run's per-phase
@@ -412,7 +411,6 @@ def api_script(block: str, zenoh_config: Path) -> str:
 
 @pytest.mark.integration
 @pytest.mark.timeout(300)
-@pytest.mark.xdist_group("flights")
 def test_the_python_api_example_flies_a_live_swarm(tmp_path: Path) -> None:
     """The ```python block, run against ``formup run`` (no mission: it takes off and waits for
     steps; the block's Takeoff(2.0) then finds the swarm at 2 m) on vehiclesim in step with it

@@ -23,7 +23,9 @@ from tests.ports import free_udp_block
 from vehiclesim.fleet import PX4_HOME
 
 # real-time flights share one xdist worker, one file after the other (CPU: 2 cores)
-pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
+# no xdist group (issue 11: the suite stays short): independent tests, one vehicle or swarm each;
+# xdist spreads them over both workers (a group keeps a shared fixture's tests on one worker)
+pytestmark = [pytest.mark.integration]
 STARTUP_S = 30.0  # the longest a vehiclesim may take to send its first HEARTBEAT
 # the longest one step (a command, a mode change, a parameter) may take: PX4's heartbeat is
 # 1 Hz of vehicle time, 2-3 s of wall clock when vehiclesim runs at half real time under load;

@@ -152,7 +152,6 @@ def test_px4_vehicles_default_to_the_position_derivative_others_to_the_autopilot
 
 
 @pytest.mark.integration
-@pytest.mark.xdist_group("flights")
 @pytest.mark.timeout(40)
 async def test_against_vehiclesim_the_derivative_tracks_its_velocity_through_an_acceleration():
     """vehiclesim's LOCAL_POSITION_NED velocity is its simulated truth. The vehicle takes off, is

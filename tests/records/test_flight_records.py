@@ -44,7 +44,8 @@ from tests.integration.e2e_helpers import (
 )
 from tests.ports import free_tcp_port
 
-pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
+# the module fixture's flight is read by every test here: one worker (its own group, issue 11)
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("records")]
 
 FLUSH_S = 0.5
 MCAP_MAGIC = MAGIC

@@ -114,7 +114,6 @@ def test_records_reach_the_file_within_the_flush_interval_without_close(tmp_path
 
 
 @pytest.mark.integration
-@pytest.mark.xdist_group("flights")
 @pytest.mark.timeout(40)
 async def test_a_live_link_to_vehiclesim_is_logged_both_ways(tmp_path: Path) -> None:
     base = free_udp_block(1)
