@@ -39,6 +39,11 @@ ALTITUDE_M = 2.0
 FORMED_M = 0.05
 #: the mission: form about the origin, long enough that only ``q`` ends it
 STEPS = ({"kind": "form", "duration_s": 90.0, "centroid_m": [0.0, 0.0]},)
+#: where the vehicles start (NED, m): 0.2-0.4 m from their triangle slots about the origin
+#: (vehicle 1 ahead at (0.58, 0), 2 and 3 at (-0.29, +-0.5)), the centroid 0.1 m off, so the
+#: screen shows the formation converging and then formed sooner than from the paper's 1-2 m
+#: offsets (issue 11: the suite stays short; the dashboard is what this test reads)
+POSITIONS_NED_M = ((0.9, 0.1, 0.0), (-0.6, 0.6, 0.0), (-0.6, -0.6, 0.0))
 EXIT_MARK = "formup-demo-exit"
 
 _NUM = r"(-?\d+\.\d+|nan|-)"
@@ -104,7 +109,8 @@ class Tmux:
 def test_demo_dashboard_under_tmux_shows_the_formation_and_q_lands_every_vehicle(
     tmp_path: Path,
 ) -> None:
-    files = write_swarm_files(tmp_path, "tmux", steps=STEPS, altitude_m=ALTITUDE_M)
+    files = write_swarm_files(tmp_path, "tmux", steps=STEPS, altitude_m=ALTITUDE_M,
+                              positions_ned_m=POSITIONS_NED_M)  # fmt: skip
     demo = [
         PY, "-m", "coordinator", "demo", "--mission", str(files.mission),
         "--zenoh", str(files.zenoh), "--refresh-hz", "10",
