@@ -550,12 +550,14 @@ def test_ctrl_c_lands_every_vehicle_and_exits_0(tmp_path: Path, autopilot: str, 
         cos = [group.start(f"run {f.autopilot}", run_argv(f)) for f in runs]
         for co in cos:
             co.wait_line(r"step \S+: running: 1 form", 60.0)
-        if sync:  # 4 s into the form phase, on the coordinator's clock
+        # 2 s into the form phase (was 4 s; the vehicles fly the law from the phase's start),
+        # on the coordinator's clock with sim time
+        if sync:
             with probe(runs[0].name, _probe_config(runs[0], tmp_path), sim_time=True) as pr:
                 pr.wait_sim(-1e300, 20.0)  # the first state in
-                pr.wait_sim(pr.now() + 4.0, 30.0)
+                pr.wait_sim(pr.now() + 2.0, 30.0)
         else:
-            time.sleep(4.0)
+            time.sleep(2.0)
         t_int = {}
         for co in cos:
             assert co.popen.poll() is None
