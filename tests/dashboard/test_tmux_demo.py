@@ -111,9 +111,10 @@ def test_demo_dashboard_under_tmux_shows_the_formation_and_q_lands_every_vehicle
 ) -> None:
     files = write_swarm_files(tmp_path, "tmux", steps=STEPS, altitude_m=ALTITUDE_M,
                               positions_ned_m=POSITIONS_NED_M)  # fmt: skip
+    # --no-record: the demo's recording is tests/records' business
     demo = [
         PY, "-m", "coordinator", "demo", "--mission", str(files.mission),
-        "--zenoh", str(files.zenoh), "--refresh-hz", "10",
+        "--zenoh", str(files.zenoh), "--refresh-hz", "10", "--no-record",
     ]  # fmt: skip
     # tmux exports COLUMNS/LINES of the window's first size (80x24) to the pane, and Textual
     # believes them over the tty: drop them, so the app asks the terminal (160x50)

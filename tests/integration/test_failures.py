@@ -408,14 +408,14 @@ def test_run_flies_only_the_vehicles_no_agent_claims_and_a_second_claim_stops(
         sim = group.start("sim", vehiclesim_argv(files, sync=True))
         router.wait_line("formup router: listening", 15.0)
         sim.wait_line("vehiclesim ready", 15.0)
-        agent = [PY, "-m", "coordinator", "agent", *base, "--vehicle"]
+        agent = [PY, "-m", "coordinator", "agent", *base, "--no-record", "--vehicle"]
         agents = {k: group.start(f"agent {k}", [*agent, str(k)]) for k in (2, 3)}
         for k, a in agents.items():
             a.wait_line(rf"vehicle {k}: px4 on udpin", 30.0)
         dup = group.start("agent 2 again", [*agent, "2"])
         rc_dup = dup.wait_exit(30.0)
         co = group.start("run", [PY, "-m", "coordinator", "run", *base, "--mission",
-                                 str(files.mission)])  # fmt: skip
+                                 str(files.mission), "--no-record"])  # fmt: skip
         rc = co.wait_exit(100.0)
         rcs = {k: a.wait_exit(40.0) for k, a in agents.items()}
         out, dup_out = co.text(), dup.text()
