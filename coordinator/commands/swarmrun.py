@@ -69,6 +69,33 @@ def add_ready_argument(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+def add_timeout_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--connect-timeout S``, ``--takeoff-timeout S``: how long each vehicle may take to send
+    its first HEARTBEAT, and to climb to the swarm's altitude."""
+    parser.add_argument(
+        "--connect-timeout", type=float, default=15.0, metavar="S",
+        help="seconds each vehicle may take to send its first HEARTBEAT; default 15",
+    )  # fmt: skip
+    parser.add_argument(
+        "--takeoff-timeout", type=float, default=20.0, metavar="S",
+        help="seconds each vehicle may take to climb to the swarm's altitude; default 20",
+    )  # fmt: skip
+
+
+def check_timeouts(args: argparse.Namespace) -> dict[str, float]:
+    """``{"connect_timeout_s": ..., "takeoff_timeout_s": ...}`` of the command line
+    (ConfigError unless positive)."""
+    from coordinator.errors import ConfigError
+
+    out = {}
+    for name, default in (("connect", 15.0), ("takeoff", 20.0)):
+        value = float(getattr(args, f"{name}_timeout", default))
+        if not value > 0:
+            raise ConfigError("<command line>", f"--{name}-timeout", f"{value:g} must be > 0 s")
+        out[f"{name}_timeout_s"] = value
+    return out
+
+
 def check_ready_timeout(args: argparse.Namespace) -> float:
     """The ``--ready-timeout`` value (ConfigError unless positive)."""
     from coordinator.errors import ConfigError
@@ -255,6 +282,7 @@ def build_supervisor(
     time_base: str | None = None,
     ready_timeout_s: float = 90.0,
     command: str = "run",
+    timeouts: dict[str, float] | None = None,
 ) -> Any:
     """A Supervisor for the vehicles ``hosted_ids`` (1-based; None: every vehicle that no other
     process flies: :mod:`coordinator.runtime.claims`) of ``swarm``.
@@ -271,11 +299,14 @@ def build_supervisor(
     ids = [str(v.id) for v in swarm.vehicles]
     wanted = set(hosted_ids) if hosted_ids else {v.id for v in swarm.vehicles}
     frame = swarm.frame.build()  # one swarm frame shared by this process's links
+    limits = timeouts or {}
     hosted = [
         HostedVehicle(
             index=k, vehicle_id=str(v.id), connection=v.connection, system_id=v.system_id,
             flight=FlightConfig(
-                autopilot=v.autopilot, hover_thrust=v.hover_thrust or 0.0, estimate_hover=False  # type: ignore[arg-type]
+                autopilot=v.autopilot, hover_thrust=v.hover_thrust or 0.0, estimate_hover=False,  # type: ignore[arg-type]
+                connect_timeout_s=limits.get("connect_timeout_s", FlightConfig.connect_timeout_s),
+                takeoff_timeout_s=limits.get("takeoff_timeout_s", FlightConfig.takeoff_timeout_s),
             ),
             link=LinkConfig(target_system=v.system_id, gcs_system_id=swarm.gcs_system_id,
                             signing_key=v.signing_key, frame=frame, adopt_origin=k == 0,

@@ -81,9 +81,10 @@ Connect = Callable[[HostedVehicle], Awaitable[Autopilot]]
 
 
 async def connect_hosted(h: HostedVehicle) -> Autopilot:
-    """The MAVLink link to ``h`` and its autopilot profile (15 s for the first HEARTBEAT)."""
+    """The MAVLink link to ``h`` and its autopilot profile (the first HEARTBEAT within the
+    flight config's ``connect_timeout_s``)."""
     return await connect_vehicle(h.connection, h.flight, h.link, name=f"vehicle {h.vehicle_id}",
-                                 timeout_s=15.0)  # fmt: skip
+                                 timeout_s=h.flight.connect_timeout_s)  # fmt: skip
 
 
 async def autopilot_hover_thrust(ap: Autopilot) -> tuple[str, float]:
