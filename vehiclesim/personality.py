@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Literal
 
-from vehiclesim.params import InnerLoopGains
+from vehiclesim.params import InnerLoopGains, VehicleParams
 
 AutopilotName = Literal["px4", "ardupilot"]
 
@@ -94,8 +94,9 @@ class Personality:
     default_rates_hz: MappingProxyType[int, float]
     offboard_modes: frozenset[str] = field(default_factory=frozenset)
     inner_loop: str = "paper"
-    """The closed attitude loop it flies (:mod:`vehiclesim.inner`): ``px4`` is the model fitted on
-    PX4 SITL; ``paper`` the paper's saturated loop (ArduPilot's is not identified yet)."""
+    """The closed attitude loop it flies (:mod:`vehiclesim.inner`): ``px4`` and ``ardupilot`` are
+    the models fitted on PX4 SITL and ArduCopter SITL (tests/data/README.md); ``paper`` the
+    paper's saturated loop."""
 
     def mode(self, name: str) -> ModeSpec:
         """The mode called ``name`` (KeyError if unknown)."""
@@ -159,6 +160,12 @@ SIM_PARAMS: dict[str, float] = {
 #: SIM_PREARM_DELAY=23 --param ARMING_CHECK=1`` gives vehiclesim the same
 #: (tests/sitl/test_ardupilot_sitl.py holds the SITL to these figures)
 ARDUPILOT_SITL_START_UP: dict[str, float] = {"SIM_ORIGIN_DELAY": 40.0, "SIM_PREARM_DELAY": 23.0}
+
+#: the airframes of the SITLs the inner loops were fitted on (tests/data/README.md): PX4's SIH
+#: quadrotor (SIH_KDV 1 N s/m, 4 x SIH_T_MAX 5 N, 1 kg: hover 0.49) and ArduCopter SITL's "quad"
+#: (fitted on its climb response: 27.0 m/s^2 per unit raw thrust, hover 0.365; drag 0.35 /s)
+PX4_SITL_VEHICLE = VehicleParams(drag_per_s=1.0, thrust_max_mps2=20.0)
+ARDUPILOT_SITL_VEHICLE = VehicleParams(drag_per_s=0.35, thrust_max_mps2=27.0)
 
 _PX4_PARAMS: dict[str, float] = {
     "MAV_SYS_ID": 1.0,
@@ -243,6 +250,7 @@ ARDUPILOT = Personality(
     params=MappingProxyType(_AP_PARAMS),
     default_rates_hz=MappingProxyType({MSG_HEARTBEAT: 1.0}),
     offboard_modes=frozenset({"GUIDED", "GUIDED_NOGPS"}),
+    inner_loop="ardupilot",
 )
 
 #: ArduPilot's REQUEST_DATA_STREAM groups (MAV_DATA_STREAM id -> message ids).

@@ -16,8 +16,13 @@ attitude, SET_ATTITUDE_TARGET at 50 Hz; ``tests/data/README.md``): roll and pitc
 ``zeta`` 0.90, ``tau`` 56 ms in PX4's time (58 ms in wall time at a real-time factor of 0.985);
 yaw ``wn`` 3.0 rad/s, ``zeta`` 0.40, 0.12 s; thrust 20 ms then a 50 ms first-order lag (the SIH
 motor constant). The low-frequency lag of G is ``tau + 2 zeta / wn``: 0.25 s for px4, the
-"0.22 s late" seen on the wire. ``ardupilot`` is not identified yet: until it is, it is the
-paper's loop with a 50 ms delay.
+"0.22 s late" seen on the wire. ``ardupilot`` was fitted the same way on ArduCopter SITL
+(GUIDED_NOGPS, raw thrust, ``tests/data/ardupilot_sitl_attitude.npz``): roll and pitch 20 ms +
+``wn`` 28 rad/s, ``zeta`` 2.2, an overdamped pair (poles -6.8 and -117 /s: ArduPilot's input
+shaping, ATC_INPUT_TC 0.15 s, and its fast rate loop), lag 0.18 s; yaw 0.22 s + 4.0 rad/s,
+``zeta`` 0.60; thrust a 20 ms lag. Its lag is shorter than the paper's loop's, so every profile's
+gains keep (and widen) their margins on it (paper gains on the triangle: law A damping 0.72,
+56 deg; law B 0.72, 52 deg).
 
 Linearised outer chain
 ======================
@@ -133,7 +138,17 @@ INNER_LOOPS: dict[str, InnerLoopModel] = {
         thrust_delay_s=0.02,
         thrust_lag_s=0.05,
     ),
-    "ardupilot": InnerLoopModel("ardupilot", 8.0, 1.0, 0.05, 4.0, 1.0, thrust_delay_s=0.05),
+    "ardupilot": InnerLoopModel(
+        "ardupilot",
+        28.0,
+        2.2,
+        0.020,
+        4.0,
+        0.60,
+        yaw_delay_s=0.198,
+        thrust_delay_s=0.0,
+        thrust_lag_s=0.02,
+    ),
 }
 
 

@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 
 from coordinator.errors import GainError
+from coordinator.law.margins import InnerLoopModel
 from vehiclesim import dynamics as dyn
 from vehiclesim import inner
 from vehiclesim.attitude import altitude_thrust, attitude_torque
 from vehiclesim.params import InnerLoopGains, VehicleParams
+from vehiclesim.personality import ARDUPILOT_SITL_VEHICLE, PX4_SITL_VEHICLE
 
 GAINS = InnerLoopGains()
 SI = VehicleParams()
@@ -164,31 +166,43 @@ def test_vertical_velocity_hold_with_nan_height():
 
 
 # ---------------------------------------------------------------------------------------------
-# the px4 inner loop against PX4 SITL (tests/data/px4_sitl_attitude.npz, see its README)
+# the px4 and ardupilot inner loops against their SITLs (tests/data/*_sitl_attitude.npz, see the
+# README there)
 
-TRACE = Path(__file__).resolve().parents[1] / "data" / "px4_sitl_attitude.npz"
+DATA = Path(__file__).resolve().parents[1] / "data"
+TRACE = DATA / "px4_sitl_attitude.npz"
+AP_TRACE = DATA / "ardupilot_sitl_attitude.npz"
 PHYSICS_SUBSTEPS = 5  # 250 Hz physics under the trace's 50 Hz, as vehiclesim's fleet runs
 
 
-def replay_attitude(name: str) -> tuple[np.ndarray, np.ndarray]:
-    """vehiclesim's attitude (roll, pitch, yaw) fed PX4's own targets, and PX4's (rad, (T, 3))."""
-    tr = np.load(TRACE)["trace"].astype(float)
+def replay(
+    name: str | InnerLoopModel, trace: Path = TRACE, vp: VehicleParams = PX4_SITL_VEHICLE
+) -> tuple[np.ndarray, np.ndarray]:
+    """vehiclesim's (roll, pitch, yaw, vz) fed the SITL's own targets, and the SITL's
+    ((T, 4): rad, rad, rad, m/s); inner loop ``name`` (or a model), airframe ``vp``."""
+    tr = np.load(trace)["trace"].astype(float)
     tgt, att, pos, vel = tr[:, 1:5], tr[:, 5:8], tr[:, 8:11], tr[:, 11:14]
-    model = inner.model(name)
-    vp = VehicleParams(drag_per_s=1.0, thrust_max_mps2=20.0)  # SIH: KDV 1 N s/m, 4 x 5 N, 1 kg
+    model = inner.model(name) if isinstance(name, str) else name
     gains = inner.inner_gains(GAINS, model)
     dt = 0.02 / PHYSICS_SUBSTEPS
     state = dyn.initial_state(pos[0])
     state[0, dyn.VEL] = vel[0]
     state[0, dyn.ATT] = att[0]
     loop = inner.InnerLoopState(1, model, dt)
-    out = np.empty_like(att)
+    out = np.empty((len(tr), 4))
     for k in range(len(tr)):
-        out[k] = state[0, dyn.ATT]
+        out[k, :3] = state[0, dyn.ATT]
+        out[k, 3] = state[0, dyn.VEL][2]
         for _ in range(PHYSICS_SUBSTEPS):
             r, p, y, f = loop.step(tgt[k, 0], tgt[k, 1], tgt[k, 2], tgt[k, 3] * vp.thrust_max_mps2)
             state = dyn.step(state, f, attitude_torque(state, r, p, y, gains), dt, vp)
-    return out, att
+    return out, np.concatenate([att, vel[:, 2:]], axis=1)
+
+
+def replay_attitude(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """vehiclesim's attitude (roll, pitch, yaw) fed PX4's own targets, and PX4's (rad, (T, 3))."""
+    sim, sitl = replay(name)
+    return sim[:, :3], sitl[:, :3]
 
 
 def test_px4_inner_loop_flies_the_sitl_trace_within_a_quarter_degree():
@@ -206,6 +220,40 @@ def test_px4_inner_loop_flies_the_sitl_trace_within_a_quarter_degree():
     rms_paper = np.degrees(np.sqrt(np.mean((paper - sitl) ** 2, axis=0)))
     print(f"paper loop vs SITL: rms {rms_paper.round(3)} deg")
     assert np.all(rms_paper[:2] > 1.2 * rms[:2]) and rms_paper[2] > 3 * rms[2]
+
+
+def _vz_window_rms(sim: np.ndarray, sitl: np.ndarray, window: int = 50) -> float:
+    """RMS of the vertical-velocity error over 1 s windows, each re-started on the SITL's vz
+    (an open-loop replay integrates any thrust offset; the windows hold the response itself)."""
+    err = []
+    for k in range(0, len(sim) - window, window):
+        err.append((sim[k : k + window] - sim[k]) - (sitl[k : k + window] - sitl[k]))
+    return float(np.sqrt(np.mean(np.concatenate(err) ** 2)))
+
+
+def test_ardupilot_inner_loop_flies_the_sitl_trace_within_a_quarter_degree():
+    """Same targets as ArduCopter SITL got (GUIDED_NOGPS, raw thrust; 89 s: doublets, yaw steps,
+    chirps to 3 Hz, thrust pulses, random steps): roll and pitch within 0.15 deg RMS (measured
+    0.10 / 0.09), yaw within 0.7 deg (0.54), each under 15 % of the motion; the vertical velocity
+    within 3 cm/s RMS over 1 s windows (0.8), under 15 % of its own motion there. The placeholder
+    it replaces (the paper's loop plus 50 ms) is 5 times further off in roll and pitch, the
+    paper's loop itself 3 times: ArduPilot's loop (lag 0.18 s) is faster than either."""
+    sim, sitl = replay("ardupilot", AP_TRACE, ARDUPILOT_SITL_VEHICLE)
+    rms = np.degrees(np.sqrt(np.mean((sim[:, :3] - sitl[:, :3]) ** 2, axis=0)))
+    motion = np.degrees(np.std(sitl[:, :3], axis=0))
+    vz_rms = _vz_window_rms(sim[:, 3], sitl[:, 3])
+    vz_motion = _vz_window_rms(np.zeros(len(sim)), sitl[:, 3])
+    print(f"ardupilot model vs SITL: rms {rms.round(3)} deg of motion {motion.round(2)} deg; "
+          f"vz {vz_rms * 100:.1f} cm/s of {vz_motion * 100:.1f} cm/s over 1 s windows")  # fmt: skip
+    assert rms[0] < 0.15 and rms[1] < 0.15 and rms[2] < 0.7
+    assert np.all(rms < 0.15 * motion)
+    assert vz_rms < 0.03 and vz_rms < 0.15 * vz_motion
+    placeholder = replace(inner.model("paper"), name="paper+50ms", delay_s=0.05)
+    for other, factor in (("paper", 3.0), (placeholder, 5.0)):
+        other_sim, _ = replay(other, AP_TRACE, ARDUPILOT_SITL_VEHICLE)
+        rms_other = np.degrees(np.sqrt(np.mean((other_sim[:, :2] - sitl[:, :2]) ** 2, axis=0)))
+        print(f"{getattr(other, 'name', other)} loop vs SITL: rms {rms_other.round(3)} deg")
+        assert np.all(rms_other > factor * rms[:2])
 
 
 def test_inner_loop_state_delays_by_whole_steps_and_lags_thrust_first_order():
@@ -242,7 +290,7 @@ def test_the_fleet_flies_its_personalitys_inner_loop_unless_told():
     for autopilot, override, want in (
         ("px4", None, "px4"),
         ("px4", "paper", "paper"),
-        ("ardupilot", None, "paper"),
+        ("ardupilot", None, "ardupilot"),
     ):
         fleet = Fleet(
             FleetConfig(

@@ -1,16 +1,19 @@
-"""Record PX4's closed-loop attitude/thrust response over the wire (OFFBOARD attitude control).
+"""Record an autopilot's closed-loop attitude/thrust response over the wire (attitude targets).
 
-Run against one PX4 SITL instance (API link: PX4 sends to 127.0.0.1:14540, listens on 14580)::
+Run against one SITL instance (PX4: sends its API link to 127.0.0.1:14540, listens on 14580;
+ArduPilot started with ``UDP_BASE=14540``: SERIAL1 sends to 127.0.0.1:14540)::
 
-    python tests/data/px4_ident.py OUT.npz [--port 14540] [--sysid 1]
+    python tests/data/sitl_ident.py OUT.npz [--autopilot px4|ardupilot] [--port 14540] [--sysid 1]
 
-It arms, takes off (MAV_CMD_NAV_TAKEOFF, MIS_TAKEOFF_ALT), streams SET_ATTITUDE_TARGET
-(type_mask 7) at 50 Hz and switches to OFFBOARD. The targets are a gentle horizontal position hold
-and altitude hold (so the vehicle stays put) plus an excitation schedule: roll / pitch doublets, yaw
-steps, roll / pitch chirps, thrust pulses, and a random-step segment for validation. It records
-every target sent (wall time), PX4's own ATTITUDE_TARGET echo, ATTITUDE and LOCAL_POSITION_NED
-(PX4's time_boot_ms and the wall time of arrival), then lands. Prints the SITL's real-time
-factor (d time_boot / d wall).
+It arms, takes off (MAV_CMD_NAV_TAKEOFF: PX4 to MIS_TAKEOFF_ALT in AUTO.TAKEOFF, ArduPilot to
+2.5 m in GUIDED), streams SET_ATTITUDE_TARGET (type_mask 7, quaternion + thrust, as formup
+sends) at 50 Hz and switches to formup's attitude mode (PX4 OFFBOARD; ArduPilot GUIDED_NOGPS with
+GUID_OPTIONS bit 3, raw thrust, set and read back first). The targets are a gentle horizontal
+position hold and altitude hold (so the vehicle stays put) plus an excitation schedule: roll /
+pitch doublets, yaw steps, roll / pitch chirps, thrust pulses, and a random-step segment for
+validation. It records every target sent (wall time), the autopilot's ATTITUDE_TARGET echo
+(where it sends one), ATTITUDE and LOCAL_POSITION_NED (the autopilot's time_boot_ms and the wall
+time of arrival), then lands. Prints the SITL's real-time factor (d time_boot / d wall).
 """
 
 from __future__ import annotations
@@ -104,14 +107,38 @@ def excitation(t: float, rng_steps: np.ndarray) -> tuple[float, float, float, fl
 
 DURATION_S = 92.0
 
+#: per autopilot: formup's attitude mode (MAV_CMD_DO_SET_MODE param1, param2)
+ATTITUDE_MODE = {"px4": (1, 6), "ardupilot": (1, 20)}  # OFFBOARD; GUIDED_NOGPS
+GUIDED = 4
+LAND = 9
+GUID_OPTIONS_RAW_THRUST = 8
+
+
+def param_get(m, sysid: int, name: str, timeout_s: float = 5.0) -> float:
+    """A parameter's value (PARAM_REQUEST_READ, PARAM_VALUE)."""
+    m.mav.param_request_read_send(sysid, 1, name.encode(), -1)
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        msg = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+        if msg is not None and msg.param_id == name:
+            return float(msg.param_value)
+    raise TimeoutError(f"no PARAM_VALUE for {name}")
+
+
+def param_set(m, sysid: int, name: str, value: float) -> None:
+    m.mav.param_set_send(sysid, 1, name.encode(), value, 2)  # MAV_PARAM_TYPE_UINT8
+    time.sleep(0.3)
+
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("out")
+    ap.add_argument("--autopilot", choices=sorted(ATTITUDE_MODE), default="px4")
     ap.add_argument("--port", type=int, default=14540)
     ap.add_argument("--sysid", type=int, default=1)
     ap.add_argument("--duration", type=float, default=DURATION_S)
     args = ap.parse_args()
+    ardupilot = args.autopilot == "ardupilot"
     m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{args.port}", source_system=255)
     m.wait_heartbeat(timeout=20)
     sysid = args.sysid
@@ -121,11 +148,20 @@ def main() -> None:
         p = list(p) + [0.0] * (7 - len(p))
         mav.command_long_send(sysid, 1, command, 0, *p)
 
-    for msgid, hz in ((30, 250.0), (32, 50.0), (83, 50.0), (245, 5.0)):
+    hover = 0.47  # PX4 SIH under an external altitude loop (MPC_THR_HOVER 0.5)
+    if ardupilot:
+        opts = int(param_get(m, sysid, "GUID_OPTIONS"))
+        param_set(m, sysid, "GUID_OPTIONS", opts | GUID_OPTIONS_RAW_THRUST)
+        if not int(param_get(m, sysid, "GUID_OPTIONS")) & GUID_OPTIONS_RAW_THRUST:
+            raise SystemExit("GUID_OPTIONS bit 3 not set")
+        hover = param_get(m, sysid, "MOT_THST_HOVER")
+        print(f"ardupilot: GUID_OPTIONS raw thrust, MOT_THST_HOVER {hover:.3f}")
+    att_hz = 100.0 if ardupilot else 250.0
+    for msgid, hz in ((30, att_hz), (32, 50.0), (83, 50.0), (245, 5.0)):
         cmd(511, msgid, 1e6 / hz)
         time.sleep(0.05)
     rows: dict[str, list] = {"att": [], "pos": [], "tgt_echo": [], "sent": []}
-    state = {"pos": None, "att": None, "landed": 0}
+    state = {"pos": None, "att": None, "landed": 0, "armed": False}
     t_wall0 = time.monotonic()
 
     def drain() -> None:
@@ -161,6 +197,8 @@ def main() -> None:
                 rows["tgt_echo"].append((tw, msg.time_boot_ms, r, p, y, msg.thrust))
             elif typ == "EXTENDED_SYS_STATE":
                 state["landed"] = msg.landed_state
+            elif typ == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                state["armed"] = bool(msg.base_mode & 0x80)
 
     def pump(dur: float) -> None:
         end = time.monotonic() + dur
@@ -170,11 +208,23 @@ def main() -> None:
 
     pump(2.0)
     # wait for position
-    while state["pos"] is None:
+    while state["pos"] is None or state["att"] is None:
         pump(0.2)
-    cmd(400, 1)  # arm
-    pump(1.0)
-    cmd(22, 0, 0, 0, float("nan"), float("nan"), float("nan"), float("nan"))  # takeoff
+    if ardupilot:
+        # GUIDED, then arm once the pre-arm checks pass (GPS in use: ~40 s after boot)
+        t_end = time.monotonic() + 120
+        while not state["armed"] and time.monotonic() < t_end:
+            cmd(176, 1, GUIDED)
+            pump(0.3)
+            cmd(400, 1)
+            pump(2.0)
+        if not state["armed"]:
+            raise SystemExit("ardupilot: not armed within 120 s")
+        cmd(22, 0, 0, 0, 0, 0, 0, 2.5)  # takeoff to 2.5 m
+    else:
+        cmd(400, 1)  # arm
+        pump(1.0)
+        cmd(22, 0, 0, 0, float("nan"), float("nan"), float("nan"), float("nan"))  # takeoff
     t_end = time.monotonic() + 30
     while time.monotonic() < t_end:
         pump(0.2)
@@ -185,7 +235,6 @@ def main() -> None:
     yaw0 = state["att"][4]
     rng = np.random.default_rng(13)
     rng_steps = rng.uniform(-1, 1, size=(64, 3))
-    hover = 0.47
     integ = 0.0
     g = 9.81
     period = 1.0 / RATE_HZ
@@ -201,7 +250,7 @@ def main() -> None:
         t_next += period
         drain()
         if n == 25:
-            cmd(176, 1, 6)  # OFFBOARD
+            cmd(176, *ATTITUDE_MODE[args.autopilot])  # OFFBOARD / GUIDED_NOGPS
             t_off = now
         n += 1
         t = 0.0 if t_off is None else now - t_off
@@ -228,7 +277,10 @@ def main() -> None:
         mav.set_attitude_target_send(0, sysid, 1, 7, q, 0, 0, 0, th)
         rows["sent"].append((now - t_wall0, t, r_c, p_c, y_c, th, dr, dp, dyaw, dthr))
     # land
-    cmd(21, 0, 0, 0, float("nan"), float("nan"), float("nan"), float("nan"))
+    if ardupilot:
+        cmd(176, 1, LAND)
+    else:
+        cmd(21, 0, 0, 0, float("nan"), float("nan"), float("nan"), float("nan"))
     t_end = time.monotonic() + 30
     while time.monotonic() < t_end:
         pump(0.5)
@@ -244,9 +296,11 @@ def main() -> None:
         args.out,
         att=np.array(rows["att"]),
         pos=np.array(rows["pos"]),
-        tgt_echo=np.array(rows["tgt_echo"]),
+        tgt_echo=np.array(rows["tgt_echo"]).reshape(-1, 6),
         sent=np.array(rows["sent"]),
         rtf=rtf,
+        hover=hover,
+        autopilot=args.autopilot,
     )
     print(
         f"real-time factor {rtf:.4f}; att {len(att)} pos {len(rows['pos'])} "
