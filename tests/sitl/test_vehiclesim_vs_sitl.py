@@ -1,0 +1,246 @@
+"""The same mission on vehiclesim and on the real SITL gives the same figures (issue #13: "the
+same missions on vehiclesim give figures within 30 % of the SITL's").
+
+One short paper mission (form 15 s, hold 10 s, one 15 s period of the sinusoid: the PX4 SITL
+test's) is flown by ``formup run`` twice per autopilot and law: against three SITL instances
+(``../shared/px4-sitl`` or ``../shared/ardupilot-sitl``, or FORMUP_PX4_SITL /
+FORMUP_ARDUPILOT_SITL; homes together) and against three vehiclesim vehicles with the matching
+personality, started at one point as the SITL's are, on the airframe the inner loop was fitted on
+(:data:`vehiclesim.personality.PX4_SITL_VEHICLE` / ``ARDUPILOT_SITL_VEHICLE``: thrust per unit,
+drag). The swarm files are the profiles' own (configs/swarms/paper-triangle-{px4,ardupilot}.toml).
+
+The per-phase figures compared: the form phase's formation RMS and formed time, the hold phase's
+formation and centroid RMS, the sinusoid's formation and centroid RMS. A figure is held to
+``vehiclesim / SITL`` within ``1 +- RATIO_TOL`` only where the SITL's figure is above the noise
+floor, ``FLOOR_M`` (the SITL's own position estimate wanders by that much when it holds a point by
+itself: PX4 26-34 cm per vehicle, tests/data/README.md; below it a figure is the estimator's noise,
+which vehiclesim does not model). The figures of both runs are printed as a table, whatever the
+verdict.
+
+    ip netns exec ns_X pytest tests/sitl/test_vehiclesim_vs_sitl.py -s -m sitl
+    python -m tests.sitl.test_vehiclesim_vs_sitl px4 A    # one comparison, printed
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.integration.e2e_helpers import PhaseRow, parse_phase_table
+from tests.link.test_sitl_signing import _find
+
+ROOT = Path(__file__).resolve().parents[2]
+PY = sys.executable
+
+pytestmark = [pytest.mark.sitl, pytest.mark.integration, pytest.mark.xdist_group("sitl")]
+
+MISSION = """
+name = "paper-short-compare"
+swarm = "{swarm}"
+
+[[step]]
+kind = "form"
+duration_s = 15.0
+centroid_m = [0.0, 0.0]
+
+[[step]]
+kind = "hold"
+duration_s = 10.0
+
+[[step]]
+kind = "track"
+duration_s = 15.0
+[step.reference]
+kind = "sinusoid"
+centre_m = [0.0, 0.3]
+amplitude_m = [0.0, 0.3]
+period_s = 15.0
+phase_rad = [0.0, -1.5707963267948966]
+"""
+
+#: vehiclesim / SITL must be within 1 +- RATIO_TOL for every figure above the floor
+RATIO_TOL = 0.30
+#: below this (m) a SITL figure is its estimator's noise (see the module doc)
+FLOOR_M = 0.10
+
+#: per autopilot: the SITL directory's variable and name, the swarm file, vehiclesim's start-up
+#: options (ArduPilot: the SITL's hover under an external loop is 0.365 while MOT_THST_HOVER,
+#: which formup reads, says 0.39)
+PROFILES = {
+    "px4": ("FORMUP_PX4_SITL", "px4-sitl", "paper-triangle-px4.toml", []),
+    "ardupilot": (
+        "FORMUP_ARDUPILOT_SITL",
+        "ardupilot-sitl",
+        "paper-triangle-ardupilot.toml",
+        ["--param", "MOT_THST_HOVER=0.39"],
+    ),
+}
+
+#: a vehiclesim fleet on the SITL's airframe (the CLI has no drag option: the fleet is built here)
+_FLEET = """
+import dataclasses, sys
+from vehiclesim import cli, personality
+from vehiclesim.fleet import Fleet
+parser = cli.argparse.ArgumentParser()
+cli.add_arguments(parser)
+args = parser.parse_args(sys.argv[1:])
+vp = {"px4": personality.PX4_SITL_VEHICLE, "ardupilot": personality.ARDUPILOT_SITL_VEHICLE}
+config = dataclasses.replace(cli.config_from_args(args), vehicle=vp[args.autopilot])
+fleet = Fleet(config)
+print("vehiclesim ready", flush=True)
+try:
+    fleet.run(args.duration)
+finally:
+    fleet.close()
+"""
+
+#: (label, phase row prefix, field) of the compared figures
+FIGURES = (
+    ("form rms", "1 form", "rms_formation_m"),
+    ("formed s", "1 form", "formed_s"),
+    ("hold rms", "2 hold", "rms_formation_m"),
+    ("hold cm rms", "2 hold", "rms_centroid_m"),
+    ("sin rms", "3 track", "rms_formation_m"),
+    ("sin cm rms", "3 track", "rms_centroid_m"),
+)
+
+
+def sitl_dir(autopilot: str) -> Path | None:
+    env, name, _, _ = PROFILES[autopilot]
+    return _find(env, name)
+
+
+def _files(tmp: Path, autopilot: str) -> Path:
+    swarm = (ROOT / "configs" / "swarms" / PROFILES[autopilot][2]).read_text()
+    (tmp / "swarm.toml").write_text(swarm)
+    mission = tmp / "mission.toml"
+    mission.write_text(MISSION.format(swarm=(tmp / "swarm.toml").as_posix()))
+    return mission
+
+
+def _coordinator(mission: Path, law: str) -> str:
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.run(
+        [PY, "-m", "coordinator", "run", "--mission", str(mission), "--law", law],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=360,
+    )  # fmt: skip
+    out = proc.stdout + proc.stderr
+    log = os.environ.get("FORMUP_COMPARE_LOG")  # a file to append each run's output to
+    if log:
+        with open(log, "a") as f:
+            f.write(f"==== {mission} --law {law}\n{out}\n")
+    assert proc.returncode == 0, out[-3000:]
+    return out
+
+
+def fly_sitl(autopilot: str, law: str, tmp: Path) -> dict[str, PhaseRow]:
+    """The mission on three SITL instances (homes together); the per-phase rows."""
+    sitl = sitl_dir(autopilot)
+    assert sitl is not None
+    mission = _files(tmp, autopilot)
+    run_dir = tmp / "sitl"
+    env = dict(os.environ, UDP_BASE="14540")
+    subprocess.run([str(sitl / "start.sh"), "3", str(run_dir)], env=env, check=True,
+                   capture_output=True, timeout=60)  # fmt: skip
+    try:
+        if autopilot == "px4":
+            time.sleep(8.0)  # "Ready for takeoff" about 5 s after start; ArduPilot: formup waits
+        out = _coordinator(mission, law)
+    finally:
+        with contextlib.suppress(Exception):
+            subprocess.run([str(sitl / "stop.sh"), str(run_dir)], capture_output=True, timeout=60)
+    return {r.label: r for r in parse_phase_table(out)}
+
+
+def fly_vehiclesim(autopilot: str, law: str, tmp: Path) -> dict[str, PhaseRow]:
+    """The mission on three vehiclesim vehicles (the SITL's ports, one start point)."""
+    mission = _files(tmp, autopilot)
+    argv = [PY, "-c", _FLEET, "--count", "3", "--autopilot", autopilot, "--positions",
+            json.dumps([[0.0, 0.0, 0.0]] * 3), "--quiet", *PROFILES[autopilot][3]]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    sim = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
+    try:
+        assert sim.stdout is not None and "vehiclesim ready" in sim.stdout.readline()
+        out = _coordinator(mission, law)
+    finally:
+        sim.terminate()
+        try:
+            sim.wait(10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            sim.wait(5)
+    return {r.label: r for r in parse_phase_table(out)}
+
+
+def figures(rows: dict[str, PhaseRow]) -> dict[str, float]:
+    """The compared figures of one run (m, s; NaN: never formed)."""
+    out = {}
+    for label, prefix, attr in FIGURES:
+        row = next((r for k, r in rows.items() if k.startswith(prefix)), None)
+        assert row is not None, (prefix, list(rows))
+        out[label] = float(getattr(row, attr))
+    return out
+
+
+def compare(sitl: dict[str, float], sim: dict[str, float]) -> list[tuple[str, float, float, float]]:
+    """(figure, SITL, vehiclesim, ratio) of every figure; the ratio is NaN where the SITL's is
+    at or below the floor (metres) or either is NaN."""
+    out = []
+    for label, _, _ in FIGURES:
+        a, b = sitl[label], sim[label]
+        usable = math.isfinite(a) and math.isfinite(b) and (label == "formed s" or a > FLOOR_M)
+        out.append((label, a, b, b / a if usable and a > 0 else math.nan))
+    return out
+
+
+def table(autopilot: str, law: str, rows: list[tuple[str, float, float, float]]) -> str:
+    lines = [f"{autopilot} law {law}: figure, SITL, vehiclesim, ratio (m; formed in s)"]
+    for label, a, b, r in rows:
+        lines.append(f"  {label:12s} {a:8.3f} {b:8.3f}  {'-' if math.isnan(r) else f'{r:.2f}'}")
+    return "\n".join(lines)
+
+
+@pytest.mark.timeout(900)
+@pytest.mark.parametrize(("autopilot", "law"), [("px4", "A"), ("ardupilot", "A")])
+def test_vehiclesim_figures_within_30_percent_of_the_sitl(autopilot, law, tmp_path):
+    if sitl_dir(autopilot) is None:
+        pytest.skip(f"no {autopilot} SITL ({PROFILES[autopilot][0]} or ../shared/)")
+    (tmp_path / "sitl").mkdir()
+    (tmp_path / "sim").mkdir()
+    sitl = figures(fly_sitl(autopilot, law, tmp_path / "sitl"))
+    sim = figures(fly_vehiclesim(autopilot, law, tmp_path / "sim"))
+    rows = compare(sitl, sim)
+    print(table(autopilot, law, rows))
+    checked = [(label, r) for label, _, _, r in rows if math.isfinite(r)]
+    assert checked, "no figure above the floor"
+    for label, r in checked:
+        assert abs(r - 1.0) <= RATIO_TOL, (label, r, rows)
+
+
+def main() -> None:  # pragma: no cover - a measuring tool
+    import tempfile
+
+    autopilot, law = sys.argv[1], sys.argv[2]
+    which = sys.argv[3] if len(sys.argv) > 3 else "both"
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        res = {}
+        for kind, fly in (("sitl", fly_sitl), ("sim", fly_vehiclesim)):
+            if which in ("both", kind):
+                (tmp / kind).mkdir()
+                res[kind] = figures(fly(autopilot, law, tmp / kind))
+                print(kind, json.dumps(res[kind]), flush=True)
+        if len(res) == 2:
+            print(table(autopilot, law, compare(res["sitl"], res["sim"])))
+
+
+if __name__ == "__main__":
+    main()
