@@ -178,8 +178,8 @@ PHYSICS_SUBSTEPS = 5  # 250 Hz physics under the trace's 50 Hz, as vehiclesim's 
 def replay(
     name: str | InnerLoopModel, trace: Path = TRACE, vp: VehicleParams = PX4_SITL_VEHICLE
 ) -> tuple[np.ndarray, np.ndarray]:
-    """vehiclesim's (roll, pitch, yaw, vz) fed the SITL's own targets, and the SITL's
-    ((T, 4): rad, rad, rad, m/s); inner loop ``name`` (or a model), airframe ``vp``."""
+    """vehiclesim's (roll, pitch, yaw, vn, ve, vd) fed the SITL's own targets, and the SITL's
+    ((T, 6): rad, m/s); inner loop ``name`` (or a model), airframe ``vp``."""
     tr = np.load(trace)["trace"].astype(float)
     tgt, att, pos, vel = tr[:, 1:5], tr[:, 5:8], tr[:, 8:11], tr[:, 11:14]
     model = inner.model(name) if isinstance(name, str) else name
@@ -189,14 +189,14 @@ def replay(
     state[0, dyn.VEL] = vel[0]
     state[0, dyn.ATT] = att[0]
     loop = inner.InnerLoopState(1, model, dt)
-    out = np.empty((len(tr), 4))
+    out = np.empty((len(tr), 6))
     for k in range(len(tr)):
         out[k, :3] = state[0, dyn.ATT]
-        out[k, 3] = state[0, dyn.VEL][2]
+        out[k, 3:] = state[0, dyn.VEL]
         for _ in range(PHYSICS_SUBSTEPS):
             r, p, y, f = loop.step(tgt[k, 0], tgt[k, 1], tgt[k, 2], tgt[k, 3] * vp.thrust_max_mps2)
             state = dyn.step(state, f, attitude_torque(state, r, p, y, gains), dt, vp)
-    return out, np.concatenate([att, vel[:, 2:]], axis=1)
+    return out, np.concatenate([att, vel], axis=1)
 
 
 def replay_attitude(name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -222,9 +222,9 @@ def test_px4_inner_loop_flies_the_sitl_trace_within_a_quarter_degree():
     assert np.all(rms_paper[:2] > 1.2 * rms[:2]) and rms_paper[2] > 3 * rms[2]
 
 
-def _vz_window_rms(sim: np.ndarray, sitl: np.ndarray, window: int = 50) -> float:
-    """RMS of the vertical-velocity error over 1 s windows, each re-started on the SITL's vz
-    (an open-loop replay integrates any thrust offset; the windows hold the response itself)."""
+def _window_rms(sim: np.ndarray, sitl: np.ndarray, window: int = 50) -> float:
+    """RMS of a velocity's error over 1 s windows, each re-started on the SITL's velocity (an
+    open-loop replay integrates any tilt or thrust offset; the windows hold the response)."""
     err = []
     for k in range(0, len(sim) - window, window):
         err.append((sim[k : k + window] - sim[k]) - (sitl[k : k + window] - sitl[k]))
@@ -234,20 +234,22 @@ def _vz_window_rms(sim: np.ndarray, sitl: np.ndarray, window: int = 50) -> float
 def test_ardupilot_inner_loop_flies_the_sitl_trace_within_a_quarter_degree():
     """Same targets as ArduCopter SITL got (GUIDED_NOGPS, raw thrust; 89 s: doublets, yaw steps,
     chirps to 3 Hz, thrust pulses, random steps): roll and pitch within 0.15 deg RMS (measured
-    0.10 / 0.09), yaw within 0.7 deg (0.54), each under 15 % of the motion; the vertical velocity
-    within 3 cm/s RMS over 1 s windows (0.8), under 15 % of its own motion there. The placeholder
-    it replaces (the paper's loop plus 50 ms) is 5 times further off in roll and pitch, the
-    paper's loop itself 3 times: ArduPilot's loop (lag 0.18 s) is faster than either."""
+    0.10 / 0.09), yaw within 0.7 deg (0.54), each under 15 % of the motion; the velocity (north,
+    east, down) on the SITL's airframe within 1.5 cm/s RMS over 1 s windows (0.6 / 0.6 / 0.8),
+    each under 15 % of its own motion there (8 / 8 / 17 cm/s). The placeholder it replaces (the
+    paper's loop plus 50 ms) is 5 times further off in roll and pitch, the paper's loop itself
+    3 times: ArduPilot's loop (lag 0.18 s) is faster than either."""
     sim, sitl = replay("ardupilot", AP_TRACE, ARDUPILOT_SITL_VEHICLE)
     rms = np.degrees(np.sqrt(np.mean((sim[:, :3] - sitl[:, :3]) ** 2, axis=0)))
     motion = np.degrees(np.std(sitl[:, :3], axis=0))
-    vz_rms = _vz_window_rms(sim[:, 3], sitl[:, 3])
-    vz_motion = _vz_window_rms(np.zeros(len(sim)), sitl[:, 3])
+    v_rms = np.array([_window_rms(sim[:, k], sitl[:, k]) for k in (3, 4, 5)])
+    v_motion = np.array([_window_rms(np.zeros(len(sim)), sitl[:, k]) for k in (3, 4, 5)])
     print(f"ardupilot model vs SITL: rms {rms.round(3)} deg of motion {motion.round(2)} deg; "
-          f"vz {vz_rms * 100:.1f} cm/s of {vz_motion * 100:.1f} cm/s over 1 s windows")  # fmt: skip
+          f"velocity {(v_rms * 100).round(2)} cm/s of {(v_motion * 100).round(1)} cm/s over 1 s "
+          "windows")  # fmt: skip
     assert rms[0] < 0.15 and rms[1] < 0.15 and rms[2] < 0.7
     assert np.all(rms < 0.15 * motion)
-    assert vz_rms < 0.03 and vz_rms < 0.15 * vz_motion
+    assert np.all(v_rms < 0.015) and np.all(v_rms < 0.15 * v_motion)
     placeholder = replace(inner.model("paper"), name="paper+50ms", delay_s=0.05)
     for other, factor in (("paper", 3.0), (placeholder, 5.0)):
         other_sim, _ = replay(other, AP_TRACE, ARDUPILOT_SITL_VEHICLE)
