@@ -37,8 +37,11 @@ LOCAL_POSITION_NED horizontal velocity is biased by a steady 2 cm/s against its 
 (bias gain k_vel / (k_pos mu), 3.3 s) turns into the 12 cm hold offset; with velocity_source =
 "position" the same SITL holds law A at 4.4 / 3.9 cm and its form / sinusoid figures come within
 0.85-0.97 of vehiclesim's. Law B (bias gain 2 s, its formation invariant to a common bias) holds
-0.5 cm. The test flies law B on both autopilots (law A's figures sit at the tolerance's edge:
-px4 1.30, ardupilot 0.75 with its default velocity source).
+0.5 cm. PX4 SITL's figures vary from run to run: law A again gave form 27.3 / 19.8 (0.72),
+sinusoid 30.2 / 26.1 (0.86), centroid 13.9 / 13.0 (0.93); law B again form 19.7 / 16.1 (0.82),
+sinusoid centroid 20.5 / 3.8 (vehiclesim's below the floor). The test flies law B on both
+autopilots (law A's figures sit at the tolerance's edge: px4 0.72-1.30, ardupilot 0.75 with its
+default velocity source).
 
     ip netns exec ns_X pytest tests/sitl/test_vehiclesim_vs_sitl.py -s -m sitl
     python -m tests.sitl.test_vehiclesim_vs_sitl px4 A    # one comparison, printed
