@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint layering pytest bench fuzz clean tmux
+.PHONY: demo test lint layering pytest bench fuzz clean tmux sitl-demo sitl-compare
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -34,7 +34,12 @@ tmux:
 # and its coordinator starved by the other worker's flights gave one law B run 6 m of formation error
 pytest: $(STAMP) tmux
 	$(BIN)/python -m pytest -n 2 --dist loadgroup -m "not sitl"
-	$(BIN)/python -m pytest -m sitl
+	$(BIN)/python -m pytest -m "sitl and not sitl_compare"
+
+# vehiclesim against the SITLs on the same mission, figure by figure (issue 13's 30 % criterion;
+# about 8 minutes of real-time flights, so not in `make test`)
+sitl-compare: $(STAMP)
+	$(BIN)/python -m pytest -m sitl_compare -s
 
 bench: $(STAMP)
 	$(BIN)/python -m bench

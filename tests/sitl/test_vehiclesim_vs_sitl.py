@@ -43,6 +43,10 @@ sinusoid centroid 20.5 / 3.8 (vehiclesim's below the floor). The test flies law 
 autopilots (law A's figures sit at the tolerance's edge: px4 0.72-1.30, ardupilot 0.75 with its
 default velocity source).
 
+It takes about 8 minutes (four flights in real time), so ``make test`` leaves it out (marker
+``sitl_compare``); ``make sitl-compare`` runs it:
+
+    make sitl-compare
     ip netns exec ns_X pytest tests/sitl/test_vehiclesim_vs_sitl.py -s -m sitl
     python -m tests.sitl.test_vehiclesim_vs_sitl px4 A    # one comparison, printed
 """
@@ -66,7 +70,12 @@ from tests.link.test_sitl_signing import _find
 ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
 
-pytestmark = [pytest.mark.sitl, pytest.mark.integration, pytest.mark.xdist_group("sitl")]
+pytestmark = [
+    pytest.mark.sitl,
+    pytest.mark.sitl_compare,
+    pytest.mark.integration,
+    pytest.mark.xdist_group("sitl"),
+]
 
 MISSION = """
 name = "paper-short-compare"
