@@ -97,8 +97,11 @@ AUTOPILOTS = ("auto", "px4", "ardupilot")
 LAW_KINDS = ("A", "B")
 #: ``velocity_source = "auto"`` per autopilot profile: PX4's EKF velocity disagrees with its own
 #: position's derivative by 0.1-0.5 m/s for tens of seconds (measured on PX4 SITL, issue 13), so
-#: a px4 vehicle damps on its position's derivative; the others on the autopilot's velocity
-VELOCITY_SOURCE_DEFAULTS = {"px4": "position", "ardupilot": "autopilot", "auto": "autopilot"}
+#: a px4 vehicle damps on its position's derivative; so does an ardupilot vehicle (ArduCopter
+#: SITL's velocity is biased by a steady 2 cm/s against its position: law A's hold went from
+#: 12.4 / 9.2 cm to 11.1 / 5.2 cm formation / centroid RMS in the SITL test's flight, 13.0 to 4.4 cm
+#: in another); "auto" (vehiclesim, or not yet known) damps on the autopilot's velocity
+VELOCITY_SOURCE_DEFAULTS = {"px4": "position", "ardupilot": "position", "auto": "autopilot"}
 
 # ---------------------------------------------------------------------------------------------
 # dataclasses
