@@ -451,7 +451,7 @@ def _signing_key(vt: Table, base_dir: Path | None) -> bytes | None:
     """A vehicle's MAVLink 2 signing key (docs/signing.md): ``signing_key`` = 64 hexadecimal
     digits, or ``signing_key_file`` = a file (relative to the swarm file) holding them or the 32
     raw bytes; None when neither is given."""
-    from coordinator.link.signing import KEY_LEN, parse_key
+    from mavcodec.signing import KEY_LEN, parse_key
 
     if vt.has("signing_key") and vt.has("signing_key_file"):
         raise vt.error("signing_key", "give signing_key or signing_key_file, not both")

@@ -28,11 +28,12 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.law.frames import quat_wxyz_to_euler_scalar
+from mavcodec.messages import FIXED, decode_frame
+from mavcodec.signing import OK, RESULT_NAMES, Signing
 from vehiclesim import autopilot as apl
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
-from vehiclesim.fastrx import decode_attitude_target
-from vehiclesim.signing import UNSIGNED_OK, SigningSocket, VehicleSigning
+from vehiclesim.signing import UNSIGNED_OK, SigningSocket
 
 MAX_DATAGRAM = 1400
 MAX_DATAGRAMS_PER_POLL = 256  # more than this in one tick is a flood: read and drop the rest
@@ -52,6 +53,10 @@ AP_SW_VERSION = (4 << 24) | (7 << 16) | (0 << 8) | 0  # v4.7.0 dev
 ATT_IGNORE_ROLL_RATE, ATT_IGNORE_PITCH_RATE, ATT_IGNORE_YAW_RATE = 1, 2, 4
 ATT_IGNORE_THRUST, ATT_IGNORE_ATTITUDE = 64, 128
 POS_IGNORE_POS, POS_IGNORE_VEL, POS_IGNORE_YAW = 0x7, 0x38, 0x400
+#: decoded from their fixed layout when a datagram is exactly one frame of them
+_FAST_RX = {
+    mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: FIXED[mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET]
+}
 
 
 def _finite(*values: float) -> bool:
@@ -134,7 +139,7 @@ class Endpoint:
         }
         self._unknown_logged: set[str] = set()
         #: MAVLink 2 signing as PX4 (vehiclesim/signing.py); None: off
-        self.signing: VehicleSigning | None = None
+        self.signing: Signing | None = None
         self.handlers["SETUP_SIGNING"] = self._on_setup_signing
 
     # ------------------------------------------------------------------ signing
@@ -146,7 +151,7 @@ class Endpoint:
             self.signing = None
             self.sock = raw
             return
-        self.signing = VehicleSigning(key, link_id, initial_timestamp)
+        self.signing = Signing(key, link_id, initial_timestamp=initial_timestamp)
         self.sock = SigningSocket(raw, self.signing)  # type: ignore[assignment]
 
     def _on_setup_signing(self, msg: Any) -> None:
@@ -178,10 +183,10 @@ class Endpoint:
                     self.counters["unsigned_rejected"] += 1
                 continue
             verdict = sig.check(m.get_msgbuf())
-            if verdict == "ok":
+            if verdict == OK:
                 out.append(m)
             else:
-                self.counters[verdict] += 1
+                self.counters[RESULT_NAMES[verdict]] += 1
         return out
 
     # ------------------------------------------------------------------ I/O
@@ -231,10 +236,10 @@ class Endpoint:
             self.remote = addr
             self.locked_remote = True
         sig = self.signing
-        fast = decode_attitude_target(data, sig is not None)  # the 50 Hz setpoint: no pymavlink
+        fast = decode_frame(data, sig is not None, _FAST_RX)  # the 50 Hz setpoint: no pymavlink
         if fast is not None:
-            if sig is not None and (verdict := sig.check(data)) != "ok":
-                self.counters[verdict] += 1
+            if sig is not None and (verdict := sig.check(data)) != OK:
+                self.counters[RESULT_NAMES[verdict]] += 1
                 return
             self.handle_message(fast)
             return

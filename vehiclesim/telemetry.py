@@ -24,7 +24,7 @@ for starts 5 m apart).
 :func:`build` makes one pymavlink message for vehicle ``i`` from a snapshot (the reference).
 :func:`payloads` fills the wire payloads of one message for many vehicles at once (numpy) with
 the same values; :func:`pack_due` packs every frame due in a tick into per-vehicle byte blocks
-through :mod:`vehiclesim.batchcodec` (messages not in :data:`LAYOUTS` go through ``fallback``,
+through :mod:`mavcodec.batch` (messages not in :data:`LAYOUTS` go through ``fallback``,
 i.e. pymavlink). Both paths give the same bytes: integers are rounded as Python's ``round``
 (half to even) and truncated as ``int``; a non-finite value in an integer field is sent as 0 by
 the batch path where :func:`build` raises.
@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.law import geodesy
-from vehiclesim import batchcodec as bc
+from mavcodec import batch as bc
 from vehiclesim import personality as pers
 
 #: Message ids that can be streamed, in the column order of :class:`Schedule`.

@@ -1,11 +1,13 @@
 """The coordinator's MAVLink link to each vehicle.
 
 connection  parse connection strings (udpin/udpout/tcp/serial)
-codec       pymavlink codec with robust parsing, counters, a fixed-layout fast path
 transport   UDP (small receive buffer), TCP, serial (reader thread)
 vehicle     VehicleLink: heartbeat, streams, commands with ACK, params, health
 translate   messages -> frozen VehicleState
 profiles    PX4 / ArduPilot behind one flight interface (Autopilot)
+
+The codec (pymavlink with robust parsing, counters, the fixed-layout fast path, signing) is
+:mod:`mavcodec`, which vehiclesim uses too.
 """
 
 from coordinator.link.connection import ConnectionSpec, parse_connection

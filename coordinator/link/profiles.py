@@ -87,10 +87,10 @@ from typing import Any, ClassVar, Literal
 from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.errors import EXIT_VEHICLE, ConfigError, FormupError, VehicleError
-from coordinator.link.codec import MAVLinkMessage
 from coordinator.link.connection import ConnectionSpec
 from coordinator.link.translate import euler_to_q_wxyz
 from coordinator.link.vehicle import CommandRejected, LinkConfig, LinkTimeout, VehicleLink
+from mavcodec.messages import MAVLinkMessage
 
 log = logging.getLogger(__name__)
 

@@ -42,8 +42,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 from coordinator.law import geodesy
-from coordinator.link.codec import MAVLinkMessage
 from coordinator.link.posvel import DEFAULT_TAU_S, VELOCITY_SOURCES, PositionDerivative
+from mavcodec.messages import MAVLinkMessage
 
 log = logging.getLogger(__name__)
 

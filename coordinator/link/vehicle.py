@@ -45,12 +45,12 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.errors import FormupError
 from coordinator.law import geodesy
-from coordinator.link.codec import Codec, MAVLinkMessage
 from coordinator.link.connection import ConnectionSpec, parse_connection
 from coordinator.link.posvel import DEFAULT_TAU_S
-from coordinator.link.signing import Signing
 from coordinator.link.translate import StateTracker, VehicleState
 from coordinator.link.transport import Transport, UdpTransport, make_transport
+from mavcodec.parser import Codec, MAVLinkMessage
+from mavcodec.signing import Signing
 
 log = logging.getLogger(__name__)
 

@@ -12,9 +12,9 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from coordinator.link import signing as sg
-from coordinator.link.codec import Codec
 from coordinator.link.vehicle import CommandTimeout, LinkConfig, VehicleLink
+from mavcodec import signing as sg
+from mavcodec.parser import Codec
 
 pytestmark = pytest.mark.timeout(30)
 

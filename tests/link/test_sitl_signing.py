@@ -18,8 +18,8 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from coordinator.link.signing import timestamp_of
 from coordinator.link.vehicle import CommandTimeout, LinkConfig, VehicleLink
+from mavcodec.signing import timestamp_of
 
 ROOT = Path(__file__).resolve().parents[2]
 KEY = bytes.fromhex("3a" * 32)

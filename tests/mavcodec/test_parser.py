@@ -1,4 +1,5 @@
-"""Codec: bad frames are counted BAD_DATA (never raised); the fast path equals pymavlink."""
+"""mavcodec.parser.Codec: bad frames are counted BAD_DATA (never raised); the fast path (the
+frame walk, the fixed-layout decode and encode, the CRC) equals pymavlink."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from coordinator.link.codec import Codec, crc_mcrf4xx, fast_decode_frame
+from mavcodec.crc import crc16, crc16_frame
+from mavcodec.messages import decode_frame
+from mavcodec.parser import Codec
 
 
 def _peer(sysid: int = 1, compid: int = 1) -> mavlink.MAVLink:
@@ -22,11 +25,19 @@ def _pack(mav: mavlink.MAVLink, msg: object) -> bytes:
     return buf
 
 
-def test_crc_matches_pymavlink_x25() -> None:
+def test_crc_matches_pymavlink_x25_and_continues_from_any_seed() -> None:
+    assert crc16(b"123456789", 0xFFFF) == 0x6F91  # the CRC-16/MCRF4XX check value
     rng = np.random.default_rng(7)
-    for n in (1, 9, 40, 255):
+    for n in (1, 7, 9, 40, 255):
         data = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
-        assert crc_mcrf4xx(data) == mavlink.x25crc(data).crc
+        assert crc16(data, 0xFFFF) == mavlink.x25crc(data).crc
+        assert crc16(memoryview(data), 0xFFFF) == mavlink.x25crc(data).crc
+        head, tail = data[: n // 2], data[n // 2 :]
+        assert crc16(tail, crc16(head, 0xFFFF)) == crc16(data, 0xFFFF)
+        extra = bytes((int(rng.integers(0, 256)),))
+        ref = mavlink.x25crc(data)
+        ref.accumulate(extra)
+        assert crc16_frame(data, extra) == ref.crc
 
 
 def test_garbage_bad_crc_and_truncation_are_counted_not_raised() -> None:
@@ -89,7 +100,7 @@ def test_fast_decode_equals_pymavlink_for_hot_messages(seed: int) -> None:
     ]
     for msg in msgs:
         frame = _pack(peer, msg)
-        fast = fast_decode_frame(frame)
+        fast = decode_frame(frame)
         slow = ref.decode(bytearray(frame))
         assert fast is not None
         assert fast.get_type() == slow.get_type()
@@ -104,9 +115,12 @@ def test_fast_decode_rejects_bad_crc_and_other_messages() -> None:
     peer = _peer()
     frame = bytearray(_pack(peer, mavlink.MAVLink_attitude_message(1, 1, 1, 1, 1, 1, 1)))
     frame[12] ^= 0x01
-    assert fast_decode_frame(frame) is None
+    assert decode_frame(frame) is None
+    assert decode_frame(bytes(frame[:-1])) is None  # truncated
     hb = _pack(peer, mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3))
-    assert fast_decode_frame(hb) is None
+    assert decode_frame(hb) is not None  # HEARTBEAT has a fixed layout
+    cmd = _pack(peer, mavlink.MAVLink_command_ack_message(400, 0))
+    assert decode_frame(cmd) is None  # COMMAND_ACK has none: pymavlink's
 
 
 @pytest.mark.parametrize(
@@ -306,14 +320,3 @@ def test_unwanted_messages_are_counted_not_decoded() -> None:
     assert c.skipped_frames == 24
     assert c.frames_in == len(got) + 24 == 6 * 6 + 2 * 3 + 2
     assert c.bad_data == 0 and c.lost_frames == 0
-
-
-def test_crc_fallback_identity_continues_from_any_seed() -> None:
-    from coordinator.link.codec import crc_mcrf4xx_hqx
-
-    rng = np.random.default_rng(13)
-    for n in (1, 7, 40):
-        data = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
-        assert crc_mcrf4xx_hqx(data) == mavlink.x25crc(data).crc
-        head, tail = data[: n // 2], data[n // 2 :]
-        assert crc_mcrf4xx_hqx(tail, crc_mcrf4xx_hqx(head)) == crc_mcrf4xx(data)

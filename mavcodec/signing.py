@@ -1,4 +1,4 @@
-"""MAVLink 2 message signing of one link (https://mavlink.io/en/guide/message_signing.html).
+"""MAVLink 2 message signing (https://mavlink.io/en/guide/message_signing.html).
 
 A signed MAVLink 2 frame has bit 0 of its incompatibility flags set (0x01, part of the CRC) and
 carries 13 bytes after the CRC::
@@ -16,12 +16,13 @@ the signature is checked *first*, so a forged frame never moves any timestamp):
   (an equal or older one is a replay);
 - a new stream is accepted only if its timestamp is no more than one minute (6 000 000 units)
   behind our own timestamp, and only while fewer than :data:`MAX_STREAMS` streams are known;
-- our timestamp is the largest of the wall clock, every accepted timestamp, and the last one we
-  sent plus one: every frame we send carries a strictly larger timestamp than the one before.
+- our timestamp is the largest of the wall clock, the initial timestamp (SETUP_SIGNING's),
+  every accepted timestamp, and the last one we sent plus one: every frame we send carries a
+  strictly larger timestamp than the one before.
 
 pymavlink's ``check_signature`` records a new stream timestamp *before* it compares the
 signature (a single forged frame with a timestamp far in the future then blocks the real
-sender); this module does not, which is why the coordinator verifies signatures itself.
+sender); this module does not, which is why both sides verify signatures with it.
 """
 
 from __future__ import annotations
@@ -31,14 +32,15 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-SIGNATURE_LEN = 13
-IFLAG_SIGNED = 0x01
+from mavcodec.crc import CRC_EXTRA_BYTE, crc16_frame
+from mavcodec.frame import IFLAG_SIGNED, SIGNATURE_LEN, STX2, msg_id_of
+
 EPOCH_2015_UNIX_S = 1420070400.0
 NEW_STREAM_WINDOW = 6_000_000  # one minute in 10 us units
 MAX_STREAMS = 16  # MAVLINK_MAX_SIGNING_STREAMS of the C library
 KEY_LEN = 32
 
-# verify() results
+# check() results
 OK, BAD_SIGNATURE, REPLAY, OLD_TIMESTAMP, NO_STREAMS = 0, 1, 2, 3, 4
 RESULT_NAMES = ("ok", "bad_signature", "replay", "old_timestamp", "no_streams")
 
@@ -72,11 +74,16 @@ class Signing:
     """The signing state of one link: key, outgoing link id, timestamps, streams.
 
     ``wall_clock`` gives Unix seconds (injectable); ``link_id`` is the id we put in the frames
-    we sign (0..255; the receiver tells our streams apart by it).
+    we sign (0..255; the receiver tells our streams apart by it); ``initial_timestamp`` (10 us
+    units) is a lower bound of our timestamp (SETUP_SIGNING's).
     """
 
     def __init__(
-        self, key: bytes, link_id: int = 0, wall_clock: Callable[[], float] = time.time
+        self,
+        key: bytes,
+        link_id: int = 0,
+        wall_clock: Callable[[], float] = time.time,
+        initial_timestamp: int = 0,
     ) -> None:
         if len(key) != KEY_LEN:
             raise ValueError(f"a MAVLink signing key has {KEY_LEN} bytes, got {len(key)}")
@@ -85,7 +92,7 @@ class Signing:
         self.key = bytes(key)
         self.link_id = link_id
         self.wall_clock = wall_clock
-        self.timestamp = timestamp_of(wall_clock())
+        self.timestamp = max(initial_timestamp, timestamp_of(wall_clock()))
         self.streams: dict[tuple[int, int, int], int] = {}
         self.counters = SigningCounters()
         self._link_byte = bytes((link_id,))
@@ -106,11 +113,49 @@ class Signing:
         tail = self._link_byte + (t & 0xFFFF_FFFF_FFFF).to_bytes(6, "little")  # u48 on the wire
         return tail + _sha256(self.key + bytes(frame) + tail).digest()[:6]
 
-    def check(self, data: bytes | bytearray | memoryview, start: int, end: int,
-              commit: bool = True) -> int:  # fmt: skip
-        """Verify the signed frame ``data[start:end]`` (``end`` after the 13 signature bytes);
-        returns :data:`OK` or the reason of the rejection. ``commit=False`` checks without
-        recording the stream's timestamp or counting (a probe)."""
+    def sign_frame(self, frame: bytes | bytearray | memoryview) -> bytes:
+        """An unsigned MAVLink 2 frame (STX .. CRC) signed: the signed flag set, the CRC redone
+        (CRC_EXTRA of the common dialect, 0 for an unknown id), the 13 signature bytes
+        appended. A MAVLink 1 frame cannot be signed and is returned as it is."""
+        if frame[0] != STX2:
+            return bytes(frame)
+        b = bytearray(frame)
+        b[2] |= IFLAG_SIGNED
+        crc = crc16_frame(memoryview(b)[1:-2], CRC_EXTRA_BYTE.get(msg_id_of(b), b"\x00"))
+        b[-2], b[-1] = crc & 0xFF, crc >> 8
+        return bytes(b) + self.signature(b)
+
+    def sign_frames(self, block: bytes | bytearray | memoryview) -> bytes:
+        """Every unsigned MAVLink 2 frame of a block of concatenated frames, signed; signed
+        frames kept; from the first byte that does not start a MAVLink 2 frame, the rest of the
+        block passed through."""
+        out = bytearray()
+        b = bytes(block)
+        i, n = 0, len(b)
+        while i + 12 <= n and b[i] == STX2:
+            end = i + b[i + 1] + 12
+            if b[i + 2] & IFLAG_SIGNED:
+                end += SIGNATURE_LEN
+                out += b[i:end]
+            else:
+                out += self.sign_frame(b[i:end])
+            i = end
+        out += b[i:]
+        return bytes(out)
+
+    def check(
+        self,
+        data: bytes | bytearray | memoryview,
+        start: int = 0,
+        end: int | None = None,
+        commit: bool = True,
+    ) -> int:
+        """Verify the signed frame ``data[start:end]`` (``end`` after the 13 signature bytes,
+        default the end of ``data``); returns :data:`OK` or the reason of the rejection (an
+        index of :data:`RESULT_NAMES`). ``commit=False`` checks without recording the stream's
+        timestamp or counting (a probe)."""
+        if end is None:
+            end = len(data)
         mv = memoryview(data)
         if _sha256(self.key + bytes(mv[start : end - 6])).digest()[:6] != bytes(mv[end - 6 : end]):
             return self._count(BAD_SIGNATURE, commit)

@@ -9,10 +9,10 @@ import time
 
 import numpy as np
 import pytest
-from fastcrc import crc16
 from pymavlink.dialects.v20 import common as mavlink
 
-from vehiclesim import batchcodec as bc
+from mavcodec import batch as bc
+from mavcodec.crc import crc16_rows
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
 from vehiclesim.fleet import Fleet, FleetConfig
@@ -20,16 +20,17 @@ from vehiclesim.fleet import Fleet, FleetConfig
 SPECIALS = (0.0, -0.0, math.nan, -math.nan, math.inf, -math.inf, 1e-45, -3.4e38)
 
 
-def test_crc_matches_the_check_value_and_pymavlinks_crc_for_every_length():
-    assert bc.crc16_mcrf4xx_scalar(b"123456789") == 0x6F91
-    assert bc.crc16_mcrf4xx(np.frombuffer(b"123456789", np.uint8)[None])[0] == 0x6F91
+def test_row_crc_matches_the_check_value_and_pymavlinks_crc_for_every_length():
+    check = np.frombuffer(b"123456789", np.uint8)[None]
+    assert crc16_rows(check, np.array([9]))[0] == 0x6F91
     rng = np.random.default_rng(7)
     data = rng.integers(0, 256, (300, 265), dtype=np.uint8)
     lengths = rng.integers(0, 266, 300)
     lengths[:3] = (0, 1, 265)
-    got = bc.crc16_mcrf4xx(data, lengths)
+    got = crc16_rows(data[:, 1:], np.minimum(lengths, 264))
     for r in range(300):
-        assert got[r] == crc16.mcrf4xx(data[r, : lengths[r]].tobytes(), 0xFFFF), r
+        n = min(int(lengths[r]), 264)
+        assert got[r] == mavlink.x25crc(data[r, 1 : 1 + n].tobytes()).crc, r
 
 
 def _random_value(rng: np.random.Generator, base: np.dtype, zero: bool) -> object:

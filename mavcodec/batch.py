@@ -9,15 +9,8 @@ A frame (unsigned, MAVLink 2)::
 ``MAVLink_message._pack`` does. ``crc`` is CRC-16/MCRF4XX (X.25: reflected polynomial 0x8408,
 init 0xFFFF, no final xor) over ``len .. payload`` followed by the message's ``CRC_EXTRA`` byte.
 
-The CRC is evaluated for all frames at once through its linearity over GF(2). One byte ``b``
-updates the register as ``c' = S(c) ^ T[b]`` with ``S(c) = (c >> 8) ^ T[c & 0xFF]`` (``T`` the
-usual 256-entry table, ``S`` and ``T`` linear), so after ``n`` bytes::
-
-    crc = S^n(0xFFFF)  ^  XOR_j  P[n - 1 - j][b_j],        P[d][b] = S^d(T[b])
-
-:data:`_P` (265 x 256, every distance a MAVLink 2 frame can have) and :data:`_INIT` (``S^n`` of
-the initial value) are built once; a batch CRC is then one table gather over the ``(R, L)`` byte
-matrix and one xor-reduction per row.
+The header, the payload and the CRC_EXTRA byte are laid out for all frames at once in an
+``(R, L)`` byte matrix; the CRC of each row is :func:`mavcodec.crc.crc16_rows`.
 
 Values go through numpy casts: floats are rounded to float32 as ``struct.pack('<f')`` does (NaN
 and infinities pass through with their sign); a float beyond the float32 range becomes an
@@ -34,10 +27,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-MAGIC_V2 = 0xFD
-HEADER_LEN = 10  # magic .. msgid
-CRC_LEN = 2
-MAX_PAYLOAD = 255
+from mavcodec.crc import crc16_rows
+from mavcodec.frame import CRC_LEN, STX2
+from mavcodec.frame import HEADER_LEN2 as HEADER_LEN
 
 _STRUCT_TO_NUMPY = {
     "B": "u1",
@@ -53,56 +45,6 @@ _STRUCT_TO_NUMPY = {
     "c": "S1",
     "s": "S",
 }
-
-
-def _crc_tables() -> tuple[NDArray[np.uint16], NDArray[np.uint16], NDArray[np.uint16]]:
-    x = np.arange(256, dtype=np.uint32)
-    x ^= (x << 4) & 0xFF
-    table = ((x << 8) ^ (x << 3) ^ (x >> 4)) & 0xFFFF
-    table = table.astype(np.uint16)
-    n_max = HEADER_LEN - 1 + MAX_PAYLOAD + 1
-    p = np.empty((n_max, 256), dtype=np.uint16)
-    p[0] = table
-    for d in range(1, n_max):
-        prev = p[d - 1]
-        p[d] = (prev >> 8) ^ table[prev & 0xFF]
-    init = np.empty(n_max + 1, dtype=np.uint16)
-    c = 0xFFFF
-    for n in range(n_max + 1):
-        init[n] = c
-        c = (c >> 8) ^ int(table[c & 0xFF])
-    return table, p, init
-
-
-_TABLE, _P, _INIT = _crc_tables()
-_P_FLAT = _P.ravel()
-
-
-def crc16_mcrf4xx_scalar(data: bytes, crc: int = 0xFFFF) -> int:
-    """CRC-16/MCRF4XX of ``data`` byte by byte (the reference for :func:`crc16_mcrf4xx`)."""
-    for b in data:
-        crc = (crc >> 8) ^ int(_TABLE[(crc ^ b) & 0xFF])
-    return crc
-
-
-def crc16_mcrf4xx(data: ArrayLike, lengths: ArrayLike | None = None) -> NDArray[np.uint16]:
-    """CRC-16/MCRF4XX (init 0xFFFF) of each row of a ``(R, L)`` uint8 array.
-
-    ``lengths`` (R,): only the first ``lengths[r]`` bytes of row ``r`` count (default ``L``).
-    """
-    b = np.asarray(data, dtype=np.uint8)
-    if b.ndim != 2:
-        raise ValueError(f"data must be (R, L) bytes, got shape {b.shape}")
-    r, width = b.shape
-    if width > _P.shape[0]:
-        raise ValueError(f"rows longer than {_P.shape[0]} bytes")
-    n = np.full(r, width, dtype=np.intp) if lengths is None else np.asarray(lengths, np.intp)
-    dist = n[:, None] - 1 - np.arange(width, dtype=np.intp)
-    idx = np.maximum(dist, 0) * 256 + b
-    contrib = _P_FLAT[idx]
-    if lengths is not None:
-        contrib[dist < 0] = 0
-    return _INIT[n] ^ np.bitwise_xor.reduce(contrib, axis=1)
 
 
 @dataclass(frozen=True)
@@ -178,7 +120,7 @@ def encode(
     # MAVLink 2 truncation: strip trailing zeros, keep at least one byte
     nz = body[:, ::-1] != 0
     plen = np.where(nz.any(axis=1), plen_full - np.argmax(nz, axis=1), 1).astype(np.intp)
-    data[:, 0] = MAGIC_V2
+    data[:, 0] = STX2
     data[:, 1] = plen
     data[:, 4] = np.asarray(seq, dtype=np.int64) & 0xFF
     data[:, 5] = sysid
@@ -188,7 +130,7 @@ def encode(
     rows = np.arange(r)
     end = HEADER_LEN + plen  # first byte after the payload: CRC_EXTRA goes there for the CRC
     data[rows, end] = layout.crc_extra
-    crc = crc16_mcrf4xx(data[:, 1:], end)  # over len .. payload, CRC_EXTRA
+    crc = crc16_rows(data[:, 1:], end)  # over len .. payload, CRC_EXTRA
     data[rows, end] = crc & 0xFF
     data[rows, end + 1] = crc >> 8
     return Frames(data, end + CRC_LEN)

@@ -1,10 +1,9 @@
-"""vehiclesim's fixed-layout decoder of SET_ATTITUDE_TARGET, against pymavlink's parser.
+"""The fixed-layout decoder of SET_ATTITUDE_TARGET (the vehicle's hot message), against pymavlink.
 
 Random messages (some fields zero, so MAVLink 2 trims the payload's trailing zeros) packed by
 pymavlink decode to the same field values as ``parse_buffer`` gives; a frame that is not plainly
 one valid unsigned SET_ATTITUDE_TARGET (bad CRC, signed, another id, two frames, truncated,
-MAVLink 1) is left to pymavlink (None). The scalar quaternion -> Euler conversion the vehicle
-now uses equals the vectorised one.
+MAVLink 1) is left to pymavlink (None).
 """
 
 from __future__ import annotations
@@ -13,8 +12,14 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from coordinator.law.frames import quat_wxyz_to_euler, quat_wxyz_to_euler_scalar
-from vehiclesim.fastrx import decode_attitude_target
+from mavcodec.messages import FIXED, decode_frame
+
+_SAT_ONLY = {82: FIXED[82]}
+
+
+def _decode(frame: bytes, signed: bool = False) -> object:
+    """What vehiclesim's endpoint decodes: one frame of SET_ATTITUDE_TARGET only."""
+    return decode_frame(frame, signed, _SAT_ONLY)
 
 
 def _pack(rng: np.random.Generator, seq: int) -> tuple[bytes, object]:
@@ -42,7 +47,7 @@ def test_decode_equals_pymavlink(seed: int) -> None:
         trimmed += frame[1] < 39
         rx = mavlink.MAVLink(None)
         ref = rx.parse_buffer(frame)[0]
-        got = decode_attitude_target(frame)
+        got = _decode(frame)
         assert got is not None
         assert got.get_type() == ref.get_type() == "SET_ATTITUDE_TARGET"
         assert got.get_srcSystem() == ref.get_srcSystem()
@@ -56,26 +61,17 @@ def test_decode_equals_pymavlink(seed: int) -> None:
 def test_anything_else_is_left_to_pymavlink() -> None:
     rng = np.random.default_rng(9)
     frame, _ = _pack(rng, 3)
-    assert decode_attitude_target(frame) is not None
+    assert _decode(frame) is not None
     bad_crc = frame[:-1] + bytes([frame[-1] ^ 0x55])
-    assert decode_attitude_target(bad_crc) is None
+    assert _decode(bad_crc) is None
     signed = frame[:2] + b"\x01" + frame[3:]
-    assert decode_attitude_target(signed) is None
-    assert decode_attitude_target(frame + frame) is None  # two frames: the general path
-    assert decode_attitude_target(frame[:-3]) is None
-    assert decode_attitude_target(b"") is None
+    assert _decode(signed) is None
+    assert _decode(frame + frame) is None  # two frames: the general path
+    assert _decode(frame[:-3]) is None
+    assert _decode(b"") is None
     hb = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mavlink.MAVLink(None))
-    assert decode_attitude_target(hb) is None
-    assert decode_attitude_target(b"\xfe" + frame[1:]) is None  # not a MAVLink 2 start byte
-
-
-def test_scalar_quaternion_to_euler_equals_the_vectorised_one() -> None:
-    rng = np.random.default_rng(4)
-    qs = rng.normal(size=(500, 4)) * rng.uniform(0.5, 2.0, (500, 1))  # not unit: normalised
-    qs[0] = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]  # pitch +90 deg: the clip
-    ref = quat_wxyz_to_euler(qs)
-    got = np.array([quat_wxyz_to_euler_scalar(*map(float, q)) for q in qs])
-    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
+    assert _decode(hb) is None
+    assert _decode(b"\xfe" + frame[1:]) is None  # not a MAVLink 2 start byte
 
 
 def test_a_signed_frame_is_decoded_only_when_signing_is_on() -> None:
@@ -92,12 +88,12 @@ def test_a_signed_frame_is_decoded_only_when_signing_is_on() -> None:
     signed = signer.set_attitude_target_encode(*args).pack(signer)
     unsigned = plain.set_attitude_target_encode(*args).pack(plain)
     assert len(signed) == len(unsigned) + 13 and signed[2] == 1
-    m = decode_attitude_target(signed, signed=True)
+    m = _decode(signed, signed=True)
     assert m is not None and m.time_boot_ms == 123 and abs(m.thrust - 0.6) < 1e-6
     assert m.q == pytest.approx((0.9, 0.1, 0.2, 0.3))
-    assert decode_attitude_target(signed) is None
-    assert decode_attitude_target(unsigned, signed=True) is None
-    assert decode_attitude_target(unsigned) is not None
+    assert _decode(signed) is None
+    assert _decode(unsigned, signed=True) is None
+    assert _decode(unsigned) is not None
     bad = bytearray(signed)
     bad[12] ^= 1  # payload changed: the CRC fails
-    assert decode_attitude_target(bytes(bad), signed=True) is None
+    assert _decode(bytes(bad), signed=True) is None
