@@ -244,7 +244,7 @@ def measure_baseline() -> Baseline:
     from coordinator.bus.codec import SetpointMsg, VehicleStateMsg, encode
     from coordinator.law import laws
     from coordinator.law.outer import OuterGains, attitude_target
-    from coordinator.link.codec import Codec
+    from mavcodec.parser import Codec
 
     peer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     att = mavlink.MAVLink_attitude_message(1234, 0.1, -0.2, 0.3, 0.01, 0.02, 0.03).pack(peer)

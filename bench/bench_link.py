@@ -6,8 +6,8 @@ Figures (medians over repeats, microseconds unless said; baselines measured in t
    ``recvfrom`` buffer per datagram) vs :class:`UdpTransport` (2 KiB, batched drain), ratio.
 3. Per-vehicle receive cost of one second of PX4-like telemetry packed several frames per
    datagram (as vehiclesim and PX4 send it), through ``VehicleLink._on_data`` (codec, tracker,
-   rates): the former single-frame fast path with PX4's default streams (before), the frame
-   walk with the same streams, the frame walk with the streams of ``request_streams`` (after).
+   rates): pymavlink's parser (the baseline) and the frame walk with PX4's default streams, and
+   the frame walk with the streams of ``request_streams``.
 4. Vehicles one core carries at 50 Hz: N VehicleLinks on loopback, a feeder *process* sends
    ATTITUDE + LOCAL_POSITION_NED to each at 50 Hz, the loop sends SET_ATTITUDE_TARGET to each at
    50 Hz; loop-thread CPU per vehicle-tick -> vehicles/core = 1 / (50 Hz x cost). pymavlink
@@ -32,10 +32,11 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import common as mavlink
 
 from bench.reference import per_call_us
-from coordinator.link.codec import Codec, fast_decode_frame
 from coordinator.link.connection import ConnectionSpec
 from coordinator.link.transport import UdpTransport
 from coordinator.link.vehicle import LinkConfig, VehicleLink
+from mavcodec.messages import decode_frame
+from mavcodec.parser import Codec
 
 
 def _per_call_us(fn: Callable[[], object]) -> float:
@@ -59,7 +60,7 @@ def bench_codec() -> None:
     )
     dec_pm = _per_call_us(lambda: slow.feed_datagram(frame))
     dec_fast = _per_call_us(lambda: fast.feed_datagram(frame))
-    dec_raw = _per_call_us(lambda: fast_decode_frame(frame))
+    dec_raw = _per_call_us(lambda: decode_frame(frame))
     print(f"encode SET_ATTITUDE_TARGET: pymavlink {enc_pm:.2f} us, fast {enc_fast:.2f} us, "
           f"ratio {enc_pm / enc_fast:.1f}")  # fmt: skip
     print(f"decode ATTITUDE datagram:   pymavlink {dec_pm:.2f} us, fast {dec_fast:.2f} us "
@@ -280,10 +281,10 @@ def _telemetry_second(rates_hz: dict[str, int]) -> list[bytes]:
     return out
 
 
-def _receive_cost_us(datagrams: list[bytes], multi_frame: bool, repeats: int = 7) -> float:
-    """Median CPU time (us) of feeding ``datagrams`` (one vehicle-second) to a VehicleLink."""
-    link = VehicleLink(ConnectionSpec("udpin", "127.0.0.1", 0), LinkConfig())
-    link.codec.multi_frame = multi_frame
+def _receive_cost_us(datagrams: list[bytes], fast: bool, repeats: int = 7) -> float:
+    """Median CPU time (us) of feeding ``datagrams`` (one vehicle-second) to a VehicleLink
+    (``fast``: the frame walk; else pymavlink's parser)."""
+    link = VehicleLink(ConnectionSpec("udpin", "127.0.0.1", 0), LinkConfig(fast_codec=fast))
     for d in datagrams:  # warm up: target system, tracker fields
         link._on_data(d, True)
     out = []
@@ -302,14 +303,14 @@ def bench_multi_frame() -> None:
     after_streams = _telemetry_second(_REQUESTED_HZ)
     n_before = sum(_PX4_DEFAULT_HZ.values())
     n_after = sum(_REQUESTED_HZ.values())
-    before = _receive_cost_us(before_streams, multi_frame=False)
-    walk = _receive_cost_us(before_streams, multi_frame=True)
-    after = _receive_cost_us(after_streams, multi_frame=True)
+    before = _receive_cost_us(before_streams, fast=False)
+    walk = _receive_cost_us(before_streams, fast=True)
+    after = _receive_cost_us(after_streams, fast=True)
     print(
-        f"receive per vehicle-second, multi-frame datagrams: before (single-frame fast path, "
-        f"{n_before} msg/s) {before:.0f} us; frame walk, same streams {walk:.0f} us "
-        f"(ratio {before / walk:.1f}); frame walk + streams off ({n_after} msg/s) {after:.0f} us "
-        f"(ratio {before / after:.1f}); at 50 vehicles {50 * before / 1e4:.1f} % -> "
+        f"receive per vehicle-second, multi-frame datagrams: pymavlink ({n_before} msg/s) "
+        f"{before:.0f} us; frame walk, same streams {walk:.0f} us (ratio {before / walk:.1f}); "
+        f"frame walk + streams off ({n_after} msg/s) {after:.0f} us (ratio "
+        f"{before / after:.1f}); at 50 vehicles {50 * before / 1e4:.1f} % -> "
         f"{50 * after / 1e4:.1f} % of a core"
     )
 

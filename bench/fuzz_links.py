@@ -57,6 +57,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavcodec.crc import crc16_frame
+
 KEY = bytes(range(32))
 WRONG_KEY = bytes(range(100, 132))
 MARKER = 0.777
@@ -65,15 +67,6 @@ HANG_S = 5.0
 FOREIGN_PORTS = 8
 _CRC_EXTRA = {i: c.crc_extra for i, c in mavlink.mavlink_map.items()}
 _IDS = sorted(_CRC_EXTRA)
-
-
-def _x25(data: bytes) -> int:
-    crc = 0xFFFF
-    for b in data:
-        tmp = b ^ (crc & 0xFF)
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    return crc
 
 
 def _mav(sysid: int, compid: int, key: bytes | None = None) -> Any:
@@ -178,7 +171,7 @@ class Mutator:
         if end + 2 > len(b):
             b = b[:10] + b[10:].ljust(plen + 2, b"\x00")
         mid = b[7] | (b[8] << 8) | (b[9] << 16)
-        crc = _x25(bytes(b[1:end]) + bytes((_CRC_EXTRA.get(mid, 0),)))
+        crc = crc16_frame(bytes(b[1:end]), bytes((_CRC_EXTRA.get(mid, 0),)))
         b[end : end + 2] = crc.to_bytes(2, "little")
         if b[2] & 1:
             b = b[: end + 2] + b[end + 2 :].ljust(13, b"\x00")[: 13 if r.random() < 0.8 else 5]
