@@ -97,3 +97,44 @@ def test_a_signed_frame_is_decoded_only_when_signing_is_on() -> None:
     bad = bytearray(signed)
     bad[12] ^= 1  # payload changed: the CRC fails
     assert _decode(bytes(bad), signed=True) is None
+
+
+def _random_args(cls: object, rng: np.random.Generator) -> list[object]:
+    """Random values for every field of a pymavlink message class (constructor order), about
+    half of them zero so that trailing zeros are trimmed."""
+    args: list[object] = []
+    for name in cls.fieldnames:  # type: ignore[attr-defined]
+        t = cls.fieldtypes[cls.fieldnames.index(name)]  # type: ignore[attr-defined]
+        n = cls.array_lengths[cls.ordered_fieldnames.index(name)]  # type: ignore[attr-defined]
+        zero = rng.random() < 0.5
+        if t in ("float", "double"):
+            v: object = 0.0 if zero else float(np.float32(rng.normal(0, 100)))
+        else:
+            bits = int("".join(c for c in t if c.isdigit()) or 8)
+            lo, hi = (
+                (-(2 ** (bits - 1)), 2 ** (bits - 1) - 1)
+                if t.startswith("int")
+                else (0, 2**bits - 1)
+            )
+            v = 0 if zero else int(rng.integers(lo, hi, endpoint=True))
+        args.append([v] * n if n else v)
+    return args
+
+
+@pytest.mark.parametrize("msg_id", sorted(FIXED))
+def test_every_fixed_layout_message_decodes_like_pymavlink(msg_id: int) -> None:
+    cls = mavlink.mavlink_map[msg_id]
+    rng = np.random.default_rng(msg_id)
+    peer = mavlink.MAVLink(None, srcSystem=42, srcComponent=7)
+    ref = mavlink.MAVLink(None)
+    for _ in range(50):
+        frame = cls(*_random_args(cls, rng)).pack(peer)
+        got, want = decode_frame(frame), ref.decode(bytearray(frame))
+        assert got is not None and got.get_type() == want.get_type()
+        assert (got.get_srcSystem(), got.get_srcComponent()) == (42, 7)
+        for name in got._fields[:-2]:
+            base = name.rstrip("1234") if not hasattr(want, name) else name
+            value = getattr(want, base)
+            if isinstance(value, list):
+                value = value[int(name[-1]) - 1]
+            assert getattr(got, name) == value, (name, frame.hex())
