@@ -38,9 +38,9 @@ def crc16_rows(rows: NDArray[np.uint8], lengths: NDArray[np.intp]) -> NDArray[np
     """CRC-16/MCRF4XX (init 0xFFFF) of the first ``lengths[r]`` bytes of each row of a
     ``(R, L)`` uint8 array."""
     width = rows.shape[1]
-    flat = np.ascontiguousarray(rows).tobytes()
-    return np.fromiter(
-        (crc16(flat[r * width : r * width + n], 0xFFFF) for r, n in enumerate(lengths.tolist())),
+    flat = rows.tobytes()  # C order, one copy
+    starts = range(0, len(flat), width)
+    return np.array(
+        [crc16(flat[s : s + n], 0xFFFF) for s, n in zip(starts, lengths.tolist(), strict=False)],
         dtype=np.uint16,
-        count=len(lengths),
     )
