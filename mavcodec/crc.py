@@ -5,10 +5,9 @@ no final xor) over every byte after the start byte up to the CRC (``len .. paylo
 over the message's CRC_EXTRA byte (a hash of its definition, so two ends that disagree on a
 message's layout reject each other's frames). Check value: ``crc16(b"123456789") == 0x6F91``.
 
-The register is computed by ``fastcrc`` (a compiled CRC library, a declared dependency): one
-call costs 0.1-0.2 us on a 40-byte frame where ``binascii.crc_hqx`` on bit-reversed bytes costs
-0.6-1.2 us and a numpy table 7-16 us; for a batch of frames a loop of these calls is as fast as
-a vectorised numpy table gather up to 1000 frames and faster beyond (bench/bench_mavcodec.py).
+The register is computed by ``fastcrc`` (a compiled CRC library, a declared dependency), for
+one frame and, in a loop, for a batch of frames: bench/bench_mavcodec.py measures it against
+``binascii.crc_hqx`` on bit-reversed bytes and against a vectorised numpy table.
 """
 
 from __future__ import annotations

@@ -24,12 +24,12 @@ unknown id, truncated) the rest of the datagram goes to pymavlink's robust parse
 truncation and sequence-gap counts equal the pure-pymavlink path exactly. SET_ATTITUDE_TARGET
 is encoded by :meth:`Codec.encode_set_attitude_target` without building a pymavlink message
 (:func:`mavcodec.frame.pack_frame`). Both are byte-for-byte equal to pymavlink
-(tests/mavcodec, tests/link/test_codec.py), including MAVLink 2's truncation of trailing zero
+(tests/mavcodec/test_parser.py), including MAVLink 2's truncation of trailing zero
 bytes of the payload (kept >= 1 byte) on encode and the zero re-extension on decode.
 Everything else goes through pymavlink.
 
-Whose frames (issue 16)
------------------------
+Whose frames
+------------
 :attr:`Codec.sources` (the vehicle's (system id, component id) pairs, set by the link once the
 target system is known) drops and counts (``foreign_ids``) valid frames of anyone else, in the
 walk before any decode and on the pymavlink path alike. :attr:`Codec.signing` (a
