@@ -3,10 +3,9 @@
 The ground station's links (:mod:`coordinator.link`) and the simulated vehicles
 (:mod:`vehiclesim`) never import each other: the MAVLink wire is their contract. This package is
 a codec, as pymavlink is for both; it holds no transport or task, reads the clock only through
-signing's injectable wall clock, and imports
-only the standard library, numpy, pymavlink (message definitions, CRC_EXTRA, its parser as the
-general path) and fastcrc (the CRC); an import-linter contract and tests/mavcodec/test_imports.py
-keep it so.
+signing's injectable wall clock, and imports only the standard library, numpy, pymavlink
+(message definitions, CRC_EXTRA, its parser as the general path) and fastcrc (the CRC); an
+import-linter contract and tests/mavcodec/test_imports.py keep it so.
 
 - :mod:`mavcodec.crc` -- CRC-16/MCRF4XX (MAVLink's X.25 checksum) with CRC_EXTRA.
 - :mod:`mavcodec.frame` -- the MAVLink 1/2 frame layout; one-frame pack.
