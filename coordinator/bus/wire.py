@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 from typing import Any
 
 from coordinator.bus.keys import KeyNameError, vehicle_id
@@ -160,7 +161,8 @@ def _encode_snapshot(m: SnapshotMsg) -> bytes:
     return b"".join(parts)
 
 
-_ENCODERS: dict[type, Any] = {
+# each encoder takes its own message type: the dict is keyed by that type
+_ENCODERS: dict[type, Callable[[Any], bytes]] = {
     VehicleStateMsg: _encode_state,
     SetpointMsg: _encode_setpoint,
     StatusMsg: _encode_status,
@@ -285,7 +287,7 @@ def _decode_snapshot(data: bytes) -> SnapshotMsg:
     return SnapshotMsg(stamp_s, states, statuses)
 
 
-_DECODERS: dict[int, Any] = {
+_DECODERS: dict[int, Callable[[bytes], Message]] = {
     MsgKind.STATE: _decode_state,
     MsgKind.SETPOINT: _decode_setpoint,
     MsgKind.STATUS: _decode_status,
@@ -329,7 +331,7 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
     return _run(peek_kind(raw), raw)
 
 
-def _run(kind: MsgKind, raw: bytes) -> Any:
+def _run(kind: MsgKind, raw: bytes) -> Message:
     try:
         return _DECODERS[kind](raw)
     except BusDecodeError:
@@ -345,4 +347,4 @@ def decode_as(data: bytes | bytearray | memoryview, cls: type[M]) -> M:
     want = _KIND_OF[cls]
     if kind != want:
         raise BusDecodeError(f"expected kind {want.name}, got {kind.name}", kind)
-    return _run(kind, raw)  # type: ignore[no-any-return]
+    return _run(kind, raw)  # type: ignore[return-value]  # the kind check makes it a cls
