@@ -207,7 +207,8 @@ def mode_poles(k_v: complex, k_p: complex, model: InnerLoopModel) -> ComplexArra
     pn, pd = _pade3(model.delay_s)
     lhs = np.polymul(np.polymul([1.0, 0.0, 0.0], [1.0, 2 * z * wn, wn * wn]), pd)
     rhs = np.polymul(wn * wn * pn.astype(complex), np.array([k_v, k_p], dtype=complex))
-    return np.roots(np.polyadd(lhs.astype(complex), rhs))
+    # complex coefficients: np.roots is already complex128 (asarray returns it, no copy)
+    return np.asarray(np.roots(np.polyadd(lhs.astype(complex), rhs)), dtype=np.complex128)
 
 
 def loop_gain(
@@ -368,18 +369,21 @@ def check_laws(
     parent = tuple(int(p) for p in graph.parent_tree())
     for name in sorted({"px4" if a == "auto" else a for a in autopilots}):
         model = inner_loop_model(name)
+
+        def a_of(g: dict[str, float], m: InnerLoopModel = model) -> Margins:
+            return law_a_margins(g["k_pos"], g["k_vel"], g["k_cm"], k_angle, lap, w, leader, m)
+
+        def b_of(g: dict[str, float], m: InnerLoopModel = model) -> Margins:
+            return law_b_margins(g["kappa"], g["gamma"], g["k_cm"], lap, w, leader, parent, m)
+
         check_margins(
-            lambda g, m=model: law_a_margins(
-                g["k_pos"], g["k_vel"], g["k_cm"], k_angle, lap, w, leader, m
-            ),
+            a_of,
             {"k_pos": law_a.k_pos, "k_vel": law_a.k_vel, "k_cm": law_a.k_cm},
             model,
             prefix="a.",
         )
         check_margins(
-            lambda g, m=model: law_b_margins(
-                g["kappa"], g["gamma"], g["k_cm"], lap, w, leader, parent, m
-            ),
+            b_of,
             {"kappa": law_b.kappa, "gamma": law_b.gamma, "k_cm": law_b.k_cm},
             model,
             prefix="b.",
