@@ -480,6 +480,15 @@ def write_swarm(directory: Path, n: int, port_base: int, graph: str) -> tuple[Pa
         "[law]",
         'kind = "A"',
         "",
+        # gains that pass the px4 lag margins on a 100-vehicle cycle (largest Laplacian
+        # eigenvalue ~4): the px4 profile's k_pos 6 and law B's gamma 1.5 do not
+        "[law.a]",
+        "k_pos = 3.9",
+        "k_cm = 1.0",
+        "",
+        "[law.b]",
+        "gamma = 0.5",
+        "",
     ]
     for i in range(n):
         p = positions[i]
