@@ -20,9 +20,12 @@ sequence of MAVLink's ATTITUDE.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from coordinator.law.ops import ARRAYS, FLOATS, Ops
 
 FloatArray = NDArray[np.float64]
 
@@ -43,19 +46,31 @@ def wrap_pi(angle_rad: ArrayLike) -> FloatArray:
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def euler_to_quat_wxyz(roll_rad: ArrayLike, pitch_rad: ArrayLike, yaw_rad: ArrayLike) -> FloatArray:
-    """ZYX Euler angles -> unit quaternion [w, x, y, z] (shape ``(..., 4)``)."""
-    hr, hp, hy = (0.5 * np.asarray(a, dtype=float) for a in (roll_rad, pitch_rad, yaw_rad))
-    cr, sr, cp, sp, cy, sy = np.cos(hr), np.sin(hr), np.cos(hp), np.sin(hp), np.cos(hy), np.sin(hy)
-    return np.stack(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ],
-        axis=-1,
+def quat_wxyz(o: Ops, roll_rad: Any, pitch_rad: Any, yaw_rad: Any) -> tuple[Any, Any, Any, Any]:
+    """ZYX Euler angles -> unit quaternion ``(w, x, y, z)`` as four values (floats or arrays, by
+    ``o``): with half angles ``c* = cos(a/2)``, ``s* = sin(a/2)``,
+    ``w = cr cp cy + sr sp sy``, ``x = sr cp cy - cr sp sy``, ``y = cr sp cy + sr cp sy``,
+    ``z = cr cp sy - sr sp cy``."""
+    hr, hp, hy = 0.5 * roll_rad, 0.5 * pitch_rad, 0.5 * yaw_rad
+    cr, sr, cp, sp = o.cos(hr), o.sin(hr), o.cos(hp), o.sin(hp)
+    cy, sy = o.cos(hy), o.sin(hy)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
     )
+
+
+def euler_to_quat_wxyz(roll_rad: ArrayLike, pitch_rad: ArrayLike, yaw_rad: ArrayLike) -> FloatArray:
+    """ZYX Euler angles -> unit quaternion [w, x, y, z] (shape ``(..., 4)``): :func:`quat_wxyz`."""
+    r, p, y = (np.asarray(a, dtype=float) for a in (roll_rad, pitch_rad, yaw_rad))
+    return np.stack(quat_wxyz(ARRAYS, r, p, y), axis=-1)
+
+
+def euler_to_q_wxyz(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """:func:`quat_wxyz` on Python floats (a link converts every ATTITUDE it receives)."""
+    return quat_wxyz(FLOATS, roll, pitch, yaw)
 
 
 def quat_wxyz_to_euler(q_wxyz: ArrayLike) -> FloatArray:

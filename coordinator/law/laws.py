@@ -119,7 +119,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from coordinator.errors import GainError, GraphError
-from coordinator.law.saturation import check_pair, sat
+from coordinator.law import terms
+from coordinator.law.ops import ARRAYS
+from coordinator.law.outer import tilt_xy
+from coordinator.law.saturation import check_pair, sat, sat_array
+from coordinator.law.terms import consensus
 
 FloatArray = NDArray[np.float64]
 
@@ -287,37 +291,39 @@ class LawOutput:
 # shared helpers
 
 
-def _sat(s: ArrayLike, bound: float) -> FloatArray:
-    """:func:`~coordinator.law.saturation.sat` for a scalar ``bound``: the same clip (bit for bit),
-    a scalar check instead of an array one (the hot path: every law tick calls it several times).
-    """
-    if not bound > 0:
-        raise ValueError(f"saturation bound must be positive, got {bound!r}")
-    return np.minimum(np.maximum(s, -bound), bound)
-
-
 def _lap_apply(lap: FloatArray, x: FloatArray) -> FloatArray:
     """``L x`` over the agent axis of ``x`` (``(..., N, 2)``)."""
     return np.einsum("ij,...jk->...ik", lap, x)
 
 
+def _arr(a: ArrayLike) -> FloatArray:
+    return np.asarray(a, dtype=float)
+
+
+def _pair(x: Any, y: Any) -> FloatArray:
+    return np.stack(np.broadcast_arrays(x, y), axis=-1)
+
+
 def tilt_from_acc(acc_mps2: ArrayLike, g_mps2: float = G_MPS2) -> FloatArray:
-    """World-frame (pitch, roll) for yaw = 0 giving ``acc`` under the ZYX model.
-
-    ``pitch = -atan(a_x/g)``, ``roll = atan(a_y cos(pitch)/g)`` (the inverse of
-    ``a = (-g tan(pitch), g tan(roll)/cos(pitch))`` at constant altitude).
-    """
-    a = np.asarray(acc_mps2, dtype=float)
-    pitch = -np.arctan(a[..., 0] / g_mps2)
-    roll = np.arctan(a[..., 1] * np.cos(pitch) / g_mps2)
-    return np.stack([pitch, roll], axis=-1)
+    """World-frame (pitch, roll) for yaw = 0 giving ``acc`` under the ZYX model: the outer loop's
+    :func:`~coordinator.law.outer.tilt_xy` at yaw 0, unbounded (``pitch = -atan(a_x/g)``,
+    ``roll = atan(a_y cos(pitch)/g)``)."""
+    a = _arr(acc_mps2)
+    roll, pitch = tilt_xy(ARRAYS, a[..., 0], a[..., 1], 0.0, math.pi / 2, g_mps2)
+    return _pair(pitch, roll)
 
 
-def clip_norm(acc_mps2: ArrayLike, limit: float) -> FloatArray:
-    """Scale each row of ``acc`` (last axis) so that its norm is at most ``limit``."""
-    a = np.asarray(acc_mps2, dtype=float)
-    n = np.sqrt(np.add.reduce(a * a, axis=-1, keepdims=True))  # np.linalg.norm's own formula
-    return a * np.minimum(1.0, limit / np.maximum(n, 1e-300))
+class _Neighbours:
+    """A graph's in-degrees and adjacency (``L = diag(deg) - A``): the swarm form of
+    :func:`coordinator.law.terms.consensus`, ``(L q)_i = deg_i q_i - (A q)_i``."""
+
+    def __init__(self, lap: FloatArray) -> None:
+        self.deg = np.diag(lap).copy()[:, None]
+        self.adj = np.diag(np.diag(lap)) - lap
+
+    def differences(self, q: FloatArray) -> FloatArray:
+        """``sum_{j in N_i} (q_i - q_j)`` for every agent, ``(..., N, 2)``."""
+        return consensus(self.deg, q, np.einsum("ij,...jk->...ik", self.adj, q))
 
 
 def _slots(graph: _GraphLike, formation: Any) -> tuple[FloatArray, FloatArray]:
@@ -333,25 +339,19 @@ def _slots(graph: _GraphLike, formation: Any) -> tuple[FloatArray, FloatArray]:
 
 
 def law_a_p(consensus_err_m: ArrayLike, vel_mps: ArrayLike, gains: LawAGains) -> FloatArray:
-    """Outer half ``p = sat(k_vel v, m_vel) + sat(k_pos e, m_pos)`` (rad/s^2), per paper axis."""
-    return _sat(gains.k_vel * np.asarray(vel_mps, dtype=float), gains.m_vel) + _sat(
-        gains.k_pos * np.asarray(consensus_err_m, dtype=float), gains.m_pos
-    )
-
-
-def _law_a_q(p: ArrayLike, inner: InnerLoop) -> FloatArray:
-    """``q = clip(p / k3, +-tilt_max)`` (rad), the world-frame tilt magnitudes per paper axis."""
-    return _sat(np.asarray(p, dtype=float) / inner.k_angle, inner.tilt_max_rad)
+    """Outer half ``p = sat(k_vel v, m_vel) + sat(k_pos e, m_pos)`` (rad/s^2), per paper axis,
+    ``(..., 2)``: :func:`coordinator.law.terms.law_a_p`."""
+    e, v = _arr(consensus_err_m), _arr(vel_mps)
+    return _pair(*terms.law_a_p(ARRAYS, e[..., 0], e[..., 1], v[..., 0], v[..., 1], gains))
 
 
 def law_a_command(
     p: ArrayLike, inner: InnerLoop, g_mps2: float = G_MPS2
 ) -> tuple[FloatArray, FloatArray]:
     """``p`` -> (acc, tilt): tilt = (p_x/k3, -p_y/k3) clipped to tilt_max, acc = -g tan(p/k3)."""
-    q = _law_a_q(p, inner)
-    acc = -g_mps2 * np.tan(q)
-    tilt = np.stack([q[..., 0], -q[..., 1]], axis=-1)
-    return acc, tilt
+    pp = _arr(p)
+    qx, qy = terms.law_a_q(ARRAYS, pp[..., 0], pp[..., 1], inner)
+    return _pair(*terms.law_a_acc(ARRAYS, qx, qy, g_mps2)), _pair(qx, -qy)
 
 
 def law_a_torque_feed(p: ArrayLike, yaw_rad: ArrayLike, inner: InnerLoop) -> FloatArray:
@@ -361,9 +361,8 @@ def law_a_torque_feed(p: ArrayLike, yaw_rad: ArrayLike, inner: InnerLoop) -> Flo
     the heading frame by yaw: ``p_fwd = cos(yaw) p_x + sin(yaw) p_y``,
     ``p_right = -sin(yaw) p_x + cos(yaw) p_y``; the result is ``(-p_right, +p_fwd)``.
     """
-    bound = inner.k_angle * inner.tilt_max_rad
-    pp = np.clip(np.asarray(p, dtype=float), -bound, bound)
-    yaw = np.asarray(yaw_rad, dtype=float)
+    pp = sat_array(_arr(p), inner.k_angle * inner.tilt_max_rad)
+    yaw = _arr(yaw_rad)
     c, s = np.cos(yaw), np.sin(yaw)
     p_fwd = c * pp[..., 0] + s * pp[..., 1]
     p_right = -s * pp[..., 0] + c * pp[..., 1]
@@ -386,8 +385,8 @@ def law_a_torque(
     ``tau_roll = -sat(k4 roll', M4) - sat(k3 roll, M3) - p_right``
     (see :func:`law_a_torque_feed`).
     """
-    ang = np.asarray(angle_rad, dtype=float)
-    rate = np.asarray(rate_radps, dtype=float)
+    ang = _arr(angle_rad)
+    rate = _arr(rate_radps)
     damp = -sat(inner.k_rate * rate, inner.m_rate) - sat(inner.k_angle * ang, inner.m_angle)
     return damp + law_a_torque_feed(p, yaw_rad, inner)
 
@@ -411,7 +410,8 @@ def check_law_a_stability(
 
 
 class LawA:
-    """The paper's saturated law for a whole swarm (vectorised; batch axes broadcast)."""
+    """The paper's saturated law for a whole swarm (vectorised; batch axes broadcast), on the
+    terms of :mod:`coordinator.law.terms`."""
 
     def __init__(
         self,
@@ -426,6 +426,7 @@ class LawA:
         self.inner = inner or InnerLoop()
         self.g_mps2 = g_mps2
         self.lap = np.asarray(graph.laplacian(), dtype=float)
+        self._nb = _Neighbours(self.lap)
         self.weights, self.slots_m = _slots(graph, formation)
         self.leader = int(graph.leader)
         self._w_leader = float(self.weights[self.leader])
@@ -433,15 +434,15 @@ class LawA:
 
     def consensus_error(self, pos_m: ArrayLike, ref: _RefLike) -> FloatArray:
         """``e = L (x - s)`` with the leader's row minus ``u_1`` (m), ``(..., N, 2)``."""
-        x = np.asarray(pos_m, dtype=float)
-        e = _lap_apply(self.lap, x - self.slots_m)
+        x = _arr(pos_m)
+        e = self._nb.differences(x - self.slots_m)
         x_cm = np.einsum("i,...ik->...k", self.weights, x)
-        u1 = (
-            self.gains.k_cm
-            * _sat(np.asarray(ref.pos_m, dtype=float) - x_cm, self.gains.m_cm)
-            / self._w_leader
+        r = _arr(ref.pos_m)
+        ux, uy = terms.leader_pull_a(
+            ARRAYS, r[..., 0], r[..., 1], x_cm[..., 0], x_cm[..., 1], self.gains, self._w_leader
         )
-        e[..., self.leader, :] -= u1
+        e[..., self.leader, 0] -= ux
+        e[..., self.leader, 1] -= uy
         return e
 
     def p(self, pos_m: ArrayLike, vel_mps: ArrayLike, ref: _RefLike) -> FloatArray:
@@ -450,7 +451,7 @@ class LawA:
 
     def acc_cmd(self, pos_m: ArrayLike, vel_mps: ArrayLike, ref: _RefLike) -> FloatArray:
         """Only ``acc_cmd_mps2`` of :meth:`__call__` (same numbers; the offline hot path)."""
-        return -self.g_mps2 * np.tan(_law_a_q(self.p(pos_m, vel_mps, ref), self.inner))
+        return law_a_command(self.p(pos_m, vel_mps, ref), self.inner, self.g_mps2)[0]
 
     def __call__(self, pos_m: ArrayLike, vel_mps: ArrayLike, ref: _RefLike) -> LawOutput:
         e = self.consensus_error(pos_m, ref)
@@ -468,41 +469,6 @@ class LawA:
     ) -> FloatArray:
         """Full torque form (roll, pitch) in rad/s^2; see :func:`law_a_torque`."""
         return law_a_torque(self.p(pos_m, vel_mps, ref), angle_rad, rate_radps, yaw_rad, self.inner)
-
-
-def law_a_agent(
-    pos_m: ArrayLike,
-    vel_mps: ArrayLike,
-    slot_m: ArrayLike,
-    neighbour_pos_m: ArrayLike,
-    neighbour_slots_m: ArrayLike,
-    gains: LawAGains,
-    inner: InnerLoop,
-    g_mps2: float = G_MPS2,
-    *,
-    leader_pull_m: ArrayLike | None = None,
-) -> LawOutput:
-    """Law A for one agent from its own state and its neighbours' positions and slots.
-
-    ``leader_pull_m`` is ``u_1`` for the leader (see :func:`leader_pull_a`), None for followers.
-    Returns a LawOutput with shapes ``(2,)``.
-    """
-    x = np.asarray(pos_m, dtype=float)
-    nb = np.asarray(neighbour_pos_m, dtype=float).reshape(-1, 2)
-    nbs = np.asarray(neighbour_slots_m, dtype=float).reshape(-1, 2)
-    e = np.sum((x - np.asarray(slot_m, dtype=float)) - (nb - nbs), axis=0)
-    if leader_pull_m is not None:
-        e = e - np.asarray(leader_pull_m, dtype=float)
-    acc, tilt = law_a_command(law_a_p(e, vel_mps, gains), inner, g_mps2)
-    return LawOutput(acc_cmd_mps2=acc, tilt_cmd_rad=tilt, consensus_err_m=e)
-
-
-def leader_pull_a(
-    centroid_pos_m: ArrayLike, ref_pos_m: ArrayLike, gains: LawAGains, leader_weight: float
-) -> FloatArray:
-    """Eq. (26) generalised: ``u_1 = k_cm sat(x_cm^d - x_cm, m_cm) / w_l`` (m)."""
-    err = np.asarray(ref_pos_m, dtype=float) - np.asarray(centroid_pos_m, dtype=float)
-    return gains.k_cm * sat(err, gains.m_cm) / leader_weight
 
 
 # ---------------------------------------------------------------------------------------------
@@ -550,22 +516,27 @@ def tree_order(parent: tuple[int, ...]) -> tuple[int, ...]:
     return tuple(order)
 
 
-def xi_reference(ref: _RefLike, kappa: float) -> tuple[FloatArray, FloatArray]:
-    """``xi_cm^d = v^d + kappa x^d`` and ``xi_cm^d' = a^d + kappa v^d``."""
-    pos = np.asarray(ref.pos_m, dtype=float)
-    vel = np.asarray(ref.vel_mps, dtype=float)
-    acc = np.asarray(ref.acc_mps2, dtype=float)
-    return vel + kappa * pos, acc + kappa * vel
-
-
 def leader_input_b(xi_cm: ArrayLike, ref: _RefLike, gains: LawBGains) -> FloatArray:
-    """``u~_l = -k_cm sat(xi_cm - xi_cm^d, m_cm) + xi_cm^d'`` (m/s^2)."""
-    xi_d, xi_d_dot = xi_reference(ref, gains.kappa)
-    return -gains.k_cm * _sat(np.asarray(xi_cm, dtype=float) - xi_d, gains.m_cm) + xi_d_dot
+    """``u~_l = -k_cm sat(xi_cm - xi_cm^d, m_cm) + xi_cm^d'`` (m/s^2), ``(..., 2)``:
+    :func:`coordinator.law.terms.leader_input_b`."""
+    c = _arr(xi_cm)
+    p, v, a = _arr(ref.pos_m), _arr(ref.vel_mps), _arr(ref.acc_mps2)
+    return _pair(
+        *terms.leader_input_b(
+            ARRAYS,
+            c[..., 0],
+            c[..., 1],
+            (p[..., 0], p[..., 1]),
+            (v[..., 0], v[..., 1]),
+            (a[..., 0], a[..., 1]),
+            gains,
+        )
+    )
 
 
 class LawB:
-    """The xi law for a whole swarm (vectorised; batch axes broadcast; tree solved in order)."""
+    """The xi law for a whole swarm (vectorised; batch axes broadcast; tree solved in order), on
+    the terms of :mod:`coordinator.law.terms`."""
 
     def __init__(
         self,
@@ -581,6 +552,7 @@ class LawB:
         self.g_mps2 = g_mps2
         self.acc_max_mps2 = g_mps2 * math.tan(tilt_max_rad)
         self.lap = np.asarray(graph.laplacian(), dtype=float)
+        self._nb = _Neighbours(self.lap)
         self.weights, self.slots_m = _slots(graph, formation)
         self.leader = int(graph.leader)
         self.parent = tuple(int(p) for p in graph.parent_tree())
@@ -589,9 +561,7 @@ class LawB:
 
     def xi(self, pos_m: ArrayLike, vel_mps: ArrayLike) -> FloatArray:
         """``xi = v + kappa (x - s)`` (m/s)."""
-        return np.asarray(vel_mps, dtype=float) + self.gains.kappa * (
-            np.asarray(pos_m, dtype=float) - self.slots_m
-        )
+        return _arr(vel_mps) + self.gains.kappa * (_arr(pos_m) - self.slots_m)
 
     def _solve(
         self, x: FloatArray, v: FloatArray, ref: _RefLike
@@ -599,27 +569,36 @@ class LawB:
         """(xi, acc, xi_dot), one pass down the tree (module docstring)."""
         g = self.gains
         xi = self.xi(x, v)
-        cons = -g.gamma * _lap_apply(self.lap, xi)
+        n = self._nb.differences(xi)
         xi_cm = np.einsum("i,...ik->...k", self.weights, xi)
-        kv = g.kappa * v
-        xi_dot = np.empty_like(cons)
-        acc = np.empty_like(cons)
+        xi_dot = np.empty_like(xi)
+        acc = np.empty_like(xi)
         lim = self.acc_max_mps2
         for i in self.order:
             p = self.parent[i]
             u_tilde = leader_input_b(xi_cm, ref, g) if p < 0 else xi_dot[..., p, :]
-            acc[..., i, :] = clip_norm(cons[..., i, :] + u_tilde - kv[..., i, :], lim)
-            # publish the xi_dot the agent can realise (equal to ubar_i unless clipped)
-            np.add(acc[..., i, :], kv[..., i, :], out=xi_dot[..., i, :])
+            ax, ay, xdx, xdy = terms.law_b(
+                ARRAYS,
+                n[..., i, 0],
+                n[..., i, 1],
+                u_tilde[..., 0],
+                u_tilde[..., 1],
+                v[..., i, 0],
+                v[..., i, 1],
+                g,
+                lim,
+            )
+            acc[..., i, 0], acc[..., i, 1] = ax, ay
+            xi_dot[..., i, 0], xi_dot[..., i, 1] = xdx, xdy
         return xi, acc, xi_dot
 
     def acc_cmd(self, pos_m: ArrayLike, vel_mps: ArrayLike, ref: _RefLike) -> FloatArray:
         """Only ``acc_cmd_mps2`` of :meth:`__call__` (same numbers; the offline hot path)."""
-        return self._solve(np.asarray(pos_m, dtype=float), np.asarray(vel_mps, dtype=float), ref)[1]
+        return self._solve(_arr(pos_m), _arr(vel_mps), ref)[1]
 
     def __call__(self, pos_m: ArrayLike, vel_mps: ArrayLike, ref: _RefLike) -> LawOutput:
-        x = np.asarray(pos_m, dtype=float)
-        v = np.asarray(vel_mps, dtype=float)
+        x = _arr(pos_m)
+        v = _arr(vel_mps)
         xi, acc, xi_dot = self._solve(x, v, ref)
         return LawOutput(
             acc_cmd_mps2=acc,
@@ -628,40 +607,3 @@ class LawB:
             xi=xi,
             xi_dot=xi_dot,
         )
-
-
-def law_b_agent(
-    pos_m: ArrayLike,
-    vel_mps: ArrayLike,
-    slot_m: ArrayLike,
-    neighbour_xi_mps: ArrayLike,
-    gains: LawBGains,
-    *,
-    parent_xi_dot_mps2: ArrayLike | None = None,
-    leader_input_mps2: ArrayLike | None = None,
-    tilt_max_rad: float = math.pi / 10,
-    g_mps2: float = G_MPS2,
-) -> LawOutput:
-    """Law B for one agent, as a distributed agent computes it.
-
-    Inputs: own position/velocity/slot, the neighbours' published ``xi`` (``(k, 2)``), and either
-    the parent's published ``xi'`` (a follower) or ``u~_l`` (the leader, see
-    :func:`leader_input_b`). Returns shapes ``(2,)``, with ``xi`` and ``xi_dot`` to publish.
-    ``consensus_err_m`` is NaN here: the neighbours' xi carry no positions.
-    """
-    if (parent_xi_dot_mps2 is None) == (leader_input_mps2 is None):
-        raise ValueError("give exactly one of parent_xi_dot_mps2 (follower) or leader_input_mps2")
-    v = np.asarray(vel_mps, dtype=float)
-    xi = v + gains.kappa * (np.asarray(pos_m, dtype=float) - np.asarray(slot_m, dtype=float))
-    nb = np.asarray(neighbour_xi_mps, dtype=float).reshape(-1, 2)
-    u_tilde = parent_xi_dot_mps2 if parent_xi_dot_mps2 is not None else leader_input_mps2
-    ubar = -gains.gamma * np.sum(xi - nb, axis=0) + np.asarray(u_tilde, dtype=float)
-    acc = clip_norm(ubar - gains.kappa * v, g_mps2 * math.tan(tilt_max_rad))
-    xi_dot = acc + gains.kappa * v  # the realisable xi_dot (= ubar unless clipped)
-    return LawOutput(
-        acc_cmd_mps2=acc,
-        tilt_cmd_rad=tilt_from_acc(acc, g_mps2),
-        consensus_err_m=np.full(2, np.nan),
-        xi=xi,
-        xi_dot=xi_dot,
-    )

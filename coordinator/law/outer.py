@@ -24,12 +24,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from coordinator.errors import GainError
-from coordinator.law.frames import euler_to_quat_wxyz
+from coordinator.law.frames import quat_wxyz
+from coordinator.law.ops import ARRAYS, Ops
 from coordinator.law.saturation import check_pair
 
 FloatArray = NDArray[np.float64]
@@ -79,25 +81,46 @@ class AttitudeTarget:
     q_wxyz: FloatArray
 
 
-def _sat(s: ArrayLike, bound: float) -> FloatArray:
-    """:func:`~coordinator.law.saturation.sat` for a scalar ``bound`` (same clip, scalar check)."""
-    if not bound > 0:
-        raise ValueError(f"saturation bound must be positive, got {bound!r}")
-    return np.minimum(np.maximum(s, -bound), bound)
+def tilt_xy(
+    o: Ops, ax: Any, ay: Any, yaw_rad: Any, tilt_max_rad: float, g_mps2: float
+) -> tuple[Any, Any]:
+    """(roll_d, pitch_d) for ``acc = (ax, ay)`` (paper axes) at heading ``yaw_rad``, within the
+    tilt bound (module docstring), on floats or arrays (by ``o``)."""
+    c, s = o.cos(yaw_rad), o.sin(yaw_rad)
+    a_fwd = c * ax + s * ay
+    a_right = -s * ax + c * ay
+    pitch = o.sat(-o.atan(a_fwd / g_mps2), tilt_max_rad)
+    roll = o.sat(o.atan(a_right * o.cos(pitch) / g_mps2), tilt_max_rad)
+    return roll, pitch
+
+
+def thrust_of(
+    o: Ops,
+    alt_up_m: Any,
+    vz_up_mps: Any,
+    alt_d_m: Any,
+    roll_meas_rad: Any,
+    pitch_meas_rad: Any,
+    gains: OuterGains,
+    g_mps2: float,
+) -> Any:
+    """Eq. (3) normalised so that 1 is hover, clipped to ``[0, thrust_max_norm]``:
+    ``(1 + u_z/g) / (cos(roll) cos(pitch))`` with
+    ``u_z = -sat(k_z_vel vz_up, m_z_vel) - sat(k_z_pos (up - up_d), m_z_pos)``."""
+    u_z = -o.sat(gains.k_z_vel * vz_up_mps, gains.m_z_vel) - o.sat(
+        gains.k_z_pos * (alt_up_m - alt_d_m), gains.m_z_pos
+    )
+    tilt = o.cos(roll_meas_rad) * o.cos(pitch_meas_rad)
+    return o.lo(o.hi((1.0 + u_z / g_mps2) / tilt, 0.0), gains.thrust_max_norm)
 
 
 def tilt_targets(
     acc_cmd_mps2: ArrayLike, yaw_rad: ArrayLike, tilt_max_rad: float, g_mps2: float = 9.81
 ) -> tuple[FloatArray, FloatArray]:
-    """(roll_d, pitch_d) for ``acc`` (paper axes) at heading ``yaw_rad``, within the tilt bound."""
+    """:func:`tilt_xy` for ``acc`` of shape ``(..., 2)``: (roll_d, pitch_d)."""
     a = np.asarray(acc_cmd_mps2, dtype=float)
     yaw = np.asarray(yaw_rad, dtype=float)
-    c, s = np.cos(yaw), np.sin(yaw)
-    a_fwd = c * a[..., 0] + s * a[..., 1]
-    a_right = -s * a[..., 0] + c * a[..., 1]
-    pitch = _sat(-np.arctan(a_fwd / g_mps2), tilt_max_rad)
-    roll = _sat(np.arctan(a_right * np.cos(pitch) / g_mps2), tilt_max_rad)
-    return roll, pitch
+    return tilt_xy(ARRAYS, a[..., 0], a[..., 1], yaw, tilt_max_rad, g_mps2)  # type: ignore[no-any-return]
 
 
 def thrust_norm(
@@ -109,15 +132,11 @@ def thrust_norm(
     gains: OuterGains,
     g_mps2: float = 9.81,
 ) -> FloatArray:
-    """Eq. (3) normalised so that 1 is hover, clipped to ``[0, thrust_max_norm]``."""
-    u_z = -_sat(gains.k_z_vel * np.asarray(vz_up_mps, dtype=float), gains.m_z_vel) - _sat(
-        gains.k_z_pos * (np.asarray(alt_up_m, dtype=float) - np.asarray(alt_d_m, dtype=float)),
-        gains.m_z_pos,
+    """:func:`thrust_of` on arrays."""
+    f = [np.asarray(v, dtype=float) for v in (alt_up_m, vz_up_mps, alt_d_m, roll_meas_rad)]
+    return thrust_of(  # type: ignore[no-any-return]
+        ARRAYS, *f, np.asarray(pitch_meas_rad, dtype=float), gains, g_mps2
     )
-    tilt = np.cos(np.asarray(roll_meas_rad, dtype=float)) * np.cos(
-        np.asarray(pitch_meas_rad, dtype=float)
-    )
-    return np.minimum(np.maximum((1.0 + u_z / g_mps2) / tilt, 0.0), gains.thrust_max_norm)
 
 
 def attitude_target(
@@ -148,5 +167,5 @@ def attitude_target(
         pitch_rad=pitch,
         yaw_rad=yaw_d,
         thrust_norm=np.broadcast_to(thrust, roll.shape).copy(),
-        q_wxyz=euler_to_quat_wxyz(roll, pitch, yaw_d),
+        q_wxyz=np.stack(quat_wxyz(ARRAYS, roll, pitch, yaw_d), axis=-1),
     )

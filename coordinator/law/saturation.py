@@ -38,6 +38,19 @@ def sat(s: ArrayLike, bound: ArrayLike) -> FloatArray:
     return np.clip(np.asarray(s, dtype=float), -b, b)
 
 
+def sat_array(s: ArrayLike, bound: float) -> FloatArray:
+    """:func:`sat` for a scalar ``bound`` (a gain's level): the same clip, bit for bit, with a
+    scalar check instead of an array one (the control kernel calls it several times a cycle)."""
+    if not bound > 0:
+        raise ValueError(f"saturation bound must be positive, got {bound!r}")
+    return np.minimum(np.maximum(s, -bound), bound)
+
+
+def sat_float(s: float, bound: float) -> float:
+    """:func:`sat_array` on one Python float (the control kernel's per-agent form)."""
+    return min(max(s, -bound), bound)
+
+
 def separated(
     states: Sequence[ArrayLike], gains: Sequence[float], bounds: Sequence[float]
 ) -> FloatArray:

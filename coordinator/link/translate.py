@@ -42,6 +42,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 from coordinator.law import geodesy
+from coordinator.law.frames import euler_to_q_wxyz
 from coordinator.link.codec import MAVLinkMessage
 from coordinator.link.posvel import DEFAULT_TAU_S, VELOCITY_SOURCES, PositionDerivative
 
@@ -97,19 +98,6 @@ HOME_FALLBACK_S = 3.0
 HOME_ORIGIN_JUMP_M = 1.0
 
 _DEFAULTS: dict[str, object] = {f.name: f.default for f in fields(VehicleState)}
-
-
-def euler_to_q_wxyz(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """ZYX Euler (rad) -> unit quaternion [w, x, y, z] (scalar maths, as coordinator.law.frames)."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
 
 
 class StateTracker:

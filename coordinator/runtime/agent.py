@@ -16,25 +16,24 @@ latest of each; its source is the Zenoh state of every vehicle, named in :attr:`
 
 One control cycle (at ``rate_hz``, 50 Hz by default)
 ----------------------------------------------------
-1. Own state: the link's latest LOCAL_POSITION_NED/ATTITUDE in the paper's axes (NED with down
-   flipped): horizontal position ``x_i``, velocity ``v_i``, altitude ``up``.
-2. Law A (``law_a_agent``): ``e_i = sum_j ((x_i - s_i) - (x_j - s_j))`` minus, for the leader,
-   ``u_1 = k_cm sat(x_cm^d - x_cm, M_cm) / w_leader``; law B (``law_b_agent``): the neighbours'
-   published xi, and the parent's published xi_dot (followers) or ``u~_l`` (leader).
-3. Outer loop (``outer.attitude_target``): the horizontal acceleration command becomes roll and
-   pitch targets at the vehicle's heading, and eq. (3) gives ``thrust_norm`` (1 = hover), which
-   the autopilot profile scales to the autopilot's thrust field.
-4. Publish ``VehicleStateMsg`` (with xi, xi_dot) every cycle and ``SetpointMsg`` (q, thrust,
-   law terms: for the dashboard and logs) every ``setpoint_every``-th cycle (10 Hz in a
-   supervisor).
+1. Gather (:meth:`Agent.gather`): the link's latest LOCAL_POSITION_NED/ATTITUDE, the plan's
+   slots, the fresh neighbours' published positions (law A) or ``xi`` (law B) summed, the
+   parent's published ``xi_dot`` (law B), and for the leader every other vehicle's published
+   state weighted by its centroid weight and the reference sample: one
+   :class:`~coordinator.law.kernel.AgentIn` row.
+2. The kernel (:func:`coordinator.law.kernel.run`): law A or B, the leader's centroid input,
+   the outer loop to roll and pitch targets at the vehicle's heading, eq. (3)'s ``thrust_norm``
+   (1 = hover, which the autopilot profile scales to the autopilot's thrust field) and the
+   quaternion. It is called once for every batch of agents a wake-up steps
+   (:meth:`Agent.step_many`; :meth:`Agent.step` is a batch of one).
+3. Scatter (:meth:`Agent.finish`): the attitude target to the vehicle, then
+   ``VehicleStateMsg`` (with xi, xi_dot) every cycle and ``SetpointMsg`` (q, thrust, law terms:
+   for the dashboard and logs) every ``setpoint_every``-th cycle (10 Hz in a supervisor).
 
-The cycle computes on plain floats (one agent's 2-vectors: numpy's per-call overhead is larger
-than the maths), the formulas of ``coordinator.law`` term for term; the plan's weights and slots
-come from :func:`coordinator.runtime.batch.derived` (once per plan version and process). In a
-supervisor, one :class:`~coordinator.runtime.batch.AgentGroup` runs every hosted agent's cycle
-as soon as its telemetry is in (its timer as the fallback), through :meth:`Agent.step_many`: a
-batch of at least ``VECTOR_MIN`` followers runs on arrays (:mod:`coordinator.runtime.many`),
-the same maths; :meth:`Agent.run` runs one agent alone on its own timer.
+The plan's weights and slots come from :meth:`coordinator.runtime.plan.Plan.derived` (once per
+plan version and process). In a supervisor, one :class:`~coordinator.runtime.batch.AgentGroup`
+runs every hosted agent's cycle as soon as its telemetry is in (its timer as the fallback),
+through :meth:`Agent.step_many`; :meth:`Agent.run` runs one agent alone on its own timer.
 
 Loop latency is measured from the receive time of the newest telemetry the cycle used to the
 moment its setpoint was handed to the socket (seconds, monotonic clock).
@@ -51,12 +50,11 @@ from typing import Any
 
 from coordinator.bus.codec import SetpointMsg, StateFlags, VehicleStateMsg, trusted
 from coordinator.bus.keys import vehicle_id as canonical_id
-from coordinator.law.outer import OuterGains
+from coordinator.law import kernel
+from coordinator.law.kernel import AgentIn, AgentOut, LawSettings
 from coordinator.law.reference import RefSample
-from coordinator.runtime.batch import derived
 from coordinator.runtime.clock import Clock, Ticker
-from coordinator.runtime.many import VECTOR_MIN, step_followers
-from coordinator.runtime.plan import LawSettings, Plan
+from coordinator.runtime.plan import Plan
 from coordinator.runtime.store import LatestStore
 
 __all__ = ["Agent", "AgentStats", "LawSettings", "VehicleIO", "io_from_autopilot"]
@@ -156,55 +154,6 @@ def io_from_autopilot(autopilot: object) -> VehicleIO:
     )
 
 
-def _sat(s: float, bound: float) -> float:
-    """``clip(s, -bound, bound)`` on floats (the law's ``_sat``; bounds are validated gains)."""
-    return min(max(s, -bound), bound)
-
-
-def _attitude_target(
-    ax: float,
-    ay: float,
-    yaw_rad: float,
-    alt_up_m: float,
-    vz_up_mps: float,
-    alt_d_m: float,
-    roll_meas_rad: float,
-    pitch_meas_rad: float,
-    gains: OuterGains,
-    g_mps2: float,
-    yaw_d_rad: float,
-) -> tuple[tuple[float, float, float, float], float]:
-    """:func:`coordinator.law.outer.attitude_target` for one vehicle on floats: ``(q_wxyz,
-    thrust_norm)``.
-
-    ``a_fwd = cos(psi) a_x + sin(psi) a_y``, ``a_right = -sin(psi) a_x + cos(psi) a_y``;
-    ``pitch_d = sat(-atan(a_fwd/g))``, ``roll_d = sat(atan(a_right cos(pitch_d)/g))`` (tilt_max);
-    ``thrust = clip((1 + u_z/g) / (cos(roll) cos(pitch)), 0, thrust_max)`` with
-    ``u_z = -sat(k_z_vel vz, m_z_vel) - sat(k_z_pos (up - up_d), m_z_pos)``; q from ZYX Euler.
-    """
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    a_fwd = c * ax + s * ay
-    a_right = -s * ax + c * ay
-    tilt = gains.tilt_max_rad
-    pitch = _sat(-math.atan(a_fwd / g_mps2), tilt)
-    roll = _sat(math.atan(a_right * math.cos(pitch) / g_mps2), tilt)
-    u_z = -_sat(gains.k_z_vel * vz_up_mps, gains.m_z_vel) - _sat(
-        gains.k_z_pos * (alt_up_m - alt_d_m), gains.m_z_pos
-    )
-    cos_tilt = math.cos(roll_meas_rad) * math.cos(pitch_meas_rad)
-    thrust = min(max((1.0 + u_z / g_mps2) / cos_tilt, 0.0), gains.thrust_max_norm)
-    hr, hp, hy = 0.5 * roll, 0.5 * pitch, 0.5 * yaw_d_rad
-    cr, sr, cp, sp = math.cos(hr), math.sin(hr), math.cos(hp), math.sin(hp)
-    cy, sy = math.cos(hy), math.sin(hy)
-    q = (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
-    return q, thrust
-
-
 class Agent:
     """The formation agent of vehicle ``index`` (0-based), flying what ``plan`` says."""
 
@@ -251,9 +200,9 @@ class Agent:
 
     def _derive(self) -> None:
         """What the agent takes from the plan, recomputed once per plan change (the weights and
-        slots once per process: :func:`coordinator.runtime.batch.derived`)."""
+        slots once per process: :meth:`coordinator.runtime.plan.Plan.derived`)."""
         g = self.plan.graph
-        d = derived(self.plan)
+        d = self.plan.derived()
         self._plan_d = d
         self.graph = g
         self.is_leader = self.index == g.leader
@@ -263,6 +212,7 @@ class Agent:
         self._w = [float(w) for w in d.weights]
         self._nbr_ids = [(j, self.ids[j]) for j in self.neighbours]
         self._others = [(k, v) for k, v in enumerate(self.ids) if k != self.index]
+        self._w_others = [self._w[k] for k, _ in self._others]
         flags = StateFlags.OFFBOARD | StateFlags.POS_VALID | StateFlags.ATT_VALID
         if self.is_leader:
             flags |= StateFlags.LEADER
@@ -287,186 +237,139 @@ class Agent:
             return None
         return entry.value
 
-    def step(self, now_s: float, defer: list[tuple[Any, ...]] | None = None) -> bool:
-        """One control cycle at clock time ``now_s``: True when it ran (an attitude target went
-        to the vehicle), False when there was no usable state to run on. With ``defer`` the
-        state and setpoint messages are not published here but queued on it for
-        :meth:`publish_deferred` (a batch sends every attitude target first).
-
-        Scalar arithmetic on one agent's 2-vectors (plain floats: numpy on 2-element arrays costs
-        more than the maths); the formulas are :func:`coordinator.law.laws.law_a_agent`,
-        :func:`~coordinator.law.laws.leader_pull_a`, :func:`~coordinator.law.laws.law_b_agent`,
-        :func:`~coordinator.law.laws.leader_input_b` and
-        :func:`coordinator.law.outer.attitude_target`, term for term (the tests hold the agent
-        to the vectorised laws to 1e-9).
+    def gather(self, now_s: float) -> tuple[AgentIn, Any] | None:
+        """The kernel's inputs for a cycle at ``now_s`` and the vehicle state they came from;
+        None (counted in ``skipped_no_state``) without a finite position, velocity and attitude.
         """
         if self._version != self.plan.version:
             self._derive()
         s = self.io.state()
-        if not (s.has_position and s.has_attitude):  # type: ignore[attr-defined]
+        if not (s.has_position and s.has_attitude):
             self.stats.skipped_no_state += 1
-            return False
-        pn, pe, pd = map(float, s.pos_ned_m)  # type: ignore[attr-defined]
-        vn, ve, vd = map(float, s.vel_ned_mps)  # type: ignore[attr-defined]
-        roll_m, pitch_m, yaw_m = map(float, s.euler_rad)  # type: ignore[attr-defined]
-        t_pos, t_att = float(s.t_position_s), float(s.t_attitude_s)  # type: ignore[attr-defined]
+            return None
+        pn, pe, pd = map(float, s.pos_ned_m)
+        vn, ve, vd = map(float, s.vel_ned_mps)
+        roll, pitch, yaw = map(float, s.euler_rad)
         isf = math.isfinite
         if not (isf(pn) and isf(pe) and isf(pd) and isf(vn) and isf(ve) and isf(vd)):
             self.stats.skipped_no_state += 1
-            return False
-        # paper axes: x north, y east, z up
-        x, y, z_up, vx, vy, vz_up = pn, pe, -pd, vn, ve, -vd
+            return None
         if self.yaw_hold_rad is None:
-            self.yaw_hold_rad = yaw_m
+            self.yaw_hold_rad = yaw
         slots = self._plan_d.slots_list(now_s)
-        sx, sy = slots[self.index]
+        law_a = self.plan.settings.kind == "A"
         get = self.states.get
-        fresh: list[tuple[int, VehicleStateMsg]] = []
+        n = 0
+        qx = qy = sx = sy = 0.0
         for j, vid in self._nbr_ids:
             entry = get(vid)
             if entry is not None and now_s - entry.received_s <= STALE_S:
-                fresh.append((j, entry.value))
-        if len(fresh) < len(self._nbr_ids):
+                m = entry.value
+                n += 1
+                if law_a:
+                    p, sj = m.pos_ned_m, slots[j]
+                    qx += p[0]
+                    qy += p[1]
+                    sx += sj[0]
+                    sy += sj[1]
+                else:
+                    qx += m.xi[0]
+                    qy += m.xi[1]
+        if n < len(self._nbr_ids):
             self.stats.stale_neighbour += 1
-        st = self.plan.settings
-        ref = self.plan.ref_sample(now_s) if self.is_leader else None
+        lead, w_own, rest = 0.0, 1.0, (0.0, 0.0)
+        ref = None
+        up = (0.0, 0.0)
+        if self.is_leader:
+            ref = self.plan.ref_sample(now_s)
+            if ref is not None:
+                rest_or_none = self._centroid_rest(now_s, "pos_ned_m" if law_a else "xi")
+                if rest_or_none is not None:
+                    lead, w_own, rest = 1.0, self._w[self.index], rest_or_none
+        elif not law_a:
+            parent_msg = self._fresh(self.parent, now_s)
+            if parent_msg is not None:
+                up = parent_msg.xi_dot
         self.last_ref = ref
-        g = st.g_mps2
-        kappa = st.b.kappa
-        lux = luy = 0.0
-        if st.kind == "A":
-            a, inner = st.a, st.inner
-            # e_i = sum_j ((x_i - s_i) - (x_j - s_j)) [- u_1 for the leader]
-            dx, dy = x - sx, y - sy
-            ex = ey = 0.0
-            for j, m in fresh:
-                p, sj = m.pos_ned_m, slots[j]
-                ex += dx - (p[0] - sj[0])
-                ey += dy - (p[1] - sj[1])
-            if self.is_leader and ref is not None:
-                cm = self._centroid(x, y, now_s, "pos_ned_m")
-                if cm is not None:  # u_1 = k_cm sat(x_cm^d - x_cm, m_cm) / w_leader
-                    rx, ry = (float(c) for c in ref.pos_m)
-                    w_l = self._w[self.index]
-                    lux = a.k_cm * _sat(rx - cm[0], a.m_cm) / w_l
-                    luy = a.k_cm * _sat(ry - cm[1], a.m_cm) / w_l
-                    ex, ey = ex - lux, ey - luy
-            # p = sat(k_vel v, m_vel) + sat(k_pos e, m_pos); acc = -g tan(sat(p / k3, tilt_max))
-            # (sat inlined as min(max(.)): this runs 50 times a second per vehicle)
-            mv, mp, tilt = a.m_vel, a.m_pos, inner.tilt_max_rad
-            px = min(max(a.k_vel * vx, -mv), mv) + min(max(a.k_pos * ex, -mp), mp)
-            py = min(max(a.k_vel * vy, -mv), mv) + min(max(a.k_pos * ey, -mp), mp)
-            ax = -g * math.tan(min(max(px / inner.k_angle, -tilt), tilt))
-            ay = -g * math.tan(min(max(py / inner.k_angle, -tilt), tilt))
-            xi = (vx + kappa * (x - sx), vy + kappa * (y - sy))
-            xi_dot = (0.0, 0.0)
-            cons = (ex, ey)
+        if ref is None:
+            rp = rv = ra = (0.0, 0.0)
         else:
-            b = st.b
-            xix, xiy = vx + kappa * (x - sx), vy + kappa * (y - sy)
-            nx = ny = 0.0
-            for _, m in fresh:
-                nx += xix - m.xi[0]
-                ny += xiy - m.xi[1]
-            if self.is_leader:
-                if ref is not None:
-                    xi_cm = self._centroid(xix, xiy, now_s, "xi")
-                    if xi_cm is not None:  # u~_l = -k_cm sat(xi_cm - xi_d, m_cm) + xi_d'
-                        rp, rv, ra = ref.pos_m, ref.vel_mps, ref.acc_mps2
-                        for k in range(2):
-                            xi_d = float(rv[k]) + kappa * float(rp[k])
-                            xi_d_dot = float(ra[k]) + kappa * float(rv[k])
-                            u = -b.k_cm * _sat(xi_cm[k] - xi_d, b.m_cm) + xi_d_dot
-                            if k == 0:
-                                lux = u
-                            else:
-                                luy = u
-                utx, uty = lux, luy
-            else:
-                parent_msg = self._fresh(self.parent, now_s)
-                utx, uty = (0.0, 0.0) if parent_msg is None else parent_msg.xi_dot[:2]
-            # ubar = -gamma sum_j (xi_i - xi_j) + u~; acc = clip_norm(ubar - kappa v, g tan tilt)
-            bx = -b.gamma * nx + utx - kappa * vx
-            by = -b.gamma * ny + uty - kappa * vy
-            lim = g * math.tan(st.inner.tilt_max_rad)
-            scale = min(1.0, lim / max(math.sqrt(bx * bx + by * by), 1e-300))
-            ax, ay = bx * scale, by * scale
-            xi = (xix, xiy)
-            xi_dot = (ax + kappa * vx, ay + kappa * vy)
-            cons = (0.0, 0.0)  # the neighbours' xi carry no positions (law_b_agent: NaN)
-        q, thrust = _attitude_target(
-            ax, ay, yaw_m, z_up, vz_up, st.altitude_m, roll_m, pitch_m, st.outer, g,
-            self.yaw_hold_rad,
+            rp, rv, ra = ref.pos_m, ref.vel_mps, ref.acc_mps2
+        own = slots[self.index]
+        row = AgentIn(
+            pn, pe, pd, vn, ve, vd, roll, pitch, yaw, self.yaw_hold_rad, own[0], own[1],
+            n, qx, qy, sx, sy, lead, w_own, rest[0], rest[1],
+            float(rp[0]), float(rp[1]), float(rv[0]), float(rv[1]), float(ra[0]), float(ra[1]),
+            up[0], up[1],
         )  # fmt: skip
-        self._finish(
-            (pn, pe, pd), (vn, ve, vd), (roll_m, pitch_m, yaw_m), getattr(s, "armed", False),
-            t_pos, t_att, xi, xi_dot, q, thrust, cons, (ax, ay), (lux, luy), defer,
-        )  # fmt: skip
+        return row, s
+
+    def step(self, now_s: float, defer: list[tuple[Any, ...]] | None = None) -> bool:
+        """One control cycle at clock time ``now_s`` (gather, the kernel on a batch of one,
+        scatter): True when it ran (an attitude target went to the vehicle), False when there
+        was no usable state to run on. With ``defer`` the state and setpoint messages are not
+        published here but queued on it for :meth:`_publish` (a batch sends every attitude
+        target first)."""
+        got = self.gather(now_s)
+        if got is None:
+            return False
+        row, s = got
+        self.finish(s, row, kernel.run(self.plan.settings, [row])[0], defer)
         return True
 
     @staticmethod
     def step_many(agents: Sequence[Agent], now_s: float) -> list[bool | BaseException]:
         """One cycle of each of ``agents`` at ``now_s`` (what the agent group calls for a flush):
-        per agent True (ran), False (no state) or the exception its cycle raised. With at least
-        ``VECTOR_MIN`` followers of one plan over one store, those run on arrays
-        (:func:`coordinator.runtime.many.step_followers`); the rest (the leader, small batches)
-        run :meth:`step` one by one. Every attitude target goes out before any state or
-        setpoint is published (the loop latency of the last agent of a burst is then its share of
-        the sends, not of the Zenoh puts too); publishing errors are that agent's result."""
+        per agent True (ran), False (no state) or the exception its cycle raised. The agents of
+        one plan are gathered, run through the kernel in one call, and scattered. Every
+        attitude target goes out before any state or setpoint is published (the loop latency of
+        the last agent of a burst is then its share of the sends, not of the Zenoh puts too);
+        publishing errors are that agent's result."""
         out: list[bool | BaseException] = [False] * len(agents)
         defer: list[tuple[Any, ...]] = []
-        batch: list[int] = []
-        if len(agents) >= VECTOR_MIN:
-            first = agents[0]
-            for r, ag in enumerate(agents):
-                if ag._version != ag.plan.version:
-                    ag._derive()
-                if not ag.is_leader and ag.plan is first.plan and ag.states is first.states:
-                    batch.append(r)
-            if len(batch) < VECTOR_MIN:
-                batch = []
-        results = step_followers([agents[r] for r in batch], now_s, defer)
-        for r, res in zip(batch, results, strict=True):
-            out[r] = res
-        in_batch = set(batch)
+        groups: dict[int, tuple[Plan, list[int], list[AgentIn], list[Any]]] = {}  # per plan
         for r, ag in enumerate(agents):
-            if r in in_batch:
-                continue
             try:
-                out[r] = ag.step(now_s, defer)
+                got = ag.gather(now_s)
             except Exception as exc:  # this agent's cycle failed; the others go on
                 out[r] = exc
-        row = {id(ag): r for r, ag in enumerate(agents)}
+                continue
+            if got is None:
+                continue
+            grp = groups.get(id(ag.plan))
+            if grp is None:
+                grp = groups[id(ag.plan)] = (ag.plan, [], [], [])
+            grp[1].append(r)
+            grp[2].append(got[0])
+            grp[3].append(got[1])
+        for plan, rows_at, rows, states in groups.values():
+            results = kernel.run(plan.settings, rows)
+            for r, s, row, res in zip(rows_at, states, rows, results, strict=True):
+                try:
+                    agents[r].finish(s, row, res, defer)
+                    out[r] = True
+                except Exception as exc:  # this agent's link failed; the others go on
+                    out[r] = exc
+        row_of = {id(ag): r for r, ag in enumerate(agents)}
         for ag, state, setpoint in defer:
             try:
                 ag._publish(state, setpoint)
             except Exception as exc:
-                out[row[id(ag)]] = exc
+                out[row_of[id(ag)]] = exc
         return out
 
-    def _finish(
-        self,
-        pos_ned_m: tuple[float, float, float],
-        vel_ned_mps: tuple[float, float, float],
-        euler_rad: tuple[float, float, float],
-        armed: bool,
-        t_pos_s: float,
-        t_att_s: float,
-        xi: tuple[float, float],
-        xi_dot: tuple[float, float],
-        q_wxyz: tuple[float, float, float, float],
-        thrust_norm: float,
-        consensus_err_m: tuple[float, float],
-        acc_cmd_mps2: tuple[float, float],
-        leader_u_mps2: tuple[float, float],
-        defer: list[tuple[Any, ...]] | None = None,
+    def finish(
+        self, s: Any, r: AgentIn, o: AgentOut, defer: list[tuple[Any, ...]] | None = None
     ) -> None:
-        """The end of a cycle, whoever computed it (:meth:`step`, or
-        :func:`coordinator.runtime.many.step_followers` for a batch): the attitude target to the
-        vehicle, the loop figures, then (now, or queued on ``defer``) the state (every cycle) and
-        the setpoint (every ``setpoint_every``-th) out. Python floats only."""
+        """The end of a cycle: the kernel's attitude target to the vehicle, the loop figures,
+        then (now, or queued on ``defer``) the state (every cycle) and the setpoint (every
+        ``setpoint_every``-th) out. ``s`` is the vehicle state the cycle gathered into ``r``."""
+        xi, xi_dot = (o.xi_x, o.xi_y), (o.xi_dot_x, o.xi_dot_y)
+        q_wxyz = (o.q_w, o.q_x, o.q_y, o.q_z)
+        thrust_norm = o.thrust
         self.last_xi, self.last_xi_dot = xi, xi_dot
         self.io.send(q_wxyz, thrust_norm)
+        t_pos_s, t_att_s = float(s.t_position_s), float(s.t_attitude_s)
         t_rx = t_pos_s if t_pos_s > t_att_s else t_att_s
         self.last_t_pos_att_s = (t_pos_s, t_att_s)
         sent_s = self.clock.now_s()
@@ -475,14 +378,14 @@ class Agent:
         stats.cycles += 1
         self.seq += 1
         # OFFBOARD: the formation law flies this vehicle (the coordinator waits for it)
-        flags = self._flags_armed if armed else self._flags
+        flags = self._flags_armed if getattr(s, "armed", False) else self._flags
         # stamped with the sample time of its data (the newest telemetry's receive time, as the
         # bus codec's time base says), so a receiver's now - stamp_s includes this loop's latency
         state = trusted(
             VehicleStateMsg,
             (
-                self.vehicle_id, self.seq, t_rx, pos_ned_m, vel_ned_mps, euler_rad, xi, xi_dot,
-                flags,
+                self.vehicle_id, self.seq, t_rx, (r.pn, r.pe, r.pd), (r.vn, r.ve, r.vd),
+                (r.roll, r.pitch, r.yaw), xi, xi_dot, flags,
             ),
         )  # fmt: skip
         setpoint = None
@@ -490,8 +393,8 @@ class Agent:
             setpoint = trusted(
                 SetpointMsg,
                 (
-                    self.vehicle_id, self.seq, sent_s, q_wxyz, thrust_norm, consensus_err_m,
-                    acc_cmd_mps2, leader_u_mps2,
+                    self.vehicle_id, self.seq, sent_s, q_wxyz, thrust_norm, (o.e_x, o.e_y),
+                    (o.acc_x, o.acc_y), (o.u_x, o.u_y),
                 ),
             )  # fmt: skip
         if defer is None:
@@ -505,23 +408,21 @@ class Agent:
         if setpoint is not None:
             self.publish_setpoint(setpoint)
 
-    def _centroid(
-        self, own_x: float, own_y: float, now_s: float, name: str
-    ) -> tuple[float, float] | None:
-        """``sum_i w_i q_i`` of the own quantity and every other vehicle's published ``name``
-        (its first two components; the leader's documented exception); None while any vehicle's
-        state is missing or stale."""
-        w = self._w
-        cx, cy = w[self.index] * own_x, w[self.index] * own_y
+    def _centroid_rest(self, now_s: float, name: str) -> tuple[float, float] | None:
+        """``sum_{k != i} w_k q_k`` over every other vehicle's published ``name`` (its first two
+        components; the leader's documented exception); None while any vehicle's state is
+        missing or stale."""
         get = self.states.get
-        for k, vid in self._others:
+        xs: list[float] = []
+        ys: list[float] = []
+        for _, vid in self._others:
             entry = get(vid)
             if entry is None or now_s - entry.received_s > STALE_S:
                 return None
             v = getattr(entry.value, name)
-            cx += w[k] * v[0]
-            cy += w[k] * v[1]
-        return cx, cy
+            xs.append(v[0])
+            ys.append(v[1])
+        return kernel.weighted_sum(self._w_others, xs), kernel.weighted_sum(self._w_others, ys)
 
     async def run(self, until: Callable[[], bool] | None = None) -> None:
         """Run cycles at ``rate_hz`` until ``until()`` is true (or the task is cancelled)."""

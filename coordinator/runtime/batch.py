@@ -1,13 +1,4 @@
-"""What every agent of a process shares: the plan's derived numbers, and one ticker for all.
-
-Derived plan numbers
---------------------
-``Graph.centroid_weights()`` (reachability from every agent: about N^3 list operations, 25 ms at
-N = 100) cannot run once per agent per cycle. :func:`derived` computes the weights, the parent
-tree and the centred slots of both formations once per ``plan.version`` (and once per process,
-not per agent); :meth:`Plan.weights` and :meth:`Plan.slots_m` read it, and
-:meth:`PlanDerived.slots_m` evaluates the transition of :mod:`coordinator.runtime.plan`,
-``s(t) = s_old + clip((t - t0) / T, 0, 1) (s_new - s_old)``.
+"""One ticker for every agent of a process (:class:`AgentGroup`).
 
 One task for every hosted agent
 -------------------------------
@@ -54,18 +45,13 @@ from __future__ import annotations
 import asyncio
 import heapq
 import math
-import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
-
-import numpy as np
+from typing import Any
 
 from coordinator.link.transport import call_after_drain
 from coordinator.runtime.clock import Clock
-
-if TYPE_CHECKING:
-    from coordinator.runtime.plan import Plan
+from coordinator.runtime.plan import PlanDerived, derived
 
 __all__ = [
     "BIN_S",
@@ -94,71 +80,6 @@ EARLY_S = 0.012
 PHASE_DEADBAND_S = 0.0005
 #: agents due within this (s) of a wake-up are stepped in it (one wake-up per phase cluster)
 BIN_S = 0.0005
-
-
-@dataclass(frozen=True)
-class PlanDerived:
-    """Numbers of one plan version: centroid weights ``(N,)``, parent tree, slots (read-only).
-
-    ``new_m``/``old_m`` are the two formations' slots ``(N, 2)`` centred on the weighted centroid
-    (``old_m`` None without a transition running).
-    """
-
-    version: int
-    weights: np.ndarray
-    parent: tuple[int, ...]
-    new_m: np.ndarray
-    old_m: np.ndarray | None
-    transition_t0_s: float
-    transition_s: float
-
-    def slots_m(self, now_s: float) -> np.ndarray:
-        """The slots (N, 2) at ``now_s`` along the transition (read-only arrays)."""
-        if self.old_m is None:
-            return self.new_m
-        a = min(1.0, max(0.0, (now_s - self.transition_t0_s) / self.transition_s))
-        if a >= 1.0:
-            return self.new_m
-        return self.old_m + a * (self.new_m - self.old_m)
-
-    def slots_list(self, now_s: float) -> list[list[float]]:
-        """The slots as Python floats (the scalar agent step reads two of them)."""
-        if self.old_m is None:
-            return self._new_list
-        return self.slots_m(now_s).tolist()
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "_new_list", self.new_m.tolist())
-
-
-_CACHE: dict[int, tuple[weakref.ref[Plan], PlanDerived]] = {}
-
-
-def derived(plan: Plan) -> PlanDerived:
-    """The :class:`PlanDerived` of ``plan`` at its current version (computed once per version)."""
-    hit = _CACHE.get(id(plan))
-    if hit is not None and hit[0]() is plan and hit[1].version == plan.version:
-        return hit[1]
-    w = np.array(plan.graph.centroid_weights(), dtype=float)
-    new = np.array(plan.formation.centred(w).slots_m, dtype=float)
-    old = None
-    if plan.previous_formation is not None and plan.transition_s > 0.0:
-        old = np.array(plan.previous_formation.centred(w).slots_m, dtype=float)
-    for arr in (w, new, old):  # shared by every agent: read-only
-        if arr is not None:
-            arr.setflags(write=False)
-    d = PlanDerived(
-        plan.version,
-        w,
-        tuple(plan.graph.parent_tree()),
-        new,
-        old,
-        plan.transition_t0_s,
-        plan.transition_s,
-    )
-    key = id(plan)
-    _CACHE[key] = (weakref.ref(plan, lambda _r, k=key: _CACHE.pop(k, None)), d)
-    return d
 
 
 @dataclass

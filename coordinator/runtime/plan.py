@@ -11,34 +11,61 @@ straight line between its old and new position, ``s(t) = s_old + clip((t - t0) /
 
 Reference: ``reference(t - ref_t0_s)`` in the leader's clock; None means "no reference": the
 leader then applies no centroid pull and the formation holds where its centroid is.
+
+Derived numbers: ``Graph.centroid_weights()`` (reachability from every agent: about N^3 list
+operations) cannot run once per agent per cycle. :meth:`Plan.derived` computes the weights, the
+parent tree and the centred slots of both formations once per :attr:`Plan.version` and keeps
+them on the plan (:class:`PlanDerived`); every agent of the process reads the same object.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from coordinator.law import laws
 from coordinator.law.formation import Formation
 from coordinator.law.graph import Graph
-from coordinator.law.outer import OuterGains
+from coordinator.law.kernel import LawSettings
 from coordinator.law.reference import RefSample
-from coordinator.runtime.batch import derived
+
+__all__ = ["LawSettings", "Plan", "PlanDerived", "derived"]
 
 
 @dataclass(frozen=True)
-class LawSettings:
-    """Which law flies and its numbers (the same for every agent of a swarm)."""
+class PlanDerived:
+    """Numbers of one plan version: centroid weights ``(N,)``, parent tree, slots (read-only).
 
-    kind: str  # "A" or "B"
-    a: laws.LawAGains
-    b: laws.LawBGains
-    inner: laws.InnerLoop
-    outer: OuterGains
-    altitude_m: float
-    g_mps2: float = 9.81
+    ``new_m``/``old_m`` are the two formations' slots ``(N, 2)`` centred on the weighted centroid
+    (``old_m`` None without a transition running).
+    """
+
+    version: int
+    weights: np.ndarray
+    parent: tuple[int, ...]
+    new_m: np.ndarray
+    old_m: np.ndarray | None
+    transition_t0_s: float
+    transition_s: float
+
+    def slots_m(self, now_s: float) -> np.ndarray:
+        """The slots (N, 2) at ``now_s`` along the transition (read-only arrays)."""
+        if self.old_m is None:
+            return self.new_m
+        a = min(1.0, max(0.0, (now_s - self.transition_t0_s) / self.transition_s))
+        if a >= 1.0:
+            return self.new_m
+        return self.old_m + a * (self.new_m - self.old_m)
+
+    def slots_list(self, now_s: float) -> list[list[float]]:
+        """The slots as Python floats (an agent's gather reads a few of them)."""
+        if self.old_m is None:
+            return self._new_list  # type: ignore[attr-defined,no-any-return]
+        return self.slots_m(now_s).tolist()  # type: ignore[no-any-return]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_new_list", self.new_m.tolist())
 
 
 @dataclass
@@ -54,6 +81,32 @@ class Plan:
     previous_formation: Formation | None = None
     transition_t0_s: float = 0.0
     transition_s: float = 0.0
+    _derived: PlanDerived | None = field(default=None, init=False, repr=False, compare=False)
+
+    def derived(self) -> PlanDerived:
+        """The :class:`PlanDerived` of the current version (computed once per version)."""
+        d = self._derived
+        if d is not None and d.version == self.version:
+            return d
+        w = np.array(self.graph.centroid_weights(), dtype=float)
+        new = np.array(self.formation.centred(w).slots_m, dtype=float)
+        old = None
+        if self.previous_formation is not None and self.transition_s > 0.0:
+            old = np.array(self.previous_formation.centred(w).slots_m, dtype=float)
+        for arr in (w, new, old):  # shared by every agent: read-only
+            if arr is not None:
+                arr.setflags(write=False)
+        d = PlanDerived(
+            self.version,
+            w,
+            tuple(self.graph.parent_tree()),
+            new,
+            old,
+            self.transition_t0_s,
+            self.transition_s,
+        )
+        self._derived = d
+        return d
 
     def bump(self) -> None:
         self.version += 1
@@ -91,14 +144,19 @@ class Plan:
 
     def weights(self) -> np.ndarray:
         """The graph's centroid weights (read-only), computed once per plan version."""
-        return derived(self).weights
+        return self.derived().weights
 
     def slots_m(self, now_s: float) -> np.ndarray:
         """The slots (N, 2) at ``now_s`` (read-only), centred on the graph's weighted centroid,
         along the transition in the module docstring."""
-        return derived(self).slots_m(now_s)
+        return self.derived().slots_m(now_s)
 
     def ref_sample(self, now_s: float) -> RefSample | None:
         if self.reference is None or self.ref_t0_s is None:
             return None
         return self.reference(now_s - self.ref_t0_s)
+
+
+def derived(plan: Plan) -> PlanDerived:
+    """``plan.derived()``."""
+    return plan.derived()

@@ -18,14 +18,13 @@ from coordinator.law.laws import (
     LawBGains,
     check_law_a_stability,
     check_law_b_stability,
-    law_a_agent,
     law_a_command,
     law_a_p,
-    law_b_agent,
     leader_input_b,
-    leader_pull_a,
 )
+from coordinator.law.ops import FLOATS
 from coordinator.law.reference import RefSample
+from coordinator.law.terms import leader_pull_a
 
 G0 = 9.81
 REF0 = RefSample(np.zeros(2), np.zeros(2), np.zeros(2))
@@ -68,7 +67,8 @@ def test_law_a_centroid_pull_is_k_cm_sat_over_leader_weight() -> None:
     expected = 3 * law.gains.k_cm * np.clip(ref.pos_m, -law.gains.m_cm, law.gains.m_cm)
     np.testing.assert_allclose(e[0], -expected)
     np.testing.assert_allclose(e[1:], 0.0, atol=1e-12)
-    np.testing.assert_allclose(leader_pull_a([0, 0], ref.pos_m, law.gains, 1 / 3), expected)
+    pull = leader_pull_a(FLOATS, 0.3, -5.0, 0.0, 0.0, law.gains, 1 / 3)
+    np.testing.assert_allclose(pull, expected)
 
 
 def test_law_a_acc_is_minus_g_tan_p_over_k3_on_both_axes() -> None:
@@ -156,44 +156,6 @@ def test_law_b_consensus_makes_every_xi_dot_equal_the_leader_input() -> None:
         np.testing.assert_allclose(out.xi_dot, np.tile(u_tilde, (5, 1)), atol=1e-12)
 
 
-def test_vectorised_and_per_agent_laws_agree() -> None:
-    rng = np.random.default_rng(11)
-    g = G.random_connected(6, rng, p_extra=0.3)
-    form = F.polygon(6, 2.0)
-    x, v = rng.normal(0, 0.3, (6, 2)), rng.normal(0, 0.1, (6, 2))
-    ref = RefSample(np.array([0.1, 0.2]), np.array([0.05, 0.0]), np.array([0.0, 0.01]))
-    lb = LawB(g, form)
-    out = lb(x, v, ref)
-    xi = lb.xi(x, v)
-    xi_dot_pub: dict[int, np.ndarray] = {}
-    for i in lb.order:  # as distributed agents would, parents first
-        kw = (
-            {"leader_input_mps2": leader_input_b(lb.weights @ xi, ref, lb.gains)}
-            if i == g.leader
-            else {"parent_xi_dot_mps2": xi_dot_pub[lb.parent[i]]}
-        )
-        agent = law_b_agent(x[i], v[i], lb.slots_m[i], xi[list(g.neighbours[i])], lb.gains, **kw)
-        xi_dot_pub[i] = agent.xi_dot
-        np.testing.assert_allclose(agent.acc_cmd_mps2, out.acc_cmd_mps2[i], atol=1e-12)
-        np.testing.assert_allclose(agent.xi_dot, out.xi_dot[i], atol=1e-12)
-    la = LawA(g, form)
-    out_a = la(x, v, ref)
-    pull = leader_pull_a(la.weights @ x, ref.pos_m, la.gains, la.weights[g.leader])
-    for i in range(6):
-        nb = list(g.neighbours[i])
-        agent = law_a_agent(
-            x[i],
-            v[i],
-            la.slots_m[i],
-            x[nb],
-            la.slots_m[nb],
-            la.gains,
-            la.inner,
-            leader_pull_m=pull if i == g.leader else None,
-        )
-        np.testing.assert_allclose(agent.acc_cmd_mps2, out_a.acc_cmd_mps2[i], atol=1e-12)
-
-
 def test_law_b_command_within_tilt_bound_and_batch_broadcasts() -> None:
     law = LawB(G.directed_cycle(3), F.paper_triangle(1.0))
     x = np.random.default_rng(0).normal(0, 50.0, (4, 3, 2))  # batch of 4, far away
@@ -213,7 +175,7 @@ def test_acc_cmd_is_the_call_s_command_bit_for_bit_and_bounds_stay_checked() -> 
     x, v = rng.normal(0, 2.0, (5, 3, 2)), rng.normal(0, 1.0, (5, 3, 2))  # some saturate
     for law in (LawA(g, form), LawB(g, form)):
         assert np.array_equal(law.acc_cmd(x, v, ref), law(x, v, ref).acc_cmd_mps2)
-    # the scalar fast path keeps sat()'s refusal of a non-positive bound
+    # the kernel's saturation keeps sat()'s refusal of a non-positive bound
     with pytest.raises(ValueError, match="must be positive"):
         law_a_p(np.ones(2), np.ones(2), LawAGains(m_pos=0.0))
     with pytest.raises(ValueError, match="must be positive"):

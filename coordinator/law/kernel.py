@@ -1,0 +1,202 @@
+r"""The control kernel: one control cycle of k agents, from their gathered inputs to their
+attitude targets, law A or law B with the leader's centroid input, the outer loop and the
+quaternion.
+
+The runtime's agents (:mod:`coordinator.runtime.agent`) gather what a cycle reads into one
+:class:`AgentIn` row per agent (their own MAVLink state, sums over their neighbours' published
+states, the leader's centroid sums and reference) and call :func:`run` once for every batch a
+wake-up steps (k = 1 included); it returns one :class:`AgentOut` per row, which each agent
+scatters (attitude target to its vehicle, its state and law terms to the bus). The whole-swarm
+laws (:class:`coordinator.law.laws.LawA`/``LawB``, the offline runner's) and the outer loop's
+array functions (:mod:`coordinator.law.outer`) evaluate the same terms.
+
+One cycle (:func:`cycle`), per agent i, in the paper's axes (x north, y east, z up: NED with down
+flipped, :mod:`coordinator.law.frames`), ``d = x_i - s_i`` (``s`` the plan's slots), ``n`` the
+neighbours whose published state is fresh and ``sum_j`` over them:
+
+* law A: ``e = n d - sum_j (x_j - s_j)``; the leader subtracts
+  ``u_1 = k_cm sat(x_cm^d - x_cm, m_cm) / w_l`` with ``x_cm = w_l x_l + sum_{k != l} w_k x_k``
+  over every vehicle's published position; ``p = sat(k_vel v, m_vel) + sat(k_pos e, m_pos)``,
+  ``acc = -g tan(sat(p / k3, tilt_max))``; ``xi = v + kappa d`` is published, ``xi' = 0``;
+* law B: ``xi = v + kappa d``, ``acc = clip_norm(-gamma (n xi - sum_j xi_j) + u~ - kappa v,
+  g tan(tilt_max))``, ``xi' = acc + kappa v``; ``u~`` is the parent's published ``xi'`` (0 when
+  stale), or for the leader ``u~_l = -k_cm sat(xi_cm - xi_cm^d, m_cm) + xi_cm^d'`` with
+  ``xi_cm = w_l xi_l + sum_{k != l} w_k xi_k``;
+* the outer loop (:mod:`coordinator.law.outer`): roll and pitch targets for ``acc`` at the
+  measured heading, eq. (3)'s normalised thrust on the measured altitude and tilt, and the ZYX
+  quaternion of (roll_d, pitch_d, held heading).
+
+A leader's row without a reference, or with some vehicle's state missing or stale, has
+``lead = 0``: no centroid input (law A: no pull; law B: ``u~_l = 0``). The terms are those of
+:mod:`coordinator.law.terms` (derivations: :mod:`coordinator.law.laws`).
+
+:func:`run` evaluates a batch below :data:`VECTOR_MIN` rows row by row on Python floats (numpy's
+fixed cost per call exceeds one agent's arithmetic) and a larger one once on ``(k,)`` columns;
+both evaluate :func:`cycle`, the same expressions (:mod:`coordinator.law.ops`).
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from coordinator.law import laws
+from coordinator.law.frames import quat_wxyz
+from coordinator.law.ops import ARRAYS, FLOATS, Ops
+from coordinator.law.outer import OuterGains, thrust_of, tilt_xy
+from coordinator.law.terms import (
+    consensus,
+    law_a_acc,
+    law_a_p,
+    law_a_q,
+    law_b,
+    leader_input_b,
+    leader_pull_a,
+)
+
+__all__ = ["VECTOR_MIN", "AgentIn", "AgentOut", "LawSettings", "cycle", "run", "weighted_sum"]
+
+#: the smallest batch evaluated on arrays (fewer rows: one float evaluation each)
+VECTOR_MIN = 32
+
+
+@dataclass(frozen=True)
+class LawSettings:
+    """Which law flies and its numbers (the same for every agent of a swarm)."""
+
+    kind: str  # "A" or "B"
+    a: laws.LawAGains
+    b: laws.LawBGains
+    inner: laws.InnerLoop
+    outer: OuterGains
+    altitude_m: float
+    g_mps2: float = 9.81
+
+
+class AgentIn(NamedTuple):
+    """One agent's inputs to a cycle (floats; the columns of a batch: ``(k,)`` arrays).
+
+    Own state (MAVLink NED, rad): ``pn, pe, pd``, ``vn, ve, vd``, ``roll, pitch, yaw``; the held
+    heading ``yaw_hold``; the own slot ``sx, sy`` (paper axes). Neighbours: ``n_nb`` fresh ones,
+    ``nb_x, nb_y`` the sums of their published horizontal positions (law A; NED north, east) or
+    ``xi`` (law B), ``nb_sx, nb_sy`` the sums of their slots (law A). Leader: ``lead`` 1 when
+    the centroid input applies (else 0), ``w_own`` the own centroid weight (1 when not
+    ``lead``), ``rest_x, rest_y`` the sums ``sum_{k != i} w_k q_k`` over every other vehicle's
+    published position (A) or ``xi`` (B), and the reference sample ``ref_*`` (pos m, vel m/s,
+    acc m/s^2). Law B follower: ``up_x, up_y`` its parent's published ``xi'`` (0 when stale).
+    """
+
+    pn: Any
+    pe: Any
+    pd: Any
+    vn: Any
+    ve: Any
+    vd: Any
+    roll: Any
+    pitch: Any
+    yaw: Any
+    yaw_hold: Any
+    sx: Any
+    sy: Any
+    n_nb: Any
+    nb_x: Any
+    nb_y: Any
+    nb_sx: Any
+    nb_sy: Any
+    lead: Any
+    w_own: Any
+    rest_x: Any
+    rest_y: Any
+    ref_px: Any
+    ref_py: Any
+    ref_vx: Any
+    ref_vy: Any
+    ref_ax: Any
+    ref_ay: Any
+    up_x: Any
+    up_y: Any
+
+
+class AgentOut(NamedTuple):
+    """One agent's cycle result (paper axes): ``acc_*`` the horizontal acceleration command
+    (m/s^2), ``xi_*``, ``xi_dot_*`` to publish, ``e_*`` law A's consensus error (m; 0 for law
+    B), ``u_*`` the leader's centroid input (law A: ``u_1`` in m; law B: ``u~_l`` in m/s^2; 0
+    for the others), ``q_w .. q_z`` the attitude target (FRD -> NED) and ``thrust`` (1 = hover).
+    """
+
+    acc_x: Any
+    acc_y: Any
+    xi_x: Any
+    xi_y: Any
+    xi_dot_x: Any
+    xi_dot_y: Any
+    e_x: Any
+    e_y: Any
+    u_x: Any
+    u_y: Any
+    q_w: Any
+    q_x: Any
+    q_y: Any
+    q_z: Any
+    thrust: Any
+
+
+def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
+    """One cycle of the agents of ``r`` (module docstring), on floats or arrays (by ``o``)."""
+    g, kappa = st.g_mps2, st.b.kappa
+    x, y, vx, vy = r.pn, r.pe, r.vn, r.ve
+    dx, dy = x - r.sx, y - r.sy
+    xix, xiy = vx + kappa * dx, vy + kappa * dy
+    lead = r.lead
+    if st.kind == "A":
+        ex = consensus(r.n_nb, dx, r.nb_x - r.nb_sx)
+        ey = consensus(r.n_nb, dy, r.nb_y - r.nb_sy)
+        w = r.w_own
+        ux, uy = leader_pull_a(
+            o, r.ref_px, r.ref_py, w * x + r.rest_x, w * y + r.rest_y, st.a, w
+        )
+        ux, uy = lead * ux, lead * uy
+        ex, ey = ex - ux, ey - uy
+        px, py = law_a_p(o, ex, ey, vx, vy, st.a)
+        ax, ay = law_a_acc(o, *law_a_q(o, px, py, st.inner), g)
+        xdx = xdy = 0.0
+    else:
+        nx, ny = consensus(r.n_nb, xix, r.nb_x), consensus(r.n_nb, xiy, r.nb_y)
+        w = r.w_own
+        ux, uy = leader_input_b(
+            o,
+            w * xix + r.rest_x,
+            w * xiy + r.rest_y,
+            (r.ref_px, r.ref_py),
+            (r.ref_vx, r.ref_vy),
+            (r.ref_ax, r.ref_ay),
+            st.b,
+        )
+        ux, uy = lead * ux, lead * uy
+        lim = g * math.tan(st.inner.tilt_max_rad)
+        ax, ay, xdx, xdy = law_b(o, nx, ny, ux + r.up_x, uy + r.up_y, vx, vy, st.b, lim)
+        ex = ey = 0.0
+    roll_d, pitch_d = tilt_xy(o, ax, ay, r.yaw, st.outer.tilt_max_rad, g)
+    thrust = thrust_of(o, -r.pd, -r.vd, st.altitude_m, r.roll, r.pitch, st.outer, g)
+    qw, qx, qy, qz = quat_wxyz(o, roll_d, pitch_d, r.yaw_hold)
+    return AgentOut(ax, ay, xix, xiy, xdx, xdy, ex, ey, ux, uy, qw, qx, qy, qz, thrust)
+
+
+def run(st: LawSettings, rows: Sequence[AgentIn]) -> list[AgentOut]:
+    """One cycle of every agent of ``rows`` (floats), its :class:`AgentOut` (floats) each."""
+    if len(rows) < VECTOR_MIN:
+        return [cycle(FLOATS, st, r) for r in rows]
+    cols = np.array(rows, dtype=float).T
+    out = cycle(ARRAYS, st, AgentIn._make(cols))
+    flat = np.array(np.broadcast_arrays(*out)).T.tolist()
+    return [AgentOut._make(f) for f in flat]
+
+
+def weighted_sum(weights: Sequence[float], values: Sequence[float]) -> float:
+    """``sum_k w_k q_k`` on Python floats (the leader's centroid sums ``rest_*``)."""
+    return sum(map(operator.mul, weights, values), 0.0)
