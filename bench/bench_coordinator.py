@@ -69,8 +69,8 @@ sizes below it are bisected.
 
 Baselines measured in the same run: pymavlink decode (ATTITUDE + LOCAL_POSITION_NED) + encode
 (SET_ATTITUDE_TARGET) per vehicle-cycle, the link's fast codec for the same, the law step
-(``law_a_agent`` + ``attitude_target``) and the bus encode of the two messages an agent
-publishes per cycle.
+(``coordinator.law.kernel.run`` on one law A follower's row, outer loop included) and the bus
+encode of the two messages an agent publishes per cycle.
 """
 
 from __future__ import annotations
@@ -229,7 +229,7 @@ class Baseline:
 
     mav_pymavlink_us: float  # decode ATTITUDE + LOCAL_POSITION_NED, encode SET_ATTITUDE_TARGET
     mav_fast_us: float  # the same through the link's Codec (fixed-layout fast path)
-    law_us: float  # law_a_agent (2 neighbours) + attitude_target
+    law_us: float  # the kernel's cycle for one law A follower (2 neighbours), outer loop included
     bus_us: float  # encode VehicleStateMsg + SetpointMsg
     agent_us: float  # Agent.step (law A, follower, 2 neighbours), publishes encoded, no sockets
     leader_us: float  # the same for the leader of a 100-vehicle cycle (centroid of 99 states)
@@ -242,8 +242,8 @@ class Baseline:
 
 def measure_baseline() -> Baseline:
     from coordinator.bus.codec import SetpointMsg, VehicleStateMsg, encode
-    from coordinator.law import laws
-    from coordinator.law.outer import OuterGains, attitude_target
+    from coordinator.law import kernel, laws
+    from coordinator.law.outer import OuterGains
     from coordinator.link.codec import Codec
 
     peer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -265,13 +265,18 @@ def measure_baseline() -> Baseline:
         fast.feed_datagram(lpn)
         fast.encode_set_attitude_target(1, 1, 1, 7, qt, (0.0, 0.0, 0.0), 0.5)
 
-    a, inner, outer = laws.LawAGains(), laws.InnerLoop(), OuterGains()
-    x, v, slot = np.array([0.3, -0.2]), np.array([0.1, 0.0]), np.array([0.0, 0.0])
-    nb, nbs = np.array([[2.0, 0.1], [-1.9, 0.0]]), np.array([[2.0, 0.0], [-2.0, 0.0]])
+    st_a = kernel.LawSettings(
+        "A", laws.LawAGains(), laws.LawBGains(), laws.InnerLoop(), OuterGains(), 1.0
+    )
+    # a follower with 2 neighbours: its own state, the neighbours' position and slot sums
+    row = kernel.AgentIn(
+        0.3, -0.2, -1.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.1, 0.1, 0.0, 0.0,
+        2, 0.1, 0.1, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+    )  # fmt: skip
+    rows = [row]
 
     def law() -> None:
-        out = laws.law_a_agent(x, v, slot, nb, nbs, a, inner, 9.81)
-        attitude_target(out.acc_cmd_mps2, 0.1, 1.0, 0.0, 1.0, 0.0, 0.0, outer, 9.81, yaw_d_rad=0.1)
+        kernel.run(st_a, rows)
 
     st = VehicleStateMsg(
         "1", 1, 1.0, (1.0, 2.0, -1.0), (0.1, 0.2, 0.0), (0.0, 0.0, 0.1), (0.1, 0.2), (0.0, 0.0), 0
@@ -867,7 +872,7 @@ def print_baseline(b: Baseline) -> None:
         f"  MAVLink decode ATTITUDE + LOCAL_POSITION_NED + encode SET_ATTITUDE_TARGET: "
         f"pymavlink {b.mav_pymavlink_us:6.1f} us, link fast codec {b.mav_fast_us:6.1f} us"
     )
-    print(f"  law step (law_a_agent, 2 neighbours, + attitude_target): {b.law_us:6.1f} us")
+    print(f"  law step (kernel.run, 1 follower, 2 neighbours, outer loop): {b.law_us:6.1f} us")
     print(f"  bus encode VehicleStateMsg + SetpointMsg:               {b.bus_us:6.1f} us")
     print(
         f"  Agent.step (follower, 2 neighbours, encodes its 2 messages): {b.agent_us:6.1f} us "

@@ -157,9 +157,7 @@ def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
         ex = consensus(r.n_nb, dx, r.nb_x - r.nb_sx)
         ey = consensus(r.n_nb, dy, r.nb_y - r.nb_sy)
         w = r.w_own
-        ux, uy = leader_pull_a(
-            o, r.ref_px, r.ref_py, w * x + r.rest_x, w * y + r.rest_y, st.a, w
-        )
+        ux, uy = leader_pull_a(o, r.ref_px, r.ref_py, w * x + r.rest_x, w * y + r.rest_y, st.a, w)
         ux, uy = lead * ux, lead * uy
         ex, ey = ex - ux, ey - uy
         px, py = law_a_p(o, ex, ey, vx, vy, st.a)

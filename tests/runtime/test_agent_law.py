@@ -280,3 +280,31 @@ def test_agent_commands_through_the_bus_codec(kind: str, name: str) -> None:
             assert err < TOL
         else:
             assert err < 1e-6
+
+
+@pytest.mark.parametrize("directed", [False, True], ids=["undirected", "directed"])
+@pytest.mark.parametrize("kind", ["A", "B"])
+def test_a_batch_of_forty_agents_equals_the_vectorised_law(kind: str, directed: bool) -> None:
+    """Forty agents stepped together (:meth:`Agent.step_many`: one kernel call on arrays) on
+    static states and a fixed reference: after N + 2 cycles (law B's followers read their
+    parent's ``xi_dot`` of the previous cycle, which settles down the tree one level a cycle)
+    their attitude targets equal the vectorised law's to 1e-9, the leader's included."""
+    rng = np.random.default_rng(21 if directed else 22)
+    graph = G.directed_cycle(40) if directed else G.cycle(40)
+    formation = F.grid(40, 2.0)
+    ref0 = RefSample(np.array([0.7, -0.4]), np.zeros(2), np.zeros(2))
+    swarm = _build(graph, formation, kind, lambda t: ref0, rng, 2.0, "object")
+    for _ in range(graph.n + 2):
+        swarm.clock.advance(0.02)
+        assert Agent.step_many(swarm.agents, swarm.clock.now_s()) == [True] * graph.n
+    out, roll, pitch, thrust = _expected(swarm, _law(graph, formation, kind), ref0)
+    got = np.array(
+        [
+            [*quat_wxyz_to_euler(np.array(swarm.sent[k][-1][0]))[:2], swarm.sent[k][-1][1]]
+            for k in range(graph.n)
+        ]
+    )
+    np.testing.assert_allclose(got, np.column_stack([roll, pitch, thrust]), rtol=0, atol=TOL)
+    lead = swarm.setpoints[graph.leader][-1]
+    assert np.abs(lead.leader_u_mps2).max() > 1e-3  # the leader's centroid input is in it
+    assert _saturated(swarm, out, kind)

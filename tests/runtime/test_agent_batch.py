@@ -1,12 +1,14 @@
-"""A batch of followers stepped on arrays (coordinator.runtime.many) equals the scalar step.
+"""A batch of agents through the kernel on arrays equals the agents stepped one at a time.
 
 Forty vehicles on a random connected graph (directed and undirected), law A and law B, random
 own states (some saturating the law's bounds), every vehicle's published state in one store with
-a fifth of them stale (older than STALE_S), a formation transition running: the attitude target
-(quaternion, thrust) each follower sends and the state and setpoint it publishes must be the ones
-:meth:`Agent.step` gives for the same inputs, to 1e-12. The sinks record without writing into the
-store, so both paths read the same neighbours. Batches below VECTOR_MIN, and the leader, take the
-scalar path; an agent whose link raises gets its exception back while the others still run.
+a fifth of them stale (older than STALE_S), a formation transition running: :meth:`Agent.step_many`
+over all forty (at least ``kernel.VECTOR_MIN`` rows: the kernel evaluates them once on ``(k,)``
+arrays, :data:`coordinator.law.ops.ARRAYS`) must send the attitude target (quaternion, thrust)
+and publish the state and setpoint that :meth:`Agent.step` (a batch of one: Python floats,
+``ops.FLOATS``) gives for the same inputs, to 1e-12, the leader included. The sinks record
+without writing into the store, so both read the same neighbours. An agent whose link raises
+gets its exception back while the others still run.
 """
 
 from __future__ import annotations
@@ -19,13 +21,13 @@ import pytest
 from coordinator.bus.codec import SetpointMsg, VehicleStateMsg
 from coordinator.law import formation as F
 from coordinator.law import graph as G
+from coordinator.law.kernel import VECTOR_MIN
 from coordinator.law.laws import InnerLoop, LawAGains, LawBGains
 from coordinator.law.outer import OuterGains
 from coordinator.law.reference import Constant
 from coordinator.link.translate import VehicleState
 from coordinator.runtime.agent import STALE_S, Agent, LawSettings, VehicleIO
 from coordinator.runtime.clock import ManualClock
-from coordinator.runtime.many import VECTOR_MIN, step_followers
 from coordinator.runtime.plan import Plan
 from coordinator.runtime.store import LatestStore
 
@@ -101,7 +103,7 @@ def _flat(m: VehicleStateMsg | SetpointMsg) -> np.ndarray:
 
 @pytest.mark.parametrize("directed", [False, True], ids=["undirected", "directed"])
 @pytest.mark.parametrize("kind", ["A", "B"])
-def test_batch_equals_the_scalar_step(kind: str, directed: bool) -> None:
+def test_a_batch_on_arrays_equals_one_agent_at_a_time(kind: str, directed: bool) -> None:
     plan, ids, store, own = _world(kind, directed, seed=3 if directed else 4)
     scalar: dict = {}
     vector: dict = {}
@@ -131,7 +133,7 @@ def test_batch_equals_the_scalar_step(kind: str, directed: bool) -> None:
     assert a_v[leader].is_leader
 
 
-def test_small_batches_and_the_leader_take_the_scalar_path_and_errors_stay_per_agent() -> None:
+def test_small_batches_run_on_floats_and_errors_stay_per_agent() -> None:
     plan, ids, store, own = _world("A", False, seed=5)
     rec: dict = {"fail_7": True}
     agents = _agents(plan, ids, store, own, rec)
@@ -139,10 +141,10 @@ def test_small_batches_and_the_leader_take_the_scalar_path_and_errors_stay_per_a
     assert isinstance(res[7], OSError)
     assert all(r is True for k, r in enumerate(res) if k != 7)
     assert len(rec[7]["sent"]) == 0 and all(len(rec[k]["sent"]) == 1 for k in range(N) if k != 7)
-    # fewer than VECTOR_MIN followers: step_many steps them one by one (same results)
+    # fewer than VECTOR_MIN agents: the kernel runs them row by row (same results)
     few = agents[8 : 8 + VECTOR_MIN - 1]
     assert Agent.step_many(few, 10.5) == [True] * len(few)
-    # the array path itself refuses nothing: no state -> False, like Agent.step
+    # no state -> False, and the others of the batch still run
     own[3] = VehicleState(system_id=4)
-    assert step_followers([agents[3]], 10.5) == [False]
+    assert Agent.step_many(agents, 10.5)[3:5] == [False, True]
     assert agents[3].stats.skipped_no_state == 1
