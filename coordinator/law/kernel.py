@@ -59,7 +59,16 @@ from coordinator.law.terms import (
     leader_pull_a,
 )
 
-__all__ = ["VECTOR_MIN", "AgentIn", "AgentOut", "LawSettings", "cycle", "run", "weighted_sum"]
+__all__ = [
+    "VECTOR_MIN",
+    "AgentIn",
+    "AgentOut",
+    "LawSettings",
+    "cycle",
+    "run",
+    "weighted_sum",
+    "weighted_sums",
+]
 
 #: the smallest batch evaluated on arrays (fewer rows: one float evaluation each)
 VECTOR_MIN = 32
@@ -147,41 +156,51 @@ class AgentOut(NamedTuple):
 
 
 def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
-    """One cycle of the agents of ``r`` (module docstring), on floats or arrays (by ``o``)."""
+    """One cycle of the agents of ``r`` (module docstring), on floats or arrays (by ``o``).
+
+    On floats a row without ``lead`` skips the leader's terms (they are 0 there); on arrays every
+    row evaluates them and ``lead`` zeroes them.
+    """
+    (
+        pn, pe, pd, vn, ve, vd, roll, pitch, yaw, yaw_hold, sx, sy, n_nb, nb_x, nb_y, nb_sx,
+        nb_sy, lead, w, rest_x, rest_y, ref_px, ref_py, ref_vx, ref_vy, ref_ax, ref_ay, up_x,
+        up_y,
+    ) = r  # fmt: skip
     g, kappa = st.g_mps2, st.b.kappa
-    x, y, vx, vy = r.pn, r.pe, r.vn, r.ve
-    dx, dy = x - r.sx, y - r.sy
-    xix, xiy = vx + kappa * dx, vy + kappa * dy
-    lead = r.lead
+    dx, dy = pn - sx, pe - sy
+    xix, xiy = vn + kappa * dx, ve + kappa * dy
+    leads = o is ARRAYS or lead
+    ux = uy = 0.0
     if st.kind == "A":
-        ex = consensus(r.n_nb, dx, r.nb_x - r.nb_sx)
-        ey = consensus(r.n_nb, dy, r.nb_y - r.nb_sy)
-        w = r.w_own
-        ux, uy = leader_pull_a(o, r.ref_px, r.ref_py, w * x + r.rest_x, w * y + r.rest_y, st.a, w)
-        ux, uy = lead * ux, lead * uy
-        ex, ey = ex - ux, ey - uy
-        px, py = law_a_p(o, ex, ey, vx, vy, st.a)
-        ax, ay = law_a_acc(o, *law_a_q(o, px, py, st.inner), g)
+        ex = consensus(n_nb, dx, nb_x - nb_sx)
+        ey = consensus(n_nb, dy, nb_y - nb_sy)
+        if leads:
+            ux, uy = leader_pull_a(o, ref_px, ref_py, w * pn + rest_x, w * pe + rest_y, st.a, w)
+            ux, uy = lead * ux, lead * uy
+            ex, ey = ex - ux, ey - uy
+        px, py = law_a_p(o, ex, ey, vn, ve, st.a)
+        qx, qy = law_a_q(o, px, py, st.inner)
+        ax, ay = law_a_acc(o, qx, qy, g)
         xdx = xdy = 0.0
     else:
-        nx, ny = consensus(r.n_nb, xix, r.nb_x), consensus(r.n_nb, xiy, r.nb_y)
-        w = r.w_own
-        ux, uy = leader_input_b(
-            o,
-            w * xix + r.rest_x,
-            w * xiy + r.rest_y,
-            (r.ref_px, r.ref_py),
-            (r.ref_vx, r.ref_vy),
-            (r.ref_ax, r.ref_ay),
-            st.b,
-        )
-        ux, uy = lead * ux, lead * uy
+        nx, ny = consensus(n_nb, xix, nb_x), consensus(n_nb, xiy, nb_y)
+        if leads:
+            ux, uy = leader_input_b(
+                o,
+                w * xix + rest_x,
+                w * xiy + rest_y,
+                (ref_px, ref_py),
+                (ref_vx, ref_vy),
+                (ref_ax, ref_ay),
+                st.b,
+            )
+            ux, uy = lead * ux, lead * uy
         lim = g * math.tan(st.inner.tilt_max_rad)
-        ax, ay, xdx, xdy = law_b(o, nx, ny, ux + r.up_x, uy + r.up_y, vx, vy, st.b, lim)
+        ax, ay, xdx, xdy = law_b(o, nx, ny, ux + up_x, uy + up_y, vn, ve, st.b, lim)
         ex = ey = 0.0
-    roll_d, pitch_d = tilt_xy(o, ax, ay, r.yaw, st.outer.tilt_max_rad, g)
-    thrust = thrust_of(o, -r.pd, -r.vd, st.altitude_m, r.roll, r.pitch, st.outer, g)
-    qw, qx, qy, qz = quat_wxyz(o, roll_d, pitch_d, r.yaw_hold)
+    roll_d, pitch_d = tilt_xy(o, ax, ay, yaw, st.outer.tilt_max_rad, g)
+    thrust = thrust_of(o, -pd, -vd, st.altitude_m, roll, pitch, st.outer, g)
+    qw, qx, qy, qz = quat_wxyz(o, roll_d, pitch_d, yaw_hold)
     return AgentOut(ax, ay, xix, xiy, xdx, xdy, ex, ey, ux, uy, qw, qx, qy, qz, thrust)
 
 
@@ -196,5 +215,17 @@ def run(st: LawSettings, rows: Sequence[AgentIn]) -> list[AgentOut]:
 
 
 def weighted_sum(weights: Sequence[float], values: Sequence[float]) -> float:
-    """``sum_k w_k q_k`` on Python floats (the leader's centroid sums ``rest_*``)."""
+    """``sum_k w_k q_k`` on Python floats."""
     return sum(map(operator.mul, weights, values), 0.0)
+
+
+def weighted_sums(
+    weights: Sequence[float], vectors: Sequence[Sequence[float]]
+) -> tuple[float, float]:
+    """``(sum_k w_k q_k[0], sum_k w_k q_k[1])`` on Python floats (the leader's centroid sums
+    ``rest_x, rest_y`` over the others' published vectors)."""
+    mul, x, y = operator.mul, operator.itemgetter(0), operator.itemgetter(1)
+    return (
+        sum(map(mul, weights, map(x, vectors)), 0.0),
+        sum(map(mul, weights, map(y, vectors)), 0.0),
+    )

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from coordinator.law.saturation import sat_array, sat_float
+from coordinator.law.saturation import clamp_array, clamp_float, sat_array, sat_float
 
 __all__ = ["ARRAYS", "FLOATS", "Ops", "ops_of"]
 
@@ -28,8 +28,8 @@ _F = Callable[..., Any]
 @dataclass(frozen=True)
 class Ops:
     """``tan``, ``atan``, ``cos``, ``sin``, ``sqrt``; ``sat(s, bound)`` the linear saturation
-    (:mod:`coordinator.law.saturation`) for a validated scalar bound; ``lo``/``hi`` the
-    elementwise minimum/maximum of two values."""
+    (:mod:`coordinator.law.saturation`) for a validated scalar bound, ``clamp(s, lo, hi)`` its
+    asymmetric form; ``lo``/``hi`` the elementwise minimum/maximum of two values."""
 
     tan: _F
     atan: _F
@@ -37,12 +37,15 @@ class Ops:
     sin: _F
     sqrt: _F
     sat: _F
+    clamp: _F
     lo: _F
     hi: _F
 
 
-FLOATS = Ops(math.tan, math.atan, math.cos, math.sin, math.sqrt, sat_float, min, max)
-ARRAYS = Ops(np.tan, np.arctan, np.cos, np.sin, np.sqrt, sat_array, np.minimum, np.maximum)
+FLOATS = Ops(math.tan, math.atan, math.cos, math.sin, math.sqrt, sat_float, clamp_float, min, max)
+ARRAYS = Ops(
+    np.tan, np.arctan, np.cos, np.sin, np.sqrt, sat_array, clamp_array, np.minimum, np.maximum
+)
 
 
 def ops_of(value: object) -> Ops:

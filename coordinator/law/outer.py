@@ -111,7 +111,7 @@ def thrust_of(
         gains.k_z_pos * (alt_up_m - alt_d_m), gains.m_z_pos
     )
     tilt = o.cos(roll_meas_rad) * o.cos(pitch_meas_rad)
-    return o.lo(o.hi((1.0 + u_z / g_mps2) / tilt, 0.0), gains.thrust_max_norm)
+    return o.clamp((1.0 + u_z / g_mps2) / tilt, 0.0, gains.thrust_max_norm)
 
 
 def tilt_targets(

@@ -47,8 +47,19 @@ def sat_array(s: ArrayLike, bound: float) -> FloatArray:
 
 
 def sat_float(s: float, bound: float) -> float:
-    """:func:`sat_array` on one Python float (the control kernel's per-agent form)."""
-    return min(max(s, -bound), bound)
+    """:func:`sat_array` on one Python float (the control kernel's per-agent form): the same
+    value, NaN passed through, by comparisons (cheaper than ``min(max())`` on floats)."""
+    return -bound if s < -bound else (bound if s > bound else s)
+
+
+def clamp_array(s: ArrayLike, lo: float, hi: float) -> FloatArray:
+    """``clip(s, lo, hi)`` for scalar bounds ``lo <= hi`` (an asymmetric saturation)."""
+    return np.minimum(np.maximum(s, lo), hi)
+
+
+def clamp_float(s: float, lo: float, hi: float) -> float:
+    """:func:`clamp_array` on one Python float (same value, NaN passed through)."""
+    return lo if s < lo else (hi if s > hi else s)
 
 
 def separated(

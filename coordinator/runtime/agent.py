@@ -364,9 +364,9 @@ class Agent:
         """The end of a cycle: the kernel's attitude target to the vehicle, the loop figures,
         then (now, or queued on ``defer``) the state (every cycle) and the setpoint (every
         ``setpoint_every``-th) out. ``s`` is the vehicle state the cycle gathered into ``r``."""
-        xi, xi_dot = (o.xi_x, o.xi_y), (o.xi_dot_x, o.xi_dot_y)
-        q_wxyz = (o.q_w, o.q_x, o.q_y, o.q_z)
-        thrust_norm = o.thrust
+        acc_x, acc_y, xi_x, xi_y, xd_x, xd_y, e_x, e_y, u_x, u_y, qw, qx, qy, qz, thrust_norm = o
+        xi, xi_dot, q_wxyz = (xi_x, xi_y), (xd_x, xd_y), (qw, qx, qy, qz)
+        pn, pe, pd, vn, ve, vd, roll, pitch, yaw = r[:9]
         self.last_xi, self.last_xi_dot = xi, xi_dot
         self.io.send(q_wxyz, thrust_norm)
         t_pos_s, t_att_s = float(s.t_position_s), float(s.t_attitude_s)
@@ -384,8 +384,8 @@ class Agent:
         state = trusted(
             VehicleStateMsg,
             (
-                self.vehicle_id, self.seq, t_rx, (r.pn, r.pe, r.pd), (r.vn, r.ve, r.vd),
-                (r.roll, r.pitch, r.yaw), xi, xi_dot, flags,
+                self.vehicle_id, self.seq, t_rx, (pn, pe, pd), (vn, ve, vd), (roll, pitch, yaw),
+                xi, xi_dot, flags,
             ),
         )  # fmt: skip
         setpoint = None
@@ -393,8 +393,8 @@ class Agent:
             setpoint = trusted(
                 SetpointMsg,
                 (
-                    self.vehicle_id, self.seq, sent_s, q_wxyz, thrust_norm, (o.e_x, o.e_y),
-                    (o.acc_x, o.acc_y), (o.u_x, o.u_y),
+                    self.vehicle_id, self.seq, sent_s, q_wxyz, thrust_norm, (e_x, e_y),
+                    (acc_x, acc_y), (u_x, u_y),
                 ),
             )  # fmt: skip
         if defer is None:
@@ -413,16 +413,13 @@ class Agent:
         components; the leader's documented exception); None while any vehicle's state is
         missing or stale."""
         get = self.states.get
-        xs: list[float] = []
-        ys: list[float] = []
+        vectors = []
         for _, vid in self._others:
             entry = get(vid)
             if entry is None or now_s - entry.received_s > STALE_S:
                 return None
-            v = getattr(entry.value, name)
-            xs.append(v[0])
-            ys.append(v[1])
-        return kernel.weighted_sum(self._w_others, xs), kernel.weighted_sum(self._w_others, ys)
+            vectors.append(getattr(entry.value, name))
+        return kernel.weighted_sums(self._w_others, vectors)
 
     async def run(self, until: Callable[[], bool] | None = None) -> None:
         """Run cycles at ``rate_hz`` until ``until()`` is true (or the task is cancelled)."""
