@@ -88,9 +88,9 @@ def quat_wxyz_to_euler(q_wxyz: ArrayLike) -> FloatArray:
 
 
 def quat_wxyz_to_euler_scalar(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """:func:`quat_wxyz_to_euler` for one quaternion on Python floats (one call costs ~1 us
-    against ~16 us for numpy on a 4-vector: a simulated vehicle converts every incoming
-    attitude target). Same normalisation, same formulas, same pitch clip."""
+    """:func:`quat_wxyz_to_euler` for one quaternion on Python floats (a simulated vehicle
+    converts every incoming attitude target). Same normalisation, same formulas, same pitch
+    clip."""
     n = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))

@@ -105,8 +105,12 @@ feeds nobody), which is the general ``xi' = 1 u~`` once in consensus.
 The command ``u`` is the horizontal acceleration; it is clipped to the tilt bound
 ``|u| <= g tan(tilt_max)`` (norm clip, direction kept). Each agent then publishes the ``xi'`` it
 can realise, ``clip(u) + kappa v`` (equal to ``ubar`` unless clipped), so its children's
-feed-forward matches what it actually does: with the unclipped ``ubar`` the clipped transients of
-a 10-vehicle swarm wound up into a 27 m centroid excursion.
+feed-forward matches what it actually does (with the unclipped ``ubar`` the children would feed
+forward an acceleration their parent does not fly, and clipped transients wind up down the tree).
+
+The terms of both laws, per paper axis on floats or arrays, are :mod:`coordinator.law.terms`;
+one agent's cycle is :mod:`coordinator.law.kernel`; :class:`LawA` and :class:`LawB` below
+evaluate the same terms for a whole swarm.
 """
 
 from __future__ import annotations
@@ -183,10 +187,10 @@ class LawAGains:
     Defaults: k_pos 3.9 and k_vel 13 make the outer pair seen by the position ``(k_vel g/k3,
     k_pos g/k3) = (1.99 /s, 0.60 /s^2)`` with k3 = 64: condition (8) holds with margin 3.3, the
     4th-order loop stays Hurwitz up to Laplacian eigenvalues |lambda| ~ 11, and (m_pos + m_vel)/k3
-    = 0.3125 rad sits just inside the paper's pi/10. k_cm = 1 (the contract's 0.5 left the centroid
-    loop, of rate (k_pos/k_vel) k_cm, at a 6.7 s time constant: the chain then missed "formed
-    within 20 s"; 2 doubles the leader's pull u_1 = N k_cm e_cm and so the formation's deformation
-    while the centroid lags): centroid rate 0.3 /s; m_cm = 1 m bounds u_1 to N k_cm m_cm = 3 m.
+    = 0.3125 rad sits just inside the paper's pi/10. k_cm = 1 puts the centroid loop, of rate
+    (k_pos/k_vel) k_cm, at 0.3 /s (a 3.3 s time constant; 0.5 would double it, 2 would double
+    the leader's pull u_1 = N k_cm e_cm and so the formation's deformation while the centroid
+    lags); m_cm = 1 m bounds u_1 to N k_cm m_cm = 3 m.
     While the reference moves at speed V the formation deforms by about L^+ b N V k_vel/k_pos
     whatever k_cm: law A suits slow references (the paper's "small bias").
     """

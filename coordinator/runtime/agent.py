@@ -87,8 +87,8 @@ class AgentStats:
 
     def take_jitter_s(self) -> float:
         """The jitter since the previous call (s), and start a new window: the standard
-        deviation of the tick lateness ``sqrt(E[l^2] - E[l]^2)``, O(1) per agent (a std over the
-        500-cycle history costs ~15 us per agent per report); NaN below two ticks."""
+        deviation of the tick lateness ``sqrt(E[l^2] - E[l]^2)``, O(1) per agent (not a standard
+        deviation over the 500-cycle history); NaN below two ticks."""
         m, s1, s2 = self.window_ticks, self.window_late_sum_s, self.window_late_sq_s2
         self.window_ticks, self.window_late_sum_s, self.window_late_sq_s2 = 0, 0.0, 0.0
         return math.sqrt(max(s2 / m - (s1 / m) ** 2, 0.0)) if m > 1 else math.nan
