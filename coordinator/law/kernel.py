@@ -172,31 +172,24 @@ def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
     leads = o is ARRAYS or lead
     ux = uy = 0.0
     if st.kind == "A":
+        a, inner = st.a, st.inner
         ex = consensus(n_nb, dx, nb_x - nb_sx)
         ey = consensus(n_nb, dy, nb_y - nb_sy)
         if leads:
-            ux, uy = leader_pull_a(o, ref_px, ref_py, w * pn + rest_x, w * pe + rest_y, st.a, w)
-            ux, uy = lead * ux, lead * uy
+            ux = lead * leader_pull_a(o, ref_px, w * pn + rest_x, a, w)
+            uy = lead * leader_pull_a(o, ref_py, w * pe + rest_y, a, w)
             ex, ey = ex - ux, ey - uy
-        px, py = law_a_p(o, ex, ey, vn, ve, st.a)
-        qx, qy = law_a_q(o, px, py, st.inner)
-        ax, ay = law_a_acc(o, qx, qy, g)
+        ax = law_a_acc(o, law_a_q(o, law_a_p(o, ex, vn, a), inner), g)
+        ay = law_a_acc(o, law_a_q(o, law_a_p(o, ey, ve, a), inner), g)
         xdx = xdy = 0.0
     else:
+        b = st.b
         nx, ny = consensus(n_nb, xix, nb_x), consensus(n_nb, xiy, nb_y)
         if leads:
-            ux, uy = leader_input_b(
-                o,
-                w * xix + rest_x,
-                w * xiy + rest_y,
-                (ref_px, ref_py),
-                (ref_vx, ref_vy),
-                (ref_ax, ref_ay),
-                st.b,
-            )
-            ux, uy = lead * ux, lead * uy
+            ux = lead * leader_input_b(o, w * xix + rest_x, ref_px, ref_vx, ref_ax, b)
+            uy = lead * leader_input_b(o, w * xiy + rest_y, ref_py, ref_vy, ref_ay, b)
         lim = g * math.tan(st.inner.tilt_max_rad)
-        ax, ay, xdx, xdy = law_b(o, nx, ny, ux + up_x, uy + up_y, vn, ve, st.b, lim)
+        ax, ay, xdx, xdy = law_b(o, nx, ny, ux + up_x, uy + up_y, vn, ve, b, lim)
         ex = ey = 0.0
     roll_d, pitch_d = tilt_xy(o, ax, ay, yaw, st.outer.tilt_max_rad, g)
     thrust = thrust_of(o, -pd, -vd, st.altitude_m, roll, pitch, st.outer, g)

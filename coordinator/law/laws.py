@@ -304,8 +304,11 @@ def _arr(a: ArrayLike) -> FloatArray:
     return np.asarray(a, dtype=float)
 
 
-def _pair(x: Any, y: Any) -> FloatArray:
-    return np.stack(np.broadcast_arrays(x, y), axis=-1)
+def _pair(x: FloatArray, y: FloatArray) -> FloatArray:
+    """Two per-axis arrays of one shape -> ``(..., 2)``."""
+    out = np.empty((*np.shape(x), 2))
+    out[..., 0], out[..., 1] = x, y
+    return out
 
 
 def tilt_from_acc(acc_mps2: ArrayLike, g_mps2: float = G_MPS2) -> FloatArray:
@@ -327,7 +330,7 @@ class _Neighbours:
 
     def differences(self, q: FloatArray) -> FloatArray:
         """``sum_{j in N_i} (q_i - q_j)`` for every agent, ``(..., N, 2)``."""
-        return consensus(self.deg, q, np.einsum("ij,...jk->...ik", self.adj, q))
+        return consensus(self.deg, q, self.adj @ q)
 
 
 def _slots(graph: _GraphLike, formation: Any) -> tuple[FloatArray, FloatArray]:
@@ -345,17 +348,15 @@ def _slots(graph: _GraphLike, formation: Any) -> tuple[FloatArray, FloatArray]:
 def law_a_p(consensus_err_m: ArrayLike, vel_mps: ArrayLike, gains: LawAGains) -> FloatArray:
     """Outer half ``p = sat(k_vel v, m_vel) + sat(k_pos e, m_pos)`` (rad/s^2), per paper axis,
     ``(..., 2)``: :func:`coordinator.law.terms.law_a_p`."""
-    e, v = _arr(consensus_err_m), _arr(vel_mps)
-    return _pair(*terms.law_a_p(ARRAYS, e[..., 0], e[..., 1], v[..., 0], v[..., 1], gains))
+    return terms.law_a_p(ARRAYS, _arr(consensus_err_m), _arr(vel_mps), gains)  # type: ignore[no-any-return]
 
 
 def law_a_command(
     p: ArrayLike, inner: InnerLoop, g_mps2: float = G_MPS2
 ) -> tuple[FloatArray, FloatArray]:
     """``p`` -> (acc, tilt): tilt = (p_x/k3, -p_y/k3) clipped to tilt_max, acc = -g tan(p/k3)."""
-    pp = _arr(p)
-    qx, qy = terms.law_a_q(ARRAYS, pp[..., 0], pp[..., 1], inner)
-    return _pair(*terms.law_a_acc(ARRAYS, qx, qy, g_mps2)), _pair(qx, -qy)
+    q = terms.law_a_q(ARRAYS, _arr(p), inner)
+    return terms.law_a_acc(ARRAYS, q, g_mps2), _pair(q[..., 0], -q[..., 1])
 
 
 def law_a_torque_feed(p: ArrayLike, yaw_rad: ArrayLike, inner: InnerLoop) -> FloatArray:
@@ -441,12 +442,9 @@ class LawA:
         x = _arr(pos_m)
         e = self._nb.differences(x - self.slots_m)
         x_cm = np.einsum("i,...ik->...k", self.weights, x)
-        r = _arr(ref.pos_m)
-        ux, uy = terms.leader_pull_a(
-            ARRAYS, r[..., 0], r[..., 1], x_cm[..., 0], x_cm[..., 1], self.gains, self._w_leader
+        e[..., self.leader, :] -= terms.leader_pull_a(
+            ARRAYS, _arr(ref.pos_m), x_cm, self.gains, self._w_leader
         )
-        e[..., self.leader, 0] -= ux
-        e[..., self.leader, 1] -= uy
         return e
 
     def p(self, pos_m: ArrayLike, vel_mps: ArrayLike, ref: _RefLike) -> FloatArray:
@@ -455,7 +453,8 @@ class LawA:
 
     def acc_cmd(self, pos_m: ArrayLike, vel_mps: ArrayLike, ref: _RefLike) -> FloatArray:
         """Only ``acc_cmd_mps2`` of :meth:`__call__` (same numbers; the offline hot path)."""
-        return law_a_command(self.p(pos_m, vel_mps, ref), self.inner, self.g_mps2)[0]
+        q = terms.law_a_q(ARRAYS, self.p(pos_m, vel_mps, ref), self.inner)
+        return terms.law_a_acc(ARRAYS, q, self.g_mps2)  # type: ignore[no-any-return]
 
     def __call__(self, pos_m: ArrayLike, vel_mps: ArrayLike, ref: _RefLike) -> LawOutput:
         e = self.consensus_error(pos_m, ref)
@@ -523,19 +522,8 @@ def tree_order(parent: tuple[int, ...]) -> tuple[int, ...]:
 def leader_input_b(xi_cm: ArrayLike, ref: _RefLike, gains: LawBGains) -> FloatArray:
     """``u~_l = -k_cm sat(xi_cm - xi_cm^d, m_cm) + xi_cm^d'`` (m/s^2), ``(..., 2)``:
     :func:`coordinator.law.terms.leader_input_b`."""
-    c = _arr(xi_cm)
     p, v, a = _arr(ref.pos_m), _arr(ref.vel_mps), _arr(ref.acc_mps2)
-    return _pair(
-        *terms.leader_input_b(
-            ARRAYS,
-            c[..., 0],
-            c[..., 1],
-            (p[..., 0], p[..., 1]),
-            (v[..., 0], v[..., 1]),
-            (a[..., 0], a[..., 1]),
-            gains,
-        )
-    )
+    return terms.leader_input_b(ARRAYS, _arr(xi_cm), p, v, a, gains)  # type: ignore[no-any-return]
 
 
 class LawB:
@@ -578,22 +566,16 @@ class LawB:
         xi_dot = np.empty_like(xi)
         acc = np.empty_like(xi)
         lim = self.acc_max_mps2
+        # per-axis views (..., N): agent i is [..., i]
+        nx, ny, vx, vy = n[..., 0], n[..., 1], v[..., 0], v[..., 1]
+        ax, ay, xdx, xdy = acc[..., 0], acc[..., 1], xi_dot[..., 0], xi_dot[..., 1]
+        u_l = leader_input_b(xi_cm, ref, g)
         for i in self.order:
             p = self.parent[i]
-            u_tilde = leader_input_b(xi_cm, ref, g) if p < 0 else xi_dot[..., p, :]
-            ax, ay, xdx, xdy = terms.law_b(
-                ARRAYS,
-                n[..., i, 0],
-                n[..., i, 1],
-                u_tilde[..., 0],
-                u_tilde[..., 1],
-                v[..., i, 0],
-                v[..., i, 1],
-                g,
-                lim,
+            utx, uty = (u_l[..., 0], u_l[..., 1]) if p < 0 else (xdx[..., p], xdy[..., p])
+            ax[..., i], ay[..., i], xdx[..., i], xdy[..., i] = terms.law_b(
+                ARRAYS, nx[..., i], ny[..., i], utx, uty, vx[..., i], vy[..., i], g, lim
             )
-            acc[..., i, 0], acc[..., i, 1] = ax, ay
-            xi_dot[..., i, 0], xi_dot[..., i, 1] = xdx, xdy
         return xi, acc, xi_dot
 
     def acc_cmd(self, pos_m: ArrayLike, vel_mps: ArrayLike, ref: _RefLike) -> FloatArray:

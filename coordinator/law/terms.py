@@ -1,10 +1,12 @@
 r"""The laws' terms per paper axis, on Python floats or arrays: the one implementation of law A,
 law B and the leader's centroid inputs (derivations: :mod:`coordinator.law.laws`).
 
-Every function takes an :class:`~coordinator.law.ops.Ops` first and one value per paper axis
-(``x`` north, ``y`` east): floats for one agent, arrays of any common shape for many (``(k,)``
-agents of the runtime's kernel, or ``(..., N)`` slices of the whole-swarm laws). Gains are the
-dataclasses of :mod:`coordinator.law.laws` (validated there: the saturation levels are positive).
+Every function takes an :class:`~coordinator.law.ops.Ops` first, then its values: Python floats
+for one agent, or arrays of any common shape for many (``(k,)`` agents of the runtime's kernel,
+``(..., N, 2)`` arrays of the whole-swarm laws). Where the two paper axes (``x`` north, ``y``
+east) are independent the function is elementwise (called per axis on floats, once on both axes
+of an array); :func:`clip_norm` and :func:`law_b` couple them and take one value per axis. Gains
+are the dataclasses of :mod:`coordinator.law.laws` (validated there: the levels are positive).
 
 Notation: ``d = x - s`` (position minus formation slot), ``n`` the number of neighbours whose
 published state is used, ``sum_j`` over them.
@@ -47,49 +49,35 @@ def consensus(n: Any, own: Any, nb_sum: Any) -> Any:
     return n * own - nb_sum
 
 
-def law_a_p(o: Ops, ex: Any, ey: Any, vx: Any, vy: Any, a: LawAGains) -> tuple[Any, Any]:
-    """The outer half ``p = sat(k_vel v, m_vel) + sat(k_pos e, m_pos)`` (rad/s^2) per axis."""
-    sat, kv, mv, kp, mp = o.sat, a.k_vel, a.m_vel, a.k_pos, a.m_pos
-    return sat(kv * vx, mv) + sat(kp * ex, mp), sat(kv * vy, mv) + sat(kp * ey, mp)
+def law_a_p(o: Ops, e: Any, v: Any, a: LawAGains) -> Any:
+    """The outer half ``p = sat(k_vel v, m_vel) + sat(k_pos e, m_pos)`` (rad/s^2), elementwise
+    (one axis, or both axes stacked in an array)."""
+    return o.sat(a.k_vel * v, a.m_vel) + o.sat(a.k_pos * e, a.m_pos)
 
 
-def law_a_q(o: Ops, px: Any, py: Any, inner: InnerLoop) -> tuple[Any, Any]:
-    """``q = sat(p / k3, tilt_max)`` (rad) per axis: the world-frame tilt magnitudes."""
-    k3, tilt = inner.k_angle, inner.tilt_max_rad
-    return o.sat(px / k3, tilt), o.sat(py / k3, tilt)
+def law_a_q(o: Ops, p: Any, inner: InnerLoop) -> Any:
+    """``q = sat(p / k3, tilt_max)`` (rad), elementwise: the world-frame tilt magnitude."""
+    return o.sat(p / inner.k_angle, inner.tilt_max_rad)
 
 
-def law_a_acc(o: Ops, qx: Any, qy: Any, g_mps2: float) -> tuple[Any, Any]:
-    """``acc = -g tan(q)`` (m/s^2) per axis."""
-    return -g_mps2 * o.tan(qx), -g_mps2 * o.tan(qy)
+def law_a_acc(o: Ops, q: Any, g_mps2: float) -> Any:
+    """``acc = -g tan(q)`` (m/s^2), elementwise."""
+    return -g_mps2 * o.tan(q)
 
 
-def leader_pull_a(
-    o: Ops, rx: Any, ry: Any, cx: Any, cy: Any, a: LawAGains, w_leader: Any
-) -> tuple[Any, Any]:
-    """Eq. (26) generalised: ``u_1 = k_cm sat(x_cm^d - x_cm, m_cm) / w_l`` (m) per axis."""
-    return (
-        a.k_cm * o.sat(rx - cx, a.m_cm) / w_leader,
-        a.k_cm * o.sat(ry - cy, a.m_cm) / w_leader,
-    )
+def leader_pull_a(o: Ops, ref: Any, centroid: Any, a: LawAGains, w_leader: Any) -> Any:
+    """Eq. (26) generalised: ``u_1 = k_cm sat(x_cm^d - x_cm, m_cm) / w_l`` (m), elementwise."""
+    return a.k_cm * o.sat(ref - centroid, a.m_cm) / w_leader
 
 
 def leader_input_b(
-    o: Ops,
-    cx: Any,
-    cy: Any,
-    ref_pos_m: tuple[Any, Any],
-    ref_vel_mps: tuple[Any, Any],
-    ref_acc_mps2: tuple[Any, Any],
-    b: LawBGains,
-) -> tuple[Any, Any]:
-    """``u~_l = -k_cm sat(xi_cm - xi_cm^d, m_cm) + xi_cm^d'`` (m/s^2) per axis, with
+    o: Ops, xi_cm: Any, ref_pos_m: Any, ref_vel_mps: Any, ref_acc_mps2: Any, b: LawBGains
+) -> Any:
+    """``u~_l = -k_cm sat(xi_cm - xi_cm^d, m_cm) + xi_cm^d'`` (m/s^2), elementwise, with
     ``xi_cm^d = v^d + kappa x^d`` and ``xi_cm^d' = a^d + kappa v^d``."""
-    kappa, k_cm, m_cm = b.kappa, b.k_cm, b.m_cm
-    (px, py), (vx, vy), (ax, ay) = ref_pos_m, ref_vel_mps, ref_acc_mps2
-    return (
-        -k_cm * o.sat(cx - (vx + kappa * px), m_cm) + (ax + kappa * vx),
-        -k_cm * o.sat(cy - (vy + kappa * py), m_cm) + (ay + kappa * vy),
+    kappa = b.kappa
+    return -b.k_cm * o.sat(xi_cm - (ref_vel_mps + kappa * ref_pos_m), b.m_cm) + (
+        ref_acc_mps2 + kappa * ref_vel_mps
     )
 
 

@@ -67,7 +67,7 @@ def test_law_a_centroid_pull_is_k_cm_sat_over_leader_weight() -> None:
     expected = 3 * law.gains.k_cm * np.clip(ref.pos_m, -law.gains.m_cm, law.gains.m_cm)
     np.testing.assert_allclose(e[0], -expected)
     np.testing.assert_allclose(e[1:], 0.0, atol=1e-12)
-    pull = leader_pull_a(FLOATS, 0.3, -5.0, 0.0, 0.0, law.gains, 1 / 3)
+    pull = [leader_pull_a(FLOATS, r, 0.0, law.gains, 1 / 3) for r in (0.3, -5.0)]
     np.testing.assert_allclose(pull, expected)
 
 
