@@ -18,6 +18,10 @@ Thrust. Eq. (3) in SI with ``z`` up: ``F = (g + u_z) / (cos(roll) cos(pitch))`` 
 ``u_z = -sat(k_z_vel vz_up, m_z_vel) - sat(k_z_pos (up - up_d), m_z_pos)`` on the measured angles;
 normalised by the hover thrust ``g``: ``thrust_norm = (1 + u_z/g) / (cos(roll) cos(pitch))``,
 clipped to ``[0, thrust_max_norm]``. A real autopilot's hover thrust scales it on the wire.
+
+:func:`tilt_xy` and :func:`thrust_of` are the one implementation, on floats or arrays
+(:mod:`coordinator.law.ops`: the control kernel calls them per agent); :func:`tilt_targets`,
+:func:`thrust_norm` and :func:`attitude_target` are their array forms.
 """
 
 from __future__ import annotations
