@@ -18,6 +18,7 @@ import numpy as np
 
 from coordinator import config, offline
 from coordinator.law.laws import LawB
+from coordinator.law.outer import tilt_targets
 from vehiclesim import dynamics
 from vehiclesim.params import InnerLoopGains, VehicleParams
 
@@ -91,7 +92,8 @@ def _loop_baseline(n_vehicles: int = 999, ticks: int = 4) -> float:
             vxy = np.concatenate([r[:, 3:5] for r in scen])
             acc = law(xy, vxy, ref).acc_cmd_mps2
             for i, row in enumerate(scen):
-                target = np.array([[np.arctan(acc[i, 1] / 9.81), -np.arctan(acc[i, 0] / 9.81), 0]])
+                roll, pitch = tilt_targets(acc[i], 0.0, gains.tilt_max_rad)  # the law's outer loop
+                target = np.array([[roll, pitch, 0.0]])
                 for _ in range(5):
                     tau = inner(row, target)
                     stepper.step(row, 9.81, tau, 0.004, params, None, out=row)
