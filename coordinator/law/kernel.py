@@ -16,8 +16,9 @@ neighbours whose published state is fresh and ``sum_j`` over them:
 
 * law A: ``e = n d - sum_j (x_j - s_j)``; the leader subtracts
   ``u_1 = k_cm sat(x_cm^d - x_cm, m_cm) / w_l`` with ``x_cm = w_l x_l + sum_{k != l} w_k x_k``
-  over every vehicle's published position; ``p = sat(k_vel v, m_vel) + sat(k_pos e, m_pos)``,
-  ``acc = -g tan(sat(p / k3, tilt_max))``; ``xi = v + kappa d`` is published, ``xi' = 0``;
+  over every other vehicle's published position (:func:`leader_centroid`);
+  ``p = sat(k_vel v, m_vel) + sat(k_pos e, m_pos)``, ``acc = -g tan(sat(p / k3, tilt_max))``;
+  ``xi = v + kappa d`` is published, ``xi' = 0``;
 * law B: ``xi = v + kappa d``, ``acc = clip_norm(-gamma (n xi - sum_j xi_j) + u~ - kappa v,
   g tan(tilt_max))``, ``xi' = acc + kappa v``; ``u~`` is the parent's published ``xi'`` (0 when
   stale), or for the leader ``u~_l = -k_cm sat(xi_cm - xi_cm^d, m_cm) + xi_cm^d'`` with
@@ -38,7 +39,6 @@ both evaluate :func:`cycle`, the same expressions (:mod:`coordinator.law.ops`).
 from __future__ import annotations
 
 import math
-import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -50,6 +50,7 @@ from coordinator.law.frames import quat_wxyz
 from coordinator.law.ops import ARRAYS, FLOATS, Ops
 from coordinator.law.outer import OuterGains, thrust_of, tilt_xy
 from coordinator.law.terms import (
+    centroid,
     consensus,
     law_a_acc,
     law_a_p,
@@ -57,6 +58,7 @@ from coordinator.law.terms import (
     law_b,
     leader_input_b,
     leader_pull_a,
+    xi,
 )
 
 __all__ = [
@@ -65,9 +67,8 @@ __all__ = [
     "AgentOut",
     "LawSettings",
     "cycle",
+    "leader_centroid",
     "run",
-    "weighted_sum",
-    "weighted_sums",
 ]
 
 #: the smallest batch evaluated on arrays (fewer rows: one float evaluation each)
@@ -94,10 +95,10 @@ class AgentIn(NamedTuple):
     heading ``yaw_hold``; the own slot ``sx, sy`` (paper axes). Neighbours: ``n_nb`` fresh ones,
     ``nb_x, nb_y`` the sums of their published horizontal positions (law A; NED north, east) or
     ``xi`` (law B), ``nb_sx, nb_sy`` the sums of their slots (law A). Leader: ``lead`` 1 when
-    the centroid input applies (else 0), ``w_own`` the own centroid weight (1 when not
-    ``lead``), ``rest_x, rest_y`` the sums ``sum_{k != i} w_k q_k`` over every other vehicle's
-    published position (A) or ``xi`` (B), and the reference sample ``ref_*`` (pos m, vel m/s,
-    acc m/s^2). Law B follower: ``up_x, up_y`` its parent's published ``xi'`` (0 when stale).
+    the centroid input applies (else 0), ``w_lead`` its centroid weight (1 when not ``lead``),
+    ``cx, cy`` the centroid ``x_cm`` (A) or ``xi_cm`` (B) of :func:`leader_centroid` (0 when not
+    ``lead``), and the reference sample ``ref_*`` (pos m, vel m/s, acc m/s^2). Law B follower:
+    ``up_x, up_y`` its parent's published ``xi'`` (0 when stale).
     """
 
     pn: Any
@@ -118,9 +119,9 @@ class AgentIn(NamedTuple):
     nb_sx: Any
     nb_sy: Any
     lead: Any
-    w_own: Any
-    rest_x: Any
-    rest_y: Any
+    w_lead: Any
+    cx: Any
+    cy: Any
     ref_px: Any
     ref_py: Any
     ref_vx: Any
@@ -163,12 +164,11 @@ def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
     """
     (
         pn, pe, pd, vn, ve, vd, roll, pitch, yaw, yaw_hold, sx, sy, n_nb, nb_x, nb_y, nb_sx,
-        nb_sy, lead, w, rest_x, rest_y, ref_px, ref_py, ref_vx, ref_vy, ref_ax, ref_ay, up_x,
-        up_y,
+        nb_sy, lead, w, cx, cy, ref_px, ref_py, ref_vx, ref_vy, ref_ax, ref_ay, up_x, up_y,
     ) = r  # fmt: skip
     g, kappa = st.g_mps2, st.b.kappa
     dx, dy = pn - sx, pe - sy
-    xix, xiy = vn + kappa * dx, ve + kappa * dy
+    xix, xiy = xi(vn, pn, sx, kappa), xi(ve, pe, sy, kappa)
     leads = o is ARRAYS or lead
     ux = uy = 0.0
     if st.kind == "A":
@@ -176,8 +176,8 @@ def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
         ex = consensus(n_nb, dx, nb_x - nb_sx)
         ey = consensus(n_nb, dy, nb_y - nb_sy)
         if leads:
-            ux = lead * leader_pull_a(o, ref_px, w * pn + rest_x, a, w)
-            uy = lead * leader_pull_a(o, ref_py, w * pe + rest_y, a, w)
+            ux = lead * leader_pull_a(o, ref_px, cx, a, w)
+            uy = lead * leader_pull_a(o, ref_py, cy, a, w)
             ex, ey = ex - ux, ey - uy
         ax = law_a_acc(o, law_a_q(o, law_a_p(o, ex, vn, a), inner), g)
         ay = law_a_acc(o, law_a_q(o, law_a_p(o, ey, ve, a), inner), g)
@@ -186,8 +186,8 @@ def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
         b = st.b
         nx, ny = consensus(n_nb, xix, nb_x), consensus(n_nb, xiy, nb_y)
         if leads:
-            ux = lead * leader_input_b(o, w * xix + rest_x, ref_px, ref_vx, ref_ax, b)
-            uy = lead * leader_input_b(o, w * xiy + rest_y, ref_py, ref_vy, ref_ay, b)
+            ux = lead * leader_input_b(o, cx, ref_px, ref_vx, ref_ax, b)
+            uy = lead * leader_input_b(o, cy, ref_py, ref_vy, ref_ay, b)
         lim = g * math.tan(st.inner.tilt_max_rad)
         ax, ay, xdx, xdy = law_b(o, nx, ny, ux + up_x, uy + up_y, vn, ve, b, lim)
         ex = ey = 0.0
@@ -207,18 +207,24 @@ def run(st: LawSettings, rows: Sequence[AgentIn]) -> list[AgentOut]:
     return [AgentOut._make(f) for f in flat]
 
 
-def weighted_sum(weights: Sequence[float], values: Sequence[float]) -> float:
-    """``sum_k w_k q_k`` on Python floats."""
-    return sum(map(operator.mul, weights, values), 0.0)
-
-
-def weighted_sums(
-    weights: Sequence[float], vectors: Sequence[Sequence[float]]
+def leader_centroid(
+    st: LawSettings,
+    pn: float,
+    pe: float,
+    vn: float,
+    ve: float,
+    sx: float,
+    sy: float,
+    w_own: float,
+    weights: Sequence[float],
+    vectors: Sequence[Sequence[float]],
 ) -> tuple[float, float]:
-    """``(sum_k w_k q_k[0], sum_k w_k q_k[1])`` on Python floats (the leader's centroid sums
-    ``rest_x, rest_y`` over the others' published vectors)."""
-    mul, x, y = operator.mul, operator.itemgetter(0), operator.itemgetter(1)
-    return (
-        sum(map(mul, weights, map(x, vectors)), 0.0),
-        sum(map(mul, weights, map(y, vectors)), 0.0),
-    )
+    """The leader's ``(cx, cy)`` on Python floats: ``x_cm = w_l x_l + sum_{k != l} w_k x_k``
+    (law A; ``vectors`` the others' published positions) or ``xi_cm`` likewise with its own
+    ``xi = v + kappa (x - s)`` (law B; ``vectors`` the others' published ``xi``)."""
+    if st.kind == "A":
+        own = (pn, pe)
+    else:
+        kappa = st.b.kappa
+        own = (xi(vn, pn, sx, kappa), xi(ve, pe, sy, kappa))
+    return centroid(w_own, own, weights, vectors)  # type: ignore[no-any-return]

@@ -11,6 +11,8 @@ are the dataclasses of :mod:`coordinator.law.laws` (validated there: the levels 
 Notation: ``d = x - s`` (position minus formation slot), ``n`` the number of neighbours whose
 published state is used, ``sum_j`` over them.
 
+* the leader's centroid: ``x_cm = sum_i w_i x_i`` (law A) or ``xi_cm = sum_i w_i xi_i`` (law
+  B) over its own value and every other vehicle's published one (:func:`centroid`);
 * consensus: ``e = sum_j (d_i - d_j) = n d_i - sum_j d_j`` (law A, on ``d``) and
   ``sum_j (xi_i - xi_j) = n xi_i - sum_j xi_j`` (law B, on ``xi``): :func:`consensus`;
 * law A: ``p = sat(k_vel v, m_vel) + sat(k_pos e, m_pos)`` (:func:`law_a_p`),
@@ -25,6 +27,7 @@ published state is used, ``sum_j`` over them.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from coordinator.law.ops import Ops
@@ -33,6 +36,7 @@ if TYPE_CHECKING:
     from coordinator.law.laws import InnerLoop, LawAGains, LawBGains
 
 __all__ = [
+    "centroid",
     "clip_norm",
     "consensus",
     "law_a_acc",
@@ -41,12 +45,33 @@ __all__ = [
     "law_b",
     "leader_input_b",
     "leader_pull_a",
+    "xi",
 ]
+
+
+def xi(v: Any, x: Any, s: Any, kappa: float) -> Any:
+    """``xi = v + kappa (x - s)`` (m/s), elementwise."""
+    return v + kappa * (x - s)
 
 
 def consensus(n: Any, own: Any, nb_sum: Any) -> Any:
     """``sum_j (own - q_j) = n own - sum_j q_j`` (one axis; ``nb_sum`` is ``sum_j q_j``)."""
     return n * own - nb_sum
+
+
+def centroid(
+    w_own: float,
+    own: tuple[float, float],
+    weights: Sequence[float],
+    vectors: Iterable[Sequence[float]],
+) -> tuple[float, float]:
+    """The leader's weighted centroid ``sum_i w_i q_i`` on Python floats: its own ``q`` (weight
+    ``w_own``) first, then every other vehicle's published vector in order."""
+    cx, cy = w_own * own[0], w_own * own[1]
+    for w, v in zip(weights, vectors, strict=True):
+        cx += w * v[0]
+        cy += w * v[1]
+    return cx, cy
 
 
 def law_a_p(o: Ops, e: Any, v: Any, a: LawAGains) -> Any:

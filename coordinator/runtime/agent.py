@@ -243,7 +243,7 @@ class Agent:
         """
         if self._version != self.plan.version:
             self._derive()
-        s = self.io.state()
+        s: Any = self.io.state()
         if not (s.has_position and s.has_attitude):
             self.stats.skipped_no_state += 1
             return None
@@ -277,15 +277,19 @@ class Agent:
                     qy += m.xi[1]
         if n < len(self._nbr_ids):
             self.stats.stale_neighbour += 1
-        lead, w_own, rest = 0.0, 1.0, (0.0, 0.0)
+        own = slots[self.index]
+        lead, w_lead, c = 0.0, 1.0, (0.0, 0.0)
         ref = None
         up = (0.0, 0.0)
         if self.is_leader:
             ref = self.plan.ref_sample(now_s)
-            if ref is not None:
-                rest_or_none = self._centroid_rest(now_s, "pos_ned_m" if law_a else "xi")
-                if rest_or_none is not None:
-                    lead, w_own, rest = 1.0, self._w[self.index], rest_or_none
+            vectors = self._published(now_s, "pos_ned_m" if law_a else "xi")
+            if ref is not None and vectors is not None:
+                lead, w_lead = 1.0, self._w[self.index]
+                c = kernel.leader_centroid(
+                    self.plan.settings, pn, pe, vn, ve, own[0], own[1], w_lead,
+                    self._w_others, vectors,
+                )  # fmt: skip
         elif not law_a:
             parent_msg = self._fresh(self.parent, now_s)
             if parent_msg is not None:
@@ -295,10 +299,9 @@ class Agent:
             rp = rv = ra = (0.0, 0.0)
         else:
             rp, rv, ra = ref.pos_m, ref.vel_mps, ref.acc_mps2
-        own = slots[self.index]
         row = AgentIn(
             pn, pe, pd, vn, ve, vd, roll, pitch, yaw, self.yaw_hold_rad, own[0], own[1],
-            n, qx, qy, sx, sy, lead, w_own, rest[0], rest[1],
+            n, qx, qy, sx, sy, lead, w_lead, c[0], c[1],
             float(rp[0]), float(rp[1]), float(rv[0]), float(rv[1]), float(ra[0]), float(ra[1]),
             up[0], up[1],
         )  # fmt: skip
@@ -408,10 +411,9 @@ class Agent:
         if setpoint is not None:
             self.publish_setpoint(setpoint)
 
-    def _centroid_rest(self, now_s: float, name: str) -> tuple[float, float] | None:
-        """``sum_{k != i} w_k q_k`` over every other vehicle's published ``name`` (its first two
-        components; the leader's documented exception); None while any vehicle's state is
-        missing or stale."""
+    def _published(self, now_s: float, name: str) -> list[Any] | None:
+        """Every other vehicle's published ``name`` (the leader's documented exception), in
+        vehicle order; None while any vehicle's state is missing or stale."""
         get = self.states.get
         vectors = []
         for _, vid in self._others:
@@ -419,7 +421,7 @@ class Agent:
             if entry is None or now_s - entry.received_s > STALE_S:
                 return None
             vectors.append(getattr(entry.value, name))
-        return kernel.weighted_sums(self._w_others, vectors)
+        return vectors
 
     async def run(self, until: Callable[[], bool] | None = None) -> None:
         """Run cycles at ``rate_hz`` until ``until()`` is true (or the task is cancelled)."""

@@ -91,11 +91,14 @@ def test_rows_gathered_as_agents_do_equal_the_swarm_law(kind: str) -> None:
         others = [k for k in range(7) if k != i]
         par = law.parent[i] if kind == "B" else -1
         up = xi_dot[par] if (not lead and par >= 0) else np.zeros(2)
-        rest = [kernel.weighted_sum(w[others].tolist(), pub[others, c].tolist()) for c in (0, 1)]
+        c = kernel.leader_centroid(
+            st, x[i, 0], x[i, 1], v[i, 0], v[i, 1], s[i, 0], s[i, 1], w[i], w[others].tolist(),
+            pub[others].tolist(),
+        ) if lead else (0.0, 0.0)  # fmt: skip
         row = AgentIn(
             x[i, 0], x[i, 1], -z[i], v[i, 0], v[i, 1], -vz[i], *euler[i], euler[i, 2],
             s[i, 0], s[i, 1], len(nb), *pub[nb].sum(0), *s[nb].sum(0), float(lead),
-            w[i] if lead else 1.0, *rest, *ref.pos_m, *ref.vel_mps, *ref.acc_mps2, *up,
+            w[i] if lead else 1.0, *c, *ref.pos_m, *ref.vel_mps, *ref.acc_mps2, *up,
         )  # fmt: skip
         rows.append(row)
     got = kernel.run(st, rows)
