@@ -56,6 +56,7 @@ from coordinator.law.terms import (
     law_a_p,
     law_a_q,
     law_b,
+    law_b_terms,
     leader_input_b,
     leader_pull_a,
     xi,
@@ -184,12 +185,13 @@ def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
         xdx = xdy = 0.0
     else:
         b = st.b
-        nx, ny = consensus(n_nb, xix, nb_x), consensus(n_nb, xiy, nb_y)
+        cbx, kvx = law_b_terms(consensus(n_nb, xix, nb_x), vn, b)
+        cby, kvy = law_b_terms(consensus(n_nb, xiy, nb_y), ve, b)
         if leads:
             ux = lead * leader_input_b(o, cx, ref_px, ref_vx, ref_ax, b)
             uy = lead * leader_input_b(o, cy, ref_py, ref_vy, ref_ay, b)
         lim = g * math.tan(st.inner.tilt_max_rad)
-        ax, ay, xdx, xdy = law_b(o, nx, ny, ux + up_x, uy + up_y, vn, ve, b, lim)
+        ax, ay, xdx, xdy = law_b(o, cbx, cby, ux + up_x, uy + up_y, kvx, kvy, lim)
         ex = ey = 0.0
     roll_d, pitch_d = tilt_xy(o, ax, ay, yaw, st.outer.tilt_max_rad, g)
     thrust = thrust_of(o, -pd, -vd, st.altitude_m, roll, pitch, st.outer, g)

@@ -553,7 +553,7 @@ class LawB:
 
     def xi(self, pos_m: ArrayLike, vel_mps: ArrayLike) -> FloatArray:
         """``xi = v + kappa (x - s)`` (m/s)."""
-        return _arr(vel_mps) + self.gains.kappa * (_arr(pos_m) - self.slots_m)
+        return terms.xi(_arr(vel_mps), _arr(pos_m), self.slots_m, self.gains.kappa)  # type: ignore[no-any-return]
 
     def _solve(
         self, x: FloatArray, v: FloatArray, ref: _RefLike
@@ -561,20 +561,20 @@ class LawB:
         """(xi, acc, xi_dot), one pass down the tree (module docstring)."""
         g = self.gains
         xi = self.xi(x, v)
-        n = self._nb.differences(xi)
+        cons, kv = terms.law_b_terms(self._nb.differences(xi), v, g)
         xi_cm = np.einsum("i,...ik->...k", self.weights, xi)
         xi_dot = np.empty_like(xi)
         acc = np.empty_like(xi)
         lim = self.acc_max_mps2
         # per-axis views (..., N): agent i is [..., i]
-        nx, ny, vx, vy = n[..., 0], n[..., 1], v[..., 0], v[..., 1]
+        cx, cy, kvx, kvy = cons[..., 0], cons[..., 1], kv[..., 0], kv[..., 1]
         ax, ay, xdx, xdy = acc[..., 0], acc[..., 1], xi_dot[..., 0], xi_dot[..., 1]
         u_l = leader_input_b(xi_cm, ref, g)
         for i in self.order:
             p = self.parent[i]
             utx, uty = (u_l[..., 0], u_l[..., 1]) if p < 0 else (xdx[..., p], xdy[..., p])
             ax[..., i], ay[..., i], xdx[..., i], xdy[..., i] = terms.law_b(
-                ARRAYS, nx[..., i], ny[..., i], utx, uty, vx[..., i], vy[..., i], g, lim
+                ARRAYS, cx[..., i], cy[..., i], utx, uty, kvx[..., i], kvy[..., i], lim
             )
         return xi, acc, xi_dot
 

@@ -43,6 +43,7 @@ __all__ = [
     "law_a_p",
     "law_a_q",
     "law_b",
+    "law_b_terms",
     "leader_input_b",
     "leader_pull_a",
     "xi",
@@ -112,22 +113,18 @@ def clip_norm(o: Ops, x: Any, y: Any, limit: float) -> tuple[Any, Any]:
     return x * scale, y * scale
 
 
+def law_b_terms(n: Any, v: Any, b: LawBGains) -> tuple[Any, Any]:
+    """Law B's consensus and damping terms ``(-gamma n, kappa v)``, elementwise, with
+    ``n = sum_j (xi_i - xi_j)``."""
+    return -b.gamma * n, b.kappa * v
+
+
 def law_b(
-    o: Ops,
-    nx: Any,
-    ny: Any,
-    utx: Any,
-    uty: Any,
-    vx: Any,
-    vy: Any,
-    b: LawBGains,
-    acc_max_mps2: float,
+    o: Ops, cx: Any, cy: Any, utx: Any, uty: Any, kvx: Any, kvy: Any, acc_max_mps2: float
 ) -> tuple[Any, Any, Any, Any]:
-    """``(acc_x, acc_y, xi'_x, xi'_y)``: ``acc = clip_norm(-gamma n + u~ - kappa v, acc_max)``
-    with ``n = sum_j (xi_i - xi_j)``, and the realisable ``xi' = acc + kappa v`` (equal to
-    ``ubar = -gamma n + u~`` unless clipped) that the agent publishes."""
-    gamma, kappa = b.gamma, b.kappa
-    ax, ay = clip_norm(
-        o, -gamma * nx + utx - kappa * vx, -gamma * ny + uty - kappa * vy, acc_max_mps2
-    )
-    return ax, ay, ax + kappa * vx, ay + kappa * vy
+    """``(acc_x, acc_y, xi'_x, xi'_y)`` from the terms of :func:`law_b_terms` (``c = -gamma n``,
+    ``kv = kappa v``) and ``u~``: ``acc = clip_norm(c + u~ - kv, acc_max)`` and the realisable
+    ``xi' = acc + kv`` (equal to ``ubar = -gamma n + u~`` unless clipped) that the agent
+    publishes."""
+    ax, ay = clip_norm(o, cx + utx - kvx, cy + uty - kvy, acc_max_mps2)
+    return ax, ay, ax + kvx, ay + kvy
