@@ -485,14 +485,16 @@ def write_swarm(directory: Path, n: int, port_base: int, graph: str) -> tuple[Pa
         "[law]",
         'kind = "A"',
         "",
-        # gains that pass the px4 lag margins on a 100-vehicle cycle (largest Laplacian
-        # eigenvalue ~4): the px4 profile's k_pos 6 and law B's gamma 1.5 do not
+        # gains that pass the px4 lag margins (coordinator.law.margins) on the bench's graphs:
+        # the complete graph of 10 (largest Laplacian eigenvalue 10) needs k_pos 2, gamma 0.2,
+        # the cycle (eigenvalues up to 4) k_pos 3.9, gamma 0.5; the px4 profile's k_pos 6 and
+        # gamma 1.5 pass neither
         "[law.a]",
-        "k_pos = 3.9",
+        f"k_pos = {2.0 if graph == 'complete' else 3.9}",
         "k_cm = 1.0",
         "",
         "[law.b]",
-        "gamma = 0.5",
+        f"gamma = {0.2 if graph == 'complete' else 0.5}",
         "",
     ]
     for i in range(n):
