@@ -61,15 +61,7 @@ def test_cli_parser_loads_neither_textual_nor_zenoh() -> None:
 # graph with no strongly connected component larger than one module
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("coordinator", "vehiclesim")
-#: cycles another branch removes (issue 12: the plan owns its derived numbers; many uses a
-#: public agent interface); each must go once that branch lands, when the test turns xpass
-KNOWN_CYCLES: dict[frozenset[str], str] = {
-    frozenset({"coordinator.runtime.batch", "coordinator.runtime.plan"}): "plan's derived cache",
-    frozenset(
-        {"coordinator.runtime.agent", "coordinator.runtime.many"}
-    ): "many uses Agent's privates",
-}
+PACKAGES = ("coordinator", "vehiclesim", "mavcodec")
 
 
 def _modules() -> dict[str, Path]:
@@ -175,13 +167,4 @@ def test_the_cycle_finder_finds_a_cycle_and_only_it() -> None:
 
 def test_the_tree_has_no_import_cycle() -> None:
     cycles = import_cycles(import_graph())
-    unknown = [sorted(c) for c in cycles if c not in KNOWN_CYCLES]
-    assert not unknown, f"import cycles: {unknown}"
-
-
-@pytest.mark.parametrize("cycle", sorted(KNOWN_CYCLES, key=sorted), ids=lambda c: "<->".join(
-    m.rpartition(".")[2] for m in sorted(c)))  # fmt: skip
-def test_known_cycle_is_gone(cycle: frozenset[str]) -> None:
-    """xfail while another branch's cycle is in the tree; passes once it is gone."""
-    if cycle in import_cycles(import_graph()):
-        pytest.xfail(f"{' <-> '.join(sorted(cycle))}: {KNOWN_CYCLES[cycle]} (issue 12)")
+    assert not cycles, f"import cycles: {[sorted(c) for c in cycles]}"

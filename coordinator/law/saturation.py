@@ -35,7 +35,32 @@ def sat(s: ArrayLike, bound: ArrayLike) -> FloatArray:
     b = np.asarray(bound, dtype=float)
     if np.any(~(b > 0)):
         raise ValueError(f"saturation bound must be positive, got {bound!r}")
-    return np.clip(np.asarray(s, dtype=float), -b, b)
+    out: FloatArray = np.clip(np.asarray(s, dtype=float), -b, b)
+    return out
+
+
+def sat_array(s: ArrayLike, bound: float) -> FloatArray:
+    """:func:`sat` for a scalar ``bound`` (a gain's level): the same clip, bit for bit, with a
+    scalar check instead of an array one (the control kernel calls it several times a cycle)."""
+    if not bound > 0:
+        raise ValueError(f"saturation bound must be positive, got {bound!r}")
+    return np.minimum(np.maximum(s, -bound), bound)
+
+
+def sat_float(s: float, bound: float) -> float:
+    """:func:`sat_array` on one Python float (the control kernel's per-agent form): the same
+    value, NaN passed through, by comparisons (cheaper than ``min(max())`` on floats)."""
+    return -bound if s < -bound else (bound if s > bound else s)
+
+
+def clamp_array(s: ArrayLike, lo: float, hi: float) -> FloatArray:
+    """``clip(s, lo, hi)`` for scalar bounds ``lo <= hi`` (an asymmetric saturation)."""
+    return np.minimum(np.maximum(s, lo), hi)
+
+
+def clamp_float(s: float, lo: float, hi: float) -> float:
+    """:func:`clamp_array` on one Python float (same value, NaN passed through)."""
+    return lo if s < lo else (hi if s > hi else s)
 
 
 def separated(

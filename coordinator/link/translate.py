@@ -40,8 +40,10 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, fields
+from typing import cast
 
 from coordinator.law import geodesy
+from coordinator.law.frames import euler_to_q_wxyz
 from coordinator.link.posvel import DEFAULT_TAU_S, VELOCITY_SOURCES, PositionDerivative
 from mavcodec.messages import MAVLinkMessage
 
@@ -97,19 +99,6 @@ HOME_FALLBACK_S = 3.0
 HOME_ORIGIN_JUMP_M = 1.0
 
 _DEFAULTS: dict[str, object] = {f.name: f.default for f in fields(VehicleState)}
-
-
-def euler_to_q_wxyz(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """ZYX Euler (rad) -> unit quaternion [w, x, y, z] (scalar maths, as coordinator.law.frames)."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
 
 
 class StateTracker:
@@ -354,8 +343,8 @@ class StateTracker:
         self._xf = xf
         local = f.get("pos_local_ned_m")
         if local is not None:  # origin_known implies a position: map the last one at once
-            f["pos_ned_m"] = xf.pos_to_swarm(*local)
-            f["vel_ned_mps"] = xf.vel_to_swarm(*f["vel_local_ned_mps"])
+            f["pos_ned_m"] = xf.pos_to_swarm(*cast(Vec3, local))
+            f["vel_ned_mps"] = xf.vel_to_swarm(*cast(Vec3, f["vel_local_ned_mps"]))
         n, e, d = xf.t_ned_m
         f["origin_known"] = True
         f["origin_status"] = f"origin {n:+.2f} m N {e:+.2f} m E {-d:+.2f} m up of the swarm's"
