@@ -68,16 +68,27 @@ class Coordinator:
         self.alive_timeout_s = alive_timeout_s
         #: vehicles seen flown by the law since the last land (:meth:`watch`)
         self.flown: set[int] = set()
+        #: a land or disarm was applied and no takeoff since: vehicles leave the law as told
+        self.landing_ordered = False
 
     # -- watching the flight -----------------------------------------------------------------
 
     def landing(self) -> None:
-        """Every vehicle is told to land or disarm: losing OFFBOARD is expected from now."""
+        """Every vehicle is told to land or disarm: losing OFFBOARD is expected from now until
+        the next takeoff (a vehicle of another process still shows OFFBOARD for a few cycles
+        after the land was sent: it must not count as flown again and then as lost)."""
+        self.landing_ordered = True
         self.flown.clear()
+
+    def taking_off(self) -> None:
+        """A takeoff was applied: from now a vehicle that leaves the law fails the step."""
+        self.landing_ordered = False
 
     def watch(self) -> None:
         """Fail the running step for each vehicle that lost OFFBOARD since the last look."""
         ids = self.view.ids
+        if self.landing_ordered:
+            return
         for k in range(len(ids)):
             if (self.view.flags_of(k) or 0) & StateFlags.OFFBOARD:
                 self.flown.add(k)

@@ -307,6 +307,8 @@ class Supervisor:
         (:mod:`coordinator.runtime.broadcast`)."""
         if command in ("land", "disarm") and self.coordinator is not None:
             self.coordinator.landing()  # the vehicles leaving the law are told to
+        elif command == "takeoff" and self.coordinator is not None:
+            self.coordinator.taking_off()
         await self.broadcast.send(command, args)
 
     # -- states in and out (coordinator.runtime.states) -------------------------------------

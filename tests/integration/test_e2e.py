@@ -211,8 +211,11 @@ TOL_FINAL_CENTROID_M = 0.03
 TOL_RMS_M = 0.05
 TOL_MAX_M = 0.05
 TOL_FORMED_S = 1.5
-#: the same on sim time (single process, vehiclesim in step): see the test's docstring
-TOL_SIM_M = 0.015
+#: the same on sim time (single process, vehiclesim in step): see the test's docstring. The
+#: offline runner flies the paper's inner loop, vehiclesim's personalities the identified ones
+#: (PX4: 56 ms + 9.5 rad/s; ArduPilot: 20 ms + 28 rad/s, zeta 2.2): the ArduPilot flights' form
+#: phase max differed by 1.0-1.63 cm (PX4's <= 0.6 cm), hence 2.5 cm
+TOL_SIM_M = 0.025
 TOL_SIM_FORMED_S = 0.5
 
 
