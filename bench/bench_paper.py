@@ -83,7 +83,7 @@ def _loop_baseline(n_vehicles: int = 999, ticks: int = 4) -> float:
     n_scen = n_vehicles // 3
     states = [dynamics.initial_state(sw.initial_pos_ned_m()) for _ in range(n_scen)]
     rows = [[s[i : i + 1].copy() for i in range(3)] for s in states]
-    inner = offline._InnerLoopFast(1, gains)
+    inner = offline.InnerLoopFast(1, gains)
     stepper = dynamics.stepper(1)
     t0 = time.perf_counter()
     for k in range(ticks):

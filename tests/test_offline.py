@@ -108,7 +108,7 @@ def test_fast_inner_loop_equals_vehiclesim() -> None:
     state = dynamics.initial_state(rng.normal(0, 1, (7, 3)))
     state[:, 6:12] = rng.normal(0, 2.0, (7, 6))
     target = rng.normal(0, 3.0, (7, 3))
-    fast = offline._InnerLoopFast(7, gains)(state, target)
+    fast = offline.InnerLoopFast(7, gains)(state, target)
     ref = attitude_torque(state, target[:, 0], target[:, 1], target[:, 2], gains)
     np.testing.assert_allclose(fast, ref, atol=1e-12)
 
