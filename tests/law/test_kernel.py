@@ -120,7 +120,7 @@ GAINS = {
 TRIG = {"tan", "atan", "arctan", "arctan2", "atan2"}
 OUTSIDE_LAW = [
     *sorted((ROOT / "coordinator" / "runtime").glob("*.py")),
-    ROOT / "coordinator" / "offline.py",
+    *sorted((ROOT / "coordinator" / "offline").glob("*.py")),
     ROOT / "coordinator" / "link" / "translate.py",
 ]
 
