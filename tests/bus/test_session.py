@@ -381,7 +381,7 @@ async def test_separate_processes_reach_each_other_through_a_router() -> None:
             await until(lambda: "pub-9" not in watch.alive, 15.0)
             assert sub.stats.decode_errors == 0
         router.send_signal(signal.SIGINT)
-        assert router.wait(5) == 0
+        assert router.wait(20) == 0  # Ctrl-C stops it cleanly (5 s was too short on a loaded CI)
     finally:
         for p in (publisher, router):
             if p is not None and p.poll() is None:

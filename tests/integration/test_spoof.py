@@ -42,8 +42,10 @@ pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
 SPOOF_DATAGRAMS = 6600  # 100 x the 66
 SPOOF_S = 0.4
 #: the tolerances of the figures (m), of the formed time (s) and of the tilt (rad): the
-#: run-to-run spread of clean sim-time runs, with margin (module docstring)
-TOL_M = 0.005
+#: run-to-run spread of clean sim-time runs, with margin (module docstring): clean runs of one
+#: mission differed by up to 0.54 cm (a step boundary one tick apart); a spoofer that took a
+#: vehicle over moves it by metres
+TOL_M = 0.015
 TOL_FORMED_S = 0.2
 TOL_TILT_RAD = 0.01
 #: the spoof starts this far into the mission (s of sim time): 5 s into the ramp (15 s .. 25 s)
