@@ -227,7 +227,10 @@ def run(args: argparse.Namespace) -> int:
         if args.quiet and config.count > 10:
             print(f"... {config.count - 10} more vehicles", flush=True)
         print("vehiclesim ready", flush=True)
-        signal.signal(signal.SIGTERM, lambda *_: fleet.stop())
+        # SIGINT too, explicitly: started in the background (a shell's `&`, a test worker) it is
+        # inherited ignored and Python raises no KeyboardInterrupt
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: fleet.stop())
 
         def show(status: RealTimeStatus, label: str = "") -> None:
             print(status.line(label), flush=True)

@@ -56,7 +56,9 @@ def run(args: argparse.Namespace) -> int:
         def on_term(_signum: int, _frame: FrameType | None) -> None:
             stop.set()
 
-        previous = signal.signal(signal.SIGTERM, on_term)
+        # both signals explicitly: a router started in the background (a shell's `&`, a test
+        # worker) inherits SIGINT ignored, and Python then raises no KeyboardInterrupt
+        previous = {sig: signal.signal(sig, on_term) for sig in (signal.SIGINT, signal.SIGTERM)}
         print(
             f"formup router: listening on {', '.join(map(str, listen)) or '(nothing)'} "
             f"(zid {session.info.zid()}); Ctrl-C to stop",
@@ -65,10 +67,9 @@ def run(args: argparse.Namespace) -> int:
         try:
             while not stop.wait(0.5):
                 pass
-        except KeyboardInterrupt:
-            pass
         finally:
-            signal.signal(signal.SIGTERM, previous)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
     finally:
         session.close()
     print("formup router: stopped", flush=True)
