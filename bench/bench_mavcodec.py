@@ -17,13 +17,12 @@ Figures (medians over repeats, microseconds per call):
 from __future__ import annotations
 
 import binascii
-import statistics
-import time
 from collections.abc import Callable
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from bench.reference import per_call_us
 from mavcodec import batch
 from mavcodec.crc import crc16, crc16_rows
 from mavcodec.messages import decode_frame
@@ -33,14 +32,9 @@ from mavcodec.signing import Signing
 KEY = bytes(range(32))
 
 
-def _us(fn: Callable[[], object], n: int, repeats: int = 5) -> float:
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        out.append((time.perf_counter() - t0) / n * 1e6)
-    return statistics.median(out)
+def _us(fn: Callable[[], object], n: int) -> float:
+    """Median per-call cost (us): :func:`bench.reference.per_call_us`, 5 repeats."""
+    return per_call_us(fn, n, repeats=5)
 
 
 _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))

@@ -64,7 +64,20 @@ pytestmark = [
     pytest.mark.timeout(420),
 ]
 
-MISSION = """
+#: one period of the paper's sinusoid (paper axes, m)
+SINUSOID = """
+[[step]]
+kind = "track"
+duration_s = 15.0
+[step.reference]
+kind = "sinusoid"
+centre_m = [0.0, 0.3]
+amplitude_m = [0.0, 0.3]
+period_s = 15.0
+phase_rad = [0.0, -1.5707963267948966]
+"""
+MISSION = (
+    """
 name = "paper-short-a-then-b"
 swarm = "{swarm}"
 
@@ -76,17 +89,9 @@ centroid_m = [0.0, 0.0]
 [[step]]
 kind = "hold"
 duration_s = 10.0
-
-[[step]]
-kind = "track"
-duration_s = 15.0
-[step.reference]
-kind = "sinusoid"
-centre_m = [0.0, 0.3]
-amplitude_m = [0.0, 0.3]
-period_s = 15.0
-phase_rad = [0.0, -1.5707963267948966]
-
+"""
+    + SINUSOID
+    + """
 [[step]]
 kind = "law"
 law = "B"
@@ -94,17 +99,9 @@ law = "B"
 [[step]]
 kind = "hold"
 duration_s = 10.0
-
-[[step]]
-kind = "track"
-duration_s = 15.0
-[step.reference]
-kind = "sinusoid"
-centre_m = [0.0, 0.3]
-amplitude_m = [0.0, 0.3]
-period_s = 15.0
-phase_rad = [0.0, -1.5707963267948966]
 """
+    + SINUSOID
+)
 
 # per law: (hold form rms, hold centroid rms, sinusoid centroid rms) bounds in cm, min pair (m)
 # after the form phase. Measured on this SITL with velocity_source = "position" (the px4 default),

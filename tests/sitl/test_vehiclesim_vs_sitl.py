@@ -66,6 +66,7 @@ import pytest
 
 from tests.integration.e2e_helpers import PhaseRow, parse_phase_table
 from tests.link.test_sitl_signing import _find
+from tests.sitl.test_px4_sitl import MISSION as PX4_MISSION
 
 ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
@@ -77,29 +78,10 @@ pytestmark = [
     pytest.mark.xdist_group("sitl"),
 ]
 
-MISSION = """
-name = "paper-short-compare"
-swarm = "{swarm}"
-
-[[step]]
-kind = "form"
-duration_s = 15.0
-centroid_m = [0.0, 0.0]
-
-[[step]]
-kind = "hold"
-duration_s = 10.0
-
-[[step]]
-kind = "track"
-duration_s = 15.0
-[step.reference]
-kind = "sinusoid"
-centre_m = [0.0, 0.3]
-amplitude_m = [0.0, 0.3]
-period_s = 15.0
-phase_rad = [0.0, -1.5707963267948966]
-"""
+#: the PX4 SITL test's mission up to its law step (form 15 s, hold 10 s, one sinusoid period)
+MISSION = PX4_MISSION[: PX4_MISSION.index('[[step]]\nkind = "law"')].replace(
+    "paper-short-a-then-b", "paper-short-compare"
+)
 
 #: vehiclesim / SITL must be within 1 +- RATIO_TOL for every figure above the floor
 RATIO_TOL = 0.30
