@@ -29,12 +29,20 @@ layering: $(STAMP)
 tmux:
 	command -v tmux >/dev/null || (apt-get update -qq && apt-get install -y -qq tmux)
 
-# the real autopilots (marker sitl: PX4 and ArduPilot SITL flights, found in ../shared or through
-# FORMUP_PX4_SITL / FORMUP_ARDUPILOT_SITL) fly after the rest, alone on the machine: a lockstep SITL
-# and its coordinator starved by the other worker's flights gave one law B run 6 m of formation error
+# Two lanes at once. The real-time lane (markers realtime and sitl: the wall-clock flights against
+# vehiclesim, then the PX4 and ArduPilot SITL flights, found in ../shared or through
+# FORMUP_PX4_SITL / FORMUP_ARDUPILOT_SITL) flies one flight at a time at normal priority; the
+# sim-time lane (everything else, on two workers) runs at nice $(SIM_NICE), so it takes the CPU the
+# flights leave and never starves them (its tests run on sim time or have no timing). The
+# real-time lane's output follows the sim-time lane's; either failing fails the target.
+SIM_NICE ?= 10
+REALTIME_LOG := $(VENV)/realtime-lane.log
 pytest: $(STAMP) tmux
-	$(BIN)/python -m pytest -n 2 --dist loadgroup -m "not sitl"
-	$(BIN)/python -m pytest -m "sitl and not sitl_compare"
+	@$(BIN)/python -m pytest -m "realtime or (sitl and not sitl_compare)" >$(REALTIME_LOG) 2>&1 & rt=$$!; \
+	trap 'kill $$rt 2>/dev/null' INT TERM; \
+	nice -n $(SIM_NICE) $(BIN)/python -m pytest -n 2 --dist loadgroup -m "not realtime and not sitl"; sim=$$?; \
+	wait $$rt; rtrc=$$?; echo "--- real-time lane (pytest -m 'realtime or sitl'): exit $$rtrc"; \
+	cat $(REALTIME_LOG); test $$sim -eq 0 && test $$rtrc -eq 0
 
 # vehiclesim against the SITLs on the same mission, figure by figure (issue 13's 30 % criterion;
 # about 8 minutes of real-time flights, so not in `make test`)

@@ -17,11 +17,13 @@ Sim time: the flights whose figures are compared (the four configurations of the
 against the offline runner) run vehiclesim ``--sync-gcs`` against a coordinator on the vehicles'
 time base (tests/integration/e2e_helpers.py), so their figures are the same on any machine at
 any load, and they fly faster than real time where the machine allows. A few flights stay in
-real time, one at a time (xdist group "realtime"), with bounds that hold with a CPU hog on one
-of two cores: one per autopilot personality (form and a short hold), the lost vehicle, Ctrl-C
-with PX4. The distributed agents (one process per vehicle, each on its own vehicle's time) fly
-in step with vehiclesim at most at real time (what crosses Zenoh between them is not held
-for): the suite's real-time distributed flight (the README recipe's flies on sim time).
+real time (marker ``realtime``: ``make test`` runs them in its real-time lane, one at a time, with
+the SITL flights, at normal priority beside the niced sim-time lane), with bounds that hold with
+a CPU hog on one of two cores: one per autopilot personality (form and a short hold), the lost
+vehicle, Ctrl-C with PX4. The distributed agents (one process per vehicle, each on its own
+vehicle's time) fly in step with vehiclesim at most at real time (what crosses Zenoh between them
+is not held for): the suite's real-time distributed flight (the README recipe's flies on sim
+time).
 """
 
 from __future__ import annotations
@@ -56,7 +58,8 @@ from .e2e_helpers import (
 from .e2e_helpers import probe_config as _probe_config
 
 # the sim-time flights of this module share one xdist worker (one module fixture); the real-time
-# ones are in the group "realtime" (one at a time, with test_mission_e2e's)
+# ones (marker realtime) run in make test's real-time lane, and in the xdist group "realtime"
+# when the whole suite runs in one pytest -n 2
 pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("flights")]
 
 #: the formation counts as formed below this (m): the offline runner's threshold
@@ -135,6 +138,7 @@ def test_paper_scenario_converges_over_udp_and_zenoh(
 
 
 @pytest.mark.timeout(150)
+@pytest.mark.realtime
 @pytest.mark.xdist_group("realtime")
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_paper_scenario_converges_in_real_time(tmp_path: Path, autopilot: str) -> None:
@@ -364,6 +368,8 @@ def distributed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Distribute
 
 
 @pytest.mark.timeout(150)
+@pytest.mark.realtime
+@pytest.mark.xdist_group("realtime")
 def test_distributed_agents_converge_through_zenoh_only(distributed: Distributed) -> None:
     """Three `formup agent` processes, one per vehicle, reaching each other only through a
     Zenoh router (client mode, no scouting), each on its own vehicle's time, vehiclesim in step
@@ -385,6 +391,8 @@ def test_distributed_agents_converge_through_zenoh_only(distributed: Distributed
 
 
 @pytest.mark.timeout(150)
+@pytest.mark.realtime
+@pytest.mark.xdist_group("realtime")
 def test_a_follower_process_receives_only_its_in_neighbours_states(
     distributed: Distributed,
 ) -> None:
@@ -443,6 +451,7 @@ LONG_HOLD = (
 
 
 @pytest.mark.timeout(90)
+@pytest.mark.realtime
 @pytest.mark.xdist_group("realtime")
 def test_a_vehicle_that_stops_answering_is_reported_lost_within_2_s(tmp_path: Path) -> None:
     """Vehicle 3 flies from its own vehiclesim process; SIGSTOP it mid-flight: ``formup run``
@@ -534,7 +543,12 @@ def _listen_vehicle(port: int, sysid: int, duration_s: float = 3.0) -> dict[str,
 @pytest.mark.parametrize(
     "autopilot,sync",
     [
-        pytest.param("px4", False, marks=pytest.mark.xdist_group("realtime"), id="px4-realtime"),
+        pytest.param(
+            "px4",
+            False,
+            marks=[pytest.mark.realtime, pytest.mark.xdist_group("realtime")],
+            id="px4-realtime",
+        ),
         pytest.param("ardupilot", True, id="ardupilot-simtime"),
     ],
 )

@@ -6,6 +6,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -37,19 +38,42 @@ def test_mavproxy_sees_heartbeat_mode_and_arming(vehiclesim_factory, tmp_path):
             text=True,
             cwd=tmp_path,
         )
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)  # type: ignore[arg-type]
+        reader.start()
+
+        def seen(text: str, timeout_s: float, every_s: float = 0.1, act=None) -> bool:
+            """``text`` in MAVProxy's output within ``timeout_s`` (no fixed sleeps: MAVProxy's
+            start-up takes seconds on a loaded machine); ``act`` runs every ``every_s``."""
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline:
+                if any(text in line for line in list(lines)):
+                    return True
+                if act is not None:
+                    act()
+                time.sleep(every_s)
+            return False
+
+        # arm from a second GCS socket (MAVProxy's stdin is not read when non-interactive)
+        mav = mavlink.MAVLink(None, srcSystem=254, srcComponent=190)
+        gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+        def arm() -> None:
+            cmd = mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+            gcs.sendto(cmd.pack(mav), ("127.0.0.1", sim.bind_base))
+
         try:
-            time.sleep(4.0)
-            # arm from a second GCS socket (MAVProxy's stdin is not read when non-interactive)
-            mav = mavlink.MAVLink(None, srcSystem=254, srcComponent=190)
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                s.sendto(
-                    mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav),
-                    ("127.0.0.1", sim.bind_base),
-                )
+            seen("Mode LOITER", 60.0)
+            # vehiclesim, as PX4, streams to the first address it hears from: MAVProxy's own 1 Hz
+            # GCS heartbeat must reach it before the arm command's socket does
             time.sleep(2.5)
+            seen("ARMED", 30.0, every_s=1.0, act=arm)
         finally:
+            gcs.close()
             proc.terminate()
-            out = proc.communicate(timeout=10)[0]
+            proc.wait(timeout=10)
+            reader.join(timeout=5)
+        out = "".join(lines)
     assert "Detected vehicle 1:1" in out, out
     assert "Mode LOITER" in out, out  # MAVProxy's name for PX4 AUTO.LOITER
     assert "ARMED" in out, out
