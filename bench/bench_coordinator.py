@@ -242,7 +242,7 @@ class Baseline:
 
 def measure_baseline() -> Baseline:
     from coordinator.bus.codec import SetpointMsg, VehicleStateMsg, encode
-    from coordinator.law import kernel, laws
+    from coordinator.law import gains, kernel
     from coordinator.law.outer import OuterGains
     from mavcodec.parser import Codec
 
@@ -266,7 +266,7 @@ def measure_baseline() -> Baseline:
         fast.encode_set_attitude_target(1, 1, 1, 7, qt, (0.0, 0.0, 0.0), 0.5)
 
     st_a = kernel.LawSettings(
-        "A", laws.LawAGains(), laws.LawBGains(), laws.InnerLoop(), OuterGains(), 1.0
+        "A", gains.LawAGains(), gains.LawBGains(), gains.InnerLoop(), OuterGains(), 1.0
     )
     # a follower with 2 neighbours: its own state, the neighbours' position and slot sums
     row = kernel.AgentIn(
@@ -303,7 +303,7 @@ def _agent_step_us(leader: bool, n: int = 100) -> float:
     from types import SimpleNamespace
 
     from coordinator.bus.codec import VehicleStateMsg, encode
-    from coordinator.law import laws
+    from coordinator.law import gains
     from coordinator.law.formation import grid
     from coordinator.law.graph import cycle
     from coordinator.law.outer import OuterGains
@@ -340,7 +340,7 @@ def _agent_step_us(leader: bool, n: int = 100) -> float:
         )
         store.put(vid, msg, now + 3600.0)  # "received" in the future: never stale here
     settings = LawSettings(
-        "A", laws.LawAGains(), laws.LawBGains(), laws.InnerLoop(), OuterGains(), 1.0
+        "A", gains.LawAGains(), gains.LawBGains(), gains.InnerLoop(), OuterGains(), 1.0
     )
     ref = Constant(np.zeros(2))
     plan = Plan(

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from coordinator import offline
-from coordinator.law.laws import LawB
+from coordinator.law.law_b import LawB
 from coordinator.law.outer import tilt_targets
 from coordinator.mission import file as mission_file
 from vehiclesim import dynamics

@@ -84,7 +84,7 @@ import numpy as np
 from coordinator.errors import ConfigError, FormupError, GainError
 from coordinator.law import formation as formation_mod
 from coordinator.law import graph as graph_mod
-from coordinator.law.laws import LawAGains, LawBGains, profile_gains
+from coordinator.law.gains import LawAGains, LawBGains, profile_gains
 from coordinator.tomlread import Table, read_toml
 
 #: the vocabularies of swarm and mission files, each defined once: a graph kind is the law's
@@ -505,7 +505,8 @@ def _parse_frame(t: Table) -> FrameConfig:
 
 def check_swarm(swarm: SwarmConfig, graph_kind: str | None = None) -> None:
     """Build the graph, formation and law once; their errors become ConfigErrors."""
-    from coordinator.law.laws import InnerLoop, check_law_b_stability
+    from coordinator.law.gains import InnerLoop
+    from coordinator.law.law_b import check_law_b_stability
     from coordinator.law.margins import check_laws
 
     try:

@@ -288,7 +288,7 @@ def build_supervisor(
     process flies: :mod:`coordinator.runtime.claims`) of ``swarm``.
 
     With a mission, the coordinator runs its steps after arm and takeoff, lands and returns."""
-    from coordinator.law.laws import InnerLoop
+    from coordinator.law.gains import InnerLoop
     from coordinator.law.outer import OuterGains
     from coordinator.link.profiles import FlightConfig
     from coordinator.link.vehicle import LinkConfig

@@ -7,7 +7,7 @@ The runtime's agents (:mod:`coordinator.runtime.agent`) gather what a cycle read
 states, the leader's centroid sums and reference) and call :func:`run` once for every batch a
 wake-up steps (k = 1 included); it returns one :class:`AgentOut` per row, which each agent
 scatters (attitude target to its vehicle, its state and law terms to the bus). The whole-swarm
-laws (:class:`coordinator.law.laws.LawA`/``LawB``, the offline runner's) and the outer loop's
+laws (:class:`coordinator.law.law_a.LawA`/``law_b.LawB``, the offline runner's) and the outer loop's
 array functions (:mod:`coordinator.law.outer`) evaluate the same terms.
 
 One cycle (:func:`cycle`), per agent i, in the paper's axes (x north, y east, z up: NED with down
@@ -29,7 +29,8 @@ neighbours whose published state is fresh and ``sum_j`` over them:
 
 A leader's row without a reference, or with some vehicle's state missing or stale, has
 ``lead = 0``: no centroid input (law A: no pull; law B: ``u~_l = 0``). The terms are those of
-:mod:`coordinator.law.terms` (derivations: :mod:`coordinator.law.laws`).
+:mod:`coordinator.law.terms` (derivations: :mod:`coordinator.law.law_a`,
+:mod:`coordinator.law.law_b`).
 
 :func:`run` evaluates a batch below :data:`VECTOR_MIN` rows row by row on Python floats (numpy's
 fixed cost per call exceeds one agent's arithmetic) and a larger one once on ``(k,)`` columns;
@@ -45,7 +46,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from coordinator.law import laws
+from coordinator.law import gains
 from coordinator.law.frames import quat_wxyz
 from coordinator.law.ops import ARRAYS, FLOATS, Ops
 from coordinator.law.outer import OuterGains, thrust_of, tilt_xy
@@ -81,9 +82,9 @@ class LawSettings:
     """Which law flies and its numbers (the same for every agent of a swarm)."""
 
     kind: str  # "A" or "B"
-    a: laws.LawAGains
-    b: laws.LawBGains
-    inner: laws.InnerLoop
+    a: gains.LawAGains
+    b: gains.LawBGains
+    inner: gains.InnerLoop
     outer: OuterGains
     altitude_m: float
     g_mps2: float = 9.81

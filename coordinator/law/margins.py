@@ -33,7 +33,7 @@ velocity and position over the graph; diagonalising the graph's coupling matrix 
 
     s^2 X = -G(s) (k_v s + k_p) X,          L(s) = G(s) (k_v s + k_p) / s^2       (loop gain)
 
-* law A (eqs. 23-28, see :mod:`coordinator.law.laws`): ``acc = -(g/k3)(k_vel v + k_pos e)`` with
+* law A (eqs. 23-28, see :mod:`coordinator.law.law_a`): ``acc = -(g/k3)(k_vel v + k_pos e)`` with
   ``e = M x``, ``M = L + (k_cm / w_l) e_l w^T`` (the Laplacian plus the leader's centroid pull),
   so ``k_v = g k_vel / k3``, ``k_p = g k_pos mu / k3``;
 * law B (eqs. 29-33): ``xi' = -A xi`` with ``A = (I - B)^{-1} (gamma L + k_cm e_l w^T)`` and
@@ -69,7 +69,7 @@ horizontal velocity disagrees with the derivative of its own position by 0.1-0.5
 and each mode turns a velocity bias ``b`` into a position offset ``k_v b / k_p`` (the *bias gain*:
 law A ``k_vel / (k_pos mu)``, 3.3 s at the paper's gains for the centroid mode; law B
 ``1/kappa + 1/mu``, 2 s). The stiffest position loops the margins allow lower it
-(:data:`coordinator.law.laws.PROFILE_GAINS`), which pays off once the law damps on a velocity
+(:data:`coordinator.law.gains.PROFILE_GAINS`), which pays off once the law damps on a velocity
 consistent with the position (a filtered derivative of LOCAL_POSITION_NED: law B then held the
 triangle at 15 cm RMS on PX4 SITL, below PX4's own position hold, 24 cm).
 """
@@ -360,7 +360,7 @@ def check_laws(
 ) -> None:
     """Both laws' gains against every autopilot profile flying (``auto`` counts as px4).
 
-    ``law_a`` / ``law_b`` are :class:`~coordinator.law.laws.LawAGains` / ``LawBGains``; ``graph``
+    ``law_a`` / ``law_b`` are :class:`~coordinator.law.gains.LawAGains` / ``LawBGains``; ``graph``
     a :class:`~coordinator.law.graph.Graph`. GainError(``"a.k_pos"``, ...) names law and gain.
     """
     lap = np.asarray(graph.laplacian(), dtype=float)

@@ -1,7 +1,7 @@
 """The elementwise primitives of the control kernel, bound to Python floats or to numpy arrays.
 
 The kernel (:mod:`coordinator.law.kernel`) and the functions it composes (the laws' terms in
-:mod:`coordinator.law.laws`, the outer loop in :mod:`coordinator.law.outer`, the quaternion in
+:mod:`coordinator.law.terms`, the outer loop in :mod:`coordinator.law.outer`, the quaternion in
 :mod:`coordinator.law.frames`) are written once, per paper axis, on values that are either Python
 floats (one agent) or numpy arrays of any shape (k agents, or a batch of swarms): Python's
 operators ``+ - * /`` serve both, and the few functions they need come from an :class:`Ops`,

@@ -1,7 +1,8 @@
 r"""The coordinator's outer loop: a horizontal acceleration command -> an autopilot attitude target.
 
 Input: each vehicle's desired horizontal acceleration ``acc`` (paper axes x north, y east, m/s^2,
-from :class:`coordinator.law.laws.LawA` or ``LawB``), its heading and its measured altitude state.
+from :class:`coordinator.law.law_a.LawA` or ``law_b.LawB``), its heading and its measured altitude
+state.
 Output: what SET_ATTITUDE_TARGET carries, roll/pitch/yaw targets, their ``q_wxyz`` (FRD -> NED) and
 a normalised collective thrust (1 = hover).
 

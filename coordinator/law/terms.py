@@ -1,12 +1,13 @@
 r"""The laws' terms per paper axis, on Python floats or arrays: the one implementation of law A,
-law B and the leader's centroid inputs (derivations: :mod:`coordinator.law.laws`).
+law B and the leader's centroid inputs (derivations: :mod:`coordinator.law.law_a`,
+:mod:`coordinator.law.law_b`).
 
 Every function takes an :class:`~coordinator.law.ops.Ops` first, then its values: Python floats
 for one agent, or arrays of any common shape for many (``(k,)`` agents of the runtime's kernel,
 ``(..., N, 2)`` arrays of the whole-swarm laws). Where the two paper axes (``x`` north, ``y``
 east) are independent the function is elementwise (called per axis on floats, once on both axes
 of an array); :func:`clip_norm` and :func:`law_b` couple them and take one value per axis. Gains
-are the dataclasses of :mod:`coordinator.law.laws` (validated there: the levels are positive).
+are the dataclasses of :mod:`coordinator.law.gains` (validated there: the levels are positive).
 
 Notation: ``d = x - s`` (position minus formation slot), ``n`` the number of neighbours whose
 published state is used, ``sum_j`` over them.
@@ -33,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 from coordinator.law.ops import Ops
 
 if TYPE_CHECKING:
-    from coordinator.law.laws import InnerLoop, LawAGains, LawBGains
+    from coordinator.law.gains import InnerLoop, LawAGains, LawBGains
 
 __all__ = [
     "centroid",

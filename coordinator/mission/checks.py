@@ -10,8 +10,9 @@ import numpy as np
 
 from coordinator.config import FenceConfig, SwarmConfig
 from coordinator.errors import FormupError, GainError
+from coordinator.law.gains import InnerLoop
 from coordinator.law.graph import Graph
-from coordinator.law.laws import InnerLoop, check_law_b_stability
+from coordinator.law.law_b import check_law_b_stability
 
 
 class StepError(FormupError):

@@ -22,7 +22,8 @@ from coordinator.config import (
 from coordinator.errors import FormupError, GainError
 from coordinator.law import formation as formation_mod
 from coordinator.law import reference as ref_mod
-from coordinator.law.laws import LawAGains, LawBGains, check_law_b_stability
+from coordinator.law.gains import LawAGains, LawBGains
+from coordinator.law.law_b import check_law_b_stability
 from coordinator.mission import checks
 from coordinator.mission.base import PlanLike, Situation, StepBase, array_of, hold_here, is_int
 from coordinator.mission.checks import StepError

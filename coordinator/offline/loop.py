@@ -12,8 +12,10 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from coordinator.law import reference as ref_mod
+from coordinator.law.gains import InnerLoop, LawAGains, LawBGains
 from coordinator.law.graph import Graph
-from coordinator.law.laws import InnerLoop, LawA, LawAGains, LawB, LawBGains, law_a_torque_feed
+from coordinator.law.law_a import LawA, law_a_torque_feed
+from coordinator.law.law_b import LawB
 from coordinator.law.metrics import tilt_rad
 from coordinator.law.outer import OuterGains, thrust_norm, tilt_targets
 from coordinator.mission.file import MissionConfig

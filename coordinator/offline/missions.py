@@ -11,7 +11,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from coordinator.law import reference as ref_mod
-from coordinator.law.laws import InnerLoop, LawA, LawB
+from coordinator.law.gains import InnerLoop
+from coordinator.law.law_a import LawA
+from coordinator.law.law_b import LawB
 from coordinator.law.metrics import centroid_errors, formation_errors, tilt_rad
 from coordinator.law.outer import OuterGains, thrust_norm, tilt_targets
 from coordinator.mission.file import MissionConfig

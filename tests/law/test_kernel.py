@@ -23,8 +23,10 @@ import pytest
 from coordinator.law import formation as F
 from coordinator.law import graph as G
 from coordinator.law import kernel
+from coordinator.law.gains import InnerLoop, LawAGains, LawBGains
 from coordinator.law.kernel import AgentIn, LawSettings
-from coordinator.law.laws import InnerLoop, LawA, LawAGains, LawB, LawBGains
+from coordinator.law.law_a import LawA
+from coordinator.law.law_b import LawB
 from coordinator.law.ops import ARRAYS, FLOATS
 from coordinator.law.outer import OuterGains, attitude_target
 from coordinator.law.reference import RefSample

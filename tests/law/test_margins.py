@@ -11,7 +11,7 @@ import pytest
 from coordinator.config import load_swarm, parse_swarm
 from coordinator.errors import ConfigError, GainError
 from coordinator.law import margins as mg
-from coordinator.law.laws import PROFILE_GAINS, LawAGains, LawBGains, profile_gains
+from coordinator.law.gains import PROFILE_GAINS, LawAGains, LawBGains, profile_gains
 
 ROOT = Path(__file__).resolve().parents[2]
 PX4 = mg.INNER_LOOPS["px4"]

@@ -15,7 +15,7 @@ from coordinator.dashboard import app as dash
 from coordinator.errors import ConfigError, FormupError
 from coordinator.law import formation as formation_mod
 from coordinator.law import graph as graph_mod
-from coordinator.law.laws import InnerLoop
+from coordinator.law.gains import InnerLoop
 from coordinator.law.outer import OuterGains
 from coordinator.mission import steps as st
 from coordinator.runtime.executor import apply_to_plan

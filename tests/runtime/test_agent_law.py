@@ -30,9 +30,12 @@ from coordinator.bus.codec import SetpointMsg, VehicleStateMsg, decode, encode
 from coordinator.law import formation as F
 from coordinator.law import graph as G
 from coordinator.law.frames import quat_wxyz_to_euler
-from coordinator.law.laws import InnerLoop, LawA, LawAGains, LawB, LawBGains, LawOutput
+from coordinator.law.gains import InnerLoop, LawAGains, LawBGains
+from coordinator.law.law_a import LawA
+from coordinator.law.law_b import LawB
 from coordinator.law.outer import OuterGains, attitude_target
 from coordinator.law.reference import RefSample
+from coordinator.law.swarm import LawOutput
 from coordinator.link.translate import VehicleState
 from coordinator.runtime.agent import Agent, LawSettings, VehicleIO
 from coordinator.runtime.clock import ManualClock

@@ -28,7 +28,7 @@ import pytest
 from coordinator.bus.codec import SetpointMsg, VehicleStateMsg, encode
 from coordinator.law import formation as F
 from coordinator.law import graph as G
-from coordinator.law.laws import InnerLoop, LawAGains, LawBGains
+from coordinator.law.gains import InnerLoop, LawAGains, LawBGains
 from coordinator.law.outer import OuterGains
 from coordinator.law.reference import Constant
 from coordinator.link.translate import VehicleState

@@ -23,7 +23,7 @@ from coordinator.bus.session import Bus, open_bus
 from coordinator.errors import EXIT_VEHICLE, VehicleError, exit_code
 from coordinator.law import formation as F
 from coordinator.law import graph as G
-from coordinator.law.laws import InnerLoop, LawAGains, LawBGains
+from coordinator.law.gains import InnerLoop, LawAGains, LawBGains
 from coordinator.law.outer import OuterGains
 from coordinator.link.profiles import Autopilot, FlightConfig, NotReady, VehicleUnreachable
 from coordinator.runtime.clock import MonotonicClock

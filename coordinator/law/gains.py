@@ -1,0 +1,168 @@
+r"""The gains of the paper's two laws and of the inner loop they assume, their checks, and the
+default gains per autopilot profile (SI, paper axes; the laws are :mod:`coordinator.law.law_a`
+and :mod:`coordinator.law.law_b`).
+
+**Gains and stability.** The outer pair seen by the position double integrator is
+``(k_vel g/k3, k_pos g/k3)``, so condition (8) reads ``(k_vel g/k3)^2 >= 2 k_pos g/k3``; the
+saturation levels need ``m_vel > m_pos`` and ``(m_pos + m_vel)/k3 <= tilt_max`` so that the tilt
+bound never clips the law's own saturations. Per Laplacian eigenvalue ``lambda`` the linearised
+loop ``x'' = -g theta``, ``theta'' = -k4 theta' - k3 theta + k2 x' + k1 lambda x`` has the
+characteristic polynomial ``s^4 + k4 s^3 + k3 s^2 + g k2 s + g k1 lambda``; it must be Hurwitz for
+every eigenvalue (complex for the directed cycle), checked numerically by
+:func:`check_law_a_stability`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from coordinator.errors import GainError
+from coordinator.law.saturation import check_pair
+
+G_MPS2 = 9.81
+
+
+def _positive(obj: object) -> None:
+    for f in fields(obj):  # type: ignore[arg-type]
+        value = getattr(obj, f.name)
+        if isinstance(value, (int, float)) and not (math.isfinite(value) and value > 0):
+            raise GainError(f.name, f"must be a positive finite number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class InnerLoop:
+    """The vehicle's inner roll/pitch loop as numbers (vehiclesim's InnerLoopGains, copied in).
+
+    ``tau = -sat(k_rate * rate, m_rate) - sat(k_angle * (angle - angle_d), m_angle)``, rad/s^2;
+    ``tilt_max_rad`` bounds every roll/pitch target.
+    """
+
+    k_rate: float = 16.0  # k4, 1/s
+    k_angle: float = 64.0  # k3, 1/s^2
+    m_rate: float = 60.0  # M4, rad/s^2
+    m_angle: float = 40.0  # M3, rad/s^2
+    tilt_max_rad: float = math.pi / 10
+
+    def validate(self) -> None:
+        _positive(self)
+        if self.tilt_max_rad >= math.pi / 2:
+            raise GainError("tilt_max_rad", f"must be below pi/2, got {self.tilt_max_rad!r}")
+
+
+@dataclass(frozen=True)
+class LawAGains:
+    """The paper's saturated law (23)-(24), (26)-(28); SI, paper axes.
+
+    ``k_pos``, ``k_vel``, ``m_pos``, ``m_vel`` are k1, k2, M1, M2 of the outer half (units of the
+    torque, rad/s^2 per m and per m/s); ``k_cm`` (1/s after the k1/k2 reduction) and ``m_cm`` (m)
+    are eq. (26)'s gain and saturation level.
+
+    Defaults: k_pos 3.9 and k_vel 13 make the outer pair seen by the position ``(k_vel g/k3,
+    k_pos g/k3) = (1.99 /s, 0.60 /s^2)`` with k3 = 64: condition (8) holds with margin 3.3, the
+    4th-order loop stays Hurwitz up to Laplacian eigenvalues |lambda| ~ 11, and (m_pos + m_vel)/k3
+    = 0.3125 rad sits just inside the paper's pi/10. k_cm = 1 puts the centroid loop, of rate
+    (k_pos/k_vel) k_cm, at 0.3 /s (a 3.3 s time constant; 0.5 would double it, 2 would double
+    the leader's pull u_1 = N k_cm e_cm and so the formation's deformation while the centroid
+    lags); m_cm = 1 m bounds u_1 to N k_cm m_cm = 3 m.
+    While the reference moves at speed V the formation deforms by about L^+ b N V k_vel/k_pos
+    whatever k_cm: law A suits slow references (the paper's "small bias").
+    """
+
+    k_pos: float = 3.9
+    k_vel: float = 13.0
+    m_pos: float = 8.0
+    m_vel: float = 12.0
+    k_cm: float = 1.0
+    m_cm: float = 1.0
+
+    def validate(
+        self,
+        inner: InnerLoop | None = None,
+        g_mps2: float = G_MPS2,
+        laplacian_eigs: ArrayLike | None = None,
+    ) -> None:
+        """Raise :class:`GainError` naming the field that breaks a condition (see module doc)."""
+        inner = inner or InnerLoop()
+        _positive(self)
+        inner.validate()
+        scale = g_mps2 / inner.k_angle
+        check_pair(self.k_pos * scale, self.k_vel * scale, self.m_pos, self.m_vel)
+        if self.m_pos + self.m_vel > inner.k_angle * inner.tilt_max_rad * (1 + 1e-9):
+            raise GainError(
+                "m_vel",
+                f"(m_pos + m_vel)/k_angle = {(self.m_pos + self.m_vel) / inner.k_angle:.4f} rad "
+                f"exceeds tilt_max {inner.tilt_max_rad:.4f} rad",
+            )
+        if laplacian_eigs is not None:
+            check_law_a_stability(self, inner, laplacian_eigs, g_mps2)
+
+
+@dataclass(frozen=True)
+class LawBGains:
+    """The xi law (29)-(33), (39)/(44); SI, paper axes.
+
+    ``kappa`` (1/s) is the rate at which x~ follows xi, ``gamma`` (1/s) the consensus gain on xi,
+    ``k_cm`` (1/s) and ``m_cm`` (m/s) the leader's saturated centroid loop on xi.
+
+    Defaults: kappa = 1 and k_cm = 1 keep both cascaded first-order loops at 1 s, slower than the
+    attitude loop (k3 = 64, k4 = 16: double pole at 8 rad/s) so the double-integrator model the
+    law assumes holds; gamma = 1.5 makes the disagreement modes of the paper's graphs (eigenvalues
+    of -gamma (I - B)^{-1} L: -1.5 for both the chain and the directed cycle) settle
+    formation errors of ~2 m below 5 cm in ~10 s; m_cm = 2 m/s bounds the xi error the leader
+    reacts to.
+    """
+
+    kappa: float = 1.0
+    gamma: float = 1.5
+    k_cm: float = 1.0
+    m_cm: float = 2.0
+
+    def validate(self) -> None:
+        _positive(self)
+
+
+#: Default gains per autopilot profile, chosen from its inner-loop model by the margins of
+#: :mod:`coordinator.law.margins` on the paper's triangle (directed cycle, leader 1). A velocity
+#: estimate biased by ``b`` offsets a mode by ``k_v b / k_p`` (law A: ``k_vel / (k_pos mu)``; law
+#: B: ``1/kappa + 1/mu``), so each profile takes the stiffest position loop its lag allows:
+#: ``px4`` (PX4 SITL's EKF velocity wanders by ~0.2 m/s) k_pos 6, k_cm 2 (law A: damping 0.66,
+#: phase margin 37 deg, bias gain 3.3 -> 1.25 s) and kappa 1.25, k_cm 1.5 (law B: damping 0.49,
+#: 38 deg, 2.0 -> 1.47 s); ``paper`` and ``ardupilot`` (not identified: the paper's loop plus
+#: 50 ms) keep the class defaults, whose margins also hold on the paper's chain.
+PROFILE_GAINS: dict[str, tuple[LawAGains, LawBGains]] = {
+    "paper": (LawAGains(), LawBGains()),
+    "px4": (LawAGains(k_pos=6.0, k_cm=2.0), LawBGains(kappa=1.25, k_cm=1.5)),
+    "ardupilot": (LawAGains(), LawBGains()),
+}
+
+
+def profile_gains(autopilots: Any) -> tuple[LawAGains, LawBGains]:
+    """Default (law A, law B) gains for a swarm's autopilots (``auto`` is px4). One profile: its
+    gains; a mix: the class defaults (the softest set)."""
+    names = {"px4" if a == "auto" else str(a) for a in autopilots}
+    if len(names) == 1:
+        return PROFILE_GAINS.get(names.pop(), PROFILE_GAINS["paper"])
+    return PROFILE_GAINS["paper"]
+
+
+def check_law_a_stability(
+    gains: LawAGains, inner: InnerLoop, laplacian_eigs: ArrayLike, g_mps2: float = G_MPS2
+) -> None:
+    """GainError("k_pos") unless ``s^4 + k4 s^3 + k3 s^2 + g k2 s + g k1 lambda`` is Hurwitz for
+    every non-zero Laplacian eigenvalue ``lambda`` (complex allowed)."""
+    for lam in np.atleast_1d(np.asarray(laplacian_eigs, dtype=complex)):
+        if abs(lam) < 1e-9:
+            continue
+        poly = [1.0, inner.k_rate, inner.k_angle, g_mps2 * gains.k_vel, g_mps2 * gains.k_pos * lam]
+        worst = float(np.max(np.roots(poly).real))
+        if worst >= 0.0:
+            raise GainError(
+                "k_pos",
+                f"linearised loop unstable for Laplacian eigenvalue {lam:.3g} "
+                f"(root real part {worst:.3g} >= 0); lower k_pos or raise k_vel",
+            )
