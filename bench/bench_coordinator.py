@@ -705,7 +705,7 @@ _PROBE = textwrap.dedent(
     import json, math, sys, time
     from coordinator.bus.codec import VehicleStateMsg, decode_as
     from coordinator.bus.keys import SwarmKeys
-    from coordinator.bus.session import open_session
+    from coordinator.bus.zconfig import open_session
     loopback, endpoint, swarm, n, sample = sys.argv[1:6]
     n, sample = int(n), int(sample)
     samples = []

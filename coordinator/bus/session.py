@@ -1,11 +1,7 @@
-"""A Zenoh session carrying formup's messages: publishers, latest-wins subscribers, liveliness,
-the snapshot queryable.
-
-Threads: Zenoh runs every callback on its own threads. A callback here only decodes the payload
-(counting, never raising, on a bad one) and hands the message to the asyncio loop with
-``loop.call_soon_threadsafe``. High-rate subscriptions coalesce: while a message for a key waits
-for the loop, a newer one for the same key replaces it (latest wins), and the loop is woken once
-per batch, not once per sample; commands and events are never coalesced.
+"""formup's messages on one Zenoh session, for one swarm: :class:`Bus` publishes each message
+kind on its key, declares the subscriptions and liveliness watches
+(:mod:`coordinator.bus.subscription`), the liveliness tokens and the snapshot queryable, and
+closes them all; :func:`open_bus` opens one from a json5 file (:mod:`coordinator.bus.zconfig`).
 
 ``open_bus(config_path, swarm, listen=[...], connect=[...], mode=...)`` overrides the file's
 endpoints, so tests and several processes on one host can use free ports.
@@ -15,13 +11,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
-import threading
-import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Generic, TypeVar
+from typing import Any
 
 import zenoh
 
@@ -39,82 +31,9 @@ from coordinator.bus.codec import (
     encode,
 )
 from coordinator.bus.keys import KeyNameError, SwarmKeys, vehicle_id
-from coordinator.errors import ConfigError, FormupError
-
-M = TypeVar("M")
-
-MODES = ("peer", "client", "router")
-
-
-class BusOpenError(FormupError):
-    """Zenoh could not open a session (a port in use, a router unreachable in client mode...)."""
-
-    def __init__(self, path: str, reason: str) -> None:
-        self.path = path
-        self.reason = reason
-        super().__init__(f"cannot open a Zenoh session from {path}: {reason}")
-
-
-def _zenoh_callback(fn: Callable[[Any], None]) -> Any:
-    """Run ``fn`` directly on Zenoh's receive thread (``indirect=False``: no extra Python thread
-    hop; ``fn`` is short and never blocks)."""
-    try:
-        return zenoh.handlers.Callback(fn, indirect=False)
-    except TypeError:  # an eclipse-zenoh without the (unstable) indirect flag
-        return fn
-
-
-def load_config(
-    path: str | Path,
-    *,
-    mode: str | None = None,
-    listen: Sequence[str] | None = None,
-    connect: Sequence[str] | None = None,
-) -> zenoh.Config:
-    """Read a json5 Zenoh configuration and apply overrides.
-
-    ``mode`` replaces ``mode``; ``listen``/``connect`` replace ``listen.endpoints`` and
-    ``connect.endpoints`` (``[]`` clears them). A missing or malformed file, or a bad override,
-    raises ConfigError naming the file.
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(str(p), "<file>", "no such file")
-    try:
-        config = zenoh.Config.from_file(str(p))
-    except Exception as exc:  # zenoh.ZError: json5 syntax, unknown field, bad value
-        raise ConfigError(str(p), "<file>", str(exc).splitlines()[0]) from None
-    if mode is not None:
-        if mode not in MODES:
-            raise ConfigError(str(p), "mode", f"{mode!r} is not one of {', '.join(MODES)}")
-        _insert(config, p, "mode", mode)
-    if listen is not None:
-        _insert(config, p, "listen/endpoints", list(listen))
-    if connect is not None:
-        _insert(config, p, "connect/endpoints", list(connect))
-    return config
-
-
-def _insert(config: zenoh.Config, path: Path, key: str, value: Any) -> None:
-    try:
-        config.insert_json5(key, json.dumps(value))
-    except Exception as exc:
-        raise ConfigError(str(path), key.replace("/", "."), str(exc).splitlines()[0]) from None
-
-
-def open_session(
-    config_path: str | Path,
-    *,
-    mode: str | None = None,
-    listen: Sequence[str] | None = None,
-    connect: Sequence[str] | None = None,
-) -> zenoh.Session:
-    """Open a raw Zenoh session from a json5 file with overrides (see :func:`load_config`)."""
-    config = load_config(config_path, mode=mode, listen=listen, connect=connect)
-    try:
-        return zenoh.open(config)
-    except Exception as exc:
-        raise BusOpenError(str(config_path), str(exc).splitlines()[0]) from None
+from coordinator.bus.subscription import AliveWatch, M, Subscription, zenoh_callback
+from coordinator.bus.zconfig import BusOpenError, open_session
+from coordinator.errors import FormupError
 
 
 def open_bus(
@@ -134,165 +53,6 @@ def open_bus(
 
 #: the real-time publishers' ``express`` flag (see :meth:`Bus._publisher`)
 REALTIME_EXPRESS = False
-
-
-@dataclass
-class SubscriptionStats:
-    """Counters of one subscription (written on Zenoh's threads, read anywhere)."""
-
-    received: int = 0  #: samples that arrived on the wire for this key expression
-    decode_errors: int = 0  #: payloads rejected by the codec, or whose id contradicts the key
-    coalesced: int = 0  #: messages replaced by a newer one before the loop took them
-    delivered: int = 0  #: messages handed to the handler (or made ``latest``)
-
-
-class Subscription(Generic[M]):
-    """A live subscription. ``latest`` is the newest message delivered; ``stats`` its counters.
-
-    ``handler(msg)`` runs in the asyncio loop; without a handler and without a loop, ``latest``
-    is updated directly on Zenoh's thread (an atomic reference swap), for agents that poll it.
-    """
-
-    def __init__(
-        self,
-        key_expr: str,
-        cls: type[M],
-        handler: Callable[[M], object] | None,
-        loop: asyncio.AbstractEventLoop | None,
-        coalesce: bool,
-        expected_id: Callable[[str], str | None],
-    ) -> None:
-        self.key_expr = key_expr
-        self.cls = cls
-        self.stats = SubscriptionStats()
-        self.latest: M | None = None
-        self.latest_rx_s: float = float("nan")  #: time.monotonic() when ``latest`` arrived
-        self._handler = handler
-        self._loop = loop
-        self._coalesce = coalesce
-        self._expected_id = expected_id
-        self._lock = threading.Lock()
-        self._pending: dict[str, tuple[M, float]] = {}
-        self._queue: list[tuple[M, float]] = []
-        self._scheduled = False
-        self._closed = False
-        self._zsub: Any = None
-
-    # -- Zenoh thread
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        rx_s = time.monotonic()
-        try:
-            self.stats.received += 1
-            key = str(sample.key_expr)
-            try:
-                msg = decode_as(sample.payload.to_bytes(), self.cls)
-            except BusDecodeError:
-                self.stats.decode_errors += 1
-                return
-            want = self._expected_id(key)
-            if want is not None and getattr(msg, "vehicle_id", want) != want:
-                self.stats.decode_errors += 1
-                return
-            if self._loop is None:
-                self.stats.delivered += 1
-                self.latest, self.latest_rx_s = msg, rx_s
-                return
-            with self._lock:
-                if self._closed:
-                    return
-                if self._coalesce:
-                    if key in self._pending:
-                        self.stats.coalesced += 1
-                    self._pending[key] = (msg, rx_s)
-                else:
-                    self._queue.append((msg, rx_s))
-                if self._scheduled:
-                    return
-                self._scheduled = True
-            self._loop.call_soon_threadsafe(self._drain)
-        except RuntimeError:  # the loop was closed under us: nothing left to deliver to
-            pass
-        except Exception:  # never let an exception escape into Zenoh's thread
-            self.stats.decode_errors += 1
-
-    # -- asyncio loop
-    def _drain(self) -> None:
-        with self._lock:
-            items = list(self._pending.values()) + self._queue
-            self._pending = {}
-            self._queue = []
-            self._scheduled = False
-            if self._closed:
-                return
-        for msg, rx_s in items:
-            self.stats.delivered += 1
-            self.latest, self.latest_rx_s = msg, rx_s
-            if self._handler is not None:
-                self._handler(msg)
-
-    def close(self) -> None:
-        """Undeclare the subscriber; nothing more is delivered."""
-        with self._lock:
-            self._closed = True
-        if self._zsub is not None:
-            with contextlib.suppress(Exception):  # the session may be closed already
-                self._zsub.undeclare()
-            self._zsub = None
-
-
-class AliveWatch:
-    """Joins and losses of liveliness tokens under ``formup/<swarm>/alive/*``.
-
-    ``alive`` is the set of agent ids currently announced; ``on_change(agent_id, alive)`` runs in
-    the asyncio loop for every join (``True``) and loss (``False``), in order. Tokens present when
-    the watch is declared are reported as joins (liveliness history).
-    """
-
-    def __init__(
-        self,
-        keys: SwarmKeys,
-        on_change: Callable[[str, bool], object] | None,
-        loop: asyncio.AbstractEventLoop,
-    ) -> None:
-        self.alive: set[str] = set()
-        self.joins = 0
-        self.losses = 0
-        self.bad_keys = 0
-        self._keys = keys
-        self._on_change = on_change
-        self._loop = loop
-        self._closed = False
-        self._zsub: Any = None
-
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        try:
-            agent = self._keys.parse_alive(str(sample.key_expr))
-        except KeyNameError:
-            self.bad_keys += 1
-            return
-        up = sample.kind == zenoh.SampleKind.PUT
-        with contextlib.suppress(RuntimeError):
-            self._loop.call_soon_threadsafe(self._apply, agent, up)
-
-    def _apply(self, agent: str, up: bool) -> None:
-        if self._closed:
-            return
-        if up:
-            self.joins += 1
-            self.alive.add(agent)
-        else:
-            self.losses += 1
-            self.alive.discard(agent)
-        if self._on_change is not None:
-            self._on_change(agent, up)
-
-    def close(self) -> None:
-        """Undeclare the liveliness subscriber."""
-        self._closed = True
-        if self._zsub is not None:
-            with contextlib.suppress(Exception):
-                self._zsub.undeclare()
-            self._zsub = None
 
 
 class Bus:
@@ -333,11 +93,9 @@ class Bus:
         pub = self._publishers.get(key)
         if pub is None:
             if realtime:
-                # drop rather than queue a stale state. Not express: Zenoh's batching costs a
-                # subscriber on another session 0.5 ms at the median and nothing at p99, and saves
-                # the publisher 10 us a put (250 publishers x 50 Hz to a second session on
-                # loopback: express 13.4 us of caller CPU a put, age p50/p99 0.16/3.84 ms, 0.6 %
-                # dropped; batched 3.2 us, 0.65/2.86 ms, none dropped)
+                # drop rather than queue a stale state; not express: Zenoh's batching adds about
+                # 0.5 ms of median latency to a subscriber on another session and saves the
+                # publisher about 10 us of CPU a put
                 pub = self.session.declare_publisher(
                     key,
                     congestion_control=zenoh.CongestionControl.DROP,
@@ -421,7 +179,7 @@ class Bus:
         expected_id: Callable[[str], str | None],
     ) -> Subscription[M]:
         sub = Subscription(key_expr, cls, handler, self._loop_for(handler), coalesce, expected_id)
-        sub._zsub = self.session.declare_subscriber(key_expr, _zenoh_callback(sub._on_sample))
+        sub._zsub = self.session.declare_subscriber(key_expr, zenoh_callback(sub._on_sample))
         self._subscriptions.append(sub)
         return sub
 
@@ -534,7 +292,7 @@ class Bus:
         assert loop is not None
         watch = AliveWatch(self.keys, on_change, loop)
         watch._zsub = self.session.liveliness().declare_subscriber(
-            self.keys.all_alive, _zenoh_callback(watch._on_sample), history=True
+            self.keys.all_alive, zenoh_callback(watch._on_sample), history=True
         )
         self._watches.append(watch)
         return watch

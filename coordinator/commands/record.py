@@ -50,7 +50,7 @@ def _swarm_and_config(args: argparse.Namespace) -> tuple[str, Path]:
 
 def run(args: argparse.Namespace) -> int:
     from coordinator.bus.keys import SwarmKeys
-    from coordinator.bus.session import open_session
+    from coordinator.bus.zconfig import open_session
     from coordinator.record.recorder import BusRecorder
     from coordinator.record.rundir import MCAP_NAME, new_run_dir
 

@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from coordinator.bus.keys import swarm_name
-    from coordinator.bus.session import open_session
+    from coordinator.bus.zconfig import open_session
     from coordinator.errors import ConfigError
     from coordinator.record.mcapfile import find_recording
     from coordinator.record.replay import Replayer

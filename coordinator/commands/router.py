@@ -42,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Open the router session, print its endpoints, and wait for Ctrl-C or SIGTERM."""
-    from coordinator.bus.session import load_config, open_session
+    from coordinator.bus.zconfig import load_config, open_session
 
     session = open_session(args.config, mode="router", listen=args.listen, connect=args.connect)
     try:

@@ -121,7 +121,7 @@ def dashboard_endpoints(zenoh_path: object, args: argparse.Namespace) -> list[st
     on, then those it connects to (command-line overrides first, else the config file's)."""
     import json
 
-    from coordinator.bus.session import load_config
+    from coordinator.bus.zconfig import load_config
 
     cfg = load_config(
         str(zenoh_path), mode=getattr(args, "zenoh_mode", None),

@@ -109,7 +109,7 @@ def describe_endpoints(
     to, else those it listens on (``tcp/127.0.0.1:7446``, comma separated)."""
     import json
 
-    from coordinator.bus.session import load_config
+    from coordinator.bus.zconfig import load_config
 
     try:
         cfg = load_config(str(zenoh_config), mode=mode, listen=listen, connect=connect)

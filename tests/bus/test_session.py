@@ -26,7 +26,8 @@ from coordinator.bus.codec import (
     encode,
 )
 from coordinator.bus.keys import SwarmKeys
-from coordinator.bus.session import Bus, BusOpenError, load_config, open_bus
+from coordinator.bus.session import Bus, open_bus
+from coordinator.bus.zconfig import BusOpenError, load_config
 from coordinator.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]

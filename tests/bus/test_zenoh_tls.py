@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from coordinator.bus.session import load_config
+from coordinator.bus.zconfig import load_config
 from tests.ports import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -28,7 +28,8 @@ import pytest
 from mcap.reader import make_reader
 from pymavlink import mavutil
 
-from coordinator.bus.session import open_bus, open_session
+from coordinator.bus.session import open_bus
+from coordinator.bus.zconfig import open_session
 from coordinator.dashboard.model import SwarmModel, SwarmView, VehicleRow
 from coordinator.dashboard.source import BusSource
 from coordinator.record.jsonform import SCHEMAS

@@ -12,7 +12,7 @@ import pytest
 import zenoh
 
 from coordinator.bus.codec import EventMsg, VehicleStateMsg, decode, encode
-from coordinator.bus.session import open_session
+from coordinator.bus.zconfig import open_session
 from coordinator.record.jsonform import ALIVE, message_json
 from coordinator.record.mcapfile import McapRecording
 from coordinator.record.replay import Replayer
