@@ -319,7 +319,8 @@ async def _keepalive_gaps_ms(n: int, dur_s: float) -> list[float]:
     """n links (udpout to one UDP socket) with the agent silent: the keep-alive pump re-sends
     each vehicle's target at 1.1 periods of 50 Hz; the gaps (ms) as the receiver's thread sees
     them on the wall clock, every vehicle's pooled."""
-    from coordinator.link.profiles import AttitudeTarget, FlightConfig, Px4Autopilot
+    from coordinator.link.flight import AttitudeTarget, FlightConfig
+    from coordinator.link.profiles import Px4Autopilot
 
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))

@@ -244,7 +244,8 @@ def _vehiclesim(remote_port: int) -> Iterator[subprocess.Popen[bytes]]:
 
 
 async def fuzz_coordinator(n_foreign: int, n_peer: int, seed: int, deadline: float) -> dict:
-    from coordinator.link.profiles import AttitudeTarget, FlightConfig, autopilot_for
+    from coordinator.link.flight import AttitudeTarget, FlightConfig
+    from coordinator.link.profiles import autopilot_for
     from coordinator.link.vehicle import LinkConfig, VehicleLink
 
     loop = asyncio.get_running_loop()

@@ -3,7 +3,7 @@
 For each vehicle of the swarm it listens on the vehicle's link and reports, in one table: the
 HEARTBEAT (autopilot, vehicle type, system and component id), the streams formup flies on
 (ATTITUDE and LOCAL_POSITION_NED, requested as ``formup run`` requests them) and their rates,
-the readiness (:meth:`~coordinator.link.profiles.Autopilot.missing`: end of boot, EKF origin,
+the readiness (:meth:`~coordinator.link.readiness.Readiness.missing`: end of boot, EKF origin,
 position, GPS, pre-arm checks), the frame origin, the hover thrust (swarm file or autopilot
 parameter), the mode, the armed state, MAVLink signing and the link's counters (datagrams from
 foreign addresses or ids, bad frames). It also probes Zenoh (can a session open; which agents,
@@ -233,7 +233,9 @@ async def probe_vehicle(
     never arms, changes mode or sends a setpoint."""
     from coordinator.errors import ConfigError, FormupError
     from coordinator.link.connection import parse_connection
-    from coordinator.link.profiles import FlightConfig, NotReady, connect_vehicle
+    from coordinator.link.flight import FlightConfig
+    from coordinator.link.profiles import connect_vehicle
+    from coordinator.link.readiness import NotReady
     from coordinator.link.transport import PortInUse
     from coordinator.link.vehicle import LinkConfig, LinkTimeout
     from coordinator.runtime.supervisor import autopilot_hover_thrust

@@ -290,7 +290,7 @@ def build_supervisor(
     With a mission, the coordinator runs its steps after arm and takeoff, lands and returns."""
     from coordinator.law.gains import InnerLoop
     from coordinator.law.outer import OuterGains
-    from coordinator.link.profiles import FlightConfig
+    from coordinator.link.flight import FlightConfig
     from coordinator.link.vehicle import LinkConfig
     from coordinator.mission import steps as steps_mod
     from coordinator.runtime.plan import LawSettings, Plan

@@ -4,18 +4,21 @@ connection  parse connection strings (udpin/udpout/tcp/serial)
 transport   UDP (small receive buffer), TCP, serial (reader thread)
 vehicle     VehicleLink: heartbeat, streams, commands with ACK, params, health
 translate   messages -> frozen VehicleState
-profiles    PX4 / ArduPilot behind one flight interface (Autopilot)
+flight      FlightConfig, AttitudeTarget, thrust semantics, the hover-thrust estimate
+readiness   whether a vehicle may arm, and the bounded wait for it
+keepalive   one timer per loop re-sending each Autopilot's last target
+autopilot   Autopilot: the one flight interface over a VehicleLink
+profiles    PX4 / ArduPilot behind that interface; autopilot_for, connect_vehicle
 
 The codec (pymavlink with robust parsing, counters, the fixed-layout fast path, signing) is
 :mod:`mavcodec`, which vehiclesim uses too.
 """
 
+from coordinator.link.autopilot import Autopilot
 from coordinator.link.connection import ConnectionSpec, parse_connection
+from coordinator.link.flight import AttitudeTarget, FlightConfig
 from coordinator.link.profiles import (
     ArduPilotAutopilot,
-    AttitudeTarget,
-    Autopilot,
-    FlightConfig,
     Px4Autopilot,
     autopilot_for,
     connect_vehicle,

@@ -125,7 +125,7 @@ class UdpReactor:
 
     _by_loop: ClassVar[weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, UdpReactor]] = (
         weakref.WeakKeyDictionary()
-    )  # as coordinator.link.profiles.KeepAlivePump keeps its pumps
+    )  # as coordinator.link.keepalive.KeepAlivePump keeps its pumps
 
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
         self.loop = loop

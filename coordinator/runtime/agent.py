@@ -132,7 +132,7 @@ class VehicleIO:
 
 
 def io_from_autopilot(autopilot: object) -> VehicleIO:
-    """Wrap a ``coordinator.link.profiles.Autopilot``."""
+    """Wrap a ``coordinator.link.autopilot.Autopilot``."""
     link = autopilot.link  # type: ignore[attr-defined]
 
     def watch(callback: Callable[[], None] | None) -> None:

@@ -18,7 +18,7 @@ from coordinator.bus.codec import CommandMsg
 from coordinator.bus.session import Bus
 from coordinator.errors import FormupError
 from coordinator.law.geodesy import Geodetic, SwarmFrame
-from coordinator.link.profiles import Autopilot
+from coordinator.link.autopilot import Autopilot
 from coordinator.runtime.clock import Clock
 
 #: the bus command that carries vehicle 1's origin to the processes hosting the other vehicles

@@ -44,7 +44,7 @@ import numpy as np
 from coordinator.bus.codec import CommandMsg, EventMsg, MetricsMsg, VehicleStateMsg
 from coordinator.bus.session import Bus
 from coordinator.errors import FormupError, MissionFailed, VehicleError
-from coordinator.link.profiles import Autopilot
+from coordinator.link.autopilot import Autopilot
 from coordinator.runtime import claims
 from coordinator.runtime.agent import Agent
 from coordinator.runtime.batch import AgentGroup, derived

@@ -1,6 +1,6 @@
 """The vehicles this process hosts: connect, arm, take off, fly the law, land, and their flags.
 
-:class:`Fleet` owns each hosted vehicle's :class:`~coordinator.link.profiles.Autopilot` and its
+:class:`Fleet` owns each hosted vehicle's :class:`~coordinator.link.autopilot.Autopilot` and its
 formation :class:`~coordinator.runtime.agent.Agent`. It reaches the vehicles only through
 ``connect`` (default :func:`connect_hosted`: the MAVLink link and its autopilot profile), which a
 test or a benchmark may replace.
@@ -35,14 +35,10 @@ from typing import Any
 from coordinator.bus.codec import StateFlags, VehicleStateMsg
 from coordinator.bus.session import Bus
 from coordinator.errors import EXIT_VEHICLE, ConfigError, FormupError, VehicleError, exit_code
-from coordinator.link.profiles import (
-    AttitudeTarget,
-    Autopilot,
-    FlightConfig,
-    NotReady,
-    VehicleUnreachable,
-    connect_vehicle,
-)
+from coordinator.link.autopilot import Autopilot
+from coordinator.link.flight import AttitudeTarget, FlightConfig
+from coordinator.link.profiles import VehicleUnreachable, connect_vehicle
+from coordinator.link.readiness import NotReady
 from coordinator.link.vehicle import CommandTimeout, LinkConfig
 from coordinator.runtime.agent import Agent, io_from_autopilot
 from coordinator.runtime.batch import AgentGroup

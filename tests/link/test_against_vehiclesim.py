@@ -11,13 +11,8 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from coordinator.law.geodesy import Geodetic, SwarmFrame
-from coordinator.link.profiles import (
-    ArduPilotAutopilot,
-    AttitudeTarget,
-    FlightConfig,
-    Px4Autopilot,
-    autopilot_for,
-)
+from coordinator.link.flight import AttitudeTarget, FlightConfig
+from coordinator.link.profiles import ArduPilotAutopilot, Px4Autopilot, autopilot_for
 from coordinator.link.vehicle import LinkConfig, VehicleLink
 from tests.ports import free_udp_block
 from vehiclesim.fleet import PX4_HOME

@@ -270,7 +270,8 @@ def test_swarm_file_key_inline_or_from_a_file(tmp_path: Any) -> None:
 @pytest.mark.timeout(60)
 async def test_a_signed_link_flies_a_signing_vehiclesim_an_unsigned_one_cannot_command() -> None:
     """The coordinator's signing against vehiclesim's (two implementations, one wire)."""
-    from coordinator.link.profiles import AttitudeTarget, FlightConfig, autopilot_for
+    from coordinator.link.flight import AttitudeTarget, FlightConfig
+    from coordinator.link.profiles import autopilot_for
 
     from .test_against_vehiclesim import vehiclesim
 

@@ -18,11 +18,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.errors import FormupError
+from coordinator.link.flight import AttitudeTarget, FlightConfig, HoverThrustEstimator
 from coordinator.link.profiles import (
     ArduPilotAutopilot,
-    AttitudeTarget,
-    FlightConfig,
-    HoverThrustEstimator,
     Px4Autopilot,
     autopilot_for,
     px4_custom_mode,
@@ -540,7 +538,7 @@ async def test_keepalive_with_the_agent_silent_keeps_setpoint_gaps_near_1_1_peri
     (never sooner; the median gap on the link's clock under 1.25 periods, every gap inside
     PX4's COM_OF_LOSS_T) with one wake per re-send at most. The worst wall-clock gap on an
     idle machine (under 3 periods) is a figure of bench/bench_link.py (keep-alive row)."""
-    from coordinator.link.profiles import KeepAlivePump
+    from coordinator.link.keepalive import KeepAlivePump
 
     with (
         ScriptedAutopilot() as a0,
@@ -590,7 +588,7 @@ async def test_keepalive_is_idle_while_the_agent_streams_and_takes_over_when_it_
     own send came more than 1.05 periods late on the link's clock, as it does on a loaded
     machine) and wakes about once per agent tick; when the agent stops, the pump takes over
     at once at 1.1 periods."""
-    from coordinator.link.profiles import KeepAlivePump
+    from coordinator.link.keepalive import KeepAlivePump
 
     with ScriptedAutopilot() as a0, ScriptedAutopilot(sysid=2) as a1:
         scripted = (a0, a1)

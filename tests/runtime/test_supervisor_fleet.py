@@ -25,7 +25,10 @@ from coordinator.law import formation as F
 from coordinator.law import graph as G
 from coordinator.law.gains import InnerLoop, LawAGains, LawBGains
 from coordinator.law.outer import OuterGains
-from coordinator.link.profiles import Autopilot, FlightConfig, NotReady, VehicleUnreachable
+from coordinator.link.autopilot import Autopilot
+from coordinator.link.flight import FlightConfig
+from coordinator.link.profiles import VehicleUnreachable
+from coordinator.link.readiness import NotReady
 from coordinator.runtime.clock import MonotonicClock
 from coordinator.runtime.origin import OriginExchange
 from coordinator.runtime.plan import LawSettings, Plan
