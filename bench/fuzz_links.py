@@ -245,8 +245,9 @@ def _vehiclesim(remote_port: int) -> Iterator[subprocess.Popen[bytes]]:
 
 async def fuzz_coordinator(n_foreign: int, n_peer: int, seed: int, deadline: float) -> dict:
     from coordinator.link.flight import AttitudeTarget, FlightConfig
+    from coordinator.link.linkconfig import LinkConfig
     from coordinator.link.profiles import autopilot_for
-    from coordinator.link.vehicle import LinkConfig, VehicleLink
+    from coordinator.link.vehicle import VehicleLink
 
     loop = asyncio.get_running_loop()
     crashes = _Crashes(loop)
@@ -464,8 +465,9 @@ def costs() -> dict:
     50 Hz (one datagram per tick, 101 frames with the heartbeat) through ``VehicleLink._on_data``,
     unsigned and signed; per SET_ATTITUDE_TARGET encoded, unsigned and signed."""
     from coordinator.link.connection import ConnectionSpec
+    from coordinator.link.linkconfig import LinkConfig
     from coordinator.link.transport import UdpTransport
-    from coordinator.link.vehicle import LinkConfig, VehicleLink
+    from coordinator.link.vehicle import VehicleLink
 
     out: dict[str, float] = {}
 

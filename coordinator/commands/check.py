@@ -234,10 +234,11 @@ async def probe_vehicle(
     from coordinator.errors import ConfigError, FormupError
     from coordinator.link.connection import parse_connection
     from coordinator.link.flight import FlightConfig
+    from coordinator.link.linkconfig import LinkConfig
+    from coordinator.link.linkerrors import LinkTimeout
     from coordinator.link.profiles import connect_vehicle
     from coordinator.link.readiness import NotReady
     from coordinator.link.transport import PortInUse
-    from coordinator.link.vehicle import LinkConfig, LinkTimeout
     from coordinator.runtime.supervisor import autopilot_hover_thrust
 
     row = VehicleReport(f"vehicle {v.id}", v.connection)

@@ -291,7 +291,7 @@ def build_supervisor(
     from coordinator.law.gains import InnerLoop
     from coordinator.law.outer import OuterGains
     from coordinator.link.flight import FlightConfig
-    from coordinator.link.vehicle import LinkConfig
+    from coordinator.link.linkconfig import LinkConfig
     from coordinator.mission import steps as steps_mod
     from coordinator.runtime.plan import LawSettings, Plan
     from coordinator.runtime.supervisor import HostedVehicle, Supervisor

@@ -2,7 +2,11 @@
 
 connection  parse connection strings (udpin/udpout/tcp/serial)
 transport   UDP (small receive buffer), TCP, serial (reader thread)
-vehicle     VehicleLink: heartbeat, streams, commands with ACK, params, health
+vehicle     VehicleLink: heartbeat, lifecycle, receive, setpoints, loss watchdog
+requests    expectations, commands with ACK and retries, params (VehicleLink inherits it)
+health      rates, counts and counters in one LinkHealth snapshot (VehicleLink inherits it)
+linkconfig  LinkConfig, the link's parameters
+linkerrors  LinkTimeout, CommandTimeout, CommandRejected (one class per result), VehicleLost
 translate   messages -> frozen VehicleState
 flight      FlightConfig, AttitudeTarget, thrust semantics, the hover-thrust estimate
 readiness   whether a vehicle may arm, and the bounded wait for it
@@ -17,6 +21,9 @@ The codec (pymavlink with robust parsing, counters, the fixed-layout fast path, 
 from coordinator.link.autopilot import Autopilot
 from coordinator.link.connection import ConnectionSpec, parse_connection
 from coordinator.link.flight import AttitudeTarget, FlightConfig
+from coordinator.link.health import LinkHealth
+from coordinator.link.linkconfig import LinkConfig
+from coordinator.link.linkerrors import CommandRejected, CommandTimeout, LinkTimeout, VehicleLost
 from coordinator.link.profiles import (
     ArduPilotAutopilot,
     Px4Autopilot,
@@ -24,15 +31,7 @@ from coordinator.link.profiles import (
     connect_vehicle,
 )
 from coordinator.link.translate import VehicleState
-from coordinator.link.vehicle import (
-    CommandRejected,
-    CommandTimeout,
-    LinkConfig,
-    LinkHealth,
-    LinkTimeout,
-    VehicleLink,
-    VehicleLost,
-)
+from coordinator.link.vehicle import VehicleLink
 
 __all__ = [
     "ArduPilotAutopilot",

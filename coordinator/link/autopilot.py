@@ -35,9 +35,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.link.flight import AttitudeTarget, FlightConfig, HoverThrustEstimator
 from coordinator.link.keepalive import KEEPALIVE_AFTER, KeepAlivePump
+from coordinator.link.linkerrors import CommandRejected, LinkTimeout
 from coordinator.link.readiness import Readiness, ReadyFacts
 from coordinator.link.translate import euler_to_q_wxyz
-from coordinator.link.vehicle import CommandRejected, LinkTimeout, VehicleLink
+from coordinator.link.vehicle import VehicleLink
 from mavcodec.messages import MAVLinkMessage
 
 log = logging.getLogger(__name__)

@@ -20,8 +20,10 @@ from coordinator.errors import ConfigError, FormupError, VehicleError
 from coordinator.link.autopilot import Autopilot
 from coordinator.link.connection import ConnectionSpec
 from coordinator.link.flight import AttitudeTarget, FlightConfig
+from coordinator.link.linkconfig import LinkConfig
+from coordinator.link.linkerrors import LinkTimeout
 from coordinator.link.readiness import SYS_STATUS_AHRS
-from coordinator.link.vehicle import LinkConfig, LinkTimeout, VehicleLink
+from coordinator.link.vehicle import VehicleLink
 
 # ---- mode encodings ----------------------------------------------------------------------
 

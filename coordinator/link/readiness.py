@@ -39,7 +39,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.errors import EXIT_VEHICLE, FormupError
 from coordinator.link.flight import FlightConfig
-from coordinator.link.vehicle import CommandRejected, LinkTimeout, VehicleLink
+from coordinator.link.linkerrors import CommandRejected, LinkTimeout
+from coordinator.link.vehicle import VehicleLink
 from mavcodec.messages import MAVLinkMessage
 
 log = logging.getLogger(__name__)

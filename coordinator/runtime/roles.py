@@ -21,7 +21,7 @@ from typing import Any
 
 from coordinator.bus.codec import EventMsg, StateFlags
 from coordinator.bus.session import Bus
-from coordinator.link.vehicle import LinkTimeout
+from coordinator.link.linkerrors import LinkTimeout
 from coordinator.runtime.clock import Clock
 from coordinator.runtime.executor import Executor
 from coordinator.runtime.vehicles import Fleet

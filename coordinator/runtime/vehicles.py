@@ -37,9 +37,10 @@ from coordinator.bus.session import Bus
 from coordinator.errors import EXIT_VEHICLE, ConfigError, FormupError, VehicleError, exit_code
 from coordinator.link.autopilot import Autopilot
 from coordinator.link.flight import AttitudeTarget, FlightConfig
+from coordinator.link.linkconfig import LinkConfig
+from coordinator.link.linkerrors import CommandTimeout
 from coordinator.link.profiles import VehicleUnreachable, connect_vehicle
 from coordinator.link.readiness import NotReady
-from coordinator.link.vehicle import CommandTimeout, LinkConfig
 from coordinator.runtime.agent import Agent, io_from_autopilot
 from coordinator.runtime.batch import AgentGroup
 from coordinator.runtime.clock import Clock

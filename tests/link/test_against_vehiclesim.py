@@ -12,8 +12,9 @@ import pytest
 
 from coordinator.law.geodesy import Geodetic, SwarmFrame
 from coordinator.link.flight import AttitudeTarget, FlightConfig
+from coordinator.link.linkconfig import LinkConfig
 from coordinator.link.profiles import ArduPilotAutopilot, Px4Autopilot, autopilot_for
-from coordinator.link.vehicle import LinkConfig, VehicleLink
+from coordinator.link.vehicle import VehicleLink
 from tests.ports import free_udp_block
 from vehiclesim.fleet import PX4_HOME
 

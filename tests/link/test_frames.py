@@ -16,8 +16,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.errors import FormupError
 from coordinator.law import geodesy as geo
+from coordinator.link.linkconfig import LinkConfig
 from coordinator.link.translate import HOME_FALLBACK_S, StateTracker
-from coordinator.link.vehicle import LinkConfig, VehicleLink
+from coordinator.link.vehicle import VehicleLink
 
 SWARM_ORIGIN = geo.Geodetic(47.397742, 8.545594, 488.0)
 _mav = mavlink.MAVLink(None, srcSystem=2, srcComponent=1)

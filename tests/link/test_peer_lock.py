@@ -13,7 +13,8 @@ import socket
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from coordinator.link.vehicle import LinkConfig, VehicleLink
+from coordinator.link.linkconfig import LinkConfig
+from coordinator.link.vehicle import VehicleLink
 
 pytestmark = pytest.mark.timeout(30)
 

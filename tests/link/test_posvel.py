@@ -15,10 +15,11 @@ from pymavlink.dialects.v20 import common as mavlink
 from coordinator import config
 from coordinator.law import geodesy as geo
 from coordinator.link.flight import AttitudeTarget, FlightConfig
+from coordinator.link.linkconfig import LinkConfig
 from coordinator.link.posvel import PositionDerivative, noise_gain_per_s
 from coordinator.link.profiles import autopilot_for
 from coordinator.link.translate import StateTracker, euler_to_q_wxyz
-from coordinator.link.vehicle import LinkConfig, VehicleLink
+from coordinator.link.vehicle import VehicleLink
 from tests.link.test_against_vehiclesim import vehiclesim
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -12,7 +12,9 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from coordinator.link.vehicle import CommandTimeout, LinkConfig, VehicleLink
+from coordinator.link.linkconfig import LinkConfig
+from coordinator.link.linkerrors import CommandTimeout
+from coordinator.link.vehicle import VehicleLink
 from mavcodec import signing as sg
 from mavcodec.parser import Codec
 

@@ -19,6 +19,14 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.errors import FormupError
 from coordinator.link.flight import AttitudeTarget, FlightConfig, HoverThrustEstimator
+from coordinator.link.linkconfig import LinkConfig
+from coordinator.link.linkerrors import (
+    CommandDenied,
+    CommandRejected,
+    CommandTemporarilyRejected,
+    CommandTimeout,
+    LinkTimeout,
+)
 from coordinator.link.profiles import (
     ArduPilotAutopilot,
     Px4Autopilot,
@@ -26,15 +34,7 @@ from coordinator.link.profiles import (
     px4_custom_mode,
     px4_mode_name,
 )
-from coordinator.link.vehicle import (
-    CommandDenied,
-    CommandRejected,
-    CommandTemporarilyRejected,
-    CommandTimeout,
-    LinkConfig,
-    LinkTimeout,
-    VehicleLink,
-)
+from coordinator.link.vehicle import VehicleLink
 
 PX4, ARDUPILOT = mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
 
@@ -461,7 +461,7 @@ def test_hover_estimator_converges_on_a_simulated_climb_response() -> None:
 
 def test_unpacking_px4_bytewise_int_param() -> None:
     wire = struct.unpack("<f", struct.pack("<i", 3))[0]
-    from coordinator.link.vehicle import _param_value
+    from coordinator.link.requests import _param_value
 
     m = mavlink.MAVLink_param_value_message(b"COM_OBL_RC_ACT", wire, 6, 1, 0)
     assert _param_value(m, bytewise_int=True) == 3.0

@@ -15,8 +15,9 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from coordinator.link.linkconfig import LinkConfig
 from coordinator.link.tlog import TlogSet, TlogWriter, frame_spans
-from coordinator.link.vehicle import LinkConfig, VehicleLink
+from coordinator.link.vehicle import VehicleLink
 from tests.ports import free_udp_block
 
 
