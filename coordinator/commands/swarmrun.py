@@ -121,7 +121,7 @@ def dashboard_endpoints(zenoh_path: object, args: argparse.Namespace) -> list[st
     on, then those it connects to (command-line overrides first, else the config file's)."""
     import json
 
-    from coordinator.bus.session import load_config
+    from coordinator.bus.zconfig import load_config
 
     cfg = load_config(
         str(zenoh_path), mode=getattr(args, "zenoh_mode", None),
@@ -288,10 +288,10 @@ def build_supervisor(
     process flies: :mod:`coordinator.runtime.claims`) of ``swarm``.
 
     With a mission, the coordinator runs its steps after arm and takeoff, lands and returns."""
-    from coordinator.law.laws import InnerLoop
+    from coordinator.law.gains import InnerLoop
     from coordinator.law.outer import OuterGains
-    from coordinator.link.profiles import FlightConfig
-    from coordinator.link.vehicle import LinkConfig
+    from coordinator.link.flight import FlightConfig
+    from coordinator.link.linkconfig import LinkConfig
     from coordinator.mission import steps as steps_mod
     from coordinator.runtime.plan import LawSettings, Plan
     from coordinator.runtime.supervisor import HostedVehicle, Supervisor

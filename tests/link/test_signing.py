@@ -12,7 +12,9 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from coordinator.link.vehicle import CommandTimeout, LinkConfig, VehicleLink
+from coordinator.link.linkconfig import LinkConfig
+from coordinator.link.linkerrors import CommandTimeout
+from coordinator.link.vehicle import VehicleLink
 from mavcodec import signing as sg
 from mavcodec.parser import Codec
 
@@ -270,7 +272,8 @@ def test_swarm_file_key_inline_or_from_a_file(tmp_path: Any) -> None:
 @pytest.mark.timeout(60)
 async def test_a_signed_link_flies_a_signing_vehiclesim_an_unsigned_one_cannot_command() -> None:
     """The coordinator's signing against vehiclesim's (two implementations, one wire)."""
-    from coordinator.link.profiles import AttitudeTarget, FlightConfig, autopilot_for
+    from coordinator.link.flight import AttitudeTarget, FlightConfig
+    from coordinator.link.profiles import autopilot_for
 
     from .test_against_vehiclesim import vehiclesim
 

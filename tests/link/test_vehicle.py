@@ -18,25 +18,23 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.errors import FormupError
+from coordinator.link.flight import AttitudeTarget, FlightConfig, HoverThrustEstimator
+from coordinator.link.linkconfig import LinkConfig
+from coordinator.link.linkerrors import (
+    CommandDenied,
+    CommandRejected,
+    CommandTemporarilyRejected,
+    CommandTimeout,
+    LinkTimeout,
+)
 from coordinator.link.profiles import (
     ArduPilotAutopilot,
-    AttitudeTarget,
-    FlightConfig,
-    HoverThrustEstimator,
     Px4Autopilot,
     autopilot_for,
     px4_custom_mode,
     px4_mode_name,
 )
-from coordinator.link.vehicle import (
-    CommandDenied,
-    CommandRejected,
-    CommandTemporarilyRejected,
-    CommandTimeout,
-    LinkConfig,
-    LinkTimeout,
-    VehicleLink,
-)
+from coordinator.link.vehicle import VehicleLink
 
 PX4, ARDUPILOT = mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
 
@@ -463,7 +461,7 @@ def test_hover_estimator_converges_on_a_simulated_climb_response() -> None:
 
 def test_unpacking_px4_bytewise_int_param() -> None:
     wire = struct.unpack("<f", struct.pack("<i", 3))[0]
-    from coordinator.link.vehicle import _param_value
+    from coordinator.link.requests import _param_value
 
     m = mavlink.MAVLink_param_value_message(b"COM_OBL_RC_ACT", wire, 6, 1, 0)
     assert _param_value(m, bytewise_int=True) == 3.0
@@ -540,7 +538,7 @@ async def test_keepalive_with_the_agent_silent_keeps_setpoint_gaps_near_1_1_peri
     (never sooner; the median gap on the link's clock under 1.25 periods, every gap inside
     PX4's COM_OF_LOSS_T) with one wake per re-send at most. The worst wall-clock gap on an
     idle machine (under 3 periods) is a figure of bench/bench_link.py (keep-alive row)."""
-    from coordinator.link.profiles import KeepAlivePump
+    from coordinator.link.keepalive import KeepAlivePump
 
     with (
         ScriptedAutopilot() as a0,
@@ -590,7 +588,7 @@ async def test_keepalive_is_idle_while_the_agent_streams_and_takes_over_when_it_
     own send came more than 1.05 periods late on the link's clock, as it does on a loaded
     machine) and wakes about once per agent tick; when the agent stops, the pump takes over
     at once at 1.1 periods."""
-    from coordinator.link.profiles import KeepAlivePump
+    from coordinator.link.keepalive import KeepAlivePump
 
     with ScriptedAutopilot() as a0, ScriptedAutopilot(sysid=2) as a1:
         scripted = (a0, a1)
