@@ -44,7 +44,8 @@ import numpy as np
 
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
-from vehiclesim.fleet import Fleet, FleetConfig
+from vehiclesim.fleet import Fleet
+from vehiclesim.fleetconfig import FleetConfig
 
 SIZES = (1, 10, 100, 300, 1000)
 MAX_SIM_S = 2.0

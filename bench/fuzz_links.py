@@ -362,7 +362,8 @@ async def fuzz_coordinator(n_foreign: int, n_peer: int, seed: int, deadline: flo
 
 
 def fuzz_vehiclesim(n_foreign: int, n_peer: int, seed: int, deadline: float) -> dict:
-    from vehiclesim.fleet import Fleet, FleetConfig
+    from vehiclesim.fleet import Fleet
+    from vehiclesim.fleetconfig import FleetConfig
 
     gcs = _udp()
     gcs.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)

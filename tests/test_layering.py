@@ -28,6 +28,7 @@ PURE = [
     "vehiclesim.dynamics",
     "vehiclesim.attitude",
     "vehiclesim.position",
+    "vehiclesim.control",
 ]
 
 

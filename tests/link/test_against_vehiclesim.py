@@ -20,7 +20,7 @@ from coordinator.link.profiles import (
 )
 from coordinator.link.vehicle import LinkConfig, VehicleLink
 from tests.ports import free_udp_block
-from vehiclesim.fleet import PX4_HOME
+from vehiclesim.fleetconfig import PX4_HOME
 
 # real-time flights share one xdist worker, one file after the other (CPU: 2 cores)
 # no xdist group (issue 11: the suite stays short): independent tests, one vehicle or swarm each;

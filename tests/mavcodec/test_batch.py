@@ -15,7 +15,8 @@ from mavcodec import batch as bc
 from mavcodec.crc import crc16_rows
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
-from vehiclesim.fleet import Fleet, FleetConfig
+from vehiclesim.fleet import Fleet
+from vehiclesim.fleetconfig import FleetConfig
 
 SPECIALS = (0.0, -0.0, math.nan, -math.nan, math.inf, -math.inf, 1e-45, -3.4e38)
 

@@ -287,7 +287,8 @@ def test_paper_inner_loop_is_the_saturated_loop_itself():
 
 
 def test_the_fleet_flies_its_personalitys_inner_loop_unless_told():
-    from vehiclesim.fleet import Fleet, FleetConfig
+    from vehiclesim.fleet import Fleet
+    from vehiclesim.fleetconfig import FleetConfig
 
     for autopilot, override, want in (
         ("px4", None, "px4"),

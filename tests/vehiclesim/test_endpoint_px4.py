@@ -9,7 +9,8 @@ from collections import Counter
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from vehiclesim.fleet import Fleet, FleetConfig
+from vehiclesim.fleet import Fleet
+from vehiclesim.fleetconfig import FleetConfig
 from vehiclesim.personality import px4_custom_mode
 
 OFFBOARD = px4_custom_mode(6)

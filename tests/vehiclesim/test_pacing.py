@@ -41,8 +41,10 @@ from pymavlink.dialects.v20 import common as mavlink
 from tests.ports import free_udp_block
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
-from vehiclesim.fleet import CATCH_UP_MAX_S, PACE_MIN_SLEEP_S, Fleet, FleetConfig
-from vehiclesim.realtime import RealTimeStatus
+from vehiclesim.downlink import PACE_MIN_SLEEP_S
+from vehiclesim.fleet import Fleet
+from vehiclesim.fleetconfig import FleetConfig
+from vehiclesim.realtime import CATCH_UP_MAX_S, RealTimeStatus
 
 N = 50
 CostFn = Callable[[int], float]  # the clock time physics tick k (from 1) costs
@@ -264,7 +266,7 @@ def test_after_run_a_stepped_fleet_sends_at_the_ticks_end_again() -> None:
     fleet = Fleet(FleetConfig(count=2, bind_port_base=0, remote_port_base=base))
     try:
         fleet.run(0.2)  # real time, paced
-        assert drain() > 20 and not fleet.pacing and not fleet._paced
+        assert drain() > 20 and not fleet.downlink.pacing and not fleet.downlink.queued
         fleet.step(25)  # 0.1 s of sim time, driven directly: sent within step()
         assert drain() >= 2 * 0.1 * ATT_HZ * 0.9
     finally:

@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from tests.ports import free_udp_block
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
-from vehiclesim.fleet import FleetConfig
+from vehiclesim.fleetconfig import FleetConfig
 
 ATT = tel.COLUMN[pers.MSG_ATTITUDE]
 LPN = tel.COLUMN[pers.MSG_LOCAL_POSITION_NED]
