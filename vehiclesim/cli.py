@@ -14,9 +14,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from coordinator.errors import ConfigError, FormupError
-from vehiclesim.endpoint import GCS_BIND_PORT_BASE, GCS_REMOTE
 from vehiclesim.fleet import Fleet
 from vehiclesim.fleetconfig import PX4_HOME, FleetConfig
+from vehiclesim.gcslink import GCS_BIND_PORT_BASE, GCS_REMOTE
 from vehiclesim.realtime import STATUS_INTERVAL_S, RealTimeStatus
 
 

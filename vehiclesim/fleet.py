@@ -44,8 +44,9 @@ from vehiclesim import telemetry as tel
 from vehiclesim.autopilot import AIR_UP_M, ON_GROUND, Autopilot
 from vehiclesim.control import Commands, thrust_and_torque
 from vehiclesim.downlink import Downlink
-from vehiclesim.endpoint import Endpoint, GcsLinks
+from vehiclesim.endpoint import Endpoint
 from vehiclesim.fleetconfig import FleetConfig
+from vehiclesim.gcslink import GcsLinks
 from vehiclesim.params import VehicleParams
 from vehiclesim.realtime import STATUS_INTERVAL_S, Clock, RealTimeStatus
 from vehiclesim.sync import SyncGate

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from coordinator.errors import FormupError
-from vehiclesim.endpoint import GCS_REMOTE
+from vehiclesim.gcslink import GCS_REMOTE
 from vehiclesim.params import InnerLoopGains, VehicleParams
 
 PX4_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (lat deg, lon deg, alt m)
