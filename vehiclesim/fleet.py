@@ -6,7 +6,7 @@ Each physics tick (``dt = 1 / physics_rate_hz`` of sim time) :meth:`Fleet.step`:
    (:class:`~vehiclesim.endpoint.Endpoint`);
 2. at ``supervisor_rate_hz`` runs each :class:`~vehiclesim.autopilot.Autopilot`'s timeouts,
    failsafes and landed state, and copies changed commands into the command arrays
-   (:class:`vehiclesim.control.Commands`);
+   (:class:`vehiclesim.supervision.Supervision`, :class:`vehiclesim.control.Commands`);
 3. computes every vehicle's thrust and angular-acceleration command at once
    (:func:`vehiclesim.control.thrust_and_torque`) and advances the (N, 15) state by
    :func:`vehiclesim.dynamics.step`; the battery (4S, 5000 mAh) draws
@@ -41,7 +41,7 @@ from coordinator.law.frames import euler_to_quat_wxyz
 from vehiclesim import dynamics, inner, realtime
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
-from vehiclesim.autopilot import AIR_UP_M, ON_GROUND, Autopilot
+from vehiclesim.autopilot import Autopilot
 from vehiclesim.control import Commands, thrust_and_torque
 from vehiclesim.downlink import Downlink
 from vehiclesim.endpoint import Endpoint
@@ -49,6 +49,7 @@ from vehiclesim.fleetconfig import FleetConfig
 from vehiclesim.gcslink import GcsLinks
 from vehiclesim.params import VehicleParams
 from vehiclesim.realtime import STATUS_INTERVAL_S, Clock, RealTimeStatus
+from vehiclesim.supervision import Supervision
 from vehiclesim.sync import SyncGate
 
 log = logging.getLogger("vehiclesim")
@@ -65,7 +66,7 @@ class PortInUse(FormupError):
         )
 
 
-class Fleet:
+class Fleet(Supervision):
     """N vehicles with their sockets (see the module docstring)."""
 
     def __init__(self, config: FleetConfig) -> None:
@@ -339,80 +340,6 @@ class Fleet:
             quiet[i] = False  # a handler may have changed what the status shows
             if aps[i].dirty:
                 self._apply_command(i, now)
-
-    def _supervise(self, now: float) -> None:
-        """Run every :meth:`~vehiclesim.autopilot.Autopilot.update` and refresh the statuses.
-
-        Fast path, same result: a vehicle that is disarmed, ON_GROUND, at most ``AIR_UP_M``
-        above the ground, with no pending command, events or error counters, and whose status
-        was refreshed since its endpoint last handled a datagram (``_quiet``), gets only its
-        position and yaw stored -- its ``update`` would change nothing else and its status
-        already shows its state.
-        """
-        if now <= self._ready_until_s + 1.0:
-            self._start_up(now)
-        s = self.state
-        pos = s[:, dynamics.POS].tolist()
-        vel = s[:, dynamics.VEL].tolist()
-        yaw = s[:, dynamics.YAW].tolist()
-        low = (s[:, dynamics.POS.start + 2] >= -AIR_UP_M).tolist()  # ground_up <= _AIR_UP_M
-        quiet = self._quiet
-        eps = self.endpoints
-        for i, ap in enumerate(self.autopilots):
-            if (
-                quiet[i]
-                and low[i]
-                and not ap.armed
-                and ap.landed_state == ON_GROUND
-                and not ap.dirty
-                and not ap.events
-                and not eps[i].counters
-            ):
-                ap.pos_ned_m = tuple(pos[i])
-                ap.yaw_rad = yaw[i]
-                continue
-            ap.update(now, tuple(pos[i]), tuple(vel[i]), yaw[i])
-            if ap.dirty:
-                self._apply_command(i, now)
-            self._refresh_status(i)
-            if ap.events:
-                eps[i].drain_events()
-            quiet[i] = True
-
-    def _start_up(self, now: float) -> None:
-        """The start-up delays: the origin mask and the pre-arm bits (vehiclesim.autopilot)."""
-        for i, ap in enumerate(self.autopilots):
-            self.origin_set[i] = ap.origin_set(now)
-            self.statuses[i].prearm_ok = ap.prearm_ok(now)
-        self._ready_until_s = max(ap.ready_until_s for ap in self.autopilots)
-
-    def _refresh_status(self, i: int) -> None:
-        ap = self.autopilots[i]
-        st = self.statuses[i]
-        armed = ap.armed
-        if armed != st.armed:
-            self.armed[i] = armed
-            st.armed = armed
-        mode = ap.mode
-        if ap.is_px4:
-            flags = 1 | 16 | (4 | 8 if mode.behaviour != pers.Behaviour.IDLE else 64)
-        else:
-            flags = 0x59
-        st.base_mode = flags | (128 if armed else 0)
-        st.custom_mode = mode.custom_mode
-        st.system_status = (
-            mavlink.MAV_STATE_CRITICAL
-            if ap.failsafe
-            else (mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY)
-        )
-        st.landed_state = ap.landed_state
-        c = self.endpoints[i].counters
-        st.dropped = sum(c.values()) if c else 0
-
-    def _apply_command(self, i: int, now: float) -> None:
-        ap = self.autopilots[i]
-        c = ap.command(now)
-        self.cmd.set(i, c, float(self.state[i, dynamics.YAW]))
 
     def _control_and_integrate(self) -> None:
         s = self.state
