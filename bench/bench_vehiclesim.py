@@ -43,9 +43,9 @@ from multiprocessing.connection import Connection
 import numpy as np
 
 from vehiclesim import personality as pers
-from vehiclesim import telemetry as tel
 from vehiclesim.fleet import Fleet
 from vehiclesim.fleetconfig import FleetConfig
+from vehiclesim.schedule import STREAMED
 
 SIZES = (1, 10, 100, 300, 1000)
 MAX_SIM_S = 2.0
@@ -191,7 +191,7 @@ def measure(sink: Sink, n: int, encoder: str, telemetry: bool = True) -> dict[st
             ep.remote = sink.addr
             ep.locked_remote = True
         if not telemetry:
-            for k in range(len(tel.STREAMED)):
+            for k in range(len(STREAMED)):
                 fleet.schedule.interval_s[:, k] = math.inf
                 fleet.schedule.next_s[:, k] = math.inf
         w = time.perf_counter()

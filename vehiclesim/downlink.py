@@ -1,6 +1,6 @@
 """The fleet's telemetry downlink: which frames each vehicle sends in a tick, packed and paced.
 
-Each physics tick the :class:`~vehiclesim.telemetry.Schedule` says which streams are due; all the
+Each physics tick the :class:`~vehiclesim.schedule.Schedule` says which streams are due; all the
 frames of a vehicle's tick leave in one datagram, packed for the whole fleet at once by
 :func:`vehiclesim.telemetry.pack_due` (``telemetry_encoder="batch"``) or message by message with
 pymavlink (``"pymavlink"``, the reference; the bytes are the same). ``"auto"`` (the default) takes
@@ -25,6 +25,8 @@ import numpy as np
 from vehiclesim import telemetry as tel
 from vehiclesim.endpoint import Endpoint
 from vehiclesim.realtime import Clock
+from vehiclesim.schedule import NEEDS_ORIGIN_COLUMNS, STREAMED, Schedule
+from vehiclesim.snapshot import Snapshot, VehicleStatus
 
 BATCH_MIN_FRAMES = 12  # "auto": fewer frames due in a tick go through pymavlink
 #: paced telemetry: shorter waits are not slept (their datagrams leave together), so a 4 ms tick
@@ -37,16 +39,16 @@ class Downlink:
 
     ``schedule``, ``seq``, ``sysids``, ``remote_known`` and ``pending`` are the fleet's arrays
     (shared with the endpoints); ``snapshot`` returns the fleet's current
-    :class:`~vehiclesim.telemetry.Snapshot`; ``dt_s`` is the physics tick (s); ``encoder`` is
+    :class:`~vehiclesim.snapshot.Snapshot`; ``dt_s`` is the physics tick (s); ``encoder`` is
     ``FleetConfig.telemetry_encoder`` (checked by the fleet).
     """
 
     def __init__(
         self,
         endpoints: list[Endpoint],
-        statuses: list[tel.VehicleStatus],
-        schedule: tel.Schedule,
-        snapshot: Callable[[], tel.Snapshot],
+        statuses: list[VehicleStatus],
+        schedule: Schedule,
+        snapshot: Callable[[], Snapshot],
         seq: np.ndarray,
         sysids: np.ndarray,
         remote_known: np.ndarray,
@@ -73,12 +75,12 @@ class Downlink:
     def send(self, now: float, ready_until_s: float, origin_set: np.ndarray) -> None:
         """Send (or, when :attr:`pacing`, queue for :meth:`send_paced`) the telemetry due at
         ``now``; until ``ready_until_s`` + 1 s, a vehicle without ``origin_set`` sends none of
-        :data:`~vehiclesim.telemetry.NEEDS_ORIGIN`."""
+        :data:`~vehiclesim.schedule.NEEDS_ORIGIN`."""
         before = self.schedule.next_s  # due() replaces the array: these stay the due times
         due = self.schedule.due(now)
         due &= self.remote_known[:, None]
         if now <= ready_until_s + 1.0:  # no LOCAL_POSITION_NED, home before the origin
-            due[:, tel.NEEDS_ORIGIN_COLUMNS] &= origin_set[:, None]
+            due[:, NEEDS_ORIGIN_COLUMNS] &= origin_set[:, None]
         eps = self.endpoints
         frames = int(np.count_nonzero(due))
         phase: list[float] | None = None
@@ -115,12 +117,12 @@ class Downlink:
                     cols = np.flatnonzero(due[i]).tolist()
                     if phase is not None:
                         block = b"".join(
-                            ep.pack(tel.build(tel.STREAMED[k], i, snap, ep.tx, st)) for k in cols
+                            ep.pack(tel.build(STREAMED[k], i, snap, ep.tx, st)) for k in cols
                         )
                         paced.append((phase[i], i, block, len(cols)))
                         continue
                     for k in cols:
-                        ep.send(tel.build(tel.STREAMED[k], i, snap, ep.tx, st))
+                        ep.send(tel.build(STREAMED[k], i, snap, ep.tx, st))
         pending = self._pending
         if pending:
             for i in sorted(pending):  # the others have nothing queued

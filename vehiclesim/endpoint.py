@@ -29,9 +29,10 @@ from pymavlink.dialects.v20 import common as mavlink
 from mavcodec.messages import FIXED, decode_frame
 from mavcodec.signing import OK, RESULT_NAMES, Signing
 from vehiclesim import autopilot as apl
-from vehiclesim import telemetry as tel
 from vehiclesim.handlers import Handlers
+from vehiclesim.schedule import Schedule
 from vehiclesim.signing import UNSIGNED_OK, SigningSocket
+from vehiclesim.snapshot import Snapshot, VehicleStatus
 
 MAX_DATAGRAM = 1400
 MAX_DATAGRAMS_PER_POLL = 256  # more than this in one tick is a flood: read and drop the rest
@@ -46,8 +47,8 @@ _FAST_RX = {
 class Endpoint(Handlers):
     """The MAVLink side of one vehicle.
 
-    ``snapshot`` returns the fleet's current :class:`~vehiclesim.telemetry.Snapshot`;
-    ``schedule`` is the fleet's shared :class:`~vehiclesim.telemetry.Schedule` (row ``index``).
+    ``snapshot`` returns the fleet's current :class:`~vehiclesim.snapshot.Snapshot`;
+    ``schedule`` is the fleet's shared :class:`~vehiclesim.schedule.Schedule` (row ``index``).
     """
 
     def __init__(
@@ -56,9 +57,9 @@ class Endpoint(Handlers):
         ap: apl.Autopilot,
         sock: socket.socket,
         remote: tuple[str, int] | None,
-        schedule: tel.Schedule,
-        snapshot: Callable[[], tel.Snapshot],
-        status: tel.VehicleStatus,
+        schedule: Schedule,
+        snapshot: Callable[[], Snapshot],
+        status: VehicleStatus,
         compid: int = 1,
         seq: np.ndarray | None = None,
         remote_known: np.ndarray | None = None,

@@ -11,7 +11,7 @@ Each physics tick (``dt = 1 / physics_rate_hz`` of sim time) :meth:`Fleet.step`:
    (:func:`vehiclesim.control.thrust_and_torque`) and advances the (N, 15) state by
    :func:`vehiclesim.dynamics.step`; the battery (4S, 5000 mAh) draws
    ``0.3 + armed (1.5 + 14 thrust / g)`` A;
-4. sends the telemetry that the :class:`~vehiclesim.telemetry.Schedule` says is due
+4. sends the telemetry that the :class:`~vehiclesim.schedule.Schedule` says is due
    (:class:`vehiclesim.downlink.Downlink`), and the GCS link's (:mod:`vehiclesim.gcslink`).
 
 The configuration is a :class:`vehiclesim.fleetconfig.FleetConfig`. :meth:`Fleet.run` paces the
@@ -40,7 +40,6 @@ from coordinator.errors import ConfigError, FormupError
 from coordinator.law.frames import euler_to_quat_wxyz
 from vehiclesim import dynamics, inner, realtime
 from vehiclesim import personality as pers
-from vehiclesim import telemetry as tel
 from vehiclesim.autopilot import Autopilot
 from vehiclesim.control import Commands, thrust_and_torque
 from vehiclesim.downlink import Downlink
@@ -49,6 +48,8 @@ from vehiclesim.fleetconfig import FleetConfig
 from vehiclesim.gcslink import GcsLinks
 from vehiclesim.params import VehicleParams
 from vehiclesim.realtime import STATUS_INTERVAL_S, Clock, RealTimeStatus
+from vehiclesim.schedule import Schedule
+from vehiclesim.snapshot import Snapshot, VehicleStatus, body_rates
 from vehiclesim.supervision import Supervision
 from vehiclesim.sync import SyncGate
 
@@ -109,11 +110,11 @@ class Fleet(Supervision):
         self.battery_used_mah = np.zeros(n)
         self.battery_a = np.full(n, 0.3)
         self.capacity_mah = 5000.0
-        self.schedule = tel.Schedule(n, dict(self.personality.default_rates_hz))
+        self.schedule = Schedule(n, dict(self.personality.default_rates_hz))
         self.seq = np.zeros(n, dtype=np.int64)  # next MAVLink sequence number per vehicle
         self.remote_known = np.zeros(n, dtype=bool)
         self.sysids = np.array([config.sysid(i) for i in range(n)], dtype=np.int64)
-        self._snapshot: tel.Snapshot | None = None
+        self._snapshot: Snapshot | None = None
         self._snapshot_tick = -1
         overrides = dict(config.params)
         allowed = set(self.personality.params) | {"MPC_THR_HOVER", "MOT_THST_HOVER"}
@@ -124,7 +125,7 @@ class Fleet(Supervision):
             )
         self.autopilots: list[Autopilot] = []
         self.endpoints: list[Endpoint] = []
-        self.statuses: list[tel.VehicleStatus] = []
+        self.statuses: list[VehicleStatus] = []
         self.sockets: list[socket.socket] = []
         self.poller = select.epoll() if hasattr(select, "epoll") else None
         self._fd_index: dict[int, int] = {}
@@ -161,7 +162,7 @@ class Fleet(Supervision):
                     if config.remote_port_base is None
                     else (config.remote_host, config.remote_port_base + i)
                 )
-                status = tel.VehicleStatus(autopilot=self.personality.autopilot)
+                status = VehicleStatus(autopilot=self.personality.autopilot)
                 ep = Endpoint(
                     i,
                     ap,
@@ -194,7 +195,7 @@ class Fleet(Supervision):
         self.max_lag_s = 0.0
         self._run_t0_sim_s, self._run_t0_ticks, self._run_t0_datagrams = 0.0, 0, 0
         # start-up readiness (Autopilot.origin_set / prearm_ok): LOCAL_POSITION_NED and
-        # HOME_POSITION (telemetry.NEEDS_ORIGIN) are masked until the origin is set; checked
+        # HOME_POSITION (schedule.NEEDS_ORIGIN) are masked until the origin is set; checked
         # each supervision until the last delay is over
         self.origin_set = np.array([ap.origin_set(0.0) for ap in self.autopilots], dtype=bool)
         self._ready_until_s = max((ap.ready_until_s for ap in self.autopilots), default=0.0)
@@ -257,7 +258,7 @@ class Fleet(Supervision):
         self.close()
 
     # ------------------------------------------------------------------ state views
-    def snapshot(self) -> tel.Snapshot:
+    def snapshot(self) -> Snapshot:
         """The telemetry view of the current state (cached per tick)."""
         if self._snapshot is not None and self._snapshot_tick == self.ticks:
             return self._snapshot
@@ -265,12 +266,12 @@ class Fleet(Supervision):
         euler = s[:, dynamics.ATT]
         remaining = np.clip(1.0 - self.battery_used_mah / self.capacity_mah, 0.0, 1.0)
         volts = 4 * (3.5 + 0.7 * remaining) - 0.01 * self.battery_a
-        self._snapshot = tel.Snapshot(
+        self._snapshot = Snapshot(
             time_s=self.now_s,
             pos_ned_m=s[:, dynamics.POS],
             vel_ned_mps=s[:, dynamics.VEL],
             euler_rad=euler,
-            body_rates_radps=tel.body_rates(euler, s[:, dynamics.RATE]),
+            body_rates_radps=body_rates(euler, s[:, dynamics.RATE]),
             q_wxyz=euler_to_quat_wxyz(euler[:, 0], euler[:, 1], euler[:, 2]),
             home_ned_m=self.home_ned_m,
             origin_lat_deg=self.config.home_lat_deg,

@@ -16,6 +16,8 @@ from vehiclesim import autopilot as apl
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
 from vehiclesim.endpoint import Endpoint
+from vehiclesim.schedule import Schedule
+from vehiclesim.snapshot import Snapshot, VehicleStatus
 
 #: PX4 SITL's GCS link ("Normal" mode), as measured on ../shared/px4-sitl with SIH (rates of the
 #: messages vehiclesim has; the SITL's high link data rate scales its Normal rates up to ~50 Hz)
@@ -51,12 +53,12 @@ class GcsLinks:
         autopilots: list[apl.Autopilot],
         sockets: list[socket.socket],
         remote: tuple[str, int] | None,
-        snapshot: Callable[[], tel.Snapshot],
-        statuses: list[tel.VehicleStatus],
+        snapshot: Callable[[], Snapshot],
+        statuses: list[VehicleStatus],
         sysids: np.ndarray,
     ) -> None:
         n = len(autopilots)
-        self.schedule = tel.Schedule(n, GCS_RATES_HZ)
+        self.schedule = Schedule(n, GCS_RATES_HZ)
         self.seq = np.zeros(n, dtype=np.int64)
         self.remote_known = np.zeros(n, dtype=bool)
         self.pending: set[int] = set()

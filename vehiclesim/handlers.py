@@ -28,6 +28,8 @@ from coordinator.law.frames import quat_wxyz_to_euler_scalar
 from vehiclesim import autopilot as apl
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
+from vehiclesim.schedule import COLUMN, MSG_GPS_GLOBAL_ORIGIN, NEEDS_ORIGIN, Schedule
+from vehiclesim.snapshot import Snapshot, VehicleStatus
 
 CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -59,9 +61,9 @@ class Handlers:
     compid: int
     now_s: float
     tx: Any
-    schedule: tel.Schedule
-    snapshot: Callable[[], tel.Snapshot]
-    status: tel.VehicleStatus
+    schedule: Schedule
+    snapshot: Callable[[], Snapshot]
+    status: VehicleStatus
     param_names: list[str]
     counters_time: int
 
@@ -179,7 +181,7 @@ class Handlers:
         msg_id, interval_us = int(p[0]), p[1]
         if msg_id == pers.MSG_HEARTBEAT and self.ap.is_px4:
             return mavlink.MAV_RESULT_DENIED
-        if msg_id not in tel.COLUMN:
+        if msg_id not in COLUMN:
             return mavlink.MAV_RESULT_DENIED
         if interval_us < 0:
             interval_s = math.inf
@@ -198,15 +200,15 @@ class Handlers:
         if msg_id == pers.MSG_AUTOPILOT_VERSION:
             self.send(self.autopilot_version())
             return mavlink.MAV_RESULT_ACCEPTED
-        if msg_id in tel.COLUMN or msg_id == tel.MSG_GPS_GLOBAL_ORIGIN:
+        if msg_id in COLUMN or msg_id == MSG_GPS_GLOBAL_ORIGIN:
             self._send_requested(msg_id)
             return mavlink.MAV_RESULT_ACCEPTED
         return mavlink.MAV_RESULT_UNSUPPORTED
 
     def _send_requested(self, msg_id: int) -> None:
         """Send one requested message, unless it needs the EKF origin the vehicle does not have
-        yet (:data:`telemetry.NEEDS_ORIGIN`: accepted, and nothing sent, as ArduPilot)."""
-        if msg_id in tel.NEEDS_ORIGIN and not self.ap.origin_set(self.now_s):
+        yet (:data:`vehiclesim.schedule.NEEDS_ORIGIN`: accepted, and nothing sent, as ArduPilot)."""
+        if msg_id in NEEDS_ORIGIN and not self.ap.origin_set(self.now_s):
             return
         self.send(tel.build(msg_id, self.index, self.snapshot(), self.tx, self.status))
 

@@ -4,7 +4,7 @@ At ``supervisor_rate_hz`` (a few tens of Hz) :meth:`Supervision._supervise` runs
 :meth:`~vehiclesim.autopilot.Autopilot.update` (timeouts, failsafes, landed state, auto-disarm)
 on the vehicle's position (m, NED), velocity (m/s, NED) and yaw (rad), copies a changed command
 into the fleet's command arrays (:class:`vehiclesim.control.Commands`) and refreshes the
-vehicle's :class:`~vehiclesim.telemetry.VehicleStatus`: the HEARTBEAT's base mode
+vehicle's :class:`~vehiclesim.snapshot.VehicleStatus`: the HEARTBEAT's base mode
 (``MAV_MODE_FLAG_*``; PX4: custom mode and stabilize enabled, with auto and guided, or manual
 input in an idle mode; ArduPilot: 0x59; both with safety armed when armed), its custom mode, the
 system status (CRITICAL in a failsafe, else ACTIVE armed, STANDBY disarmed) and the landed
@@ -21,9 +21,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from vehiclesim import dynamics
 from vehiclesim import personality as pers
-from vehiclesim import telemetry as tel
 from vehiclesim.autopilot import AIR_UP_M, ON_GROUND, Autopilot
 from vehiclesim.control import Commands
+from vehiclesim.snapshot import VehicleStatus
 
 if TYPE_CHECKING:
     from vehiclesim.endpoint import Endpoint
@@ -34,7 +34,7 @@ class Supervision:
 
     autopilots: list[Autopilot]
     endpoints: list[Endpoint]
-    statuses: list[tel.VehicleStatus]
+    statuses: list[VehicleStatus]
     state: np.ndarray
     armed: np.ndarray
     cmd: Commands

@@ -40,6 +40,7 @@ import numpy as np
 
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
+from vehiclesim.schedule import COLUMN
 
 if TYPE_CHECKING:
     from vehiclesim.fleet import Fleet
@@ -81,7 +82,7 @@ class SyncGate:
         self.holds = 0
         self.timeouts = 0
         self.held_s = 0.0
-        self._cols = [tel.COLUMN[m] for m in (pers.MSG_ATTITUDE, pers.MSG_LOCAL_POSITION_NED)]
+        self._cols = [COLUMN[m] for m in (pers.MSG_ATTITUDE, pers.MSG_LOCAL_POSITION_NED)]
         self._next = fleet.schedule.next_s[:, self._cols].copy()
         self._t0_wall = math.nan
         self._t0_sim = 0.0

@@ -17,6 +17,8 @@ from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
 from vehiclesim.fleet import Fleet
 from vehiclesim.fleetconfig import FleetConfig
+from vehiclesim.schedule import COLUMN, STREAMED
+from vehiclesim.snapshot import Snapshot, VehicleStatus
 
 SPECIALS = (0.0, -0.0, math.nan, -math.nan, math.inf, -math.inf, 1e-45, -3.4e38)
 
@@ -85,7 +87,7 @@ def test_encode_equals_pymavlink_pack_for_random_fields_seq_and_sysid(msg_id):
     assert len(lengths) >= min(4, lay.payload_len)
 
 
-def _snapshot(rng: np.random.Generator, n: int) -> tel.Snapshot:
+def _snapshot(rng: np.random.Generator, n: int) -> Snapshot:
     def arr(*shape: int, scale: float = 1.0) -> np.ndarray:
         x = rng.normal(0.0, scale, shape)
         x[rng.random(shape) < 0.1] = 0.0
@@ -101,7 +103,7 @@ def _snapshot(rng: np.random.Generator, n: int) -> tel.Snapshot:
     q[2] = (math.nan, -math.nan, math.inf, -0.0)
     rates = arr(n, 3)
     rates[3] = (math.nan, 0.0, 0.0)
-    return tel.Snapshot(
+    return Snapshot(
         time_s=float(rng.uniform(0, 5e6)),
         pos_ned_m=pos,
         vel_ned_mps=vel,
@@ -119,12 +121,12 @@ def _snapshot(rng: np.random.Generator, n: int) -> tel.Snapshot:
     )
 
 
-def _statuses(rng: np.random.Generator, n: int) -> list[tel.VehicleStatus]:
+def _statuses(rng: np.random.Generator, n: int) -> list[VehicleStatus]:
     out = []
     for i in range(n):
         q = tuple(float(v) for v in rng.normal(size=4))
         out.append(
-            tel.VehicleStatus(
+            VehicleStatus(
                 autopilot=(pers.MAV_AUTOPILOT_PX4, 3)[i % 2],
                 base_mode=int(rng.integers(0, 256)),
                 custom_mode=int(rng.integers(0, 2**32)),
@@ -146,8 +148,8 @@ def test_payloads_and_pack_due_equal_build_and_pymavlink_pack():
     snap, statuses = _snapshot(rng, n), _statuses(rng, n)
     sysid = rng.integers(1, 256, n)
     seq = rng.integers(0, 256, n)
-    due = rng.random((n, len(tel.STREAMED))) < 0.5
-    due[:, tel.COLUMN[pers.MSG_ATTITUDE]] = True
+    due = rng.random((n, len(STREAMED))) < 0.5
+    due[:, COLUMN[pers.MSG_ATTITUDE]] = True
     due[5] = False
     due[6] = True  # every message, HOME_POSITION and BATTERY_STATUS through the fallback
     nan_rows = {3}  # NaN in an integer-derived field: build raises, the batch sends 0
@@ -173,7 +175,7 @@ def test_payloads_and_pack_due_equal_build_and_pymavlink_pack():
         macs[i].seq = int(seq0[i])
         ref = b""
         for k in np.flatnonzero(due[i]):
-            msg = tel.build(tel.STREAMED[k], i, snap, macs[i], statuses[i])
+            msg = tel.build(STREAMED[k], i, snap, macs[i], statuses[i])
             ref += msg.pack(macs[i])
             macs[i].seq = (macs[i].seq + 1) % 256
         assert blocks[i] == ref, i
@@ -188,7 +190,7 @@ def test_payloads_and_pack_due_equal_build_and_pymavlink_pack():
     assert math.isnan(a["roll"][0])
 
 
-def _nan_snapshot() -> tel.Snapshot:
+def _nan_snapshot() -> Snapshot:
     s = _snapshot(np.random.default_rng(0), 4)
     s.pos_ned_m[0] = math.nan
     s.vel_ned_mps[0] = math.nan

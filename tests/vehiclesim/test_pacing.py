@@ -40,11 +40,11 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tests.ports import free_udp_block
 from vehiclesim import personality as pers
-from vehiclesim import telemetry as tel
 from vehiclesim.downlink import PACE_MIN_SLEEP_S
 from vehiclesim.fleet import Fleet
 from vehiclesim.fleetconfig import FleetConfig
 from vehiclesim.realtime import CATCH_UP_MAX_S, RealTimeStatus
+from vehiclesim.schedule import COLUMN, Schedule
 
 N = 50
 CostFn = Callable[[int], float]  # the clock time physics tick k (from 1) costs
@@ -53,8 +53,8 @@ ATT_HZ = pers.PX4.default_rates_hz[pers.MSG_ATTITUDE]  # PX4's default on a UDP 
 
 def test_phases_are_spread_over_the_period_for_any_fleet_size() -> None:
     for n in (3, 10, 50, 100, 1000):
-        sched = tel.Schedule(n, {30: 50.0})
-        t = np.sort(sched.next_s[:, tel.COLUMN[30]])
+        sched = Schedule(n, {30: 50.0})
+        t = np.sort(sched.next_s[:, COLUMN[30]])
         gaps = np.diff(np.concatenate([t, [t[0] + 0.02]]))
         # evenly spread: the largest gap within 3x the even spacing (0.0037 i left 16 ms empty
         # at n = 50), the smallest above a third of it
@@ -135,7 +135,7 @@ def _expected_send_s(cost_s: CostFn, t0: float, sim_s: float) -> dict[tuple[int,
     ``t0 + (k - 1) dt + cost + phase (dt - cost)``, the phase by the fleet's schedule."""
     cfg = FleetConfig(count=N)
     dt = 1.0 / cfg.physics_rate_hz
-    sched = tel.Schedule(N, dict(pers.PX4.default_rates_hz))
+    sched = Schedule(N, dict(pers.PX4.default_rates_hz))
     out = {}
     for k in range(1, round(sim_s / dt) + 1):
         now = k * dt

@@ -1,6 +1,6 @@
 """Same-rate streams of one vehicle fall due on the same ticks and share one datagram (issue #4).
 
-:meth:`vehiclesim.telemetry.Schedule.set_interval` anchors a stream on the phase of another
+:meth:`vehiclesim.schedule.Schedule.set_interval` anchors a stream on the phase of another
 stream of the same vehicle whose interval is an integer multiple or divisor of its own.
 """
 
@@ -20,16 +20,16 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from tests.ports import free_udp_block
 from vehiclesim import personality as pers
-from vehiclesim import telemetry as tel
 from vehiclesim.fleetconfig import FleetConfig
+from vehiclesim.schedule import COLUMN, Schedule
 
-ATT = tel.COLUMN[pers.MSG_ATTITUDE]
-LPN = tel.COLUMN[pers.MSG_LOCAL_POSITION_NED]
+ATT = COLUMN[pers.MSG_ATTITUDE]
+LPN = COLUMN[pers.MSG_LOCAL_POSITION_NED]
 TICK_S = 1.0 / FleetConfig().physics_rate_hz  # vehiclesim's physics tick (250 Hz: 4 ms)
 
 
 def run_ticks(
-    sched: tel.Schedule, sets: list[tuple[float, int, float]], duration_s: float
+    sched: Schedule, sets: list[tuple[float, int, float]], duration_s: float
 ) -> np.ndarray:
     """(ticks, N, M) due tables over ``duration_s`` of ``TICK_S`` ticks.
 
@@ -51,7 +51,7 @@ def run_ticks(
 @pytest.mark.parametrize("defaults", ["px4", "none"])
 def test_attitude_and_local_position_at_50_hz_fall_due_on_the_same_ticks(defaults: str) -> None:
     rates = dict(pers.PX4.default_rates_hz) if defaults == "px4" else {}
-    sched = tel.Schedule(4, rates)
+    sched = Schedule(4, rates)
     due = run_ticks(
         sched, [(0.003, pers.MSG_ATTITUDE, 0.02), (0.011, pers.MSG_LOCAL_POSITION_NED, 0.02)], 2.012
     )
@@ -65,15 +65,15 @@ def test_attitude_and_local_position_at_50_hz_fall_due_on_the_same_ticks(default
     assert all(set(np.diff(t).tolist()) == {5} for t in ticks)  # every 5th tick: 20 ms
     if defaults == "px4":
         # anchored on the default 50 Hz streams too: one burst per vehicle every 20 ms
-        q = tel.COLUMN[pers.MSG_ATTITUDE_QUATERNION]
+        q = COLUMN[pers.MSG_ATTITUDE_QUATERNION]
         assert np.array_equal(att, due[:, :, q])
         assert np.array_equal(due.any(axis=2), att)
 
 
 def test_multiple_and_divisor_intervals_share_ticks_and_others_keep_now() -> None:
     # ATTITUDE 100 Hz; LOCAL_POSITION_NED 50 Hz (divisor) and ATTITUDE_TARGET 250 Hz (multiple)
-    sched = tel.Schedule(2, {})
-    att_t = tel.COLUMN[pers.MSG_ATTITUDE_TARGET]
+    sched = Schedule(2, {})
+    att_t = COLUMN[pers.MSG_ATTITUDE_TARGET]
     due = run_ticks(
         sched,
         [
@@ -90,11 +90,11 @@ def test_multiple_and_divisor_intervals_share_ticks_and_others_keep_now() -> Non
     assert np.all(np.abs(att.sum(axis=0) - 200) <= 2)
     # 30 Hz has no integer ratio with 100 Hz, 50 Hz or 250 Hz: it starts at now_s
     sched.set_interval(0, pers.MSG_GLOBAL_POSITION_INT, 1 / 30, 2.0371)
-    assert sched.next_s[0, tel.COLUMN[pers.MSG_GLOBAL_POSITION_INT]] == 2.0371
+    assert sched.next_s[0, COLUMN[pers.MSG_GLOBAL_POSITION_INT]] == 2.0371
     # a commensurate one lands on the grid of its same-rate anchor (LOCAL_POSITION_NED), at or
     # after now_s
     sched.set_interval(0, pers.MSG_ATTITUDE_QUATERNION, 0.02, 2.0371)
-    nq = sched.next_s[0, tel.COLUMN[pers.MSG_ATTITUDE_QUATERNION]]
+    nq = sched.next_s[0, COLUMN[pers.MSG_ATTITUDE_QUATERNION]]
     assert 2.0371 <= nq < 2.0371 + 0.02
     periods = (nq - sched.next_s[0, LPN]) / 0.02
     assert abs(periods - round(periods)) < 1e-6

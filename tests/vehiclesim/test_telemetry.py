@@ -10,21 +10,23 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
+from vehiclesim.schedule import COLUMN, MSG_GPS_GLOBAL_ORIGIN, STREAMED, Schedule
+from vehiclesim.snapshot import Snapshot, VehicleStatus, _origins, body_rates
 
 
 def test_schedule_rates_over_ten_seconds_at_250_hz():
-    sched = tel.Schedule(3, dict(pers.PX4.default_rates_hz))
-    counts = np.zeros((3, len(tel.STREAMED)), dtype=int)
+    sched = Schedule(3, dict(pers.PX4.default_rates_hz))
+    counts = np.zeros((3, len(STREAMED)), dtype=int)
     for k in range(1, 2501):
         counts += sched.due(k / 250.0)
     for msg_id, hz in pers.PX4.default_rates_hz.items():
-        assert np.all(np.abs(counts[:, tel.COLUMN[msg_id]] - 10 * hz) <= 1), msg_id
+        assert np.all(np.abs(counts[:, COLUMN[msg_id]] - 10 * hz) <= 1), msg_id
     sched.set_interval(1, pers.MSG_ATTITUDE, math.inf, 10.0)
     sched.set_interval(2, pers.MSG_ATTITUDE, 0.004, 10.0)
-    c = np.zeros((3, len(tel.STREAMED)), dtype=int)
+    c = np.zeros((3, len(STREAMED)), dtype=int)
     for k in range(2501, 2751):
         c += sched.due(k / 250.0)
-    a = tel.COLUMN[pers.MSG_ATTITUDE]
+    a = COLUMN[pers.MSG_ATTITUDE]
     assert c[0, a] == 100 and c[1, a] == 0 and c[2, a] == 250
     sched.set_interval(1, pers.MSG_ATTITUDE, math.nan, 11.0)
     assert sched.rate_hz(1, pers.MSG_ATTITUDE) == 100.0
@@ -33,15 +35,15 @@ def test_schedule_rates_over_ten_seconds_at_250_hz():
 def test_body_rates_equal_euler_rates_when_level():
     euler = np.zeros((1, 3))
     rates = np.array([[0.1, -0.2, 0.3]])
-    assert np.allclose(tel.body_rates(euler, rates), rates)
+    assert np.allclose(body_rates(euler, rates), rates)
     # pure yaw rate while pitched: p = -sin(theta) psi'
     euler = np.array([[0.0, 0.5, 0.0]])
-    pqr = tel.body_rates(euler, np.array([[0.0, 0.0, 1.0]]))
+    pqr = body_rates(euler, np.array([[0.0, 0.0, 1.0]]))
     assert np.allclose(pqr, [[-math.sin(0.5), 0.0, math.cos(0.5)]])
 
 
 def test_global_position_int_fields():
-    snap = tel.Snapshot(
+    snap = Snapshot(
         time_s=1.234,
         pos_ned_m=np.array([[111.32, 0.0, -10.0]]),
         vel_ned_mps=np.array([[1.0, -2.0, 0.5]]),
@@ -58,7 +60,7 @@ def test_global_position_int_fields():
         battery_remaining=np.array([0.9]),
     )
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    m = tel.build(pers.MSG_GLOBAL_POSITION_INT, 0, snap, mav, tel.VehicleStatus())
+    m = tel.build(pers.MSG_GLOBAL_POSITION_INT, 0, snap, mav, VehicleStatus())
     assert m.time_boot_ms == 1234
     # 111.32 m north at 47 deg: on the WGS-84 meridian radius there (plus the 488 m height)
     e2 = 6.69437999014e-3
@@ -69,9 +71,9 @@ def test_global_position_int_fields():
     assert (m.vx, m.vy, m.vz, m.hdg) == (100, -200, 50, 27000)
 
 
-def _snapshot(pos: list[list[float]], home: list[list[float]]) -> tel.Snapshot:
+def _snapshot(pos: list[list[float]], home: list[list[float]]) -> Snapshot:
     n = len(pos)
-    return tel.Snapshot(
+    return Snapshot(
         time_s=2.0,
         pos_ned_m=np.array(pos, dtype=float),
         vel_ned_mps=np.tile([0.3, -0.1, 0.2], (n, 1)),
@@ -98,13 +100,13 @@ def test_each_vehicle_reports_about_its_own_origin_at_its_start():
     home = [[0.0, 0.0, 0.0], [0.0, 5.0, 0.0]]
     snap = _snapshot([[1.0, 2.0, -3.0], [1.0, 7.5, -3.0]], home)
     mav = mavlink.MAVLink(None, srcSystem=2, srcComponent=1)
-    st = tel.VehicleStatus()
+    st = VehicleStatus()
     lp = tel.build(pers.MSG_LOCAL_POSITION_NED, 1, snap, mav, st)
     assert (lp.x, lp.y, lp.z) == (1.0, 2.5, -3.0)
     assert (lp.vx, lp.vy, lp.vz) == pytest.approx((0.3, -0.1, 0.2))
     p = tel.payloads(pers.MSG_LOCAL_POSITION_NED, np.array([0, 1]), snap, [st, st])
     assert p["y"].tolist() == [2.0, 2.5]  # the batch path agrees
-    go = tel.build(tel.MSG_GPS_GLOBAL_ORIGIN, 1, snap, mav, st)
+    go = tel.build(MSG_GPS_GLOBAL_ORIGIN, 1, snap, mav, st)
     hp = tel.build(pers.MSG_HOME_POSITION, 1, snap, mav, st)
     assert (go.latitude, go.longitude, go.altitude) == (hp.latitude, hp.longitude, hp.altitude)
     assert (hp.x, hp.y, hp.z) == (0.0, 0.0, 0.0)
@@ -130,7 +132,7 @@ def test_fast_global_fix_is_within_a_millimetre_of_the_exact_inverse_within_100_
         pos = np.array(home) + np.array([offset[0], offset[1], -5.0])
         snap = _snapshot(pos.tolist(), home)
         rows = np.array([0, 1])
-        lat_i, lon_i, m_i, n_i = tel._origins(
+        lat_i, lon_i, m_i, n_i = _origins(
             snap.origin_lat_deg, snap.origin_lon_deg, snap.origin_alt_m,
             snap.home_ned_m.tobytes(), 2,
         )  # fmt: skip
