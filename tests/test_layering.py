@@ -29,6 +29,7 @@ PURE = [
     "vehiclesim.attitude",
     "vehiclesim.position",
     "vehiclesim.control",
+    "vehiclesim.autopilot_types",
 ]
 
 

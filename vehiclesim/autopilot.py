@@ -1,25 +1,22 @@
-"""The simulated autopilot's logic: modes, arming, offboard entry and loss, failsafes, landed state.
+"""The simulated autopilot's logic: modes, arming, takeoff and landing, setpoints, its output.
 
 Pure logic, driven by sim time ``now_s``: no sockets, no wall clock. One :class:`Autopilot` per
-vehicle. Commands from the wire arrive as method calls that return a MAV_RESULT code; the
-supervisory :meth:`Autopilot.update` (a few tens of Hz) runs the timeouts, the landed-state
-detector and the automatic disarm. :meth:`Autopilot.command` says what the vehicle's controllers
-fly now (a :class:`Command`), which the fleet copies into its vectorised arrays when
-:attr:`Autopilot.dirty` is set.
+vehicle. Commands from the wire arrive as method calls that return a MAV_RESULT code
+(:mod:`vehiclesim.autopilot_types`); the supervisory :meth:`Autopilot.update` (a few tens of
+Hz; :mod:`vehiclesim.autopilot_loop`) runs the timeouts, failsafes, the landed-state detector
+and the automatic disarm. :meth:`Autopilot.command` says what the vehicle's controllers fly now
+(a :class:`~vehiclesim.autopilot_types.Command`), which the fleet copies into its vectorised
+arrays when :attr:`Autopilot.dirty` is set.
 
 PX4 rules implemented (AUTOPILOTS.md): OFFBOARD needs a setpoint younger than ``COM_OF_LOSS_T``
-(accepted disarmed, then arming refused; refused armed); the loss of the stream when armed in
-OFFBOARD switches to the failsafe ``COM_OBL_RC_ACT`` (3 return, 4 land, 5 hold; the actions that
-need a pilot, 0-2, fall to ``NAV_RCL_ACT``: 1 hold, 2 return, 3 land). The failsafe shows in the
-heartbeat; it stays until the user selects a mode or the vehicle disarms. GCS heartbeat loss for
-``COM_DL_LOSS_T`` triggers ``NAV_DLL_ACT`` when non-zero. Auto-disarm after ``COM_DISARM_PRFLT``
-without a takeoff, ``COM_DISARM_LAND`` after landing. ArduPilot: setpoints only in GUIDED and
-GUIDED_NOGPS, thrust as climb rate unless ``GUID_OPTIONS & 8``, ``GUID_TIMEOUT`` levels the copter.
+(accepted disarmed, then arming refused; refused armed). ArduPilot: setpoints only in GUIDED and
+GUIDED_NOGPS, thrust as climb rate unless ``GUID_OPTIONS & 8`` (thrust 0.5 holds the altitude;
+0..1 maps linearly to the climb rates ``-WPNAV_SPEED_DN..WPNAV_SPEED_UP``, cm/s parameters).
 
 Start-up readiness, as real autopilots boot (``vehiclesim.personality.SIM_PARAMS``):
 :meth:`Autopilot.origin_set` is false for ``SIM_ORIGIN_DELAY`` s of sim time (the fleet sends no
-LOCAL_POSITION_NED until then: ArduPilot's EKF origin; measured on ArduCopter SITL: origin set
-at 20 s, LOCAL_POSITION_NED from 42 s once the EKF uses GPS), :meth:`Autopilot.prearm_ok` for
+LOCAL_POSITION_NED until then: ArduPilot's EKF origin; on ArduCopter SITL the origin is set at
+20 s, LOCAL_POSITION_NED from 42 s once the EKF uses GPS), :meth:`Autopilot.prearm_ok` for
 ``SIM_PREARM_DELAY`` s (the SYS_STATUS pre-arm bit is off, and arming is refused while
 ``ARMING_CHECK`` is not 0 (PX4: always), as ArduPilot answers FAILED with a ``PreArm:`` text;
 SITL: the bit at 24-30 s). ``SIM_ENGINE_MUL`` scales the thrust of attitude targets (ArduPilot
@@ -28,75 +25,29 @@ SITL's engine-failure parameter): below the hover thrust's share the vehicle can
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass, field
 
+from vehiclesim.autopilot_loop import AutopilotLoop
+from vehiclesim.autopilot_types import (
+    ACCEPTED,
+    DENIED,
+    FAILED,
+    ON_GROUND,
+    SEV_CRITICAL,
+    SEV_INFO,
+    TEMPORARILY_REJECTED,
+    UNSUPPORTED,
+    AttitudeSetpoint,
+    Command,
+    CtrlKind,
+    PositionSetpoint,
+)
 from vehiclesim.personality import Behaviour, ModeSpec, Personality
 
-# MAV_RESULT
-ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
-FORCE_MAGIC = 21196.0
-
-# MAV_LANDED_STATE
-LANDED_UNDEFINED, ON_GROUND, IN_AIR, TAKEOFF, LANDING = 0, 1, 2, 3, 4
-
-# MAV_SEVERITY
-SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
-
-_AIR_UP_M = 0.15  # above this altitude the vehicle is in the air
-_GROUND_UP_M = 0.03  # below this (and slow) it is on the ground
-_GROUND_SPEED_MPS = 0.3
-AIR_UP_M = _AIR_UP_M  # public: the fleet's supervision fast path tests the same threshold
-
-
-class CtrlKind(enum.IntEnum):
-    """Which controller the physics loop runs for a vehicle."""
-
-    IDLE = 0  # zero thrust, level attitude loop
-    ATTITUDE = 1  # euler target (+ yaw-rate feed-forward), thrust_norm * thrust_max
-    RATES = 2  # body-rate target, thrust_norm * thrust_max
-    CLIMB = 3  # euler target, climb-rate command (ArduPilot's thrust semantics)
-    POSITION = 4  # position / velocity target (AUTO modes, SET_POSITION_TARGET_LOCAL_NED)
-
-
-@dataclass(frozen=True)
-class AttitudeSetpoint:
-    """An accepted SET_ATTITUDE_TARGET, decoded (angles in rad, rates in rad/s)."""
-
-    euler_rad: tuple[float, float, float] | None  # None: attitude ignored (rate control)
-    rates_radps: tuple[float, float, float]
-    rates_used: tuple[bool, bool, bool]
-    thrust_norm: float | None  # None: thrust ignored
-
-
-@dataclass(frozen=True)
-class PositionSetpoint:
-    """An accepted SET_POSITION_TARGET_LOCAL_NED (NED, m and m/s); None components are ignored."""
-
-    pos_ned_m: tuple[float, float, float] | None
-    vel_ned_mps: tuple[float, float, float] | None
-    yaw_rad: float | None
-
 
 @dataclass
-class Command:
-    """What the controllers fly now (read by the fleet)."""
-
-    kind: CtrlKind = CtrlKind.IDLE
-    euler_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    rates_radps: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    yaw_rate_ff_radps: float = 0.0
-    thrust_norm: float = 0.0
-    climb_up_mps: float = 0.0
-    pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    pos_used: tuple[bool, bool, bool] = (False, False, False)
-    vel_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    yaw_rad: float | None = None  # None: keep the current yaw
-
-
-@dataclass
-class Autopilot:
+class Autopilot(AutopilotLoop):
     """One vehicle's autopilot state machine (see the module docstring)."""
 
     personality: Personality
@@ -339,123 +290,6 @@ class Autopilot:
         self.params[name] = float(value)
         self.dirty = True
         return True
-
-    # ---------------------------------------------------------------- supervision
-    def update(
-        self,
-        now_s: float,
-        pos_ned_m: tuple[float, float, float],
-        vel_ned_mps: tuple[float, float, float],
-        yaw_rad: float,
-    ) -> None:
-        """Timeouts, failsafes, landed state, automatic disarm, AUTO-mode progress."""
-        self.pos_ned_m = pos_ned_m
-        self.yaw_rad = yaw_rad
-        up_m = self.home_ned_m[2] - pos_ned_m[2]
-        ground_up_m = -pos_ned_m[2]
-        speed = math.sqrt(sum(v * v for v in vel_ned_mps))
-        on_ground = ground_up_m < _GROUND_UP_M and speed < _GROUND_SPEED_MPS
-        if self.landed_state == ON_GROUND:
-            if ground_up_m > _AIR_UP_M:
-                self.landed_state = IN_AIR
-                self.on_ground_since_s = None
-                if self.armed:
-                    self.taken_off = True
-        elif on_ground:
-            self.landed_state = ON_GROUND
-            self.on_ground_since_s = now_s
-            if self.armed and self.taken_off:
-                self._say(SEV_INFO, "Landing detected")
-        if self.landed_state != ON_GROUND:
-            b = self.mode.behaviour
-            if b == Behaviour.TAKEOFF:
-                self.landed_state = TAKEOFF
-            elif b == Behaviour.LAND or (b == Behaviour.RETURN and self._return_phase == 3):
-                self.landed_state = LANDING
-            else:
-                self.landed_state = IN_AIR
-        if not self.armed:
-            return
-        # automatic disarm
-        if self.landed_state == ON_GROUND and self.on_ground_since_s is not None:
-            if self.taken_off:
-                delay = self.p("COM_DISARM_LAND") if self.is_px4 else self.p("DISARM_DELAY")
-                if now_s - self.on_ground_since_s >= delay:
-                    self.disarm(now_s, reason="auto disarm (landed)")
-                    return
-            else:
-                delay = self.p("COM_DISARM_PRFLT") if self.is_px4 else self.p("DISARM_DELAY")
-                if delay > 0 and now_s - max(self.arm_time_s, self.on_ground_since_s) >= delay:
-                    self.disarm(now_s, reason="auto disarm (no takeoff)")
-                    return
-        # failsafes
-        if self.failsafe is None:
-            if (
-                self.is_px4
-                and self.intent.behaviour == Behaviour.OFFBOARD
-                and not self._offboard_fresh(now_s)
-            ):
-                self._trigger("offboard", self._offboard_action(), now_s)
-            dll = self.p("NAV_DLL_ACT") if self.is_px4 else self.p("FS_GCS_ENABLE")
-            if self.failsafe is None and dll != 0 and not self._gcs_ok(now_s):
-                self._trigger("datalink", self._dll_action(int(dll)), now_s)
-        # AUTO progress
-        b = self.mode.behaviour
-        if b == Behaviour.TAKEOFF:
-            if abs(pos_ned_m[2] - self._target_ned_m[2]) < 0.2:
-                self._say(SEV_INFO, "Takeoff complete")
-                hold = self.personality.mode("AUTO.LOITER")
-                self.intent = hold if self.failsafe is None else self.intent
-                self._enter(hold, now_s)
-        elif b == Behaviour.RETURN:
-            self._return_step(pos_ned_m, up_m)
-        elif b == Behaviour.LAND and self.landed_state == ON_GROUND and self.taken_off:
-            pass
-        if (
-            not self.is_px4
-            and self.mode.behaviour == Behaviour.OFFBOARD
-            and self.attitude_sp is not None
-            and self.attitude_sp.euler_rad is not None
-            and now_s - self.last_attitude_sp_s > self.p("GUID_TIMEOUT")
-            and self.attitude_sp.thrust_norm is not None
-        ):
-            self.stop_guided(now_s)
-
-    def _offboard_action(self) -> str:
-        act = int(self.p("COM_OBL_RC_ACT"))
-        if act in (0, 1, 2):  # need manual control: fall to the RC-loss action
-            rcl = int(self.p("NAV_RCL_ACT"))
-            return {1: "AUTO.LOITER", 2: "AUTO.RTL", 3: "AUTO.LAND"}.get(rcl, "AUTO.LOITER")
-        return {3: "AUTO.RTL", 4: "AUTO.LAND", 5: "AUTO.LOITER"}.get(act, "AUTO.LAND")
-
-    def _dll_action(self, act: int) -> str:
-        if self.is_px4:
-            return {1: "AUTO.LOITER", 2: "AUTO.RTL", 3: "AUTO.LAND"}.get(act, "AUTO.LAND")
-        return {1: "RTL", 2: "RTL", 3: "LAND", 5: "LAND"}.get(act, "RTL")
-
-    def _trigger(self, kind: str, mode_name: str, now_s: float) -> None:
-        self.failsafe = kind
-        what = "Offboard connection lost" if kind == "offboard" else "Connection to GCS lost"
-        spec = self.personality.mode(mode_name)
-        self._say(SEV_CRITICAL, f"Failsafe: {what}, {spec.name}")
-        self._enter(spec, now_s)
-
-    def _return_step(self, pos_ned_m: tuple[float, float, float], up_m: float) -> None:
-        hn, he, hd = self.home_ned_m
-        n, e, _ = pos_ned_m
-        ret_alt = self.p("RTL_RETURN_ALT") if self.is_px4 else self.p("RTL_ALT") / 100.0
-        if self._return_phase == 0:  # start: climb over the current position
-            self._target_ned_m = (n, e, hd - max(up_m, ret_alt))
-            self._return_phase = 1
-            self.dirty = True
-        elif self._return_phase == 1 and abs(pos_ned_m[2] - self._target_ned_m[2]) < 0.5:
-            self._target_ned_m = (hn, he, self._target_ned_m[2])  # cruise home
-            self._return_phase = 2
-            self.dirty = True
-        elif self._return_phase == 2 and math.hypot(n - hn, e - he) < 0.5:
-            self._target_ned_m = (hn, he, self._target_ned_m[2])  # land
-            self._return_phase = 3
-            self.dirty = True
 
     # ---------------------------------------------------------------- output
     def command(self, now_s: float) -> Command:

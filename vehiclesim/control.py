@@ -5,7 +5,7 @@
 :func:`thrust_and_torque` turns the commands and the (N, 15) state (:mod:`vehiclesim.dynamics`)
 into the collective thrust (N,) in m/s^2 and the Euler-angle acceleration command (N, 3) in
 rad/s^2 that :func:`vehiclesim.dynamics.step` integrates, by the command's
-:class:`~vehiclesim.autopilot.CtrlKind`:
+:class:`~vehiclesim.autopilot_types.CtrlKind`:
 
 - IDLE: level attitude at the current yaw, no thrust;
 - ATTITUDE: the Euler target through :func:`vehiclesim.attitude.attitude_torque` (with the yaw-rate
@@ -27,7 +27,7 @@ import numpy as np
 
 from vehiclesim import dynamics
 from vehiclesim.attitude import altitude_thrust, attitude_torque
-from vehiclesim.autopilot import Command, CtrlKind
+from vehiclesim.autopilot_types import Command, CtrlKind
 from vehiclesim.dynamics import FloatArray
 from vehiclesim.inner import InnerLoopState
 from vehiclesim.params import InnerLoopGains, VehicleParams
@@ -35,8 +35,9 @@ from vehiclesim.position import position_hold
 
 
 class Commands:
-    """The controller command of N vehicles (the fields of :class:`~vehiclesim.autopilot.Command`
-    as arrays; ``yaw_d`` is the current yaw where the command keeps it)."""
+    """The controller command of N vehicles: the fields of
+    :class:`~vehiclesim.autopilot_types.Command` as arrays (``yaw_d`` is the current yaw where the
+    command keeps it)."""
 
     def __init__(self, start_ned_m: FloatArray) -> None:
         n = len(start_ned_m)

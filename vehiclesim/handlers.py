@@ -26,6 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.law.frames import quat_wxyz_to_euler_scalar
 from vehiclesim import autopilot as apl
+from vehiclesim import autopilot_types as apt
 from vehiclesim import personality as pers
 from vehiclesim import telemetry as tel
 from vehiclesim.schedule import COLUMN, MSG_GPS_GLOBAL_ORIGIN, NEEDS_ORIGIN, Schedule
@@ -145,7 +146,7 @@ class Handlers:
         self.drain_events()
 
     def _cmd_arm(self, msg: Any, p: tuple[float, ...]) -> int:
-        force = abs(p[1] - apl.FORCE_MAGIC) < 0.5
+        force = abs(p[1] - apt.FORCE_MAGIC) < 0.5
         if p[0] >= 0.5:
             return self.ap.arm(self.now_s, force=force)
         return self.ap.disarm(self.now_s, force=force)
@@ -294,7 +295,7 @@ class Handlers:
             rates[1] if rates_used[1] else 0.0,
             rates[2] if rates_used[2] else 0.0,
         )
-        sp = apl.AttitudeSetpoint(euler, rates_sp, rates_used, thrust_norm)
+        sp = apt.AttitudeSetpoint(euler, rates_sp, rates_used, thrust_norm)
         ap.on_attitude_setpoint(sp, self.now_s)
         qq = q if att_used else (1.0, 0.0, 0.0, 0.0)
         self.status.attitude_target = (mask, qq, *sp.rates_radps, thrust_norm or 0.0)
@@ -320,7 +321,7 @@ class Handlers:
         if pos is not None:  # the vehicle's own local frame -> the fleet's world frame
             hn, he, hd = self.snapshot().home_ned_m[self.index].tolist()
             pos = (pos[0] + hn, pos[1] + he, pos[2] + hd)
-        if not self.ap.on_position_setpoint(apl.PositionSetpoint(pos, vel, yaw), self.now_s):
+        if not self.ap.on_position_setpoint(apt.PositionSetpoint(pos, vel, yaw), self.now_s):
             self.counters["ignored_position_target"] += 1
 
     def _param_value(self, name: str) -> Any:

@@ -21,7 +21,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from vehiclesim import dynamics
 from vehiclesim import personality as pers
-from vehiclesim.autopilot import AIR_UP_M, ON_GROUND, Autopilot
+from vehiclesim.autopilot import Autopilot
+from vehiclesim.autopilot_loop import AIR_UP_M
+from vehiclesim.autopilot_types import ON_GROUND
 from vehiclesim.control import Commands
 from vehiclesim.snapshot import VehicleStatus
 

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from vehiclesim import autopilot as apl
+from vehiclesim import autopilot_types as apt
 from vehiclesim.personality import ARDUPILOT, PX4, px4_custom_mode, px4_split
 
 GROUND = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
 AIR = ((0.0, 0.0, -5.0), (0.0, 0.0, 0.0), 0.0)
-SP = apl.AttitudeSetpoint((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (False,) * 3, 0.5)
+SP = apt.AttitudeSetpoint((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (False,) * 3, 0.5)
 
 
 def test_px4_mode_encoding_round_trip():
@@ -23,31 +24,31 @@ def test_px4_mode_encoding_round_trip():
 def test_offboard_entry_rules_and_loss_timing():
     ap = apl.Autopilot(PX4)
     assert ap.mode.name == "AUTO.LOITER"
-    assert ap.set_mode(PX4.mode("OFFBOARD"), 0.0) == apl.ACCEPTED
-    assert ap.arm(0.0) == apl.TEMPORARILY_REJECTED
+    assert ap.set_mode(PX4.mode("OFFBOARD"), 0.0) == apt.ACCEPTED
+    assert ap.arm(0.0) == apt.TEMPORARILY_REJECTED
     ap.on_attitude_setpoint(SP, 0.5)
-    assert ap.arm(1.4) == apl.ACCEPTED  # setpoint 0.9 s old < COM_OF_LOSS_T
+    assert ap.arm(1.4) == apt.ACCEPTED  # setpoint 0.9 s old < COM_OF_LOSS_T
     ap.update(1.5, *AIR)
     assert ap.mode.name == "OFFBOARD"
     ap.update(1.52, *AIR)  # 1.02 s without a setpoint
     assert ap.mode.name == "AUTO.RTL" and ap.intent.name == "OFFBOARD"
-    assert ap.command(1.52).kind == apl.CtrlKind.POSITION
-    assert ap.set_mode(PX4.mode("OFFBOARD"), 1.6) == apl.TEMPORARILY_REJECTED
+    assert ap.command(1.52).kind == apt.CtrlKind.POSITION
+    assert ap.set_mode(PX4.mode("OFFBOARD"), 1.6) == apt.TEMPORARILY_REJECTED
     ap.on_attitude_setpoint(SP, 1.7)
-    assert ap.set_mode(PX4.mode("OFFBOARD"), 1.7) == apl.ACCEPTED
-    assert ap.failsafe is None and ap.command(1.7).kind == apl.CtrlKind.ATTITUDE
+    assert ap.set_mode(PX4.mode("OFFBOARD"), 1.7) == apt.ACCEPTED
+    assert ap.failsafe is None and ap.command(1.7).kind == apt.CtrlKind.ATTITUDE
 
 
 def test_thrust_ignored_is_zero_thrust_and_disarm_rules():
     ap = apl.Autopilot(PX4)
     ap.set_mode(PX4.mode("OFFBOARD"), 0.0)
-    ap.on_attitude_setpoint(apl.AttitudeSetpoint((0, 0, 0), (0, 0, 0), (False,) * 3, None), 0.0)
+    ap.on_attitude_setpoint(apt.AttitudeSetpoint((0, 0, 0), (0, 0, 0), (False,) * 3, None), 0.0)
     ap.arm(0.0)
     c = ap.command(0.0)
-    assert c.kind == apl.CtrlKind.ATTITUDE and c.thrust_norm == 0.0
+    assert c.kind == apt.CtrlKind.ATTITUDE and c.thrust_norm == 0.0
     ap.update(0.1, *AIR)
-    assert ap.disarm(0.1) == apl.TEMPORARILY_REJECTED
-    assert ap.disarm(0.1, force=True) == apl.ACCEPTED
+    assert ap.disarm(0.1) == apt.TEMPORARILY_REJECTED
+    assert ap.disarm(0.1, force=True) == apt.ACCEPTED
 
 
 def test_auto_disarm_times():
@@ -73,9 +74,9 @@ def test_ardupilot_climb_rate_mapping():
     ap.update(0.1, *AIR)
     for thrust, climb in ((0.5, 0.0), (1.0, 2.5), (0.75, 1.25), (0.0, -1.5)):
         ap.on_attitude_setpoint(
-            apl.AttitudeSetpoint((0, 0, 0), (0, 0, 0), (False,) * 3, thrust), 0.2
+            apt.AttitudeSetpoint((0, 0, 0), (0, 0, 0), (False,) * 3, thrust), 0.2
         )
         c = ap.command(0.2)
-        assert c.kind == apl.CtrlKind.CLIMB and abs(c.climb_up_mps - climb) < 1e-12
+        assert c.kind == apt.CtrlKind.CLIMB and abs(c.climb_up_mps - climb) < 1e-12
     ap.params["GUID_OPTIONS"] = 8.0
-    assert ap.command(0.2).kind == apl.CtrlKind.ATTITUDE
+    assert ap.command(0.2).kind == apt.CtrlKind.ATTITUDE

@@ -9,6 +9,7 @@ from collections import Counter
 import pytest
 
 from vehiclesim import autopilot as apl
+from vehiclesim import autopilot_types as apt
 from vehiclesim.personality import ARDUPILOT, PX4
 
 from .test_endpoint_px4 import Client
@@ -18,28 +19,28 @@ PREARM_BIT = 0x10000000
 
 def test_the_autopilot_refuses_to_arm_before_its_pre_arm_checks():
     ap = apl.Autopilot(ARDUPILOT, params={"SIM_PREARM_DELAY": 5.0, "ARMING_CHECK": 1.0})
-    assert ap.set_mode(ARDUPILOT.mode("GUIDED_NOGPS"), 0.0) == apl.ACCEPTED
+    assert ap.set_mode(ARDUPILOT.mode("GUIDED_NOGPS"), 0.0) == apt.ACCEPTED
     assert not ap.prearm_ok(4.9) and ap.prearm_ok(5.0)
-    assert ap.arm(4.9) == apl.FAILED and not ap.armed
+    assert ap.arm(4.9) == apt.FAILED and not ap.armed
     assert ap.events[-1][1].startswith("PreArm:")
-    assert ap.arm(5.0) == apl.ACCEPTED and ap.armed
+    assert ap.arm(5.0) == apt.ACCEPTED and ap.armed
     # with the checks off (vehiclesim's ArduPilot default) it arms at once, as ArduPilot does
     off = apl.Autopilot(ARDUPILOT, params={"SIM_PREARM_DELAY": 5.0})
     off.set_mode(ARDUPILOT.mode("GUIDED_NOGPS"), 0.0)
-    assert off.arm(0.1) == apl.ACCEPTED
+    assert off.arm(0.1) == apt.ACCEPTED
     px4 = apl.Autopilot(PX4, params={"SIM_PREARM_DELAY": 5.0})
-    assert px4.arm(1.0) == apl.TEMPORARILY_REJECTED  # PX4 always runs its checks
+    assert px4.arm(1.0) == apt.TEMPORARILY_REJECTED  # PX4 always runs its checks
 
 
 def test_engine_mul_scales_the_thrust_of_attitude_targets():
-    sp = apl.AttitudeSetpoint((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (False,) * 3, 0.8)
+    sp = apt.AttitudeSetpoint((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (False,) * 3, 0.8)
     for pers, params in ((PX4, {}), (ARDUPILOT, {"GUID_OPTIONS": 8.0})):
         ap = apl.Autopilot(pers, params={**params, "SIM_ENGINE_MUL": 0.25})
         ap.set_mode(pers.mode("OFFBOARD" if pers is PX4 else "GUIDED_NOGPS"), 0.0)
         ap.on_attitude_setpoint(sp, 0.0)
-        assert ap.arm(0.0) == apl.ACCEPTED
+        assert ap.arm(0.0) == apt.ACCEPTED
         c = ap.command(0.0)
-        assert c.kind == apl.CtrlKind.ATTITUDE and c.thrust_norm == pytest.approx(0.2)
+        assert c.kind == apt.CtrlKind.ATTITUDE and c.thrust_norm == pytest.approx(0.2)
 
 
 def test_no_local_position_before_the_origin_and_the_prearm_bit_after_its_delay():
