@@ -52,7 +52,7 @@ class FleetConfig:
     # in real time (run, not lockstep): each vehicle's datagram of a tick leaves at its own phase
     # within the tick, as independent autopilots' do; False: all at the tick's end (see _tick)
     pace_telemetry: bool = True
-    # PX4 SITL's GCS link (endpoint.GcsLinks): vehicle i binds gcs_bind_port_base + i (18570 + i;
+    # PX4 SITL's GCS link (gcslink.GcsLinks): vehicle i binds gcs_bind_port_base + i (18570 + i;
     # 0: ephemeral ports) and sends to gcs_remote (127.0.0.1:14550); None: no GCS link
     gcs_bind_port_base: int | None = None
     gcs_remote: tuple[str, int] = GCS_REMOTE
