@@ -31,6 +31,8 @@ PURE = [
     "vehiclesim.dynamics",
     "vehiclesim.attitude",
     "vehiclesim.position",
+    "vehiclesim.control",
+    "vehiclesim.autopilot_types",
 ]
 
 
