@@ -59,6 +59,12 @@ class StepBase:
     kind: ClassVar[str]
     #: the step changes the plan every process flies (broadcast to all of them)
     changes_plan: ClassVar[bool] = False
+    #: what the swarm does when the step fails (:meth:`failure_policy`): ``hold`` (freeze the
+    #: reference where it is) or ``land`` (every vehicle)
+    on_failure: ClassVar[str] = "hold"
+    #: the step waits on the autopilots (arm, takeoff, land, disarm): its timeout runs on the
+    #: wall clock, which goes on when the vehicles' clock stalls (a lost link)
+    wall_timed: ClassVar[bool] = False
     #: a file's name for the argument the command calls ``kind`` (a table's ``kind`` is the step)
     file_rename: ClassVar[tuple[str, str] | None] = None
     label: str
@@ -133,15 +139,25 @@ class StepBase:
     # -- running (coordinator.mission.interpreter)
 
     def begin(self, port: SwarmPort) -> Ended | None:
-        """Start on ``port``; an :class:`~.interpreter.Ended` if the step ends at once."""
+        """Start on ``port``; an :class:`~.port.Ended` if the step ends at once (a ``done``
+        counts only if the commands given are carried out at once: :meth:`SwarmPort.pending`)."""
         return Ended()
 
     def poll(self, port: SwarmPort, elapsed_s: float, limits: Timeouts) -> Ended | None:
-        """Whether the running step ends now, ``elapsed_s`` after it began."""
-        d = self.duration()
-        if d is not None and elapsed_s >= d - 1e-9:
+        """Whether the running step ends now, ``elapsed_s`` after its commands were carried out
+        (after it began, when it gave none); by default once its duration is over."""
+        if elapsed_s >= (self.duration() or 0.0) - 1e-9:
             return Ended()
         return None
+
+    def failure_policy(self) -> str:
+        """What the swarm does when the step fails: ``hold``, ``land`` or (a wait's) ``abort``
+        (as hold; the mission's later steps are dropped as aborted)."""
+        return self.on_failure
+
+    def failure_outcome(self) -> str:
+        """The mission's outcome when the step fails: ``failed`` (a wait: its policy's)."""
+        return "failed"
 
 
 def hold_here(port: SwarmPort) -> None:

@@ -1,4 +1,10 @@
-"""The flight steps: arm, take off, land, disarm (every vehicle at once)."""
+"""The flight steps: arm, take off, land, disarm (every vehicle at once).
+
+They wait on the autopilots: their timeouts (:class:`~.port.Timeouts`) run on the wall clock
+(:attr:`~.base.StepBase.wall_timed`) and count from when their command has been carried out;
+a failed flight step lands the swarm (:attr:`~.base.StepBase.on_failure`), some vehicles may
+be armed or in the air.
+"""
 
 from __future__ import annotations
 
@@ -8,25 +14,45 @@ from typing import Any, ClassVar, Self
 from coordinator.config import SwarmConfig
 from coordinator.mission import checks
 from coordinator.mission.base import Situation, StepBase, hold_here
-from coordinator.mission.port import Ended, SwarmPort, Timeouts
+from coordinator.mission.port import Ended, SwarmPort, Timeouts, VehicleState
 from coordinator.tomlread import Table
 
 
+def _every(port: SwarmPort, state: VehicleState, what: str, limit_s: float,
+           elapsed_s: float) -> Ended | None:  # fmt: skip
+    """Done once every vehicle is ``state``; failed after ``limit_s``, naming the others."""
+    missing = port.vehicles_not(state)
+    if not missing:
+        return Ended()
+    if elapsed_s >= limit_s - 1e-9:
+        return Ended("failed", f"vehicle {', '.join(missing)} not {what} within {limit_s:g} s")
+    return None
+
+
+class _FlightStep(StepBase):
+    on_failure: ClassVar[str] = "land"
+    wall_timed: ClassVar[bool] = True
+
+
 @dataclass(frozen=True)
-class Arm(StepBase):
-    """Arm every vehicle."""
+class Arm(_FlightStep):
+    """Arm every vehicle; done once every vehicle shows armed."""
 
     kind: ClassVar[str] = "arm"
     label: str = ""
 
     def begin(self, port: SwarmPort) -> Ended | None:
         port.arm()
-        return Ended()
+        return None if port.vehicles_not("armed") else Ended()
+
+    def poll(self, port: SwarmPort, elapsed_s: float, limits: Timeouts) -> Ended | None:
+        return _every(port, "armed", "armed", limits.arm_s, elapsed_s)
 
 
 @dataclass(frozen=True)
-class Takeoff(StepBase):
-    """Climb to ``altitude_m`` (m, up); the step ends when every vehicle is there."""
+class Takeoff(_FlightStep):
+    """Climb to ``altitude_m`` (m, up); the step ends when every vehicle is there with the law
+    flying it."""
 
     kind: ClassVar[str] = "takeoff"
     altitude_m: float
@@ -46,23 +72,19 @@ class Takeoff(StepBase):
         return replace(swarm, altitude_m=self.altitude_m)
 
     def begin(self, port: SwarmPort) -> Ended | None:
-        if not port.armed():
-            return Ended("failed", "not armed (arm first)", outcome="failed")
+        if port.vehicles_not("armed"):
+            return Ended("failed", "not armed (arm first)")
         port.takeoff(self.altitude_m)
         hold_here(port)
         return None
 
     def poll(self, port: SwarmPort, elapsed_s: float, limits: Timeouts) -> Ended | None:
-        if port.at_altitude():
-            return Ended()
-        if elapsed_s >= limits.takeoff_s - 1e-9:
-            reason = f"not at {self.altitude_m:g} m after {limits.takeoff_s:g} s"
-            return Ended("failed", reason, outcome="failed")
-        return None
+        what = f"at {self.altitude_m} m with the law on"
+        return _every(port, "at_altitude", what, limits.takeoff_s, elapsed_s)
 
 
 @dataclass(frozen=True)
-class Land(StepBase):
+class Land(_FlightStep):
     """Descend to the ground (altitude target 0); the step ends on touchdown."""
 
     kind: ClassVar[str] = "land"
@@ -74,22 +96,21 @@ class Land(StepBase):
         return None
 
     def poll(self, port: SwarmPort, elapsed_s: float, limits: Timeouts) -> Ended | None:
-        if port.landed():
-            return Ended()
-        if elapsed_s >= limits.land_s - 1e-9:
-            return Ended("failed", f"not on the ground after {limits.land_s:g} s", outcome="failed")
-        return None
+        return _every(port, "landed", "landed", limits.land_s, elapsed_s)
 
 
 @dataclass(frozen=True)
-class Disarm(StepBase):
+class Disarm(_FlightStep):
     """Disarm every vehicle (on the ground only)."""
 
     kind: ClassVar[str] = "disarm"
     label: str = ""
 
     def begin(self, port: SwarmPort) -> Ended | None:
-        if port.airborne():
-            return Ended("failed", "the vehicles are airborne (land first)", outcome="failed")
+        if port.vehicles_not("landed"):
+            return Ended("failed", "the vehicles are airborne (land first)")
         port.disarm()
-        return Ended()
+        return None if port.vehicles_not("disarmed") else Ended()
+
+    def poll(self, port: SwarmPort, elapsed_s: float, limits: Timeouts) -> Ended | None:
+        return _every(port, "disarmed", "disarmed", limits.disarm_s, elapsed_s)

@@ -6,6 +6,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, Self
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -15,7 +17,6 @@ from coordinator.law import reference as ref_mod
 from coordinator.mission import checks
 from coordinator.mission.base import Situation, StepBase, hold_here
 from coordinator.mission.checks import StepError
-from coordinator.mission.flight import Land
 from coordinator.mission.port import Ended, SwarmPort, Timeouts
 from coordinator.mission.references import (
     ReferenceError,
@@ -159,9 +160,10 @@ class WaitUntil(StepBase):
     """Hold the reference until ``condition`` holds, at most ``timeout_s``.
 
     ``formation_below``: the swarm's formation error ``max_i ||(x_i - x_cm) - s_i||`` is below
-    ``value_m``; ``centroid_within``: ``||x_cm - x^d|| <= value_m``. On timeout the step fails and
-    ``policy`` applies: ``hold`` (stay, run no further step), ``land`` (land, then stop),
-    ``abort`` (stop the mission at once; the runtime's abort brings the vehicles down).
+    ``value_m``; ``centroid_within``: ``||x_cm - x^d|| < value_m`` (both strict; a value not
+    known, ``inf`` or NaN, never holds). On timeout the step fails and ``policy`` applies:
+    ``hold`` (stay, run no further step), ``land`` (land, then stop), ``abort`` (stop the
+    mission at once, as hold; the runtime's abort brings the vehicles down).
     """
 
     kind: ClassVar[str] = "wait"
@@ -193,30 +195,27 @@ class WaitUntil(StepBase):
         return self.label or f"wait {self.condition}"
 
     def holds(self, value_m: float) -> bool:
-        """Whether the condition's value (m) meets the bound (strictly below for the
-        formation error, within for the centroid)."""
-        if self.condition == "formation_below":
-            return value_m < self.value_m
-        return value_m <= self.value_m
+        """Whether the condition's value (m) is below the bound (a value not known never is)."""
+        return math.isfinite(value_m) and value_m < self.value_m
 
     def reference_from(self, point_m: ArrayLike) -> ref_mod.Reference | None:
         return ref_mod.Constant(point_m)
+
+    def failure_policy(self) -> str:
+        return self.policy
+
+    def failure_outcome(self) -> str:
+        return {"hold": "held", "land": "landed", "abort": "aborted"}[self.policy]
 
     def begin(self, port: SwarmPort) -> Ended | None:
         hold_here(port)
         return None
 
     def poll(self, port: SwarmPort, elapsed_s: float, limits: Timeouts) -> Ended | None:
-        value = port.condition_value(self.condition)
-        if self.holds(value):
+        if self.holds(port.condition_value(self.condition)):
             return Ended()
         if elapsed_s < self.timeout_s - 1e-9:
             return None
-        what = "formation error" if self.condition == "formation_below" else "centroid error"
-        reason = (
-            f"timeout after {self.timeout_s:g} s: {what} {value:.3f} m, bound "
-            f"{self.value_m:g} m; policy {self.policy}"
+        return Ended(
+            "failed", f"{self.condition} < {self.value_m} m: not within {self.timeout_s:g} s"
         )
-        if self.policy == "land":
-            return Ended("failed", reason, then=Land(label="land (policy)"))
-        return Ended("failed", reason, outcome="held" if self.policy == "hold" else "aborted")

@@ -1,10 +1,17 @@
-"""What a running mission step sees of the swarm (:class:`SwarmPort`) and how it ends
-(:class:`Ended`); the interpreter (:mod:`coordinator.mission.interpreter`) drives the steps."""
+"""What a running mission step sees of the swarm (:class:`SwarmPort`), how it ends
+(:class:`Ended`) and how long it may wait on the vehicles (:class:`Timeouts`); the interpreter
+(:mod:`coordinator.mission.interpreter`) drives the steps.
+
+Two implementations: the offline runner's simulated swarm (:mod:`coordinator.offline.missions`:
+every command takes effect at once) and the networked executor's adapter over the coordinator
+(:mod:`coordinator.runtime.executor`: a command is a broadcast to every process, carried out
+while the interpreter keeps ticking: :meth:`SwarmPort.pending`).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Literal, Protocol
 
 import numpy as np
 
@@ -13,24 +20,28 @@ from coordinator.law import reference as ref_mod
 if TYPE_CHECKING:
     from coordinator.mission.steps import StepBase
 
+#: what a flight step waits for every vehicle to be (:meth:`SwarmPort.vehicles_not`)
+VehicleState = Literal["armed", "at_altitude", "landed", "disarmed"]
+
 
 @dataclass(frozen=True)
 class Ended:
-    """How a step ended: ``result`` ``done`` | ``failed`` and why; ``outcome`` stops the
-    mission with that outcome; ``then`` runs in the step's place first (a wait's land)."""
+    """How a step ended: ``result`` ``done`` | ``failed``, and why (one line)."""
 
     result: str = "done"
     reason: str = ""
-    outcome: str | None = None
-    then: StepBase | None = None
 
 
 @dataclass(frozen=True)
 class Timeouts:
-    """How long the swarm may take to reach a takeoff's altitude and to land (s)."""
+    """How long (s) a flight step waits for every vehicle, counted from when its command has
+    been carried out (:meth:`SwarmPort.pending`): armed, at the takeoff altitude with the law
+    on, on the ground, disarmed."""
 
+    arm_s: float = 15.0
     takeoff_s: float = 60.0
     land_s: float = 60.0
+    disarm_s: float = 10.0
 
 
 class SwarmPort(Protocol):
@@ -45,7 +56,8 @@ class SwarmPort(Protocol):
         ...
 
     def apply(self, step: StepBase) -> None:
-        """Carry out a plan change (form, topology, law, leader) on every vehicle."""
+        """Carry out a plan change (form, topology, law, leader) on every vehicle; a
+        :class:`~coordinator.errors.FormupError` if the swarm cannot (the step fails)."""
         ...
 
     def arm(self) -> None: ...
@@ -59,18 +71,19 @@ class SwarmPort(Protocol):
         """Descend every vehicle to the ground."""
         ...
 
-    def armed(self) -> bool: ...
-    def airborne(self) -> bool: ...
-
-    def at_altitude(self) -> bool:
-        """Every vehicle at the takeoff altitude (and no longer climbing)."""
+    def pending(self) -> bool:
+        """The commands given are still being carried out (a broadcast to every process takes
+        time; offline never): the running step is polled only once they are done."""
         ...
 
-    def landed(self) -> bool:
-        """Every vehicle on the ground (then the motors stop)."""
+    def vehicles_not(self, state: VehicleState) -> list[str]:
+        """The ids of the vehicles not (yet) ``state`` (empty: every vehicle is):
+        ``armed``; ``at_altitude`` (at the takeoff altitude, the law flying it); ``landed``
+        (on the ground: never took off, or touched down after a land); ``disarmed``."""
         ...
 
     def condition_value(self, condition: str) -> float:
         """A wait's value (m): the formation error ``max_i ||(x_i - x_cm) - s_i||``
-        (``formation_below``) or the centroid error ``||x_cm - x^d||`` (``centroid_within``)."""
+        (``formation_below``) or the centroid error ``||x_cm - x^d||`` (``centroid_within``);
+        ``inf`` when not known."""
         ...

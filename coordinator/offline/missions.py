@@ -94,6 +94,7 @@ class _SimSwarm:
         self.cur = swarm
         self.state = state
         self.n = state.shape[0]
+        self.ids = [str(k + 1) for k in range(self.n)]
         self.rate_hz = rate_hz
         self.il, self.tilt_max_rad, self.g = il, tilt_max_rad, g_mps2
         self.k = 0
@@ -171,24 +172,27 @@ class _SimSwarm:
     def land(self) -> None:
         self.alt_d = 0.0
 
-    def armed(self) -> bool:
-        return self.is_armed
+    def pending(self) -> bool:
+        return False  # every command takes effect at once
 
-    def airborne(self) -> bool:
-        return self.is_airborne
-
-    def at_altitude(self) -> bool:
-        vz_up = -self.state[:, 5]
-        return bool(
-            np.all(np.abs(self.up_m() - self.alt_d) < TAKEOFF_TOL_M)
-            and np.all(np.abs(vz_up) < TAKEOFF_VZ_TOL_MPS)
-        )
-
-    def landed(self) -> bool:
-        if np.all(self.up_m() < LANDED_M):
+    def vehicles_not(self, state: str) -> list[str]:
+        """Takeoff: within :data:`TAKEOFF_TOL_M` of the altitude and slower than
+        :data:`TAKEOFF_VZ_TOL_MPS`; landed: not airborne (airborne from the takeoff until
+        every vehicle is below :data:`LANDED_M` after a land, when the motors stop)."""
+        if state == "armed":
+            return [] if self.is_armed else self.ids
+        if state == "disarmed":
+            return self.ids if self.is_armed else []
+        up = self.up_m()
+        if state == "at_altitude":
+            vz_up = -self.state[:, 5]
+            ok = (np.abs(up - self.alt_d) < TAKEOFF_TOL_M) & (np.abs(vz_up) < TAKEOFF_VZ_TOL_MPS)
+            return [self.ids[k] for k in range(self.n) if not ok[k]]
+        if self.is_airborne and self.alt_d == 0.0 and np.all(up < LANDED_M):
             self.is_airborne = False
-            return True
-        return False
+        if not self.is_airborne:
+            return []
+        return [self.ids[k] for k in range(self.n) if self.alt_d > 0.0 or up[k] >= LANDED_M]
 
     def condition_value(self, condition: str) -> float:
         xy, w = self.state[:, 0:2], self.ctrl.weights

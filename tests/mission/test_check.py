@@ -70,7 +70,7 @@ def test_wait_timeout_applies_its_policy() -> None:
     run = offline.fly_steps(swarm, steps)
     assert run.outcome == "landed" and not run.ok
     wait = run.events[2]
-    assert wait.result == "failed" and "timeout after 2 s" in wait.reason
+    assert wait.result == "failed" and wait.reason == "formation_below < 0.001 m: not within 2 s"
     assert wait.t_end_s - wait.t_start_s == pytest.approx(2.0)
     assert [e.result for e in run.events[-2:]] == ["skipped", "skipped"]
     assert -run.traj.pos_ned_m[-1, :, 2].max() < 0.02

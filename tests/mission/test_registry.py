@@ -137,8 +137,9 @@ def test_a_wait_timeout_with_policy_land_lands_then_stops() -> None:
         ("hold", "done"), ("wait", "failed"), ("land", "done"), ("hold", "skipped")
     ]  # fmt: skip
     assert (ev[0].t_end_s, ev[1].t_start_s, ev[1].t_end_s, ev[2].t_start_s) == (2.0, 2.0, 3.0, 3.0)
-    assert "timeout after 1 s: centroid error" in ev[1].reason and "policy land" in ev[1].reason
-    assert ev[2].index == 1 and ev[3].reason == "mission landed"
+    assert ev[1].reason == "centroid_within < 1e-06 m: not within 1 s"
+    assert ev[2].index == 1 and ev[2].label == "land (policy)"
+    assert ev[3].reason == "not run: step 'wait centroid_within' failed"
     up_m = -run.traj.pos_ned_m[-1, :, 2]
     assert np.all(up_m < offline.LANDED_M)  # every vehicle down when the land step ended
     assert np.all(run.traj.thrust_norm[-1] == 0.0)
@@ -151,8 +152,19 @@ def test_a_wait_timeout_with_policy_land_lands_then_stops() -> None:
         ([st.Hold(1.0), st.Disarm(), st.Hold(1.0)], "the vehicles are airborne (land first)"),
     ],
 )
-def test_a_step_the_swarm_cannot_do_fails_the_mission(steps: list, reason: str) -> None:
+def test_a_flight_step_the_swarm_cannot_do_fails_the_mission_and_lands(
+    steps: list, reason: str
+) -> None:
     run = offline.fly_steps(SWARM, steps)
     failed = [e for e in run.events if e.result == "failed"]
     assert run.outcome == "failed" and [e.reason for e in failed] == [reason]
-    assert all(e.result == "skipped" for e in run.events[run.events.index(failed[0]) + 1 :])
+    # a flight step's policy: the swarm lands in its place; the later steps never run
+    after = run.events[run.events.index(failed[0]) + 1 :]
+    assert (after[0].label, after[0].result, after[0].index) == (
+        "land (policy)",
+        "done",
+        failed[0].index,
+    )
+    assert (
+        all(e.result == "skipped" for e in after[1:]) and len(after) == len(steps) - failed[0].index
+    )
