@@ -4,37 +4,42 @@ Who executes what
 -----------------
 The *coordinator* is the process that hosts the leader's agent. It receives steps on
 ``formup/<swarm>/mission/command`` (from ``formup mission run``, ``formup cmd``, the Python API or
-the dashboard), queues them, and runs them one at a time:
+the dashboard), checks them (the step registry, :meth:`CoordinatorPort.check_step`) and queues
+them on the one step interpreter (:class:`~coordinator.mission.interpreter.Interpreter`, whose
+docstring gives the semantics: order, durations, waits, failures and their policies). This
+module is the interpreter's networked driver:
 
-- plan changes (form, topology, law, leader) and flight commands (arm, takeoff, land, disarm)
-  are broadcast as an ``apply`` command that every process hosting agents carries out for its own
-  vehicles (the coordinator applies it directly);
-- reference steps (hold, move, track) change the leader's reference, which only the leader needs;
-- wait steps evaluate their condition on the swarm's latest states (the coordinator reads every
-  vehicle's state, as the leader does).
-
-Replies (``EventMsg`` on ``mission/event``, with the step's ``command_id``): ``accepted`` (queued,
-``data.queue`` its position), ``rejected`` (invalid: ``detail`` says which field and why),
-``running``, ``done`` or ``failed`` (``detail`` says why).
-
-Queueing: a step sent while another runs waits its turn (FIFO); ``hold`` and ``land`` preempt:
-they cancel the running step, drop the queue (each dropped step gets ``failed: preempted``) and run
-at once.
-
-A failed step stops the mission: the queue is dropped (each step in it gets ``failed: not run:
-step ... failed``, so no later step reports done for work that did not happen) and the swarm does
-what the step's policy says. A wait step has its own (``hold``: freeze the reference and stay;
-``land``: land every vehicle; ``abort``: as hold); ``arm`` and ``takeoff`` land (some vehicles
-may be armed or in the air); any other step holds. The first failure is kept as the
-supervisor's ``failure`` (:class:`~coordinator.errors.MissionFailed`, exit status 4).
+- intake and replies (``EventMsg`` on ``mission/event``, with the step's ``command_id``):
+  ``accepted`` (queued, ``data.queue`` its position), ``rejected`` (invalid: ``detail`` says
+  which field and why), ``running``, ``done`` or ``failed`` (``detail`` says why; a step whose
+  policy lands replies once the swarm has landed);
+- queueing: a step sent while another runs waits its turn (FIFO); an operator's ``hold`` and
+  ``land`` preempt (:meth:`Interpreter.preempt`): they end the running step, drop the queue
+  (each ``failed: preempted``) and run at once; the coordinator's own steps queue;
+- the loop: :meth:`Interpreter.tick` every ``TICK_S`` of the runtime clock, and at once when a
+  step arrives, a command completes or a timed step's duration is over; at least every
+  ``WALL_TICK_S`` of the wall clock, so that what waits on the autopilots times out even when
+  the vehicles' clock stalls;
+- :class:`SwarmAdapter`, the steps' :class:`~coordinator.mission.port.SwarmPort` over the
+  coordinator (:class:`~coordinator.runtime.port.CoordinatorPort`): plan changes (form,
+  topology, law, leader) and flight commands (arm, takeoff, land, disarm) are an ``apply``
+  broadcast that every process hosting agents carries out for its own vehicles; the adapter
+  queues it and the loop awaits it between ticks (its error fails the step under its policy);
+  the leader must be hosted by the coordinator (only it flies the reference); the flight
+  steps read every vehicle's flags (armed: ``ARMED``; at altitude: ``OFFBOARD``, the law flies
+  it; landed: ``LANDED`` or disarmed); reference steps change the leader's reference; wait
+  steps read the swarm's latest states;
+- the mission clock starts when a takeoff is done (the recording's t = 0); the timeline
+  (:attr:`Executor.timeline`) is on it;
+- the first failed step is kept as the port's ``failure``
+  (:class:`~coordinator.errors.MissionFailed`, exit status 4; its policy ``land`` or ``hold``).
 
 A step may also fail from outside (:meth:`Executor.fault`): the coordinator does so when a vehicle
 stops being flown by the law without a land (its autopilot left the law's mode on its own: a
-failsafe, a pilot's switch); the step ends ``failed`` with that reason and its policy applies as
-above (a wait step's own policy included).
+failsafe, a pilot's switch); the step ends ``failed`` with that reason and its policy applies.
 
-The executor reaches the swarm only through :class:`~coordinator.runtime.port.SwarmPort`
-(``tests/runtime/test_executor.py`` runs it on a manual clock against a small implementation).
+``tests/runtime/test_executor.py`` runs the executor on a manual clock against a small
+implementation of :class:`~coordinator.runtime.port.CoordinatorPort`.
 """
 
 from __future__ import annotations
@@ -43,7 +48,7 @@ import asyncio
 import itertools
 import math
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,10 +60,19 @@ from coordinator.law import reference as ref_mod
 from coordinator.law.frames import ned_to_paper
 from coordinator.law.metrics import formation_errors, weighted_centroid
 from coordinator.mission import steps as steps_mod
-from coordinator.runtime.clock import Clock, sleep_for
-from coordinator.runtime.port import SwarmPort
+from coordinator.mission.interpreter import Interpreter, Item, Timeouts
+from coordinator.mission.port import VehicleState
+from coordinator.runtime.port import CoordinatorPort
 
 PREEMPTING = ("hold", "land")
+#: the loop's period on the runtime clock (s): how often a wait's condition is read
+TICK_S = 0.05
+#: the loop's longest sleep on the wall clock (s), whatever the runtime clock does
+WALL_TICK_S = 0.5
+#: the networked flight steps' timeouts (s, wall clock, from when the broadcast returned: the
+#: hosted vehicles have armed, climbed, been told to land); the takeoff's is for every vehicle,
+#: other processes' too, to fly the law
+TIMEOUTS = Timeouts(arm_s=15.0, takeoff_s=40.0, land_s=60.0, disarm_s=10.0)
 
 
 class StepFailed(FormupError):
@@ -67,31 +81,125 @@ class StepFailed(FormupError):
     exit_code = EXIT_MISSION
 
 
-#: the policy a failed step applies when it has none of its own (a wait step has one)
-FAILURE_POLICY = {"arm": "land", "takeoff": "land", "land": "land", "disarm": "land"}
-
-
 @dataclass
 class Queued:
-    """A step waiting to run, with the id its replies carry."""
+    """A step accepted, with the id its replies carry and when it started (mission time)."""
 
     command_id: str
     step: Any
     source: str = ""
+    t0_s: float = math.nan
+
+
+class SwarmAdapter:
+    """The steps' :class:`~coordinator.mission.port.SwarmPort` over the coordinator: commands
+    are queued here and carried out by :meth:`start` (a task the executor's loop awaits)."""
+
+    def __init__(self, swarm: CoordinatorPort) -> None:
+        self.swarm = swarm
+        self.commands: deque[tuple[str, dict[str, Any]]] = deque()
+        self.task: asyncio.Task[None] | None = None
+
+    # -- the steps' port
+
+    def reference_point(self) -> np.ndarray:
+        return self.swarm.reference_point()
+
+    def set_reference(self, reference: ref_mod.Reference) -> None:
+        self.swarm.set_reference(reference)
+
+    def apply(self, step: steps_mod.StepBase) -> None:
+        if isinstance(step, steps_mod.SetLeader):
+            index = self.swarm.index_of(step.vehicle)
+            if index not in self.swarm.hosted_indices():
+                raise StepFailed(f"vehicle {step.vehicle} is not hosted by the coordinator process")
+        self.commands.append((step.kind, step.args()))
+
+    def arm(self) -> None:
+        self.commands.append(("arm", {}))
+
+    def takeoff(self, altitude_m: float) -> None:
+        self.commands.append(("takeoff", {"altitude_m": altitude_m}))
+
+    def land(self) -> None:
+        self.commands.append(("land", {}))
+
+    def disarm(self) -> None:
+        self.commands.append(("disarm", {}))
+
+    def pending(self) -> bool:
+        return bool(self.commands) or self.task is not None
+
+    def vehicles_not(self, state: VehicleState) -> list[str]:
+        ids = self.swarm.ids
+        flags = [self.swarm.flags_of(k) or 0 for k in range(len(ids))]
+        if state == "armed":
+            return [ids[k] for k, f in enumerate(flags) if not f & StateFlags.ARMED]
+        if state == "at_altitude":
+            return [ids[k] for k, f in enumerate(flags) if not f & StateFlags.OFFBOARD]
+        if state == "disarmed":
+            return [ids[k] for k, f in enumerate(flags) if f & StateFlags.ARMED]
+        if self.swarm.all_landed():
+            return []
+        up = [
+            ids[k]
+            for k, f in enumerate(flags)
+            if f & StateFlags.ARMED and not f & StateFlags.LANDED
+        ]
+        return up or list(ids)
+
+    def condition_value(self, condition: str) -> float:
+        return self.swarm.condition_value(condition)
+
+    # -- carrying the commands out (the executor's loop)
+
+    def start(self) -> None:
+        """Carry out the queued commands, in order, in a task (if none runs)."""
+        if self.task is None and self.commands:
+            todo = list(self.commands)
+            self.commands.clear()
+            self.task = asyncio.get_running_loop().create_task(self._carry_out(todo))
+
+    async def _carry_out(self, todo: list[tuple[str, dict[str, Any]]]) -> None:
+        for command, args in todo:
+            await self.swarm.apply(command, args)
+
+    def collect(self) -> str | None:
+        """Once the task is over: why it failed (None: it did not, or it runs still)."""
+        task = self.task
+        if task is None or not task.done():
+            return None
+        self.task = None
+        if task.cancelled():
+            return None
+        exc = task.exception()
+        if exc is None:
+            return None
+        if isinstance(exc, FormupError):
+            return str(exc)
+        raise exc
+
+    def cancel(self) -> None:
+        """Drop what the ended step asked for and is not yet carried out."""
+        self.commands.clear()
+        if self.task is not None:
+            self.task.cancel()
+            self.task = None
 
 
 class Executor:
-    """Runs steps against a :class:`~coordinator.runtime.port.SwarmPort` (the supervisor)."""
+    """Runs steps against a :class:`~coordinator.runtime.port.CoordinatorPort` (the supervisor)
+    through the one step interpreter."""
 
-    def __init__(self, swarm: SwarmPort) -> None:
+    def __init__(self, swarm: CoordinatorPort, timeouts: Timeouts = TIMEOUTS) -> None:
         self.swarm = swarm
-        self.queue: deque[Queued] = deque()
-        self.current: Queued | None = None
-        self._task: asyncio.Task[None] | None = None
+        self.port = SwarmAdapter(swarm)
+        self.interp = Interpreter(
+            (), self.port, swarm.clock.now_s, wall=swarm.wall.now_s, timeouts=timeouts,
+            listener=self._on_item,
+        )  # fmt: skip
         self._wake = asyncio.Event()
         self._ids = itertools.count(1)
-        #: why the running step was failed from outside (:meth:`fault`), None: it was not
-        self._fault: str | None = None
         self.timeline: list[tuple[str, float, float, str]] = []  # (label, t0, t1, result)
 
     # -- intake ------------------------------------------------------------------------------
@@ -110,203 +218,110 @@ class Executor:
             self.swarm.reply("rejected", command_id, str(exc))
             return False
         item = Queued(command_id, step, source)
+        label = step.label or command
         if preempt and command in PREEMPTING:
-            self._preempt()
-            self.queue.appendleft(item)
+            self.interp.preempt(step, label, item)
         else:
-            self.queue.append(item)
-        self.swarm.reply("accepted", command_id, f"{command} queued", {"queue": len(self.queue)})
+            self.interp.append(step, label, item)
+        queued = len(self.interp.pending)
+        self.swarm.reply("accepted", command_id, f"{command} queued", {"queue": queued})
         self._wake.set()
         return True
-
-    def _preempt(self) -> None:
-        for q in self.queue:
-            self.swarm.reply("failed", q.command_id, "preempted")
-        self.queue.clear()
-        self._fault = None  # the operator's hold or land runs, whatever failed the step
-        if self._task is not None and not self._task.done():
-            self._task.cancel()
 
     def fault(self, reason: str) -> bool:
         """Fail the running step from outside (a vehicle's autopilot left the law's mode on its
         own: a failsafe): it ends ``failed: reason`` and the step's policy applies, as if the
         step itself had failed. False when no step runs (nothing to fail)."""
-        if self.current is None or self._task is None or self._task.done():
+        if not self.interp.fault(reason):
             return False
-        if self._fault is None:
-            self._fault = reason
-            self._task.cancel()
+        self._wake.set()
         return True
 
     def idle(self) -> bool:
-        return self.current is None and not self.queue
+        return self.interp.over()
+
+    @property
+    def current(self) -> Queued | None:
+        """The running step (its policy's land included)."""
+        item = self.interp.active_item
+        return None if item is None else item.tag
+
+    @property
+    def queue(self) -> list[Queued]:
+        """The steps waiting their turn."""
+        return [item.tag for item in self.interp.pending]
+
+    # -- replies -----------------------------------------------------------------------------
+
+    def _on_item(self, what: str, item: Item) -> None:
+        q: Queued = item.tag
+        label, swarm = item.label, self.swarm
+        if what == "running":
+            q.t0_s = swarm.mission_time_s()
+            swarm.reply("running", q.command_id, f"{label} started")
+            return
+        if what == "skipped":
+            swarm.reply("failed", q.command_id, item.reason)
+            return
+        self.port.cancel()  # the step ended: nothing it asked for is carried out any more
+        if what == "policy":
+            swarm.say(f"step {label!r} failed: landing every vehicle")
+            return
+        if what == "done":
+            if item.step.kind == "takeoff":
+                swarm.start_mission_clock()
+            swarm.reply("done", q.command_id, f"{label} done")
+            self.timeline.append((label, q.t0_s, swarm.mission_time_s(), "done"))
+            return
+        swarm.reply("failed", q.command_id, item.reason)
+        self.timeline.append((label, q.t0_s, swarm.mission_time_s(), f"failed: {item.reason}"))
+        if not item.failure:
+            return  # preempted: not a mission failure
+        policy = item.step.failure_policy()
+        if swarm.failure is None:
+            kept = "land" if policy == "land" else "hold"
+            swarm.failure = MissionFailed(label, item.reason, kept)
+        if item.policy_reason:  # the policy itself failed: say so (land_all tries again)
+            swarm.say(f"after step {label!r} failed, {policy} failed too: {item.policy_reason}")
 
     # -- the loop ----------------------------------------------------------------------------
 
     async def run(self) -> None:
         """Run queued steps forever (cancel to stop)."""
-        while True:
-            while not self.queue:
+        try:
+            while True:
+                error = self.port.collect()
+                if error is not None:
+                    self.interp.fail(error)
                 self._wake.clear()
-                await self._wake.wait()
-            item = self.queue.popleft()
-            self.current = item
-            self._fault = None
-            name = steps_mod.to_command(item.step)[0]
-            label = getattr(item.step, "label", "") or name
-            t0 = self.swarm.mission_time_s()
-            self.swarm.reply("running", item.command_id, f"{label} started")
-            self._task = asyncio.create_task(self.execute(item.step))
-            result = "done"
-            failed: FormupError | None = None
-            try:
-                await self._task
-                self.swarm.reply("done", item.command_id, f"{label} done")
-            except asyncio.CancelledError:
-                runner_cancelled = asyncio.current_task().cancelling()  # type: ignore[union-attr]
-                if self._fault is not None and not runner_cancelled:
-                    failed = StepFailed(self._fault)
-                else:
-                    result = "failed: preempted"
-                    self.swarm.reply("failed", item.command_id, "preempted")
-                    if runner_cancelled:
-                        raise
-            except FormupError as exc:
-                failed = exc
-            finally:
-                if self.current is item and failed is None:
-                    self.timeline.append((label, t0, self.swarm.mission_time_s(), result))
-                    self.current = None
-            if failed is not None:
-                self.swarm.reply("failed", item.command_id, str(failed))
-                self.timeline.append((label, t0, self.swarm.mission_time_s(), f"failed: {failed}"))
-                self.current = None
-                await self._stop_mission(item.step, label, failed, self._fault is not None)
+                self.interp.tick()
+                self.port.start()
+                await self._next_tick()
+        finally:
+            self.port.cancel()
 
-    async def _stop_mission(
-        self, step: Any, label: str, exc: FormupError, faulted: bool = False
-    ) -> None:
-        """After a failed step: drop the queue and apply the step's policy (module docstring).
-        ``faulted``: failed from outside (:meth:`fault`), so a wait step did not apply its own."""
-        kind = steps_mod.to_command(step)[0]
-        policy = getattr(step, "policy", None) or FAILURE_POLICY.get(kind, "hold")
-        for q in self.queue:
-            self.swarm.reply("failed", q.command_id, f"not run: step {label!r} failed")
-        self.queue.clear()
-        if self.swarm.failure is None:
-            kept = "land" if policy == "land" else "hold"
-            self.swarm.failure = MissionFailed(label, str(exc), kept)
-        if kind == "wait" and not faulted:
-            return  # _do_wait applied its policy before it raised
+    async def _next_tick(self) -> None:
+        """Until ``TICK_S`` of the runtime clock passed (or the running step's deadline), a
+        step arrived, the commands' task ended, or ``WALL_TICK_S`` of the wall clock (its
+        ``TICK_S`` while a step waits on the autopilots) passed."""
+        clock, wall = self.swarm.clock, self.swarm.wall
+        due = clock.now_s() + TICK_S
+        deadline = self.interp.deadline_s()
+        if deadline is not None:
+            due = min(due, deadline)
+        wall_due = wall.now_s() + (TICK_S if self.interp.wall_timed() else WALL_TICK_S)
+        waits = [
+            asyncio.ensure_future(clock.sleep_until(due)),
+            asyncio.ensure_future(wall.sleep_until(wall_due)),
+            asyncio.ensure_future(self._wake.wait()),
+        ]
+        task = self.port.task
         try:
-            if policy == "land" and (kind != "land" or faulted):
-                self.swarm.say(f"step {label!r} failed: landing every vehicle")
-                await self._do_land(step)
-            elif policy != "land":  # hold, and a wait's abort (the queue is already dropped)
-                self.swarm.set_reference(ref_mod.Constant(self.swarm.reference_point()))
-        except FormupError as e2:  # the policy itself failed: say so, land_all tries again
-            self.swarm.say(f"after step {label!r} failed, {policy} failed too: {e2}")
-
-    # -- one step ----------------------------------------------------------------------------
-
-    async def execute(self, step: Any) -> None:
-        kind = steps_mod.to_command(step)[0]
-        handler = getattr(self, f"_do_{kind}")
-        await handler(step)
-
-    async def _do_arm(self, step: Any) -> None:
-        await self.swarm.apply("arm", {})
-        await self._until_all("ARMED", 15.0, "armed")
-
-    async def _do_takeoff(self, step: Any) -> None:
-        await self.swarm.apply("takeoff", {"altitude_m": step.altitude_m})
-        await self._until_all("OFFBOARD", 40.0, f"at {step.altitude_m} m with the law on",
-                              self.swarm.clock)  # fmt: skip
-        self.swarm.start_mission_clock()
-
-    async def _until_all(
-        self, flag: str, timeout_s: float, what: str, clock: Clock | None = None
-    ) -> None:
-        """Every vehicle's state shows ``flag`` within ``timeout_s`` (of ``clock``, as
-        :meth:`_until`); else name those that do not (hosted elsewhere: their process said why
-        in its own output)."""
-        try:
-            await self._until(lambda: self.swarm.all_flag(flag), timeout_s, what, clock)
-        except StepFailed:
-            ids = self.swarm.ids
-            missing = [ids[k] for k in range(len(ids)) if not (self.swarm.flags_of(k) or 0)
-                       & StateFlags[flag]]  # fmt: skip
-            names = ", ".join(missing)
-            raise StepFailed(f"vehicle {names} not {what} within {timeout_s:g} s") from None
-
-    async def _do_land(self, step: Any) -> None:
-        await self.swarm.apply("land", {})
-        await self._until(lambda: self.swarm.all_landed(), 60.0, "every vehicle landed")
-
-    async def _do_disarm(self, step: Any) -> None:
-        await self.swarm.apply("disarm", {})
-        await self._until(lambda: not self.swarm.any_flag("ARMED"), 10.0, "every vehicle disarmed")
-
-    async def _do_form(self, step: Any) -> None:
-        await self.swarm.apply("form", steps_mod.to_command(step)[1])
-        await sleep_for(self.swarm.clock, float(step.transition_s or 0.0))
-
-    async def _do_topology(self, step: Any) -> None:
-        await self.swarm.apply("topology", steps_mod.to_command(step)[1])
-
-    async def _do_law(self, step: Any) -> None:
-        await self.swarm.apply("law", steps_mod.to_command(step)[1])
-
-    async def _do_leader(self, step: Any) -> None:
-        index = self.swarm.index_of(step.vehicle)
-        if index not in self.swarm.hosted_indices():
-            raise StepFailed(f"vehicle {step.vehicle} is not hosted by the coordinator process")
-        await self.swarm.apply("leader", {"vehicle": step.vehicle})
-
-    async def _do_hold(self, step: Any) -> None:
-        self.swarm.set_reference(ref_mod.Constant(self.swarm.reference_point()))
-        if step.duration_s is not None:
-            await sleep_for(self.swarm.clock, step.duration_s)
-
-    async def _do_move(self, step: Any) -> None:
-        self.swarm.set_reference(step.reference_from(self.swarm.reference_point()))
-        await sleep_for(self.swarm.clock, step.duration_s)
-
-    async def _do_track(self, step: Any) -> None:
-        self.swarm.set_reference(step.reference_from(self.swarm.reference_point()))
-        await sleep_for(self.swarm.clock, step.duration_s)
-
-    async def _do_wait(self, step: Any) -> None:
-        def holds() -> bool:
-            value = self.swarm.condition_value(step.condition)
-            return math.isfinite(value) and value < step.value_m
-
-        try:
-            await self._until(
-                holds, step.timeout_s, f"{step.condition} < {step.value_m} m", self.swarm.clock
-            )
-        except StepFailed:
-            if step.policy == "land":
-                await self._do_land(step)
-            else:
-                self.swarm.set_reference(ref_mod.Constant(self.swarm.reference_point()))
-                if step.policy == "abort":
-                    for q in self.queue:
-                        self.swarm.reply("failed", q.command_id, "mission aborted")
-                    self.queue.clear()
-            raise
-
-    async def _until(
-        self, pred: Callable[[], bool], timeout_s: float, what: str, clock: Clock | None = None
-    ) -> None:
-        """Poll ``pred`` every 0.05 s of ``clock`` (a mission condition: the runtime clock; by
-        default the wall clock, for what waits on the autopilots: arming, landing)."""
-        clock = clock or self.swarm.wall
-        t0 = clock.now_s()
-        while not pred():
-            if clock.now_s() - t0 > timeout_s:
-                raise StepFailed(f"{what}: not within {timeout_s:g} s")
-            await sleep_for(clock, 0.05)
+            await asyncio.wait([*waits, *([task] if task else [])],
+                               return_when=asyncio.FIRST_COMPLETED)  # fmt: skip
+        finally:
+            for w in waits:
+                w.cancel()
 
 
 def apply_to_plan(plan: Any, n: int, ids: list[str], command: str, args: Mapping[str, Any],

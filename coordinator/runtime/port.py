@@ -1,8 +1,11 @@
-"""The swarm as the step executor sees it: :class:`SwarmPort`, the executor's whole contract.
+"""The coordinator as the step executor sees it: :class:`CoordinatorPort`, the executor's
+whole contract.
 
 :class:`~coordinator.runtime.executor.Executor` runs mission steps against this Protocol and
-nothing else. :class:`~coordinator.runtime.supervisor.Supervisor` implements it over real links
-and the bus; a test implements it over a manual clock (``tests/runtime/test_executor.py``).
+nothing else: it adapts it to the steps' :class:`~coordinator.mission.port.SwarmPort` (what a
+running step sees of the swarm) and adds intake, replies and the mission clock.
+:class:`~coordinator.runtime.supervisor.Supervisor` implements it over real links and the bus;
+a test implements it over a manual clock (``tests/runtime/test_executor.py``).
 
 Vehicles are indexed ``0..N-1`` in ``ids`` order; flags are :class:`~coordinator.bus.codec.
 StateFlags` names (``ARMED``, ``OFFBOARD``, ``LANDED``, ``LEADER``). Reference points are in the
@@ -27,8 +30,8 @@ class Reference(Protocol):
     def sample(self, t_s: float) -> Any: ...
 
 
-class SwarmPort(Protocol):
-    """What the executor reads from and does to the swarm."""
+class CoordinatorPort(Protocol):
+    """What the executor reads from and does to the swarm, and how it replies."""
 
     #: the first failed step of the mission (None: none failed); the executor sets it
     failure: MissionFailed | None

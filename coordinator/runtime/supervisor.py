@@ -17,7 +17,7 @@ It composes one-job parts and wires them to the bus:
 The supervisor itself holds what they share: the plan, the latest states and their
 subscriptions, the replies and events, the ``apply`` broadcast (a plan change or flight command
 that every process carries out for its own vehicles), the vehicle claims, and the run and
-shutdown. It is the executor's :class:`~coordinator.runtime.port.SwarmPort`.
+shutdown. It is the executor's :class:`~coordinator.runtime.port.CoordinatorPort`.
 
 A failed step stops the mission (:mod:`coordinator.runtime.executor`): the later steps are
 dropped (each replied ``failed: not run``), the swarm holds or lands as the step's policy says,
@@ -237,7 +237,7 @@ class Supervisor:
         pos, eul = self.view.positions()
         return pos, eul, self.view.leader_ref(), derived(self.plan).slots_m(now).copy()
 
-    # -- the executor's port (coordinator.runtime.port.SwarmPort) ----------------------------
+    # -- the executor's port (coordinator.runtime.port.CoordinatorPort) ----------------------
 
     def hosted_indices(self) -> set[int]:
         return {h.index for h in self.fleet.hosted}

@@ -41,7 +41,7 @@ from coordinator.errors import EXIT_MISSION, FormupError, MissionFailed, exit_co
 from coordinator.law import reference as ref_mod
 from coordinator.runtime.clock import ManualClock, sleep_for
 from coordinator.runtime.executor import Executor
-from coordinator.runtime.port import Reference, SwarmPort
+from coordinator.runtime.port import CoordinatorPort, Reference
 
 ARM_S = 1.0
 CLIMB_S = 4.0
@@ -188,8 +188,8 @@ class ManualSwarm:
         return next(r for r in self.replies if r.command_id == command_id and r.state == state)
 
 
-def _port(swarm: ManualSwarm) -> SwarmPort:
-    return swarm  # the type checker proves ManualSwarm is a SwarmPort
+def _port(swarm: ManualSwarm) -> CoordinatorPort:
+    return swarm  # the type checker proves ManualSwarm is a CoordinatorPort
 
 
 class Run:
@@ -492,15 +492,17 @@ async def test_a_takeoff_a_vehicle_does_not_complete_names_it_and_lands_the_swar
     await r.until(70.0)
     t_run = r.swarm.reply_of("takeoff", "running").t_s
     failed = r.swarm.reply_of("takeoff", "failed")
-    # the climb (CLIMB_S), then 40 s of the runtime clock for every vehicle's OFFBOARD flag
-    assert _near(failed.t_s - t_run, CLIMB_S + 40.0, POLL_S)
+    # the climb (CLIMB_S), then 40 s (wall clock) for every vehicle's OFFBOARD flag; then the
+    # takeoff's policy lands the swarm at once, and the step replies once it has landed
+    t_land, land, _ = r.swarm.applied[-1]
+    assert land == "land" and _near(t_land - t_run, CLIMB_S + 40.0, POLL_S)
+    assert _near(failed.t_s - t_land, LAND_S, POLL_S)
     assert failed.detail == "vehicle 2 not at 5.0 m with the law on within 40 s"
     assert r.swarm.mission_t0_s is None  # the mission clock never started
     for cid in ("form", "land"):
         assert r.swarm.reply_of(cid, "failed").detail == "not run: step 'takeoff' failed"
         assert "running" not in [s for s, _ in r.swarm.of(cid)]
-    # the takeoff's policy is land: applied at once after the failure
-    assert r.swarm.applied[-1] == (failed.t_s, "land", {})
+    assert [c for _, c, _ in r.swarm.applied] == ["arm", "takeoff", "land"]
     assert any("landing every vehicle" in line for line in r.swarm.lines)
     assert all(v.landed and not v.armed for v in r.swarm.vehicles)
     f = r.swarm.failure
@@ -584,9 +586,10 @@ async def test_a_fault_during_a_wait_applies_the_waits_own_policy() -> None:
     await r.until(10.0)
     assert r.ex.fault("vehicle 1: left the law's mode")
     await r.until(20.0)
-    failed = r.swarm.reply_of("wait", "failed")
-    assert failed.t_s == 10.0 and failed.detail == "vehicle 1: left the law's mode"
-    assert r.swarm.applied[-1] == (10.0, "land", {})
+    failed = r.swarm.reply_of("wait", "failed")  # once the policy's land is done
+    assert _near(failed.t_s, 10.0 + LAND_S, POLL_S)
+    assert failed.detail == "vehicle 1: left the law's mode"
+    assert r.swarm.applied[-1] == (10.0, "land", {})  # the land at the fault's instant
     assert all(v.landed for v in r.swarm.vehicles)
     assert r.swarm.failure is not None and r.swarm.failure.policy == "land"
     await r.close()
