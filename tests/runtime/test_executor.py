@@ -19,8 +19,9 @@ reply, and what the swarm was told to do:
   (hold freezes the reference and stays up, land lands every vehicle, abort drops the queue as
   ``mission aborted`` and holds), and no later step reports done;
 * a failed step's policy: a takeoff that a vehicle does not complete times out naming the vehicle
-  and lands the swarm (a step whose policy lands replies ``failed`` once the swarm is down); a plan change the swarm raises on holds; the failure is kept
-  (:class:`MissionFailed`, exit status 4) and later steps are ``failed: not run``;
+  and lands the swarm (a step whose policy lands replies ``failed`` once the swarm is down); a
+  plan change the swarm raises on holds; the failure is kept (:class:`MissionFailed`, exit
+  status 4) and later steps are ``failed: not run``;
 * a fault from outside (a vehicle leaving the law's mode on its own) fails the running step with
   its reason under the step's policy.
 """
