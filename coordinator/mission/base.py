@@ -146,7 +146,7 @@ class StepBase:
     def poll(self, port: SwarmPort, elapsed_s: float, limits: Timeouts) -> Ended | None:
         """Whether the running step ends now, ``elapsed_s`` after its commands were carried out
         (after it began, when it gave none); by default once its duration is over."""
-        if elapsed_s >= (self.duration() or 0.0) - 1e-9:
+        if elapsed_s >= (self.duration() or 0.0) - limits.early_s:
             return Ended()
         return None
 

@@ -18,13 +18,13 @@ from coordinator.mission.port import Ended, SwarmPort, Timeouts, VehicleState
 from coordinator.tomlread import Table
 
 
-def _every(port: SwarmPort, state: VehicleState, what: str, limit_s: float,
-           elapsed_s: float) -> Ended | None:  # fmt: skip
+def _every(port: SwarmPort, state: VehicleState, what: str, limit_s: float, elapsed_s: float,
+           limits: Timeouts) -> Ended | None:  # fmt: skip
     """Done once every vehicle is ``state``; failed after ``limit_s``, naming the others."""
     missing = port.vehicles_not(state)
     if not missing:
         return Ended()
-    if elapsed_s >= limit_s - 1e-9:
+    if elapsed_s >= limit_s - limits.early_s:
         return Ended("failed", f"vehicle {', '.join(missing)} not {what} within {limit_s:g} s")
     return None
 
@@ -46,7 +46,7 @@ class Arm(_FlightStep):
         return None if port.vehicles_not("armed") else Ended()
 
     def poll(self, port: SwarmPort, elapsed_s: float, limits: Timeouts) -> Ended | None:
-        return _every(port, "armed", "armed", limits.arm_s, elapsed_s)
+        return _every(port, "armed", "armed", limits.arm_s, elapsed_s, limits)
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,7 @@ class Takeoff(_FlightStep):
 
     def poll(self, port: SwarmPort, elapsed_s: float, limits: Timeouts) -> Ended | None:
         what = f"at {self.altitude_m} m with the law on"
-        return _every(port, "at_altitude", what, limits.takeoff_s, elapsed_s)
+        return _every(port, "at_altitude", what, limits.takeoff_s, elapsed_s, limits)
 
 
 @dataclass(frozen=True)
@@ -96,7 +96,7 @@ class Land(_FlightStep):
         return None
 
     def poll(self, port: SwarmPort, elapsed_s: float, limits: Timeouts) -> Ended | None:
-        return _every(port, "landed", "landed", limits.land_s, elapsed_s)
+        return _every(port, "landed", "landed", limits.land_s, elapsed_s, limits)
 
 
 @dataclass(frozen=True)
@@ -113,4 +113,4 @@ class Disarm(_FlightStep):
         return None if port.vehicles_not("disarmed") else Ended()
 
     def poll(self, port: SwarmPort, elapsed_s: float, limits: Timeouts) -> Ended | None:
-        return _every(port, "disarmed", "disarmed", limits.disarm_s, elapsed_s)
+        return _every(port, "disarmed", "disarmed", limits.disarm_s, elapsed_s, limits)

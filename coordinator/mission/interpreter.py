@@ -30,10 +30,12 @@ Semantics, at each :meth:`~Interpreter.tick` (time ``t`` from the runtime clock,
    every process's, shows armed).
 
 A timed step (Form's transition, Hold, MoveTo, Track) ends at the first tick with
-``elapsed >= duration_s`` (to 1e-9 s; :meth:`~Interpreter.deadline_s` lets a driver tick
-then). A wait is first read at the tick after it began and holds on a strict ``<``. Takeoff,
-land, arm and disarm end when every vehicle is so (``port.vehicles_not``) and fail after
-:class:`Timeouts`; the networked takeoff ends once every vehicle flies the law (OFFBOARD).
+``elapsed >= duration_s`` (to :attr:`Timeouts.early_s`; :meth:`~Interpreter.deadline_s` lets a
+driver tick then). A wait is first read at the tick after it began and holds on a strict
+``<``. Takeoff, land, arm and disarm end when every vehicle is so (``port.vehicles_not``) and
+fail after :class:`Timeouts`; the networked takeoff ends once every vehicle flies the law
+(OFFBOARD), the offline one once every vehicle is within 10 cm of the altitude and slower
+than 0.25 m/s.
 
 A failed step (its own poll or begin, a :class:`~coordinator.errors.FormupError` from the port,
 :meth:`~Interpreter.fail`, :meth:`~Interpreter.fault`) stops the mission: the steps queued

@@ -213,7 +213,7 @@ class WaitUntil(StepBase):
     def poll(self, port: SwarmPort, elapsed_s: float, limits: Timeouts) -> Ended | None:
         if self.holds(port.condition_value(self.condition)):
             return Ended()
-        if elapsed_s < self.timeout_s - 1e-9:
+        if elapsed_s < self.timeout_s - limits.early_s:
             return None
         return Ended(
             "failed", f"{self.condition} < {self.value_m} m: not within {self.timeout_s:g} s"

@@ -42,6 +42,9 @@ class Timeouts:
     takeoff_s: float = 60.0
     land_s: float = 60.0
     disarm_s: float = 10.0
+    #: a duration or timeout is over this early (s): float sums offline, the driver clock's
+    #: wake-up tolerance networked (a vehicle clock wakes a sleeper up to 0.2 ms early)
+    early_s: float = 1e-9
 
 
 class SwarmPort(Protocol):

@@ -63,6 +63,7 @@ from coordinator.mission import steps as steps_mod
 from coordinator.mission.interpreter import Interpreter, Item, Timeouts
 from coordinator.mission.port import VehicleState
 from coordinator.runtime.port import CoordinatorPort
+from coordinator.runtime.vehicleclock import TOLERANCE_S
 
 PREEMPTING = ("hold", "land")
 #: the loop's period on the runtime clock (s): how often a wait's condition is read
@@ -71,8 +72,8 @@ TICK_S = 0.05
 WALL_TICK_S = 0.5
 #: the networked flight steps' timeouts (s, wall clock, from when the broadcast returned: the
 #: hosted vehicles have armed, climbed, been told to land); the takeoff's is for every vehicle,
-#: other processes' too, to fly the law
-TIMEOUTS = Timeouts(arm_s=15.0, takeoff_s=40.0, land_s=60.0, disarm_s=10.0)
+#: other processes' too, to fly the law; a step ends within the vehicle clock's wake-up tolerance
+TIMEOUTS = Timeouts(arm_s=15.0, takeoff_s=40.0, land_s=60.0, disarm_s=10.0, early_s=2 * TOLERANCE_S)
 
 
 class StepFailed(FormupError):
@@ -200,6 +201,7 @@ class Executor:
         )  # fmt: skip
         self._wake = asyncio.Event()
         self._ids = itertools.count(1)
+        self._woke_for = math.nan
         self.timeline: list[tuple[str, float, float, str]] = []  # (label, t0, t1, result)
 
     # -- intake ------------------------------------------------------------------------------
@@ -307,8 +309,9 @@ class Executor:
         clock, wall = self.swarm.clock, self.swarm.wall
         due = clock.now_s() + TICK_S
         deadline = self.interp.deadline_s()
-        if deadline is not None:
-            due = min(due, deadline)
+        if deadline is not None and deadline != self._woke_for:  # once (a clock that wakes
+            due = min(due, deadline)  # early by more than early_s must not spin here)
+            self._woke_for = deadline
         wall_due = wall.now_s() + (TICK_S if self.interp.wall_timed() else WALL_TICK_S)
         waits = [
             asyncio.ensure_future(clock.sleep_until(due)),
