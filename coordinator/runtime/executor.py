@@ -60,7 +60,7 @@ from coordinator.law import reference as ref_mod
 from coordinator.law.frames import ned_to_paper
 from coordinator.law.metrics import formation_errors, weighted_centroid
 from coordinator.mission import steps as steps_mod
-from coordinator.mission.interpreter import Interpreter, Item, Timeouts
+from coordinator.mission.interpreter import PREEMPTED, Interpreter, Item, Timeouts
 from coordinator.mission.port import VehicleState
 from coordinator.runtime.port import CoordinatorPort
 from coordinator.runtime.vehicleclock import TOLERANCE_S
@@ -283,7 +283,8 @@ class Executor:
         if swarm.failure is None:
             kept = "land" if policy == "land" else "hold"
             swarm.failure = MissionFailed(label, item.reason, kept)
-        if item.policy_reason:  # the policy itself failed: say so (land_all tries again)
+        if item.policy_reason and item.policy_reason != PREEMPTED:  # the policy failed too:
+            # say so (land_all tries again)
             swarm.say(f"after step {label!r} failed, {policy} failed too: {item.policy_reason}")
 
     # -- the loop ----------------------------------------------------------------------------
