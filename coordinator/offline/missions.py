@@ -226,7 +226,8 @@ def fly_steps(
     :data:`LANDED_M`, then the thrust is cut; disarm in the air fails; takeoff needs arming.
 
     Without a Takeoff step the vehicles are armed and hold ``swarm.altitude_m`` from t = 0 (the
-    paper's scenario: they climb while forming). A failed step stops the mission.
+    paper's scenario: they climb while forming). A failed step stops the mission under its
+    policy (a flight step's and a wait's ``land`` land the swarm first).
     """
     from coordinator.mission import steps as st
     from coordinator.mission.interpreter import Interpreter, Timeouts
