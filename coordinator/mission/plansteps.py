@@ -251,7 +251,7 @@ class Topology(StepBase):
 @dataclass(frozen=True)
 class SetLaw(StepBase):
     """Fly law ``law_kind`` ("A" or "B") with ``gains`` overriding fields of the swarm's current
-    :class:`~coordinator.law.laws.LawAGains` / :class:`~coordinator.law.laws.LawBGains`. A file
+    :class:`~coordinator.law.gains.LawAGains` / :class:`~coordinator.law.gains.LawBGains`. A file
     names the kind ``law`` (``kind = "law"`` + ``law = "B"`` + ``[step.gains]``)."""
 
     kind: ClassVar[str] = "law"

@@ -19,9 +19,8 @@ from typing import Any
 from coordinator.bus.codec import CommandMsg
 from coordinator.bus.session import Bus
 from coordinator.errors import FormupError
-from coordinator.mission.steps import FLIGHT_COMMANDS, PLAN_COMMANDS
+from coordinator.mission.steps import FLIGHT_COMMANDS, PLAN_COMMANDS, from_command
 from coordinator.runtime.clock import Clock
-from coordinator.runtime.executor import apply_to_plan
 from coordinator.runtime.plan import Plan
 from coordinator.runtime.vehicles import Fleet
 
@@ -92,3 +91,16 @@ class ApplyBroadcast:
             if not self.is_coordinator():
                 return
             raise
+
+
+def apply_to_plan(plan: Any, n: int, ids: list[str], command: str, args: Mapping[str, Any],
+                  now_s: float) -> None:  # fmt: skip
+    """Apply a plan change (form, topology, law, leader) to ``plan``: the same in every process
+    (the step's own :meth:`~coordinator.mission.steps.StepBase.apply_to_plan`).
+
+    Raises :class:`FormupError` if the change is invalid for this swarm (the coordinator checks
+    before it broadcasts, so a follower process raising here means mismatched swarm files).
+    """
+    if command not in PLAN_COMMANDS:
+        raise FormupError(f"not a plan command: {command}")
+    from_command(command, args).apply_to_plan(plan, ids, now_s)

@@ -57,8 +57,6 @@ import numpy as np
 from coordinator.bus.codec import StateFlags
 from coordinator.errors import EXIT_MISSION, FormupError, MissionFailed
 from coordinator.law import reference as ref_mod
-from coordinator.law.frames import ned_to_paper
-from coordinator.law.metrics import formation_errors, weighted_centroid
 from coordinator.mission import steps as steps_mod
 from coordinator.mission.interpreter import PREEMPTED, Interpreter, Item, Timeouts
 from coordinator.mission.port import VehicleState
@@ -326,32 +324,3 @@ class Executor:
         finally:
             for w in waits:
                 w.cancel()
-
-
-def apply_to_plan(plan: Any, n: int, ids: list[str], command: str, args: Mapping[str, Any],
-                  now_s: float) -> None:  # fmt: skip
-    """Apply a plan change (form, topology, law, leader) to ``plan``: the same in every process
-    (the step's own :meth:`~coordinator.mission.steps.StepBase.apply_to_plan`).
-
-    Raises :class:`FormupError` if the change is invalid for this swarm (the coordinator checks
-    before it broadcasts, so a follower process raising here means mismatched swarm files).
-    """
-    if command not in steps_mod.PLAN_COMMANDS:
-        raise StepFailed(f"not a plan command: {command}")
-    steps_mod.from_command(command, args).apply_to_plan(plan, ids, now_s)
-
-
-def swarm_condition(plan: Any, pos_ned_m: np.ndarray, now_s: float, ref_m: np.ndarray,
-                    condition: str) -> float:  # fmt: skip
-    """The value a wait step compares: max formation error or centroid distance (m)."""
-    x = ned_to_paper(pos_ned_m)[:, :2]
-    if not np.all(np.isfinite(x)):
-        return math.inf
-    w = plan.weights()
-    if condition == "formation_below":
-        return float(np.max(formation_errors(x, plan.slots_m(now_s), w)))
-    if condition == "centroid_within":
-        if not np.all(np.isfinite(ref_m)):
-            return math.inf
-        return float(np.linalg.norm(weighted_centroid(x, w) - ref_m))
-    raise StepFailed(f"unknown condition {condition!r}")

@@ -14,11 +14,11 @@ from typing import Any
 import numpy as np
 
 from coordinator.bus.codec import StateFlags, VehicleStateMsg
+from coordinator.errors import FormupError
 from coordinator.law.frames import ned_to_paper
-from coordinator.law.metrics import weighted_centroid
+from coordinator.law.metrics import formation_errors, weighted_centroid
 from coordinator.runtime.batch import derived
 from coordinator.runtime.clock import Clock
-from coordinator.runtime.executor import swarm_condition
 from coordinator.runtime.plan import Plan
 from coordinator.runtime.port import Reference
 from coordinator.runtime.store import LatestStore
@@ -99,7 +99,23 @@ class SwarmView:
         return np.full(2, np.nan) if ref is None else np.asarray(ref.pos_m, dtype=float)
 
     def condition_value(self, condition: str) -> float:
-        """A wait step's value (m): :func:`~coordinator.runtime.executor.swarm_condition`."""
+        """A wait step's value (m): :func:`swarm_condition`."""
         return swarm_condition(
             self.plan, self.positions()[0], self.clock.now_s(), self.leader_ref(), condition
         )
+
+
+def swarm_condition(plan: Any, pos_ned_m: np.ndarray, now_s: float, ref_m: np.ndarray,
+                    condition: str) -> float:  # fmt: skip
+    """The value a wait step compares: max formation error or centroid distance (m)."""
+    x = ned_to_paper(pos_ned_m)[:, :2]
+    if not np.all(np.isfinite(x)):
+        return math.inf
+    w = plan.weights()
+    if condition == "formation_below":
+        return float(np.max(formation_errors(x, plan.slots_m(now_s), w)))
+    if condition == "centroid_within":
+        if not np.all(np.isfinite(ref_m)):
+            return math.inf
+        return float(np.linalg.norm(weighted_centroid(x, w) - ref_m))
+    raise FormupError(f"unknown condition {condition!r}")

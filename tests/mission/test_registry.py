@@ -18,7 +18,7 @@ from coordinator.law import graph as graph_mod
 from coordinator.law.gains import InnerLoop
 from coordinator.law.outer import OuterGains
 from coordinator.mission import steps as st
-from coordinator.runtime.executor import apply_to_plan
+from coordinator.runtime.broadcast import apply_to_plan
 from coordinator.runtime.plan import LawSettings, Plan
 
 ROOT = Path(__file__).resolve().parents[2]
