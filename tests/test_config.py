@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from coordinator import config
+from coordinator import swarmfile
 from coordinator.errors import ConfigError
 from coordinator.mission import file as mission_file
 
@@ -24,7 +24,7 @@ def test_shipped_files_load() -> None:
     d = mission_file.load_default_mission()
     assert d.duration_s == m.duration_s and d.swarm.vehicles == m.swarm.vehicles
     for name in ("paper-chain", "ten-random"):
-        assert config.load_swarm(ROOT / f"configs/swarms/{name}.toml").n in (3, 10)
+        assert swarmfile.load_swarm(ROOT / f"configs/swarms/{name}.toml").n in (3, 10)
 
 
 #: the package's copies of configs/ (what an install without the repository flies), each the
@@ -54,17 +54,17 @@ def test_the_packaged_data_is_configs(name: str) -> None:
 
 
 def test_time_base_defaults_to_wall_and_reads_vehicle(tmp_path: Path) -> None:
-    assert config.load_swarm(ROOT / "configs/swarms/paper-triangle.toml").time_base == "wall"
+    assert swarmfile.load_swarm(ROOT / "configs/swarms/paper-triangle.toml").time_base == "wall"
     p = tmp_path / "s.toml"
     p.write_text(SWARM.replace("rate_hz = 50 ", 'rate_hz = 50\ntime_base = "vehicle" ', 1))
-    assert config.load_swarm(p).time_base == "vehicle"
+    assert swarmfile.load_swarm(p).time_base == "vehicle"
 
 
 def _swarm_error(tmp_path: Path, text: str) -> ConfigError:
     p = tmp_path / "bad.toml"
     p.write_text(text)
     with pytest.raises(ConfigError) as exc:
-        config.load_swarm(p)
+        swarmfile.load_swarm(p)
     msg = str(exc.value)
     assert "\n" not in msg and msg.startswith(f"{p}: {exc.value.field}: ")
     return exc.value
@@ -238,7 +238,7 @@ def _big_swarm(n: int, connection: str = "udpin:127.0.0.1:{port}") -> str:
 def test_300_vehicles_with_wrapping_system_ids_on_their_own_ports_parse(tmp_path: Path) -> None:
     p = tmp_path / "big.toml"
     p.write_text(_big_swarm(300))
-    swarm = config.load_swarm(p)
+    swarm = swarmfile.load_swarm(p)
     assert swarm.n == 300
     sysids = [v.system_id for v in swarm.vehicles]
     assert min(sysids) == 1 and max(sysids) == 254 and len(set(sysids)) == 254
@@ -271,7 +271,7 @@ def test_a_vehicle_with_the_coordinators_own_system_id_is_refused(tmp_path: Path
     # with another gcs_system_id the vehicle may be 255, and the links use that id
     ok = tmp_path / "ok.toml"
     ok.write_text("gcs_system_id = 250\n" + text)
-    swarm = config.load_swarm(ok)
+    swarm = swarmfile.load_swarm(ok)
     assert swarm.gcs_system_id == 250 and swarm.vehicles[1].system_id == 255
     bad = _swarm_error(tmp_path, "gcs_system_id = 256\n" + _big_swarm(3))
     assert "gcs_system_id: must be in 1..255" in str(bad)
@@ -298,7 +298,7 @@ def test_two_vehicles_cannot_listen_on_one_udp_address(
     if not refused:
         p = tmp_path / "ok.toml"
         p.write_text(text)
-        swarm = config.load_swarm(p)
+        swarm = swarmfile.load_swarm(p)
         assert [v.connection for v in swarm.vehicles[1:]] == [first, second]
         return
     err = _swarm_error(tmp_path, text)

@@ -1,4 +1,4 @@
-"""The swarm file's [frame] table and the optional hover_thrust (coordinator.config)."""
+"""The swarm file's [frame] table and the optional hover_thrust (coordinator.swarmfile)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from coordinator import config
+from coordinator import config, swarmfile
 from coordinator.errors import ConfigError
 from coordinator.law import geodesy
 
@@ -17,7 +17,7 @@ SWARM = (ROOT / "configs/swarms/paper-triangle.toml").read_text()
 def _load(tmp_path: Path, text: str) -> config.SwarmConfig:
     p = tmp_path / "s.toml"
     p.write_text(text)
-    return config.load_swarm(p)
+    return swarmfile.load_swarm(p)
 
 
 def test_default_frame_is_global_origin_at_vehicle_1s_and_built_fresh_per_process(
@@ -56,7 +56,7 @@ def test_bad_frame_field_is_one_line(tmp_path: Path, table: str, field: str, rea
     p = tmp_path / "bad.toml"
     p.write_text(SWARM.replace("[graph]", f"[frame]\n{table}\n\n[graph]"))
     with pytest.raises(ConfigError) as exc:
-        config.load_swarm(p)
+        swarmfile.load_swarm(p)
     msg = str(exc.value)
     assert "\n" not in msg and exc.value.field == field and reason in msg, msg
 

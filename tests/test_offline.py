@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator import config, offline
+from coordinator import offline, swarmfile
 from coordinator.law import formation as F
 from coordinator.law import graph as G
 from coordinator.law import reference as R
@@ -61,7 +61,7 @@ def test_law_b_tracks_the_sinusoid_better_than_law_a() -> None:
 
 @pytest.mark.parametrize("law", ["A", "B"])
 def test_ten_random_vehicles_converge(law: str) -> None:
-    swarm = config.load_swarm(ROOT / "configs/swarms/ten-random.toml")
+    swarm = swarmfile.load_swarm(ROOT / "configs/swarms/ten-random.toml")
     g = swarm.build_graph()
     assert g.n == 10 and not g.is_directed()
     traj = offline.simulate_swarm(

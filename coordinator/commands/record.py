@@ -36,9 +36,9 @@ def _swarm_and_config(args: argparse.Namespace) -> tuple[str, Path]:
 
     s = str(args.swarm)
     if s.endswith(".toml") or Path(s).is_file():
-        from coordinator import config
+        from coordinator import swarmfile
 
-        swarm = config.load_swarm(s)
+        swarm = swarmfile.load_swarm(s)
         return swarm.name, swarmrun.zenoh_config_path(swarm, args.zenoh)
     name = swarm_name(s)
     if args.zenoh:

@@ -32,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from coordinator import config, offline
+    from coordinator import config, offline, swarmfile
     from coordinator.errors import ConfigError
     from coordinator.mission import file as mission_file
 
@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise ConfigError("<command line>", "--duration", f"must be positive, got {args.duration}")
     if args.topology:
-        config.check_swarm(mission.swarm, args.topology)
+        swarmfile.check_swarm(mission.swarm, args.topology)
     if args.plot:
         offline.require_matplotlib()
     t0 = time.perf_counter()

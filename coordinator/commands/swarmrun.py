@@ -242,12 +242,12 @@ def load_swarm_and_mission(
     swarm_path: str | None, mission_path: str | None
 ) -> tuple[SwarmConfig, MissionConfig | None]:
     """Load --swarm and/or --mission (a mission names its swarm; --swarm then overrides it)."""
-    from coordinator import config
+    from coordinator import swarmfile
     from coordinator.mission import file as mission_file
 
     mission = mission_file.load_mission(mission_path) if mission_path else None
     if swarm_path:
-        swarm = config.load_swarm(swarm_path)
+        swarm = swarmfile.load_swarm(swarm_path)
     elif mission is not None:
         swarm = mission.swarm
     else:

@@ -50,10 +50,11 @@ from typing import Any
 
 import numpy as np
 
-from coordinator.config import LAW_KINDS, SwarmConfig, check_swarm, load_swarm, parse_swarm
+from coordinator.config import LAW_KINDS, SwarmConfig
 from coordinator.errors import ConfigError
 from coordinator.law import reference as ref_mod
 from coordinator.mission import steps as st
+from coordinator.swarmfile import check_swarm, load_swarm, parse_swarm
 from coordinator.tomlread import Table, read_toml
 
 

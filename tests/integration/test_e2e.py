@@ -313,9 +313,9 @@ def distributed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Distribute
     every state."""
     tmp = tmp_path_factory.mktemp("e2e-distributed")
     files = write_swarm_files(tmp, "dist", steps=REALTIME_STEPS)
-    from coordinator import config
+    from coordinator import swarmfile
 
-    swarm = config.load_swarm(files.swarm)
+    swarm = swarmfile.load_swarm(files.swarm)
     graph = swarm.build_graph()
     ids = [str(v.id) for v in swarm.vehicles]
     nb3 = [ids[j] for j in graph.neighbours[2]]

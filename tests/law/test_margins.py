@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator.config import load_swarm, parse_swarm
 from coordinator.errors import ConfigError, GainError
 from coordinator.law import margins as mg
 from coordinator.law.gains import PROFILE_GAINS, LawAGains, LawBGains, profile_gains
+from coordinator.swarmfile import load_swarm, parse_swarm
 
 ROOT = Path(__file__).resolve().parents[2]
 PX4 = mg.INNER_LOOPS["px4"]

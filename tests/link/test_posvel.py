@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from coordinator import config
+from coordinator import swarmfile
 from coordinator.law import geodesy as geo
 from coordinator.link.flight import AttitudeTarget, FlightConfig
 from coordinator.link.linkconfig import LinkConfig
@@ -145,9 +145,9 @@ def test_white_position_noise_gives_the_documented_noise_gain():
 
 
 def test_px4_vehicles_default_to_the_position_derivative_others_to_the_autopilots_velocity():
-    px4 = config.load_swarm(ROOT / "configs/swarms/paper-triangle-px4.toml")
+    px4 = swarmfile.load_swarm(ROOT / "configs/swarms/paper-triangle-px4.toml")
     assert {v.velocity_source for v in px4.vehicles} == {"position"}
-    auto = config.load_swarm(ROOT / "configs/swarms/paper-triangle.toml")
+    auto = swarmfile.load_swarm(ROOT / "configs/swarms/paper-triangle.toml")
     assert {v.velocity_source for v in auto.vehicles} == {"autopilot"}
     with pytest.raises(ValueError, match="velocity_source must be one of"):
         StateTracker(1, velocity_source="gps")

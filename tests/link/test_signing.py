@@ -241,8 +241,8 @@ def test_signature_layout_matches_the_spec() -> None:
 
 
 def test_swarm_file_key_inline_or_from_a_file(tmp_path: Any) -> None:
-    from coordinator.config import parse_swarm
     from coordinator.errors import ConfigError
+    from coordinator.swarmfile import parse_swarm
 
     def swarm(extra: dict[str, Any]) -> Any:
         v = {"id": 1, "system_id": 1, "connection": "udpin:127.0.0.1:14540", **extra}

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator import config, offline
+from coordinator import offline, swarmfile
 from coordinator.commands.mission_check import run_check
 from coordinator.mission import file as mission_file
 from coordinator.mission import steps as st
@@ -59,7 +59,7 @@ def test_reshape_flies_every_change() -> None:
 
 
 def test_wait_timeout_applies_its_policy() -> None:
-    swarm = config.load_swarm(ROOT / "configs/swarms/paper-triangle.toml")
+    swarm = swarmfile.load_swarm(ROOT / "configs/swarms/paper-triangle.toml")
     steps = [
         st.Arm(),
         st.Takeoff(2.0),

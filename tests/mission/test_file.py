@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator import config
+from coordinator import swarmfile
 from coordinator.errors import ConfigError
 from coordinator.mission import file as mission_file
 from coordinator.mission import steps as st
@@ -124,7 +124,7 @@ def test_swarm_altitude_outside_its_fence(tmp_path: Path) -> None:
     p = tmp_path / "s.toml"
     p.write_text(SWARM.replace("[graph]", "[fence]\naltitude_min_m = 3.0\n\n[graph]"))
     with pytest.raises(ConfigError, match=r"s.toml: altitude_m: 2 m is outside the fence"):
-        config.load_swarm(p)
+        swarmfile.load_swarm(p)
 
 
 def test_paper_form_keeps_its_meaning(tmp_path: Path) -> None:

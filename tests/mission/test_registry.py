@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator import config, offline
+from coordinator import config, offline, swarmfile
 from coordinator.dashboard import app as dash
 from coordinator.errors import ConfigError, FormupError
 from coordinator.law import formation as formation_mod
@@ -23,7 +23,7 @@ from coordinator.runtime.plan import LawSettings, Plan
 
 ROOT = Path(__file__).resolve().parents[2]
 SWARM_TEXT = (ROOT / "configs/swarms/paper-triangle.toml").read_text()
-SWARM = config.load_swarm(ROOT / "configs/swarms/paper-triangle.toml")
+SWARM = swarmfile.load_swarm(ROOT / "configs/swarms/paper-triangle.toml")
 IDS = ["1", "2", "3"]
 
 
@@ -56,7 +56,7 @@ def test_the_vocabularies_are_defined_once_and_agree() -> None:
         """The field a swarm file of this graph kind is refused for ("" if it loads)."""
         data = tomllib.loads(SWARM_TEXT.replace('kind = "directed_cycle"', f'kind = "{kind}"', 1))
         try:
-            config.parse_swarm(data, "s.toml", ROOT / "configs/swarms")
+            swarmfile.parse_swarm(data, "s.toml", ROOT / "configs/swarms")
         except ConfigError as exc:  # a law's margins on that graph, not the kind
             return exc.field
         return ""

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator import config
+from coordinator import swarmfile
 from coordinator.mission import steps as st
 from coordinator.mission.references import (
     check_reference,
@@ -17,7 +17,7 @@ from coordinator.mission.references import (
 )
 
 ROOT = Path(__file__).resolve().parents[2]
-SWARM = config.load_swarm(ROOT / "configs/swarms/paper-triangle.toml")
+SWARM = swarmfile.load_swarm(ROOT / "configs/swarms/paper-triangle.toml")
 
 EVERY_KIND = [
     st.Arm(),
