@@ -1,5 +1,5 @@
 """formup dash: the operator's Textual dashboard (imported only by ``coordinator.commands.dash``).
 
 ``model`` is pure (no Textual); ``source`` feeds it from Zenoh or a recorded mission; ``app``,
-``screens`` and ``widgets`` draw it.
+``screens``, ``widgets`` and ``plots`` (on ``canvas``, in ``style``'s palette) draw it.
 """

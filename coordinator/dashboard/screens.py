@@ -18,17 +18,9 @@ from textual.screen import ModalScreen, Screen
 from textual.widgets import Button, DataTable, Footer, Header, Input, Label, Static
 
 from coordinator.dashboard.model import HEALTH, SwarmModel, SwarmView
-from coordinator.dashboard.widgets import (
-    HEALTH_STYLE,
-    ErrorPlot,
-    EventLog,
-    FleetTable,
-    FormationView,
-    GraphPanel,
-    VehicleCard,
-    centroid_series,
-    formation_series,
-)
+from coordinator.dashboard.plots import ErrorPlot, FormationView, centroid_series, formation_series
+from coordinator.dashboard.style import HEALTH_STYLE
+from coordinator.dashboard.widgets import EventLog, FleetTable, GraphPanel, VehicleCard
 
 
 class DashHost(Protocol):
