@@ -34,7 +34,7 @@ from textual.command import DiscoveryHit, Hit, Hits, Provider
 from textual.screen import ModalScreen
 
 from coordinator.bus.codec import CommandMsg, EventMsg
-from coordinator.dashboard.model import SwarmModel, SwarmView
+from coordinator.dashboard.model import SwarmModel
 from coordinator.dashboard.screens import (
     ConfirmScreen,
     DashboardScreen,
@@ -42,6 +42,7 @@ from coordinator.dashboard.screens import (
     DetailScreen,
     PromptScreen,
 )
+from coordinator.dashboard.snapshot import SwarmView
 from coordinator.dashboard.source import DashSource
 from coordinator.mission.steps import SHAPES, TOPOLOGY_KINDS, StepError, from_command
 

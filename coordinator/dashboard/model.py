@@ -2,8 +2,9 @@
 
 :class:`SwarmModel` takes every message (``on_state``, ``on_status``, ``on_setpoint``,
 ``on_metrics``, ``on_event``, ``on_alive``, ``on_command_sent``) in O(1) and keeps bounded
-histories; :meth:`SwarmModel.snapshot` returns an immutable :class:`SwarmView` that the widgets
-redraw from on a timer (never per message).
+histories; :meth:`SwarmModel.snapshot` returns an immutable
+:class:`~coordinator.dashboard.snapshot.SwarmView` that the widgets redraw from on a timer (never
+per message).
 
 Axes: positions are shown in the paper's axes, x north and y east (metres), so a state's
 ``pos_ned_m`` (n, e, d) becomes ``(n, e)`` and its altitude ``-d``.
@@ -40,8 +41,7 @@ from coordinator.bus.codec import (
     StatusMsg,
     VehicleStateMsg,
 )
-
-Point = tuple[float, float]
+from coordinator.dashboard.snapshot import CommandRecord, EventLine, Point, SwarmView, VehicleRow
 
 #: health levels, best first
 HEALTH = ("ok", "warn", "bad", "lost")
@@ -63,98 +63,6 @@ class HealthLimits:
     battery_warn_frac: float = 0.35
     battery_bad_frac: float = 0.2
     err_warn_m: float = 1.0
-
-
-@dataclass(frozen=True)
-class VehicleRow:
-    """One vehicle as the fleet table shows it (paper axes for positions, receiver ages)."""
-
-    vehicle_id: str
-    health: str
-    reasons: tuple[str, ...]
-    alive: bool | None  #: None while no liveliness information has arrived for it
-    is_leader: bool
-    pos_m: Point  #: (x north, y east), m
-    alt_m: float  #: -down, m
-    speed_mps: float  #: horizontal speed, m/s
-    yaw_rad: float
-    flags: int
-    state_age_s: float  #: since the latest state arrived (nan: never)
-    mode: str
-    armed: bool
-    autopilot: str
-    heartbeat_age_s: float
-    msg_rate_hz: float
-    dropped: int
-    battery_frac: float
-    battery_v: float
-    err_m: float  #: |p_i - p_c - d_i| from the latest metrics (nan: unknown)
-    thrust_norm: float
-    consensus_err_m: Point
-    acc_cmd_mps2: Point
-    loop_latency_s: float
-    loop_jitter_s: float
-    xi: Point
-    state_seq: int
-
-
-@dataclass(frozen=True)
-class EventLine:
-    """One line of the event log; ``t_s`` on the receiver's clock."""
-
-    t_s: float
-    state: str
-    command_id: str
-    text: str
-
-
-@dataclass(frozen=True)
-class CommandRecord:
-    """A command this dashboard sent and the latest reply state to it."""
-
-    command_id: str
-    command: str
-    args: Mapping[str, Any]
-    sent_s: float
-    state: str = "sent"
-    detail: str = ""
-
-
-@dataclass(frozen=True)
-class SwarmView:
-    """An immutable snapshot of the model at ``now_s`` (what one redraw shows)."""
-
-    swarm: str
-    now_s: float
-    rows: tuple[VehicleRow, ...]
-    tracks: Mapping[str, tuple[Point, ...]]
-    desired_m: Mapping[str, Point]
-    edges: tuple[tuple[str, str], ...]
-    centroid_m: Point | None
-    reference_m: Point | None
-    leader: str
-    phase: str
-    lambda2: float
-    neighbour_age_s: Mapping[str, Mapping[str, float]]
-    edge_err_m: Mapping[tuple[str, str], float]
-    centroid_err_m: float
-    metrics_age_s: float
-    #: formation error history: (t_s, max over vehicles, rms over vehicles)
-    formation_err_hist: tuple[tuple[float, float, float], ...]
-    centroid_err_hist: tuple[tuple[float, float], ...]
-    phase_marks: tuple[tuple[float, str], ...]
-    events: tuple[EventLine, ...]
-    events_total: int  #: every event line ever appended (for incremental logs)
-    commands: tuple[CommandRecord, ...]
-    agents_alive: frozenset[str]
-    counts: Mapping[str, int]  #: messages received per kind
-
-    def row(self, vehicle_id: str) -> VehicleRow | None:
-        """The row of ``vehicle_id`` or None."""
-        for r in self.rows:
-            if r.vehicle_id == vehicle_id:
-                return r
-        return None
 
 
 @dataclass
@@ -480,63 +388,3 @@ class SwarmModel:
             agents_alive=frozenset(self._agents),
             counts=dict(self.counts),
         )
-
-
-def describe_topology(
-    vehicle_ids: list[str] | tuple[str, ...], edges: tuple[tuple[str, str], ...]
-) -> str:
-    """Name the graph of ``edges`` (i receives from j) over ``vehicle_ids``.
-
-    ``complete`` (every ordered pair), ``cycle`` (each agent hears exactly its two ring
-    neighbours, both ways), ``directed_cycle`` (one in-neighbour each, one ring), ``chain``
-    (a path, both ways), ``star`` (everyone linked to one hub only), else ``custom``; ``none``
-    without edges.
-    """
-    ids = list(dict.fromkeys(vehicle_ids))
-    for i, j in edges:
-        for v in (i, j):
-            if v not in ids:
-                ids.append(v)
-    n = len(ids)
-    es = set(edges)
-    if not es:
-        return "none"
-    if n >= 2 and len(es) == n * (n - 1):
-        return "complete"
-    undirected = all((j, i) in es for i, j in es)
-    nbrs: dict[str, set[str]] = {v: set() for v in ids}
-    for i, j in es:
-        nbrs[i].add(j)
-        nbrs[j].add(i)
-    degrees = sorted(len(s) for s in nbrs.values())
-    connected = _connected(nbrs)
-    if not connected:
-        return "custom (disconnected)"
-    if undirected and n >= 3 and all(d == 2 for d in degrees):
-        return "cycle"
-    if (
-        not undirected
-        and len(es) == n
-        and all(sum(1 for i, _ in es if i == v) == 1 for v in ids)
-        and all(d == 2 for d in degrees)
-    ):
-        return "directed_cycle"
-    if undirected and n >= 2 and degrees.count(1) == 2 and all(d <= 2 for d in degrees):
-        return "chain"
-    if n >= 3 and degrees[-1] == n - 1 and all(d == 1 for d in degrees[:-1]):
-        return "star" if undirected else "directed_star"
-    return "custom"
-
-
-def _connected(nbrs: Mapping[str, set[str]]) -> bool:
-    if not nbrs:
-        return True
-    start = next(iter(nbrs))
-    seen = {start}
-    todo = [start]
-    while todo:
-        for w in nbrs[todo.pop()]:
-            if w not in seen:
-                seen.add(w)
-                todo.append(w)
-    return len(seen) == len(nbrs)

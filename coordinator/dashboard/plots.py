@@ -1,5 +1,5 @@
 """The dashboard's plots, drawn on a :class:`~coordinator.dashboard.canvas.BrailleCanvas` from one
-:class:`~coordinator.dashboard.model.SwarmView` per redraw.
+:class:`~coordinator.dashboard.snapshot.SwarmView` per redraw.
 
 * :class:`FormationView`: top-down map in the paper's axes (x north up, y east right, square
   pixels: a braille pixel is half a cell wide and a quarter of a cell tall, so one metre is as many
@@ -19,7 +19,7 @@ from rich.text import Text
 from textual.widget import Widget
 
 from coordinator.dashboard.canvas import BrailleCanvas
-from coordinator.dashboard.model import SwarmView
+from coordinator.dashboard.snapshot import SwarmView
 from coordinator.dashboard.style import HEALTH_STYLE, TRACK_STYLES, fmt
 
 

@@ -17,8 +17,9 @@ from textual.css.query import NoMatches
 from textual.screen import ModalScreen, Screen
 from textual.widgets import Button, DataTable, Footer, Header, Input, Label, Static
 
-from coordinator.dashboard.model import HEALTH, SwarmModel, SwarmView
+from coordinator.dashboard.model import HEALTH, SwarmModel
 from coordinator.dashboard.plots import ErrorPlot, FormationView, centroid_series, formation_series
+from coordinator.dashboard.snapshot import SwarmView
 from coordinator.dashboard.style import HEALTH_STYLE
 from coordinator.dashboard.widgets import EventLog, FleetTable, GraphPanel, VehicleCard
 

@@ -1,6 +1,6 @@
 """The dashboard's table and text widgets. Each draws one
-:class:`~coordinator.dashboard.model.SwarmView` when ``show(view)`` is called (by the app's redraw
-timer), never per message; the plots are :mod:`coordinator.dashboard.plots`'.
+:class:`~coordinator.dashboard.snapshot.SwarmView` when ``show(view)`` is called (by the app's
+redraw timer), never per message; the plots are :mod:`coordinator.dashboard.plots`'.
 
 * :class:`FleetTable`: one row per vehicle, coloured by health; only changed cells are updated.
 * :class:`GraphPanel`: topology, lambda2, leader, the oldest neighbour links and worst edges.
@@ -16,8 +16,9 @@ from typing import Any
 from rich.text import Text
 from textual.widgets import DataTable, RichLog, Static
 
-from coordinator.dashboard.model import SwarmView, VehicleRow, describe_topology
+from coordinator.dashboard.snapshot import SwarmView, VehicleRow
 from coordinator.dashboard.style import EVENT_STYLE, HEALTH_STYLE, fmt
+from coordinator.dashboard.topology import describe_topology
 
 
 class FleetTable(DataTable):

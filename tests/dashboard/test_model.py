@@ -15,8 +15,9 @@ from coordinator.bus.codec import (
     StatusMsg,
     VehicleStateMsg,
 )
-from coordinator.dashboard.model import HealthLimits, SwarmModel, describe_topology
+from coordinator.dashboard.model import HealthLimits, SwarmModel
 from coordinator.dashboard.source import FrozenClock, RecordedSource, Scenario
+from coordinator.dashboard.topology import describe_topology
 
 
 def state(vid: str, n: float, e: float, d: float = -2.0, flags: int = 0, seq: int = 0):

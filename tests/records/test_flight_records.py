@@ -30,7 +30,8 @@ from pymavlink import mavutil
 
 from coordinator.bus.session import open_bus
 from coordinator.bus.zconfig import open_session
-from coordinator.dashboard.model import SwarmModel, SwarmView, VehicleRow
+from coordinator.dashboard.model import SwarmModel
+from coordinator.dashboard.snapshot import SwarmView, VehicleRow
 from coordinator.dashboard.source import BusSource
 from coordinator.record.jsonform import SCHEMAS
 from coordinator.record.mcapfile import MAGIC, read_messages
