@@ -34,7 +34,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from bench.reference import per_call_us
 from coordinator.link.connection import ConnectionSpec
 from coordinator.link.linkconfig import LinkConfig
-from coordinator.link.transport import UdpTransport
+from coordinator.link.udp import UdpTransport
 from coordinator.link.vehicle import VehicleLink
 from mavcodec.messages import decode_frame
 from mavcodec.parser import Codec

@@ -467,7 +467,7 @@ def costs() -> dict:
     unsigned and signed; per SET_ATTITUDE_TARGET encoded, unsigned and signed."""
     from coordinator.link.connection import ConnectionSpec
     from coordinator.link.linkconfig import LinkConfig
-    from coordinator.link.transport import UdpTransport
+    from coordinator.link.udp import UdpTransport
     from coordinator.link.vehicle import VehicleLink
 
     out: dict[str, float] = {}

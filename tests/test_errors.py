@@ -9,7 +9,7 @@ import pytest
 from coordinator import cli, errors
 from coordinator.link.linkerrors import CommandRejected, LinkTimeout
 from coordinator.link.readiness import NotReady
-from coordinator.link.transport import PortInUse
+from coordinator.link.udp import PortInUse
 from coordinator.mission.api import StepFailedError, StepRejected, StepTimeout
 from coordinator.runtime.executor import StepFailed
 

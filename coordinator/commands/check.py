@@ -238,7 +238,7 @@ async def probe_vehicle(
     from coordinator.link.linkerrors import LinkTimeout
     from coordinator.link.profiles import connect_vehicle
     from coordinator.link.readiness import NotReady
-    from coordinator.link.transport import PortInUse
+    from coordinator.link.udp import PortInUse
     from coordinator.runtime.supervisor import autopilot_hover_thrust
 
     row = VehicleReport(f"vehicle {v.id}", v.connection)

@@ -1,7 +1,10 @@
 """The coordinator's MAVLink link to each vehicle.
 
 connection  parse connection strings (udpin/udpout/tcp/serial)
-transport   UDP (small receive buffer), TCP, serial (reader thread)
+transport   the byte transport contract (on_data, send, close, counters)
+udp         one UDP socket per vehicle (small receive buffer), locked to its peer
+reactor     one epoll set per loop for the UDP sockets; steps queued after its drain
+streams     TCP, serial (reader thread)
 vehicle     VehicleLink: heartbeat, lifecycle, receive, setpoints, loss watchdog
 requests    expectations, commands with ACK and retries, params (VehicleLink inherits it)
 health      rates, counts and counters in one LinkHealth snapshot (VehicleLink inherits it)

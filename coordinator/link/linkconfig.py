@@ -29,7 +29,7 @@ class LinkConfig:
     fast_codec: bool = True
     target_system: int = 0  # 0: the first autopilot HEARTBEAT chooses it
     target_component: int = 1
-    # issue 16 (see coordinator/link/transport.py and signing.py): a UDP link locks to the
+    # issue 16 (see coordinator/link/udp.py and signing.py): a UDP link locks to the
     # address whose autopilot HEARTBEAT (target_system, target_component) came first and moves
     # only after the peer has been silent this long; frames of other (system, component) pairs
     # than the target's (target_component and extra_components) are dropped and counted

@@ -1,9 +1,9 @@
 """One vehicle's MAVLink link: heartbeat, streams, commands with acknowledgement, params, health.
 
-:class:`VehicleLink` owns one transport (one fixed socket) and one :class:`~.codec.Codec`. Every
-received message goes through a table from message type to handler (state messages into the
-:class:`~.translate.StateTracker`, replies to the registered expectations); an unknown type is
-logged once.
+:class:`VehicleLink` owns one transport (:func:`make_transport`'s: one fixed socket) and one
+:class:`~.codec.Codec`. Every received message goes through a table from message type to handler
+(state messages into the :class:`~.translate.StateTracker`, replies to the registered
+expectations); an unknown type is logged once.
 
 The requests and their replies are :mod:`coordinator.link.requests`, the health queries
 :mod:`coordinator.link.health`, the parameters :mod:`coordinator.link.linkconfig` and the errors
@@ -37,12 +37,23 @@ from coordinator.link.health import Health, Rates
 from coordinator.link.linkconfig import LinkConfig
 from coordinator.link.linkerrors import LinkTimeout
 from coordinator.link.requests import MSG_ID, Expectation, Requests
+from coordinator.link.streams import SerialTransport, TcpTransport
 from coordinator.link.translate import StateTracker, VehicleState
-from coordinator.link.transport import Transport, UdpTransport, make_transport
+from coordinator.link.transport import OnData, Transport
+from coordinator.link.udp import UdpTransport
 from mavcodec.parser import Codec, MAVLinkMessage
 from mavcodec.signing import Signing
 
 log = logging.getLogger(__name__)
+
+
+def make_transport(spec: ConnectionSpec, on_data: OnData) -> Transport:
+    """The transport for a connection spec (not yet opened: ``await t.open()``)."""
+    if spec.kind in ("udpin", "udpout"):
+        return UdpTransport(spec, on_data)
+    if spec.kind == "tcp":
+        return TcpTransport(spec, on_data)
+    return SerialTransport(spec, on_data)
 
 
 class VehicleLink(Requests, Health):

@@ -9,7 +9,7 @@ run), and each cycle runs once, either
 * on its telemetry: the link calls :meth:`AgentGroup.notify` after every datagram that carried
   attitude or position; when the cycle is open (``now >= due - EARLY_S``) and both the position
   and the attitude are newer than what the agent's last step read, the agent is stepped at the
-  end of this wake-up (:func:`coordinator.link.transport.call_after_drain`: once the UDP
+  end of this wake-up (:func:`coordinator.link.reactor.call_after_drain`: once the UDP
   reactor has read every ready socket, so every agent whose telemetry came in the same wake-up
   is in one flush; ``call_soon`` for the other transports). The loop latency is then the
   loop's own delay, not the wait for a tick; or
@@ -49,7 +49,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from coordinator.link.transport import call_after_drain
+from coordinator.link.reactor import call_after_drain
 from coordinator.runtime.clock import Clock
 from coordinator.runtime.plan import PlanDerived, derived
 

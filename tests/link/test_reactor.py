@@ -10,7 +10,8 @@ import asyncio
 import socket
 
 from coordinator.link.connection import ConnectionSpec
-from coordinator.link.transport import UdpReactor, UdpTransport, call_after_drain
+from coordinator.link.reactor import UdpReactor, call_after_drain
+from coordinator.link.udp import UdpTransport
 
 
 async def _open(

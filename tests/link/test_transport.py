@@ -11,12 +11,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.link.connection import ConnectionSpec, parse_connection
-from coordinator.link.transport import (
-    PortInUse,
-    SerialTransport,
-    UdpTransport,
-    configure_tty_raw,
-)
+from coordinator.link.streams import SerialTransport, configure_tty_raw
+from coordinator.link.udp import PortInUse, UdpTransport
 
 
 @pytest.mark.timeout(10)
