@@ -305,9 +305,9 @@ def _agent_step_us(leader: bool, n: int = 100) -> float:
     from coordinator.bus.codec import VehicleStateMsg, encode
     from coordinator.law import gains
     from coordinator.law.formation import grid
-    from coordinator.law.graph import cycle
     from coordinator.law.outer import OuterGains
     from coordinator.law.reference import Constant
+    from coordinator.law.topologies import cycle
     from coordinator.runtime.agent import Agent, LawSettings, VehicleIO
     from coordinator.runtime.clock import MonotonicClock
     from coordinator.runtime.plan import Plan

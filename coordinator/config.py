@@ -17,13 +17,14 @@ import numpy as np
 
 from coordinator.law import formation as formation_mod
 from coordinator.law import graph as graph_mod
+from coordinator.law import topologies
 from coordinator.law.gains import LawAGains, LawBGains
 
 #: the vocabularies of swarm and mission files, each defined once: a graph kind is the law's
-#: (:data:`coordinator.law.graph.KINDS`) or "edges" (the file's own pairs: the law's "custom");
+#: (:data:`coordinator.law.topologies.KINDS`) or "edges" (the file's own pairs: the law's "custom");
 #: a shape the law's (:data:`coordinator.law.formation.SHAPES`, which names the paper's triangle
 #: and the V by their function names too)
-GRAPH_KINDS = (*(k for k in graph_mod.KINDS if k != "custom"), "edges")
+GRAPH_KINDS = (*(k for k in topologies.KINDS if k != "custom"), "edges")
 SHAPES = formation_mod.SHAPES
 AUTOPILOTS = ("auto", "px4", "ardupilot")
 LAW_KINDS = ("A", "B")
@@ -125,9 +126,9 @@ def make_graph(
     "edges" the 1-based pairs ``(i, j)`` (i receives from j), ``directed`` or not."""
     if kind == "edges":
         pairs = [(i - 1, j - 1) for i, j in edges]
-        out = graph_mod.from_edges(n, pairs, leader, directed, "edges")
+        out = topologies.from_edges(n, pairs, leader, directed, "edges")
     else:
-        out = graph_mod.make(kind, n, leader)
+        out = topologies.make(kind, n, leader)
     out.validate()
     return out
 

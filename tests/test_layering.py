@@ -20,6 +20,7 @@ PURE = [
     "coordinator.law.saturation",
     "coordinator.law.frames",
     "coordinator.law.graph",
+    "coordinator.law.topologies",
     "coordinator.law.formation",
     "coordinator.law.reference",
     "coordinator.law.gains",

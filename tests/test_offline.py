@@ -12,8 +12,8 @@ import pytest
 
 from coordinator import offline, swarmfile
 from coordinator.law import formation as F
-from coordinator.law import graph as G
 from coordinator.law import reference as R
+from coordinator.law import topologies as G
 from coordinator.mission import file as mission_file
 from vehiclesim import dynamics
 from vehiclesim.attitude import attitude_torque

@@ -9,7 +9,7 @@ import pytest
 
 from coordinator.errors import FormationError
 from coordinator.law import formation as fm
-from coordinator.law import graph as g
+from coordinator.law import topologies as g
 from coordinator.law.formation import Formation, InconsistentOffsetsError
 
 C30 = math.cos(math.pi / 6)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from coordinator.errors import GraphError
-from coordinator.law import graph as g
+from coordinator.law import topologies as g
 from coordinator.law.graph import Graph, UnreachedAgentsError
 
 
@@ -282,7 +282,8 @@ def test_make_for_configs() -> None:
 def test_law_primitives_load_only_numpy_and_the_standard_library() -> None:
     code = (
         "import sys\n"
-        "import coordinator.law.graph, coordinator.law.formation, coordinator.law.reference\n"
+        "import coordinator.law.graph, coordinator.law.topologies, coordinator.law.formation\n"
+        "import coordinator.law.reference\n"
         "bad = [m for m in sys.modules if m.split('.')[0] in "
         "('asyncio', 'pymavlink', 'zenoh', 'textual', 'vehiclesim')\n"
         "       or m.startswith(('coordinator.link', 'coordinator.bus', 'coordinator.runtime',"

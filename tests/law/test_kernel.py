@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 from coordinator.law import formation as F
-from coordinator.law import graph as G
 from coordinator.law import kernel
+from coordinator.law import topologies as G
 from coordinator.law.gains import InnerLoop, LawAGains, LawBGains
 from coordinator.law.kernel import AgentIn, LawSettings
 from coordinator.law.law_a import LawA

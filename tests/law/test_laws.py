@@ -9,7 +9,7 @@ import pytest
 
 from coordinator.errors import GainError, GraphError
 from coordinator.law import formation as F
-from coordinator.law import graph as G
+from coordinator.law import topologies as G
 from coordinator.law.gains import InnerLoop, LawAGains, LawBGains, check_law_a_stability
 from coordinator.law.law_a import LawA, law_a_command, law_a_p
 from coordinator.law.law_b import LawB, check_law_b_stability, leader_input_b

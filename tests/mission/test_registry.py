@@ -14,7 +14,7 @@ from coordinator import config, offline, swarmfile
 from coordinator.dashboard import app as dash
 from coordinator.errors import ConfigError, FormupError
 from coordinator.law import formation as formation_mod
-from coordinator.law import graph as graph_mod
+from coordinator.law import topologies
 from coordinator.law.gains import InnerLoop
 from coordinator.law.outer import OuterGains
 from coordinator.mission import steps as st
@@ -41,7 +41,7 @@ def test_every_step_kind_is_one_registered_class() -> None:
 def test_the_vocabularies_are_defined_once_and_agree() -> None:
     assert st.SHAPES is config.SHAPES is formation_mod.SHAPES
     assert st.TOPOLOGY_KINDS is config.GRAPH_KINDS
-    assert set(config.GRAPH_KINDS) == (set(graph_mod.KINDS) - {"custom"}) | {"edges"}
+    assert set(config.GRAPH_KINDS) == (set(topologies.KINDS) - {"custom"}) | {"edges"}
     assert "directed_star" in config.GRAPH_KINDS
     # every shape the dashboard offers the registry accepts and the law builds for 3 vehicles
     for shape in st.SHAPES:

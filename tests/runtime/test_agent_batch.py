@@ -20,7 +20,7 @@ import pytest
 
 from coordinator.bus.codec import SetpointMsg, VehicleStateMsg
 from coordinator.law import formation as F
-from coordinator.law import graph as G
+from coordinator.law import topologies as G
 from coordinator.law.gains import InnerLoop, LawAGains, LawBGains
 from coordinator.law.kernel import VECTOR_MIN
 from coordinator.law.outer import OuterGains

@@ -28,9 +28,10 @@ import pytest
 
 from coordinator.bus.codec import SetpointMsg, VehicleStateMsg, decode, encode
 from coordinator.law import formation as F
-from coordinator.law import graph as G
+from coordinator.law import topologies as G
 from coordinator.law.frames import quat_wxyz_to_euler
 from coordinator.law.gains import InnerLoop, LawAGains, LawBGains
+from coordinator.law.graph import Graph
 from coordinator.law.law_a import LawA
 from coordinator.law.law_b import LawB
 from coordinator.law.outer import OuterGains, attitude_target
@@ -104,7 +105,7 @@ def _states(
 
 
 def _build(
-    graph: G.Graph,
+    graph: Graph,
     formation: F.Formation,
     kind: str,
     reference: Callable[[float], RefSample],
@@ -165,7 +166,7 @@ def _build(
     return swarm
 
 
-def _law(graph: G.Graph, formation: F.Formation, kind: str) -> LawA | LawB:
+def _law(graph: Graph, formation: F.Formation, kind: str) -> LawA | LawB:
     st = _settings(kind)
     if kind == "A":
         return LawA(graph, formation, st.a, st.inner, st.g_mps2)
@@ -192,7 +193,7 @@ def _expected(
 
 
 def _run_case(
-    graph: G.Graph, formation: F.Formation, kind: str, seed: int, scale: float, delivery: str
+    graph: Graph, formation: F.Formation, kind: str, seed: int, scale: float, delivery: str
 ) -> tuple[_Swarm, LawOutput, np.ndarray, np.ndarray]:
     """Two cycles; returns the swarm, the vectorised output, the agents' (roll, pitch, thrust)
     (N, 3) and the expected ones."""

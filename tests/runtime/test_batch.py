@@ -27,8 +27,9 @@ import pytest
 
 from coordinator.bus.codec import SetpointMsg, VehicleStateMsg, encode
 from coordinator.law import formation as F
-from coordinator.law import graph as G
+from coordinator.law import topologies as G
 from coordinator.law.gains import InnerLoop, LawAGains, LawBGains
+from coordinator.law.graph import Graph
 from coordinator.law.outer import OuterGains
 from coordinator.law.reference import Constant
 from coordinator.link.translate import VehicleState
@@ -181,13 +182,13 @@ def test_agent_steps_at_100_vehicles_derive_the_plan_once(
     itself is timed in bench/bench_coordinator.py (Agent.step, follower and leader of 100)."""
     calls = {"centroid_weights": 0, "parent_tree": 0}
     for name in calls:
-        real = getattr(G.Graph, name)
+        real = getattr(Graph, name)
 
-        def counted(self: G.Graph, _real=real, _name=name) -> object:
+        def counted(self: Graph, _real=real, _name=name) -> object:
             calls[_name] += 1
             return _real(self)
 
-        monkeypatch.setattr(G.Graph, name, counted)
+        monkeypatch.setattr(Graph, name, counted)
     n = 100
     clock = ManualClock(1000.0)
     now = clock.now_s()

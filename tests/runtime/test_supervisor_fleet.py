@@ -22,7 +22,7 @@ import pytest
 from coordinator.bus.session import Bus, open_bus
 from coordinator.errors import EXIT_VEHICLE, VehicleError, exit_code
 from coordinator.law import formation as F
-from coordinator.law import graph as G
+from coordinator.law import topologies as G
 from coordinator.law.gains import InnerLoop, LawAGains, LawBGains
 from coordinator.law.outer import OuterGains
 from coordinator.link.autopilot import Autopilot
