@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator import config, offline
+from coordinator import config, offline, swarmfile
 from coordinator.dashboard import app as dash
 from coordinator.errors import ConfigError, FormupError
 from coordinator.law import formation as formation_mod
-from coordinator.law import graph as graph_mod
+from coordinator.law import topologies
 from coordinator.law.gains import InnerLoop
 from coordinator.law.outer import OuterGains
 from coordinator.mission import steps as st
@@ -23,7 +23,7 @@ from coordinator.runtime.plan import LawSettings, Plan
 
 ROOT = Path(__file__).resolve().parents[2]
 SWARM_TEXT = (ROOT / "configs/swarms/paper-triangle.toml").read_text()
-SWARM = config.load_swarm(ROOT / "configs/swarms/paper-triangle.toml")
+SWARM = swarmfile.load_swarm(ROOT / "configs/swarms/paper-triangle.toml")
 IDS = ["1", "2", "3"]
 
 
@@ -41,7 +41,7 @@ def test_every_step_kind_is_one_registered_class() -> None:
 def test_the_vocabularies_are_defined_once_and_agree() -> None:
     assert st.SHAPES is config.SHAPES is formation_mod.SHAPES
     assert st.TOPOLOGY_KINDS is config.GRAPH_KINDS
-    assert set(config.GRAPH_KINDS) == (set(graph_mod.KINDS) - {"custom"}) | {"edges"}
+    assert set(config.GRAPH_KINDS) == (set(topologies.KINDS) - {"custom"}) | {"edges"}
     assert "directed_star" in config.GRAPH_KINDS
     # every shape the dashboard offers the registry accepts and the law builds for 3 vehicles
     for shape in st.SHAPES:
@@ -56,7 +56,7 @@ def test_the_vocabularies_are_defined_once_and_agree() -> None:
         """The field a swarm file of this graph kind is refused for ("" if it loads)."""
         data = tomllib.loads(SWARM_TEXT.replace('kind = "directed_cycle"', f'kind = "{kind}"', 1))
         try:
-            config.parse_swarm(data, "s.toml", ROOT / "configs/swarms")
+            swarmfile.parse_swarm(data, "s.toml", ROOT / "configs/swarms")
         except ConfigError as exc:  # a law's margins on that graph, not the kind
             return exc.field
         return ""
