@@ -300,6 +300,11 @@ class Executor:
                 await self._next_tick()
         finally:
             self.port.cancel()
+            item = self.interp.active_item
+            if item is not None:  # stopped mid-step (Ctrl-C, the dashboard's q): its phase
+                # counts up to now in the figures
+                t1 = self.swarm.mission_time_s()
+                self.timeline.append((item.label, item.tag.t0_s, t1, "failed: stopped"))
 
     async def _next_tick(self) -> None:
         """Until ``TICK_S`` of the runtime clock passed (or the running step's deadline), a

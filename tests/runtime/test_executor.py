@@ -325,6 +325,26 @@ async def test_an_operators_hold_preempts_the_move_and_drops_the_queue() -> None
     await r.close()
 
 
+async def test_a_step_running_when_the_executor_stops_keeps_its_phase_in_the_timeline() -> None:
+    """Ctrl-C or the dashboard's q cancel the executor mid-step: the step's phase, up to then,
+    stays in the timeline (the per-phase figures are computed from it)."""
+    r = Run()
+    r.submit("arm", cid="arm")
+    r.submit("takeoff", {"altitude_m": 5.0}, cid="takeoff")
+    r.submit("hold", {"duration_s": 2.0}, cid="hold")
+    r.submit("move", {"point_m": [4.0, 0.0], "duration_s": 100.0}, cid="move")
+    await r.until(30.0)
+    t_move = r.swarm.reply_of("move", "running").t_s - r.swarm.mission_t0_s
+    await r.close()
+    assert [(lab, res) for lab, _, _, res in r.ex.timeline] == [
+        ("arm", "done"), ("takeoff", "done"), ("hold", "done"), ("move", "failed: stopped")
+    ]  # fmt: skip
+    _, t0, t1, _ = r.ex.timeline[3]
+    assert t0 == pytest.approx(t_move, abs=1e-9)
+    assert t1 == pytest.approx(30.0 - r.swarm.mission_t0_s, abs=DT_S)  # up to the stop
+    assert 0.0 < t1 - t0 < 100.0
+
+
 async def test_an_operators_land_preempts_the_wait_and_lands() -> None:
     r = Run()
     r.submit("arm", cid="arm")
