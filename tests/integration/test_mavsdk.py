@@ -46,17 +46,19 @@ async def test_mavsdk_discovers_arms_flies_offboard_attitude_and_lands(vehiclesi
                 p = await tel.position()
                 return p if abs(p.latitude_deg - 47.397742) < 1e-3 else None
 
-            pos = await _until(pos_ok, 5.0)
+            pos = await _until(pos_ok, 15.0)
             assert abs(pos.relative_altitude_m) < 0.05
             euler = await tel.attitude_euler()
             assert abs(euler.roll_deg) < 1 and abs(euler.pitch_deg) < 1
             await action.arm()
-            await _until(tel.armed, 3.0)
+            await _until(tel.armed, 10.0)
             await offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.6))
             await offboard.start()
-            await asyncio.sleep(1.5)
-            alt = (await tel.position()).relative_altitude_m
-            assert alt > 1.0
+
+            async def climbed():
+                return (await tel.position()).relative_altitude_m > 1.0
+
+            await _until(climbed, 10.0)  # about 1.5 s at thrust 0.6 when vehiclesim keeps time
             # hold 3 m with a P-D loop on MAVSDK's own telemetry
             t_end = time.monotonic() + 4.0
             while time.monotonic() < t_end:
@@ -72,4 +74,6 @@ async def test_mavsdk_discovers_arms_flies_offboard_attitude_and_lands(vehiclesi
             async def landed_and_disarmed():
                 return not await tel.armed() and not await tel.in_air()
 
-            await _until(landed_and_disarmed, 12.0)
+            # deadlines, not timings: vehiclesim keeps real time only as far as the machine lets it
+            # (landing from 3 m, detection and PX4's 2 s auto-disarm take 8-11 s when idle)
+            await _until(landed_and_disarmed, 40.0)
