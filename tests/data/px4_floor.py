@@ -104,8 +104,29 @@ def main() -> None:
         cmd(i, 21, 0, 0, 0, nan, nan, nan, nan)
     pump(1.0)
     # analysis after 10 s settling
-    t_a = mark[1] + 10.0
-    grid = np.arange(t_a, t_a + args.hold, 0.05)
+    grid, pos, tg, gt = report(rec, boot, truth, targets, mark[1] + 10.0, args.hold)
+    if args.out:
+        np.savez_compressed(args.out, grid=grid, pos=pos, targets=tg, truth=gt)
+
+
+def report(
+    rec: list[list[tuple[float, ...]]],
+    boot: list[list[tuple[float, float]]],
+    truth: list[list[tuple[float, float, float]]],
+    targets: list[np.ndarray],
+    t_a: float,
+    hold_s: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Print the floor's figures over ``hold_s`` from ``t_a`` (wall s since the start).
+
+    ``rec[i]``: (wall s, boot s, x, y, ...) of vehicle i's LOCAL_POSITION_NED; ``boot[i]``: (wall
+    s, boot s); ``truth[i]``: (wall s, lat deg, lon deg) of the simulator's ground truth (may be
+    empty); ``targets``: each vehicle's setpoint (north, east). Returns (grid, pos, targets,
+    truth positions), the truth as north/east metres of vehicle 1's first truth sample (zeros
+    when there is none).
+    """
+    n = len(rec)
+    grid = np.arange(t_a, t_a + hold_s, 0.05)
     pos = np.empty((len(grid), n, 2))
     for i in range(n):
         r = np.array(rec[i])
@@ -139,39 +160,36 @@ def main() -> None:
                 f"pair {i + 1}-{j + 1}: {d.min():.3f} .. {d.max():.3f} m "
                 f"(set {np.linalg.norm(tg[i] - tg[j]):.3f})"
             )
-    if all(len(t) > 10 for t in truth):
-        lat0 = truth[0][0][1]
-        gt = np.empty_like(pos)
-        for i in range(n):
-            r = np.array(truth[i])
-            north = np.radians(r[:, 1] - lat0) * 6378137.0
-            east = np.radians(r[:, 2] - truth[0][0][2]) * 6378137.0 * math.cos(math.radians(lat0))
-            gt[:, i, 0] = np.interp(grid, r[:, 0], north)
-            gt[:, i, 1] = np.interp(grid, r[:, 0], east)
-        est_err = pos - gt
-        est_err -= est_err.mean(axis=0)
-        print(
-            "estimate - truth (mean removed) rms cm: "
-            + " ".join(
-                f"{np.sqrt(np.mean(np.sum(est_err[:, i] ** 2, axis=1))) * 100:.1f}"
-                for i in range(n)
-            )
+    gt = np.zeros_like(pos)
+    if not all(len(t) > 10 for t in truth):
+        return grid, pos, tg, gt
+    lat0 = truth[0][0][1]
+    for i in range(n):
+        r = np.array(truth[i])
+        north = np.radians(r[:, 1] - lat0) * 6378137.0
+        east = np.radians(r[:, 2] - truth[0][0][2]) * 6378137.0 * math.cos(math.radians(lat0))
+        gt[:, i, 0] = np.interp(grid, r[:, 0], north)
+        gt[:, i, 1] = np.interp(grid, r[:, 0], east)
+    est_err = pos - gt
+    est_err -= est_err.mean(axis=0)
+    print(
+        "estimate - truth (mean removed) rms cm: "
+        + " ".join(
+            f"{np.sqrt(np.mean(np.sum(est_err[:, i] ** 2, axis=1))) * 100:.1f}" for i in range(n)
         )
-        gcm = gt.mean(axis=1, keepdims=True)
-        gferr = np.linalg.norm(gt - gcm - slots, axis=2)
-        gmax = gferr.max(axis=1)
-        print(
-            f"truth formation error rms {np.sqrt(np.mean(gmax**2)) * 100:.1f} cm, "
-            f"max {gmax.max() * 100:.1f}"
-        )
-        for i in range(n):
-            for j in range(i + 1, n):
-                d = np.linalg.norm(gt[:, i] - gt[:, j], axis=1)
-                print(f"truth pair {i + 1}-{j + 1}: {d.min():.3f} .. {d.max():.3f} m")
-    else:
-        gt = np.zeros_like(pos)
-    if args.out:
-        np.savez_compressed(args.out, grid=grid, pos=pos, targets=tg, truth=gt)
+    )
+    gcm = gt.mean(axis=1, keepdims=True)
+    gferr = np.linalg.norm(gt - gcm - slots, axis=2)
+    gmax = gferr.max(axis=1)
+    print(
+        f"truth formation error rms {np.sqrt(np.mean(gmax**2)) * 100:.1f} cm, "
+        f"max {gmax.max() * 100:.1f}"
+    )
+    for i in range(n):
+        for j in range(i + 1, n):
+            d = np.linalg.norm(gt[:, i] - gt[:, j], axis=1)
+            print(f"truth pair {i + 1}-{j + 1}: {d.min():.3f} .. {d.max():.3f} m")
+    return grid, pos, tg, gt
 
 
 if __name__ == "__main__":
