@@ -23,8 +23,11 @@ origin (coordinator.law.geodesy's tangent plane) plus vehicle 1's ``initial_pos_
 rule: vehicle 1's origin sits there), up = relative altitude. They are resampled at 20 Hz and go
 through formup's own per-phase figures (coordinator.offline.metrics.phase_metrics): per phase the
 formation RMS (max over vehicles, RMS over time), formed time (< 5 cm), centroid RMS against the
-recorded reference, and the closest pair. Also the SITL's real-time factor (d time_boot_ms / d wall
-over the mission, per vehicle). Prints one JSON line per run and the table.
+recorded reference, and the closest pair; the formation error over the form phase's last 2 s
+(RMS of the max over vehicles: where the form phase ends), the closest pair after the form phase
+(mission steps, landing excluded) and the hold's mean triangle sides. Also the SITL's real-time
+factor (d time_boot_ms / d wall over the mission, per vehicle). Prints one JSON line per run and
+the table.
 """
 
 from __future__ import annotations
@@ -214,6 +217,7 @@ def swarm_points(fixes: np.ndarray, origin1: tuple[float, float, float], init1_n
 
 def analyse_one(d: Path) -> dict:
     from coordinator.config import load_swarm
+    from coordinator.law.metrics import formation_errors
     from coordinator.offline.metrics import format_table, phase_metrics
     from coordinator.record.rundata import load_run
     from tests.integration.e2e_helpers import parse_phase_table
@@ -270,6 +274,10 @@ def analyse_one(d: Path) -> dict:
                               else round(m.time_to_formation_s, 2),
                               round(m.rms_centroid_m * 100, 1), round(m.min_distance_m, 3)]
                     for m in pm}  # fmt: skip
+    f1 = phases[0][2]
+    last2 = (grid >= f1 - 2.0) & (grid < f1)
+    ferr = formation_errors(pos[last2], slots, w).max(axis=1)
+    res["form_end_2s_rms_cm"] = round(float(np.sqrt(np.mean(ferr**2))) * 100, 1)
     flown = [m for m in pm[1:] if m.label != "land"]
     res["min_pair_after_form_m"] = round(min(m.min_distance_m for m in flown), 3)
     side = [
@@ -284,12 +292,35 @@ def analyse_one(d: Path) -> dict:
     return res
 
 
+def markdown_row(r: dict) -> str:
+    """One row of docs/sitl-figures.md: formup's table, then the fixes' figures (cm, m)."""
+
+    def get(src: str, key: str, col: int) -> str:
+        row = next((v for k, v in r.get(src, {}).items() if key in k), None)
+        return "-" if row is None or row[col] is None else f"{row[col]:g}"
+
+    table = " / ".join(get("table", k, 0) for k in ("form", "ramp", "hold", "sinusoid", "const"))
+    formed = get("table", "form", 1)
+    dmin = min((v[3] for k, v in r.get("table", {}).items() if "form" not in k), default=None)
+    rtf = sorted(r.get("rtf", {}).values())
+    return (
+        f"| {r['run']} | {r['rc']} | {table} | {formed if formed != '-' else 'never'} "
+        f"| {get('table', 'form', 3)} / {dmin if dmin is not None else '-'} "
+        f"| {r.get('form_end_2s_rms_cm', '-')} | {get('fixes', 'hold', 0)} "
+        f"| {r.get('min_pair_after_form_m', '-')} | {get('fixes', 'sinusoid', 2)} "
+        f"| {get('fixes', 'hold', 2)} | {rtf[0] if rtf else '-'}-{rtf[-1] if rtf else '-'} |"
+    )
+
+
 def analyse(args: argparse.Namespace) -> None:
+    rows = []
     for d in args.dirs:
         r = analyse_one(Path(d))
         table = r.pop("fixes_table", "")
         print(json.dumps(r))
         print(table)
+        rows.append(markdown_row(r))
+    print("\n".join(rows))
 
 
 def main() -> None:
