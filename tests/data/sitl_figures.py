@@ -25,9 +25,9 @@ through formup's own per-phase figures (coordinator.offline.metrics.phase_metric
 formation RMS (max over vehicles, RMS over time), formed time (< 5 cm), centroid RMS against the
 recorded reference, and the closest pair; the formation error over the form phase's last 2 s
 (RMS of the max over vehicles: where the form phase ends), the closest pair after the form phase
-(mission steps, landing excluded) and the hold's mean triangle sides. Also the SITL's real-time
-factor (d time_boot_ms / d wall over the mission, per vehicle). Prints one JSON line per run and
-the table.
+(mission steps, landing excluded), the hold's mean triangle sides and its last 5 s' formation
+RMS. Also the SITL's real-time factor (d time_boot_ms / d wall over the mission, per vehicle).
+Prints one JSON line and the fixes' table per run, then one markdown row per run.
 """
 
 from __future__ import annotations
@@ -287,6 +287,9 @@ def analyse_one(d: Path) -> dict:
     if hold:
         s = (grid >= hold[0]) & (grid < hold[1])
         res["hold_sides_mean_m"] = [round(float(x[s].mean()), 3) for x in side]
+        late = (grid >= hold[1] - 5.0) & (grid < hold[1])
+        ferr = formation_errors(pos[late], slots, w).max(axis=1)
+        res["hold_last5s_rms_cm"] = round(float(np.sqrt(np.mean(ferr**2))) * 100, 1)
     (d / "fixes_table.txt").write_text(format_table(pm) + "\n")
     res["fixes_table"] = format_table(pm)
     return res
