@@ -274,11 +274,13 @@ def analyse_one(d: Path) -> dict:
                               else round(m.time_to_formation_s, 2),
                               round(m.rms_centroid_m * 100, 1), round(m.min_distance_m, 3)]
                     for m in pm}  # fmt: skip
-    f1 = phases[0][2]
+    k_form = next(k for k, p in enumerate(phases) if p[0].endswith(" form"))
+    f1 = phases[k_form][2]
     last2 = (grid >= f1 - 2.0) & (grid < f1)
     ferr = formation_errors(pos[last2], slots, w).max(axis=1)
     res["form_end_2s_rms_cm"] = round(float(np.sqrt(np.mean(ferr**2))) * 100, 1)
-    flown = [m for m in pm[1:] if m.label != "land"]
+    after = {p[0] for p in phases[k_form + 1 :]} - {"land"}
+    flown = [m for m in pm if m.label in after]
     res["min_pair_after_form_m"] = round(min(m.min_distance_m for m in flown), 3)
     side = [
         np.linalg.norm(pos[:, i, :2] - pos[:, j, :2], axis=1) for i, j in ((0, 1), (0, 2), (1, 2))
@@ -299,12 +301,13 @@ def markdown_row(r: dict) -> str:
     """One row of docs/sitl-figures.md: formup's table, then the fixes' figures (cm, m)."""
 
     def get(src: str, key: str, col: int) -> str:
-        row = next((v for k, v in r.get(src, {}).items() if key in k), None)
+        row = next((v for k, v in r.get(src, {}).items() if k[:1].isdigit() and key in k), None)
         return "-" if row is None or row[col] is None else f"{row[col]:g}"
 
     table = " / ".join(get("table", k, 0) for k in ("form", "ramp", "hold", "sinusoid", "const"))
     formed = get("table", "form", 1)
-    dmin = min((v[3] for k, v in r.get("table", {}).items() if "form" not in k), default=None)
+    later = [v[3] for k, v in r.get("table", {}).items() if k[:1].isdigit() and k[2:] != "form"]
+    dmin = min(later, default=None)
     rtf = sorted(r.get("rtf", {}).values())
     return (
         f"| {r['run']} | {r['rc']} | {table} | {formed if formed != '-' else 'never'} "
