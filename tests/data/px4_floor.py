@@ -7,8 +7,9 @@ SET_POSITION_TARGET_LOCAL_NED (type_mask 0x0DF8, position only) at 20 Hz to its 
 1 m triangle (vehicle 1 ahead on +x, 2 and 3 behind at +-y; 2 m up), holds ``--hold`` seconds and
 lands. Prints, after a 10 s settling time, each vehicle's position error from its setpoint (RMS and
 max, horizontal), the formation error as formup's table computes it (slot deviation about the
-centroid: RMS over time of the max over vehicles, and of each) and the pairwise distance range,
-from LOCAL_POSITION_NED; and each instance's real-time factor.
+centroid: RMS over time of the max over vehicles, and of each), the centroid's error from the
+setpoints' centroid and the pairwise distance range, from LOCAL_POSITION_NED; and each instance's
+real-time factor.
 """
 
 from __future__ import annotations
@@ -152,6 +153,10 @@ def report(
         f"{np.sqrt(np.mean(fmax**2)) * 100:.1f} cm, "
         f"max {fmax.max() * 100:.1f} cm; per vehicle rms "
         + " ".join(f"{np.sqrt(np.mean(ferr[:, i] ** 2)) * 100:.1f}" for i in range(n))
+    )
+    cerr = np.linalg.norm(cm[:, 0] - tg.mean(axis=0), axis=1)
+    print(
+        f"centroid error rms {np.sqrt(np.mean(cerr**2)) * 100:.1f} cm, max {cerr.max() * 100:.1f}"
     )
     for i in range(n):
         for j in range(i + 1, n):
