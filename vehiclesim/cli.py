@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from coordinator.errors import ConfigError, FormupError
+from vehiclesim.estimator import MODELS
 from vehiclesim.fleet import Fleet
 from vehiclesim.fleetconfig import PX4_HOME, FleetConfig
 from vehiclesim.gcslink import GCS_BIND_PORT_BASE, GCS_REMOTE
@@ -76,6 +77,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter"
     )
+    p.add_argument(
+        "--estimator", choices=tuple(MODELS), default="none",
+        help="add a real autopilot's estimator error to the reported position and velocity "
+        "(vehiclesim.estimator; not to the dynamics; default none: the truth)",
+    )  # fmt: skip
+    p.add_argument(
+        "--seed", type=int, default=0,
+        help="random seed of the dynamics' noise (if any) and of the estimator error",
+    )  # fmt: skip
     p.add_argument("--quiet", action="store_true")
     p.add_argument(
         "--status-interval",
@@ -95,7 +105,7 @@ _TOML_KEYS = {
     "count", "autopilot", "sysid_base", "bind_host", "bind_port_base", "remote_host",
     "remote_port_base", "listen_only", "rate", "realtime_factor", "lockstep", "positions",
     "burst_telemetry", "spacing", "home", "hover_thrust", "params", "gcs_link",
-    "gcs_bind_port_base", "gcs_remote", "sync_gcs", "sync_timeout",
+    "gcs_bind_port_base", "gcs_remote", "sync_gcs", "sync_timeout", "estimator", "seed",
 }  # fmt: skip
 
 
@@ -180,7 +190,16 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
         params=tuple(params.items()),
         gcs_bind_port_base=int(values["gcs_bind_port_base"]) if values["gcs_link"] else None,
         gcs_remote=(gcs_host, int(gcs_port)),
+        estimator=_estimator(values.get("estimator", "none")),
+        seed=int(values.get("seed", 0)),
     )
+
+
+def _estimator(name: object) -> str:
+    """``--estimator`` (or the TOML key): one of :data:`vehiclesim.estimator.MODELS`."""
+    if name not in MODELS:
+        raise ConfigError("<command line>", "estimator", f"{name!r}: {', '.join(MODELS)}")
+    return str(name)
 
 
 def _signing_key(args: argparse.Namespace) -> bytes | None:

@@ -38,7 +38,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from coordinator.errors import ConfigError, FormupError
 from coordinator.law.frames import euler_to_quat_wxyz
-from vehiclesim import dynamics, inner, realtime
+from vehiclesim import dynamics, estimator, inner, realtime
 from vehiclesim import personality as pers
 from vehiclesim.autopilot import Autopilot
 from vehiclesim.control import Commands, thrust_and_torque
@@ -92,6 +92,10 @@ class Fleet(Supervision):
                 "telemetry_encoder",
                 f"{config.telemetry_encoder!r}: auto, batch or pymavlink",
             )
+        if config.estimator not in estimator.MODELS:
+            raise ConfigError(
+                "<input>", "estimator", f"{config.estimator!r}: {', '.join(estimator.MODELS)}"
+            )
         self.vehicle = vp
         self.inner_model = inner.model(config.inner_loop or self.personality.inner_loop)
         self.gains = inner.inner_gains(config.gains, self.inner_model)
@@ -103,6 +107,11 @@ class Fleet(Supervision):
         self.home_ned_m = start.copy()
         self.state = dynamics.initial_state(start)
         self.rng = np.random.default_rng(config.seed)
+        # what the vehicles report is the truth plus this (vehiclesim.estimator): a generator of
+        # its own, so that the dynamics' draws are the same with and without
+        self.estimator = estimator.make(
+            config.estimator, n, np.random.default_rng([config.seed, 0xE57])
+        )
         self.cmd = Commands(start)
         self.thrust_mps2 = np.zeros(n)
         self.armed = np.zeros(n, dtype=bool)
@@ -266,10 +275,14 @@ class Fleet(Supervision):
         euler = s[:, dynamics.ATT]
         remaining = np.clip(1.0 - self.battery_used_mah / self.capacity_mah, 0.0, 1.0)
         volts = 4 * (3.5 + 0.7 * remaining) - 0.01 * self.battery_a
+        pos, vel = s[:, dynamics.POS], s[:, dynamics.VEL]
+        if self.estimator is not None:  # reported: the estimate, not the truth
+            pos = pos + self.estimator.pos_err_m
+            vel = vel + self.estimator.vel_err_mps
         self._snapshot = Snapshot(
             time_s=self.now_s,
-            pos_ned_m=s[:, dynamics.POS],
-            vel_ned_mps=s[:, dynamics.VEL],
+            pos_ned_m=pos,
+            vel_ned_mps=vel,
             euler_rad=euler,
             body_rates_radps=body_rates(euler, s[:, dynamics.RATE]),
             q_wxyz=euler_to_quat_wxyz(euler[:, 0], euler[:, 1], euler[:, 2]),
@@ -350,6 +363,8 @@ class Fleet(Supervision):
         )
         self.thrust_mps2 = thrust
         self.state = dynamics.step(s, thrust, tau, self.dt_s, vp, self.rng)
+        if self.estimator is not None:
+            self.estimator.step(self.dt_s)
         self.battery_a = 0.3 + self.armed * (1.5 + 14.0 * thrust / vp.g_mps2)
         self.battery_used_mah += self.battery_a * self.dt_s / 3.6
 

@@ -48,6 +48,9 @@ class FleetConfig:
     inner_loop: str | None = None  # vehiclesim.inner model; None: the personality's
     report_interval_s: float = 10.0
     seed: int = 0
+    # the estimator error added to what the vehicles report, not to the dynamics
+    # (vehiclesim.estimator.MODELS: "none", "px4-sih", "ardupilot-sitl")
+    estimator: str = "none"
     telemetry_encoder: str = "auto"  # "auto", "batch" (numpy) or "pymavlink" (reference)
     # in real time (run, not lockstep): each vehicle's datagram of a tick leaves at its own phase
     # within the tick, as independent autopilots' do; False: all at the tick's end (see _tick)

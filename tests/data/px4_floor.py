@@ -55,9 +55,17 @@ def main() -> None:
                     last[i] = msg
                     tw = time.monotonic() - t0
                     boot[i].append((tw, msg.time_boot_ms / 1e3))
-                    rec[i].append((tw, msg.time_boot_ms / 1e3, msg.x, msg.y, msg.z, msg.vx, msg.vy))
+                    rec[i].append(
+                        (tw, msg.time_boot_ms / 1e3, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+                    )
                 elif msg.get_type() == "HIL_STATE_QUATERNION":  # PX4 SIH: the ground truth
-                    truth[i].append((time.monotonic() - t0, msg.lat * 1e-7, msg.lon * 1e-7))
+                    truth[i].append(
+                        (
+                            time.monotonic() - t0, msg.lat * 1e-7, msg.lon * 1e-7,
+                            msg.time_usec * 1e-6, msg.alt * 1e-3,
+                            msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2,
+                        )
+                    )  # fmt: skip
 
     def pump(d: float) -> None:
         end = time.monotonic() + d
@@ -171,7 +179,47 @@ def main() -> None:
     else:
         gt = np.zeros_like(pos)
     if args.out:
-        np.savez_compressed(args.out, grid=grid, pos=pos, targets=tg, truth=gt)
+        save_estimator_trace(args.out, rec, truth, mark[1] + 10.0, args.hold)
+
+
+def save_estimator_trace(path: str, rec: list, truth: list, t_from: float, hold_s: float) -> None:
+    """The estimator's error at full rate (for vehiclesim.estimator): per vehicle, on a 50 Hz grid
+    of PX4's own time (time_boot_ms), the estimate (LOCAL_POSITION_NED) and SIH's truth
+    (HIL_STATE_QUATERNION: lat/lon/alt to NED about the vehicle's first truth fix, vx/vy/vz),
+    ``hold_s`` seconds from wall time ``t_from``. HIL_STATE_QUATERNION's time_usec is 0 in this
+    build: the truth is put on PX4's clock by its receive time through the line fitted to
+    LOCAL_POSITION_NED's (receive time, time_boot_ms), both from the same stream (jitter a few
+    ms). Saved as int16 mm and mm/s (``est`` and ``truth``: (T, N, 6) x, y, z, vx, vy, vz; the
+    estimate's constant offset from the truth's frame is kept) and ``t_s`` (T,) float32. The full
+    record goes to ``*_raw.npz`` beside it (not kept in the repository)."""
+    n = len(rec)
+    raw = {f"rec{i}": np.asarray(rec[i]) for i in range(n)}
+    raw.update({f"truth{i}": np.asarray(truth[i]) for i in range(n)})
+    np.savez(path.removesuffix(".npz") + "_raw.npz", **raw)
+    r0 = np.asarray(rec[0])
+    sel = (r0[:, 0] >= t_from) & (r0[:, 0] <= t_from + hold_s)
+    tb = r0[sel, 1]
+    grid = np.arange(tb[0], tb[-1], 0.02)
+    est = np.empty((len(grid), n, 6))
+    tru = np.empty((len(grid), n, 6))
+    for i in range(n):
+        r = np.asarray(rec[i])
+        h = np.asarray(truth[i])
+        slope, icpt = np.polyfit(r[:, 0], r[:, 1], 1)  # wall -> PX4 time
+        th = slope * h[:, 0] + icpt
+        for k in range(6):
+            est[:, i, k] = np.interp(grid, r[:, 1], r[:, 2 + k])
+        lat0, lon0, alt0 = h[0, 1], h[0, 2], h[0, 4]
+        north = np.radians(h[:, 1] - lat0) * 6378137.0
+        east = np.radians(h[:, 2] - lon0) * 6378137.0 * math.cos(math.radians(lat0))
+        for k, col in enumerate((north, east, -(h[:, 4] - alt0), h[:, 5], h[:, 6], h[:, 7])):
+            tru[:, i, k] = np.interp(grid, th, col)
+    np.savez_compressed(
+        path,
+        t_s=(grid - grid[0]).astype(np.float32),
+        est=np.round(est * 1000.0).astype(np.int16),
+        truth=np.round(tru * 1000.0).astype(np.int16),
+    )
 
 
 if __name__ == "__main__":
