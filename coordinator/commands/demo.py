@@ -48,6 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--law", choices=("A", "B"), help="override the swarm's law")
     parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
                         help="vehiclesim personality")  # fmt: skip
+    parser.add_argument("--estimator", choices=("none", "px4-sih", "ardupilot-sitl"),
+                        default="none", help="vehiclesim reports its truth plus this "
+                        "SITL's measured estimator error (vehiclesim --estimator)")  # fmt: skip
     parser.add_argument("--headless", action="store_true",
                         help="plain metrics lines (also when not on a terminal)")  # fmt: skip
     parser.add_argument("--refresh-hz", type=float, default=8.0,
@@ -62,10 +65,14 @@ def _port(connection: str) -> int:
 
 
 def start_vehiclesim(
-    swarm: SwarmConfig, autopilot: str, output: IO[bytes] | None = None
+    swarm: SwarmConfig,
+    autopilot: str,
+    output: IO[bytes] | None = None,
+    estimator: str = "none",
 ) -> subprocess.Popen[bytes]:
     """``python -m vehiclesim`` for the swarm's vehicles (their udpin ports as remote ports);
-    its stdout and stderr go to ``output`` (None: inherited)."""
+    its stdout and stderr go to ``output`` (None: inherited); ``estimator``: vehiclesim's
+    ``--estimator``."""
     vehicles = swarm.vehicles
     ports = [_port(v.connection) for v in vehicles]
     if ports != list(range(ports[0], ports[0] + len(ports))):
@@ -76,7 +83,7 @@ def start_vehiclesim(
         "--autopilot", autopilot, "--sysid-base", str(vehicles[0].system_id),
         "--remote-port-base", str(ports[0]),
         "--bind-port-base", str(ports[0] + max(40, len(ports))),  # clear of the swarm's ports
-        "--positions", json.dumps(positions), "--quiet",
+        "--positions", json.dumps(positions), "--quiet", "--estimator", estimator,
     ]  # fmt: skip
     return subprocess.Popen(cmd, stdout=output, stderr=output)
 
@@ -286,7 +293,7 @@ def run(args: argparse.Namespace) -> int:
     swarm, mission = _load(args)
     # with the dashboard on screen, vehiclesim's output goes to a file (shown if it fails)
     sim_log = tempfile.TemporaryFile() if dashboard else None  # noqa: SIM115 (closed below)
-    sim = start_vehiclesim(swarm, args.autopilot, sim_log)
+    sim = start_vehiclesim(swarm, args.autopilot, sim_log, args.estimator)
     bus = rec = sup = None
     try:
         time.sleep(0.5)

@@ -43,6 +43,7 @@ def main() -> None:
     boot = [[] for _ in range(n)]
     rec = [[] for _ in range(n)]
     truth = [[] for _ in range(n)]
+    att = [[] for _ in range(n)]
     t0 = time.monotonic()
 
     def drain() -> None:
@@ -58,12 +59,23 @@ def main() -> None:
                     rec[i].append(
                         (tw, msg.time_boot_ms / 1e3, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
                     )
+                elif msg.get_type() == "ATTITUDE":  # the estimate's attitude
+                    att[i].append(
+                        (
+                            time.monotonic() - t0,
+                            msg.time_boot_ms / 1e3,
+                            msg.roll,
+                            msg.pitch,
+                            msg.yaw,
+                        )
+                    )
                 elif msg.get_type() == "HIL_STATE_QUATERNION":  # PX4 SIH: the ground truth
                     truth[i].append(
                         (
                             time.monotonic() - t0, msg.lat * 1e-7, msg.lon * 1e-7,
                             msg.time_usec * 1e-6, msg.alt * 1e-3,
                             msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2,
+                            *msg.attitude_quaternion,
                         )
                     )  # fmt: skip
 
@@ -81,6 +93,7 @@ def main() -> None:
     for i in range(n):
         cmd(i, 511, 32, 2e4)
         cmd(i, 511, 115, 2e4)
+        cmd(i, 511, 30, 2e4)
         cmd(i, 400, 1)
     pump(1.0)
     nan = float("nan")
@@ -179,10 +192,12 @@ def main() -> None:
     else:
         gt = np.zeros_like(pos)
     if args.out:
-        save_estimator_trace(args.out, rec, truth, mark[1] + 10.0, args.hold)
+        save_estimator_trace(args.out, rec, truth, mark[1] + 10.0, args.hold, att)
 
 
-def save_estimator_trace(path: str, rec: list, truth: list, t_from: float, hold_s: float) -> None:
+def save_estimator_trace(
+    path: str, rec: list, truth: list, t_from: float, hold_s: float, att: list | None = None
+) -> None:
     """The estimator's error at full rate (for vehiclesim.estimator): per vehicle, on a 50 Hz grid
     of PX4's own time (time_boot_ms), the estimate (LOCAL_POSITION_NED) and SIH's truth
     (HIL_STATE_QUATERNION: lat/lon/alt to NED about the vehicle's first truth fix, vx/vy/vz),
@@ -195,6 +210,7 @@ def save_estimator_trace(path: str, rec: list, truth: list, t_from: float, hold_
     n = len(rec)
     raw = {f"rec{i}": np.asarray(rec[i]) for i in range(n)}
     raw.update({f"truth{i}": np.asarray(truth[i]) for i in range(n)})
+    raw.update({f"att{i}": np.asarray(a) for i, a in enumerate(att or [])})
     np.savez(path.removesuffix(".npz") + "_raw.npz", **raw)
     r0 = np.asarray(rec[0])
     sel = (r0[:, 0] >= t_from) & (r0[:, 0] <= t_from + hold_s)

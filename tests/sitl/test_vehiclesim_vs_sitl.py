@@ -90,14 +90,15 @@ FLOOR_M = 0.10
 
 #: per autopilot: the SITL directory's variable and name, the swarm file, vehiclesim's start-up
 #: options (ArduPilot: the SITL's hover under an external loop is 0.365 while MOT_THST_HOVER,
-#: which formup reads, says 0.39)
+#: which formup reads, says 0.39; the SITL's estimator error, vehiclesim.estimator; the seed:
+#: FORMUP_COMPARE_SEED, default 0)
 PROFILES = {
-    "px4": ("FORMUP_PX4_SITL", "px4-sitl", "paper-triangle-px4.toml", []),
+    "px4": ("FORMUP_PX4_SITL", "px4-sitl", "paper-triangle-px4.toml", ["--estimator", "px4-sih"]),
     "ardupilot": (
         "FORMUP_ARDUPILOT_SITL",
         "ardupilot-sitl",
         "paper-triangle-ardupilot.toml",
-        ["--param", "MOT_THST_HOVER=0.39"],
+        ["--param", "MOT_THST_HOVER=0.39", "--estimator", "ardupilot-sitl"],
     ),
 }
 
@@ -181,7 +182,8 @@ def fly_vehiclesim(autopilot: str, law: str, tmp: Path) -> dict[str, PhaseRow]:
     """The mission on three vehiclesim vehicles (the SITL's ports, one start point)."""
     mission = _files(tmp, autopilot)
     argv = [PY, "-c", _FLEET, "--count", "3", "--autopilot", autopilot, "--positions",
-            json.dumps([[0.0, 0.0, 0.0]] * 3), "--quiet", *PROFILES[autopilot][3]]  # fmt: skip
+            json.dumps([[0.0, 0.0, 0.0]] * 3), "--quiet", *PROFILES[autopilot][3],
+            "--seed", os.environ.get("FORMUP_COMPARE_SEED", "0")]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     sim = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
     try:
