@@ -83,6 +83,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(vehiclesim.estimator; not to the dynamics; default none: the truth)",
     )  # fmt: skip
     p.add_argument(
+        "--estimator-tilt", action="store_true",
+        help="the autopilot also flies its attitude estimate, off the truth by the model's "
+        "roll/pitch error (changes the dynamics; px4-sih only)",
+    )  # fmt: skip
+    p.add_argument(
         "--seed", type=int, default=0,
         help="random seed of the dynamics' noise (if any) and of the estimator error",
     )  # fmt: skip
@@ -106,6 +111,7 @@ _TOML_KEYS = {
     "remote_port_base", "listen_only", "rate", "realtime_factor", "lockstep", "positions",
     "burst_telemetry", "spacing", "home", "hover_thrust", "params", "gcs_link",
     "gcs_bind_port_base", "gcs_remote", "sync_gcs", "sync_timeout", "estimator", "seed",
+    "estimator_tilt",
 }  # fmt: skip
 
 
@@ -192,6 +198,7 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
         gcs_remote=(gcs_host, int(gcs_port)),
         estimator=_estimator(values.get("estimator", "none")),
         seed=int(values.get("seed", 0)),
+        estimator_tilt=bool(values.get("estimator_tilt", False)),
     )
 
 

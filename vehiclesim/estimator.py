@@ -66,6 +66,23 @@ the position error is 0.8 / 0.6 / 0.5 cm RMS (1/e time 0.85 s), left out: below 
 and a poor fit of the oscillator (residual 0.18).
 
 ``none``: no error (vehiclesim's default; the offline runner has none).
+
+The attitude estimate's tilt (:class:`TiltError`, opt-in: ``estimator_tilt``)
+-----------------------------------------------------------------------------
+PX4 SIH's roll and pitch estimate is off SIH's truth by degrees (``tests/data/
+px4_sitl_tilt_error.npz``, the same hold, 68 s: per vehicle a near-constant -1.4 to +1.6 deg roll,
+-2.2 to +1.6 deg pitch, RMS of the six means 1.39 deg; about them roll 0.86 deg RMS with a 1/e
+time of 2.8 s, pitch 1.07 deg, 6.5 s; yaw 4-10 deg, left out). The autopilot levels its estimate,
+so the truth tilts by minus the error, and that is a horizontal acceleration of ``g`` times it
+(0.24 m/s^2 per 1.4 deg), which no reported-only model can give. With ``estimator_tilt`` the
+fleet's inner loop acts on the estimated attitude (truth + :attr:`EstimatorError.tilt_err_rad`)
+and ATTITUDE reports it: this, unlike the position and velocity error, changes the dynamics. In
+formup's OFFBOARD flights the error is of the same size but not the same process
+(``tests/data/px4_sitl_tilt_formup.npz``: about 0 on the ground, 1-2.4 deg of roll in flight,
+alike across vehicles while they manoeuvre together: it follows the motion), so this model is an
+experiment: it brings vehiclesim's hold formation RMS to the SITL's (law B 8.5-22 cm over three
+seeds against 5.4-9.2 cm) but overshoots the form and sinusoid figures 1.5-2.5 times
+(tests/sitl/test_vehiclesim_vs_sitl.py).
 """
 
 from __future__ import annotations
@@ -95,11 +112,24 @@ class AxisError:
 
 
 @dataclass(frozen=True)
+class TiltError:
+    """The attitude estimate's roll and pitch error (rad): per vehicle a constant drawn with RMS
+    ``bias_rad``, plus per axis a first-order Gauss-Markov process (RMS ``sigma_rad``,
+    correlation time ``tau_s``, roll then pitch)."""
+
+    bias_rad: float
+    sigma_rad: tuple[float, float]
+    tau_s: tuple[float, float]
+
+
+@dataclass(frozen=True)
 class EstimatorModel:
-    """One autopilot's estimator error: north, east, down."""
+    """One autopilot's estimator error: north, east, down; and its attitude estimate's tilt
+    error (None: none), which only a fleet with ``estimator_tilt`` flies on."""
 
     name: str
     axes: tuple[AxisError, AxisError, AxisError]
+    tilt: TiltError | None = None
 
 
 PX4_SIH = EstimatorModel(
@@ -109,6 +139,7 @@ PX4_SIH = EstimatorModel(
         AxisError(0.218, 0.30, 0.35, 0.296, 3.8, common=0.62),
         AxisError(0.063, 1.32, 0.60, 0.036, 1.1, common=0.31),
     ),
+    TiltError(math.radians(1.39), (math.radians(0.86), math.radians(1.07)), (2.8, 6.5)),
 )
 
 ARDUPILOT_SITL = EstimatorModel(
@@ -172,6 +203,13 @@ class EstimatorError:
         self.n = n
         self.x = rng.standard_normal((n + 1, 3, 2)) * np.stack([self._sp, self._wn * self._sp], -1)
         self.b = rng.standard_normal((n + 1, 3)) * self._sb
+        tilt = model.tilt
+        if tilt is None:
+            tilt = TiltError(0.0, (0.0, 0.0), (1.0, 1.0))
+        self._tilt_bias = rng.standard_normal((n, 2)) * tilt.bias_rad
+        self._tilt_sigma = np.array(tilt.sigma_rad)
+        self._tilt_tau = np.array(tilt.tau_s)
+        self.tilt_gm = rng.standard_normal((n, 2)) * self._tilt_sigma
         self._dt = math.nan
         self._phi = np.zeros((3, 2, 2))
         self._chol = np.zeros((3, 2, 2))
@@ -192,6 +230,8 @@ class EstimatorError:
             self._chol[k] = [[l11, 0.0], [l21, l22]]
             self._phi_b[k] = math.exp(-dt / a.tau_b_s)
             self._q_b[k] = a.sigma_b_mps * math.sqrt(1.0 - self._phi_b[k] ** 2)
+        self._phi_t = np.exp(-dt / self._tilt_tau)
+        self._q_t = self._tilt_sigma * np.sqrt(1.0 - self._phi_t**2)
         self._dt = dt
 
     def step(self, dt: float) -> None:
@@ -199,6 +239,8 @@ class EstimatorError:
         if dt != self._dt:
             self._discretise(dt)
         z = self.rng.standard_normal((self.n + 1, 3, 3))
+        zt = self.rng.standard_normal((self.n, 2))
+        self.tilt_gm = self._phi_t * self.tilt_gm + self._q_t * zt
         self.x = np.einsum("aij,naj->nai", self._phi, self.x) + np.einsum(
             "aij,naj->nai", self._chol, z[..., :2]
         )
@@ -214,6 +256,12 @@ class EstimatorError:
         """(N, 3) velocity error, NED m/s: ``e_p' + b + bias``."""
         v = self.x[..., 1] + self.b
         return self._own * v[: self.n] + self._shared * v[self.n] + self._bias
+
+    @property
+    def tilt_err_rad(self) -> NDArray[np.float64]:
+        """(N, 2) roll and pitch error of the attitude estimate, rad (zero without a tilt
+        model)."""
+        return self._tilt_bias + self.tilt_gm
 
 
 def make(name: str, n: int, rng: np.random.Generator) -> EstimatorError | None:

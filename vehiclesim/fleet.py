@@ -273,6 +273,9 @@ class Fleet(Supervision):
             return self._snapshot
         s = self.state
         euler = s[:, dynamics.ATT]
+        if self.estimator is not None and self.config.estimator_tilt:
+            euler = euler.copy()
+            euler[:, :2] += self.estimator.tilt_err_rad  # the attitude estimate
         remaining = np.clip(1.0 - self.battery_used_mah / self.capacity_mah, 0.0, 1.0)
         volts = 4 * (3.5 + 0.7 * remaining) - 0.01 * self.battery_a
         pos, vel = s[:, dynamics.POS], s[:, dynamics.VEL]
@@ -358,8 +361,14 @@ class Fleet(Supervision):
     def _control_and_integrate(self) -> None:
         s = self.state
         vp = self.vehicle
+        seen = s
+        if self.estimator is not None and self.config.estimator_tilt:
+            # the autopilot flies its attitude estimate: the truth settles off the target by
+            # the estimate's error (vehiclesim.estimator.TiltError); this changes the dynamics
+            seen = s.copy()
+            seen[:, dynamics.ROLL : dynamics.PITCH + 1] += self.estimator.tilt_err_rad
         thrust, tau = thrust_and_torque(
-            s, self.cmd, self.armed, self.gains, vp, self.inner_loop_state
+            seen, self.cmd, self.armed, self.gains, vp, self.inner_loop_state
         )
         self.thrust_mps2 = thrust
         self.state = dynamics.step(s, thrust, tau, self.dt_s, vp, self.rng)

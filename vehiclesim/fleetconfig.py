@@ -51,6 +51,9 @@ class FleetConfig:
     # the estimator error added to what the vehicles report, not to the dynamics
     # (vehiclesim.estimator.MODELS: "none", "px4-sih", "ardupilot-sitl")
     estimator: str = "none"
+    # the autopilot flies its attitude estimate, off the truth by the estimator model's tilt
+    # error (vehiclesim.estimator.TiltError): unlike ``estimator``, this changes the dynamics
+    estimator_tilt: bool = False
     telemetry_encoder: str = "auto"  # "auto", "batch" (numpy) or "pymavlink" (reference)
     # in real time (run, not lockstep): each vehicle's datagram of a tick leaves at its own phase
     # within the tick, as independent autopilots' do; False: all at the tick's end (see _tick)

@@ -183,7 +183,8 @@ def fly_vehiclesim(autopilot: str, law: str, tmp: Path) -> dict[str, PhaseRow]:
     mission = _files(tmp, autopilot)
     argv = [PY, "-c", _FLEET, "--count", "3", "--autopilot", autopilot, "--positions",
             json.dumps([[0.0, 0.0, 0.0]] * 3), "--quiet", *PROFILES[autopilot][3],
-            "--seed", os.environ.get("FORMUP_COMPARE_SEED", "0")]  # fmt: skip
+            "--seed", os.environ.get("FORMUP_COMPARE_SEED", "0"),
+            *(["--estimator-tilt"] if os.environ.get("FORMUP_COMPARE_TILT") == "1" else [])]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     sim = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
     try:

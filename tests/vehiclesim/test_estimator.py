@@ -269,3 +269,59 @@ def _ready(proc: subprocess.Popen) -> str:
         if "vehiclesim ready" in line or not line:
             return line
     return ""
+
+
+def test_estimator_tilt_flies_the_attitude_estimate():
+    """With ``estimator_tilt`` the autopilot levels its attitude *estimate*: under a level
+    OFFBOARD target the truth settles at minus the estimate's roll/pitch error (degrees, as PX4
+    SIH's), the reported ATTITUDE is level; without it the truth is level."""
+    out = {}
+    for tilt in (False, True):
+        c = Client(estimator="px4-sih", estimator_tilt=tilt, seed=2)
+        try:
+            c.fleet.step(1)
+            c.attitude(0.5)
+            c.step(1)
+            assert c.command(176, 1, 6) == 0
+            assert c.command(400, 1) == 0
+            c.fly(1.5, 0.6)  # climb clear of the ground, level target
+            c.recv()
+            c.fly(0.5, 0.5)
+            att = _last(c.recv(), "ATTITUDE")
+            est = c.fleet.estimator
+            assert est is not None
+            out[tilt] = (c.fleet.state[0, 6:8].copy(), est.tilt_err_rad[0].copy(), att)
+        finally:
+            c.close()
+    truth, _, att = out[False]
+    assert np.allclose(truth, 0.0, atol=1e-3) and abs(att.roll) < 1e-3
+    truth, err, att = out[True]
+    assert np.degrees(np.abs(err)).max() > 1.0  # this seed: a tilt error of degrees
+    # within 0.5 deg: the error moves (RMS ~0.3 deg) over the inner loop's lag (~0.1 s)
+    assert np.allclose(truth, -err, atol=math.radians(0.5))
+    assert np.allclose([att.roll, att.pitch], 0.0, atol=math.radians(0.5))
+
+
+def test_tilt_model_matches_the_recorded_attitude_error():
+    """PX4 SIH's attitude estimate against its truth (tests/data/px4_sitl_tilt_error.npz, 3
+    vehicles x 68 s holding by themselves): the model's RMS about each vehicle's mean within
+    20 % of the recording's per axis, the 1/e time within 40 % (the record holds 10-25
+    correlation times), the per-vehicle means' RMS within 40 % (6 means)."""
+    d = np.load(DATA / "px4_sitl_tilt_error.npz")
+    rec = np.radians(d["tilt_err_cdeg"].astype(float) / 100.0)  # (T, 3, 2)
+    tilt = estimator.PX4_SIH.tilt
+    assert tilt is not None
+    est = estimator.EstimatorError(400, estimator.PX4_SIH, np.random.default_rng(9))
+    sim = np.empty((3000, 400, 2))
+    for k in range(3000):
+        est.step(DT_S)
+        sim[k] = est.tilt_err_rad
+    for ax in range(2):
+        r, s = rec[..., ax], sim[..., ax]
+        rms_r = np.sqrt(np.mean((r - r.mean(0)) ** 2))
+        rms_s = np.sqrt(np.mean((s - s.mean(0)) ** 2))
+        assert rms_s == pytest.approx(rms_r, rel=0.2), (ax, rms_s, rms_r)
+        assert _acf_1e_s(s[:, :50]) == pytest.approx(_acf_1e_s(r), rel=0.4), ax
+    means_r = np.sqrt(np.mean(rec.mean(0) ** 2))
+    means_s = np.sqrt(np.mean(sim.mean(0) ** 2))
+    assert means_s == pytest.approx(means_r, rel=0.4), (means_s, means_r)
