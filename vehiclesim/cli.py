@@ -126,6 +126,7 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
     """Build the :class:`FleetConfig` (a ``--config`` TOML file gives defaults)."""
     values = dict(vars(args))
     params: dict[str, float] = {}
+    source = "<command line>"  # of the estimator's name, for its error
     if args.config is not None:
         path = str(args.config)
         try:
@@ -135,6 +136,8 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
         for key, value in data.items():
             if key not in _TOML_KEYS:
                 raise ConfigError(path, key, "unknown key")
+            if key == "estimator":
+                source = path
             if key == "params":
                 params.update({str(k): float(v) for k, v in value.items()})
             else:
@@ -196,16 +199,17 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
         params=tuple(params.items()),
         gcs_bind_port_base=int(values["gcs_bind_port_base"]) if values["gcs_link"] else None,
         gcs_remote=(gcs_host, int(gcs_port)),
-        estimator=_estimator(values.get("estimator", "none")),
+        estimator=_estimator(values.get("estimator", "none"), source),
         seed=int(values.get("seed", 0)),
         estimator_tilt=bool(values.get("estimator_tilt", False)),
     )
 
 
-def _estimator(name: object) -> str:
-    """``--estimator`` (or the TOML key): one of :data:`vehiclesim.estimator.MODELS`."""
+def _estimator(name: object, source: str) -> str:
+    """``--estimator`` (or the TOML key, from ``source``): one of
+    :data:`vehiclesim.estimator.MODELS`."""
     if name not in MODELS:
-        raise ConfigError("<command line>", "estimator", f"{name!r}: {', '.join(MODELS)}")
+        raise ConfigError(source, "estimator", f"{name!r}: expected one of {', '.join(MODELS)}")
     return str(name)
 
 

@@ -325,3 +325,22 @@ def test_tilt_model_matches_the_recorded_attitude_error():
     means_r = np.sqrt(np.mean(rec.mean(0) ** 2))
     means_s = np.sqrt(np.mean(sim.mean(0) ** 2))
     assert means_s == pytest.approx(means_r, rel=0.4), (means_s, means_r)
+
+
+def test_an_unknown_estimator_in_a_config_file_is_one_line_naming_it(tmp_path):
+    import argparse
+
+    from coordinator.errors import ConfigError
+    from vehiclesim import cli
+
+    path = tmp_path / "sim.toml"
+    path.write_text('estimator = "kalman"\nseed = 3\n')
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    with pytest.raises(ConfigError) as exc:
+        cli.config_from_args(parser.parse_args(["--config", str(path)]))
+    assert str(exc.value) == (
+        f"{path}: estimator: 'kalman': expected one of none, px4-sih, ardupilot-sitl"
+    )
+    cfg = cli.config_from_args(parser.parse_args(["--estimator", "px4-sih", "--seed", "4"]))
+    assert (cfg.estimator, cfg.seed, cfg.estimator_tilt) == ("px4-sih", 4, False)
