@@ -49,7 +49,10 @@ measured tilt model (a constant per vehicle plus a slow random part, from PX4's 
 not the process seen in formup's flights (~0 on the ground, following the motion in flight), so
 it stays off here. ArduCopter's remaining 2-4 cm (law A) are not modelled (its attitude
 estimate against SIM_STATE was not measured). PX4 SITL's figures also vary from run to run
-(law B again: form 20.5, hold 5.4, hold centroid 15.0, sinusoid 7.6, its centroid 13.7 cm).
+(law B again: form 20.5, hold 5.4, hold centroid 15.0, sinusoid 7.6, its centroid 13.7 cm;
+a third time, with vehiclesim: form 19.9 / 16.8, 0.85, hold 7.4 / 2.0, hold centroid 8.0 / 3.3,
+sinusoid 7.6 / 2.2, its centroid 6.2 / 6.3; ArduCopter law B again: form 15.3 / 15.5, 1.01,
+formed 4.04 / 4.23, 1.05, hold centroid 2.2 / 0.0; both passed).
 The test flies law B on both autopilots (law A's figures sit at the tolerance's edge: px4
 0.71-1.36) and asserts the figures above the floor: law B's form RMS on both and ArduCopter's
 formed time.
