@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from coordinator.errors import ConfigError, FormupError
+from vehiclesim.estimator import MODELS
 from vehiclesim.fleet import Fleet
 from vehiclesim.fleetconfig import PX4_HOME, FleetConfig
 from vehiclesim.gcslink import GCS_BIND_PORT_BASE, GCS_REMOTE
@@ -76,6 +77,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter"
     )
+    p.add_argument(
+        "--estimator", choices=tuple(MODELS), default="none",
+        help="add a real autopilot's estimator error to the reported position and velocity "
+        "(vehiclesim.estimator; not to the dynamics; default none: the truth)",
+    )  # fmt: skip
+    p.add_argument(
+        "--estimator-tilt", action="store_true",
+        help="the autopilot also flies its attitude estimate, off the truth by the model's "
+        "roll/pitch error (changes the dynamics; px4-sih only)",
+    )  # fmt: skip
+    p.add_argument(
+        "--seed", type=int, default=0,
+        help="random seed of the dynamics' noise (if any) and of the estimator error",
+    )  # fmt: skip
     p.add_argument("--quiet", action="store_true")
     p.add_argument(
         "--status-interval",
@@ -95,7 +110,8 @@ _TOML_KEYS = {
     "count", "autopilot", "sysid_base", "bind_host", "bind_port_base", "remote_host",
     "remote_port_base", "listen_only", "rate", "realtime_factor", "lockstep", "positions",
     "burst_telemetry", "spacing", "home", "hover_thrust", "params", "gcs_link",
-    "gcs_bind_port_base", "gcs_remote", "sync_gcs", "sync_timeout",
+    "gcs_bind_port_base", "gcs_remote", "sync_gcs", "sync_timeout", "estimator", "seed",
+    "estimator_tilt",
 }  # fmt: skip
 
 
@@ -110,6 +126,7 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
     """Build the :class:`FleetConfig` (a ``--config`` TOML file gives defaults)."""
     values = dict(vars(args))
     params: dict[str, float] = {}
+    source = "<command line>"  # of the estimator's name, for its error
     if args.config is not None:
         path = str(args.config)
         try:
@@ -119,6 +136,8 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
         for key, value in data.items():
             if key not in _TOML_KEYS:
                 raise ConfigError(path, key, "unknown key")
+            if key == "estimator":
+                source = path
             if key == "params":
                 params.update({str(k): float(v) for k, v in value.items()})
             else:
@@ -180,7 +199,18 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
         params=tuple(params.items()),
         gcs_bind_port_base=int(values["gcs_bind_port_base"]) if values["gcs_link"] else None,
         gcs_remote=(gcs_host, int(gcs_port)),
+        estimator=_estimator(values.get("estimator", "none"), source),
+        seed=int(values.get("seed", 0)),
+        estimator_tilt=bool(values.get("estimator_tilt", False)),
     )
+
+
+def _estimator(name: object, source: str) -> str:
+    """``--estimator`` (or the TOML key, from ``source``): one of
+    :data:`vehiclesim.estimator.MODELS`."""
+    if name not in MODELS:
+        raise ConfigError(source, "estimator", f"{name!r}: expected one of {', '.join(MODELS)}")
+    return str(name)
 
 
 def _signing_key(args: argparse.Namespace) -> bytes | None:
