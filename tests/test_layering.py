@@ -34,6 +34,7 @@ PURE = [
     "vehiclesim.position",
     "vehiclesim.control",
     "vehiclesim.autopilot_types",
+    "vehiclesim.estimator",
 ]
 
 

@@ -249,19 +249,24 @@ class EstimatorError:
     @property
     def pos_err_m(self) -> NDArray[np.float64]:
         """(N, 3) position error, NED m."""
-        return self._own * self.x[: self.n, :, 0] + self._shared * self.x[self.n, :, 0]
+        e: NDArray[np.float64] = (
+            self._own * self.x[: self.n, :, 0] + self._shared * self.x[self.n, :, 0]
+        )
+        return e
 
     @property
     def vel_err_mps(self) -> NDArray[np.float64]:
         """(N, 3) velocity error, NED m/s: ``e_p' + b + bias``."""
         v = self.x[..., 1] + self.b
-        return self._own * v[: self.n] + self._shared * v[self.n] + self._bias
+        e: NDArray[np.float64] = self._own * v[: self.n] + self._shared * v[self.n] + self._bias
+        return e
 
     @property
     def tilt_err_rad(self) -> NDArray[np.float64]:
         """(N, 2) roll and pitch error of the attitude estimate, rad (zero without a tilt
         model)."""
-        return self._tilt_bias + self.tilt_gm
+        e: NDArray[np.float64] = self._tilt_bias + self.tilt_gm
+        return e
 
 
 def make(name: str, n: int, rng: np.random.Generator) -> EstimatorError | None:
