@@ -39,9 +39,9 @@ SIM_NICE ?= 10
 SIM_WORKERS ?= 3
 REALTIME_LOG := $(VENV)/realtime-lane.log
 pytest: $(STAMP) tmux
-	@$(BIN)/python -m pytest -m "realtime or (sitl and not sitl_compare)" >$(REALTIME_LOG) 2>&1 & rt=$$!; \
+	@$(BIN)/python -m pytest --durations=12 -m "realtime or (sitl and not sitl_compare)" >$(REALTIME_LOG) 2>&1 & rt=$$!; \
 	trap 'kill $$rt 2>/dev/null' INT TERM; \
-	nice -n $(SIM_NICE) $(BIN)/python -m pytest -n $(SIM_WORKERS) --dist loadgroup -m "not realtime and not sitl"; sim=$$?; \
+	nice -n $(SIM_NICE) $(BIN)/python -m pytest --durations=25 -n $(SIM_WORKERS) --dist loadgroup -m "not realtime and not sitl"; sim=$$?; \
 	wait $$rt; rtrc=$$?; echo "--- real-time lane (pytest -m 'realtime or sitl'): exit $$rtrc"; \
 	cat $(REALTIME_LOG); test $$sim -eq 0 && test $$rtrc -eq 0
 
