@@ -130,13 +130,21 @@ class LawBGains:
 #: :mod:`coordinator.law.margins` on the paper's triangle (directed cycle, leader 1). A velocity
 #: estimate biased by ``b`` offsets a mode by ``k_v b / k_p`` (law A: ``k_vel / (k_pos mu)``; law
 #: B: ``1/kappa + 1/mu``), so each profile takes the stiffest position loop its lag allows:
-#: ``px4`` (PX4 SITL's EKF velocity wanders by ~0.2 m/s) k_pos 6, k_cm 2 (law A: damping 0.66,
-#: phase margin 37 deg, bias gain 3.3 -> 1.25 s) and kappa 1.25, k_cm 1.5 (law B: damping 0.49,
-#: 38 deg, 2.0 -> 1.47 s); ``paper`` and ``ardupilot`` (not identified: the paper's loop plus
-#: 50 ms) keep the class defaults, whose margins also hold on the paper's chain.
+#: ``px4`` (PX4 SITL's EKF velocity wanders by ~0.2 m/s) law A k_pos 10, k_vel 16, k_cm 1
+#: (damping 0.42, phase margin 29 deg, delay margin 249 ms; bias gain 3.3 -> 1.6 s) and law B
+#: kappa 1.25, k_cm 1.5 (damping 0.49, 38 deg, 2.0 -> 1.47 s); ``paper`` and ``ardupilot`` (not
+#: identified: the paper's loop plus 50 ms) keep the class defaults, whose margins also hold on
+#: the paper's chain.
+#: Why law A's px4 k_pos is at the margins' edge (flown, docs/sitl-figures.md): each PX4 SITL
+#: vehicle holds still only at a steady tilt of 0.1-1.9 deg (a trim, different at every boot), and
+#: law A, proportional in position, holds a tilt only with a steady consensus error: in the hold
+#: ``k_pos (M (x - s))_i = k3 tilt_i``, about ``k3 / (k_pos |mu|)`` = 6.5 cm per degree at k_pos 10
+#: (10.8 at the former k_pos 6), which predicts each vehicle's measured hold offset within 2 cm.
+#: The stiffer set halved law A's hold on PX4 SITL (short mission 9.7-12.9 cm against 16.9-23.3)
+#: and raised its closest pair (0.41-0.65 m against 0.10-0.30 m).
 PROFILE_GAINS: dict[str, tuple[LawAGains, LawBGains]] = {
     "paper": (LawAGains(), LawBGains()),
-    "px4": (LawAGains(k_pos=6.0, k_cm=2.0), LawBGains(kappa=1.25, k_cm=1.5)),
+    "px4": (LawAGains(k_pos=10.0, k_vel=16.0, k_cm=1.0), LawBGains(kappa=1.25, k_cm=1.5)),
     "ardupilot": (LawAGains(), LawBGains()),
 }
 
