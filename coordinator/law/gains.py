@@ -136,12 +136,12 @@ class LawBGains:
 #: identified: the paper's loop plus 50 ms) keep the class defaults, whose margins also hold on
 #: the paper's chain.
 #: Why law A's px4 k_pos is at the margins' edge (flown, docs/sitl-figures.md): each PX4 SITL
-#: vehicle holds still only at a steady tilt of 0.1-1.9 deg (a trim, different at every boot), and
+#: vehicle holds still only at a steady tilt of 0.1-2.5 deg (a trim, different at every boot), and
 #: law A, proportional in position, holds a tilt only with a steady consensus error: in the hold
 #: ``k_pos (M (x - s))_i = k3 tilt_i``, about ``k3 / (k_pos |mu|)`` = 6.5 cm per degree at k_pos 10
-#: (10.8 at the former k_pos 6), which predicts each vehicle's measured hold offset within 2 cm.
-#: The stiffer set halved law A's hold on PX4 SITL (short mission 9.7-12.9 cm against 16.9-23.3)
-#: and raised its closest pair (0.41-0.65 m against 0.10-0.30 m).
+#: (10.8 at the former k_pos 6), which predicts the measured hold offsets (46 of 54 within 2 cm).
+#: The stiffer set nearly halved law A's hold on PX4 SITL (short mission 9.7-12.9 cm against
+#: 16.6-23.4) and raised its closest pair (0.41-0.65 m against 0.10-0.30 m).
 PROFILE_GAINS: dict[str, tuple[LawAGains, LawBGains]] = {
     "paper": (LawAGains(), LawBGains()),
     "px4": (LawAGains(k_pos=10.0, k_vel=16.0, k_cm=1.0), LawBGains(kappa=1.25, k_cm=1.5)),
