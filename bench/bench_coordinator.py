@@ -487,7 +487,7 @@ def write_swarm(directory: Path, n: int, port_base: int, graph: str) -> tuple[Pa
         "",
         # gains that pass the px4 lag margins (coordinator.law.margins) on the bench's graphs:
         # the complete graph of 10 (largest Laplacian eigenvalue 10) needs k_pos 2, gamma 0.2,
-        # the cycle (eigenvalues up to 4) k_pos 3.9, gamma 0.5; the px4 profile's k_pos 6 and
+        # the cycle (eigenvalues up to 4) k_pos 3.9, gamma 0.5; the px4 profile's k_pos 10 and
         # gamma 1.5 pass neither
         "[law.a]",
         f"k_pos = {2.0 if graph == 'complete' else 3.9}",

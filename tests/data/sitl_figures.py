@@ -216,10 +216,10 @@ def swarm_points(fixes: np.ndarray, origin1: tuple[float, float, float], init1_n
 
 
 def analyse_one(d: Path) -> dict:
-    from coordinator.config import load_swarm
     from coordinator.law.metrics import formation_errors
     from coordinator.offline.metrics import format_table, phase_metrics
     from coordinator.record.rundata import load_run
+    from coordinator.swarmfile import load_swarm
     from tests.integration.e2e_helpers import parse_phase_table
 
     res: dict = {"run": d.name, "rc": int((d / "rc").read_text())}
