@@ -104,15 +104,17 @@ duration_s = 10.0
 )
 
 # per law: (hold form rms, hold centroid rms, sinusoid centroid rms) bounds in cm, min pair (m)
-# after the form phase. Measured on this SITL with velocity_source = "position" (the px4 default),
-# one law per flight of this short mission: law A hold 9.3 / 7.5 cm, sinusoid centroid 14.0 cm,
-# pairs >= 0.76 m; law B hold 8.5 / 9.2 cm, sinusoid 6.9 cm, pairs >= 0.79 m; the full paper
-# mission, law A hold 30.5 / 13.8 cm, sinusoid 28.7 cm, pairs >= 0.30 m; law B hold 17.8 /
+# after the form phase. Law A's px4 gains are now k_pos 10, k_vel 16, k_cm 1 (docs/sitl-figures.md:
+# on this short mission hold 9.7-12.9 cm, pairs >= 0.41 m, against 16.6-23.4 cm and 0.10-0.30 m with
+# the former k_pos 6, k_vel 13, k_cm 2). With the former gains, velocity_source = "position" (the
+# px4 default), one law per flight of this short mission: law A hold 9.3 / 7.5 cm, sinusoid centroid
+# 14.0 cm, pairs >= 0.76 m; law B hold 8.5 / 9.2 cm, sinusoid 6.9 cm, pairs >= 0.79 m; the full
+# paper mission, law A hold 30.5 / 13.8 cm, sinusoid 28.7 cm, pairs >= 0.30 m; law B hold 17.8 /
 # 15.6 cm, sinusoid 20.4 cm, pairs >= 0.77 m. The bounds are about 2x the worse of the two. (With
-# the autopilot's velocity, before: law A hold 66-119 cm, pairs down to 0.02 m; law B hold
-# 21-64 cm, sinusoid 44-71 cm.) Law A's closest pair varies most with the machine's load: 0.76 m
-# idle, 0.11-0.47 m with load averages of 8-13 (sinusoid formation RMS 36-67 cm); its bound only
-# catches a collision course.
+# the autopilot's velocity, before: law A hold 66-119 cm, pairs down to 0.02 m; law B hold 21-64 cm,
+# sinusoid 44-71 cm.) Law A's closest pair varies most with the machine's load: 0.76 m idle,
+# 0.11-0.47 m with load averages of 8-13 (sinusoid formation RMS 36-67 cm); its bound only catches a
+# collision course.
 BOUNDS: dict[str, tuple[float, float, float, float | None]] = {
     "A": (60.0, 30.0, 60.0, 0.05),
     "B": (40.0, 35.0, 40.0, 0.4),
