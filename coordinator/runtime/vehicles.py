@@ -140,8 +140,10 @@ class Fleet:
         self.landing: set[int] = set()
         #: vehicle ids whose heartbeat is lost
         self.lost: set[str] = set()
-        #: the autopilot mode each flying agent took its vehicle over in (:meth:`watch_modes`)
-        self.law_modes: dict[int, str] = {}
+        #: the autopilot mode each flying agent took its vehicle over in (:meth:`watch_modes`):
+        #: HEARTBEAT's custom_mode (what identifies it; its name depends on whether the profile's
+        #: decoder was installed when the HEARTBEAT came) and its name then
+        self.law_modes: dict[int, tuple[int, str]] = {}
         #: vehicles whose autopilot left the law's mode on its own, with what it did
         self.left: dict[int, str] = {}
         #: called with (index, why) when a vehicle leaves the law's mode on its own
@@ -315,7 +317,7 @@ class Fleet:
             setpoint_rate_hz=SETPOINT_RATE_HZ,
         )  # fmt: skip
         self.agents[index] = agent
-        self.law_modes[index] = ap.link.state.mode
+        self.law_modes[index] = (ap.link.state.custom_mode, ap.link.state.mode)
         self.left.pop(index, None)
         # one group steps every hosted agent on its telemetry (coordinator.runtime.batch)
         self.agent_tasks[index] = asyncio.create_task(self.agent_group.fly(agent, self.stop))
@@ -331,12 +333,13 @@ class Fleet:
     def watch_modes(self) -> None:
         """Stop the agent of every vehicle whose autopilot left, on its own, the mode the law
         took it over in (nobody here told it to land), and say so (``on_left``)."""
-        for k, mode in list(self.law_modes.items()):
+        for k, (custom_mode, mode) in list(self.law_modes.items()):
             if not self.flying(k):
                 self.law_modes.pop(k, None)
                 continue
-            now = self.autopilots[k].link.state.mode
-            if now == mode or k in self.landing or self.stop.is_set():
+            state = self.autopilots[k].link.state
+            now = state.mode
+            if state.custom_mode == custom_mode or k in self.landing or self.stop.is_set():
                 continue
             self.law_modes.pop(k, None)
             task = self.agent_tasks.pop(k, None)

@@ -9,12 +9,16 @@ does, on a real Zenoh session, so :meth:`Fleet.connect_all` is proven to:
 * stop at once on a failure that is not a wait (a port in use): the other connections, still
   waiting, are cancelled, and that failure is what is raised;
 * raise a single failure as itself (its exit status intact).
+
+And, over real links to vehiclesim: an agent started at connect keeps its vehicle while the
+vehicle's mode gets its name (the law's mode is HEARTBEAT's custom_mode).
 """
 
 from __future__ import annotations
 
 import asyncio
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -33,7 +37,7 @@ from coordinator.runtime.clock import MonotonicClock
 from coordinator.runtime.origin import OriginExchange
 from coordinator.runtime.plan import LawSettings, Plan
 from coordinator.runtime.store import LatestStore
-from coordinator.runtime.vehicles import Connect, Fleet, HostedVehicle
+from coordinator.runtime.vehicles import Connect, Fleet, HostedVehicle, connect_hosted
 from tests.ports import free_tcp_port
 
 LOOPBACK = Path(__file__).resolve().parents[2] / "configs" / "zenoh" / "loopback.json5"
@@ -123,3 +127,44 @@ async def test_one_vehicle_not_ready_is_raised_as_itself(bus: Bus) -> None:
         await fleet.connect_all()
     assert str(info.value) == "vehicle 3: not ready within 60 s: no position estimate; no GPS fix"
     assert exit_code(info.value) == EXIT_VEHICLE
+
+
+async def test_an_agent_started_at_connect_keeps_its_vehicle_while_the_mode_gets_its_name(
+    bus: Bus,
+) -> None:
+    """A vehicle's first HEARTBEATs may be decoded before its profile's mode names are installed
+    (the mode reads ``50593792``, then ``AUTO.LOITER``: one mode). An agent started then, on
+    the ground (as bench_coordinator's parked swarm does), keeps its vehicle: the law's mode is
+    told by HEARTBEAT's custom_mode, not by its name (the agent used to be stopped within a
+    second as "the autopilot left 50593792 for AUTO.LOITER on its own")."""
+    from tests.integration.conftest import run_vehiclesim
+
+    with run_vehiclesim(2) as sim:
+        fleet, lines = _fleet(bus, connect_hosted, n=2)
+        fleet.hosted = [
+            replace(h, connection=f"udpin:127.0.0.1:{sim.remote_base + h.index}")
+            for h in fleet.hosted
+        ]
+        await asyncio.wait_for(fleet.connect_all(), 30.0)
+        fleet.start_agent(0)
+        first_mode = fleet.law_modes[0]
+        names = set()
+        try:
+            # watch, as the supervisor's loop does, until the mode has its name (HEARTBEAT is
+            # 1 Hz) and a second more: a deadline, not a timing
+            loop = asyncio.get_running_loop()
+            t_named, deadline = None, loop.time() + 15.0
+            while loop.time() < deadline and (t_named is None or loop.time() < t_named + 1.0):
+                fleet.watch_modes()
+                names.add(fleet.autopilots[0].link.state.mode)
+                if t_named is None and "AUTO.LOITER" in names:
+                    t_named = loop.time()
+                await asyncio.sleep(0.05)
+            assert fleet.flying(0), lines
+            assert not fleet.left and fleet.law_modes[0] == first_mode, lines
+            assert "AUTO.LOITER" in names
+        finally:
+            fleet.stop.set()
+            await fleet.stop_agent(0)
+            for ap in fleet.autopilots.values():
+                await ap.link.close()
