@@ -35,7 +35,7 @@ tmux:
 # sim-time lane (everything else, on two workers) runs at nice $(SIM_NICE), so it takes the CPU the
 # flights leave and never starves them (its tests run on sim time or have no timing). The
 # real-time lane's output follows the sim-time lane's; either failing fails the target.
-SIM_NICE ?= 5
+SIM_NICE ?= 10
 SIM_WORKERS ?= 3
 REALTIME_LOG := $(VENV)/realtime-lane.log
 pytest: $(STAMP) tmux
