@@ -20,7 +20,7 @@ import time
 import numpy as np
 from pymavlink import mavutil
 
-from tests.data.px4_floor import save_estimator_trace
+from tests.data.px4_floor import command_long, pump_for, save_estimator_trace
 
 GUIDED = 4
 
@@ -63,14 +63,10 @@ def main() -> None:
                     armed[i] = bool(msg.base_mode & 0x80)
 
     def pump(d: float) -> None:
-        end = time.monotonic() + d
-        while time.monotonic() < end:
-            drain()
-            time.sleep(0.005)
+        pump_for(drain, d)
 
     def cmd(i: int, c: int, *p: float) -> None:
-        p = list(p) + [0.0] * (7 - len(p))
-        links[i].mav.command_long_send(i + 1, 1, c, 0, *p)
+        command_long(links[i], i + 1, c, *p)
 
     for i in range(n):
         for msgid in (32, 108):

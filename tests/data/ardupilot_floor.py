@@ -24,7 +24,7 @@ import time
 import numpy as np
 from pymavlink import mavutil
 
-from tests.data.px4_floor import SLOTS, report
+from tests.data.px4_floor import SLOTS, command_long, pump_for, report
 
 GUIDED, LAND = 4, 9
 
@@ -72,14 +72,10 @@ def main() -> None:
                     print(f"vehicle {i + 1}: {msg.text}")
 
     def pump(d: float) -> None:
-        end = time.monotonic() + d
-        while time.monotonic() < end:
-            drain()
-            time.sleep(0.005)
+        pump_for(drain, d)
 
     def cmd(i: int, c: int, *p: float) -> None:
-        p = list(p) + [0.0] * (7 - len(p))
-        links[i].mav.command_long_send(i + 1, 1, c, 0, *p)
+        command_long(links[i], i + 1, c, *p)
 
     for i in range(n):
         cmd(i, 511, 32, 5e4)  # LOCAL_POSITION_NED 20 Hz

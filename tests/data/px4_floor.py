@@ -17,6 +17,8 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from pymavlink import mavutil
@@ -24,6 +26,20 @@ from pymavlink import mavutil
 SLOTS = np.array(
     [[2 / 3 * math.sqrt(3) / 2, 0.0], [-math.sqrt(3) / 6, 0.5], [-math.sqrt(3) / 6, -0.5]]
 )
+
+
+def pump_for(drain: Callable[[], None], duration_s: float) -> None:
+    """Call ``drain`` (read every link's pending messages) every 5 ms for ``duration_s``."""
+    end = time.monotonic() + duration_s
+    while time.monotonic() < end:
+        drain()
+        time.sleep(0.005)
+
+
+def command_long(link: Any, sysid: int, command: int, *params: float) -> None:
+    """COMMAND_LONG ``command`` to ``sysid``'s autopilot (component 1), unset params 0."""
+    p = list(params) + [0.0] * (7 - len(params))
+    link.mav.command_long_send(sysid, 1, command, 0, *p)
 
 
 def main() -> None:
@@ -81,14 +97,10 @@ def main() -> None:
                     )  # fmt: skip
 
     def pump(d: float) -> None:
-        end = time.monotonic() + d
-        while time.monotonic() < end:
-            drain()
-            time.sleep(0.005)
+        pump_for(drain, d)
 
     def cmd(i: int, c: int, *p: float) -> None:
-        p = list(p) + [0.0] * (7 - len(p))
-        links[i].mav.command_long_send(i + 1, 1, c, 0, *p)
+        command_long(links[i], i + 1, c, *p)
 
     pump(2.0)
     for i in range(n):
