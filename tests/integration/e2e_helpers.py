@@ -52,6 +52,13 @@ SYNC_MAX_SPEED = 10.0
 #: processes, a mission's metrics at 10 Hz of wall time): sim seconds per wall second stay
 #: those the bounds of those tests were measured at
 SYNC_MAX_SPEED_ZENOH = 4.0
+#: a synchronised tick's wait for the coordinator's answers (wall seconds; vehiclesim's default
+#: is 0.5): with a CPU hog on one core and the sim-time lane at nice 10, a coordinator's answer
+#: once took longer than 0.5 s, the tick went on without it and the run was no longer the same
+#: sequence of states as its twin (issue 11's hog run). A wait that runs out excuses the vehicle
+#: until its next answer, so a coordinator that stopped answering costs one such wait, not one
+#: per tick
+SYNC_TIMEOUT_S = 5.0
 
 #: the compressed paper scenario: form at (0, 0), smooth ramp to (1.5, 0), hold
 SHORT_MISSION_STEPS = (
@@ -320,6 +327,17 @@ def processes() -> Iterator[ProcessGroup]:
         group.close()
 
 
+def sync_argv(max_speed: float = SYNC_MAX_SPEED) -> list[str]:
+    """vehiclesim's options for a flight in step with its coordinator (``--sync-gcs``)."""
+    return [
+        "--sync-gcs",
+        "--realtime-factor",
+        str(max_speed),
+        "--sync-timeout",
+        str(SYNC_TIMEOUT_S),
+    ]
+
+
 def vehiclesim_argv(
     files: SwarmFiles,
     first: int = 0,
@@ -332,7 +350,7 @@ def vehiclesim_argv(
     ``sync``, in step with the coordinator (``--sync-gcs``, at most ``max_speed``)."""
     count = files.n - first if count is None else count
     positions = [list(p) for p in files.positions_ned_m[first : first + count]]
-    extra = ["--sync-gcs", "--realtime-factor", str(max_speed)] if sync else []
+    extra = sync_argv(max_speed) if sync else []
     if (autopilot or files.autopilot) == "ardupilot":
         # ArduPilot disarms DISARM_DELAY after touch-down (default 10 s, vehiclesim as the real
         # one); 2 s, PX4's COM_DISARM_LAND: the coordinator waits for the disarm either way,

@@ -250,26 +250,43 @@ def _same_row(a: VehicleRow, b: VehicleRow) -> list[str]:
 
 @pytest.mark.timeout(120)
 def test_replaying_the_mcap_redraws_the_live_fleet_rows(flight: Flight, tmp_path: Path) -> None:
+    """The replay runs on a clock the test holds (the replayer's ``clock``): for each live
+    snapshot the test moves the replay clock to that snapshot's instant and lets the model take
+    in what the replay put up to there (until the rows match, or 20 s). On a loaded machine the
+    replay then never runs past the instant compared (before, on the wall clock at 2x, a starved
+    test thread let it run four states past)."""
     live = flight.live
     assert len(live) == SNAPSHOTS and all(len(v.rows) == 3 for v in live)
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     session = open_session(flight.files.zenoh, listen=[endpoint], connect=[])
     first = next(iter(read_messages(flight.run_dir / "bus.mcap"))).t_ns / 1e9
     start_s = live[0].now_s - first - 2.0  # seek: 2 s before the first snapshot
-    rp = Replayer(session, flight.run_dir / "bus.mcap", speed=2.0, start_s=start_s)
+    replay_clock = [0.0]  # the replay's clock (s): position = start_s + clock * speed
+    speed = 2.0
+    rp = Replayer(session, flight.run_dir / "bus.mcap", speed=speed, start_s=start_s,
+                  clock=lambda: replay_clock[0])  # fmt: skip
     lt, src, model = attach_model(endpoint, flight.files.zenoh, flight.files.name,
                                   rp.recording_time_s)  # fmt: skip
     stop = threading.Event()
-    worker = threading.Thread(target=rp.run, args=(stop,), daemon=True)
+    worker = threading.Thread(target=rp.run, args=(stop,), kwargs={"poll_s": 0.01}, daemon=True)
     replayed: list[SwarmView] = []
     try:
         time.sleep(1.0)  # the model's session has joined
         worker.start()
         assert rp.started.wait(10.0)
         for v in live:
-            while rp.recording_time_s() < v.now_s:
-                time.sleep(0.002)
-            replayed.append(lt.call(model.snapshot))
+            replay_clock[0] = (v.now_s - first - start_s) / speed
+            assert abs(rp.recording_time_s() - v.now_s) < 1e-6
+            t_end = time.monotonic() + 20.0
+            while True:  # what the replay put up to v.now_s reaches the model
+                b = lt.call(model.snapshot)
+                rows_ok = [r.vehicle_id for r in b.rows] == [
+                    r.vehicle_id for r in v.rows
+                ] and not any(_same_row(ra, rb) for ra, rb in zip(v.rows, b.rows, strict=True))
+                if rows_ok or time.monotonic() > t_end:
+                    break
+                time.sleep(0.02)
+            replayed.append(b)
     finally:
         stop.set()
         worker.join(5.0)

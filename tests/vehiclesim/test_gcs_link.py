@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
 import pytest
@@ -35,10 +36,14 @@ class _Station:
         self.tx = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=190)
         self.sources: dict[int, tuple[str, int]] = {}  # vehicle system id -> its address
 
-    def receive(self, seconds: float) -> list[Any]:
-        out = []
+    def receive(
+        self, seconds: float, until: Callable[[list[Any]], bool] | None = None
+    ) -> list[Any]:
+        """Every message for ``seconds`` of wall time, or until ``until(messages)`` holds (then
+        ``seconds`` is only a deadline: a loaded machine gets as long as it needs)."""
+        out: list[Any] = []
         t_end = time.monotonic() + seconds
-        while time.monotonic() < t_end:
+        while time.monotonic() < t_end and not (until is not None and until(out)):
             try:
                 data, addr = self.sock.recvfrom(65535)
             except TimeoutError:
@@ -67,7 +72,27 @@ class _Station:
         self.sock.close()
 
 
-@pytest.mark.timeout(60)
+def _stamps_ms(messages: list[Any], sysid: int, msg_type: str) -> list[int]:
+    """``time_boot_ms`` of one vehicle's messages of one type, in arrival order."""
+    return [
+        m.time_boot_ms for m in messages if (m.get_srcSystem(), m.get_type()) == (sysid, msg_type)
+    ]
+
+
+def _span_ms(messages: list[Any], sysid: int, msg_type: str) -> int:
+    """How much of the vehicle's own clock the messages cover (ms)."""
+    ms = _stamps_ms(messages, sysid, msg_type)
+    return ms[-1] - ms[0] if len(ms) > 1 else 0
+
+
+def _rate_hz(messages: list[Any], sysid: int, msg_type: str) -> float:
+    """A stream's rate on the sender's clock: (n - 1) messages over their time_boot_ms span."""
+    ms = _stamps_ms(messages, sysid, msg_type)
+    assert len(ms) > 1, (sysid, msg_type, len(ms))
+    return (len(ms) - 1) / ((ms[-1] - ms[0]) * 1e-3)
+
+
+@pytest.mark.timeout(90)
 def test_gcs_link_streams_every_vehicle_to_one_ground_station_and_answers_it() -> None:
     n = 2
     api = free_udp_block(n)  # the API link's remotes: the coordinator's side
@@ -97,18 +122,20 @@ def test_gcs_link_streams_every_vehicle_to_one_ground_station_and_answers_it() -
         window = gcs.receive(4.0)
         counts = Counter((m.get_srcSystem(), m.get_type()) for m in window)
         onboard.flush()  # what queued while the test read the GCS link
-        api_after = Counter(m.get_type() for m in onboard.receive(1.0))
-        assert api_after["ATTITUDE"] == 0 and api_after["LOCAL_POSITION_NED"] >= 20, api_after
+        # one second of the vehicle's own clock on the API link (time_boot_ms, not the wall
+        # clock: a loaded machine runs the simulation slower): ATTITUDE stays off there, and
+        # LOCAL_POSITION_NED keeps PX4's onboard rate (30 Hz)
+        api_after = onboard.receive(
+            20.0, until=lambda ms: _span_ms(ms, 1, "LOCAL_POSITION_NED") >= 1000
+        )
+        api_counts = Counter(m.get_type() for m in api_after)
+        assert api_counts["ATTITUDE"] == 0, api_counts
+        assert abs(_rate_hz(api_after, 1, "LOCAL_POSITION_NED") - 30.0) <= 1.0, api_counts
         for sysid in (1, 2):
             for t in ("ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"):
                 # rates on the vehicle's own clock (time_boot_ms): the loaded machine may run
                 # the simulation slower than the wall clock
-                ms = [
-                    m.time_boot_ms
-                    for m in window
-                    if (m.get_srcSystem(), m.get_type()) == (sysid, t)
-                ]
-                rate_hz = (len(ms) - 1) / ((ms[-1] - ms[0]) * 1e-3)
+                rate_hz = _rate_hz(window, sysid, t)
                 assert abs(rate_hz - 50.0) <= 1.0, (sysid, t, rate_hz)
             # HEARTBEAT at 1 Hz, SYS_STATUS and EXTENDED_SYS_STATE too, on the same clock
             span_s = counts[(sysid, "ATTITUDE")] / 50.0
@@ -122,9 +149,20 @@ def test_gcs_link_streams_every_vehicle_to_one_ground_station_and_answers_it() -
         gcs.send(1, mavlink.MAVLink_command_long_message(
             1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_HOME_POSITION,
             0, 0, 0, 0, 0, 0))  # fmt: skip
+        answers = ("COMMAND_ACK", "GPS_GLOBAL_ORIGIN", "PARAM_VALUE", "HOME_POSITION")
+        wanted = {
+            (2, "COMMAND_ACK"),
+            (2, "GPS_GLOBAL_ORIGIN"),
+            (2, "PARAM_VALUE"),
+            (1, "HOME_POSITION"),
+        }
+
+        def answered(ms: list[Any]) -> bool:
+            return wanted <= {(m.get_srcSystem(), m.get_type()) for m in ms}
+
         got: dict[tuple[int, str], Any] = {}
-        for m in gcs.receive(1.5):
-            if m.get_type() in ("COMMAND_ACK", "GPS_GLOBAL_ORIGIN", "PARAM_VALUE", "HOME_POSITION"):
+        for m in gcs.receive(20.0, until=answered):
+            if m.get_type() in answers:
                 got[(m.get_srcSystem(), m.get_type())] = m
         assert got[(2, "COMMAND_ACK")].result == mavlink.MAV_RESULT_ACCEPTED
         assert got[(2, "PARAM_VALUE")].param_value == pytest.approx(0.5)
