@@ -62,16 +62,18 @@ START_UP_TOLERANCE_S = 12.0
 SPEEDUP = 3
 
 
-def _start_up_s(out: str, k: int) -> tuple[float, float]:
-    """(pre-arm bit on, ready) in wall seconds of formup's readiness wait for vehicle ``k``: the
-    first progress line after the last one that lists the pre-arm checks (the bit may flicker on
-    while the checks start), and "ready after"."""
-    ready = float(re.search(rf"vehicle {k}: ready after (\d+) s", out)[1])  # type: ignore[index]
-    rx = re.compile(rf"vehicle {k}: waiting for (?P<w>.*) \((?P<t>\d+) s of")
-    lines = [(float(m["t"]), "pre-arm" in m["w"]) for m in rx.finditer(out)]
-    last = max((i for i, (_, pre) in enumerate(lines) if pre), default=-1)
-    later = [t for t, _ in lines[last + 1 :]]
-    return (later[0] if later else ready), ready
+def _start_up_s(lines: list[tuple[float, str]], t_boot: float, k: int) -> tuple[float, float]:
+    """(pre-arm bit on, ready) in wall seconds after the SITL's boot for vehicle ``k``, from
+    formup's output lines stamped on arrival (``time.monotonic()``): the first progress line
+    after the last one that lists the pre-arm checks (the bit may flicker on while the checks
+    start), and the "ready after" line. Stamped by the test, not read from formup's own "(N s
+    of 90 s)" counter: that counts from formup's start, which a loaded machine delays by
+    seconds after the boot (imports), and the start-up would then look that much shorter."""
+    ready = next(t for t, ln in lines if ln.startswith(f"vehicle {k}: ready after"))
+    waits = [(t, "pre-arm" in ln) for t, ln in lines if ln.startswith(f"vehicle {k}: waiting for")]
+    last = max((i for i, (_, pre) in enumerate(waits) if pre), default=-1)
+    later = [t for t, _ in waits[last + 1 :]]
+    return (later[0] if later else ready) - t_boot, ready - t_boot
 
 
 def _sitl_dir() -> Path | None:
@@ -116,8 +118,12 @@ def test_formup_waits_for_ardupilot_sitl_after_boot_then_flies(tmp_path: Path) -
              str(mission), "--zenoh", str(zenoh), "--time-base", "vehicle"],
             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         )  # fmt: skip
-        out, _ = co.communicate(timeout=360)
-        rc = co.returncode
+        lines: list[tuple[float, str]] = []  # formup's output, stamped on arrival
+        assert co.stdout is not None
+        for line in co.stdout:
+            lines.append((time.monotonic(), line.rstrip("\n")))
+        rc = co.wait(30)
+        out = "\n".join(ln for _, ln in lines)
     finally:
         if co is not None and co.poll() is None:
             co.kill()
@@ -144,7 +150,7 @@ def test_formup_waits_for_ardupilot_sitl_after_boot_then_flies(tmp_path: Path) -
     for k in (1, 2, 3):
         assert re.search(rf"vehicle {k}: waiting for ", out), out[:3000]
         assert f"vehicle {k}: landed" in out, out[-3000:]
-        prearm_s, ready_s = (SPEEDUP * t for t in _start_up_s(out, k))
+        prearm_s, ready_s = (SPEEDUP * t for t in _start_up_s(lines, t_boot, k))
         print(f"vehicle {k}: pre-arm bit after {prearm_s:.0f} s, LOCAL_POSITION_NED (ready) "
               f"after {ready_s:.0f} s (SITL time); vehiclesim's model {model}")  # fmt: skip
         assert abs(prearm_s - model["SIM_PREARM_DELAY"]) < START_UP_TOLERANCE_S
