@@ -145,7 +145,10 @@ class LawBGains:
 PROFILE_GAINS: dict[str, tuple[LawAGains, LawBGains]] = {
     "paper": (LawAGains(), LawBGains()),
     "px4": (LawAGains(k_pos=10.0, k_vel=16.0, k_cm=1.0), LawBGains(kappa=1.25, k_cm=1.5)),
-    "ardupilot": (LawAGains(), LawBGains()),
+    "ardupilot": (
+        LawAGains(k_pos=6.0, k_vel=11.0, m_pos=10.0, m_vel=10.1, k_cm=1.0, m_cm=2.0),
+        LawBGains(),
+    ),
 }
 
 
