@@ -132,9 +132,8 @@ class LawBGains:
 #: B: ``1/kappa + 1/mu``), so each profile takes the stiffest position loop its lag allows:
 #: ``px4`` (PX4 SITL's EKF velocity wanders by ~0.2 m/s) law A k_pos 10, k_vel 16, k_cm 1
 #: (damping 0.42, phase margin 29 deg, delay margin 249 ms; bias gain 3.3 -> 1.6 s) and law B
-#: kappa 1.25, k_cm 1.5 (damping 0.49, 38 deg, 2.0 -> 1.47 s); ``paper`` and ``ardupilot`` (not
-#: identified: the paper's loop plus 50 ms) keep the class defaults, whose margins also hold on
-#: the paper's chain.
+#: kappa 1.25, k_cm 1.5 (damping 0.49, 38 deg, 2.0 -> 1.47 s); ``paper`` keeps the class
+#: defaults, whose margins also hold on the paper's chain, and so does ``ardupilot``'s law B.
 #: Why law A's px4 k_pos is at the margins' edge (flown, docs/sitl-figures.md): each PX4 SITL
 #: vehicle holds still only at a steady tilt of 0.1-2.5 deg (a trim, different at every boot), and
 #: law A, proportional in position, holds a tilt only with a steady consensus error: in the hold
@@ -142,6 +141,24 @@ class LawBGains:
 #: (10.8 at the former k_pos 6), which predicts the measured hold offsets (46 of 54 within 2 cm).
 #: The stiffer set nearly halved law A's hold on PX4 SITL (short mission 9.7-12.9 cm against
 #: 16.6-23.4) and raised its closest pair (0.41-0.65 m against 0.10-0.30 m).
+#: Why ``ardupilot``'s law A is k_pos 6, k_vel 11, m_pos 10, m_vel 10.1, m_cm 2 (flown on 3
+#: ArduCopter SITL instances, the paper mission, docs/sitl-figures.md): ArduCopter holds the
+#: triangle to 0.4 cm by itself, so law A's errors there are mostly its own. (1) The class defaults
+#: held 14 cm (k_vel / k_pos = 3.3: the ramp's deformation ``L^+ b N V k_vel / k_pos`` still
+#: decaying through the hold); (2) with homes 5 m apart (10 m across) the form step's 20 s ended
+#: 1 m off: a vehicle far from its slot cruises where ``sat(k_pos e, m_pos)`` is saturated and
+#: ``k_vel v`` balances it, at ``m_pos / k_vel`` (0.62 m/s at the defaults, 0.5 at px4's 10 / 16,
+#: which ended 1.2 m off), less ArduCopter's drag, and the leader drags the centroid no faster
+#: than ``(k_pos / k_vel) k_cm m_cm``. The set raises the cruise to 10 / 11 = 0.91 m/s (m_pos +
+#: m_vel = 20.1 = k3 pi/10, the tilt condition's edge; m_vel > m_pos) and the centroid's to
+#: 1.09 m/s, and lowers k_vel / k_pos to 1.8. Flown at 1x, homes 5 m / 0 m apart: the form step
+#: ends 2.1 / 4.0 cm off over its last 2 s (formed 17.1 s into it with homes 5 m apart), hold
+#: 3.2 / 3.2 cm, closest pair after the form step 0.69 / 0.67 m (the defaults: 100 / 4.6 cm,
+#: 14 / 14 cm, 0.59 m). Its price is damping: 0.41 with an ideal loop, 0.37 on ArduCopter's
+#: (phase margin 36 deg, delay margin 428 ms); k_pos 8, k_vel 12 formed as fast with 0.31 / 30
+#: deg, k_pos 8, k_vel 14 (0.46 / 39 deg) only at 19.9 s, the last sample of the step. What is
+#: left with homes together is a slowly decaying offset of two followers (4-7 cm, about 1 / k_pos:
+#: 2.7 cm at k_pos 10), a small trim as on PX4.
 PROFILE_GAINS: dict[str, tuple[LawAGains, LawBGains]] = {
     "paper": (LawAGains(), LawBGains()),
     "px4": (LawAGains(k_pos=10.0, k_vel=16.0, k_cm=1.0), LawBGains(kappa=1.25, k_cm=1.5)),

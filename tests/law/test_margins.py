@@ -89,6 +89,14 @@ def test_the_paper_gains_hold_on_px4s_loop_and_the_profile_gains_keep_their_marg
             # 1 / k_pos; docs/sitl-figures.md): less damped, still a 0.25 s delay margin
             assert ma.damping >= 0.4 and ma.phase_margin_deg >= 28 and ma.delay_margin_s >= 0.24
             assert ma.score >= 1.0  # margins.py's own extended condition
+        elif name == "ardupilot":
+            # ardupilot's law A trades damping (0.41 with an ideal loop, 0.37 on ArduCopter's)
+            # for a low k_vel: its cruise speed m_pos / k_vel must carry homes 5 m apart into the
+            # triangle within the paper's 20 s form step (docs/sitl-figures.md)
+            assert ma.damping >= 0.35 and ma.phase_margin_deg >= 35 and ma.delay_margin_s >= 0.4
+            assert ma.score >= 1.0
+            assert a.m_pos / a.k_vel >= 0.9 > LawAGains().m_pos / LawAGains().k_vel
+            a.validate(inner=None)  # (m_pos + m_vel) / k3 within the paper's pi/10 tilt bound
         else:
             assert ma.damping >= 0.45 and ma.phase_margin_deg >= 35
         assert mb.damping >= 0.4 and mb.phase_margin_deg >= 35
