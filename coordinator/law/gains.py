@@ -152,8 +152,8 @@ class LawBGains:
 #: than ``(k_pos / k_vel) k_cm m_cm``. The set raises the cruise to 10 / 11 = 0.91 m/s (m_pos +
 #: m_vel = 20.1 = k3 pi/10, the tilt condition's edge; m_vel > m_pos) and the centroid's to
 #: 1.09 m/s, and lowers k_vel / k_pos to 1.8. Flown at 1x, homes 5 m / 0 m apart: the form step
-#: ends 2.1 / 4.0 cm off over its last 2 s (formed 17.1 s into it with homes 5 m apart), hold
-#: 3.2 / 3.2 cm, closest pair after the form step 0.69 / 0.67 m (the defaults: 100 / 4.6 cm,
+#: ends 2.1 / 4.0 (again 2.9) cm off over its last 2 s (formed 17.1 s into it with homes 5 m
+#: apart), hold 3.2 / 3.2 (2.8) cm, closest pair after it 0.69 / 0.67 m (the defaults: 100 / 4.6 cm,
 #: 14 / 14 cm, 0.59 m). Its price is damping: 0.41 with an ideal loop, 0.37 on ArduCopter's
 #: (phase margin 36 deg, delay margin 428 ms); k_pos 8, k_vel 12 formed as fast with 0.31 / 30
 #: deg, k_pos 8, k_vel 14 (0.46 / 39 deg) only at 19.9 s, the last sample of the step. What is
