@@ -93,7 +93,7 @@ def _peer_config(files: SwarmFiles, tmp: Path, tag: str) -> Path:
 
 def _coordinator_argv(files: SwarmFiles) -> list[str]:
     return [PY, "-m", "coordinator", "run", "--swarm", str(files.swarm), "--no-takeoff",
-            "--zenoh", str(files.zenoh)]  # fmt: skip
+            "--zenoh", str(files.zenoh), "--no-record"]  # fmt: skip
 
 
 def _cmd_argv(files: SwarmFiles, cfg: Path, *step: str) -> list[str]:

@@ -115,7 +115,8 @@ def test_formup_waits_for_ardupilot_sitl_after_boot_then_flies(tmp_path: Path) -
     try:
         co = subprocess.Popen(
             [sys.executable, "-m", "coordinator", "run", "--swarm", str(swarm), "--mission",
-             str(mission), "--zenoh", str(zenoh), "--time-base", "vehicle"],
+             str(mission), "--zenoh", str(zenoh), "--time-base", "vehicle",
+             "--record", str(tmp_path / "record")],
             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         )  # fmt: skip
         lines: list[tuple[float, str]] = []  # formup's output, stamped on arrival

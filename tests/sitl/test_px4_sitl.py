@@ -191,7 +191,7 @@ def test_paper_mission_law_a_then_law_b_on_three_px4_sitl(tmp_path):
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
         proc = subprocess.run(
             [sys.executable, "-m", "coordinator", "run", "--mission", str(mission), "--law", "A",
-             "--time-base", "vehicle"],
+             "--time-base", "vehicle", "--record", str(tmp_path / "record")],
             cwd=ROOT, env=env, capture_output=True, text=True, timeout=300,
         )  # fmt: skip
     finally:

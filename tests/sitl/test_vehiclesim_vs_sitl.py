@@ -162,7 +162,7 @@ def _files(tmp: Path, autopilot: str) -> Path:
 def _coordinator(mission: Path, law: str) -> str:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
     proc = subprocess.run(
-        [PY, "-m", "coordinator", "run", "--mission", str(mission), "--law", law],
+        [PY, "-m", "coordinator", "run", "--mission", str(mission), "--law", law, "--no-record"],
         cwd=ROOT, env=env, capture_output=True, text=True, timeout=360,
     )  # fmt: skip
     out = proc.stdout + proc.stderr
