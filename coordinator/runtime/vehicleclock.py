@@ -23,6 +23,16 @@ answering must not stop the swarm's clock; when it answers again it is re-anchor
 clock's time, a jump of its own mapping, never of the clock's). With no live vehicle the clock
 holds. Monotonic by construction.
 
+A vehicle that answers again at the instant its old mapping expects, ``now - TOLERANCE_S <=
+o_i + b_i / 1000 <= now + SHARE_S``, keeps that mapping: its silence was the ground station's
+(a process starved of CPU for more than ``stale_s`` reads nothing meanwhile) or the wall
+clock's alone (a simulator in step with its ground station waits for it), not time the vehicle
+lived through apart. Re-anchoring it would lose the instants between its last telemetry and now
+from the swarm's clock (the mission then runs that much behind the vehicles: a step boundary a
+telemetry tick late under load). A vehicle that comes back behind the clock or further ahead
+(it was paused, or lost while the others flew on) is re-anchored as above; so is one whose
+``time_boot_ms`` went backwards (a reboot, or the uint32 wrapped).
+
 In a process hosting one vehicle (``formup agent``) the swarm clock is that vehicle's clock: each
 agent's law then runs on its own vehicle's time. In a process hosting several, all agents run on
 the slowest one's, which in the usual case of one simulator (or one real time) is everyone's.
@@ -123,8 +133,8 @@ class VehicleClock:
             return src.mapped_s  # the second stream of the same instant: nothing moves
         if (
             src.last_ms < 0
-            or wall_s - src.wall_s > self.stale_s
             or time_boot_ms < src.last_ms  # the vehicle rebooted (or its uint32 wrapped)
+            or (wall_s - src.wall_s > self.stale_s and not self._resumes(src, time_boot_ms))
         ):
             if src.last_ms >= 0:
                 self.reanchors += 1
@@ -136,6 +146,13 @@ class VehicleClock:
         if held_back or wall_s - self._scanned_s > SCAN_S:
             self._advance(wall_s)
         return src.mapped_s
+
+    def _resumes(self, src: VehicleSource, time_boot_ms: int) -> bool:
+        """After a silence: does the old mapping put ``time_boot_ms`` at the clock's now (from
+        ``TOLERANCE_S`` behind it to ``SHARE_S`` ahead)? Then the vehicle keeps its mapping."""
+        now = self.now_s()
+        mapped = src.offset_s + time_boot_ms * 1e-3
+        return now - TOLERANCE_S <= mapped <= now + SHARE_S
 
     def _anchor(self, src: VehicleSource, time_boot_ms: int) -> float:
         """The offset of a vehicle (re)joining now: mapped to the clock's now, or to a live

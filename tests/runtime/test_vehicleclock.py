@@ -88,6 +88,35 @@ def test_a_vehicle_gone_silent_stops_holding_the_clock_and_rejoins_at_its_time()
     assert c.now_s() >= before  # monotonic
 
 
+def test_a_ground_station_starved_past_stale_s_loses_no_vehicle_time() -> None:
+    """Every vehicle silent for 2 s of wall time (the ground station got no CPU, or a simulator
+    in step with it waited), then the next instant of their own clocks: they keep their
+    mappings and the clock moves by exactly that 20 ms (before: each was re-anchored at the
+    clock's now, and the 20 ms were lost from the mission's time). One that comes back behind
+    the clock (paused meanwhile) is still re-anchored."""
+    wall = Wall(0.0)
+    c = VehicleClock(wall=wall)
+    a, b = c.stamper("a"), c.stamper("b")
+    for k in range(5):
+        wall.t = 0.02 * k
+        a(1000 + 20 * k, wall())
+        b(3000 + 20 * k, wall())
+    assert c.now_s() == pytest.approx(0.08)
+    wall.t = 0.08 + 4 * STALE_S
+    a(1100, wall())
+    b(3100, wall())
+    assert c.reanchors == 0
+    assert c.now_s() == pytest.approx(0.10)
+    assert c.sources["a"].mapped_s == pytest.approx(0.10) == c.sources["b"].mapped_s
+    # a goes on; b is paused (its clock does not move) past STALE_S, then answers behind
+    for k in range(1, 40):
+        wall.t += 0.02
+        a(1100 + 20 * k, wall())
+    b(3120, wall())
+    assert c.reanchors == 1
+    assert c.sources["b"].mapped_s == pytest.approx(c.now_s())
+
+
 async def test_sleep_until_wakes_when_telemetry_passes_the_deadline() -> None:
     """A sleeper wakes on the telemetry that reaches its deadline, not on the wall clock; a
     Ticker on it ticks once per 20 ms of vehicle time."""
