@@ -132,8 +132,9 @@ class LawBGains:
 #: B: ``1/kappa + 1/mu``), so each profile takes the stiffest position loop its lag allows:
 #: ``px4`` (PX4 SITL's EKF velocity wanders by ~0.2 m/s) law A k_pos 10, k_vel 16, k_cm 1
 #: (damping 0.42, phase margin 29 deg, delay margin 249 ms; bias gain 3.3 -> 1.6 s) and law B
-#: kappa 1.25, k_cm 1.5 (damping 0.49, 38 deg, 2.0 -> 1.47 s); ``paper`` keeps the class
-#: defaults, whose margins also hold on the paper's chain, and so does ``ardupilot``'s law B.
+#: kappa = gamma = k_cm = 1.75 (damping 0.32, 29 deg, 2.0 -> 1.14 s; see below); ``paper`` keeps
+#: the class defaults, whose margins also hold on the paper's chain, and so does ``ardupilot``'s
+#: law B.
 #: Why law A's px4 k_pos is at the margins' edge (flown, docs/sitl-figures.md): each PX4 SITL
 #: vehicle holds still only at a steady tilt of 0.1-2.5 deg (a trim, different at every boot), and
 #: law A, proportional in position, holds a tilt only with a steady consensus error: in the hold
@@ -159,9 +160,24 @@ class LawBGains:
 #: deg, k_pos 8, k_vel 14 (0.46 / 39 deg) only at 19.9 s, the last sample of the step. What is
 #: left with homes together is a slowly decaying offset of two followers (4-7 cm, about 1 / k_pos:
 #: 2.7 cm at k_pos 10), a small trim as on PX4.
+#: Why ``px4``'s law B is kappa = gamma = k_cm = 1.75 (flown on 3 PX4 SITL instances, the paper
+#: mission, homes 0 m and 5 m apart, docs/sitl-figures.md): law B has the same trim limit as law A.
+#: A vehicle holding still at its trim tilt theta commands ``u = g theta``, and in the steady state
+#: ``u = -C kappa x~`` (``C = (I - B)^-1 (gamma L + k_cm e_l w^T)``, modes gamma and k_cm), so each
+#: mode holds the offset ``g theta / (kappa mu)``: 9.1 cm per degree at the former kappa 1.25,
+#: gamma 1.5, k_cm 1.5, 5.6 at 1.75 / 1.75 / 1.75; it predicted every vehicle's mean hold offset
+#: within 0.6 cm (centroid included). The former set held 8.7-17.4 cm with a sinusoid centroid
+#: RMS of 14-23 cm; this set holds 5.5-6.9 cm, centroid 5.3-8.1 cm, form end 4.4-5.2 cm, closest
+#: pair 0.89-0.91 m. Its price is damping 0.32 on PX4's fitted loop (1.0 with an ideal one), phase
+#: margin 29 deg, delay margin 150 ms (score 1.29); kappa = gamma = k_cm = 2 fails margins.py's
+#: condition (damping 0.24, 23 deg), and equal gains give the most stiffness per margin (kappa 1.5,
+#: gamma 2 has the same margins with 7.6 cm per degree in its centroid mode). m_cm stays 2 m/s.
 PROFILE_GAINS: dict[str, tuple[LawAGains, LawBGains]] = {
     "paper": (LawAGains(), LawBGains()),
-    "px4": (LawAGains(k_pos=10.0, k_vel=16.0, k_cm=1.0), LawBGains(kappa=1.25, k_cm=1.5)),
+    "px4": (
+        LawAGains(k_pos=10.0, k_vel=16.0, k_cm=1.0),
+        LawBGains(kappa=1.75, gamma=1.75, k_cm=1.75),
+    ),
     "ardupilot": (
         LawAGains(k_pos=6.0, k_vel=11.0, m_pos=10.0, m_vel=10.1, k_cm=1.0, m_cm=2.0),
         LawBGains(),
