@@ -114,10 +114,14 @@ duration_s = 10.0
 # the autopilot's velocity, before: law A hold 66-119 cm, pairs down to 0.02 m; law B hold 21-64 cm,
 # sinusoid 44-71 cm.) Law A's closest pair varies most with the machine's load: 0.76 m idle,
 # 0.11-0.47 m with load averages of 8-13 (sinusoid formation RMS 36-67 cm); its bound only catches a
-# collision course.
+# collision course. Law B's px4 gains are now kappa = gamma = k_cm = 1.75 (docs/sitl-figures.md:
+# the trim offset g theta / (kappa mu) 9.1 -> 5.6 cm per degree); on this mission (2026-12-17, one
+# flight) its hold, right after law A's sinusoid, 11.8 / 10.6 cm, sinusoid centroid 6.2 cm, pairs
+# >= 0.78 m; on the full paper mission (4 flights, homes 0 m and 5 m) hold 5.5-7.9 cm, hold centroid
+# 4.3-9.4 cm, sinusoid centroid 5.3-13.5 cm, pairs >= 0.72 m. Law B's bounds are about 2x the worse.
 BOUNDS: dict[str, tuple[float, float, float, float | None]] = {
     "A": (60.0, 30.0, 60.0, 0.05),
-    "B": (40.0, 35.0, 40.0, 0.4),
+    "B": (25.0, 22.0, 28.0, 0.4),
 }
 #: PX4's speed (sim seconds per wall second, lockstep); formup flies on the vehicles' clock
 SPEED = 1.0
