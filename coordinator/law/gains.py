@@ -167,8 +167,9 @@ class LawBGains:
 #: mode holds the offset ``g theta / (kappa mu)``: 9.1 cm per degree at the former kappa 1.25,
 #: gamma 1.5, k_cm 1.5, 5.6 at 1.75 / 1.75 / 1.75; it predicted every vehicle's mean hold offset
 #: within 0.6 cm (centroid included). The former set held 8.7-17.4 cm with a sinusoid centroid
-#: RMS of 14-23 cm; this set holds 5.5-6.9 cm, centroid 5.3-8.1 cm, form end 4.4-5.2 cm, closest
-#: pair 0.89-0.91 m. Its price is damping 0.32 on PX4's fitted loop (1.0 with an ideal one), phase
+#: RMS of 14-23 cm; this set (4 flights) holds 5.5-7.9 cm, sinusoid centroid 5.3-13.5 cm (the
+#: 13.5 with an 8 cm centroid trim offset), form end 4.2-13.9 cm (PX4's floor 14.0), closest pair
+#: 0.72-0.91 m. Its price is damping 0.32 on PX4's fitted loop (1.0 with an ideal one), phase
 #: margin 29 deg, delay margin 150 ms (score 1.29); kappa = gamma = k_cm = 2 fails margins.py's
 #: condition (damping 0.24, 23 deg), and equal gains give the most stiffness per margin (kappa 1.5,
 #: gamma 2 has the same margins with 7.6 cm per degree in its centroid mode). m_cm stays 2 m/s.
