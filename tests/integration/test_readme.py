@@ -52,10 +52,10 @@ from tests.integration.e2e_helpers import (
     PAPER_POSITIONS_NED_M,
     PY,
     ROOT,
+    SYNC_MAX_SPEED,
     SYNC_MAX_SPEED_ZENOH,
     parse_phase_table,
     processes,
-    sync_argv,
     write_mission,
 )
 from tests.ports import free_tcp_port, free_udp_block
@@ -295,7 +295,7 @@ def fly_recipe(tmp: Path, sync: bool) -> Recipe:
                 "--remote-port-base", str(udp_base), "--positions", positions,
                 "--quiet"]  # fmt: skip
     if sync:  # in step with the ground station (agents in other processes: at most 4x)
-        sim_argv[3:3] = sync_argv(SYNC_MAX_SPEED_ZENOH)
+        sim_argv[3:3] = ["--sync-gcs", "--realtime-factor", str(SYNC_MAX_SPEED_ZENOH)]
     with processes() as group:
         sim = group.start("vehiclesim", sim_argv)
         sim.wait_line("vehiclesim ready", 20.0)
@@ -432,7 +432,8 @@ def test_the_python_api_example_flies_a_live_swarm(tmp_path: Path) -> None:
     positions = json.dumps([list(p) for p in PAPER_POSITIONS_NED_M])
     with processes() as group:
         sim = group.start("vehiclesim", [
-            PY, "-m", "vehiclesim", *sync_argv(), "--count", "3",
+            PY, "-m", "vehiclesim", "--sync-gcs", "--realtime-factor", str(SYNC_MAX_SPEED),
+            "--count", "3",
             "--bind-port-base", str(bind_base), "--remote-port-base", str(udp_base),
             "--positions", positions, "--quiet"])  # fmt: skip
         sim.wait_line("vehiclesim ready", 20.0)
