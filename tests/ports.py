@@ -37,3 +37,13 @@ def free_udp_block(n: int, attempts: int = 200) -> int:
             for s in socks:
                 s.close()
     raise RuntimeError(f"no block of {n} free UDP ports found")
+
+
+def udp_bound(port: int) -> bool:
+    """Whether a process already listens on 127.0.0.1:``port`` (UDP)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return True
+    return False

@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from coordinator import errors
+from tests.ports import udp_bound
 
 from .e2e_helpers import (
     PY,
@@ -72,16 +73,6 @@ def _t(proc: Proc, pattern: str) -> float:
 ORIGIN_DELAY_S, PREARM_DELAY_S = 20.0, 30.0
 
 
-def _udp_bound(port: int) -> bool:
-    """Whether a process already listens on 127.0.0.1:``port`` (UDP)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return True
-    return False
-
-
 @pytest.mark.timeout(150)
 def test_run_waits_for_an_ardupilot_that_is_not_ready_then_flies(tmp_path: Path) -> None:
     """Three ArduPilot vehicles with no LOCAL_POSITION_NED for their first 20 s and the pre-arm
@@ -108,7 +99,7 @@ def test_run_waits_for_an_ardupilot_that_is_not_ready_then_flies(tmp_path: Path)
     ):
         co = group.start("run", run_argv(files))
         t_end = time.monotonic() + 30.0
-        while not all(_udp_bound(files.udp_base + k) for k in range(files.n)):
+        while not all(udp_bound(files.udp_base + k) for k in range(files.n)):
             assert co.popen.poll() is None and time.monotonic() < t_end, co.text()
             time.sleep(0.02)
         sim = group.start("sim", vehiclesim_argv(files, sync=True) + sim_args)

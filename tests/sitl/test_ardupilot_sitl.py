@@ -7,7 +7,8 @@ line. It runs on the default ports (``UDP_BASE=14540``: formup listens on 14540-
 temporary run directory, one SITL flight at a time in the suite (``xdist_group("sitl")``),
 and the instances are always stopped.
 
-What it checks: ``formup run`` started at once after ``start.sh`` prints, per vehicle, what it
+What it checks: ``formup run``, started just before ``start.sh`` (listening when the
+autopilots boot), prints, per vehicle, what it
 waits for (EKF origin, position, pre-arm checks), becomes ready tens of seconds of the SITL's
 time after boot (~40 s here), then arms, takes off and flies a shortened paper mission (form,
 ramp, hold) with law A, lands every vehicle and exits 0; the per-phase figures are asserted
@@ -22,17 +23,19 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import re
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
 
 from tests.integration.e2e_helpers import parse_phase_table, write_mission, write_zenoh_config
-from tests.ports import free_tcp_port
+from tests.ports import free_tcp_port, udp_bound
 from vehiclesim.personality import ARDUPILOT_SITL_START_UP
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -76,6 +79,13 @@ def _start_up_s(lines: list[tuple[float, str]], t_boot: float, k: int) -> tuple[
     return (later[0] if later else ready) - t_boot, ready - t_boot
 
 
+def _read_lines(proc: subprocess.Popen[str], lines: list[tuple[float, str]]) -> None:
+    """Append each line of ``proc``'s output with its arrival time (``time.monotonic()``)."""
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        lines.append((time.monotonic(), line.rstrip("\n")))
+
+
 def _sitl_dir() -> Path | None:
     env = os.environ.get("FORMUP_ARDUPILOT_SITL")
     for cand in ([Path(env)] if env else []) + [ROOT.parent / "shared" / "ardupilot-sitl"]:
@@ -108,22 +118,29 @@ def test_formup_waits_for_ardupilot_sitl_after_boot_then_flies(tmp_path: Path) -
     zenoh = write_zenoh_config(tmp_path / "zenoh.json5", "peer", [f"tcp/127.0.0.1:{zport}"], [])
     run_dir = tmp_path / "sitl"
     env = dict(os.environ, UDP_BASE=str(UDP_BASE), SPEEDUP=str(SPEEDUP), PYTHONUNBUFFERED="1")
-    subprocess.run([str(sitl / "start.sh"), "3", str(run_dir)], env=env, check=True,
-                   capture_output=True, timeout=60)  # fmt: skip
-    t_boot = time.monotonic()
+    lines: list[tuple[float, str]] = []  # formup's output, stamped on arrival
     co = None
+    t_boot = math.nan
     try:
+        # formup first, listening before the autopilots boot (a loaded machine took longer than
+        # their 6 s of wall time to the EKF origin to start it after them), then the SITL
         co = subprocess.Popen(
             [sys.executable, "-m", "coordinator", "run", "--swarm", str(swarm), "--mission",
              str(mission), "--zenoh", str(zenoh), "--time-base", "vehicle",
-             "--record", str(tmp_path / "record")],
+             "--connect-timeout", "60", "--record", str(tmp_path / "record")],
             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         )  # fmt: skip
-        lines: list[tuple[float, str]] = []  # formup's output, stamped on arrival
-        assert co.stdout is not None
-        for line in co.stdout:
-            lines.append((time.monotonic(), line.rstrip("\n")))
-        rc = co.wait(30)
+        reader = threading.Thread(target=_read_lines, args=(co, lines), daemon=True)
+        reader.start()
+        t_end = time.monotonic() + 60.0
+        while not all(udp_bound(UDP_BASE + k) for k in range(3)):  # formup listens
+            assert co.poll() is None and time.monotonic() < t_end, lines
+            time.sleep(0.05)
+        subprocess.run([str(sitl / "start.sh"), "3", str(run_dir)], env=env, check=True,
+                       capture_output=True, timeout=60)  # fmt: skip
+        t_boot = time.monotonic()
+        rc = co.wait(360)
+        reader.join(10)
         out = "\n".join(ln for _, ln in lines)
     finally:
         if co is not None and co.poll() is None:
@@ -139,15 +156,14 @@ def test_formup_waits_for_ardupilot_sitl_after_boot_then_flies(tmp_path: Path) -
     print(f"ready after {ready} s")
     assert len(ready) == 3 and all(10 <= r * SPEEDUP <= 85 for r in ready), out[:3000]
     model = ARDUPILOT_SITL_START_UP
-    # formup came up within the SITL's first seconds (its EKF origin comes 17-19 s of SITL time
-    # after boot, 6 s of wall time at 3x): it waited, and saw at least one vehicle without its
-    # origin (a loaded machine may start formup after another's origin is already set)
+    # formup listened before the boot (the EKF origin comes 17-19 s of SITL time after it, 6 s
+    # of wall time at 3x): it waited, and saw every vehicle without its origin
     no_origin = [
         k
         for k in (1, 2, 3)
         if re.search(rf"vehicle {k}: waiting for EKF origin \(no LOCAL_POSITION_NED", out)
     ]
-    assert no_origin, out[:3000]
+    assert no_origin == [1, 2, 3], out[:3000]
     for k in (1, 2, 3):
         assert re.search(rf"vehicle {k}: waiting for ", out), out[:3000]
         assert f"vehicle {k}: landed" in out, out[-3000:]
