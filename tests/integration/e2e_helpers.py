@@ -354,10 +354,15 @@ def vehiclesim_argv(
     count = files.n - first if count is None else count
     positions = [list(p) for p in files.positions_ned_m[first : first + count]]
     extra = sync_argv(max_speed) if sync else []
-    if (autopilot or files.autopilot) == "ardupilot":
+    if (autopilot or files.autopilot) == "ardupilot" and not sync:
         # ArduPilot disarms DISARM_DELAY after touch-down (default 10 s, vehiclesim as the real
         # one); 2 s, PX4's COM_DISARM_LAND: the coordinator waits for the disarm either way,
-        # and every ArduPilot landing of the suite is 8 s (of sim time) shorter
+        # and every real-time ArduPilot landing of the suite is 8 s shorter. Not on sim time:
+        # the same parameter disarms a vehicle armed that long without a takeoff, and on the
+        # ground sim time runs at up to 10x, so 2 s were 0.2 s of wall time between the arm and
+        # the takeoff command, which a loaded machine exceeded (a fresh-clone run: vehicle 1
+        # disarmed before its takeoff, "no altitude 2.0 m within 20 s"); the default 10 s is
+        # PX4's COM_DISARM_PRFLT, which the PX4 flights have on sim time too
         extra += ["--param", "DISARM_DELAY=2"]
     return [
         PY, "-m", "vehiclesim", *extra, "--count", str(count),
