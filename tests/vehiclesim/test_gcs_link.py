@@ -149,7 +149,6 @@ def test_gcs_link_streams_every_vehicle_to_one_ground_station_and_answers_it() -
         gcs.send(1, mavlink.MAVLink_command_long_message(
             1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_HOME_POSITION,
             0, 0, 0, 0, 0, 0))  # fmt: skip
-        answers = ("COMMAND_ACK", "GPS_GLOBAL_ORIGIN", "PARAM_VALUE", "HOME_POSITION")
         wanted = {
             (2, "COMMAND_ACK"),
             (2, "GPS_GLOBAL_ORIGIN"),
@@ -162,7 +161,7 @@ def test_gcs_link_streams_every_vehicle_to_one_ground_station_and_answers_it() -
 
         got: dict[tuple[int, str], Any] = {}
         for m in gcs.receive(20.0, until=answered):
-            if m.get_type() in answers:
+            if (m.get_srcSystem(), m.get_type()) in wanted:
                 got[(m.get_srcSystem(), m.get_type())] = m
         assert got[(2, "COMMAND_ACK")].result == mavlink.MAV_RESULT_ACCEPTED
         assert got[(2, "PARAM_VALUE")].param_value == pytest.approx(0.5)
