@@ -14,6 +14,11 @@ SIGINT/SIGTERM) closes it early and stops the supervisor, which lands every vehi
 supervisor's log lines are held while the app owns the screen and printed after it.
 Without a terminal or with ``--headless``: one line of metrics every two seconds instead.
 
+``--sim-time`` flies on sim time: vehiclesim holds each telemetry tick until the coordinator has
+answered it (``vehiclesim --sync-gcs``, at most ``--max-speed`` sim seconds per wall second) and
+the mission runs on the vehicles' clock (``time_base = "vehicle"``), so the figures are the same
+on any machine at any load; a slow machine only takes longer.
+
 ``--mission FILE`` flies another mission (its swarm, unless ``--swarm FILE``); with ``--zenoh``
 (or ``--listen``/``--connect``) and a swarm of free udpin ports several demos run side by side.
 """
@@ -55,9 +60,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="plain metrics lines (also when not on a terminal)")  # fmt: skip
     parser.add_argument("--refresh-hz", type=float, default=8.0,
                         help="dashboard redraw rate, 0.5..30 (default 8)")  # fmt: skip
+    parser.add_argument("--sim-time", action="store_true",
+                        help="fly in step with the coordinator, on the vehicles' clock: the same "
+                        "figures on any machine (vehiclesim --sync-gcs)")  # fmt: skip
+    parser.add_argument("--max-speed", type=float, default=10.0,
+                        help="--sim-time: at most this many sim seconds per wall second "
+                        "(default 10)")  # fmt: skip
     swarmrun.add_ready_argument(parser)
     swarmrun.add_record_argument(parser)
     swarmrun.add_bus_arguments(parser)
+
+
+# --sim-time: wall seconds a vehiclesim tick waits for the coordinator's answer before it goes
+# on. The coordinator runs in one process here and answers within milliseconds; 5 s only runs
+# out when it stalls, and a wait that ran out excuses the vehicle until its next answer.
+SIM_TIME_SYNC_TIMEOUT_S = 5.0
 
 
 def _port(connection: str) -> int:
@@ -69,10 +86,12 @@ def start_vehiclesim(
     autopilot: str,
     output: IO[bytes] | None = None,
     estimator: str = "none",
+    sim_time_max_speed: float | None = None,
 ) -> subprocess.Popen[bytes]:
     """``python -m vehiclesim`` for the swarm's vehicles (their udpin ports as remote ports);
     its stdout and stderr go to ``output`` (None: inherited); ``estimator``: vehiclesim's
-    ``--estimator``."""
+    ``--estimator``; ``sim_time_max_speed``: in step with the coordinator (``--sync-gcs``) at
+    most that fast (None: paced real time)."""
     vehicles = swarm.vehicles
     ports = [_port(v.connection) for v in vehicles]
     if ports != list(range(ports[0], ports[0] + len(ports))):
@@ -85,6 +104,9 @@ def start_vehiclesim(
         "--bind-port-base", str(ports[0] + max(40, len(ports))),  # clear of the swarm's ports
         "--positions", json.dumps(positions), "--quiet", "--estimator", estimator,
     ]  # fmt: skip
+    if sim_time_max_speed is not None:
+        cmd += ["--sync-gcs", "--realtime-factor", str(sim_time_max_speed),
+                "--sync-timeout", str(SIM_TIME_SYNC_TIMEOUT_S)]  # fmt: skip
     return subprocess.Popen(cmd, stdout=output, stderr=output)
 
 
@@ -92,11 +114,10 @@ async def _report(sup: Supervisor, period_s: float = 2.0) -> None:
     """One line of metrics every ``period_s`` while the mission runs."""
     while True:
         await asyncio.sleep(period_s)
-        t0_s = sup.mission_t0_s
-        if t0_s is None:
+        t = sup.mission_time_s()  # on the supervisor's clock: the vehicles' on sim time
+        if math.isnan(t):
             continue
         m = sup.metrics()
-        t = time.monotonic() - t0_s
         worst = max(m.vehicle_err_m.values()) if m.vehicle_err_m else math.nan
         lat = [v for v in m.loop_latency_s.values() if not math.isnan(v)]
         print(
@@ -290,10 +311,13 @@ def run(args: argparse.Namespace) -> int:
     dashboard = not args.headless and sys.stdout.isatty()
     if not 0.5 <= args.refresh_hz <= 30.0:
         raise ConfigError("<command line>", "--refresh-hz", "must be in 0.5..30")
+    if not args.max_speed > 0.0:
+        raise ConfigError("<command line>", "--max-speed", "must be > 0")
     swarm, mission = _load(args)
     # with the dashboard on screen, vehiclesim's output goes to a file (shown if it fails)
     sim_log = tempfile.TemporaryFile() if dashboard else None  # noqa: SIM115 (closed below)
-    sim = start_vehiclesim(swarm, args.autopilot, sim_log, args.estimator)
+    sim = start_vehiclesim(swarm, args.autopilot, sim_log, args.estimator,
+                           args.max_speed if args.sim_time else None)  # fmt: skip
     bus = rec = sup = None
     try:
         time.sleep(0.5)
@@ -307,9 +331,11 @@ def run(args: argparse.Namespace) -> int:
         sup = swarmrun.build_supervisor(swarm, mission, None, bus, args.law,
                                         on_link=rec.on_link if rec else None,
                                         ready_timeout_s=swarmrun.check_ready_timeout(args),
+                                        time_base="vehicle" if args.sim_time else None,
                                         command="demo")  # fmt: skip
         print(f"formup demo: mission {mission.name!r} ({mission.duration_s:.0f} s), swarm "
-              f"{swarm.name!r}, law {sup.settings.kind}, {swarm.n} vehicles",
+              f"{swarm.name!r}, law {sup.settings.kind}, {swarm.n} vehicles"
+              + (f", on sim time (at most {args.max_speed:g}x)" if args.sim_time else ""),
               flush=True)  # fmt: skip
         if dashboard:
             zpath = swarmrun.zenoh_config_path(swarm, getattr(args, "zenoh", None))

@@ -388,8 +388,8 @@ def test_formup_export_csv_writes_one_row_per_message(flight: Flight, tmp_path: 
 
 @pytest.mark.timeout(180)
 def test_formup_demo_headless_records_into_runs_timestamp(tmp_path: Path) -> None:
-    """``formup demo --headless`` (here on a short mission and free ports) leaves
-    ``runs/<UTC timestamp>/`` in its working directory: three tlogs with ~50 Hz attitude
+    """``formup demo --headless`` (here on a short mission and free ports, on sim time) leaves
+    ``runs/<UTC timestamp>/`` in its working directory: three tlogs with 50 Hz attitude
     targets while flying, and a complete MCAP with every message type."""
     import re
 
@@ -400,8 +400,8 @@ def test_formup_demo_headless_records_into_runs_timestamp(tmp_path: Path) -> Non
     cwd.mkdir()
     with ProcessGroup() as pg:
         demo = pg.start("demo", [
-            PY, "-m", "coordinator", "demo", "--headless", "--mission", str(files.mission),
-            "--zenoh", str(files.zenoh),
+            PY, "-m", "coordinator", "demo", "--headless", "--sim-time", "--mission",
+            str(files.mission), "--zenoh", str(files.zenoh),
         ], cwd=cwd)  # fmt: skip
         assert demo.wait_exit(150.0) == 0, demo.text()[-3000:]
     (run,) = (cwd / "runs").iterdir()
@@ -415,11 +415,12 @@ def test_formup_demo_headless_records_into_runs_timestamp(tmp_path: Path) -> Non
         got = _tlog(run / f"vehicle-{k}.tlog")
         sat = [(ts, tb) for t, ts, _, tb in got if t == "SET_ATTITUDE_TARGET"]
         assert len(sat) > 200
-        # while the law flies the vehicle (the form step: mission clock + 1..5 s), it answers
-        # the vehicle's 50 Hz telemetry: 40-55 distinct answered vehicle times per second of
-        # vehicle time (time_boot_ms), at any speed of the machine
-        window = [tb for ts, tb in sat if t_clock + 1.0 <= ts < t_clock + 5.0]
-        assert 0.8 * 50 <= _distinct_rate_hz(window) <= 1.1 * 50, window
+        # while the law flies the vehicle (the form step: mission clock + 1..5 s of vehicle
+        # time), it answers the vehicle's 50 Hz telemetry: on sim time every tick is held for
+        # its answer, so 48-52 distinct answered vehicle times per second of time_boot_ms
+        tb0 = min(tb for ts, tb in sat if ts >= t_clock)  # the vehicle's time at the start
+        window = [tb for _, tb in sat if tb0 + 1000 <= tb < tb0 + 5000]
+        assert 0.96 * 50 <= _distinct_rate_hz(window) <= 1.04 * 50, window
     with (run / "bus.mcap").open("rb") as fh:
         summary = make_reader(fh).get_summary()
     assert summary is not None and {s.name for s in summary.schemas.values()} == set(SCHEMAS)
