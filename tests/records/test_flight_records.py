@@ -105,7 +105,10 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
     pg = ProcessGroup()
     lt = src = None
     try:
-        pg.start("sim", vehiclesim_argv(files))
+        # in step with the coordinator, at most real time: each 50 Hz telemetry tick waits
+        # for the law's answer, so a loaded machine slows the flight instead of dropping
+        # answers, and the recording's wall-clock flushes still run as in a real flight
+        pg.start("sim", vehiclesim_argv(files, sync=True, max_speed=1.0))
         run = pg.start("run", run_argv(files, "--record", str(f.run_dir)))
         run.wait_line(r"^recording to ", 30.0)
         rec = pg.start("rec", [
@@ -176,7 +179,7 @@ def test_tlogs_of_a_killed_run_hold_50_hz_targets_up_to_the_last_flush(flight: F
         # 50 Hz of vehicle time, and the law answers it at 50 Hz (each SET_ATTITUDE_TARGET
         # carries the time_boot_ms of the telemetry it answers; keep-alive re-sends repeat it)
         sat = _stamps_ms(got, "SET_ATTITUDE_TARGET", t_kill - 4.0)
-        assert 0.8 * 50 <= _distinct_rate_hz(sat) <= 1.1 * 50, sat
+        assert 0.96 * 50 <= _distinct_rate_hz(sat) <= 1.04 * 50, sat
         assert {s for t, _, s, _ in got if t == "SET_ATTITUDE_TARGET"} == {255}  # ours
         att = _stamps_ms(got, "ATTITUDE", t_kill - 4.0)
         assert 0.9 * 50 <= _distinct_rate_hz(att) <= 1.1 * 50, att
