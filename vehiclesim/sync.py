@@ -17,6 +17,14 @@ free. A wait longer than ``timeout_s`` of wall time goes on without the answer, 
 ``timeouts``, and leaves that vehicle ungated until its next answer (a ground station that
 stopped answering must not turn the simulation into slow motion).
 
+A wait holds sim time, and so every stream scheduled on it, HEARTBEAT too; but a ground station
+judges a link lost on its own wall clock (formup: no HEARTBEAT for 1.5 s), as it must for a real
+vehicle. So while a wait lasts, every vehicle whose ground station is known sends its HEARTBEAT
+every ``HEARTBEAT_WAIT_S`` of wall time (its state at the held sim time; HEARTBEAT carries no
+time, so the closed loop's sequence of states is unchanged). A long ``timeout_s`` then costs a
+slow ground station nothing but the wait: a vehicle waiting for one agent among several (agents
+in other processes, still starting) stays alive to all of them.
+
 Every 50 Hz stream of every vehicle leaves at the same ticks (phase 0 of the 50 Hz period, the
 schedule's phases are aligned at :meth:`SyncGate.attach`), so a ground station that runs its law
 on the vehicles' time (:mod:`coordinator.runtime.vehicleclock`: the slowest vehicle's) sees one
@@ -53,13 +61,16 @@ SYNC_TIMEOUT_S = 0.5
 POLL_S = 0.05
 #: behind the speed ceiling by more than this (s of wall time), the ceiling is re-anchored
 CEILING_SLACK_S = 0.1
+#: during a wait, each vehicle's HEARTBEAT leaves this often (s of wall time): PX4's and
+#: ArduPilot's 1 Hz, well inside formup's 1.5 s link-loss timeout
+HEARTBEAT_WAIT_S = 1.0
 
 
 class SyncGate:
     """Holds a fleet's ticks until its gated vehicles' answers are in (module docstring).
 
     Counters: ``holds`` ticks that waited, ``timeouts`` waits that hit ``timeout_s``,
-    ``held_s`` wall time spent waiting.
+    ``held_s`` wall time spent waiting, ``wait_heartbeats`` HEARTBEAT rounds sent during waits.
     """
 
     def __init__(
@@ -82,6 +93,7 @@ class SyncGate:
         self.holds = 0
         self.timeouts = 0
         self.held_s = 0.0
+        self.wait_heartbeats = 0
         self._cols = [COLUMN[m] for m in (pers.MSG_ATTITUDE, pers.MSG_LOCAL_POSITION_NED)]
         self._next = fleet.schedule.next_s[:, self._cols].copy()
         self._t0_wall = math.nan
@@ -130,9 +142,14 @@ class SyncGate:
         self.holds += 1
         t_start = time.perf_counter()
         t_end = t_start + self.timeout_s
+        t_beat = t_start + HEARTBEAT_WAIT_S
         socks = f.sockets
         while waiting:
-            left = t_end - time.perf_counter()
+            now = time.perf_counter()
+            if now >= t_beat:
+                self._heartbeats()
+                t_beat = now + HEARTBEAT_WAIT_S
+            left = t_end - now
             if left <= 0:
                 self.timeouts += 1
                 self.excused[waiting] = True
@@ -143,7 +160,8 @@ class SyncGate:
                 )  # fmt: skip
                 break
             try:
-                select.select([socks[i] for i in waiting], [], [], min(left, POLL_S))
+                wait_s = min(left, POLL_S, max(t_beat - now, 0.0))
+                select.select([socks[i] for i in waiting], [], [], wait_s)
             except (OSError, ValueError):  # a socket closed under us: stop waiting
                 break
             f._receive(f.now_s)
@@ -152,6 +170,17 @@ class SyncGate:
         self.held_s += held
         if held > CEILING_SLACK_S:
             self._t0_wall = math.nan  # the ceiling counts from here, not from before the wait
+
+    def _heartbeats(self) -> None:
+        """Every vehicle with a known ground station sends its HEARTBEAT now (a wait's wall-clock
+        keep-alive, module docstring), at once, outside the stream schedule."""
+        f = self.fleet
+        snap = f.snapshot()
+        for i in np.flatnonzero(f.remote_known).tolist():
+            ep = f.endpoints[i]
+            ep.send(tel.build(pers.MSG_HEARTBEAT, i, snap, ep.tx, f.statuses[i]))
+            ep.flush()
+        self.wait_heartbeats += 1
 
     def _ceiling(self) -> None:
         """Sleep so that sim time runs at most ``max_speed`` times the wall clock."""

@@ -57,10 +57,9 @@ SYNC_MAX_SPEED_ZENOH = 4.0
 #: once took longer than 0.5 s, the tick went on without it and the run was no longer the same
 #: sequence of states as its twin (issue 11's hog run). A wait that runs out excuses the vehicle
 #: until its next answer, so a coordinator that stopped answering costs one such wait, not one
-#: per tick. That one wait holds the vehicles' HEARTBEATs too: test_readme's several-hosts
-#: recipe (agents in other processes, which answer only once their law runs) keeps vehiclesim's
-#: 0.5 s, since a 5 s wait at its arm step lost every vehicle's heartbeat (1.55 s) and failed the
-#: arm
+#: per tick. A wait sends the vehicles' HEARTBEATs on the wall clock (vehiclesim.sync), so a 5 s
+#: wait loses no link (before that, test_readme's several-hosts recipe, whose agents in other
+#: processes answer only once their law runs, lost every vehicle at its arm step with 5 s)
 SYNC_TIMEOUT_S = 5.0
 
 #: the compressed paper scenario: form at (0, 0), smooth ramp to (1.5, 0), hold

@@ -54,6 +54,7 @@ from tests.integration.e2e_helpers import (
     ROOT,
     SYNC_MAX_SPEED,
     SYNC_MAX_SPEED_ZENOH,
+    SYNC_TIMEOUT_S,
     parse_phase_table,
     processes,
     write_mission,
@@ -295,7 +296,8 @@ def fly_recipe(tmp: Path, sync: bool) -> Recipe:
                 "--remote-port-base", str(udp_base), "--positions", positions,
                 "--quiet"]  # fmt: skip
     if sync:  # in step with the ground station (agents in other processes: at most 4x)
-        sim_argv[3:3] = ["--sync-gcs", "--realtime-factor", str(SYNC_MAX_SPEED_ZENOH)]
+        sim_argv[3:3] = ["--sync-gcs", "--realtime-factor", str(SYNC_MAX_SPEED_ZENOH),
+                         "--sync-timeout", str(SYNC_TIMEOUT_S)]  # fmt: skip
     with processes() as group:
         sim = group.start("vehiclesim", sim_argv)
         sim.wait_line("vehiclesim ready", 20.0)
@@ -433,7 +435,7 @@ def test_the_python_api_example_flies_a_live_swarm(tmp_path: Path) -> None:
     with processes() as group:
         sim = group.start("vehiclesim", [
             PY, "-m", "vehiclesim", "--sync-gcs", "--realtime-factor", str(SYNC_MAX_SPEED),
-            "--count", "3",
+            "--sync-timeout", str(SYNC_TIMEOUT_S), "--count", "3",
             "--bind-port-base", str(bind_base), "--remote-port-base", str(udp_base),
             "--positions", positions, "--quiet"])  # fmt: skip
         sim.wait_line("vehiclesim ready", 20.0)

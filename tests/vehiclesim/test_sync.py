@@ -143,6 +143,32 @@ def test_a_silent_ground_station_costs_one_timeout_then_the_vehicle_runs_free() 
 
 
 @pytest.mark.timeout(30)
+def test_a_wait_keeps_sending_heartbeats_on_the_wall_clock() -> None:
+    """Nobody answers, 2.5 s cap: the wait holds sim time (no scheduled stream leaves), yet the
+    vehicle's HEARTBEAT leaves every second of wall time, so a ground station's link-loss
+    timeout (formup: 1.5 s) never fires while it is slow to answer; the state stays the held
+    tick's (HEARTBEATs only, no sim time passes)."""
+    c = _armed_offboard(2.5)
+    gate = c.fleet.sync
+    assert gate is not None
+    try:
+        c.recv()
+        for _ in range(10):  # up to the next 50 Hz tick (5 physics ticks), one tick a time:
+            c.fleet.step(1)  # it sends its telemetry, then waits 2.5 s for the answer
+            if gate.holds:
+                break
+        assert gate.holds == 1, gate.summary()
+        t_held_s = c.fleet.now_s
+        got = [m.get_type() for m in c.recv()]
+        assert gate.timeouts == 1 and gate.wait_heartbeats == 2, gate.summary()
+        # the tick's own telemetry, then two HEARTBEATs of the wait and nothing else
+        assert got[-2:] == ["HEARTBEAT", "HEARTBEAT"], got
+        assert c.fleet.now_s == t_held_s
+    finally:
+        c.close()
+
+
+@pytest.mark.timeout(30)
 def test_a_vehicle_on_the_ground_is_never_held() -> None:
     """Disarmed (not flying attitude targets): sim time runs free, no tick is held."""
     c = Client(sync_gcs=True, sync_timeout_s=5.0)
