@@ -75,7 +75,7 @@ any free port) is exempt. Connection strings are compared with the scheme in low
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -97,7 +97,13 @@ from coordinator.config import (
     VehicleConfig,
 )
 from coordinator.errors import ConfigError, FormupError, GainError
-from coordinator.law.gains import LawAGains, LawBGains, profile_gains
+from coordinator.law.gains import (
+    INTEGRAL_GAINS,
+    NONNEGATIVE_GAINS,
+    LawAGains,
+    LawBGains,
+    profile_gains,
+)
 from coordinator.tomlread import Table, read_toml
 
 # ---------------------------------------------------------------------------------------------
@@ -106,7 +112,18 @@ from coordinator.tomlread import Table, read_toml
 
 def _gains(t: Table, cls: type, validate: Callable[[Any], None], base: Any = None) -> Any:
     base = cls() if base is None else base
-    kwargs = {f.name: t.num(f.name, getattr(base, f.name), positive=True) for f in fields(cls)}
+    if any(t.has(f.name) for f in fields(cls) if f.name not in INTEGRAL_GAINS):
+        # own proportional gains: the profile's integral action was not chosen for them
+        off = cls()
+        base = replace(base, **{k: getattr(off, k) for k in INTEGRAL_GAINS})
+    kwargs = {
+        f.name: (
+            t.num(f.name, getattr(base, f.name), min_value=0.0)
+            if f.name in NONNEGATIVE_GAINS
+            else t.num(f.name, getattr(base, f.name), positive=True)
+        )
+        for f in fields(cls)
+    }
     t.done()
     gains = cls(**kwargs)
     try:

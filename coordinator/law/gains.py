@@ -27,10 +27,24 @@ from coordinator.law.saturation import check_pair
 G_MPS2 = 9.81
 
 
+#: the gains that may be 0 (off): the integral action's ``k_int`` (every other gain and level
+#: must be positive)
+NONNEGATIVE_GAINS = frozenset({"k_int"})
+#: the integral action's fields: a swarm file that sets any other gain of a law gets these from
+#: the class defaults (off), not from its autopilot profile, unless it sets them too (a
+#: profile's ``k_int`` was chosen by the margins for the profile's own proportional gains)
+INTEGRAL_GAINS = frozenset({"k_int", "int_max_rad"})
+
+
 def _positive(obj: object) -> None:
     for f in fields(obj):  # type: ignore[arg-type]
         value = getattr(obj, f.name)
-        if isinstance(value, (int, float)) and not (math.isfinite(value) and value > 0):
+        if not isinstance(value, (int, float)):
+            continue
+        if f.name in NONNEGATIVE_GAINS:
+            if not (math.isfinite(value) and value >= 0):
+                raise GainError(f.name, f"must be a finite number >= 0, got {value!r}")
+        elif not (math.isfinite(value) and value > 0):
             raise GainError(f.name, f"must be a positive finite number, got {value!r}")
 
 
@@ -69,6 +83,12 @@ class LawAGains:
     (k_pos/k_vel) k_cm, at 0.3 /s (a 3.3 s time constant; 0.5 would double it, 2 would double
     the leader's pull u_1 = N k_cm e_cm and so the formation's deformation while the centroid
     lags); m_cm = 1 m bounds u_1 to N k_cm m_cm = 3 m.
+
+    ``k_int`` (1/s, 0 = off) and ``int_max_rad`` are the integral action
+    (:func:`coordinator.law.terms.law_a_int`): a per-vehicle tilt ``z`` added to ``p / k3``,
+    ``z' = k_int k_pos e / k3`` while nothing saturates, ``|z| <= int_max_rad`` per axis. It puts
+    a zero at ``s = -k_int`` in the position loop, ``k_pos -> k_pos (1 + k_int / s)``, and in the
+    steady state ``e = 0`` with ``z`` the vehicle's trim tilt.
     While the reference moves at speed V the formation deforms by about L^+ b N V k_vel/k_pos
     whatever k_cm: law A suits slow references (the paper's "small bias").
     """
@@ -79,6 +99,8 @@ class LawAGains:
     m_vel: float = 12.0
     k_cm: float = 1.0
     m_cm: float = 1.0
+    k_int: float = 0.0
+    int_max_rad: float = math.radians(3.0)
 
     def validate(
         self,
@@ -115,12 +137,21 @@ class LawBGains:
     of -gamma (I - B)^{-1} L: -1.5 for both the chain and the directed cycle) settle
     formation errors of ~2 m below 5 cm in ~10 s; m_cm = 2 m/s bounds the xi error the leader
     reacts to.
+
+    ``k_int`` (1/s, 0 = off) and ``int_max_rad`` are the integral action
+    (:func:`coordinator.law.terms.law_b_int`): a per-vehicle acceleration ``w`` added to the
+    command, ``w' = k_int f`` with ``f`` the vehicle's own feedback (``-gamma sum_j (xi_i -
+    xi_j)``, the leader's plus ``-k_cm sat(xi_cm - xi_cm^d, m_cm)``) while nothing saturates,
+    ``|w| <= g tan(int_max_rad)`` per axis. It multiplies the coupling by ``(1 + k_int / s)``; in
+    the steady state every ``f = 0`` (formation and centroid exact).
     """
 
     kappa: float = 1.0
     gamma: float = 1.5
     k_cm: float = 1.0
     m_cm: float = 2.0
+    k_int: float = 0.0
+    int_max_rad: float = math.radians(3.0)
 
     def validate(self) -> None:
         _positive(self)
@@ -176,8 +207,8 @@ class LawBGains:
 PROFILE_GAINS: dict[str, tuple[LawAGains, LawBGains]] = {
     "paper": (LawAGains(), LawBGains()),
     "px4": (
-        LawAGains(k_pos=10.0, k_vel=16.0, k_cm=1.0),
-        LawBGains(kappa=1.75, gamma=1.75, k_cm=1.75),
+        LawAGains(k_pos=10.0, k_vel=16.0, k_cm=1.0, k_int=0.3),
+        LawBGains(kappa=1.75, gamma=1.75, k_cm=1.75, k_int=0.4, int_max_rad=math.radians(5.0)),
     ),
     "ardupilot": (
         LawAGains(k_pos=6.0, k_vel=11.0, m_pos=10.0, m_vel=10.1, k_cm=1.0, m_cm=2.0),

@@ -23,6 +23,11 @@ neighbours whose published state is fresh and ``sum_j`` over them:
   g tan(tilt_max))``, ``xi' = acc + kappa v``; ``u~`` is the parent's published ``xi'`` (0 when
   stale), or for the leader ``u~_l = -k_cm sat(xi_cm - xi_cm^d, m_cm) + xi_cm^d'`` with
   ``xi_cm = w_l xi_l + sum_{k != l} w_k xi_k``;
+* the integral action (``k_int > 0``; :mod:`coordinator.law.terms`): law A adds the agent's tilt
+  ``z`` to ``p / k3`` and steps ``z' = k_int k_pos e / k3``; law B adds its acceleration ``w`` to
+  ``-gamma (n xi - sum_j xi_j)`` (inside the norm clip, so ``xi'`` includes it) and steps
+  ``w' = k_int f``; both over ``dt_s``, gated by the saturations, clipped; the state goes out in
+  :class:`AgentOut` and the runtime hands it back in the next cycle's :class:`AgentIn`;
 * the outer loop (:mod:`coordinator.law.outer`): roll and pitch targets for ``acc`` at the
   measured heading, eq. (3)'s normalised thrust on the measured altitude and tilt, and the ZYX
   quaternion of (roll_d, pitch_d, held heading).
@@ -54,11 +59,13 @@ from coordinator.law.terms import (
     centroid,
     consensus,
     law_a_acc,
+    law_a_int,
     law_a_p,
     law_a_q,
     law_b,
+    law_b_int,
     law_b_terms,
-    leader_input_b,
+    leader_feedback_b,
     leader_pull_a,
     xi,
 )
@@ -100,7 +107,9 @@ class AgentIn(NamedTuple):
     the centroid input applies (else 0), ``w_lead`` its centroid weight (1 when not ``lead``),
     ``cx, cy`` the centroid ``x_cm`` (A) or ``xi_cm`` (B) of :func:`leader_centroid` (0 when not
     ``lead``), and the reference sample ``ref_*`` (pos m, vel m/s, acc m/s^2). Law B follower:
-    ``up_x, up_y`` its parent's published ``xi'`` (0 when stale).
+    ``up_x, up_y`` its parent's published ``xi'`` (0 when stale). The integral action: ``dt_s``
+    the time since the agent's previous cycle (s; 0: do not integrate) and ``int_x, int_y`` its
+    state after that cycle (law A: tilt, rad; law B: acceleration, m/s^2; 0 with ``k_int = 0``).
     """
 
     pn: Any
@@ -132,13 +141,17 @@ class AgentIn(NamedTuple):
     ref_ay: Any
     up_x: Any
     up_y: Any
+    dt_s: Any = 0.0
+    int_x: Any = 0.0
+    int_y: Any = 0.0
 
 
 class AgentOut(NamedTuple):
     """One agent's cycle result (paper axes): ``acc_*`` the horizontal acceleration command
     (m/s^2), ``xi_*``, ``xi_dot_*`` to publish, ``e_*`` law A's consensus error (m; 0 for law
     B), ``u_*`` the leader's centroid input (law A: ``u_1`` in m; law B: ``u~_l`` in m/s^2; 0
-    for the others), ``q_w .. q_z`` the attitude target (FRD -> NED) and ``thrust`` (1 = hover).
+    for the others), ``q_w .. q_z`` the attitude target (FRD -> NED), ``thrust`` (1 = hover) and
+    ``int_x, int_y`` the integral action's state after this cycle (the next cycle's ``int_*``).
     """
 
     acc_x: Any
@@ -156,6 +169,8 @@ class AgentOut(NamedTuple):
     q_y: Any
     q_z: Any
     thrust: Any
+    int_x: Any
+    int_y: Any
 
 
 def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
@@ -166,7 +181,8 @@ def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
     """
     (
         pn, pe, pd, vn, ve, vd, roll, pitch, yaw, yaw_hold, sx, sy, n_nb, nb_x, nb_y, nb_sx,
-        nb_sy, lead, w, cx, cy, ref_px, ref_py, ref_vx, ref_vy, ref_ax, ref_ay, up_x, up_y,
+        nb_sy, lead, w, cx, cy, ref_px, ref_py, ref_vx, ref_vy, ref_ax, ref_ay, up_x, up_y, dt,
+        ix, iy,
     ) = r  # fmt: skip
     g, kappa = st.g_mps2, st.b.kappa
     dx, dy = pn - sx, pe - sy
@@ -181,23 +197,40 @@ def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
             ux = lead * leader_pull_a(o, ref_px, cx, a, w)
             uy = lead * leader_pull_a(o, ref_py, cy, a, w)
             ex, ey = ex - ux, ey - uy
-        ax = law_a_acc(o, law_a_q(o, law_a_p(o, ex, vn, a), inner), g)
-        ay = law_a_acc(o, law_a_q(o, law_a_p(o, ey, ve, a), inner), g)
+        px, py = law_a_p(o, ex, vn, a), law_a_p(o, ey, ve, a)
+        ax = law_a_acc(o, law_a_q(o, px, inner, ix), g)
+        ay = law_a_acc(o, law_a_q(o, py, inner, iy), g)
+        if a.k_int > 0.0:
+            ix = law_a_int(o, ix, ex, px, a, inner, dt)
+            iy = law_a_int(o, iy, ey, py, a, inner, dt)
         xdx = xdy = 0.0
     else:
         b = st.b
         cbx, kvx = law_b_terms(consensus(n_nb, xix, nb_x), vn, b)
         cby, kvy = law_b_terms(consensus(n_nb, xiy, nb_y), ve, b)
+        fbx = fby = 0.0
         if leads:
-            ux = lead * leader_input_b(o, cx, ref_px, ref_vx, ref_ax, b)
-            uy = lead * leader_input_b(o, cy, ref_py, ref_vy, ref_ay, b)
+            fbx = lead * leader_feedback_b(o, cx, ref_px, ref_vx, b)
+            fby = lead * leader_feedback_b(o, cy, ref_py, ref_vy, b)
+            ux = fbx + lead * (ref_ax + kappa * ref_vx)
+            uy = fby + lead * (ref_ay + kappa * ref_vy)
         lim = g * math.tan(st.inner.tilt_max_rad)
-        ax, ay, xdx, xdy = law_b(o, cbx, cby, ux + up_x, uy + up_y, kvx, kvy, lim)
+        ax, ay, xdx, xdy = law_b(o, cbx + ix, cby + iy, ux + up_x, uy + up_y, kvx, kvy, lim)
+        if b.k_int > 0.0:
+            # gate: the command inside its norm clip and (leader) xi_cm - xi_cm^d inside m_cm
+            prex, prey = cbx + ix + ux + up_x - kvx, cby + iy + uy + up_y - kvy
+            gate = o.inside(o.sqrt(prex * prex + prey * prey), lim)
+            if leads:
+                xd_x, xd_y = ref_vx + kappa * ref_px, ref_vy + kappa * ref_py
+                out_x = 1.0 - o.inside(cx - xd_x, b.m_cm)
+                out_y = 1.0 - o.inside(cy - xd_y, b.m_cm)
+                gate = gate * (1.0 - lead * o.hi(out_x, out_y))
+            ix, iy = law_b_int(o, ix, iy, cbx + fbx, cby + fby, gate, b, dt, g)
         ex = ey = 0.0
     roll_d, pitch_d = tilt_xy(o, ax, ay, yaw, st.outer.tilt_max_rad, g)
     thrust = thrust_of(o, -pd, -vd, st.altitude_m, roll, pitch, st.outer, g)
     qw, qx, qy, qz = quat_wxyz(o, roll_d, pitch_d, yaw_hold)
-    return AgentOut(ax, ay, xix, xiy, xdx, xdy, ex, ey, ux, uy, qw, qx, qy, qz, thrust)
+    return AgentOut(ax, ay, xix, xiy, xdx, xdy, ex, ey, ux, uy, qw, qx, qy, qz, thrust, ix, iy)
 
 
 def run(st: LawSettings, rows: Sequence[AgentIn]) -> list[AgentOut]:

@@ -169,8 +169,9 @@ class Margins:
     mode: complex
     decay_per_s: float
     damping_ideal: float = 1.0
-    """The same mode's damping ratio with an ideal inner loop (``G = 1``): what the graph and the
-    gains give before any lag (a long directed cycle's slow modes are lightly damped by nature)."""
+    """The same mode's damping ratio with an ideal inner loop (``G = 1``) and no integral action:
+    what the graph and the proportional gains give before any lag (a long directed cycle's slow
+    modes are lightly damped by nature)."""
 
     @property
     def damping_required(self) -> float:
@@ -201,36 +202,50 @@ def _pade3(tau: float) -> tuple[FloatArray, FloatArray]:
     return c * np.array([-1.0, 1.0, -1.0, 1.0]), c
 
 
-def mode_poles(k_v: complex, k_p: complex, model: InnerLoopModel) -> ComplexArray:
-    """Closed-loop poles of one mode ``s^2 X = -G(s) (k_v s + k_p) X`` (module doc)."""
+def _numerator(k_v: complex, k_p: complex, k_i: complex) -> tuple[ComplexArray, int]:
+    """The loop's numerator ``N(s)`` (highest power first) over ``s^order``: ``k_v s + k_p`` over
+    ``s^2`` without an integral (``k_i = 0``), else ``k_v s^2 + k_p s + k_i`` over ``s^3``."""
+    if k_i == 0:
+        return np.array([k_v, k_p], dtype=complex), 2
+    return np.array([k_v, k_p, k_i], dtype=complex), 3
+
+
+def mode_poles(
+    k_v: complex, k_p: complex, model: InnerLoopModel, k_i: complex = 0.0
+) -> ComplexArray:
+    """Closed-loop poles of one mode ``s^2 X = -G(s) (k_v s + k_p + k_i / s) X`` (module doc)."""
     wn, z = model.wn_radps, model.zeta
     pn, pd = _pade3(model.delay_s)
-    lhs = np.polymul(np.polymul([1.0, 0.0, 0.0], [1.0, 2 * z * wn, wn * wn]), pd)
-    rhs = np.polymul(wn * wn * pn.astype(complex), np.array([k_v, k_p], dtype=complex))
+    num, order = _numerator(k_v, k_p, k_i)
+    lhs = np.polymul(np.polymul([1.0] + [0.0] * order, [1.0, 2 * z * wn, wn * wn]), pd)
+    rhs = np.polymul(wn * wn * pn.astype(complex), num)
     # complex coefficients: np.roots is already complex128 (asarray returns it, no copy)
     return np.asarray(np.roots(np.polyadd(lhs.astype(complex), rhs)), dtype=np.complex128)
 
 
 def loop_gain(
-    w_radps: ArrayLike, k_v: complex, k_p: complex, model: InnerLoopModel
+    w_radps: ArrayLike, k_v: complex, k_p: complex, model: InnerLoopModel, k_i: complex = 0.0
 ) -> ComplexArray:
     """``L(j w)`` of one mode (exact delay)."""
     s = 1j * np.asarray(w_radps, dtype=float)
     wn, z = model.wn_radps, model.zeta
     g = wn * wn * np.exp(-s * model.delay_s) / (s * s + 2 * z * wn * s + wn * wn)
-    return g * (k_v * s + k_p) / (s * s)
+    return g * (k_v * s + k_p + k_i / s) / (s * s)
 
 
 _W = np.concatenate([-np.logspace(2.5, -3, 3000), np.logspace(-3, 2.5, 3000)])
 
 
-def mode_margins(k_v: complex, k_p: complex, model: InnerLoopModel, mode: complex = 0j) -> Margins:
-    """:class:`Margins` of one mode (poles from the Pade form, phase margin from the exact one)."""
-    poles = mode_poles(k_v, k_p, model)
+def mode_margins(
+    k_v: complex, k_p: complex, model: InnerLoopModel, mode: complex = 0j, k_i: complex = 0.0
+) -> Margins:
+    """:class:`Margins` of one mode (poles from the Pade form, phase margin from the exact one);
+    ``k_i`` the integral action's gain of the mode (0: none)."""
+    poles = mode_poles(k_v, k_p, model, k_i)
     mag = np.abs(poles)
     damping = float(np.min(-poles.real / np.where(mag > 0, mag, 1.0)))
     decay = float(np.min(-poles.real))
-    lg = loop_gain(_W, k_v, k_p, model)
+    lg = loop_gain(_W, k_v, k_p, model, k_i)
     above = np.abs(lg) >= 1.0
     cross = np.flatnonzero(above[:-1] != above[1:])
     pm, wc = 180.0, 0.0
@@ -239,13 +254,15 @@ def mode_margins(k_v: complex, k_p: complex, model: InnerLoopModel, mode: comple
         a0, a1 = np.log(np.abs(lg[k])), np.log(np.abs(lg[k + 1]))
         f = a0 / (a0 - a1)
         w = _W[k] + f * (_W[k + 1] - _W[k])
-        phase = math.degrees(float(np.angle(loop_gain(w, k_v, k_p, model))))
+        phase = math.degrees(float(np.angle(loop_gain(w, k_v, k_p, model, k_i))))
         # 180 + arg L, measured from -180 (negative frequencies mirror the phase)
         margin = 180.0 + (phase if w > 0 else -phase)
         margin = (margin + 180.0) % 360.0 - 180.0
         if margin < pm:
             pm, wc = margin, abs(w)
     dm = math.radians(pm) / wc if wc > 0 and pm > 0 else (math.inf if wc == 0 else 0.0)
+    # the graph's and the proportional gains' own damping (without the integral: the integral
+    # action must meet the same absolute requirement, not one it lowered itself)
     ideal = np.roots(np.array([1.0, k_v, k_p], dtype=complex))
     damping_ideal = float(np.min(-ideal.real / np.maximum(np.abs(ideal), 1e-12)))
     return Margins(damping, pm, wc, dm, complex(mode), decay, damping_ideal)
@@ -283,13 +300,18 @@ def law_a_margins(
     leader: int,
     model: InnerLoopModel,
     g_mps2: float = G_MPS2,
+    k_int: float = 0.0,
 ) -> Margins:
-    """Worst-mode :class:`Margins` of law A on a graph (Laplacian, centroid weights, leader)."""
+    """Worst-mode :class:`Margins` of law A on a graph (Laplacian, centroid weights, leader);
+    ``k_int`` the integral action's (``k_p -> k_p (1 + k_int / s)``, module doc)."""
     lap_a = np.asarray(lap, dtype=float)
     eigs = _coupling_eigs(lap_a, np.asarray(weights, dtype=float), leader, k_cm)
     scale = g_mps2 / k_angle
     return worst(
-        [mode_margins(scale * k_vel, scale * k_pos * mu, model, mu) for mu in _distinct(eigs)]
+        [
+            mode_margins(scale * k_vel, scale * k_pos * mu, model, mu, k_int * scale * k_pos * mu)
+            for mu in _distinct(eigs)
+        ]
     )
 
 
@@ -302,8 +324,10 @@ def law_b_margins(
     leader: int,
     parent: tuple[int, ...],
     model: InnerLoopModel,
+    k_int: float = 0.0,
 ) -> Margins:
-    """Worst-mode :class:`Margins` of law B (parent tree ``parent``, -1 at the leader)."""
+    """Worst-mode :class:`Margins` of law B (parent tree ``parent``, -1 at the leader);
+    ``k_int`` the integral action's (module doc)."""
     lap_a = np.asarray(lap, dtype=float)
     n = lap_a.shape[0]
     bmat = np.zeros((n, n))
@@ -313,7 +337,12 @@ def law_b_margins(
     coupling = gamma * lap_a
     coupling[leader] += k_cm * np.asarray(weights, dtype=float)
     eigs = np.linalg.eigvals(np.linalg.solve(np.eye(n) - bmat, coupling))
-    return worst([mode_margins(mu + kappa, mu * kappa, model, mu) for mu in _distinct(eigs)])
+    return worst(
+        [
+            mode_margins(mu + kappa, mu * (kappa + k_int), model, mu, mu * kappa * k_int)
+            for mu in _distinct(eigs)
+        ]
+    )
 
 
 def check_margins(
@@ -371,20 +400,24 @@ def check_laws(
         model = inner_loop_model(name)
 
         def a_of(g: dict[str, float], m: InnerLoopModel = model) -> Margins:
-            return law_a_margins(g["k_pos"], g["k_vel"], g["k_cm"], k_angle, lap, w, leader, m)
+            return law_a_margins(
+                g["k_pos"], g["k_vel"], g["k_cm"], k_angle, lap, w, leader, m, k_int=g["k_int"]
+            )
 
         def b_of(g: dict[str, float], m: InnerLoopModel = model) -> Margins:
-            return law_b_margins(g["kappa"], g["gamma"], g["k_cm"], lap, w, leader, parent, m)
+            return law_b_margins(
+                g["kappa"], g["gamma"], g["k_cm"], lap, w, leader, parent, m, k_int=g["k_int"]
+            )
 
         check_margins(
             a_of,
-            {"k_pos": law_a.k_pos, "k_vel": law_a.k_vel, "k_cm": law_a.k_cm},
+            {"k_pos": law_a.k_pos, "k_vel": law_a.k_vel, "k_cm": law_a.k_cm, "k_int": law_a.k_int},
             model,
             prefix="a.",
         )
         check_margins(
             b_of,
-            {"kappa": law_b.kappa, "gamma": law_b.gamma, "k_cm": law_b.k_cm},
+            {"kappa": law_b.kappa, "gamma": law_b.gamma, "k_cm": law_b.k_cm, "k_int": law_b.k_int},
             model,
             prefix="b.",
         )

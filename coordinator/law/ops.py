@@ -29,7 +29,8 @@ _F = Callable[..., Any]
 class Ops:
     """``tan``, ``atan``, ``cos``, ``sin``, ``sqrt``; ``sat(s, bound)`` the linear saturation
     (:mod:`coordinator.law.saturation`) for a validated scalar bound, ``clamp(s, lo, hi)`` its
-    asymmetric form; ``lo``/``hi`` the elementwise minimum/maximum of two values."""
+    asymmetric form; ``lo``/``hi`` the elementwise minimum/maximum of two values; ``inside(s,
+    bound)`` 1.0 where ``|s| < bound`` and 0.0 elsewhere (the integral action's gate)."""
 
     tan: _F
     atan: _F
@@ -40,12 +41,25 @@ class Ops:
     clamp: _F
     lo: _F
     hi: _F
+    inside: _F
 
 
-FLOATS = Ops(math.tan, math.atan, math.cos, math.sin, math.sqrt, sat_float, clamp_float, min, max)
+def _inside_float(s: float, bound: float) -> float:
+    return 1.0 if -bound < s < bound else 0.0
+
+
+def _inside_array(s: Any, bound: Any) -> Any:
+    return (np.abs(s) < bound).astype(float)
+
+
+FLOATS = Ops(
+    math.tan, math.atan, math.cos, math.sin, math.sqrt, sat_float, clamp_float, min, max,
+    _inside_float,
+)  # fmt: skip
 ARRAYS = Ops(
-    np.tan, np.arctan, np.cos, np.sin, np.sqrt, sat_array, clamp_array, np.minimum, np.maximum
-)
+    np.tan, np.arctan, np.cos, np.sin, np.sqrt, sat_array, clamp_array, np.minimum, np.maximum,
+    _inside_array,
+)  # fmt: skip
 
 
 def ops_of(value: object) -> Ops:

@@ -23,7 +23,32 @@ published state is used, ``sum_j`` over them.
   g tan(tilt_max))`` and the published ``xi' = acc + kappa v`` (:func:`law_b`), with
   ``u~`` the parent's published ``xi'`` or, for the leader,
   ``u~_l = -k_cm sat(xi_cm - xi_cm^d, m_cm) + xi_cm^d'``, ``xi_cm^d = v^d + kappa x^d``,
-  ``xi_cm^d' = a^d + kappa v^d`` (:func:`leader_input_b`).
+  ``xi_cm^d' = a^d + kappa v^d`` (:func:`leader_input_b`; its feedback half alone:
+  :func:`leader_feedback_b`);
+* the integral action (off at ``k_int = 0``), one state per vehicle and axis, stepped by
+  :func:`integrate` (explicit Euler over the cycle's ``dt``, gated, clipped): law A's tilt
+  ``z`` (rad) added to ``p / k3`` (:func:`law_a_int`), law B's acceleration ``w`` (m/s^2) added
+  to the command before the norm clip (:func:`law_b_int`).
+
+**Why the integral removes the trim offset.** A real vehicle holds still only at its trim tilt
+``theta_i`` (PX4 SITL: 0.1-2.5 deg, a different one at every boot): its acceleration is
+``-g tan(q - theta_i)``. Without the integral, law A holds ``q = theta_i`` only with
+``k_pos e_i = k3 theta_i`` (a formation/centroid offset ``k3 theta / (k_pos mu)`` per mode ``mu``
+of the coupling matrix) and law B only with ``u = g theta`` (offset ``g theta / (kappa mu)``). An
+integrator of the vehicle's own feedback has a steady state only where that feedback is 0: law A
+``e_i = 0`` for every vehicle (the leader's ``e`` includes its centroid pull), so ``M (x - s) = 0``
+and the formation and centroid are exact, with ``z_i = theta_i``; law B ``f_i = 0`` (``f_i`` its
+``-gamma sum_j (xi_i - xi_j)``, the leader's plus ``-k_cm sat(xi_cm - xi_cm^d, m_cm)``), so
+``(gamma L + k_cm e_l w^T) (xi - xi^d) = 0``, i.e. ``xi = xi^d``: formation and centroid exact, and
+``w_i = g tan(theta_i) - xi'_parent``: the vehicle's trim acceleration minus what its parent's
+published ``xi'`` (which includes the parent's ``w``) already feeds forward.
+
+**Anti-windup.** The integrator runs only while the loop is linear: law A while
+``|k_pos e| < m_pos`` (the proportional saturation is not saturated) and ``|p / k3 + z| <
+tilt_max``; law B while the command is inside its norm clip ``g tan(tilt_max)`` and (leader)
+``|xi_cm - xi_cm^d| < m_cm``. So a takeoff, a large reshape or a long cruise (saturated) never
+winds it; it is clipped per axis to ``int_max_rad`` (law B: ``g tan(int_max_rad)``), a small tilt,
+so even a wrong estimate moves a vehicle by at most that much tilt.
 """
 
 from __future__ import annotations
@@ -40,11 +65,15 @@ __all__ = [
     "centroid",
     "clip_norm",
     "consensus",
+    "integrate",
     "law_a_acc",
+    "law_a_int",
     "law_a_p",
     "law_a_q",
     "law_b",
+    "law_b_int",
     "law_b_terms",
+    "leader_feedback_b",
     "leader_input_b",
     "leader_pull_a",
     "xi",
@@ -82,9 +111,39 @@ def law_a_p(o: Ops, e: Any, v: Any, a: LawAGains) -> Any:
     return o.sat(a.k_vel * v, a.m_vel) + o.sat(a.k_pos * e, a.m_pos)
 
 
-def law_a_q(o: Ops, p: Any, inner: InnerLoop) -> Any:
-    """``q = sat(p / k3, tilt_max)`` (rad), elementwise: the world-frame tilt magnitude."""
-    return o.sat(p / inner.k_angle, inner.tilt_max_rad)
+def law_a_q(o: Ops, p: Any, inner: InnerLoop, z: Any = 0.0) -> Any:
+    """``q = sat(p / k3 + z, tilt_max)`` (rad), elementwise: the world-frame tilt magnitude, with
+    the integral action's tilt ``z`` (0 without it)."""
+    return o.sat(p / inner.k_angle + z, inner.tilt_max_rad)
+
+
+def integrate(o: Ops, state: Any, rate: Any, gate: Any, dt_s: Any, limit: float) -> Any:
+    """One explicit Euler step of a gated, clipped integrator, elementwise:
+    ``sat(state + dt gate rate, limit)`` (``gate`` 1 integrates, 0 holds)."""
+    return o.sat(state + dt_s * gate * rate, limit)
+
+
+def law_a_int(o: Ops, z: Any, e: Any, p: Any, a: LawAGains, inner: InnerLoop, dt_s: Any) -> Any:
+    """Law A's integral tilt after a cycle of ``dt_s`` (rad), elementwise:
+    ``z' = k_int k_pos e / k3`` while ``|k_pos e| < m_pos`` and ``|p / k3 + z| < tilt_max``,
+    ``|z| <= int_max_rad`` (module doc). ``e`` is the vehicle's consensus error (the leader's
+    minus its pull ``u_1``), ``p`` its :func:`law_a_p`. Linearised, the position term becomes
+    ``k_pos (1 + k_int / s) e``; at rest ``z`` is the vehicle's trim tilt."""
+    k3 = inner.k_angle
+    gate = o.inside(a.k_pos * e, a.m_pos) * o.inside(p / k3 + z, inner.tilt_max_rad)
+    return integrate(o, z, (a.k_int * a.k_pos / k3) * e, gate, dt_s, a.int_max_rad)
+
+
+def law_b_int(
+    o: Ops, wx: Any, wy: Any, fx: Any, fy: Any, gate: Any, b: LawBGains, dt_s: Any, g_mps2: float
+) -> tuple[Any, Any]:
+    """Law B's integral acceleration after a cycle of ``dt_s`` (m/s^2): ``w' = k_int f`` per axis
+    while ``gate`` (1: inside every saturation, module doc), ``|w| <= g tan(int_max_rad)``.
+    ``f`` is the vehicle's own feedback (:func:`law_b_terms`' ``-gamma n``, the leader's plus
+    :func:`leader_feedback_b`). Linearised, ``xi' = -(1 + k_int / s) A (xi - xi^d)``."""
+    lim = g_mps2 * o.tan(b.int_max_rad)
+    k = b.k_int
+    return integrate(o, wx, k * fx, gate, dt_s, lim), integrate(o, wy, k * fy, gate, dt_s, lim)
 
 
 def law_a_acc(o: Ops, q: Any, g_mps2: float) -> Any:
@@ -97,14 +156,19 @@ def leader_pull_a(o: Ops, ref: Any, centroid: Any, a: LawAGains, w_leader: Any) 
     return a.k_cm * o.sat(ref - centroid, a.m_cm) / w_leader
 
 
+def leader_feedback_b(o: Ops, xi_cm: Any, ref_pos_m: Any, ref_vel_mps: Any, b: LawBGains) -> Any:
+    """The feedback half of :func:`leader_input_b`, ``-k_cm sat(xi_cm - xi_cm^d, m_cm)``
+    (m/s^2), elementwise, ``xi_cm^d = v^d + kappa x^d``."""
+    return -b.k_cm * o.sat(xi_cm - (ref_vel_mps + b.kappa * ref_pos_m), b.m_cm)
+
+
 def leader_input_b(
     o: Ops, xi_cm: Any, ref_pos_m: Any, ref_vel_mps: Any, ref_acc_mps2: Any, b: LawBGains
 ) -> Any:
     """``u~_l = -k_cm sat(xi_cm - xi_cm^d, m_cm) + xi_cm^d'`` (m/s^2), elementwise, with
     ``xi_cm^d = v^d + kappa x^d`` and ``xi_cm^d' = a^d + kappa v^d``."""
-    kappa = b.kappa
-    return -b.k_cm * o.sat(xi_cm - (ref_vel_mps + kappa * ref_pos_m), b.m_cm) + (
-        ref_acc_mps2 + kappa * ref_vel_mps
+    return leader_feedback_b(o, xi_cm, ref_pos_m, ref_vel_mps, b) + (
+        ref_acc_mps2 + b.kappa * ref_vel_mps
     )
 
 

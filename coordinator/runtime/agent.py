@@ -61,6 +61,9 @@ __all__ = ["Agent", "AgentStats", "LawSettings", "VehicleIO", "io_from_autopilot
 
 #: a neighbour's state older than this (s) is not used: the agent holds its last command
 STALE_S = 0.5
+#: the longest cycle-to-cycle gap (s) the law's integral action integrates over (longer: the
+#: cycle does not integrate)
+MAX_INT_DT_S = 0.2
 
 
 @dataclass
@@ -195,6 +198,10 @@ class Agent:
         self.last_ref: RefSample | None = None
         self.last_xi: tuple[float, float] = (0.0, 0.0)
         self.last_xi_dot: tuple[float, float] = (0.0, 0.0)
+        #: the law's integral action state (kernel AgentOut.int_x, int_y; 0 while k_int = 0) and
+        #: the clock time of the cycle that produced it (NaN: none yet)
+        self.law_int: tuple[float, float] = (0.0, 0.0)
+        self.last_cycle_s = math.nan
         self._version = -1
         self._derive()
 
@@ -219,6 +226,12 @@ class Agent:
         self._flags = int(flags)
         self._flags_armed = int(flags | StateFlags.ARMED)
         self._version = self.plan.version
+        # the integral action's state is in the flown law's units (A: tilt, B: acceleration):
+        # a change of law starts it from 0; a reshape keeps it (it holds the vehicle's trim)
+        kind = self.plan.settings.kind
+        if kind != getattr(self, "_int_kind", kind):
+            self.law_int = (0.0, 0.0)
+        self._int_kind = kind
 
     @property
     def sources(self) -> list[str]:
@@ -302,11 +315,16 @@ class Agent:
             rp = rv = ra = (0.0, 0.0)
         else:
             rp, rv, ra = ref.pos_m, ref.vel_mps, ref.acc_mps2
+        # the integral action integrates over the time since the previous cycle; none after a gap
+        # longer than MAX_INT_DT_S (or before the first cycle, or a clock step back)
+        dt = now_s - self.last_cycle_s
+        dt = dt if 0.0 < dt <= MAX_INT_DT_S else 0.0
+        self.last_cycle_s = now_s
         row = AgentIn(
             pn, pe, pd, vn, ve, vd, roll, pitch, yaw, self.yaw_hold_rad, own[0], own[1],
             n, qx, qy, sx, sy, lead, w_lead, c[0], c[1],
             float(rp[0]), float(rp[1]), float(rv[0]), float(rv[1]), float(ra[0]), float(ra[1]),
-            up[0], up[1],
+            up[0], up[1], dt, self.law_int[0], self.law_int[1],
         )  # fmt: skip
         return row, s
 
@@ -370,8 +388,10 @@ class Agent:
         """The end of a cycle: the kernel's attitude target to the vehicle, the loop figures,
         then (now, or queued on ``defer``) the state (every cycle) and the setpoint (every
         ``setpoint_every``-th) out. ``s`` is the vehicle state the cycle gathered into ``r``."""
-        acc_x, acc_y, xi_x, xi_y, xd_x, xd_y, e_x, e_y, u_x, u_y, qw, qx, qy, qz, thrust_norm = o
+        acc_x, acc_y, xi_x, xi_y, xd_x, xd_y, e_x, e_y, u_x, u_y, qw, qx, qy, qz = o[:14]
+        thrust_norm = o.thrust
         xi, xi_dot, q_wxyz = (xi_x, xi_y), (xd_x, xd_y), (qw, qx, qy, qz)
+        self.law_int = (o.int_x, o.int_y)
         pn, pe, pd, vn, ve, vd, roll, pitch, yaw = r[:9]
         self.last_xi, self.last_xi_dot = xi, xi_dot
         self.io.send(q_wxyz, thrust_norm)
