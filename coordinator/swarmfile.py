@@ -306,8 +306,10 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
     lt = top.table("law", {})
     law_kind = lt.str("kind", "A", LAW_KINDS)
     base_a, base_b = profile_gains(v.autopilot for v in vehicles)  # per autopilot profile
-    a = _gains(lt.table("a", {}), LawAGains, lambda g: g.validate(), base_a)
-    b = _gains(lt.table("b", {}), LawBGains, lambda g: g.validate(), base_b)
+    ta, tb = lt.table("a", {}), lt.table("b", {})
+    own_int = (ta.has("k_int"), tb.has("k_int"))  # else the profile's (or the default 0)
+    a = _gains(ta, LawAGains, lambda g: g.validate(), base_a)
+    b = _gains(tb, LawBGains, lambda g: g.validate(), base_b)
     lt.done()
 
     fence_t = top.table("fence", {})
@@ -357,8 +359,42 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
         frame=frame,
         time_base=time_base,
     )
+    if (a.k_int > 0 and not own_int[0]) or (b.k_int > 0 and not own_int[1]):
+        swarm = _profile_integral_on_graph(swarm, own_int)
     check_swarm(swarm)
     return swarm
+
+
+def _profile_integral_on_graph(swarm: SwarmConfig, own_int: tuple[bool, bool]) -> SwarmConfig:
+    """The profile's integral action only where it keeps the margins on the swarm's own graph
+    (it was chosen on the paper's triangle; a long directed cycle's slow modes, ``|mu| << 1``,
+    cannot take a zero at ``-k_int`` above their crossover): a law whose profile ``k_int`` fails
+    :func:`coordinator.law.margins.check_laws` while its ``k_int = 0`` passes flies without it. A
+    ``k_int`` the file sets itself is checked as written (refused in one line if it fails)."""
+    from coordinator.law.gains import InnerLoop
+    from coordinator.law.margins import check_laws
+
+    try:
+        g = swarm.build_graph(None)
+    except FormupError:
+        return swarm  # check_swarm names the graph's error
+    autopilots = [v.autopilot for v in swarm.vehicles]
+    law = swarm.law
+    a, b = law.a, law.b
+    k3 = InnerLoop().k_angle
+    def passes(la: LawAGains, lb: LawBGains) -> bool:
+        try:
+            check_laws(la, lb, k3, g, autopilots)
+        except GainError:
+            return False
+        return True
+
+    a0, b0 = replace(a, k_int=0.0), replace(b, k_int=0.0)
+    if a.k_int > 0 and not own_int[0] and not passes(a, b0) and passes(a0, b0):
+        a = a0
+    if b.k_int > 0 and not own_int[1] and not passes(a0, b) and passes(a0, b0):
+        b = b0
+    return replace(swarm, law=replace(law, a=a, b=b))
 
 
 def _parse_frame(t: Table) -> FrameConfig:
