@@ -382,6 +382,7 @@ def _profile_integral_on_graph(swarm: SwarmConfig, own_int: tuple[bool, bool]) -
     law = swarm.law
     a, b = law.a, law.b
     k3 = InnerLoop().k_angle
+
     def passes(la: LawAGains, lb: LawBGains) -> bool:
         try:
             check_laws(la, lb, k3, g, autopilots)

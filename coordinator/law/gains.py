@@ -207,7 +207,7 @@ class LawBGains:
 PROFILE_GAINS: dict[str, tuple[LawAGains, LawBGains]] = {
     "paper": (LawAGains(), LawBGains()),
     "px4": (
-        LawAGains(k_pos=10.0, k_vel=16.0, k_cm=1.0, k_int=0.1),
+        LawAGains(k_pos=10.0, k_vel=16.0, k_cm=1.0),
         LawBGains(kappa=1.75, gamma=1.75, k_cm=1.75, k_int=0.4, int_max_rad=math.radians(5.0)),
     ),
     "ardupilot": (

@@ -11,7 +11,8 @@ integral state goes back into its next row, as :mod:`coordinator.runtime.agent` 
 * ``k_int = 0`` (the paper's law): the swarm settles at the offset the module docs predict,
   law A ``x - s = M^-1 k3 atan(b / g) / k_pos`` (``M = L + (k_cm / w_l) e_l w^T``), a few
   centimetres for 1-2 deg of trim;
-* the px4 profile's ``k_int``: the offset falls below a millimetre, and the integrator's state
+* the px4 profile's law B ``k_int`` (law A: :data:`K_INT_A`, margins.py's best for it, which
+  the px4 profile does not fly): the offset falls below a millimetre, and the integrator's state
   is the trim (law A: ``z_i = atan(b_i / g)``; law B: ``w_i = -(b_i - b_parent)``);
 * anti-windup: started 3 m off the slots (the proportional saturation saturated), law A's
   integrator holds 0 on every cycle where ``|k_pos e| >= m_pos`` and never leaves its clip.
@@ -44,11 +45,19 @@ TRIM_RAD = np.radians([[1.5, 0.0], [0.0, 2.0], [-1.0, 1.0]])
 BIAS_MPS2 = G_MPS2 * np.tan(TRIM_RAD)
 
 
+#: law A's k_int with the fastest slowest pole margins.py allows on PX4's loop with the px4
+#: profile's k_pos 10, k_vel 16 (0.36 /s; damping 0.32, phase margin 28 deg). Not the profile's:
+#: flown on PX4 SITL it did not lower law A's hold (docs/sitl-figures.md), so ``px4`` keeps 0.
+K_INT_A = 0.3
+
+
 def settings(kind: str, k_int: float | None) -> LawSettings:
-    """The px4 profile's gains, its ``k_int`` replaced by ``k_int`` unless None."""
+    """The px4 profile's gains, ``k_int`` replaced by ``k_int`` unless None (None: law B's
+    profile value, law A's :data:`K_INT_A`)."""
     a, b = PROFILE_GAINS["px4"]
+    a = replace(a, k_int=K_INT_A if k_int is None else k_int)
     if k_int is not None:
-        a, b = replace(a, k_int=k_int), replace(b, k_int=k_int)
+        b = replace(b, k_int=k_int)
     return LawSettings(kind, a, b, InnerLoop(), OuterGains(), 2.0, G_MPS2)
 
 
@@ -122,8 +131,7 @@ X0 = SLOTS + np.array([[0.2, -0.1], [-0.15, 0.2], [0.1, 0.1]])
 
 
 def test_law_a_trim_offset_without_and_with_the_integral():
-    a = PROFILE_GAINS["px4"][0]
-    assert a.k_int > 0  # the px4 profile flies the integral action
+    a = replace(PROFILE_GAINS["px4"][0], k_int=K_INT_A)
     off = fly(settings("A", 0.0), X0, 30.0)
     # the module docs' steady state: k_pos M (x - s) = k3 atan(b / g), per axis
     pred = np.linalg.solve(coupling_a(), InnerLoop().k_angle * np.arctan(BIAS_MPS2 / G_MPS2))
@@ -169,7 +177,7 @@ def test_law_b_trim_offset_without_and_with_the_integral():
 def test_law_a_integrator_does_not_wind_while_saturated():
     """Started 3 m off: every cycle with ``|k_pos e| >= m_pos`` leaves the state where it was
     (0 until the first unsaturated cycle), and the state never leaves its clip."""
-    a = PROFILE_GAINS["px4"][0]
+    a = replace(PROFILE_GAINS["px4"][0], k_int=K_INT_A)
     x0 = SLOTS + np.array([[3.0, 0.0], [-3.0, 2.0], [0.0, -3.0]])
     run = fly(settings("A", None), x0, 40.0)
     sat = np.abs(a.k_pos * run["e"]) >= a.m_pos

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -164,3 +165,68 @@ def test_omitted_gains_come_from_the_autopilot_profile():
 def test_every_shipped_swarm_passes_the_check():
     for path in sorted((ROOT / "configs/swarms").glob("*.toml")):
         load_swarm(path)
+
+
+def test_the_integral_action_enters_the_margins_and_an_unstable_k_int_is_refused():
+    """``k_p -> k_p (1 + k_int / s)``: each mode's loop is ``G (k_v s^2 + k_p s + k_i) / s^3``.
+    With an ideal inner loop and law A's px4 gains a mode's poles are the roots of
+    ``s^3 + k_v s^2 + k_p s + k_i``; the px4 profile's k_int keeps margins.py's condition; a large
+    one is refused at load time in one line naming ``law.a.k_int`` / ``law.b.k_int``."""
+    a, b = PROFILE_GAINS["px4"]
+    # px4 flies law B's integral; law A's (0.3, margins.py's best) did not lower its hold on PX4
+    # SITL (docs/sitl-figures.md), so the profile keeps 0 and it is checked here as a candidate
+    assert a.k_int == 0 and b.k_int > 0
+    a = replace(a, k_int=0.3)
+    assert LawAGains().k_int == 0 and LawBGains().k_int == 0
+    assert PROFILE_GAINS["paper"][0].k_int == 0 and PROFILE_GAINS["paper"][1].k_int == 0
+    k_v, k_p, k_i = 2.0, 1.5, 0.6
+    poles = mg.mode_poles(k_v, k_p, IDEAL, k_i)
+    slow = sorted(poles, key=abs)[:3]
+    np.testing.assert_allclose(
+        np.sort_complex(np.array(slow)), np.sort_complex(np.roots([1, k_v, k_p, k_i])), atol=2e-3
+    )
+    _sw, g = paper_triangle()
+    lap, w, ld, par = g.laplacian(), g.centroid_weights(), g.leader, tuple(g.parent_tree())
+    ma0 = mg.law_a_margins(a.k_pos, a.k_vel, a.k_cm, 64.0, lap, w, ld, PX4)
+    ma = mg.law_a_margins(a.k_pos, a.k_vel, a.k_cm, 64.0, lap, w, ld, PX4, k_int=a.k_int)
+    mb0 = mg.law_b_margins(b.kappa, b.gamma, b.k_cm, lap, w, ld, par, PX4)
+    mb = mg.law_b_margins(b.kappa, b.gamma, b.k_cm, lap, w, ld, par, PX4, k_int=b.k_int)
+    print(f"px4 law A k_int {a.k_int}: {ma.describe()} (without: {ma0.describe()})")
+    print(f"px4 law B k_int {b.k_int}: {mb.describe()} (without: {mb0.describe()})")
+    # the integral's price: some damping and phase margin, never below the condition
+    assert ma.score >= 1.0 and mb.score >= 1.0
+    assert ma.phase_margin_deg <= ma0.phase_margin_deg + 0.5
+    assert mb.phase_margin_deg <= mb0.phase_margin_deg + 0.5
+    # and the slowest pole is the integral's (it removes the trim at that rate)
+    assert 0.0 < ma.decay_per_s < ma0.decay_per_s and 0.0 < mb.decay_per_s < mb0.decay_per_s
+    for law, gains in (("a", {"k_int": 1.0}), ("b", {"k_int": 3.0})):
+        data = swarm_dict({})
+        data["law"][law] = gains
+        with pytest.raises(ConfigError) as info:
+            parse_swarm(data, "swarm.toml")
+        msg = str(info.value)
+        print(msg)
+        assert "\n" not in msg and f"swarm.toml: law.{law}.k_int:" in msg
+        assert "damping ratio" in msg or "unstable" in msg
+    # k_int < 0 is a bad value, 0 is off
+    data = swarm_dict({"k_int": -0.1})
+    with pytest.raises(ConfigError, match=r"law\.a\.k_int: must be >= 0"):
+        parse_swarm(data, "swarm.toml")
+    assert parse_swarm(swarm_dict({"k_int": 0.0}), "swarm.toml").law.a.k_int == 0.0
+
+
+def test_a_file_with_its_own_gains_gets_no_profile_integral():
+    """The profile's k_int was chosen for the profile's proportional gains: a file that writes
+    its own gets the class default (0) unless it writes k_int too; the shipped paper files
+    (their own gains, autopilot auto = px4) keep the paper's law exactly."""
+    sw = parse_swarm(swarm_dict({"k_pos": 5.0}), "swarm.toml")
+    assert sw.law.a.k_int == 0.0
+    sw = parse_swarm(swarm_dict({"k_pos": 8.0, "k_vel": 15.0, "k_int": 0.1}), "swarm.toml")
+    assert sw.law.a.k_int == 0.1
+    assert load_swarm(ROOT / "configs/swarms/paper-triangle.toml").law.a.k_int == 0.0
+    assert load_swarm(ROOT / "configs/swarms/paper-triangle.toml").law.b.k_int == 0.0
+    px4 = load_swarm(ROOT / "configs/swarms/paper-triangle-px4.toml")
+    assert (px4.law.a.k_int, px4.law.b.k_int) == (
+        PROFILE_GAINS["px4"][0].k_int,
+        PROFILE_GAINS["px4"][1].k_int,
+    )
