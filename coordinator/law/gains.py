@@ -204,6 +204,20 @@ class LawBGains:
 #: margin 29 deg, delay margin 150 ms (score 1.29); kappa = gamma = k_cm = 2 fails margins.py's
 #: condition (damping 0.24, 23 deg), and equal gains give the most stiffness per margin (kappa 1.5,
 #: gamma 2 has the same margins with 7.6 cm per degree in its centroid mode). m_cm stays 2 m/s.
+#: Why ``px4``'s law B has the integral action k_int = 0.4 (int_max_rad 5 deg) and law A none
+#: (flown on 3 PX4 SITL instances, the paper mission, docs/sitl-figures.md "Integral action on
+#: PX4 SITL"): an integrator of each vehicle's own feedback (terms.law_a_int / law_b_int) holds
+#: the trim in its state, so the steady state needs no formation or centroid error (law A:
+#: ``z_i = theta_i``; law B: ``w_i = g tan(theta_i) - xi'_parent``, up to two trims, hence its 5
+#: deg clip). margins.py prices it (L = G (k_v s^2 + k_p s + k_i) / s^3): law B 0.4 keeps damping
+#: 0.31 (0.32 without), phase margin 25 deg (29), delay margin 133 ms (150), and removes a trim at
+#: 0.70 /s. Flown, homes 0 / 5 m: form end 2.9 / 3.8 cm (formed 16.3 / 19.5 s), hold 3.9 / 3.9 cm,
+#: sinusoid centroid 5.9 / 4.2 cm, closest pair after the form step 0.89 / 0.91 m, every Done-when
+#: bullet (before: hold 5.5-7.9, sinusoid centroid 5.3-13.5, form end 4.2-13.9). Law A's best by
+#: margins.py, k_int 0.3 (damping 0.32, 28 deg, slowest pole 0.36 /s), and 0.1 held 15.1 and 19.5
+#: cm (8.7-19.6 without): in law A's hold its integrator had to move 3-4 deg within 15 s, so the
+#: tilt law A needs there after the ramp is not a steady trim, and the integral's phase lag feeds
+#: its slow (8-14 s) oscillation; law A's ``px4`` k_int stays 0.
 PROFILE_GAINS: dict[str, tuple[LawAGains, LawBGains]] = {
     "paper": (LawAGains(), LawBGains()),
     "px4": (

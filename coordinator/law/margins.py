@@ -61,6 +61,32 @@ for the swarm's graph and its autopilot's inner loop (:func:`check_margins`). La
 the laws (``sat`` in eqs. 23-28); the linear margins hold the small-signal loop that forms and
 holds the formation.
 
+The integral action (``k_int``)
+===============================
+Both laws' optional integral (:mod:`coordinator.law.terms`) integrates each vehicle's own
+feedback, so per mode it multiplies the position part by ``(1 + k_int / s)``:
+
+* law A: ``acc = -(g/k3)(k_vel v + k_pos (1 + k_int / s) e)``: ``k_p -> k_p + k_i / s`` with
+  ``k_i = k_int k_p``;
+* law B: ``xi' = -(1 + k_int / s) A (xi - xi^d)``, ``u = xi' - kappa v``: per mode
+  ``s^2 X = -G [(mu + kappa) s + mu (kappa + k_int) + mu kappa k_int / s] X``.
+
+The loop gain becomes ``L(s) = G(s) (k_v s^2 + k_p s + k_i) / s^3`` and the characteristic
+equation ``s^3 (s^2 + 2 zeta wn s + wn^2) P_d + wn^2 P_n (k_v s^2 + k_p s + k_i) = 0``
+(:func:`mode_poles` with ``k_i``). The integral adds a pole near ``-k_int`` (the rate at which a
+trim offset is removed: the slowest pole, ``Margins.decay_per_s``) and a zero at ``-k_int`` in
+law A (law B: the zeros of ``(mu + kappa) s^2 + mu (kappa + k_int) s + mu kappa k_int``); its
+price is phase lag ``atan(k_int / w)`` at every frequency, most near the crossover, so damping
+and phase margin fall as ``k_int`` approaches the slow modes' crossover. The same extended
+condition holds it, with the damping requirement taken from the mode's ideal damping *without*
+the integral (the integral may not lower its own bar). On the triangle with the px4 profile's
+proportional gains and PX4's fitted loop: law A k_int 0.3 damping 0.32 (0.42 without), phase
+margin 28 deg (29), slowest pole 0.36 /s; 0.4 fails (0.22); law B k_int 0.4 damping 0.31
+(0.32), 25 deg (29), delay margin 133 ms (150), slowest pole 0.70 /s; up to 0.7 passes.
+A long directed cycle's slow modes (``|mu| << 1``) cannot take a zero above their crossover:
+300 vehicles on a directed cycle are unstable with law A's k_int 0.3 (the swarm file then flies
+without the profile's integral, :mod:`coordinator.swarmfile`).
+
 What the margins say about PX4: its loop's lag (0.25 s) is the paper's ideal loop's (k3 = 64,
 k4 = 16: ``2 zeta / wn`` = 0.25 s) plus 56 ms, so the paper's gains keep their margins on it (law
 A on the triangle: damping 0.66, 49 deg; law B: 0.56, 42 deg). The lag does not explain the

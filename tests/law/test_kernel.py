@@ -72,6 +72,30 @@ def test_float_and_array_evaluations_agree(kind: str) -> None:
 
 
 @pytest.mark.parametrize("kind", ["A", "B"])
+def test_float_and_array_evaluations_agree_with_the_integral_action(kind: str) -> None:
+    """``k_int > 0``, random cycle times and integral states (some at their clip, some rows
+    saturated): the float and array evaluations give the same command and the same next state,
+    which stays inside the clip."""
+    rng = np.random.default_rng(11)
+    a = LawAGains(k_int=0.3, int_max_rad=math.radians(3.0))
+    b = LawBGains(k_int=0.4, int_max_rad=math.radians(5.0))
+    st = LawSettings(kind, a, b, InnerLoop(), OuterGains(), 2.0)
+    clip = a.int_max_rad if kind == "A" else 9.81 * math.tan(b.int_max_rad)
+    rows = [
+        r._replace(dt_s=float(rng.uniform(0, 0.05)), int_x=float(rng.uniform(-clip, clip)),
+                   int_y=float(rng.uniform(-clip, clip)))
+        for r in _random_rows(rng, 60)
+    ]  # fmt: skip
+    floats = np.array([kernel.cycle(FLOATS, st, r) for r in rows], dtype=float)
+    arrays = np.array(kernel.run(st, rows), dtype=float)
+    np.testing.assert_allclose(arrays, floats, rtol=0, atol=1e-12)
+    nxt = floats[:, 15:17]
+    assert np.abs(nxt).max() <= clip + 1e-12
+    moved = np.abs(nxt - np.array([(r.int_x, r.int_y) for r in rows])) > 0
+    assert 0 < moved.sum() < moved.size  # some rows integrate, the gated (saturated) ones hold
+
+
+@pytest.mark.parametrize("kind", ["A", "B"])
 def test_rows_gathered_as_agents_do_equal_the_swarm_law(kind: str) -> None:
     rng = np.random.default_rng(3)
     g = G.random_connected(7, rng, p_extra=0.3, directed=True)

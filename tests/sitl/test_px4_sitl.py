@@ -118,10 +118,16 @@ duration_s = 10.0
 # the trim offset g theta / (kappa mu) 9.1 -> 5.6 cm per degree); on this mission (2026-12-17, one
 # flight) its hold, right after law A's sinusoid, 11.8 / 10.6 cm, sinusoid centroid 6.2 cm, pairs
 # >= 0.78 m; on the full paper mission (4 flights, homes 0 m and 5 m) hold 5.5-7.9 cm, hold centroid
-# 4.3-9.4 cm, sinusoid centroid 5.3-13.5 cm, pairs >= 0.72 m. Law B's bounds are about 2x the worse.
+# 4.3-9.4 cm, sinusoid centroid 5.3-13.5 cm, pairs >= 0.72 m. Law B now also integrates each
+# vehicle's own feedback (px4 profile k_int 0.4, docs/sitl-figures.md "Integral action on PX4
+# SITL"; restarted from 0 by the law step): on this mission (2026-12-17, branch px4i, one flight)
+# its hold 12.7 / 11.5 cm (the transient of law A's sinusoid, 26 cm centroid RMS, decaying through
+# the 10 s hold), sinusoid centroid 4.8 cm (6.2 / 8.2 before), pairs >= 0.76 m; the full paper
+# mission hold 3.9 cm, sinusoid centroid 4.2-5.9 cm, pairs >= 0.89 m. Law B's bounds: at least
+# 1.5x the worst of these (hold 20 / 18 cm, sinusoid 12 cm: 2.5x, one flight; pair 0.5 m).
 BOUNDS: dict[str, tuple[float, float, float, float | None]] = {
     "A": (60.0, 30.0, 60.0, 0.05),
-    "B": (25.0, 22.0, 28.0, 0.4),
+    "B": (20.0, 18.0, 12.0, 0.5),
 }
 #: PX4's speed (sim seconds per wall second, lockstep); formup flies on the vehicles' clock
 SPEED = 1.0
