@@ -121,7 +121,11 @@ def law_a_torque(
 
 class LawA:
     """The paper's saturated law for a whole swarm (vectorised; batch axes broadcast), on the
-    terms of :mod:`coordinator.law.terms`."""
+    terms of :mod:`coordinator.law.terms`.
+
+    Stateless: it evaluates the law without the integral action (``gains.k_int`` is not used
+    here; the offline runner flies a swarm without it). The integral lives in the control
+    kernel (:mod:`coordinator.law.kernel`), whose agents carry its state."""
 
     def __init__(
         self,

@@ -126,7 +126,11 @@ def leader_input_b(xi_cm: ArrayLike, ref: RefLike, gains: LawBGains) -> FloatArr
 
 class LawB:
     """The xi law for a whole swarm (vectorised; batch axes broadcast; tree solved in order), on
-    the terms of :mod:`coordinator.law.terms`."""
+    the terms of :mod:`coordinator.law.terms`.
+
+    Stateless: it evaluates the law without the integral action (``gains.k_int`` is not used
+    here; the offline runner flies a swarm without it). The integral lives in the control
+    kernel (:mod:`coordinator.law.kernel`), whose agents carry its state."""
 
     def __init__(
         self,
