@@ -8,8 +8,9 @@ FORMUP_ARDUPILOT_SITL; homes together) and against three vehiclesim vehicles wit
 personality, started at one point as the SITL's are, on the airframe the inner loop was fitted on
 (:data:`vehiclesim.personality.PX4_SITL_VEHICLE` / ``ARDUPILOT_SITL_VEHICLE``: thrust per unit,
 drag), reporting their state with the SITL's measured estimator error (``--estimator px4-sih`` /
-``ardupilot-sitl``, :mod:`vehiclesim.estimator`; seed FORMUP_COMPARE_SEED, default 0;
-FORMUP_COMPARE_TILT=1 adds ``--estimator-tilt``). The swarm files are the profiles' own
+``ardupilot-sitl``, :mod:`vehiclesim.estimator`; PX4 also with its attitude estimate's tilt
+error, ``--estimator-tilt``, median of seeds 0, 1, 2; FORMUP_COMPARE_SEEDS and
+FORMUP_COMPARE_TILT=0 override). The swarm files are the profiles' own
 (configs/swarms/paper-triangle-{px4,ardupilot}.toml).
 
 The per-phase figures compared: the form phase's formation RMS and formed time, the hold phase's
@@ -18,8 +19,9 @@ formation and centroid RMS, the sinusoid's formation and centroid RMS. A figure 
 floor, ``FLOOR_M``. The formed time is compared where both formed. The figures of both runs are
 printed as a table, whatever the verdict.
 
-Measured (2026-12-17, this machine under load; SITL / vehiclesim with the estimator error,
-ratio; in parentheses: below the floor, not asserted):
+Measured before the px4 profile's integral action and the tilt error (2026-12-17, this machine
+under load; SITL / vehiclesim with the position and velocity estimator error, ratio; in
+parentheses: below the floor, not asserted):
 
 =============  ===================  ===================  ===================  ===================
 figure         px4 A                px4 B                ardupilot A          ardupilot B
@@ -32,32 +34,32 @@ sin rms cm     41.0 / 29.0, 0.71    9.1 / 2.2 (0.24)     21.1 / 19.7, 0.94    0.
 sin cm cm      14.1 / 14.8, 1.05    7.7 / 5.0 (0.65)     21.5 / 21.0, 0.98    2.7 / 2.4 (0.89)
 =============  ===================  ===================  ===================  ===================
 
-The hold figures still differ, by a factor of 3.5-4 for PX4's formation (vehiclesim reported
-0.0-0.1 cm before it modelled the estimator). The estimator's position error, 10-22 cm RMS
-per axis with a 1/e time of ~4 s, enters formup's loop as a measurement error, and the loop
-rejects most of it from what it reports (the truth moves instead): what remains is 2.6-6.9 cm.
-Its velocity error does not enter at all: both profiles damp on the derivative of the position
-(velocity_source "auto"), which is also why ArduCopter's steady velocity bias leaves its hold
-at 0.0-0.1 cm here. What the SITLs show on top is mostly steady per-vehicle offsets (PX4 law B:
--4 to +6 cm per axis over the hold): PX4's attitude estimate is degrees off SIH's truth
-(tests/data/px4_sitl_tilt_error.npz, px4_sitl_tilt_formup.npz) and PX4 levels its estimate, so
-the truth accelerates by ``g`` times the error. With that too (FORMUP_COMPARE_TILT=1, law B,
-seeds 0 / 1 / 2) vehiclesim holds 9.3 / 22.3 / 8.5 cm formation, 9.8 / 16.2 / 10.0 cm centroid
-(a second SITL run: 5.4 and 15.0), but forms at 31-37 cm (SITL 20) and tracks the sinusoid at
-11.5-21.7 cm (SITL 7.6-9.1); law A seed 0: hold 17.5 / 3.8, form 44.4, sinusoid 49.6 cm. The
-measured tilt model (a constant per vehicle plus a slow random part, from PX4's own hold) is
-not the process seen in formup's flights (~0 on the ground, following the motion in flight), so
-it stays off here. ArduCopter's remaining 2-4 cm (law A) are not modelled (its attitude
-estimate against SIM_STATE was not measured). PX4 SITL's figures also vary from run to run
-(law B again: form 20.5, hold 5.4, hold centroid 15.0, sinusoid 7.6, its centroid 13.7 cm;
-a third time, with vehiclesim: form 19.9 / 16.8, 0.85, hold 7.4 / 2.0, hold centroid 8.0 / 3.3,
-sinusoid 7.6 / 2.2, its centroid 6.2 / 6.3; ArduCopter law B again: form 15.3 / 15.5, 1.01,
-formed 4.04 / 4.23, 1.05, hold centroid 2.2 / 0.0; both passed).
+Those PX4 hold figures predate the integral action of the px4 profile's law B (``k_int`` 0.4,
+:mod:`coordinator.law.terms`). With it the SITL holds 2.6-4.3 cm and forms only late in the form
+step (10.4-14.8 s over four flights, or not within it): its integrators wind up to each
+vehicle's trim tilt first. vehiclesim without the tilt error formed at 5.2 s (ratio 0.39, the
+test failed), with hold figures of 1.6-2.7 cm. PX4's attitude estimate is degrees off SIH's
+truth (tests/data/px4_sitl_tilt_error.npz, px4_sitl_tilt_formup.npz) and PX4 levels its estimate,
+so the truth accelerates by ``g`` times the error; the px4 comparison now flies vehiclesim with
+that error too (``--estimator-tilt``, drawn per boot), three seeds, and compares the median.
+Measured (2026-12-17, PX4 law B with k_int 0.4; SITL flights a / b / c / d, vehiclesim seeds
+0 / 1 / 2): form 16.2 / 15.3 / 15.2 / 18.1 against 20.3 / 19.6 / 12.8 cm (median 19.6: ratio
+1.08 against d, passed); formed 13.4 / 14.8 / 10.4 / never against never / 13.5 / never; hold
+2.6 / 4.0 / 2.6 / 3.7 against 4.0 / 4.1 / 4.5 cm; hold centroid 3.8 / 3.5 / 3.4 / 4.4 against
+3.8 / 5.3 / 6.3; sinusoid 3.0 / 4.0 / 3.0 / 4.5 against 3.7 / 4.8 / 3.7; its centroid 3.2 / 6.5
+/ 3.0 / 7.4 against 4.9 / 4.8 / 4.3. So with the integral action the tilt model brings every
+PX4 figure to the SITL's within a factor of 1.6 (before: 0.26-0.28 of it on the hold); the hold
+and sinusoid figures stay below the 10 cm floor and are printed, not asserted. Before the
+integral action the same model overshot the form and sinusoid figures 1.5-2.5 times (law B
+seeds 0 / 1 / 2: hold 9.3 / 22.3 / 8.5 cm formation, form 31-37 cm against the SITL's 20,
+sinusoid 11.5-21.7 against 7.6-9.1), so it stayed off. ArduCopter's remaining 2-4 cm (law A)
+are not modelled (its attitude estimate against SIM_STATE was not measured); its law B after
+the change: form 15.5 / 15.5 cm, 1.00, formed 4.09 / 4.23 s, 1.03, passed.
 The test flies law B on both autopilots (law A's figures sit at the tolerance's edge: px4
 0.71-1.36) and asserts the figures above the floor: law B's form RMS on both and ArduCopter's
 formed time.
 
-It takes about 8 minutes (four flights in real time), so ``make test`` leaves it out (marker
+It takes about 7 minutes (six flights in real time), so ``make test`` leaves it out (marker
 ``sitl_compare``); ``make sitl-compare`` runs it:
 
     make sitl-compare
@@ -71,6 +73,7 @@ import contextlib
 import json
 import math
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -110,15 +113,24 @@ FORM_STEP_S = 15.0
 
 #: per autopilot: the SITL directory's variable and name, the swarm file, vehiclesim's start-up
 #: options (ArduPilot: the SITL's hover under an external loop is 0.365 while MOT_THST_HOVER,
-#: which formup reads, says 0.39; the SITL's estimator error, vehiclesim.estimator; the seed:
-#: FORMUP_COMPARE_SEED, default 0)
+#: which formup reads, says 0.39; the SITL's estimator error, vehiclesim.estimator; PX4: its
+#: attitude estimate's tilt error too, FORMUP_COMPARE_TILT=0 leaves it out), and the seeds of
+#: vehiclesim's flights (FORMUP_COMPARE_SEEDS, comma-separated, overrides): PX4's tilt error is
+#: drawn per boot, as the SITL's, so its figures are the median of three seeded flights
 PROFILES = {
-    "px4": ("FORMUP_PX4_SITL", "px4-sitl", "paper-triangle-px4.toml", ["--estimator", "px4-sih"]),
+    "px4": (
+        "FORMUP_PX4_SITL",
+        "px4-sitl",
+        "paper-triangle-px4.toml",
+        ["--estimator", "px4-sih", "--estimator-tilt"],
+        (0, 1, 2),
+    ),
     "ardupilot": (
         "FORMUP_ARDUPILOT_SITL",
         "ardupilot-sitl",
         "paper-triangle-ardupilot.toml",
         ["--param", "MOT_THST_HOVER=0.39", "--estimator", "ardupilot-sitl"],
+        (0,),
     ),
 }
 
@@ -152,7 +164,7 @@ FIGURES = (
 
 
 def sitl_dir(autopilot: str) -> Path | None:
-    env, name, _, _ = PROFILES[autopilot]
+    env, name, *_ = PROFILES[autopilot]
     return _find(env, name)
 
 
@@ -198,13 +210,21 @@ def fly_sitl(autopilot: str, law: str, tmp: Path) -> dict[str, PhaseRow]:
     return {r.label: r for r in parse_phase_table(out)}
 
 
-def fly_vehiclesim(autopilot: str, law: str, tmp: Path) -> dict[str, PhaseRow]:
+def seeds(autopilot: str) -> list[int]:
+    """The seeds of vehiclesim's flights (FORMUP_COMPARE_SEEDS, else the profile's)."""
+    given = os.environ.get("FORMUP_COMPARE_SEEDS")
+    return [int(x) for x in given.split(",")] if given else list(PROFILES[autopilot][4])
+
+
+def fly_vehiclesim(autopilot: str, law: str, tmp: Path, seed: int = 0) -> dict[str, PhaseRow]:
     """The mission on three vehiclesim vehicles (the SITL's ports, one start point)."""
     mission = _files(tmp, autopilot)
-    tilt = ["--estimator-tilt"] if os.environ.get("FORMUP_COMPARE_TILT") == "1" else []
+    options = list(PROFILES[autopilot][3])
+    if os.environ.get("FORMUP_COMPARE_TILT") == "0" and "--estimator-tilt" in options:
+        options.remove("--estimator-tilt")
     argv = [PY, "-c", _FLEET, "--count", "3", "--autopilot", autopilot, "--positions",
-            json.dumps([[0.0, 0.0, 0.0]] * 3), "--quiet", *PROFILES[autopilot][3],
-            "--seed", os.environ.get("FORMUP_COMPARE_SEED", "0"), *tilt]  # fmt: skip
+            json.dumps([[0.0, 0.0, 0.0]] * 3), "--quiet", *options,
+            "--seed", str(seed)]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     sim = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
     try:
@@ -227,6 +247,17 @@ def figures(rows: dict[str, PhaseRow]) -> dict[str, float]:
         row = next((r for k, r in rows.items() if k.startswith(prefix)), None)
         assert row is not None, (prefix, list(rows))
         out[label] = float(getattr(row, attr))
+    return out
+
+
+def median_figures(runs: list[dict[str, float]]) -> dict[str, float]:
+    """Per figure, the median over ``runs``; a formed time of NaN (never formed) counts as
+    later than any, so the median is NaN when most runs never formed."""
+    out = {}
+    for label, _, _ in FIGURES:
+        vals = [math.inf if math.isnan(r[label]) else r[label] for r in runs]
+        m = statistics.median(vals)
+        out[label] = math.nan if math.isinf(m) else m
     return out
 
 
@@ -261,7 +292,12 @@ def test_vehiclesim_figures_within_30_percent_of_the_sitl(autopilot, law, tmp_pa
     (tmp_path / "sitl").mkdir()
     (tmp_path / "sim").mkdir()
     sitl = figures(fly_sitl(autopilot, law, tmp_path / "sitl"))
-    sim = figures(fly_vehiclesim(autopilot, law, tmp_path / "sim"))
+    runs = []
+    for seed in seeds(autopilot):
+        (tmp_path / f"sim{seed}").mkdir()
+        runs.append(figures(fly_vehiclesim(autopilot, law, tmp_path / f"sim{seed}", seed)))
+        print(f"vehiclesim seed {seed}:", json.dumps(runs[-1]), flush=True)
+    sim = median_figures(runs)
     rows = compare(sitl, sim)
     print(table(autopilot, law, rows))
     checked = [(label, r) for label, _, _, r in rows if math.isfinite(r)]
@@ -278,11 +314,17 @@ def main() -> None:  # pragma: no cover - a measuring tool
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         res = {}
-        for kind, fly in (("sitl", fly_sitl), ("sim", fly_vehiclesim)):
-            if which in ("both", kind):
-                (tmp / kind).mkdir()
-                res[kind] = figures(fly(autopilot, law, tmp / kind))
-                print(kind, json.dumps(res[kind]), flush=True)
+        if which in ("both", "sitl"):
+            (tmp / "sitl").mkdir()
+            res["sitl"] = figures(fly_sitl(autopilot, law, tmp / "sitl"))
+            print("sitl", json.dumps(res["sitl"]), flush=True)
+        if which in ("both", "sim"):
+            runs = []
+            for seed in seeds(autopilot):
+                (tmp / f"sim{seed}").mkdir()
+                runs.append(figures(fly_vehiclesim(autopilot, law, tmp / f"sim{seed}", seed)))
+                print(f"sim seed {seed}", json.dumps(runs[-1]), flush=True)
+            res["sim"] = median_figures(runs)
         if len(res) == 2:
             print(table(autopilot, law, compare(res["sitl"], res["sim"])))
 
