@@ -80,9 +80,11 @@ and ATTITUDE reports it: this, unlike the position and velocity error, changes t
 formup's OFFBOARD flights the error is of the same size but not the same process
 (``tests/data/px4_sitl_tilt_formup.npz``: about 0 on the ground, 1-2.4 deg of roll in flight,
 alike across vehicles while they manoeuvre together: it follows the motion), so this model is an
-experiment: it brings vehiclesim's hold formation RMS to the SITL's (law B 8.5-22 cm over three
-seeds against 5.4-9.2 cm) but overshoots the form and sinusoid figures 1.5-2.5 times
-(tests/sitl/test_vehiclesim_vs_sitl.py).
+experiment: against formup's proportional law B it brought vehiclesim's hold formation RMS to
+the SITL's (8.5-22 cm over three seeds against 5.4-9.2 cm) but overshot the form and sinusoid
+figures 1.5-2.5 times. Against the px4 profile's law B with integral action (``k_int`` 0.4) every
+figure is within 1.6 times the SITL's (hold 4.0-4.5 cm against 2.5-4.0), and
+tests/sitl/test_vehiclesim_vs_sitl.py flies PX4's comparison with it.
 """
 
 from __future__ import annotations
