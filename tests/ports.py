@@ -1,7 +1,11 @@
 """Free loopback ports for tests (one helper for every test that starts a real peer).
 
 Ports are bound and released, so another process could take them in between: callers start
-their peer right away, and blocks are drawn at random to keep parallel test workers apart.
+their peer right away, and ports are drawn at random to keep parallel test workers apart, below
+the kernel's ephemeral range (``/proc/sys/net/ipv4/ip_local_port_range``, 32768-60999 by
+default). A port drawn inside it could be handed, between the draw and the peer's bind, to any
+socket bound to port 0 or any outgoing connection (a fresh-clone run: formup could not listen on
+UDP 45214, drawn a few seconds before).
 """
 
 from __future__ import annotations
@@ -11,23 +15,30 @@ import random
 import socket
 import time
 
-
-def free_tcp_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+#: the lowest port drawn (above the well-known defaults the suite also uses: PX4's 14540-14580,
+#: 14550, 18570, Zenoh's 7447)
+LOW_PORT = 20000
 
 
-def free_udp_block(n: int, attempts: int = 200) -> int:
-    """Base of ``n`` consecutive UDP ports on 127.0.0.1 that are free (bound and released)."""
+def _draw_end() -> int:
+    """One past the highest port drawn: the start of the kernel's ephemeral range."""
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+            low = int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        low = 32768  # Linux's default, and what the other systems' ranges stay clear of mostly
+    return max(low, LOW_PORT + 1000)
+
+
+def _free_block(kind: int, n: int, attempts: int) -> int:
     rng = random.Random(os.getpid() ^ time.monotonic_ns())
+    end = _draw_end()
     for _ in range(attempts):
-        base = rng.randrange(20000, 60000 - n)
+        base = rng.randrange(LOW_PORT, end - n)
         socks: list[socket.socket] = []
         try:
             for k in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s = socket.socket(socket.AF_INET, kind)
                 socks.append(s)
                 s.bind(("127.0.0.1", base + k))
             return base
@@ -36,7 +47,18 @@ def free_udp_block(n: int, attempts: int = 200) -> int:
         finally:
             for s in socks:
                 s.close()
-    raise RuntimeError(f"no block of {n} free UDP ports found")
+    raise RuntimeError(f"no block of {n} free ports found")
+
+
+def free_tcp_port(attempts: int = 200) -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (below the ephemeral range)."""
+    return _free_block(socket.SOCK_STREAM, 1, attempts)
+
+
+def free_udp_block(n: int, attempts: int = 200) -> int:
+    """Base of ``n`` consecutive UDP ports on 127.0.0.1 that are free (bound and released),
+    below the ephemeral range."""
+    return _free_block(socket.SOCK_DGRAM, n, attempts)
 
 
 def udp_bound(port: int) -> bool:

@@ -29,17 +29,12 @@ from coordinator.bus.keys import SwarmKeys
 from coordinator.bus.session import Bus, open_bus
 from coordinator.bus.zconfig import BusOpenError, load_config
 from coordinator.errors import ConfigError
+from tests.ports import free_tcp_port as free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 LOOPBACK = ROOT / "configs" / "zenoh" / "loopback.json5"
 CLIENT = ROOT / "configs" / "zenoh" / "client.json5"
 SWARM = "test"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def state(vid: int | str, seq: int, x: float = 0.0) -> VehicleStateMsg:

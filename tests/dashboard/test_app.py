@@ -6,7 +6,6 @@ as events; enter opens the selected vehicle's detail view; states from the wire 
 from __future__ import annotations
 
 import asyncio
-import socket
 import time
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
@@ -21,17 +20,12 @@ from coordinator.dashboard.app import DashApp
 from coordinator.dashboard.screens import ConfirmScreen, DashboardScreen, DetailScreen
 from coordinator.dashboard.source import BusSource
 from coordinator.dashboard.widgets import FleetTable
+from tests.ports import free_tcp_port as free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 LOOPBACK = ROOT / "configs" / "zenoh" / "loopback.json5"
 SWARM = "dashtest"
 SIZE = (140, 45)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 async def until(pilot: Pilot, pred: Callable[[], bool], timeout_s: float = 20.0) -> float:
