@@ -280,6 +280,11 @@ class Recipe:
     outputs: dict[str, str]
 
 
+#: the several-hosts recipe's form phase peaks against the offline runner's (m): the take-off
+#: and the mission clock's start cross processes over Zenoh in wall time (see the test)
+TOL_HANDOFF_MAX_M = 0.12
+
+
 def fly_recipe(tmp: Path, sync: bool) -> Recipe:
     """The README's several-hosts commands (substituted) against one vehiclesim process."""
     udp_base = free_udp_block(3)
@@ -336,7 +341,8 @@ def test_the_several_hosts_recipe_flies_a_mission(tmp_path: Path) -> None:
     telemetry and Zenoh delays of about a cycle, the take-off's hover start).
 
     On sim time: vehiclesim --sync-gcs and time_base = "vehicle" work across the four processes
-    (measured: 0 sync timeouts, 2.4x real time, figures within 0.1 cm run to run). Its real-time
+    (measured: 0 sync timeouts, 2.4-2.9x real time; figures within 0.1 cm run to run idle, but
+    the form phase's peaks moved by 6.9 cm once in a loaded run: TOL_HANDOFF_MAX_M). Its real-time
     variant (both in real time, xdist group "realtime", looser bounds) is gone (issue 11: one
     real-time distributed flight in the suite): test_e2e's distributed agents fly that, through
     a router and client-mode agents as here."""
@@ -383,14 +389,21 @@ def test_the_several_hosts_recipe_flies_a_mission(tmp_path: Path) -> None:
     offline = _offline_rows(tmp_path / "mission.toml")
     for net, ref in zip(rows[:3], offline[:3], strict=True):
         assert net.label == ref.label
+        # the form phase's peaks are its first instant: where the vehicles stand when the
+        # mission clock starts. Here the arm, the take-off and the clock's start reach the
+        # agents over Zenoh, which sim time does not wait for (at up to 4x real time, 25 ms of
+        # wall time is 0.1 s of flight), and a vehicle at 2 m flies the formation law until the
+        # last one is up: a fresh-clone run (f2) started 6.9 cm nearer the slots than offline
+        # (form max 102.5 cm against 109.3; its RMS, formed time and end within bounds)
+        tol_max_m = TOL_HANDOFF_MAX_M if net.label.startswith("1 form") else TOL_MAX_M
         print(f"{net.label}: offline formed {ref.formed_s:.2f} s, form rms "
               f"{ref.rms_formation_m * 100:.2f} cm, "
               f"cm rms {ref.rms_centroid_m * 100:.2f} cm")  # fmt: skip
         assert abs(net.final_centroid_m - ref.final_centroid_m) < TOL_FINAL_CENTROID_M, (net, ref)
         assert abs(net.rms_formation_m - ref.rms_formation_m) < TOL_RMS_M, (net, ref)
         assert abs(net.rms_centroid_m - ref.rms_centroid_m) < TOL_RMS_M, (net, ref)
-        assert abs(net.max_formation_m - ref.max_formation_m) < TOL_MAX_M, (net, ref)
-        assert abs(net.max_centroid_m - ref.max_centroid_m) < TOL_MAX_M, (net, ref)
+        assert abs(net.max_formation_m - ref.max_formation_m) < tol_max_m, (net, ref)
+        assert abs(net.max_centroid_m - ref.max_centroid_m) < tol_max_m, (net, ref)
         assert math.isfinite(net.formed_s) == math.isfinite(ref.formed_s), (net, ref)
         if math.isfinite(ref.formed_s):
             assert abs(net.formed_s - ref.formed_s) < TOL_FORMED_S, (net, ref)
