@@ -99,9 +99,9 @@ from coordinator.config import (
 from coordinator.errors import ConfigError, FormupError, GainError
 from coordinator.law.gains import (
     INTEGRAL_GAINS,
-    NONNEGATIVE_GAINS,
     LawAGains,
     LawBGains,
+    gain_range,
     profile_gains,
 )
 from coordinator.tomlread import Table, read_toml
@@ -117,12 +117,7 @@ def _gains(t: Table, cls: type, validate: Callable[[Any], None], base: Any = Non
         off = cls()
         base = replace(base, **{k: getattr(off, k) for k in INTEGRAL_GAINS})
     kwargs = {
-        f.name: (
-            t.num(f.name, getattr(base, f.name), min_value=0.0)
-            if f.name in NONNEGATIVE_GAINS
-            else t.num(f.name, getattr(base, f.name), positive=True)
-        )
-        for f in fields(cls)
+        f.name: t.num(f.name, getattr(base, f.name), **gain_range(f.name)) for f in fields(cls)
     }
     t.done()
     gains = cls(**kwargs)

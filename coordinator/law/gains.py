@@ -36,6 +36,13 @@ NONNEGATIVE_GAINS = frozenset({"k_int"})
 INTEGRAL_GAINS = frozenset({"k_int", "int_max_rad"})
 
 
+def gain_range(name: str) -> dict[str, Any]:
+    """The range a file's gain ``name`` must be in, as keyword arguments of a numeric field
+    reader (:meth:`coordinator.tomlread.Table.num`): ``>= 0`` for :data:`NONNEGATIVE_GAINS`,
+    else ``> 0``."""
+    return {"min_value": 0.0} if name in NONNEGATIVE_GAINS else {"positive": True}
+
+
 def _positive(obj: object) -> None:
     for f in fields(obj):  # type: ignore[arg-type]
         value = getattr(obj, f.name)

@@ -62,7 +62,8 @@ from coordinator.law.terms import (
     law_a_int,
     law_a_p,
     law_a_q,
-    law_b,
+    law_b_clip,
+    law_b_command,
     law_b_int,
     law_b_terms,
     leader_feedback_b,
@@ -215,10 +216,10 @@ def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
             ux = fbx + lead * (ref_ax + kappa * ref_vx)
             uy = fby + lead * (ref_ay + kappa * ref_vy)
         lim = g * math.tan(st.inner.tilt_max_rad)
-        ax, ay, xdx, xdy = law_b(o, cbx + ix, cby + iy, ux + up_x, uy + up_y, kvx, kvy, lim)
+        prex, prey = law_b_command(cbx + ix, cby + iy, ux + up_x, uy + up_y, kvx, kvy)
+        ax, ay, xdx, xdy = law_b_clip(o, prex, prey, kvx, kvy, lim)
         if b.k_int > 0.0:
             # gate: the command inside its norm clip and (leader) xi_cm - xi_cm^d inside m_cm
-            prex, prey = cbx + ix + ux + up_x - kvx, cby + iy + uy + up_y - kvy
             gate = o.inside(o.sqrt(prex * prex + prey * prey), lim)
             if leads:
                 xd_x, xd_y = ref_vx + kappa * ref_px, ref_vy + kappa * ref_py

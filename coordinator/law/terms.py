@@ -71,6 +71,8 @@ __all__ = [
     "law_a_p",
     "law_a_q",
     "law_b",
+    "law_b_clip",
+    "law_b_command",
     "law_b_int",
     "law_b_terms",
     "leader_feedback_b",
@@ -191,5 +193,18 @@ def law_b(
     ``kv = kappa v``) and ``u~``: ``acc = clip_norm(c + u~ - kv, acc_max)`` and the realisable
     ``xi' = acc + kv`` (equal to ``ubar = -gamma n + u~`` unless clipped) that the agent
     publishes."""
-    ax, ay = clip_norm(o, cx + utx - kvx, cy + uty - kvy, acc_max_mps2)
+    return law_b_clip(o, *law_b_command(cx, cy, utx, uty, kvx, kvy), kvx, kvy, acc_max_mps2)
+
+
+def law_b_command(cx: Any, cy: Any, utx: Any, uty: Any, kvx: Any, kvy: Any) -> tuple[Any, Any]:
+    """Law B's command before its norm clip, ``c + u~ - kv`` per axis (m/s^2)."""
+    return cx + utx - kvx, cy + uty - kvy
+
+
+def law_b_clip(
+    o: Ops, prex: Any, prey: Any, kvx: Any, kvy: Any, acc_max_mps2: float
+) -> tuple[Any, Any, Any, Any]:
+    """:func:`law_b` from its :func:`law_b_command` ``pre``: ``acc = clip_norm(pre, acc_max)``,
+    ``xi' = acc + kv``."""
+    ax, ay = clip_norm(o, prex, prey, acc_max_mps2)
     return ax, ay, ax + kvx, ay + kvy

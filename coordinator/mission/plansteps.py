@@ -22,7 +22,7 @@ from coordinator.config import (
 from coordinator.errors import FormupError, GainError
 from coordinator.law import formation as formation_mod
 from coordinator.law import reference as ref_mod
-from coordinator.law.gains import NONNEGATIVE_GAINS, LawAGains, LawBGains
+from coordinator.law.gains import LawAGains, LawBGains, gain_range
 from coordinator.law.law_b import check_law_b_stability
 from coordinator.mission import checks
 from coordinator.mission.base import PlanLike, Situation, StepBase, array_of, hold_here, is_int
@@ -267,11 +267,7 @@ class SetLaw(StepBase):
         gains_cls = LawAGains if kind == "A" else LawBGains
         gt = t.table("gains", {})
         names = [f.name for f in fields(gains_cls)]
-        gains = tuple(
-            (k, gt.num(k, min_value=0.0) if k in NONNEGATIVE_GAINS else gt.num(k, positive=True))
-            for k in names
-            if gt.has(k)
-        )
+        gains = tuple((k, gt.num(k, **gain_range(k))) for k in names if gt.has(k))
         gt.done()
         return cls(kind, gains, label)
 

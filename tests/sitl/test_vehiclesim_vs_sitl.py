@@ -250,6 +250,16 @@ def figures(rows: dict[str, PhaseRow]) -> dict[str, float]:
     return out
 
 
+def fly_vehiclesim_seeds(autopilot: str, law: str, tmp: Path) -> dict[str, float]:
+    """:func:`fly_vehiclesim` once per seed of :func:`seeds` (each printed): the median figures."""
+    runs = []
+    for seed in seeds(autopilot):
+        (tmp / f"sim{seed}").mkdir()
+        runs.append(figures(fly_vehiclesim(autopilot, law, tmp / f"sim{seed}", seed)))
+        print(f"vehiclesim seed {seed}:", json.dumps(runs[-1]), flush=True)
+    return median_figures(runs)
+
+
 def median_figures(runs: list[dict[str, float]]) -> dict[str, float]:
     """Per figure, the median over ``runs``; a formed time of NaN (never formed) counts as
     later than any, so the median is NaN when most runs never formed."""
@@ -290,14 +300,8 @@ def test_vehiclesim_figures_within_30_percent_of_the_sitl(autopilot, law, tmp_pa
     if sitl_dir(autopilot) is None:
         pytest.skip(f"no {autopilot} SITL ({PROFILES[autopilot][0]} or ../shared/)")
     (tmp_path / "sitl").mkdir()
-    (tmp_path / "sim").mkdir()
     sitl = figures(fly_sitl(autopilot, law, tmp_path / "sitl"))
-    runs = []
-    for seed in seeds(autopilot):
-        (tmp_path / f"sim{seed}").mkdir()
-        runs.append(figures(fly_vehiclesim(autopilot, law, tmp_path / f"sim{seed}", seed)))
-        print(f"vehiclesim seed {seed}:", json.dumps(runs[-1]), flush=True)
-    sim = median_figures(runs)
+    sim = fly_vehiclesim_seeds(autopilot, law, tmp_path)
     rows = compare(sitl, sim)
     print(table(autopilot, law, rows))
     checked = [(label, r) for label, _, _, r in rows if math.isfinite(r)]
@@ -319,12 +323,7 @@ def main() -> None:  # pragma: no cover - a measuring tool
             res["sitl"] = figures(fly_sitl(autopilot, law, tmp / "sitl"))
             print("sitl", json.dumps(res["sitl"]), flush=True)
         if which in ("both", "sim"):
-            runs = []
-            for seed in seeds(autopilot):
-                (tmp / f"sim{seed}").mkdir()
-                runs.append(figures(fly_vehiclesim(autopilot, law, tmp / f"sim{seed}", seed)))
-                print(f"sim seed {seed}", json.dumps(runs[-1]), flush=True)
-            res["sim"] = median_figures(runs)
+            res["sim"] = fly_vehiclesim_seeds(autopilot, law, tmp)
         if len(res) == 2:
             print(table(autopilot, law, compare(res["sitl"], res["sim"])))
 
