@@ -623,7 +623,11 @@ async def test_keepalive_is_idle_while_the_agent_streams_and_takes_over_when_it_
             await _until(lambda: all(len(after(sa, ms)) >= 12 for sa, ms in pairs))
             for sa, ms in pairs:
                 last_agent_ms = max(t for t in _sat_stamps_ms(sa, 0.0) if t < ms)
-                gaps = [b - a for a, b in itertools.pairwise(after(sa, last_agent_ms))]
+                # distinct stamps: on a loaded machine the pump may re-send for a late agent
+                # tick in the same millisecond as that tick's own send (a fresh-clone run, g4:
+                # a first gap of 0 ms), which is before the silence, not the take-over
+                stamps = sorted(set(after(sa, last_agent_ms)))
+                gaps = [b - a for a, b in itertools.pairwise(stamps)]
                 # the pump took over at once (without it the stream would stop) at 1.1 periods:
                 # the first gap is the agent's last send to the pump's first re-send
                 assert min(gaps) >= MIN_GAP_MS, gaps
