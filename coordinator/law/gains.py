@@ -27,9 +27,13 @@ from coordinator.law.saturation import check_pair
 G_MPS2 = 9.81
 
 
-#: the gains that may be 0 (off): the integral action's ``k_int`` (every other gain and level
-#: must be positive)
-NONNEGATIVE_GAINS = frozenset({"k_int"})
+#: the gains that may be 0 (off): the integral action's ``k_int`` and the disturbance observer's
+#: ``k_obs`` (every other gain and level must be positive)
+NONNEGATIVE_GAINS = frozenset({"k_int", "k_obs"})
+#: the disturbance observer's fastest bandwidth (rad/s): a quarter of the attitude loop's double
+#: pole (8 rad/s, :class:`InnerLoop`), so the loop the observer closes stays slower than the one
+#: it relies on (and ``k_obs dt`` stays below 0.1 at 50 Hz, where explicit Euler is exact enough)
+K_OBS_MAX_RADPS = 2.0
 #: the integral action's fields: a swarm file that sets any other gain of a law gets these from
 #: the class defaults (off), not from its autopilot profile, unless it sets them too (a
 #: profile's ``k_int`` was chosen by the margins for the profile's own proportional gains)
@@ -53,6 +57,15 @@ def _positive(obj: object) -> None:
                 raise GainError(f.name, f"must be a finite number >= 0, got {value!r}")
         elif not (math.isfinite(value) and value > 0):
             raise GainError(f.name, f"must be a positive finite number, got {value!r}")
+
+
+def _check_observer(k_obs: float) -> None:
+    if k_obs > K_OBS_MAX_RADPS:
+        raise GainError(
+            "k_obs",
+            f"{k_obs:g} rad/s is above {K_OBS_MAX_RADPS:g} rad/s: the disturbance observer must "
+            "stay slower than the attitude loop it relies on",
+        )
 
 
 @dataclass(frozen=True)
@@ -96,6 +109,12 @@ class LawAGains:
     ``z' = k_int k_pos e / k3`` while nothing saturates, ``|z| <= int_max_rad`` per axis. It puts
     a zero at ``s = -k_int`` in the position loop, ``k_pos -> k_pos (1 + k_int / s)``, and in the
     steady state ``e = 0`` with ``z`` the vehicle's trim tilt.
+
+    ``k_obs`` (rad/s, 0 = off; at most :data:`K_OBS_MAX_RADPS`) and ``obs_max_rad`` are the
+    disturbance observer (:func:`coordinator.law.terms.observe`): per vehicle and axis it estimates
+    the acceleration ``d`` its measured attitude does not explain, ``x'' = -g tan(q_meas) + d``
+    (a trim tilt, an estimator's tilt error, drag), and the attitude target flies ``acc - d^``;
+    ``|d^| <= g tan(obs_max_rad)``. It leaves the law's loop as it is (the derivation is there).
     While the reference moves at speed V the formation deforms by about L^+ b N V k_vel/k_pos
     whatever k_cm: law A suits slow references (the paper's "small bias").
     """
@@ -108,6 +127,8 @@ class LawAGains:
     m_cm: float = 1.0
     k_int: float = 0.0
     int_max_rad: float = math.radians(3.0)
+    k_obs: float = 0.0
+    obs_max_rad: float = math.radians(5.0)
 
     def validate(
         self,
@@ -118,6 +139,7 @@ class LawAGains:
         """Raise :class:`GainError` naming the field that breaks a condition (see module doc)."""
         inner = inner or InnerLoop()
         _positive(self)
+        _check_observer(self.k_obs)
         inner.validate()
         scale = g_mps2 / inner.k_angle
         check_pair(self.k_pos * scale, self.k_vel * scale, self.m_pos, self.m_vel)
@@ -151,6 +173,8 @@ class LawBGains:
     xi_j)``, the leader's plus ``-k_cm sat(xi_cm - xi_cm^d, m_cm)``) while nothing saturates,
     ``|w| <= g tan(int_max_rad)`` per axis. It multiplies the coupling by ``(1 + k_int / s)``; in
     the steady state every ``f = 0`` (formation and centroid exact).
+
+    ``k_obs`` and ``obs_max_rad``: the disturbance observer, as for :class:`LawAGains`.
     """
 
     kappa: float = 1.0
@@ -159,9 +183,12 @@ class LawBGains:
     m_cm: float = 2.0
     k_int: float = 0.0
     int_max_rad: float = math.radians(3.0)
+    k_obs: float = 0.0
+    obs_max_rad: float = math.radians(5.0)
 
     def validate(self) -> None:
         _positive(self)
+        _check_observer(self.k_obs)
 
 
 #: Default gains per autopilot profile, chosen from its inner-loop model by the margins of
@@ -225,10 +252,24 @@ class LawBGains:
 #: cm (8.7-19.6 without): in law A's hold its integrator had to move 3-4 deg within 15 s, so the
 #: tilt law A needs there after the ramp is not a steady trim, and the integral's phase lag feeds
 #: its slow (8-14 s) oscillation; law A's ``px4`` k_int stays 0.
+#: Why ``px4``'s law A has the disturbance observer k_obs = 2 rad/s and m_pos 10, m_vel 10.1,
+#: m_cm 2 (flown on 3 PX4 SITL instances, the paper mission, docs/sitl-figures.md "Disturbance
+#: observer on PX4 SITL"): the tilt law A holds on PX4 is not a trim but PX4 SIH's attitude
+#: estimate drifting off its truth while formup flies it (0.0-0.1 deg in PX4's own hover before
+#: OFFBOARD, 0.1-2 deg later, moving from step to step). The observer (terms.observe) estimates,
+#: per vehicle, the acceleration its measured attitude does not explain and the attitude target
+#: cancels it, outside the formation's loop (margins unchanged). With set F and k_obs 2, homes
+#: 0 m: hold 6.3 / 5.9 cm (8.7-19.6 before), closest pair after the form step 0.64 / 0.64 m
+#: (0.45-0.47), form end 7.3 / 4.9 cm; k_obs 1 held 10.1 cm. Homes 5 m apart, the form step's
+#: 20 s are too short for F's cruise (m_pos / k_vel = 0.5 m/s: 91 cm off at its end); the larger
+#: levels (cruise 0.63 m/s, the leader's centroid pull doubled; the linear loop unchanged) end it
+#: 33 cm off, still not formed, with hold 7.0 cm and closest pair 0.68 m, and with homes 0 m hold
+#: 5.7 cm, pair 0.60 m, form end 6.0 cm; a softer set (k_pos 6, k_vel 12, cruise 0.83 m/s) ended
+#: it 51 cm off and held 12.2 cm.
 PROFILE_GAINS: dict[str, tuple[LawAGains, LawBGains]] = {
     "paper": (LawAGains(), LawBGains()),
     "px4": (
-        LawAGains(k_pos=10.0, k_vel=16.0, k_cm=1.0),
+        LawAGains(k_pos=10.0, k_vel=16.0, m_pos=10.0, m_vel=10.1, k_cm=1.0, m_cm=2.0, k_obs=2.0),
         LawBGains(kappa=1.75, gamma=1.75, k_cm=1.75, k_int=0.4, int_max_rad=math.radians(5.0)),
     ),
     "ardupilot": (

@@ -28,6 +28,10 @@ neighbours whose published state is fresh and ``sum_j`` over them:
   ``-gamma (n xi - sum_j xi_j)`` (inside the norm clip, so ``xi'`` includes it) and steps
   ``w' = k_int f``; both over ``dt_s``, gated by the saturations, clipped; the state goes out in
   :class:`AgentOut` and the runtime hands it back in the next cycle's :class:`AgentIn`;
+* the disturbance observer (``k_obs > 0`` of the flown law; :func:`coordinator.law.terms.observe`):
+  from the own position and the acceleration the measured attitude gives, its estimate ``d^``
+  of what that attitude leaves out; the attitude target flies ``acc - d^`` (``acc``, ``xi'``
+  and the published terms stay the law's);
 * the outer loop (:mod:`coordinator.law.outer`): roll and pitch targets for ``acc`` at the
   measured heading, eq. (3)'s normalised thrust on the measured altitude and tilt, and the ZYX
   quaternion of (roll_d, pitch_d, held heading).
@@ -54,7 +58,7 @@ import numpy as np
 from coordinator.law import gains
 from coordinator.law.frames import quat_wxyz
 from coordinator.law.ops import ARRAYS, FLOATS, Ops
-from coordinator.law.outer import OuterGains, thrust_of, tilt_xy
+from coordinator.law.outer import OuterGains, accel_xy, thrust_of, tilt_xy
 from coordinator.law.terms import (
     centroid,
     consensus,
@@ -68,6 +72,7 @@ from coordinator.law.terms import (
     law_b_terms,
     leader_feedback_b,
     leader_pull_a,
+    observe,
     xi,
 )
 
@@ -111,6 +116,8 @@ class AgentIn(NamedTuple):
     ``up_x, up_y`` its parent's published ``xi'`` (0 when stale). The integral action: ``dt_s``
     the time since the agent's previous cycle (s; 0: do not integrate) and ``int_x, int_y`` its
     state after that cycle (law A: tilt, rad; law B: acceleration, m/s^2; 0 with ``k_int = 0``).
+    The disturbance observer: ``obs_p*, obs_v*, obs_d*`` its estimates after that cycle per paper
+    axis (m, m/s, m/s^2; 0 with ``k_obs = 0``), re-seeded by ``dt_s = 0``.
     """
 
     pn: Any
@@ -145,6 +152,12 @@ class AgentIn(NamedTuple):
     dt_s: Any = 0.0
     int_x: Any = 0.0
     int_y: Any = 0.0
+    obs_px: Any = 0.0
+    obs_vx: Any = 0.0
+    obs_dx: Any = 0.0
+    obs_py: Any = 0.0
+    obs_vy: Any = 0.0
+    obs_dy: Any = 0.0
 
 
 class AgentOut(NamedTuple):
@@ -152,7 +165,9 @@ class AgentOut(NamedTuple):
     (m/s^2), ``xi_*``, ``xi_dot_*`` to publish, ``e_*`` law A's consensus error (m; 0 for law
     B), ``u_*`` the leader's centroid input (law A: ``u_1`` in m; law B: ``u~_l`` in m/s^2; 0
     for the others), ``q_w .. q_z`` the attitude target (FRD -> NED), ``thrust`` (1 = hover) and
-    ``int_x, int_y`` the integral action's state after this cycle (the next cycle's ``int_*``).
+    ``int_x, int_y`` the integral action's state after this cycle (the next cycle's ``int_*``),
+    ``obs_*`` the disturbance observer's (the next cycle's ``obs_*``). ``acc_*`` is the law's
+    command; the attitude target flies ``acc - obs_d``.
     """
 
     acc_x: Any
@@ -172,6 +187,12 @@ class AgentOut(NamedTuple):
     thrust: Any
     int_x: Any
     int_y: Any
+    obs_px: Any
+    obs_vx: Any
+    obs_dx: Any
+    obs_py: Any
+    obs_vy: Any
+    obs_dy: Any
 
 
 def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
@@ -183,7 +204,7 @@ def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
     (
         pn, pe, pd, vn, ve, vd, roll, pitch, yaw, yaw_hold, sx, sy, n_nb, nb_x, nb_y, nb_sx,
         nb_sy, lead, w, cx, cy, ref_px, ref_py, ref_vx, ref_vy, ref_ax, ref_ay, up_x, up_y, dt,
-        ix, iy,
+        ix, iy, opx, ovx, odx, opy, ovy, ody,
     ) = r  # fmt: skip
     g, kappa = st.g_mps2, st.b.kappa
     dx, dy = pn - sx, pe - sy
@@ -228,10 +249,21 @@ def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
                 gate = gate * (1.0 - lead * o.hi(out_x, out_y))
             ix, iy = law_b_int(o, ix, iy, cbx + fbx, cby + fby, gate, b, dt, g)
         ex = ey = 0.0
-    roll_d, pitch_d = tilt_xy(o, ax, ay, yaw, st.outer.tilt_max_rad, g)
+    obs = st.a if st.kind == "A" else st.b
+    if obs.k_obs > 0.0:
+        amx, amy = accel_xy(o, roll, pitch, yaw, g)
+        d_max = g * math.tan(obs.obs_max_rad)
+        opx, ovx, odx = observe(o, opx, ovx, odx, pn, vn, amx, dt, obs.k_obs, d_max)
+        opy, ovy, ody = observe(o, opy, ovy, ody, pe, ve, amy, dt, obs.k_obs, d_max)
+        roll_d, pitch_d = tilt_xy(o, ax - odx, ay - ody, yaw, st.outer.tilt_max_rad, g)
+    else:
+        roll_d, pitch_d = tilt_xy(o, ax, ay, yaw, st.outer.tilt_max_rad, g)
     thrust = thrust_of(o, -pd, -vd, st.altitude_m, roll, pitch, st.outer, g)
     qw, qx, qy, qz = quat_wxyz(o, roll_d, pitch_d, yaw_hold)
-    return AgentOut(ax, ay, xix, xiy, xdx, xdy, ex, ey, ux, uy, qw, qx, qy, qz, thrust, ix, iy)
+    return AgentOut(
+        ax, ay, xix, xiy, xdx, xdy, ex, ey, ux, uy, qw, qx, qy, qz, thrust, ix, iy,
+        opx, ovx, odx, opy, ovy, ody,
+    )  # fmt: skip
 
 
 def run(st: LawSettings, rows: Sequence[AgentIn]) -> list[AgentOut]:

@@ -20,6 +20,9 @@ Thrust. Eq. (3) in SI with ``z`` up: ``F = (g + u_z) / (cos(roll) cos(pitch))`` 
 normalised by the hover thrust ``g``: ``thrust_norm = (1 + u_z/g) / (cos(roll) cos(pitch))``,
 clipped to ``[0, thrust_max_norm]``. A real autopilot's hover thrust scales it on the wire.
 
+:func:`accel_xy` is :func:`tilt_xy`'s inverse: the acceleration a measured attitude gives (the
+disturbance observer's model input, :func:`coordinator.law.terms.observe`).
+
 :func:`tilt_xy` and :func:`thrust_of` are the one implementation, on floats or arrays
 (:mod:`coordinator.law.ops`: the control kernel calls them per agent); :func:`tilt_targets`,
 :func:`thrust_norm` and :func:`attitude_target` are their array forms.
@@ -97,6 +100,17 @@ def tilt_xy(
     pitch = o.sat(-o.atan(a_fwd / g_mps2), tilt_max_rad)
     roll = o.sat(o.atan(a_right * o.cos(pitch) / g_mps2), tilt_max_rad)
     return roll, pitch
+
+
+def accel_xy(o: Ops, roll_rad: Any, pitch_rad: Any, yaw_rad: Any, g_mps2: float) -> tuple[Any, Any]:
+    """The horizontal acceleration (paper axes, m/s^2) that an attitude gives at constant
+    altitude, the inverse of :func:`tilt_xy` (module docstring): ``a_fwd = -g tan(pitch)``,
+    ``a_right = g tan(roll) / cos(pitch)``, rotated back from the heading frame,
+    ``a_x = cos(psi) a_fwd - sin(psi) a_right``, ``a_y = sin(psi) a_fwd + cos(psi) a_right``."""
+    c, s = o.cos(yaw_rad), o.sin(yaw_rad)
+    a_fwd = -g_mps2 * o.tan(pitch_rad)
+    a_right = g_mps2 * o.tan(roll_rad) / o.cos(pitch_rad)
+    return c * a_fwd - s * a_right, s * a_fwd + c * a_right
 
 
 def thrust_of(

@@ -28,7 +28,10 @@ published state is used, ``sum_j`` over them.
 * the integral action (off at ``k_int = 0``), one state per vehicle and axis, stepped by
   :func:`integrate` (explicit Euler over the cycle's ``dt``, gated, clipped): law A's tilt
   ``z`` (rad) added to ``p / k3`` (:func:`law_a_int`), law B's acceleration ``w`` (m/s^2) added
-  to the command before the norm clip (:func:`law_b_int`).
+  to the command before the norm clip (:func:`law_b_int`);
+* the disturbance observer (off at ``k_obs = 0``), three states per vehicle and axis
+  (:func:`observe`): the acceleration ``d^`` the vehicle's measured attitude does not explain,
+  subtracted from the law's command for the attitude target (below).
 
 **Why the integral removes the trim offset.** A real vehicle holds still only at its trim tilt
 ``theta_i`` (PX4 SITL: 0.1-2.5 deg, a different one at every boot): its acceleration is
@@ -42,6 +45,35 @@ and the formation and centroid are exact, with ``z_i = theta_i``; law B ``f_i = 
 ``(gamma L + k_cm e_l w^T) (xi - xi^d) = 0``, i.e. ``xi = xi^d``: formation and centroid exact, and
 ``w_i = g tan(theta_i) - xi'_parent``: the vehicle's trim acceleration minus what its parent's
 published ``xi'`` (which includes the parent's ``w``) already feeds forward.
+
+**The disturbance observer removes it without touching the loop** (``k_obs > 0``;
+:func:`observe`). Per vehicle and paper axis, ``x'' = a_m + d``: ``a_m`` the acceleration the
+vehicle's *measured* attitude gives (:func:`coordinator.law.outer.accel_xy`), ``d`` what it
+leaves out (a trim; PX4 SIH's attitude-estimate tilt error, which the autopilot levels, so the
+truth tilts by minus it and accelerates by ``g`` times it; drag). An extended state observer on
+the measured position, with its three poles at ``-k`` (``k = k_obs``),
+
+    x^' = v^ + 3k (x - x^),   v^' = a_m + d^ + 3k^2 (x - x^),   d^' = k^3 (x - x^),
+
+has the error ``(x - x^, v - v^, d - d^)`` driven by ``d'`` alone, with the characteristic
+polynomial ``(s + k)^3``: ``d^ = Q d``, ``Q = k^3 / (s + k)^3`` (a constant ``d`` exactly, in
+about ``3 / k`` s). The attitude target flies ``acc - d^`` (``acc`` the law's command). With the
+inner loop ``G`` (attitude target -> measured attitude), ``a_m = G (acc - d^)``, so the residual
+the observer sees, ``x'' - a_m = d``, does not depend on the command: ``d^ = Q d`` and
+
+    x'' = G acc + (1 - G Q) d.
+
+The law's loop from ``acc`` to ``x''`` is ``G``, exactly as without the observer (margins.py's
+conditions are unchanged; the inner loop's lag is outside the observer's loop because it
+measures the attitude the vehicle really flies), and a constant ``d`` costs nothing in the steady
+state (``G(0) = Q(0) = 1``): no trim offset, and no integrator's zero in the formation's loop,
+which is what made law A's integral action feed its slow modes on PX4 (docs/sitl-figures.md).
+Assumed: the measured attitude and position are within a cycle of each other, the thrust holds
+altitude (:func:`coordinator.law.outer.thrust_of` divides by the measured tilt) and ``d`` is
+slower than ``k``. Discretised at the cycle's ``dt``: predict ``x^ += dt v^``, residual
+``r = x - x^``, then ``x^ += dt 3k r``, ``v^ += dt (a_m + d^ + 3k^2 r)``, ``d^ += dt k^3 r``
+clipped to ``g tan(obs_max_rad)``; ``dt = 0`` (the first cycle, or after a gap) re-seeds
+``x^ = x``, ``v^ = v`` and keeps ``d^``.
 
 **Anti-windup.** The integrator runs only while the loop is linear: law A while
 ``|k_pos e| < m_pos`` (the proportional saturation is not saturated) and ``|p / k3 + z| <
@@ -78,6 +110,7 @@ __all__ = [
     "leader_feedback_b",
     "leader_input_b",
     "leader_pull_a",
+    "observe",
     "xi",
 ]
 
@@ -146,6 +179,33 @@ def law_b_int(
     lim = g_mps2 * o.tan(b.int_max_rad)
     k = b.k_int
     return integrate(o, wx, k * fx, gate, dt_s, lim), integrate(o, wy, k * fy, gate, dt_s, lim)
+
+
+def observe(
+    o: Ops,
+    xh: Any,
+    vh: Any,
+    dh: Any,
+    x: Any,
+    v: Any,
+    a_m: Any,
+    dt_s: Any,
+    k_obs: float,
+    d_max_mps2: float,
+) -> tuple[Any, Any, Any]:
+    """One cycle of the disturbance observer on one axis (module doc), elementwise: the estimates
+    ``(x^, v^, d^)`` (m, m/s, m/s^2) after a cycle of ``dt_s`` from the measured position ``x``
+    (m) and the measured attitude's acceleration ``a_m`` (m/s^2); ``dt_s = 0`` re-seeds
+    ``x^ = x``, ``v^ = v`` (``v`` the law's velocity, m/s) and keeps ``d^``."""
+    seed = o.inside(dt_s, 1e-12)
+    xh = seed * x + (1.0 - seed) * (xh + dt_s * vh)
+    vh = seed * v + (1.0 - seed) * vh
+    r = x - xh
+    k = k_obs
+    xh = xh + dt_s * 3.0 * k * r
+    vh = vh + dt_s * (a_m + dh + 3.0 * k * k * r)
+    dh = o.sat(dh + dt_s * k * k * k * r, d_max_mps2)
+    return xh, vh, dh
 
 
 def law_a_acc(o: Ops, q: Any, g_mps2: float) -> Any:

@@ -201,6 +201,9 @@ class Agent:
         #: the law's integral action state (kernel AgentOut.int_x, int_y; 0 while k_int = 0) and
         #: the clock time of the cycle that produced it (NaN: none yet)
         self.law_int: tuple[float, float] = (0.0, 0.0)
+        #: the disturbance observer's estimates (kernel AgentOut.obs_*; 0 while k_obs = 0): the
+        #: vehicle's, so a change of law keeps them
+        self.law_obs: tuple[float, ...] = (0.0,) * 6
         self.last_cycle_s = math.nan
         self._version = -1
         self._derive()
@@ -324,7 +327,7 @@ class Agent:
             pn, pe, pd, vn, ve, vd, roll, pitch, yaw, self.yaw_hold_rad, own[0], own[1],
             n, qx, qy, sx, sy, lead, w_lead, c[0], c[1],
             float(rp[0]), float(rp[1]), float(rv[0]), float(rv[1]), float(ra[0]), float(ra[1]),
-            up[0], up[1], dt, self.law_int[0], self.law_int[1],
+            up[0], up[1], dt, self.law_int[0], self.law_int[1], *self.law_obs,
         )  # fmt: skip
         return row, s
 
@@ -392,6 +395,7 @@ class Agent:
         thrust_norm = o.thrust
         xi, xi_dot, q_wxyz = (xi_x, xi_y), (xd_x, xd_y), (qw, qx, qy, qz)
         self.law_int = (o.int_x, o.int_y)
+        self.law_obs = o[17:23]
         pn, pe, pd, vn, ve, vd, roll, pitch, yaw = r[:9]
         self.last_xi, self.last_xi_dot = xi, xi_dot
         self.io.send(q_wxyz, thrust_norm)

@@ -29,11 +29,13 @@ import pytest
 from coordinator.config import make_graph
 from coordinator.law import formation as F
 from coordinator.law import kernel
+from coordinator.law.frames import quat_wxyz_to_euler_scalar
 from coordinator.law.gains import PROFILE_GAINS, InnerLoop
 from coordinator.law.kernel import AgentIn, LawSettings
 from coordinator.law.law_b import tree_order
 from coordinator.law.metrics import formation_errors
-from coordinator.law.outer import OuterGains
+from coordinator.law.ops import FLOATS
+from coordinator.law.outer import OuterGains, accel_xy
 from coordinator.law.swarm import centred_slots
 
 G_MPS2 = 9.81
@@ -52,26 +54,39 @@ K_INT_A = 0.3
 
 
 def settings(kind: str, k_int: float | None) -> LawSettings:
-    """The px4 profile's gains, ``k_int`` replaced by ``k_int`` unless None (None: law B's
-    profile value, law A's :data:`K_INT_A`)."""
+    """The px4 profile's gains without the disturbance observer, ``k_int`` replaced by ``k_int``
+    unless None (None: law B's profile value, law A's :data:`K_INT_A`)."""
     a, b = PROFILE_GAINS["px4"]
+    a, b = replace(a, k_obs=0.0), replace(b, k_obs=0.0)
     a = replace(a, k_int=K_INT_A if k_int is None else k_int)
     if k_int is not None:
         b = replace(b, k_int=k_int)
     return LawSettings(kind, a, b, InnerLoop(), OuterGains(), 2.0, G_MPS2)
 
 
-def fly(st: LawSettings, x0: np.ndarray, t_s: float) -> dict[str, np.ndarray]:
+def fly(
+    st: LawSettings,
+    x0: np.ndarray,
+    t_s: float,
+    tau_att_s: float | None = None,
+    bias_mps2: np.ndarray = BIAS_MPS2,
+) -> dict[str, np.ndarray]:
     """Fly the triangle for ``t_s`` seconds from ``x0`` at rest (reference: the origin): the
-    positions, the integral states and law A's consensus errors per cycle."""
+    positions, the integral states, law A's consensus errors and the disturbance observer's
+    ``d^`` per cycle. ``tau_att_s`` None: the plant flies the law's ``acc`` exactly; a time
+    constant: each vehicle's roll and pitch follow the attitude target's with that first-order
+    lag, the rows carry them as the measured attitude, and the plant accelerates by what they
+    give (:func:`coordinator.law.outer.accel_xy`) plus its bias."""
     n = 3
     x, v = np.array(x0, float), np.zeros((n, 2))
+    att = np.zeros((n, 2))  # measured roll, pitch (rad)
     ints = np.zeros((n, 2))
+    obs = np.zeros((n, 6))
     pub_xi, pub_xi_dot = x - SLOTS, np.zeros((n, 2))  # the previous cycle's published states
     pub_x = x.copy()
     parent = GRAPH.parent_tree()
     leader = GRAPH.leader
-    hist: dict[str, list[np.ndarray]] = {"x": [], "int": [], "e": []}
+    hist: dict[str, list[np.ndarray]] = {"x": [], "int": [], "e": [], "d": []}
     for k in range(round(t_s / DT_S)):
         rows = []
         for i in range(n):
@@ -90,10 +105,10 @@ def fly(st: LawSettings, x0: np.ndarray, t_s: float) -> dict[str, np.ndarray]:
             up = pub_xi_dot[parent[i]] if (st.kind == "B" and not lead) else np.zeros(2)
             rows.append(
                 AgentIn(
-                    x[i, 0], x[i, 1], -2.0, v[i, 0], v[i, 1], 0.0, 0.0, 0.0, 0.0, 0.0,
-                    SLOTS[i, 0], SLOTS[i, 1], len(nb), *pub[nb].sum(0), *SLOTS[nb].sum(0),
+                    x[i, 0], x[i, 1], -2.0, v[i, 0], v[i, 1], 0.0, att[i, 0], att[i, 1], 0.0,
+                    0.0, SLOTS[i, 0], SLOTS[i, 1], len(nb), *pub[nb].sum(0), *SLOTS[nb].sum(0),
                     float(lead), WEIGHTS[i] if lead else 1.0, *c, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                    *up, DT_S if k else 0.0, ints[i, 0], ints[i, 1],
+                    *up, DT_S if k else 0.0, ints[i, 0], ints[i, 1], *obs[i],
                 )
             )  # fmt: skip
         out = kernel.run(st, rows)
@@ -103,8 +118,14 @@ def fly(st: LawSettings, x0: np.ndarray, t_s: float) -> dict[str, np.ndarray]:
         pub_xi = np.array([(o.xi_x, o.xi_y) for o in out])
         pub_xi_dot = np.array([(o.xi_dot_x, o.xi_dot_y) for o in out])
         hist["e"].append(np.array([(o.e_x, o.e_y) for o in out]))
+        obs = np.array([o[17:23] for o in out])
+        hist["d"].append(obs[:, [2, 5]].copy())
+        if tau_att_s is not None:
+            target = np.array([quat_wxyz_to_euler_scalar(*o[10:14])[:2] for o in out])
+            att = att + (target - att) * (DT_S / tau_att_s)
+            acc = np.array([accel_xy(FLOATS, r, p, 0.0, G_MPS2) for r, p in att])
         # semi-implicit Euler of x'' = acc_cmd + b
-        v = v + (acc + BIAS_MPS2) * DT_S
+        v = v + (acc + bias_mps2) * DT_S
         x = x + v * DT_S
         hist["x"].append(x.copy())
         hist["int"].append(ints.copy())
@@ -201,3 +222,71 @@ def test_k_int_zero_is_the_paper_law_exactly(kind: str):
     st = settings(kind, 0.0)
     run = fly(st, X0, 2.0)
     assert np.all(run["int"] == 0.0)
+
+
+#: the disturbance observer's bandwidth in these tests (rad/s): the px4 profile's law A (2 rad/s,
+#: the fastest :data:`coordinator.law.gains.K_OBS_MAX_RADPS` allows)
+K_OBS = PROFILE_GAINS["px4"][0].k_obs
+#: the plant's attitude lag (s): PX4's measured one is 0.22 s of delay (docs/sitl-figures.md);
+#: a first-order lag of 0.15 s is as slow a loop as the px4 gains stay stable on here
+TAU_ATT_S = 0.15
+
+
+def observer_settings(kind: str, k_obs: float) -> LawSettings:
+    """The px4 profile's gains without the integral, with the observer at ``k_obs``."""
+    a, b = PROFILE_GAINS["px4"]
+    a = replace(a, k_int=0.0, k_obs=k_obs)
+    b = replace(b, k_int=0.0, k_obs=k_obs)
+    return LawSettings(kind, a, b, InnerLoop(), OuterGains(), 2.0, G_MPS2)
+
+
+@pytest.mark.parametrize("kind", ["A", "B"])
+def test_the_observer_removes_the_trim_offset_through_a_lagging_attitude_loop(kind: str):
+    """Each vehicle flies its attitude target through a 0.15 s lag and accelerates by its
+    measured attitude plus its bias: without the observer the trim offset of the module docs;
+    with it the formation and the centroid are exact and ``d^`` is each vehicle's bias."""
+    assert K_OBS > 0
+    off = fly(observer_settings(kind, 0.0), X0, 40.0, tau_att_s=TAU_ATT_S)
+    form0, cent0 = steady_offset_m(off)
+    on = fly(observer_settings(kind, K_OBS), X0, 40.0, tau_att_s=TAU_ATT_S)
+    form1, cent1 = steady_offset_m(on)
+    print(f"law {kind}: k_obs 0 formation {form0 * 100:.2f} cm, centroid {cent0 * 100:.2f} cm; "
+          f"k_obs {K_OBS}: {form1 * 100:.3f} / {cent1 * 100:.3f} cm")  # fmt: skip
+    assert form0 > 0.03 and cent0 > 0.02
+    assert form1 < 1e-3 and cent1 < 1e-3
+    # d^ is the acceleration the measured attitude leaves out: the bias
+    np.testing.assert_allclose(on["d"][-1], BIAS_MPS2, atol=2e-3)
+    assert np.abs(on["d"]).max() <= G_MPS2 * math.tan(PROFILE_GAINS["px4"][0].obs_max_rad) + 1e-12
+
+
+@pytest.mark.parametrize("kind", ["A", "B"])
+def test_the_observer_leaves_the_loop_as_it_is(kind: str):
+    """Without a bias the observer sees nothing to remove: from 0.2 m off the slots, through the
+    same lagging attitude loop, the swarm flies the same trajectory with and without it (the
+    module doc's ``x'' = G acc + (1 - G Q) d``), to within 1 % of how far it moves (tens of
+    centimetres). What is left is the discretisation: the rows carry the attitude the plant flew
+    over the previous cycle, one cycle behind the acceleration it gives over the next."""
+    off = fly(observer_settings(kind, 0.0), X0, 20.0, TAU_ATT_S, np.zeros((3, 2)))
+    on = fly(observer_settings(kind, K_OBS), X0, 20.0, TAU_ATT_S, np.zeros((3, 2)))
+    moved = float(np.abs(off["x"] - off["x"][0]).max())
+    apart = float(np.abs(on["x"] - off["x"]).max())
+    print(f"law {kind}: moved {moved * 100:.1f} cm, trajectories apart {apart * 1000:.3f} mm")
+    assert moved > 0.1
+    assert apart < 0.01 * moved
+    assert np.abs(on["d"]).max() < 0.02  # m/s^2: about 0.1 deg of tilt
+
+
+def test_the_observer_reseeds_on_dt_zero_and_keeps_its_estimate():
+    """A cycle with ``dt_s = 0`` (the first, or after a gap) sets ``x^ = x``, ``v^ = v`` and
+    keeps ``d^``; a cycle with ``dt_s > 0`` moves ``d^`` by ``dt k^3 r``."""
+    st = observer_settings("A", K_OBS)
+    row = AgentIn(
+        1.0, -2.0, -2.0, 0.3, -0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0.0, 0.0,
+        0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        5.0, 5.0, 0.1, -5.0, -5.0, -0.2,
+    )  # fmt: skip
+    o = kernel.run(st, [row])[0]
+    assert o[17:23] == (1.0, 0.3, 0.1, -2.0, -0.1, -0.2)
+    o2 = kernel.run(st, [row._replace(dt_s=DT_S, obs_px=0.9, obs_vx=0.0, obs_dx=0.0)])[0]
+    r = 1.0 - 0.9  # x - (x^ + dt v^), v^ = 0
+    assert o2.obs_dx == pytest.approx(DT_S * K_OBS**3 * r, rel=1e-12)

@@ -125,8 +125,13 @@ duration_s = 10.0
 # the 10 s hold), sinusoid centroid 4.8 cm (6.2 / 8.2 before), pairs >= 0.76 m; the full paper
 # mission hold 3.9 cm, sinusoid centroid 4.2-5.9 cm, pairs >= 0.89 m. Law B's bounds: at least
 # 1.5x the worst of these (hold 20 / 18 cm, sinusoid 12 cm: 2.5x, one flight; pair 0.5 m).
+# Law A now cancels each vehicle's unexplained acceleration (px4 profile k_obs 2, m_pos 10, m_vel
+# 10.1, m_cm 2; docs/sitl-figures.md "Disturbance observer on PX4 SITL"): on the full paper mission
+# hold 5.7-7.0 cm, hold centroid 4.0-5.6 cm, sinusoid centroid 18.5-20.5 cm, pairs >= 0.60 m (5
+# flights); law A's bounds: hold 30 / 20 cm and sinusoid 45 cm (short mission: the hold starts
+# right after the form step), pair 0.2 m (load lowers it most).
 BOUNDS: dict[str, tuple[float, float, float, float | None]] = {
-    "A": (60.0, 30.0, 60.0, 0.05),
+    "A": (30.0, 20.0, 45.0, 0.2),
     "B": (20.0, 18.0, 12.0, 0.5),
 }
 #: PX4's speed (sim seconds per wall second, lockstep); formup flies on the vehicles' clock
