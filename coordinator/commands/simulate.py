@@ -66,10 +66,12 @@ def run(args: argparse.Namespace) -> int:
         f"{sim_s:.1f} s simulated in {wall:.2f} s ({sim_s / max(wall, 1e-9):.0f}x real time)"
     )
     law = mission.swarm.law
-    k_int = (law.a if traj.meta["law"] == "A" else law.b).k_int
-    if k_int > 0:  # the whole-swarm laws are stateless (coordinator.law.law_a / law_b)
-        print(f"note: law {traj.meta['law']}'s integral action (k_int {k_int:g}) is not flown "
-              "offline; the agents of formup run/demo fly it")  # fmt: skip
+    flown = law.a if traj.meta["law"] == "A" else law.b
+    for what, gain, value in (("integral action", "k_int", flown.k_int),
+                              ("disturbance observer", "k_obs", flown.k_obs)):  # fmt: skip
+        if value > 0:  # the whole-swarm laws are stateless (coordinator.law.law_a / law_b)
+            print(f"note: law {traj.meta['law']}'s {what} ({gain} {value:g}) is not flown "
+                  "offline; the agents of formup run/demo fly it")  # fmt: skip
     print(offline.format_table(offline.metrics_of(traj)))
     if args.out:
         paths = offline.write_outputs(traj, args.out)

@@ -123,9 +123,10 @@ class LawA:
     """The paper's saturated law for a whole swarm (vectorised; batch axes broadcast), on the
     terms of :mod:`coordinator.law.terms`.
 
-    Stateless: it evaluates the law without the integral action (``gains.k_int`` is not used
-    here; the offline runner flies a swarm without it). The integral lives in the control
-    kernel (:mod:`coordinator.law.kernel`), whose agents carry its state."""
+    Stateless: it evaluates the law without the integral action and the disturbance observer
+    (``gains.k_int`` and ``gains.k_obs`` are not used here; the offline runner flies a swarm
+    without them, on dynamics that need neither). Both live in the control kernel
+    (:mod:`coordinator.law.kernel`), whose agents carry their states."""
 
     def __init__(
         self,
