@@ -233,6 +233,7 @@ class Baseline:
     bus_us: float  # encode VehicleStateMsg + SetpointMsg
     agent_us: float  # Agent.step (law A, follower, 2 neighbours), publishes encoded, no sockets
     leader_us: float  # the same for the leader of a 100-vehicle cycle (centroid of 99 states)
+    law_obs_us: float  # the law step with the disturbance observer on (the px4 profile's law A)
 
     @property
     def total_us(self) -> float:
@@ -278,6 +279,15 @@ def measure_baseline() -> Baseline:
     def law() -> None:
         kernel.run(st_a, rows)
 
+    st_obs = kernel.LawSettings(
+        "A", gains.PROFILE_GAINS["px4"][0], gains.LawBGains(), gains.InnerLoop(), OuterGains(), 1.0
+    )
+    assert st_obs.a.k_obs > 0
+    rows_obs = [row._replace(dt_s=0.02)]
+
+    def law_obs() -> None:
+        kernel.run(st_obs, rows_obs)
+
     st = VehicleStateMsg(
         "1", 1, 1.0, (1.0, 2.0, -1.0), (0.1, 0.2, 0.0), (0.0, 0.0, 0.1), (0.1, 0.2), (0.0, 0.0), 0
     )
@@ -294,6 +304,7 @@ def measure_baseline() -> Baseline:
         per_call_us(bus),
         _agent_step_us(False),
         _agent_step_us(True),
+        per_call_us(law_obs, 2000),
     )
 
 
@@ -875,6 +886,10 @@ def print_baseline(b: Baseline) -> None:
         f"pymavlink {b.mav_pymavlink_us:6.1f} us, link fast codec {b.mav_fast_us:6.1f} us"
     )
     print(f"  law step (kernel.run, 1 follower, 2 neighbours, outer loop): {b.law_us:6.1f} us")
+    print(
+        f"  the same with the disturbance observer (px4 law A, k_obs > 0): {b.law_obs_us:6.1f} us"
+        f" = {b.law_obs_us / b.law_us:4.2f} x"
+    )
     print(f"  bus encode VehicleStateMsg + SetpointMsg:               {b.bus_us:6.1f} us")
     print(
         f"  Agent.step (follower, 2 neighbours, encodes its 2 messages): {b.agent_us:6.1f} us "

@@ -32,6 +32,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from tests.ports import free_tcp_port, free_udp_block
 
@@ -139,8 +140,11 @@ def write_swarm_files(
     law: str = "A",
     sysid_base: int = 1,
     time_base: str = "vehicle",
+    law_a: dict[str, float] | None = None,
+    velocity_source: str = "autopilot",
 ) -> SwarmFiles:
-    """Swarm TOML (paper gains, free udpin ports), mission TOML and a listening Zenoh config."""
+    """Swarm TOML (paper gains, or law A's ``law_a``; free udpin ports), mission TOML and a
+    listening Zenoh config."""
     directory.mkdir(parents=True, exist_ok=True)
     n = len(positions_ned_m)
     udp_base = free_udp_block(n)
@@ -169,7 +173,9 @@ def write_swarm_files(
         f'kind = "{law}"',
         "",
         "[law.a]",
-        "k_pos = 3.9\nk_vel = 13.0\nm_pos = 8.0\nm_vel = 12.0\nk_cm = 1.0\nm_cm = 1.0",
+        "k_pos = 3.9\nk_vel = 13.0\nm_pos = 8.0\nm_vel = 12.0\nk_cm = 1.0\nm_cm = 1.0"
+        if law_a is None
+        else "\n".join(f"{k} = {v!r}" for k, v in law_a.items()),
         "",
         "[law.b]",
         "kappa = 1.0\ngamma = 1.5\nk_cm = 1.0\nm_cm = 2.0",
@@ -186,7 +192,7 @@ def write_swarm_files(
             "hover_thrust = 0.5",
             # vehiclesim's velocity is its true one (no EKF), as the offline runner's that these
             # flights are compared with ("auto" would take px4's position derivative, 0.1 s late)
-            'velocity_source = "autopilot"',
+            f'velocity_source = "{velocity_source}"',
         ]
     swarm = directory / f"swarm-{tag}.toml"
     swarm.write_text("\n".join(lines) + "\n")
@@ -347,9 +353,11 @@ def vehiclesim_argv(
     autopilot: str | None = None,
     sync: bool = False,
     max_speed: float = SYNC_MAX_SPEED,
+    options: Sequence[str] = (),
 ) -> list[str]:
     """``python -m vehiclesim`` for vehicles ``first .. first + count - 1`` of ``files``; with
-    ``sync``, in step with the coordinator (``--sync-gcs``, at most ``max_speed``)."""
+    ``sync``, in step with the coordinator (``--sync-gcs``, at most ``max_speed``); ``options``
+    are vehiclesim's further options."""
     count = files.n - first if count is None else count
     positions = [list(p) for p in files.positions_ned_m[first : first + count]]
     extra = sync_argv(max_speed) if sync else []
@@ -369,7 +377,7 @@ def vehiclesim_argv(
         "--sysid-base", str(files.sysid_base + first),
         "--remote-port-base", str(files.udp_base + first),
         "--bind-port-base", str(files.bind_base + first),
-        "--positions", json.dumps(positions), "--quiet",
+        "--positions", json.dumps(positions), "--quiet", *options,
     ]  # fmt: skip
 
 
@@ -661,16 +669,23 @@ def fly(
     steps: Sequence[dict[str, object]] | None = None,
     tag: str = "",
     during: Callable[[SwarmFiles, Probe], None] | None = None,
+    law_a: dict[str, float] | None = None,
+    velocity_source: str = "autopilot",
+    sim_options: Sequence[str] = (),
 ) -> Flight:
     """One ``formup run`` of ``steps`` (default ``MISSIONS[topology]``) against one vehiclesim
     process: with ``sync`` in step with it (``--sync-gcs``, coordinator on vehicle time: the
     figures are the same on any machine at any load), else both in real time. ``during(files,
     probe)`` runs while it flies (the probe records metrics on the coordinator's clock with
     ``sync``). Flown again (new ports) when a port chosen free was taken by another process
-    before the coordinator bound it."""
-    f = _fly_once(tmp, topology, autopilot, sync, record, steps, tag, during, 1)
+    before the coordinator bound it. ``law_a``, ``velocity_source``: the swarm file's (default:
+    the paper's gains, the autopilot's velocity); ``sim_options``: vehiclesim's further options."""
+    swarm = {"law_a": law_a, "velocity_source": velocity_source}
+    f = _fly_once(tmp, topology, autopilot, sync, record, steps, tag, during, 1, swarm,
+                  sim_options)  # fmt: skip
     if f.rc != 0 and "PortInUse" in f.output:
-        f = _fly_once(tmp, topology, autopilot, sync, record, steps, tag, during, 2)
+        f = _fly_once(tmp, topology, autopilot, sync, record, steps, tag, during, 2, swarm,
+                      sim_options)  # fmt: skip
     return f
 
 
@@ -684,16 +699,19 @@ def _fly_once(
     tag: str,
     during: Callable[[SwarmFiles, Probe], None] | None,
     attempt: int,
+    swarm: dict[str, Any],
+    sim_options: Sequence[str],
 ) -> Flight:
     tag = (tag or f"{topology}-{autopilot}-{'sync' if sync else 'rt'}") + (
         "" if attempt == 1 else "-2"
     )
     files = write_swarm_files(tmp, tag, topology=topology, autopilot=autopilot,
-                              steps=MISSIONS[topology] if steps is None else steps)  # fmt: skip
+                              steps=MISSIONS[topology] if steps is None else steps,
+                              **swarm)  # fmt: skip
     rec = tmp / f"record-{tag}" if record else None
     with processes() as group:
         t0 = time.monotonic()
-        sim = group.start(f"sim {tag}", vehiclesim_argv(files, sync=sync))
+        sim = group.start(f"sim {tag}", vehiclesim_argv(files, sync=sync, options=sim_options))
         sim.wait_line("vehiclesim ready", 20.0)
         extra = ("--record", str(rec)) if rec is not None else ()
         co = group.start(f"run {tag}", run_argv(files, *extra))
