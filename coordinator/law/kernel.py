@@ -117,7 +117,8 @@ class AgentIn(NamedTuple):
     the time since the agent's previous cycle (s; 0: do not integrate) and ``int_x, int_y`` its
     state after that cycle (law A: tilt, rad; law B: acceleration, m/s^2; 0 with ``k_int = 0``).
     The disturbance observer: ``obs_p*, obs_v*, obs_d*`` its estimates after that cycle per paper
-    axis (m, m/s, m/s^2; 0 with ``k_obs = 0``), re-seeded by ``dt_s = 0``.
+    axis (m, m/s, m/s^2), re-seeded by ``dt_s = 0``; with ``k_obs = 0`` the cycle returns the
+    measured position and velocity and keeps ``obs_d*``.
     """
 
     pn: Any
@@ -256,7 +257,9 @@ def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
         opx, ovx, odx = observe(o, opx, ovx, odx, pn, vn, amx, dt, obs.k_obs, d_max)
         opy, ovy, ody = observe(o, opy, ovy, ody, pe, ve, amy, dt, obs.k_obs, d_max)
         roll_d, pitch_d = tilt_xy(o, ax - odx, ay - ody, yaw, st.outer.tilt_max_rad, g)
-    else:
+    else:  # off: its position and velocity follow the measured ones, so turning it on (a law
+        # step to a law with k_obs > 0) starts from them; d^ is kept
+        opx, ovx, opy, ovy = pn, vn, pe, ve
         roll_d, pitch_d = tilt_xy(o, ax, ay, yaw, st.outer.tilt_max_rad, g)
     thrust = thrust_of(o, -pd, -vd, st.altitude_m, roll, pitch, st.outer, g)
     qw, qx, qy, qz = quat_wxyz(o, roll_d, pitch_d, yaw_hold)

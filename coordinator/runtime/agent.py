@@ -201,8 +201,8 @@ class Agent:
         #: the law's integral action state (kernel AgentOut.int_x, int_y; 0 while k_int = 0) and
         #: the clock time of the cycle that produced it (NaN: none yet)
         self.law_int: tuple[float, float] = (0.0, 0.0)
-        #: the disturbance observer's estimates (kernel AgentOut.obs_*; 0 while k_obs = 0): the
-        #: vehicle's, so a change of law keeps them
+        #: the disturbance observer's estimates (kernel AgentOut.obs_*): the vehicle's, so a change
+        #: of law keeps them
         self.law_obs: tuple[float, ...] = (0.0,) * 6
         self.last_cycle_s = math.nan
         self._version = -1
