@@ -59,6 +59,18 @@ The test flies law B on both autopilots (law A's figures sit at the tolerance's 
 0.71-1.36) and asserts the figures above the floor: law B's form RMS on both and ArduCopter's
 formed time.
 
+The px4 comparison is at its tolerance's edge too, and a single SITL flight decides it: again on
+2026-12-17 (after the disturbance observer, which law B does not fly) the SITL's form RMS was
+15.0 cm, the lowest of its six flights so far (15.0-18.1, median 15.3), against vehiclesim's
+20.7 / 19.8 / 12.5 cm (median 19.8): ratio 1.32, failed (the 1.08 above was against the 18.1 cm
+flight). The model's likely fault, measured from formup's tlogs of 30 vehicle-flights on PX4
+SITL (the mean attitude per 10 s of the paper mission, docs/sitl-figures.md): the SITL's
+attitude-estimate error is 0.0-0.1 deg in PX4's own hover before OFFBOARD and grows only while
+formup flies it (median 0.7-1.2 deg over the first 30 s, 1.5-2.1 deg after 40 s), whereas
+vehiclesim's ``TiltError`` is there in full from boot, through the whole form step. Not changed
+here: the SITL's form step also forms late (12-15 s), which a tilt growing with time alone does
+not explain (vehiclesim without the tilt formed at 5 s).
+
 It takes about 7 minutes (six flights in real time), so ``make test`` leaves it out (marker
 ``sitl_compare``); ``make sitl-compare`` runs it:
 
