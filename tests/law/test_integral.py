@@ -227,8 +227,8 @@ def test_k_int_zero_is_the_paper_law_exactly(kind: str):
 #: the disturbance observer's bandwidth in these tests (rad/s): the px4 profile's law A (2 rad/s,
 #: the fastest :data:`coordinator.law.gains.K_OBS_MAX_RADPS` allows)
 K_OBS = PROFILE_GAINS["px4"][0].k_obs
-#: the plant's attitude lag (s): PX4's measured one is 0.22 s of delay (docs/sitl-figures.md);
-#: a first-order lag of 0.15 s is as slow a loop as the px4 gains stay stable on here
+#: the plant's attitude lag (s): a first-order lag of 0.15 s, of the order of PX4's (0.22-0.25 s
+#: of low-frequency lag, docs/real-autopilots.md), so the observer is shown outside a slow loop
 TAU_ATT_S = 0.15
 
 
