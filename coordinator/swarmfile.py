@@ -99,6 +99,7 @@ from coordinator.config import (
 from coordinator.errors import ConfigError, FormupError, GainError
 from coordinator.law.gains import (
     INTEGRAL_GAINS,
+    OBSERVER_GAINS,
     LawAGains,
     LawBGains,
     gain_range,
@@ -112,10 +113,12 @@ from coordinator.tomlread import Table, read_toml
 
 def _gains(t: Table, cls: type, validate: Callable[[Any], None], base: Any = None) -> Any:
     base = cls() if base is None else base
-    if any(t.has(f.name) for f in fields(cls) if f.name not in INTEGRAL_GAINS):
-        # own proportional gains: the profile's integral action was not chosen for them
+    extras = INTEGRAL_GAINS | OBSERVER_GAINS
+    if any(t.has(f.name) for f in fields(cls) if f.name not in extras):
+        # own proportional gains: the profile's integral action was not chosen for them, and a
+        # file that writes the paper's gains flies the paper's law (no observer either)
         off = cls()
-        base = replace(base, **{k: getattr(off, k) for k in INTEGRAL_GAINS})
+        base = replace(base, **{k: getattr(off, k) for k in extras})
     kwargs = {
         f.name: t.num(f.name, getattr(base, f.name), **gain_range(f.name)) for f in fields(cls)
     }

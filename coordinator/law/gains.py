@@ -30,14 +30,20 @@ G_MPS2 = 9.81
 #: the gains that may be 0 (off): the integral action's ``k_int`` and the disturbance observer's
 #: ``k_obs`` (every other gain and level must be positive)
 NONNEGATIVE_GAINS = frozenset({"k_int", "k_obs"})
-#: the disturbance observer's fastest bandwidth (rad/s): a quarter of the attitude loop's double
-#: pole (8 rad/s, :class:`InnerLoop`), so the loop the observer closes stays slower than the one
-#: it relies on (and ``k_obs dt`` stays below 0.1 at 50 Hz, where explicit Euler is exact enough)
+#: the disturbance observer's fastest bandwidth (rad/s): a quarter of the default attitude loop's
+#: double pole (8 rad/s, :class:`InnerLoop`), so the loop the observer closes stays slower than
+#: the one it relies on; its largest Euler gain per cycle, ``3 k_obs dt``, is then 0.12 at 50 Hz
+#: (and the discrete observer stays stable up to the 0.2 s gap after which a cycle re-seeds it)
 K_OBS_MAX_RADPS = 2.0
 #: the integral action's fields: a swarm file that sets any other gain of a law gets these from
 #: the class defaults (off), not from its autopilot profile, unless it sets them too (a
 #: profile's ``k_int`` was chosen by the margins for the profile's own proportional gains)
 INTEGRAL_GAINS = frozenset({"k_int", "int_max_rad"})
+#: the disturbance observer's fields: likewise off for a file that sets its own proportional
+#: gains (a file that writes the paper's gains flies the paper's law), unless it sets them too;
+#: writing only these (or only the integral's) keeps the profile's proportional gains and each
+#: other's profile values
+OBSERVER_GAINS = frozenset({"k_obs", "obs_max_rad"})
 
 
 def gain_range(name: str) -> dict[str, Any]:
@@ -59,12 +65,20 @@ def _positive(obj: object) -> None:
             raise GainError(f.name, f"must be a positive finite number, got {value!r}")
 
 
-def _check_observer(k_obs: float) -> None:
+def _check_observer(k_obs: float, obs_max_rad: float, tilt_max_rad: float) -> None:
+    """GainError unless ``k_obs <= K_OBS_MAX_RADPS`` and ``obs_max_rad < tilt_max_rad`` (the
+    estimate is clipped as a tilt, and ``g tan`` of it must stay a bound below the tilt limit)."""
     if k_obs > K_OBS_MAX_RADPS:
         raise GainError(
             "k_obs",
             f"{k_obs:g} rad/s is above {K_OBS_MAX_RADPS:g} rad/s: the disturbance observer must "
             "stay slower than the attitude loop it relies on",
+        )
+    if not obs_max_rad < tilt_max_rad:
+        raise GainError(
+            "obs_max_rad",
+            f"{obs_max_rad:g} rad must be below the tilt limit {tilt_max_rad:.4f} rad "
+            f"({math.degrees(tilt_max_rad):.0f} deg)",
         )
 
 
@@ -139,7 +153,7 @@ class LawAGains:
         """Raise :class:`GainError` naming the field that breaks a condition (see module doc)."""
         inner = inner or InnerLoop()
         _positive(self)
-        _check_observer(self.k_obs)
+        _check_observer(self.k_obs, self.obs_max_rad, inner.tilt_max_rad)
         inner.validate()
         scale = g_mps2 / inner.k_angle
         check_pair(self.k_pos * scale, self.k_vel * scale, self.m_pos, self.m_vel)
@@ -188,7 +202,7 @@ class LawBGains:
 
     def validate(self) -> None:
         _positive(self)
-        _check_observer(self.k_obs)
+        _check_observer(self.k_obs, self.obs_max_rad, InnerLoop().tilt_max_rad)
 
 
 #: Default gains per autopilot profile, chosen from its inner-loop model by the margins of

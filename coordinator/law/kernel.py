@@ -8,7 +8,8 @@ states, the leader's centroid sums and reference) and call :func:`run` once for 
 wake-up steps (k = 1 included); it returns one :class:`AgentOut` per row, which each agent
 scatters (attitude target to its vehicle, its state and law terms to the bus). The whole-swarm
 laws (:class:`coordinator.law.law_a.LawA`/``law_b.LawB``, the offline runner's) and the outer loop's
-array functions (:mod:`coordinator.law.outer`) evaluate the same terms.
+array functions (:mod:`coordinator.law.outer`) evaluate the same terms (without the integral
+action and the observer, whose states only the agents carry).
 
 One cycle (:func:`cycle`), per agent i, in the paper's axes (x north, y east, z up: NED with down
 flipped, :mod:`coordinator.law.frames`), ``d = x_i - s_i`` (``s`` the plan's slots), ``n`` the
@@ -32,7 +33,8 @@ neighbours whose published state is fresh and ``sum_j`` over them:
   from the own position and the acceleration the measured attitude gives, its estimate ``d^``
   of what that attitude leaves out; the attitude target flies ``acc - d^`` (``acc``, ``xi'``
   and the published terms stay the law's);
-* the outer loop (:mod:`coordinator.law.outer`): roll and pitch targets for ``acc`` at the
+* the outer loop (:mod:`coordinator.law.outer`): roll and pitch targets for ``acc`` (``acc - d^``
+  with the observer) at the
   measured heading, eq. (3)'s normalised thrust on the measured altitude and tilt, and the ZYX
   quaternion of (roll_d, pitch_d, held heading).
 
@@ -168,7 +170,7 @@ class AgentOut(NamedTuple):
     for the others), ``q_w .. q_z`` the attitude target (FRD -> NED), ``thrust`` (1 = hover) and
     ``int_x, int_y`` the integral action's state after this cycle (the next cycle's ``int_*``),
     ``obs_*`` the disturbance observer's (the next cycle's ``obs_*``). ``acc_*`` is the law's
-    command; the attitude target flies ``acc - obs_d``.
+    command; with ``k_obs > 0`` the attitude target flies ``acc - obs_d``.
     """
 
     acc_x: Any

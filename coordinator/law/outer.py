@@ -104,8 +104,9 @@ def tilt_xy(
 
 def accel_xy(o: Ops, roll_rad: Any, pitch_rad: Any, yaw_rad: Any, g_mps2: float) -> tuple[Any, Any]:
     """The horizontal acceleration (paper axes, m/s^2) that an attitude gives at constant
-    altitude, the inverse of :func:`tilt_xy` (module docstring): ``a_fwd = -g tan(pitch)``,
-    ``a_right = g tan(roll) / cos(pitch)``, rotated back from the heading frame,
+    altitude, the inverse of :func:`tilt_xy` inside its tilt bound (module docstring):
+    ``a_fwd = -g tan(pitch)``, ``a_right = g tan(roll) / cos(pitch)``, rotated back from the
+    heading frame,
     ``a_x = cos(psi) a_fwd - sin(psi) a_right``, ``a_y = sin(psi) a_fwd + cos(psi) a_right``."""
     c, s = o.cos(yaw_rad), o.sin(yaw_rad)
     a_fwd = -g_mps2 * o.tan(pitch_rad)

@@ -56,10 +56,11 @@ the measured position, with its three poles at ``-k`` (``k = k_obs``),
     x^' = v^ + 3k (x - x^),   v^' = a_m + d^ + 3k^2 (x - x^),   d^' = k^3 (x - x^),
 
 has the error ``(x - x^, v - v^, d - d^)`` driven by ``d'`` alone, with the characteristic
-polynomial ``(s + k)^3``: ``d^ = Q d``, ``Q = k^3 / (s + k)^3`` (a constant ``d`` exactly, in
-about ``3 / k`` s). The attitude target flies ``acc - d^`` (``acc`` the law's command). With the
-inner loop ``G`` (attitude target -> measured attitude), ``a_m = G (acc - d^)``, so the residual
-the observer sees, ``x'' - a_m = d``, does not depend on the command: ``d^ = Q d`` and
+polynomial ``(s + k)^3``: ``d^ = Q d``, ``Q = k^3 / (s + k)^3`` (a constant ``d`` exactly: 95 %
+of a step in about ``6.3 / k`` s, 3.1 s at k = 2). The attitude target flies ``acc - d^``
+(``acc`` the law's command). With the inner loop ``G`` (attitude target -> measured attitude),
+``a_m = G (acc - d^)``, so the residual the observer sees, ``x'' - a_m = d``, does not depend
+on the command: ``d^ = Q d`` and
 
     x'' = G acc + (1 - G Q) d.
 
@@ -69,11 +70,15 @@ measures the attitude the vehicle really flies), and a constant ``d`` costs noth
 state (``G(0) = Q(0) = 1``): no trim offset, and no integrator's zero in the formation's loop,
 which is what made law A's integral action feed its slow modes on PX4 (docs/sitl-figures.md).
 Assumed: the measured attitude and position are within a cycle of each other, the thrust holds
-altitude (:func:`coordinator.law.outer.thrust_of` divides by the measured tilt) and ``d`` is
-slower than ``k``. Discretised at the cycle's ``dt``: predict ``x^ += dt v^``, residual
-``r = x - x^``, then ``x^ += dt 3k r``, ``v^ += dt (a_m + d^ + 3k^2 r)``, ``d^ += dt k^3 r``
-clipped to ``g tan(obs_max_rad)``; ``dt = 0`` (the first cycle, or after a gap) re-seeds
-``x^ = x``, ``v^ = v`` and keeps ``d^``.
+altitude (:func:`coordinator.law.outer.thrust_of` divides by the measured tilt), ``d`` is
+slower than ``k``, and nothing clips ``acc - d^``: where the tilt bound clips it (law A's
+saturated levels ``(m_pos + m_vel) / k3`` may use the whole bound, e.g. in a long form step)
+the cancellation is lost for that while; the estimate itself does not wind up, it measures the
+flown attitude. Near ``k`` the observer amplifies a disturbance a little (``|1 - G Q|`` up to
+1.39, at 1.5 rad/s, on PX4's fitted loop with k = 2). Discretised at the cycle's ``dt``: predict
+``x^ += dt v^``, residual ``r = x - x^``, then ``x^ += dt 3k r``, ``v^ += dt (a_m + d^ + 3k^2
+r)``, ``d^ += dt k^3 r`` clipped to ``g tan(obs_max_rad)``; ``dt = 0`` (the first cycle, or
+after a gap) re-seeds ``x^ = x``, ``v^ = v`` and keeps ``d^``.
 
 **Anti-windup.** The integrator runs only while the loop is linear: law A while
 ``|k_pos e| < m_pos`` (the proportional saturation is not saturated) and ``|p / k3 + z| <

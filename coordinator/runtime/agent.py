@@ -61,8 +61,9 @@ __all__ = ["Agent", "AgentStats", "LawSettings", "VehicleIO", "io_from_autopilot
 
 #: a neighbour's state older than this (s) is not used: the agent holds its last command
 STALE_S = 0.5
-#: the longest cycle-to-cycle gap (s) the law's integral action integrates over (longer: the
-#: cycle does not integrate)
+#: the longest cycle-to-cycle gap (s) the law's integral action integrates over and the
+#: disturbance observer steps over (longer: the cycle does not integrate, and re-seeds the
+#: observer)
 MAX_INT_DT_S = 0.2
 
 
@@ -198,12 +199,12 @@ class Agent:
         self.last_ref: RefSample | None = None
         self.last_xi: tuple[float, float] = (0.0, 0.0)
         self.last_xi_dot: tuple[float, float] = (0.0, 0.0)
-        #: the law's integral action state (kernel AgentOut.int_x, int_y; 0 while k_int = 0) and
-        #: the clock time of the cycle that produced it (NaN: none yet)
-        self.law_int: tuple[float, float] = (0.0, 0.0)
         #: the disturbance observer's estimates (kernel AgentOut.obs_*): the vehicle's, so a change
         #: of law keeps them
         self.law_obs: tuple[float, ...] = (0.0,) * 6
+        #: the law's integral action state (kernel AgentOut.int_x, int_y; 0 while k_int = 0) and
+        #: the clock time of the cycle that produced it and the observer's (NaN: none yet)
+        self.law_int: tuple[float, float] = (0.0, 0.0)
         self.last_cycle_s = math.nan
         self._version = -1
         self._derive()
@@ -267,7 +268,11 @@ class Agent:
         vn, ve, vd = map(float, s.vel_ned_mps)
         roll, pitch, yaw = map(float, s.euler_rad)
         isf = math.isfinite
-        if not (isf(pn) and isf(pe) and isf(pd) and isf(vn) and isf(ve) and isf(vd)):
+        if not (
+            isf(pn) and isf(pe) and isf(pd) and isf(vn) and isf(ve) and isf(vd)
+            and isf(roll) and isf(pitch) and isf(yaw)
+        ):  # fmt: skip
+            # (a non-finite attitude would also stay in the disturbance observer's estimate)
             self.stats.skipped_no_state += 1
             return None
         if self.yaw_hold_rad is None:
@@ -318,8 +323,8 @@ class Agent:
             rp = rv = ra = (0.0, 0.0)
         else:
             rp, rv, ra = ref.pos_m, ref.vel_mps, ref.acc_mps2
-        # the integral action integrates over the time since the previous cycle; none after a gap
-        # longer than MAX_INT_DT_S (or before the first cycle, or a clock step back)
+        # the integral action and the observer step over the time since the previous cycle; none
+        # after a gap longer than MAX_INT_DT_S (or before the first cycle, or a clock step back)
         dt = now_s - self.last_cycle_s
         dt = dt if 0.0 < dt <= MAX_INT_DT_S else 0.0
         self.last_cycle_s = now_s
@@ -395,7 +400,7 @@ class Agent:
         thrust_norm = o.thrust
         xi, xi_dot, q_wxyz = (xi_x, xi_y), (xd_x, xd_y), (qw, qx, qy, qz)
         self.law_int = (o.int_x, o.int_y)
-        self.law_obs = o[17:23]
+        self.law_obs = (o.obs_px, o.obs_vx, o.obs_dx, o.obs_py, o.obs_vy, o.obs_dy)
         pn, pe, pd, vn, ve, vd, roll, pitch, yaw = r[:9]
         self.last_xi, self.last_xi_dot = xi, xi_dot
         self.io.send(q_wxyz, thrust_norm)

@@ -40,8 +40,7 @@ SIM_OPTIONS = ("--estimator", "px4-sih", "--estimator-tilt", "--seed", "2")
 
 
 def _law_a(k_obs: float) -> dict[str, float]:
-    a = dataclasses.replace(PROFILE_GAINS["px4"][0], k_obs=k_obs)
-    return {f.name: float(getattr(a, f.name)) for f in dataclasses.fields(a)}
+    return dataclasses.asdict(dataclasses.replace(PROFILE_GAINS["px4"][0], k_obs=k_obs))
 
 
 def _fly(tmp: Path, k_obs: float) -> Flight:

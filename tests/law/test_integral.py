@@ -234,10 +234,8 @@ TAU_ATT_S = 0.15
 
 def observer_settings(kind: str, k_obs: float) -> LawSettings:
     """The px4 profile's gains without the integral, with the observer at ``k_obs``."""
-    a, b = PROFILE_GAINS["px4"]
-    a = replace(a, k_int=0.0, k_obs=k_obs)
-    b = replace(b, k_int=0.0, k_obs=k_obs)
-    return LawSettings(kind, a, b, InnerLoop(), OuterGains(), 2.0, G_MPS2)
+    st = settings(kind, 0.0)
+    return replace(st, a=replace(st.a, k_obs=k_obs), b=replace(st.b, k_obs=k_obs))
 
 
 @pytest.mark.parametrize("kind", ["A", "B"])

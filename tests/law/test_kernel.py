@@ -97,10 +97,12 @@ def test_float_and_array_evaluations_agree_with_the_integral_action(kind: str) -
 
 @pytest.mark.parametrize("kind", ["A", "B"])
 def test_float_and_array_evaluations_agree_with_the_disturbance_observer(kind: str) -> None:
-    """``k_obs > 0``, random cycle times (some 0: re-seeded) and observer states (some at their
-    clip): the float and array evaluations give the same command and next state; the estimate
-    stays inside its clip, the re-seeded rows start at the measured position and velocity, and
-    the attitude target differs from the observer-free one exactly where ``d^`` is non-zero."""
+    """``k_obs > 0``, random cycle times (some 0: re-seeded) and observer states (some beyond
+    their clip): the float and array evaluations give the same command and next state; the
+    estimate is clipped, the re-seeded rows start at the measured position and velocity, and the
+    attitude target differs from the observer-free one exactly where ``d^`` is non-zero. With
+    ``k_obs = 0`` the law's outputs are those of the observer-free law and the observer's
+    position and velocity follow the measured ones, ``d^`` kept."""
     rng = np.random.default_rng(13)
     a, b = LawAGains(k_obs=2.0), LawBGains(k_obs=2.0)
     st = LawSettings(kind, a, b, InnerLoop(), OuterGains(), 2.0)
@@ -108,7 +110,7 @@ def test_float_and_array_evaluations_agree_with_the_disturbance_observer(kind: s
     rows = []
     for i, r in enumerate(_random_rows(rng, 60)):
         dt = 0.0 if i % 4 == 0 else float(rng.uniform(0.005, 0.05))
-        d = rng.uniform(-clip, clip, 2) if i % 7 else np.zeros(2)
+        d = rng.uniform(-2 * clip, 2 * clip, 2) if i % 7 else np.zeros(2)
         rows.append(r._replace(
             dt_s=dt, obs_px=r.pn + float(rng.normal(0, 0.05)), obs_vx=float(rng.normal(0, 0.5)),
             obs_dx=float(d[0]), obs_py=r.pe + float(rng.normal(0, 0.05)),
@@ -119,16 +121,17 @@ def test_float_and_array_evaluations_agree_with_the_disturbance_observer(kind: s
     np.testing.assert_allclose(arrays, floats, rtol=0, atol=1e-12)
     d_next = floats[:, [19, 22]]
     assert np.abs(d_next).max() <= clip + 1e-12
+    assert np.sum(np.abs(d_next) == clip) > 5  # rows started beyond the clip end on it
     seeded = np.array([r.dt_s == 0.0 for r in rows])
     prev = np.array([(r.pn, r.vn, r.obs_dx, r.pe, r.ve, r.obs_dy) for r in rows])
-    np.testing.assert_array_equal(floats[seeded, 17:23], prev[seeded])
+    inside = np.abs(prev[:, [2, 5]]).max(axis=1) <= clip
+    np.testing.assert_array_equal(floats[seeded & inside, 17:23], prev[seeded & inside])
     plain = LawSettings(kind, LawAGains(), LawBGains(), InnerLoop(), OuterGains(), 2.0)
-    q0 = np.array([kernel.cycle(FLOATS, plain, r)[10:14] for r in rows])
-    np.testing.assert_array_equal(
-        floats[:, :10], np.array([kernel.cycle(FLOATS, plain, r)[:10] for r in rows])
-    )  # the law's terms are the law's
-    differs = np.abs(floats[:, 10:14] - q0).max(axis=1) > 1e-9
+    off = np.array([kernel.cycle(FLOATS, plain, r) for r in rows], dtype=float)
+    np.testing.assert_array_equal(floats[:, :10], off[:, :10])  # the law's terms are the law's
+    differs = np.abs(floats[:, 10:14] - off[:, 10:14]).max(axis=1) > 1e-9
     np.testing.assert_array_equal(differs, np.abs(d_next).max(axis=1) > 1e-9)
+    np.testing.assert_array_equal(off[:, 17:23], prev)  # k_obs = 0: measured x, v; d^ kept
 
 
 @pytest.mark.parametrize("kind", ["A", "B"])

@@ -230,3 +230,31 @@ def test_a_file_with_its_own_gains_gets_no_profile_integral():
         PROFILE_GAINS["px4"][0].k_int,
         PROFILE_GAINS["px4"][1].k_int,
     )
+
+
+def test_the_disturbance_observer_follows_the_profile_as_the_integral_does():
+    """The px4 profile's law A flies the observer (k_obs > 0); a file with its own proportional
+    gains gets it off unless it writes k_obs too (the shipped paper files fly the paper's law);
+    writing only k_obs (or only k_int) keeps the profile's other gains, integral included; a
+    clip at or above the tilt limit is refused in one line."""
+    prof_a, prof_b = PROFILE_GAINS["px4"]
+    assert prof_a.k_obs > 0 and prof_b.k_int > 0
+    px4 = load_swarm(ROOT / "configs/swarms/paper-triangle-px4.toml")
+    assert px4.law.a.k_obs == prof_a.k_obs and px4.law.b.k_obs == prof_b.k_obs
+    for name in ("paper-triangle.toml", "paper-chain.toml", "ten-random.toml"):
+        sw = load_swarm(ROOT / "configs/swarms" / name)
+        assert (sw.law.a.k_obs, sw.law.b.k_obs) == (0.0, 0.0), name
+    assert parse_swarm(swarm_dict({"k_pos": 5.0}), "swarm.toml").law.a.k_obs == 0.0
+    sw = parse_swarm(swarm_dict({"k_pos": 5.0, "k_obs": 1.5}), "swarm.toml")
+    assert sw.law.a.k_obs == 1.5 and sw.law.a.k_pos == 5.0
+    sw = parse_swarm(swarm_dict({"k_int": 0.2}), "swarm.toml")  # the profile's observer stays
+    assert sw.law.a.k_obs == prof_a.k_obs and sw.law.a.k_int == 0.2
+    data = swarm_dict({"k_obs": 1.0})
+    data["law"]["b"] = {"k_obs": 1.0}  # law B: the profile's gains and integral, plus k_obs
+    sw = parse_swarm(data, "swarm.toml")
+    assert sw.law.a == replace(prof_a, k_obs=1.0)
+    assert sw.law.b == replace(prof_b, k_obs=1.0)
+    with pytest.raises(ConfigError) as info:
+        parse_swarm(swarm_dict({"obs_max_rad": 5.0}), "swarm.toml")  # degrees meant
+    msg = str(info.value)
+    assert "\n" not in msg and "law.a.obs_max_rad: 5 rad must be below the tilt limit" in msg

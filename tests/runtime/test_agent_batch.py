@@ -13,6 +13,7 @@ gets its exception back while the others still run.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -148,3 +149,7 @@ def test_small_batches_run_on_floats_and_errors_stay_per_agent() -> None:
     own[3] = VehicleState(system_id=4)
     assert Agent.step_many(agents, 10.5)[3:5] == [False, True]
     assert agents[3].stats.skipped_no_state == 1
+    # a non-finite attitude is no state either (it would stay in the disturbance observer)
+    own[3] = dataclasses.replace(own[4], euler_rad=(math.nan, 0.0, 0.0))
+    assert Agent.step_many(agents, 10.5)[3:5] == [False, True]
+    assert agents[3].stats.skipped_no_state == 2
