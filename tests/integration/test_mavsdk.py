@@ -59,14 +59,25 @@ async def test_mavsdk_discovers_arms_flies_offboard_attitude_and_lands(vehiclesi
                 return (await tel.position()).relative_altitude_m > 1.0
 
             await _until(climbed, 10.0)  # about 1.5 s at thrust 0.6 when vehiclesim keeps time
-            # hold 3 m with a P-D loop on MAVSDK's own telemetry
-            t_end = time.monotonic() + 4.0
+            # hold 3 m with a P-D loop on MAVSDK's own telemetry: within 0.5 m of it for 1 s on
+            # end (about 4 s after the climb when vehiclesim keeps time; a loaded machine slows
+            # vehiclesim's real time and this loop, so the deadline is 20 s of wall time: a
+            # fresh-clone run with a CPU hog was still at 2.3 m after a fixed 4 s)
+            t_end = time.monotonic() + 20.0
+            near_since = None
             while time.monotonic() < t_end:
                 alt = (await tel.position()).relative_altitude_m
                 vz = (await tel.velocity_ned()).down_m_s
                 thrust = min(max(0.5 + 0.08 * (3.0 - alt) + 0.12 * vz, 0.3), 0.7)
                 await offboard.set_attitude(Attitude(0.0, 0.0, 0.0, thrust))
+                if abs(alt - 3.0) >= 0.5:
+                    near_since = None
+                elif near_since is None:
+                    near_since = time.monotonic()
+                elif time.monotonic() - near_since >= 1.0:
+                    break
                 await asyncio.sleep(0.05)
+            assert near_since is not None and time.monotonic() - near_since >= 1.0, alt
             assert abs((await tel.position()).relative_altitude_m - 3.0) < 0.5
             assert await tel.in_air()
             await action.land()

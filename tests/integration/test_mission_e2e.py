@@ -643,7 +643,11 @@ def test_steps_queue_and_hold_preempts(scenarios: Callable[[str], Result]) -> No
     assert abs(move_s - 4.0) < 0.3, move_s
     assert f["move2_error"] == "preempted", f["move2_error"]
     assert m2_fail.detail == "preempted"
-    assert 1.5 < m2_fail.stamp_s - m2_run.stamp_s < 4.0  # it was cut short of its 12 s
+    # it was cut short of its 12 s (the test sends the hold 2 s of its probe's clock after move2
+    # runs; the probe's clock is the newest stamp it has seen, and with the commands crossing
+    # processes over Zenoh a loaded machine let move2 run only 0.7 s of the coordinator's stamps
+    # before the hold reached it, in a fresh-clone run with a CPU hog)
+    assert 0.3 < m2_fail.stamp_s - m2_run.stamp_s < 4.0
     assert m2_fail.stamp_s - hp_acc.stamp_s < 0.3
     assert hp_run.stamp_s - hp_acc.stamp_s < 0.3  # the hold ran at once
     assert hp_done.stamp_s - hp_run.stamp_s < 0.3
