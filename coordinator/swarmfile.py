@@ -98,8 +98,7 @@ from coordinator.config import (
 )
 from coordinator.errors import ConfigError, FormupError, GainError
 from coordinator.law.gains import (
-    INTEGRAL_GAINS,
-    OBSERVER_GAINS,
+    ADD_ON_GAINS,
     LawAGains,
     LawBGains,
     gain_range,
@@ -113,12 +112,10 @@ from coordinator.tomlread import Table, read_toml
 
 def _gains(t: Table, cls: type, validate: Callable[[Any], None], base: Any = None) -> Any:
     base = cls() if base is None else base
-    extras = INTEGRAL_GAINS | OBSERVER_GAINS
-    if any(t.has(f.name) for f in fields(cls) if f.name not in extras):
-        # own proportional gains: the profile's integral action was not chosen for them, and a
-        # file that writes the paper's gains flies the paper's law (no observer either)
+    if any(t.has(f.name) for f in fields(cls) if f.name not in ADD_ON_GAINS):
+        # own proportional gains: the profile's add-ons (integral, observer) are off for them
         off = cls()
-        base = replace(base, **{k: getattr(off, k) for k in extras})
+        base = replace(base, **{k: getattr(off, k) for k in ADD_ON_GAINS})
     kwargs = {
         f.name: t.num(f.name, getattr(base, f.name), **gain_range(f.name)) for f in fields(cls)
     }

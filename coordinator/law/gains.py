@@ -35,15 +35,12 @@ NONNEGATIVE_GAINS = frozenset({"k_int", "k_obs"})
 #: the one it relies on; its largest Euler gain per cycle, ``3 k_obs dt``, is then 0.12 at 50 Hz
 #: (and the discrete observer stays stable up to the 0.2 s gap after which a cycle re-seeds it)
 K_OBS_MAX_RADPS = 2.0
-#: the integral action's fields: a swarm file that sets any other gain of a law gets these from
-#: the class defaults (off), not from its autopilot profile, unless it sets them too (a
-#: profile's ``k_int`` was chosen by the margins for the profile's own proportional gains)
-INTEGRAL_GAINS = frozenset({"k_int", "int_max_rad"})
-#: the disturbance observer's fields: likewise off for a file that sets its own proportional
-#: gains (a file that writes the paper's gains flies the paper's law), unless it sets them too;
-#: writing only these (or only the integral's) keeps the profile's proportional gains and each
-#: other's profile values
-OBSERVER_GAINS = frozenset({"k_obs", "obs_max_rad"})
+#: the add-ons' fields, the integral action's and the disturbance observer's: a swarm file that
+#: sets any other gain of a law gets these from the class defaults (off), not from its autopilot
+#: profile, unless it sets them too (a profile's ``k_int`` was chosen by the margins for the
+#: profile's own proportional gains, and a file that writes the paper's gains flies the paper's
+#: law); writing only add-on fields keeps the profile's proportional gains and other add-ons
+ADD_ON_GAINS = frozenset({"k_int", "int_max_rad", "k_obs", "obs_max_rad"})
 
 
 def gain_range(name: str) -> dict[str, Any]:

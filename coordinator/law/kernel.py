@@ -258,11 +258,12 @@ def cycle(o: Ops, st: LawSettings, r: AgentIn) -> AgentOut:
         d_max = g * math.tan(obs.obs_max_rad)
         opx, ovx, odx = observe(o, opx, ovx, odx, pn, vn, amx, dt, obs.k_obs, d_max)
         opy, ovy, ody = observe(o, opy, ovy, ody, pe, ve, amy, dt, obs.k_obs, d_max)
-        roll_d, pitch_d = tilt_xy(o, ax - odx, ay - ody, yaw, st.outer.tilt_max_rad, g)
+        fly_x, fly_y = ax - odx, ay - ody
     else:  # off: its position and velocity follow the measured ones, so turning it on (a law
         # step to a law with k_obs > 0) starts from them; d^ is kept
         opx, ovx, opy, ovy = pn, vn, pe, ve
-        roll_d, pitch_d = tilt_xy(o, ax, ay, yaw, st.outer.tilt_max_rad, g)
+        fly_x, fly_y = ax, ay
+    roll_d, pitch_d = tilt_xy(o, fly_x, fly_y, yaw, st.outer.tilt_max_rad, g)
     thrust = thrust_of(o, -pd, -vd, st.altitude_m, roll, pitch, st.outer, g)
     qw, qx, qy, qz = quat_wxyz(o, roll_d, pitch_d, yaw_hold)
     return AgentOut(

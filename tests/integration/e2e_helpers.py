@@ -32,7 +32,6 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from tests.ports import free_tcp_port, free_udp_block
 
@@ -680,12 +679,11 @@ def fly(
     ``sync``). Flown again (new ports) when a port chosen free was taken by another process
     before the coordinator bound it. ``law_a``, ``velocity_source``: the swarm file's (default:
     the paper's gains, the autopilot's velocity); ``sim_options``: vehiclesim's further options."""
-    swarm = {"law_a": law_a, "velocity_source": velocity_source}
-    f = _fly_once(tmp, topology, autopilot, sync, record, steps, tag, during, 1, swarm,
-                  sim_options)  # fmt: skip
-    if f.rc != 0 and "PortInUse" in f.output:
-        f = _fly_once(tmp, topology, autopilot, sync, record, steps, tag, during, 2, swarm,
-                      sim_options)  # fmt: skip
+    for attempt in (1, 2):
+        f = _fly_once(tmp, topology, autopilot, sync, record, steps, tag, during, attempt, law_a,
+                      velocity_source, sim_options)  # fmt: skip
+        if f.rc == 0 or "PortInUse" not in f.output:
+            break
     return f
 
 
@@ -699,7 +697,8 @@ def _fly_once(
     tag: str,
     during: Callable[[SwarmFiles, Probe], None] | None,
     attempt: int,
-    swarm: dict[str, Any],
+    law_a: dict[str, float] | None,
+    velocity_source: str,
     sim_options: Sequence[str],
 ) -> Flight:
     tag = (tag or f"{topology}-{autopilot}-{'sync' if sync else 'rt'}") + (
@@ -707,7 +706,7 @@ def _fly_once(
     )
     files = write_swarm_files(tmp, tag, topology=topology, autopilot=autopilot,
                               steps=MISSIONS[topology] if steps is None else steps,
-                              **swarm)  # fmt: skip
+                              law_a=law_a, velocity_source=velocity_source)  # fmt: skip
     rec = tmp / f"record-{tag}" if record else None
     with processes() as group:
         t0 = time.monotonic()
