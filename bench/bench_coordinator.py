@@ -279,9 +279,11 @@ def measure_baseline() -> Baseline:
     def law() -> None:
         kernel.run(st_a, rows)
 
+    px4_inner = gains.profile_inner(["px4"])
     st_obs = kernel.LawSettings(
-        "A", gains.PROFILE_GAINS["px4"][0], gains.LawBGains(), gains.InnerLoop(), OuterGains(), 1.0
-    )
+        "A", gains.PROFILE_GAINS["px4"][0], gains.LawBGains(), px4_inner,
+        OuterGains(tilt_max_rad=px4_inner.tilt_max_rad), 1.0,
+    )  # fmt: skip
     assert st_obs.a.k_obs > 0
     rows_obs = [row._replace(dt_s=0.02)]
 

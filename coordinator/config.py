@@ -18,7 +18,7 @@ import numpy as np
 from coordinator.law import formation as formation_mod
 from coordinator.law import graph as graph_mod
 from coordinator.law import topologies
-from coordinator.law.gains import LawAGains, LawBGains
+from coordinator.law.gains import InnerLoop, LawAGains, LawBGains
 
 #: the vocabularies of swarm and mission files, each defined once: a graph kind is the law's
 #: (:data:`coordinator.law.topologies.KINDS`) or "edges" (the file's own pairs: the law's "custom");
@@ -63,11 +63,13 @@ class FormationConfig:
 
 @dataclass(frozen=True)
 class LawConfig:
-    """Which law flies, and the gains of both."""
+    """Which law flies, the gains of both, and the inner loop they assume (its tilt limit is the
+    swarm file's ``law.tilt_max_deg``, by default the autopilot profile's)."""
 
     kind: str = "A"
     a: LawAGains = field(default_factory=LawAGains)
     b: LawBGains = field(default_factory=LawBGains)
+    inner: InnerLoop = field(default_factory=InnerLoop)
 
 
 @dataclass(frozen=True)

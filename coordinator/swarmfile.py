@@ -25,6 +25,8 @@ Swarm file::
     rotation_deg = 0.0
     [law]
     kind = "A"                  # "A" (saturated, eqs 23-28) | "B" (xi law, eqs 29-44)
+    tilt_max_deg = 18           # bound of every roll/pitch target, (0, 45] deg (default: the
+                                # autopilot profile's, gains.PROFILE_TILT_MAX_RAD; the paper's 18)
     [law.a]                     # any LawAGains field
     [law.b]                     # any LawBGains field
     [fence]                     # where the swarm may fly (defaults shown)
@@ -74,6 +76,7 @@ any free port) is exempt. Connection strings are compared with the scheme in low
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import fields, replace
 from pathlib import Path
@@ -99,10 +102,12 @@ from coordinator.config import (
 from coordinator.errors import ConfigError, FormupError, GainError
 from coordinator.law.gains import (
     ADD_ON_GAINS,
+    TILT_MAX_DEG_LIMIT,
     LawAGains,
     LawBGains,
     gain_range,
     profile_gains,
+    profile_inner,
 )
 from coordinator.tomlread import Table, read_toml
 
@@ -300,11 +305,17 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
 
     lt = top.table("law", {})
     law_kind = lt.str("kind", "A", LAW_KINDS)
-    base_a, base_b = profile_gains(v.autopilot for v in vehicles)  # per autopilot profile
+    autopilots = [v.autopilot for v in vehicles]
+    base_a, base_b = profile_gains(autopilots)  # per autopilot profile
+    inner = profile_inner(autopilots)
+    tilt_deg = lt.num("tilt_max_deg", math.degrees(inner.tilt_max_rad), positive=True)
+    if tilt_deg > TILT_MAX_DEG_LIMIT:
+        raise lt.error("tilt_max_deg", f"{tilt_deg:g} deg is above {TILT_MAX_DEG_LIMIT:g} deg")
+    inner = replace(inner, tilt_max_rad=math.radians(tilt_deg))
     ta, tb = lt.table("a", {}), lt.table("b", {})
     own_int = (ta.has("k_int"), tb.has("k_int"))  # else the profile's (or the default 0)
-    a = _gains(ta, LawAGains, lambda g: g.validate(), base_a)
-    b = _gains(tb, LawBGains, lambda g: g.validate(), base_b)
+    a = _gains(ta, LawAGains, lambda g: g.validate(inner), base_a)
+    b = _gains(tb, LawBGains, lambda g: g.validate(inner), base_b)
     lt.done()
 
     fence_t = top.table("fence", {})
@@ -346,7 +357,7 @@ def parse_swarm(data: Mapping[str, Any], path: str, base_dir: Path | None = None
         rate_hz=rate_hz,
         graph=graph_cfg,
         formation=formation_cfg,
-        law=LawConfig(law_kind, a, b),
+        law=LawConfig(law_kind, a, b, inner),
         vehicles=tuple(vehicles),
         zenoh_config=zenoh_path,
         gcs_system_id=gcs_sysid,
@@ -366,7 +377,6 @@ def _profile_integral_on_graph(swarm: SwarmConfig, own_int: tuple[bool, bool]) -
     cannot take a zero at ``-k_int`` above their crossover): a law whose profile ``k_int`` fails
     :func:`coordinator.law.margins.check_laws` while its ``k_int = 0`` passes flies without it. A
     ``k_int`` the file sets itself is checked as written (refused in one line if it fails)."""
-    from coordinator.law.gains import InnerLoop
     from coordinator.law.margins import check_laws
 
     try:
@@ -376,7 +386,7 @@ def _profile_integral_on_graph(swarm: SwarmConfig, own_int: tuple[bool, bool]) -
     autopilots = [v.autopilot for v in swarm.vehicles]
     law = swarm.law
     a, b = law.a, law.b
-    k3 = InnerLoop().k_angle
+    k3 = law.inner.k_angle
 
     def passes(la: LawAGains, lb: LawBGains) -> bool:
         try:
@@ -415,7 +425,6 @@ def _parse_frame(t: Table) -> FrameConfig:
 
 def check_swarm(swarm: SwarmConfig, graph_kind: str | None = None) -> None:
     """Build the graph, formation and law once; their errors become ConfigErrors."""
-    from coordinator.law.gains import InnerLoop
     from coordinator.law.law_b import check_law_b_stability
     from coordinator.law.margins import check_laws
 
@@ -435,12 +444,12 @@ def check_swarm(swarm: SwarmConfig, graph_kind: str | None = None) -> None:
         raise ConfigError(swarm.path, "graph", str(exc)) from None
     del w
     try:
-        swarm.law.a.validate(InnerLoop(), laplacian_eigs=np.linalg.eigvals(g.laplacian()))
+        swarm.law.a.validate(swarm.law.inner, laplacian_eigs=np.linalg.eigvals(g.laplacian()))
     except GainError as exc:
         raise ConfigError(swarm.path, f"law.a.{exc.gain}", exc.reason) from None
     try:  # condition (8) extended with each autopilot's inner-loop lag (law.margins)
         autopilots = [v.autopilot for v in swarm.vehicles]
-        check_laws(swarm.law.a, swarm.law.b, InnerLoop().k_angle, g, autopilots)
+        check_laws(swarm.law.a, swarm.law.b, swarm.law.inner.k_angle, g, autopilots)
     except GainError as exc:
         raise ConfigError(swarm.path, f"law.{exc.gain}", exc.reason) from None
 

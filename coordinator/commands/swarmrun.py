@@ -270,6 +270,21 @@ def mission_commands(mission: MissionConfig) -> list[tuple[str, dict[str, Any]]]
     return out
 
 
+def law_settings(swarm: SwarmConfig, law: str | None = None) -> Any:
+    """The :class:`coordinator.law.kernel.LawSettings` every agent of ``swarm`` flies: the law
+    ``law`` (default the file's), both laws' gains, the inner loop the swarm file gives (its tilt
+    limit ``law.tilt_max_deg``, the autopilot profile's by default) and the outer loop's tilt bound
+    set to the same limit."""
+    from coordinator.law.outer import OuterGains
+    from coordinator.runtime.plan import LawSettings
+
+    inner = swarm.law.inner
+    return LawSettings(
+        kind=law or swarm.law.kind, a=swarm.law.a, b=swarm.law.b, inner=inner,
+        outer=OuterGains(tilt_max_rad=inner.tilt_max_rad), altitude_m=swarm.altitude_m,
+    )  # fmt: skip
+
+
 def build_supervisor(
     swarm: SwarmConfig,
     mission: MissionConfig | None,
@@ -288,12 +303,10 @@ def build_supervisor(
     process flies: :mod:`coordinator.runtime.claims`) of ``swarm``.
 
     With a mission, the coordinator runs its steps after arm and takeoff, lands and returns."""
-    from coordinator.law.gains import InnerLoop
-    from coordinator.law.outer import OuterGains
     from coordinator.link.flight import FlightConfig
     from coordinator.link.linkconfig import LinkConfig
     from coordinator.mission import steps as steps_mod
-    from coordinator.runtime.plan import LawSettings, Plan
+    from coordinator.runtime.plan import Plan
     from coordinator.runtime.supervisor import HostedVehicle, Supervisor
 
     ids = [str(v.id) for v in swarm.vehicles]
@@ -316,11 +329,7 @@ def build_supervisor(
         for k, v in enumerate(swarm.vehicles)
         if v.id in wanted
     ]  # fmt: skip
-    settings = LawSettings(
-        kind=law or swarm.law.kind, a=swarm.law.a, b=swarm.law.b, inner=InnerLoop(),
-        outer=OuterGains(), altitude_m=swarm.altitude_m,
-    )  # fmt: skip
-    plan = Plan(swarm.build_graph(topology), swarm.build_formation(), settings)
+    plan = Plan(swarm.build_graph(topology), swarm.build_formation(), law_settings(swarm, law))
     sup: Any = None
 
     def check(step: object) -> None:

@@ -158,7 +158,9 @@ class LawAGains:
             raise GainError(
                 "m_vel",
                 f"(m_pos + m_vel)/k_angle = {(self.m_pos + self.m_vel) / inner.k_angle:.4f} rad "
-                f"exceeds tilt_max {inner.tilt_max_rad:.4f} rad",
+                f"exceeds tilt_max {inner.tilt_max_rad:.4f} rad "
+                f"({math.degrees(inner.tilt_max_rad):.0f} deg; lower m_pos / m_vel or raise "
+                "law.tilt_max_deg)",
             )
         if laplacian_eigs is not None:
             check_law_a_stability(self, inner, laplacian_eigs, g_mps2)
@@ -197,9 +199,11 @@ class LawBGains:
     k_obs: float = 0.0
     obs_max_rad: float = math.radians(5.0)
 
-    def validate(self) -> None:
+    def validate(self, inner: InnerLoop | None = None) -> None:
+        """Raise :class:`GainError` naming the field: every gain positive (the add-ons >= 0), the
+        observer's clip below ``inner``'s tilt limit."""
         _positive(self)
-        _check_observer(self.k_obs, self.obs_max_rad, InnerLoop().tilt_max_rad)
+        _check_observer(self.k_obs, self.obs_max_rad, (inner or InnerLoop()).tilt_max_rad)
 
 
 #: Default gains per autopilot profile, chosen from its inner-loop model by the margins of
@@ -277,10 +281,21 @@ class LawBGains:
 #: 33 cm off, still not formed, with hold 7.0 cm and closest pair 0.68 m, and with homes 0 m hold
 #: 5.7 cm, pair 0.60 m, form end 6.0 cm; a softer set (k_pos 6, k_vel 12, cruise 0.83 m/s) ended
 #: it 51 cm off and held 12.2 cm.
+#: Why ``px4``'s law A has m_pos 16, m_vel 17.4 and the ``px4`` tilt limit is 30 deg
+#: (:data:`PROFILE_TILT_MAX_RAD`; flown as above, "Tilt limit on PX4 SITL"): law A's cruise is
+#: ``m_pos / k_vel`` and its levels are bound by ``m_pos + m_vel <= k3 tilt_max``, so at the
+#: paper's pi/10 no level set with PX4's stiff k_vel = 16 cruises above 0.63 m/s, and softer
+#: k_vel lost the hold. With 30 deg (PX4's own MPC_TILTMAX_AIR is 45) the levels 16 / 17.4
+#: cruise at 1.0 m/s, the linear loop unchanged; the largest tilt PX4 measured in these flights
+#: was 14.2 deg (the form step with homes 5 m apart), inside the former bound too: the larger
+#: limit admits the levels (the sum is reached only moving fast away from the slot). Homes 5 m
+#: apart the form step ends 10.5 / 8.8 cm off (within PX4's 14 cm floor; 33 cm before), hold
+#: 7.1 / 8.4 cm, closest pair after it 0.66 / 0.68 m; homes 0 m form end 8.9 cm, hold 5.6 cm,
+#: pair 0.66 m (6.0, 5.7, 0.60 before).
 PROFILE_GAINS: dict[str, tuple[LawAGains, LawBGains]] = {
     "paper": (LawAGains(), LawBGains()),
     "px4": (
-        LawAGains(k_pos=10.0, k_vel=16.0, m_pos=10.0, m_vel=10.1, k_cm=1.0, m_cm=2.0, k_obs=2.0),
+        LawAGains(k_pos=10.0, k_vel=16.0, m_pos=16.0, m_vel=17.4, k_cm=1.0, m_cm=2.0, k_obs=2.0),
         LawBGains(kappa=1.75, gamma=1.75, k_cm=1.75, k_int=0.4, int_max_rad=math.radians(5.0)),
     ),
     "ardupilot": (
@@ -290,13 +305,36 @@ PROFILE_GAINS: dict[str, tuple[LawAGains, LawBGains]] = {
 }
 
 
-def profile_gains(autopilots: Any) -> tuple[LawAGains, LawBGains]:
-    """Default (law A, law B) gains for a swarm's autopilots (``auto`` is px4). One profile: its
-    gains; a mix: the class defaults (the softest set)."""
+#: the largest tilt limit a swarm file may set (deg): PX4's default MPC_TILTMAX_AIR (ArduCopter's
+#: ANGLE_MAX is 30); holding altitude there takes 1/cos(45 deg) = 1.41 x hover thrust, inside
+#: :class:`coordinator.law.outer.OuterGains`' ceiling of 2
+TILT_MAX_DEG_LIMIT = 45.0
+#: The tilt limit per autopilot profile (rad): the bound of every roll/pitch target the laws send
+#: (:attr:`InnerLoop.tilt_max_rad`, law A's ``(m_pos + m_vel) / k3 <= tilt_max``, law B's norm
+#: clip ``g tan(tilt_max)``); the paper's pi/10 unless the profile says otherwise (``px4``: 30
+#: deg, for its law A's levels; see above).
+PROFILE_TILT_MAX_RAD: dict[str, float] = {"paper": math.pi / 10, "px4": math.radians(30.0),
+                                          "ardupilot": math.pi / 10}  # fmt: skip
+
+
+def profile_name(autopilots: Any) -> str:
+    """The gain profile of a swarm's autopilots (``auto`` is px4): one autopilot kind, its own
+    profile if there is one; a mix, or a kind without a profile: ``paper`` (the softest set)."""
     names = {"px4" if a == "auto" else str(a) for a in autopilots}
-    if len(names) == 1:
-        return PROFILE_GAINS.get(names.pop(), PROFILE_GAINS["paper"])
-    return PROFILE_GAINS["paper"]
+    if len(names) == 1 and (name := names.pop()) in PROFILE_GAINS:
+        return name
+    return "paper"
+
+
+def profile_gains(autopilots: Any) -> tuple[LawAGains, LawBGains]:
+    """Default (law A, law B) gains for a swarm's autopilots (:func:`profile_name`)."""
+    return PROFILE_GAINS[profile_name(autopilots)]
+
+
+def profile_inner(autopilots: Any) -> InnerLoop:
+    """The inner loop the laws assume for a swarm's autopilots: the default gains with the
+    profile's tilt limit (:data:`PROFILE_TILT_MAX_RAD`)."""
+    return InnerLoop(tilt_max_rad=PROFILE_TILT_MAX_RAD[profile_name(autopilots)])
 
 
 def check_law_a_stability(

@@ -10,7 +10,6 @@ import numpy as np
 
 from coordinator.config import FenceConfig, SwarmConfig
 from coordinator.errors import FormupError, GainError
-from coordinator.law.gains import InnerLoop
 from coordinator.law.graph import Graph
 from coordinator.law.law_b import check_law_b_stability
 
@@ -39,7 +38,7 @@ def graph_checks(swarm: SwarmConfig, field: str, command: str) -> Graph:
 def law_checks(swarm: SwarmConfig, g: Graph, command: str, field: str) -> None:
     """Law A's condition (8) on graph ``g`` and, when law B flies, its stability."""
     try:
-        swarm.law.a.validate(InnerLoop(), laplacian_eigs=np.linalg.eigvals(g.laplacian()))
+        swarm.law.a.validate(swarm.law.inner, laplacian_eigs=np.linalg.eigvals(g.laplacian()))
     except GainError as exc:
         raise StepError(command, field or f"gains.{exc.gain}", exc.reason) from None
     if swarm.law.kind == "B":

@@ -15,7 +15,6 @@ from coordinator.config import (
     SHAPES,
     FormationConfig,
     GraphConfig,
-    LawConfig,
     SwarmConfig,
     make_graph,
 )
@@ -286,7 +285,7 @@ class SetLaw(StepBase):
     def check(self, at: Situation) -> None:
         new = self.apply(at.swarm)
         try:
-            (new.law.a if self.law_kind == "A" else new.law.b).validate()
+            (new.law.a if self.law_kind == "A" else new.law.b).validate(new.law.inner)
         except GainError as exc:
             raise StepError(self.kind, f"gains.{exc.gain}", exc.reason) from None
         g = at.graph if at.graph is not None else checks.graph_checks(new, "kind", self.kind)
@@ -294,14 +293,14 @@ class SetLaw(StepBase):
 
     def apply(self, swarm: SwarmConfig) -> SwarmConfig:
         a, b = self._gains(swarm.law.a, swarm.law.b)
-        return replace(swarm, law=LawConfig(self.law_kind, a, b))
+        return replace(swarm, law=replace(swarm.law, kind=self.law_kind, a=a, b=b))
 
     def apply_to_plan(self, plan: PlanLike, ids: list[str], now_s: float) -> None:
         st = plan.settings
         a, b = self._gains(st.a, st.b)
         lap_eigs = np.linalg.eigvals(np.asarray(plan.graph.laplacian(), dtype=float))
         a.validate(st.inner, st.g_mps2, lap_eigs)
-        b.validate()
+        b.validate(st.inner)
         if self.law_kind == "B":
             check_law_b_stability(plan.graph, b)
         plan.set_settings(replace(st, kind=self.law_kind, a=a, b=b))

@@ -302,7 +302,8 @@ def simulate(
         rate_hz=swarm.rate_hz,
         physics_hz=physics_hz,
         vehicle=vehicle,
-        inner_gains=inner_gains,
+        # the swarm's tilt limit (law.tilt_max_deg) bounds the paper vehicle's targets too
+        inner_gains=inner_gains or InnerLoopGains(tilt_max_rad=swarm.law.inner.tilt_max_rad),
         phases=phases,
         record=record,
     )

@@ -179,7 +179,11 @@ def fly(args: argparse.Namespace) -> None:
         env["PX4_SIM_SPEED_FACTOR"] = f"{args.speedup:g}"
     else:
         env.update(UDP_BASE="14540", SPEEDUP=f"{args.speedup:g}")
-    swarm = ROOT / "configs" / "swarms" / f"paper-triangle-{ap}.toml"
+    swarm = (
+        Path(args.swarm).resolve()
+        if args.swarm
+        else ROOT / "configs" / "swarms" / (f"paper-triangle-{ap}.toml")
+    )
     cmd = [sys.executable, "-m", "coordinator", "run", "--swarm", str(swarm), "--mission",
            str(Path(args.mission).resolve()), "--law", args.law, "--time-base", "vehicle",
            "--record", str(out / "run")]  # fmt: skip
@@ -340,6 +344,11 @@ def main() -> None:
     f.add_argument("--speedup", type=float, default=1.0)
     f.add_argument("--mission", default=str(ROOT / "configs" / "missions" / "paper.toml"))
     f.add_argument("--timeout", type=float, default=600.0)
+    f.add_argument(
+        "--swarm",
+        help="a swarm file with the paper triangle's vehicles (default: "
+        "configs/swarms/paper-triangle-<autopilot>.toml)",
+    )
     a = sub.add_parser("analyse")
     a.add_argument("dirs", nargs="+")
     args = ap.parse_args()

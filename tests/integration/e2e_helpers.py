@@ -141,8 +141,10 @@ def write_swarm_files(
     time_base: str = "vehicle",
     law_a: dict[str, float] | None = None,
     velocity_source: str = "autopilot",
+    tilt_max_deg: float | None = 18.0,
 ) -> SwarmFiles:
-    """Swarm TOML (paper gains, or law A's ``law_a``; free udpin ports), mission TOML and a
+    """Swarm TOML (paper gains, or law A's ``law_a``; the paper's tilt limit, or
+    ``tilt_max_deg``, None: the autopilot profile's; free udpin ports), mission TOML and a
     listening Zenoh config."""
     directory.mkdir(parents=True, exist_ok=True)
     n = len(positions_ned_m)
@@ -170,6 +172,7 @@ def write_swarm_files(
         "",
         "[law]",
         f'kind = "{law}"',
+        "" if tilt_max_deg is None else f"tilt_max_deg = {tilt_max_deg!r}",
         "",
         "[law.a]",
         "k_pos = 3.9\nk_vel = 13.0\nm_pos = 8.0\nm_vel = 12.0\nk_cm = 1.0\nm_cm = 1.0"
@@ -671,17 +674,19 @@ def fly(
     law_a: dict[str, float] | None = None,
     velocity_source: str = "autopilot",
     sim_options: Sequence[str] = (),
+    tilt_max_deg: float | None = 18.0,
 ) -> Flight:
     """One ``formup run`` of ``steps`` (default ``MISSIONS[topology]``) against one vehiclesim
     process: with ``sync`` in step with it (``--sync-gcs``, coordinator on vehicle time: the
     figures are the same on any machine at any load), else both in real time. ``during(files,
     probe)`` runs while it flies (the probe records metrics on the coordinator's clock with
     ``sync``). Flown again (new ports) when a port chosen free was taken by another process
-    before the coordinator bound it. ``law_a``, ``velocity_source``: the swarm file's (default:
-    the paper's gains, the autopilot's velocity); ``sim_options``: vehiclesim's further options."""
+    before the coordinator bound it. ``law_a``, ``velocity_source``, ``tilt_max_deg``: the swarm
+    file's (default: the paper's gains and tilt limit, the autopilot's velocity);
+    ``sim_options``: vehiclesim's further options."""
     for attempt in (1, 2):
         f = _fly_once(tmp, topology, autopilot, sync, record, steps, tag, during, attempt, law_a,
-                      velocity_source, sim_options)  # fmt: skip
+                      velocity_source, sim_options, tilt_max_deg)  # fmt: skip
         if f.rc == 0 or "PortInUse" not in f.output:
             break
     return f
@@ -700,13 +705,15 @@ def _fly_once(
     law_a: dict[str, float] | None,
     velocity_source: str,
     sim_options: Sequence[str],
+    tilt_max_deg: float | None,
 ) -> Flight:
     tag = (tag or f"{topology}-{autopilot}-{'sync' if sync else 'rt'}") + (
         "" if attempt == 1 else "-2"
     )
     files = write_swarm_files(tmp, tag, topology=topology, autopilot=autopilot,
                               steps=MISSIONS[topology] if steps is None else steps,
-                              law_a=law_a, velocity_source=velocity_source)  # fmt: skip
+                              law_a=law_a, velocity_source=velocity_source,
+                              tilt_max_deg=tilt_max_deg)  # fmt: skip
     rec = tmp / f"record-{tag}" if record else None
     with processes() as group:
         t0 = time.monotonic()

@@ -45,7 +45,7 @@ def _law_a(k_obs: float) -> dict[str, float]:
 
 def _fly(tmp: Path, k_obs: float) -> Flight:
     f = fly(tmp, "directed_cycle", "px4", sync=True, tag=f"obs-{k_obs:g}", law_a=_law_a(k_obs),
-            velocity_source="position", sim_options=SIM_OPTIONS)  # fmt: skip
+            velocity_source="position", sim_options=SIM_OPTIONS, tilt_max_deg=None)  # fmt: skip
     assert f.rc == 0, f.output[-3000:]
     assert [r.label for r in f.rows] == ["1 form", "2 track ramp", "3 hold"], f.output[-3000:]
     return f

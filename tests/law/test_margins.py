@@ -11,7 +11,13 @@ import pytest
 
 from coordinator.errors import ConfigError, GainError
 from coordinator.law import margins as mg
-from coordinator.law.gains import PROFILE_GAINS, LawAGains, LawBGains, profile_gains
+from coordinator.law.gains import (
+    PROFILE_GAINS,
+    LawAGains,
+    LawBGains,
+    profile_gains,
+    profile_inner,
+)
 from coordinator.swarmfile import load_swarm, parse_swarm
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -90,6 +96,12 @@ def test_the_paper_gains_hold_on_px4s_loop_and_the_profile_gains_keep_their_marg
             # 1 / k_pos; docs/sitl-figures.md): less damped, still a 0.25 s delay margin
             assert ma.damping >= 0.4 and ma.phase_margin_deg >= 28 and ma.delay_margin_s >= 0.24
             assert ma.score >= 1.0  # margins.py's own extended condition
+            # its cruise m_pos / k_vel carries homes 5 m apart into the triangle within the
+            # paper's 20 s form step; its levels need the px4 profile's 30 deg tilt limit
+            assert a.m_pos / a.k_vel >= 1.0
+            a.validate(profile_inner(["px4"]))
+            with pytest.raises(GainError, match=r"exceeds tilt_max 0\.3142 rad"):
+                a.validate(inner=None)
         elif name == "ardupilot":
             # ardupilot's law A trades damping (0.41 with an ideal loop, 0.37 on ArduCopter's)
             # for a low k_vel: its cruise speed m_pos / k_vel must carry homes 5 m apart into the
@@ -139,6 +151,7 @@ def swarm_dict(law_a: dict, autopilot: str = "px4") -> dict:
 
     data = tomllib.loads((ROOT / "configs/swarms/paper-triangle.toml").read_text())
     data["law"]["a"] = law_a
+    del data["law"]["tilt_max_deg"]  # the paper's 18 deg: here the autopilot profile's
     for v in data["vehicle"]:
         v["autopilot"] = autopilot
     return data
@@ -258,3 +271,39 @@ def test_the_disturbance_observer_follows_the_profile_as_the_integral_does():
         parse_swarm(swarm_dict({"obs_max_rad": 5.0}), "swarm.toml")  # degrees meant
     msg = str(info.value)
     assert "\n" not in msg and "law.a.obs_max_rad: 5 rad must be below the tilt limit" in msg
+
+
+def test_the_tilt_limit_comes_from_the_profile_or_the_file_and_bounds_the_levels():
+    """``law.tilt_max_deg``: the profile's by default (gains.PROFILE_TILT_MAX_RAD), a file's own
+    value in (0, 45] deg otherwise, with law A's levels held to ``m_pos + m_vel <= k3 tilt_max``
+    and the observer's clip below it; the result reaches the inner loop the laws are built with
+    (LawConfig.inner) and the mission's gain checks."""
+    from coordinator.law.gains import PROFILE_TILT_MAX_RAD, TILT_MAX_DEG_LIMIT
+
+    for ap in ("px4", "ardupilot"):
+        sw = parse_swarm(swarm_dict({}, ap), "swarm.toml")
+        assert sw.law.inner.tilt_max_rad == PROFILE_TILT_MAX_RAD[ap]
+    assert PROFILE_TILT_MAX_RAD["px4"] == pytest.approx(math.radians(30.0))
+    assert PROFILE_TILT_MAX_RAD["ardupilot"] == PROFILE_TILT_MAX_RAD["paper"] == math.pi / 10
+    data = swarm_dict({"k_pos": 10.0, "k_vel": 16.0, "m_pos": 16.0, "m_vel": 17.4})
+    data["law"]["tilt_max_deg"] = 18.0
+    with pytest.raises(ConfigError) as info:  # 33.4 / 64 = 0.522 rad: above pi/10
+        parse_swarm(data, "swarm.toml")
+    msg = str(info.value)
+    assert "\n" not in msg and "law.a.m_vel" in msg and "exceeds tilt_max 0.3142 rad" in msg
+    data["law"]["tilt_max_deg"] = 25.0  # k3 tilt_max = 64 x 0.436 = 27.9 >= 13 + 14
+    data["law"]["a"] = {"m_pos": 13.0, "m_vel": 14.0}
+    sw = parse_swarm(data, "swarm.toml")
+    assert sw.law.inner.tilt_max_rad == pytest.approx(math.radians(25.0))
+    assert sw.law.inner.k_angle == 64.0 and sw.law.a.m_pos == 13.0
+    data["law"]["tilt_max_deg"] = 4.0  # below the observer's 5 deg clip (k_obs on: profile's)
+    data["law"]["a"] = {"k_obs": 1.0}
+    with pytest.raises(ConfigError) as info:
+        parse_swarm(data, "swarm.toml")
+    assert "law.a.obs_max_rad" in str(info.value) and "below the tilt limit" in str(info.value)
+    for bad, why in ((TILT_MAX_DEG_LIMIT + 1, "is above 45 deg"), (0.0, "positive")):
+        data["law"] = {"tilt_max_deg": bad}
+        with pytest.raises(ConfigError) as info:
+            parse_swarm(data, "swarm.toml")
+        msg = str(info.value)
+        assert "\n" not in msg and "law.tilt_max_deg" in msg and why in msg, msg
