@@ -129,7 +129,10 @@ duration_s = 10.0
 # 10.1, m_cm 2; docs/sitl-figures.md "Disturbance observer on PX4 SITL"): on the full paper mission
 # hold 5.7-7.0 cm, hold centroid 4.0-5.6 cm, sinusoid centroid 18.5-20.5 cm, pairs >= 0.60 m (5
 # flights); law A's bounds: hold 30 / 20 cm and sinusoid 45 cm (short mission: the hold starts
-# right after the form step), pair 0.2 m (load lowers it most).
+# right after the form step), pair 0.2 m (load lowers it most). With the px4 profile's 30 deg tilt
+# limit and law A levels m_pos 16, m_vel 17.4 (docs/sitl-figures.md "Tilt limit on PX4 SITL";
+# 2026-12-17, one flight alone in its netns): law A hold 9.1 / 4.5 cm, sinusoid centroid 17.1 cm,
+# pairs >= 0.71 m; law B hold 5.1 / 4.2 cm, sinusoid centroid 4.4 cm, pairs >= 0.92 m.
 BOUNDS: dict[str, tuple[float, float, float, float | None]] = {
     "A": (30.0, 20.0, 45.0, 0.2),
     "B": (20.0, 18.0, 12.0, 0.5),
