@@ -85,6 +85,18 @@ the SITL's (8.5-22 cm over three seeds against 5.4-9.2 cm) but overshot the form
 figures 1.5-2.5 times. Against the px4 profile's law B with integral action (``k_int`` 0.4) every
 figure is within 1.6 times the SITL's (hold 4.0-4.5 cm against 2.5-4.0), and
 tests/sitl/test_vehiclesim_vs_sitl.py flies PX4's comparison with it.
+
+The errors of the vehicles of one SITL run are alike: after 12 s, two vehicles' errors correlate
+0.40 (roll) and 0.63 (pitch) on average in the hold recording, 0.70 and 0.42 in formup's flight
+(3 vehicles, so each figure is a mean of 3 pairs; from 30 s on 0.34 / 0.23 and 0.68 / 0.17). The
+model shares ``TiltError.common`` = 0.45 of the wander's variance among every vehicle of a fleet
+(one more process, as the position error's ``common``); the per-vehicle constant stays
+independent (the recorded means differ in sign). A shared error moves the vehicles together,
+not apart, so it costs the centroid, not the formation: PX4's law B comparison (seeds 0 / 1 / 2)
+went from form RMS 20.6 / 19.2 / 12.2 cm (median 19.2) to 19.8 / 14.1 / 16.6 (16.6), formed at
+never / 10.7 / 9.9 s (never / 13.5 / never before), against the SITL's 15.0-18.1 cm and
+10.4-14.8 s. The shared process is drawn only when ``common`` is not 0, so a model without one
+keeps its seeds' draws.
 """
 
 from __future__ import annotations
@@ -117,11 +129,13 @@ class AxisError:
 class TiltError:
     """The attitude estimate's roll and pitch error (rad): per vehicle a constant drawn with RMS
     ``bias_rad``, plus per axis a first-order Gauss-Markov process (RMS ``sigma_rad``,
-    correlation time ``tau_s``, roll then pitch)."""
+    correlation time ``tau_s``, roll then pitch), of whose variance the fraction ``common`` is
+    one process shared by every vehicle of the fleet (0: independent vehicles)."""
 
     bias_rad: float
     sigma_rad: tuple[float, float]
     tau_s: tuple[float, float]
+    common: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -141,7 +155,9 @@ PX4_SIH = EstimatorModel(
         AxisError(0.218, 0.30, 0.35, 0.296, 3.8, common=0.62),
         AxisError(0.063, 1.32, 0.60, 0.036, 1.1, common=0.31),
     ),
-    TiltError(math.radians(1.39), (math.radians(0.86), math.radians(1.07)), (2.8, 6.5)),
+    TiltError(
+        math.radians(1.39), (math.radians(0.86), math.radians(1.07)), (2.8, 6.5), (0.45, 0.45)
+    ),
 )
 
 ARDUPILOT_SITL = EstimatorModel(
@@ -208,10 +224,17 @@ class EstimatorError:
         tilt = model.tilt
         if tilt is None:
             tilt = TiltError(0.0, (0.0, 0.0), (1.0, 1.0))
+        if not all(0.0 <= c <= 1.0 for c in tilt.common):
+            raise ValueError(f"estimator {model.name}: tilt: need 0 <= common <= 1")
         self._tilt_bias = rng.standard_normal((n, 2)) * tilt.bias_rad
         self._tilt_sigma = np.array(tilt.sigma_rad)
         self._tilt_tau = np.array(tilt.tau_s)
-        self.tilt_gm = rng.standard_normal((n, 2)) * self._tilt_sigma
+        self._tilt_own = np.sqrt(1.0 - np.array(tilt.common))
+        self._tilt_shared = np.sqrt(np.array(tilt.common))
+        # N processes, and with a shared part one more (row N, as for the position), drawn only
+        # then, so that a model without one keeps its seeds' draws
+        self._tilt_rows = n + 1 if any(tilt.common) else n
+        self.tilt_gm = rng.standard_normal((self._tilt_rows, 2)) * self._tilt_sigma
         self._dt = math.nan
         self._phi = np.zeros((3, 2, 2))
         self._chol = np.zeros((3, 2, 2))
@@ -241,7 +264,7 @@ class EstimatorError:
         if dt != self._dt:
             self._discretise(dt)
         z = self.rng.standard_normal((self.n + 1, 3, 3))
-        zt = self.rng.standard_normal((self.n, 2))
+        zt = self.rng.standard_normal((self._tilt_rows, 2))
         self.tilt_gm = self._phi_t * self.tilt_gm + self._q_t * zt
         self.x = np.einsum("aij,naj->nai", self._phi, self.x) + np.einsum(
             "aij,naj->nai", self._chol, z[..., :2]
@@ -267,7 +290,10 @@ class EstimatorError:
     def tilt_err_rad(self) -> NDArray[np.float64]:
         """(N, 2) roll and pitch error of the attitude estimate, rad (zero without a tilt
         model)."""
-        e: NDArray[np.float64] = self._tilt_bias + self.tilt_gm
+        gm = self._tilt_own * self.tilt_gm[: self.n]
+        if self._tilt_rows > self.n:
+            gm = gm + self._tilt_shared * self.tilt_gm[self.n]
+        e: NDArray[np.float64] = self._tilt_bias + gm
         return e
 
 

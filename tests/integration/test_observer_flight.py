@@ -10,16 +10,21 @@ position (``velocity_source = "position"``, the px4 default), so the tilt is the
 Without the observer law A holds each tilt ``theta`` with a steady formation offset
 ``k3 theta / (k_pos mu)`` (:mod:`coordinator.law.terms`); the observer estimates, from each
 vehicle's position and reported attitude, the acceleration that attitude does not explain, and
-the attitude target cancels it. What is asserted: the hold's formation RMS falls by 30 % and its
-centroid RMS by 55 % at least, and no pair comes closer than 0.5 m after the form step.
+the attitude target cancels it. What is asserted: the hold's formation RMS falls by 20 % and its
+centroid RMS by 30 % at least, and no pair comes closer than 0.5 m after the form step.
 
-Measured (2026-12-17, the px4 profile's law A): seed 2, formation 18.6 -> 11.0 cm, centroid
-15.5 -> 4.7 cm (with k_pos 8, k_vel 14: 23.2 -> 13.0 and 18.4 -> 5.5; seed 1, 15.8 -> 10.9 and
-13.1 -> 3.9). With the position and velocity error alone (no tilt) the same hold is 5.5 cm
-(centroid 2.9), with or without the observer (6.0 / 3.0):
-what the observer leaves is that error and the part of the modelled tilt that moves faster than
-it follows (vehiclesim's tilt wanders by about 1 deg with a correlation time of 2.8 s in roll;
-PX4 SITL's own drift is slower: there the observer's hold is 5.7-7.0 cm, docs/sitl-figures.md).
+Measured (2026-12-17, the px4 profile's law A, vehiclesim's tilt error with its shared part,
+:class:`vehiclesim.estimator.TiltError` ``common`` 0.45): hold formation / centroid RMS without
+-> with the observer, seed 0: 17.3 -> 7.4 / 9.8 -> 6.1 cm; seed 1: 21.6 -> 9.6 / 15.3 -> 5.4;
+seed 2 (this test's): 17.2 -> 12.0 / 13.2 -> 5.1; seed 3: 26.9 -> 8.6 / 24.5 -> 6.4; seed 4:
+15.7 -> 8.2 / 11.4 -> 4.2: ratios 0.32-0.70 (median 0.44) and 0.26-0.63 (median 0.37), closest
+pair after the form step 0.77-0.83 m. The bounds are the worst seed's with a margin. Before the
+shared part (independent vehicles) seed 2 gave 18.6 -> 11.0 and 15.5 -> 4.7 cm. With the position
+and velocity error alone (no tilt) the same hold is 5.5 cm (centroid 2.9), with or without the
+observer (6.0 / 3.0): what the observer leaves is that error and the part of the modelled tilt
+that moves faster than it follows (vehiclesim's tilt wanders by about 1 deg with a correlation
+time of 2.8 s in roll; PX4 SITL's own drift is slower: there the observer's hold is 5.6-8.4 cm,
+docs/sitl-figures.md).
 """
 
 from __future__ import annotations
@@ -62,6 +67,6 @@ def test_the_observer_cancels_the_attitude_estimates_tilt(tmp_path: Path) -> Non
           f"{off.rms_centroid_m * 100:.1f} cm; with it (k_obs {k_obs:g}): "
           f"{on.rms_formation_m * 100:.1f} / {on.rms_centroid_m * 100:.1f} cm")  # fmt: skip
     assert off.rms_formation_m > 0.10  # the tilts cost law A a visible offset
-    assert on.rms_formation_m < 0.7 * off.rms_formation_m
-    assert on.rms_centroid_m < 0.45 * off.rms_centroid_m
+    assert on.rms_formation_m < 0.8 * off.rms_formation_m
+    assert on.rms_centroid_m < 0.7 * off.rms_centroid_m
     assert min(r.min_distance_m for r in on_flight.rows[1:]) > 0.5

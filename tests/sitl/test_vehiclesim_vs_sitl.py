@@ -71,6 +71,16 @@ vehiclesim's ``TiltError`` is there in full from boot, through the whole form st
 here: the SITL's form step also forms late (12-15 s), which a tilt growing with time alone does
 not explain (vehiclesim without the tilt formed at 5 s).
 
+What the model missed instead, measured on the recorded traces: the vehicles' tilt errors are
+alike within one SITL run (two vehicles' errors correlate 0.40 / 0.63 in roll / pitch in PX4's own
+hold, 0.70 / 0.42 in formup's flight), where vehiclesim drew them independently. An error they
+share moves the triangle, not its shape. With that shared part (``TiltError.common`` 0.45,
+vehiclesim.estimator; 2026-12-17, the px4 profile with its 30 deg tilt limit) vehiclesim's form
+RMS over seeds 0 / 1 / 2 is 19.7 / 14.2 / 16.4 cm (median 16.4; was 20.6 / 19.2 / 12.2, median
+19.2, ratio 1.26 against that run's SITL 15.2 cm), formed never / 10.7 / 9.9 s, against the
+SITL's 17.3 cm (ratio 0.94), formed 14.9 s; hold 3.6-4.3 against 3.5, sinusoid centroid 4.1-6.1
+against 7.7 cm.
+
 It takes about 7 minutes (six flights in real time), so ``make test`` leaves it out (marker
 ``sitl_compare``); ``make sitl-compare`` runs it:
 

@@ -302,28 +302,44 @@ def test_estimator_tilt_flies_the_attitude_estimate():
     assert np.allclose([att.roll, att.pitch], 0.0, atol=math.radians(0.5))
 
 
+def _pair_correlation(x: np.ndarray) -> float:
+    """The mean over vehicle pairs of the correlation of two vehicles' series (T, 3)."""
+    c = np.corrcoef(x.T)
+    return float(np.mean([c[0, 1], c[0, 2], c[1, 2]]))
+
+
 def test_tilt_model_matches_the_recorded_attitude_error():
     """PX4 SIH's attitude estimate against its truth (tests/data/px4_sitl_tilt_error.npz, 3
-    vehicles x 68 s holding by themselves): the model's RMS about each vehicle's mean within
-    20 % of the recording's per axis, the 1/e time within 40 % (the record holds 10-25
-    correlation times), the per-vehicle means' RMS within 40 % (6 means)."""
+    vehicles x 68 s holding by themselves), against 40 simulated fleets of 3: the model's RMS
+    about each vehicle's mean within 20 % of the recording's per axis, the 1/e time within 40 %
+    (the record holds 10-25 correlation times), the per-vehicle means' RMS within 40 % (6 means),
+    and the correlation between two vehicles of a fleet within 0.25 of the recording's after
+    12 s (roll 0.40, pitch 0.63; 0.70 / 0.42 in formup's flight, px4_sitl_tilt_formup.npz: the
+    model's shared part, 0.45, is the middle of the four)."""
     d = np.load(DATA / "px4_sitl_tilt_error.npz")
     rec = np.radians(d["tilt_err_cdeg"].astype(float) / 100.0)  # (T, 3, 2)
     tilt = estimator.PX4_SIH.tilt
     assert tilt is not None
-    est = estimator.EstimatorError(400, estimator.PX4_SIH, np.random.default_rng(9))
-    sim = np.empty((3000, 400, 2))
-    for k in range(3000):
-        est.step(DT_S)
-        sim[k] = est.tilt_err_rad
+    fleets, steps = 40, 3000
+    sim = np.empty((steps, fleets, 3, 2))
+    for f in range(fleets):
+        est = estimator.EstimatorError(3, estimator.PX4_SIH, np.random.default_rng(900 + f))
+        for k in range(steps):
+            est.step(DT_S)
+            sim[k, f] = est.tilt_err_rad
+    flat = sim.reshape(steps, fleets * 3, 2)
+    after = d["t_s"] > 12.0
     for ax in range(2):
-        r, s = rec[..., ax], sim[..., ax]
+        r, s = rec[..., ax], flat[..., ax]
         rms_r = np.sqrt(np.mean((r - r.mean(0)) ** 2))
         rms_s = np.sqrt(np.mean((s - s.mean(0)) ** 2))
         assert rms_s == pytest.approx(rms_r, rel=0.2), (ax, rms_s, rms_r)
-        assert _acf_1e_s(s[:, :50]) == pytest.approx(_acf_1e_s(r), rel=0.4), ax
+        assert _acf_1e_s(s) == pytest.approx(_acf_1e_s(r), rel=0.4), ax
+        corr_r = _pair_correlation(r[after])
+        corr_s = np.mean([_pair_correlation(sim[:, f, :, ax]) for f in range(fleets)])
+        assert corr_s == pytest.approx(corr_r, abs=0.25), (ax, corr_s, corr_r)
     means_r = np.sqrt(np.mean(rec.mean(0) ** 2))
-    means_s = np.sqrt(np.mean(sim.mean(0) ** 2))
+    means_s = np.sqrt(np.mean(flat.mean(0) ** 2))
     assert means_s == pytest.approx(means_r, rel=0.4), (means_s, means_r)
 
 
