@@ -179,11 +179,8 @@ def fly(args: argparse.Namespace) -> None:
         env["PX4_SIM_SPEED_FACTOR"] = f"{args.speedup:g}"
     else:
         env.update(UDP_BASE="14540", SPEEDUP=f"{args.speedup:g}")
-    swarm = (
-        Path(args.swarm).resolve()
-        if args.swarm
-        else ROOT / "configs" / "swarms" / (f"paper-triangle-{ap}.toml")
-    )
+    default = ROOT / "configs" / "swarms" / f"paper-triangle-{ap}.toml"
+    swarm = Path(args.swarm).resolve() if args.swarm else default
     cmd = [sys.executable, "-m", "coordinator", "run", "--swarm", str(swarm), "--mission",
            str(Path(args.mission).resolve()), "--law", args.law, "--time-base", "vehicle",
            "--record", str(out / "run")]  # fmt: skip

@@ -58,23 +58,24 @@ def test_the_px4_files_limit_is_the_profiles_and_law_as_largest_tilt_fits_inside
     assert _tilt_rad(out) == pytest.approx(expect, abs=1e-6)
 
 
-def test_a_files_larger_tilt_limit_lets_larger_levels_reach_the_attitude_target():
-    """tilt_max_deg 30 with m_pos 16, m_vel 17.4: the target tilts (16 + 17.4) / 64 = 29.9 deg;
-    the same levels are refused at the paper's 18 deg (test_margins); law B's command reaches
-    g tan(30 deg) and no further."""
-    law = {"kind": "A", "tilt_max_deg": 30.0,
-           "a": {"k_pos": 10.0, "k_vel": 16.0, "m_pos": 16.0, "m_vel": 17.4}}  # fmt: skip
+@pytest.mark.parametrize(
+    ("tilt_deg", "m_pos", "m_vel"), [(18.0, 8.0, 12.0), (30.0, 16.0, 17.4), (40.0, 16.0, 17.4)]
+)
+def test_the_files_tilt_limit_bounds_both_laws_targets(tilt_deg, m_pos, m_vel):
+    """The file's tilt_max_deg reaches the attitude target: law A's largest tilt is its levels'
+    ``(m_pos + m_vel) / k3`` (inside the limit: 20 / 64 = 17.9 deg at 18, 33.4 / 64 = 29.9 deg
+    at 30 and 40), law B's command is clipped to ``g tan(tilt_max)`` (so its target tilts
+    exactly the limit)."""
+    law = {"kind": "A", "tilt_max_deg": tilt_deg,
+           "a": {"k_pos": 10.0, "k_vel": 16.0, "m_pos": m_pos, "m_vel": m_vel}}  # fmt: skip
     sw = _px4_swarm(law)
     st = law_settings(sw)
-    assert st.outer.tilt_max_rad == pytest.approx(math.radians(30.0))
+    limit = math.radians(tilt_deg)
+    assert st.inner.tilt_max_rad == pytest.approx(limit) == st.outer.tilt_max_rad
     tilt = _tilt_rad(kernel.cycle(FLOATS, st, _far_follower()))
-    assert tilt == pytest.approx(33.4 / 64.0, abs=1e-6)
-    assert math.degrees(tilt) > 29.8
+    assert tilt == pytest.approx((m_pos + m_vel) / 64.0, abs=1e-6) and tilt <= limit
     stb = law_settings(sw, "B")
     out = kernel.cycle(FLOATS, stb, _far_follower())
     acc = float(np.hypot(out.acc_x, out.acc_y))
-    assert acc == pytest.approx(stb.g_mps2 * math.tan(math.radians(30.0)), rel=1e-9)
-    assert _tilt_rad(out) == pytest.approx(math.radians(30.0), abs=1e-6)
-    st18 = law_settings(_px4_swarm({"kind": "B"}), "B")
-    acc18 = float(np.hypot(*kernel.cycle(FLOATS, st18, _far_follower())[:2]))
-    assert acc18 == pytest.approx(st18.g_mps2 * math.tan(PROFILE_TILT_MAX_RAD["px4"]), rel=1e-9)
+    assert acc == pytest.approx(stb.g_mps2 * math.tan(limit), rel=1e-9)
+    assert _tilt_rad(out) == pytest.approx(limit, abs=1e-6)
