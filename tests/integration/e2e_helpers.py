@@ -216,13 +216,11 @@ def write_mission(
     lines = [f'name = "{name}"', f'swarm = "{swarm_rel}"']
     for st in steps:
         lines += ["", "[[step]]"]
-        for k, v in st.items():
-            if k != "reference":
-                lines.append(f"{k} = {_toml_value(v)}")
-        ref = st.get("reference")
-        if isinstance(ref, dict):
-            lines.append("[step.reference]")
-            lines += [f"{k} = {_toml_value(v)}" for k, v in ref.items()]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in st.items() if not isinstance(v, dict)]
+        for k, sub in st.items():  # a step's tables: its reference, a law step's gains
+            if isinstance(sub, dict):
+                lines.append(f"[step.{k}]")
+                lines += [f"{kk} = {_toml_value(v)}" for kk, v in sub.items()]
     path.write_text("\n".join(lines) + "\n")
     return path
 
