@@ -20,6 +20,7 @@ from coordinator.mission.file import MissionConfig
 
 if TYPE_CHECKING:  # imported where they are used (the CLI starts without the runtime)
     from coordinator.bus.session import Bus
+    from coordinator.law.kernel import LawSettings
     from coordinator.runtime.supervisor import Supervisor
 
 
@@ -270,13 +271,13 @@ def mission_commands(mission: MissionConfig) -> list[tuple[str, dict[str, Any]]]
     return out
 
 
-def law_settings(swarm: SwarmConfig, law: str | None = None) -> Any:
+def law_settings(swarm: SwarmConfig, law: str | None = None) -> LawSettings:
     """The :class:`coordinator.law.kernel.LawSettings` every agent of ``swarm`` flies: the law
     ``law`` (default the file's), both laws' gains, the inner loop the swarm file gives (its tilt
     limit ``law.tilt_max_deg``, the autopilot profile's by default) and the outer loop's tilt bound
     set to the same limit."""
+    from coordinator.law.kernel import LawSettings
     from coordinator.law.outer import OuterGains
-    from coordinator.runtime.plan import LawSettings
 
     inner = swarm.law.inner
     return LawSettings(
