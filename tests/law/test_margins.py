@@ -276,8 +276,8 @@ def test_the_disturbance_observer_follows_the_profile_as_the_integral_does():
 def test_the_tilt_limit_comes_from_the_profile_or_the_file_and_bounds_the_levels():
     """``law.tilt_max_deg``: the profile's by default (gains.PROFILE_TILT_MAX_RAD), a file's own
     value in (0, 45] deg otherwise, with law A's levels held to ``m_pos + m_vel <= k3 tilt_max``
-    and the observer's clip below it; the result reaches the inner loop the laws are built with
-    (LawConfig.inner) and the mission's gain checks."""
+    and the observer's clip below it; the result is the inner loop the laws are built with
+    (LawConfig.inner; tests/law/test_tilt_limit.py follows it to the attitude target)."""
     from coordinator.law.gains import PROFILE_TILT_MAX_RAD, TILT_MAX_DEG_LIMIT
 
     for ap in ("px4", "ardupilot"):
