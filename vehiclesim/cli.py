@@ -85,7 +85,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--estimator-tilt", action="store_true",
         help="the autopilot also flies its attitude estimate, off the truth by the model's "
-        "roll/pitch error (changes the dynamics; px4-sih only)",
+        "roll/pitch error (changes the dynamics; px4-sih and px4-sih-trim only)",
     )  # fmt: skip
     p.add_argument(
         "--seed", type=int, default=0,

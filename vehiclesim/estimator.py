@@ -169,10 +169,21 @@ ARDUPILOT_SITL = EstimatorModel(
     ),
 )
 
+#: PX4 SIH's position and velocity error with only the constant part of its tilt error (each
+#: vehicle's trim of RMS 1.39 deg, no wander): the trim a disturbance observer is built to cancel,
+#: the same whatever the machine's load does to the time a flight spends on the ground (the
+#: wander's realization at the mission's start depends on it; vehiclesim.sync runs free there)
+PX4_SIH_TRIM = EstimatorModel(
+    "px4-sih-trim",
+    PX4_SIH.axes,
+    TiltError(math.radians(1.39), (0.0, 0.0), (2.8, 6.5)),
+)
+
 #: the models by name (``--estimator``); ``none``: report the truth
 MODELS: dict[str, EstimatorModel | None] = {
     "none": None,
     PX4_SIH.name: PX4_SIH,
+    PX4_SIH_TRIM.name: PX4_SIH_TRIM,
     ARDUPILOT_SITL.name: ARDUPILOT_SITL,
 }
 

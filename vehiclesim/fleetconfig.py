@@ -49,7 +49,7 @@ class FleetConfig:
     report_interval_s: float = 10.0
     seed: int = 0
     # the estimator error added to what the vehicles report, not to the dynamics
-    # (vehiclesim.estimator.MODELS: "none", "px4-sih", "ardupilot-sitl")
+    # (vehiclesim.estimator.MODELS: "none", "px4-sih", "px4-sih-trim", "ardupilot-sitl")
     estimator: str = "none"
     # the autopilot flies its attitude estimate, off the truth by the estimator model's tilt
     # error (vehiclesim.estimator.TiltError): unlike ``estimator``, this changes the dynamics

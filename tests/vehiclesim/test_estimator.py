@@ -343,6 +343,22 @@ def test_tilt_model_matches_the_recorded_attitude_error():
     assert means_s == pytest.approx(means_r, rel=0.4), (means_s, means_r)
 
 
+def test_the_trim_model_is_px4s_position_error_with_a_constant_tilt():
+    """``px4-sih-trim``: PX4 SIH's position and velocity model, and each vehicle's tilt error a
+    constant (no wander) drawn with PX4 SIH's RMS, 1.39 deg."""
+    trim = estimator.MODELS["px4-sih-trim"]
+    assert trim is not None and trim.tilt is not None and estimator.PX4_SIH.tilt is not None
+    assert trim.axes == estimator.PX4_SIH.axes
+    assert trim.tilt.bias_rad == estimator.PX4_SIH.tilt.bias_rad
+    est = estimator.EstimatorError(400, trim, np.random.default_rng(5))
+    first = est.tilt_err_rad.copy()
+    for _ in range(500):
+        est.step(DT_S)
+    np.testing.assert_array_equal(est.tilt_err_rad, first)
+    rms_deg = math.degrees(float(np.sqrt(np.mean(first**2))))
+    assert rms_deg == pytest.approx(1.39, rel=0.1)
+
+
 def test_an_unknown_estimator_in_a_config_file_is_one_line_naming_it(tmp_path):
     import argparse
 
@@ -356,7 +372,7 @@ def test_an_unknown_estimator_in_a_config_file_is_one_line_naming_it(tmp_path):
     with pytest.raises(ConfigError) as exc:
         cli.config_from_args(parser.parse_args(["--config", str(path)]))
     assert str(exc.value) == (
-        f"{path}: estimator: 'kalman': expected one of none, px4-sih, ardupilot-sitl"
+        f"{path}: estimator: 'kalman': expected one of none, px4-sih, px4-sih-trim, ardupilot-sitl"
     )
     cfg = cli.config_from_args(parser.parse_args(["--estimator", "px4-sih", "--seed", "4"]))
     assert (cfg.estimator, cfg.seed, cfg.estimator_tilt) == ("px4-sih", 4, False)
