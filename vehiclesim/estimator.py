@@ -65,6 +65,11 @@ SIM_STATE): the velocity error is a steady bias, the same on every instance, nor
 the position error is 0.8 / 0.6 / 0.5 cm RMS (1/e time 0.85 s), left out: below a centimetre,
 and a poor fit of the oscillator (residual 0.18).
 
+``px4-sih-trim``: ``px4-sih``'s position and velocity error, and of its tilt error (below) only
+the constant per-vehicle trim, without the wander: a flight meets the same trims whatever the
+machine's load (the wander's realization at the mission's start depends on how long sim time ran
+free on the ground, :mod:`vehiclesim.sync`), for tests of what cancels a trim.
+
 ``none``: no error (vehiclesim's default; the offline runner has none).
 
 The attitude estimate's tilt (:class:`TiltError`, opt-in: ``estimator_tilt``)
