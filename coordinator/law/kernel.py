@@ -34,9 +34,8 @@ neighbours whose published state is fresh and ``sum_j`` over them:
   of what that attitude leaves out; the attitude target flies ``acc - d^`` (``acc``, ``xi'``
   and the published terms stay the law's);
 * the outer loop (:mod:`coordinator.law.outer`): roll and pitch targets for ``acc`` (``acc - d^``
-  with the observer) at the
-  measured heading, eq. (3)'s normalised thrust on the measured altitude and tilt, and the ZYX
-  quaternion of (roll_d, pitch_d, held heading).
+  with the observer) at the measured heading, eq. (3)'s normalised thrust on the measured
+  altitude and tilt, and the ZYX quaternion of (roll_d, pitch_d, held heading).
 
 A leader's row without a reference, or with some vehicle's state missing or stale, has
 ``lead = 0``: no centroid input (law A: no pull; law B: ``u~_l = 0``). The terms are those of

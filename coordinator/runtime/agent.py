@@ -202,9 +202,9 @@ class Agent:
         #: the disturbance observer's estimates (kernel AgentOut.obs_*): the vehicle's, so a change
         #: of law keeps them
         self.law_obs: tuple[float, ...] = (0.0,) * 6
-        #: the law's integral action state (kernel AgentOut.int_x, int_y; 0 while k_int = 0) and
-        #: the clock time of the cycle that produced it and the observer's (NaN: none yet)
+        #: the law's integral action state (kernel AgentOut.int_x, int_y; 0 while k_int = 0)
         self.law_int: tuple[float, float] = (0.0, 0.0)
+        #: the clock time of the cycle that produced law_int and law_obs (NaN: none yet)
         self.last_cycle_s = math.nan
         self._version = -1
         self._derive()

@@ -119,19 +119,23 @@ def test_float_and_array_evaluations_agree_with_the_disturbance_observer(kind: s
     floats = np.array([kernel.cycle(FLOATS, st, r) for r in rows], dtype=float)
     arrays = np.array(kernel.run(st, rows), dtype=float)
     np.testing.assert_allclose(arrays, floats, rtol=0, atol=1e-12)
-    d_next = floats[:, [19, 22]]
+    col = kernel.AgentOut._fields.index
+    obs = slice(col("obs_px"), col("obs_dy") + 1)  # the observer's six states
+    att = slice(col("q_w"), col("q_z") + 1)  # the attitude target
+    d_next = floats[:, [col("obs_dx"), col("obs_dy")]]
     assert np.abs(d_next).max() <= clip + 1e-12
     assert np.sum(np.abs(d_next) == clip) > 5  # rows started beyond the clip end on it
     seeded = np.array([r.dt_s == 0.0 for r in rows])
     prev = np.array([(r.pn, r.vn, r.obs_dx, r.pe, r.ve, r.obs_dy) for r in rows])
     inside = np.abs(prev[:, [2, 5]]).max(axis=1) <= clip
-    np.testing.assert_array_equal(floats[seeded & inside, 17:23], prev[seeded & inside])
+    np.testing.assert_array_equal(floats[seeded & inside, obs], prev[seeded & inside])
     plain = LawSettings(kind, LawAGains(), LawBGains(), InnerLoop(), OuterGains(), 2.0)
     off = np.array([kernel.cycle(FLOATS, plain, r) for r in rows], dtype=float)
-    np.testing.assert_array_equal(floats[:, :10], off[:, :10])  # the law's terms are the law's
-    differs = np.abs(floats[:, 10:14] - off[:, 10:14]).max(axis=1) > 1e-9
+    law_terms = slice(0, col("q_w"))  # acc, xi, xi', e, u
+    np.testing.assert_array_equal(floats[:, law_terms], off[:, law_terms])  # the law's own
+    differs = np.abs(floats[:, att] - off[:, att]).max(axis=1) > 1e-9
     np.testing.assert_array_equal(differs, np.abs(d_next).max(axis=1) > 1e-9)
-    np.testing.assert_array_equal(off[:, 17:23], prev)  # k_obs = 0: measured x, v; d^ kept
+    np.testing.assert_array_equal(off[:, obs], prev)  # k_obs = 0: measured x, v; d^ kept
 
 
 @pytest.mark.parametrize("kind", ["A", "B"])
