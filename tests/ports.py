@@ -6,6 +6,12 @@ the kernel's ephemeral range (``/proc/sys/net/ipv4/ip_local_port_range``, 32768-
 default). A port drawn inside it could be handed, between the draw and the peer's bind, to any
 socket bound to port 0 or any outgoing connection (a fresh-clone run: formup could not listen on
 UDP 45214, drawn a few seconds before).
+
+Each pytest process draws from its own slice of that range (:func:`_slice`): ``make test`` runs
+the real-time lane and three sim-time workers at once, and two of them drawing overlapping blocks
+in the same second is a collision no bind check catches (a fresh-clone run: a vehiclesim of
+tests/integration/test_check.py and an agent of tests/integration/test_e2e.py's distributed
+swarm, in the two lanes, met on UDP 26095; both tests failed).
 """
 
 from __future__ import annotations
@@ -30,11 +36,25 @@ def _draw_end() -> int:
     return max(low, LOW_PORT + 1000)
 
 
+#: the slices the drawn range is cut into: the real-time lane (no xdist worker) and up to
+#: ``SLICES - 1`` xdist workers (gw0, gw1, ...; further workers share slices, modulo)
+SLICES = 8
+
+
+def _slice() -> tuple[int, int]:
+    """[low, end) of this pytest process's ports: slice 0 without an xdist worker
+    (``PYTEST_XDIST_WORKER`` unset), else 1 + the worker's number (modulo ``SLICES - 1``)."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    k = 1 + int(worker[2:]) % (SLICES - 1) if worker[2:].isdigit() else 0
+    width = (_draw_end() - LOW_PORT) // SLICES
+    return LOW_PORT + k * width, LOW_PORT + (k + 1) * width
+
+
 def _free_block(kind: int, n: int, attempts: int) -> int:
     rng = random.Random(os.getpid() ^ time.monotonic_ns())
-    end = _draw_end()
+    low, end = _slice()
     for _ in range(attempts):
-        base = rng.randrange(LOW_PORT, end - n)
+        base = rng.randrange(low, end - n)
         socks: list[socket.socket] = []
         try:
             for k in range(n):
