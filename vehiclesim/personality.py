@@ -147,11 +147,14 @@ _PX4_MODES = (
 #: SIM_ORIGIN_DELAY s after start before LOCAL_POSITION_NED is sent (ArduPilot: its EKF origin,
 #: 20-42 s in SITL), SIM_PREARM_DELAY s before the SYS_STATUS pre-arm bit comes on (and arming
 #: with checks on is refused), SIM_ENGINE_MUL scales the thrust of attitude targets (ArduPilot
-#: SITL's name: 0.5 and the vehicle cannot climb)
+#: SITL's name: 0.5 and the vehicle cannot climb), SIM_SENSOR_FAIL is a mask of
+#: MAV_SYS_STATUS_SENSOR bits SYS_STATUS reports unhealthy (a sensor fault as PX4 SIH's own:
+#: coordinator.link.sensorwatch; only the report: the estimate flies on as before)
 SIM_PARAMS: dict[str, float] = {
     "SIM_ORIGIN_DELAY": 0.0,
     "SIM_PREARM_DELAY": 0.0,
     "SIM_ENGINE_MUL": 1.0,
+    "SIM_SENSOR_FAIL": 0.0,
 }
 
 #: the start-up of ArduCopter SITL (../shared/ardupilot-sitl, measured from formup's own

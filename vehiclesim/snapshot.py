@@ -127,6 +127,8 @@ class VehicleStatus:
     landed_state: int = 1
     armed: bool = False
     prearm_ok: bool = True
+    #: SYS_STATUS sensor bits reported unhealthy (the SIM_SENSOR_FAIL parameter)
+    sensors_failed: int = 0
     dropped: int = 0
     cells: int = 4
     attitude_target: tuple = (0, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0)

@@ -110,6 +110,7 @@ class Supervision:
             else (mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY)
         )
         st.landed_state = ap.landed_state
+        st.sensors_failed = int(ap.params.get("SIM_SENSOR_FAIL", 0.0))
         c = self.endpoints[i].counters
         st.dropped = sum(c.values()) if c else 0
 

@@ -35,6 +35,12 @@ SENSOR_BITS |= 0x2000000  # battery
 PREARM_BIT = 0x10000000
 
 
+def sensor_health(status: VehicleStatus) -> int:
+    """SYS_STATUS ``onboard_control_sensors_health``: every sensor but the failed ones, and the
+    pre-arm bit once the checks pass."""
+    return (SENSOR_BITS & ~status.sensors_failed) | (PREARM_BIT if status.prearm_ok else 0)
+
+
 def time_boot_ms(now_s: float) -> int:
     """Milliseconds of sim time since boot, to the nearest (uint32 wrap): tick k at 250 Hz is
     ``k * 0.004`` s in floating point (32.299999... for 32.3), which truncation would stamp a
@@ -102,7 +108,7 @@ def build(
             int(snap.time_s * 1e6),
         )
     if msg_id == pers.MSG_SYS_STATUS:
-        health = SENSOR_BITS | (PREARM_BIT if status.prearm_ok else 0)
+        health = sensor_health(status)
         return mav.sys_status_encode(
             SENSOR_BITS | PREARM_BIT,
             SENSOR_BITS | PREARM_BIT,
@@ -213,9 +219,7 @@ def payloads(
         present = SENSOR_BITS | PREARM_BIT
         p["onboard_control_sensors_present"] = present
         p["onboard_control_sensors_enabled"] = present
-        p["onboard_control_sensors_health"] = [
-            SENSOR_BITS | (PREARM_BIT if s.prearm_ok else 0) for s in st
-        ]
+        p["onboard_control_sensors_health"] = [sensor_health(s) for s in st]
         p["load"] = 100
         with np.errstate(invalid="ignore"):
             p["voltage_battery"] = _trunc_int(snap.battery_v[rows] * 1000.0)

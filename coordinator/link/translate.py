@@ -32,6 +32,9 @@ Frames and units (as on the wire, nothing converted to the paper's axes here)
 - ``armed``, ``mode``: from HEARTBEAT (base_mode bit 128; mode named by the profile's decoder).
 - ``landed_state``: EXTENDED_SYS_STATE's MAV_LANDED_STATE (0 undefined, 1 on ground, 2 in air,
   3 takeoff, 4 landing). ``battery_v``/``battery_pct``: SYS_STATUS (nan / -1 unknown).
+- ``sensors_enabled``, ``sensors_health``: SYS_STATUS ``onboard_control_sensors_enabled`` and
+  ``_health`` (MAV_SYS_STATUS_SENSOR bits; -1 unknown), what :mod:`coordinator.link.sensorwatch`
+  watches in flight.
 """
 
 from __future__ import annotations
@@ -74,6 +77,8 @@ class VehicleState:
     landed_state: int = 0
     battery_v: float = NAN
     battery_pct: int = -1
+    sensors_enabled: int = -1
+    sensors_health: int = -1
     time_boot_ms: int = 0
     t_attitude_s: float = NAN
     t_position_s: float = NAN
@@ -263,6 +268,8 @@ class StateTracker:
         v = m.voltage_battery
         self._f["battery_v"] = NAN if v in (0, 0xFFFF) else v / 1000.0
         self._f["battery_pct"] = m.battery_remaining
+        self._f["sensors_enabled"] = int(m.onboard_control_sensors_enabled)
+        self._f["sensors_health"] = int(m.onboard_control_sensors_health)
 
     # ---- origins -----------------------------------------------------------------------
     def _gps_global_origin(self, m: MAVLinkMessage, t_s: float) -> None:

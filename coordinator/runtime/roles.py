@@ -6,7 +6,9 @@ and ``takeoff`` to the swarm's altitude first, then the mission's steps, then ``
 (``exit_when_done``). It also watches the flight: a vehicle that stops showing OFFBOARD (the law
 no longer flies it) while nobody told it to land fails the running step under that step's policy
 (:meth:`~coordinator.runtime.executor.Executor.fault`): that is how a failsafe, a pilot taking
-over, or a process stopping its agents reaches the mission.
+over, or a process stopping its agents reaches the mission. So does a vehicle whose flags show
+FAILSAFE (its process landed it for a sensor fault of its own:
+:meth:`~coordinator.runtime.vehicles.Fleet.watch_sensors`), from arming on.
 
 A *follower* hosts other vehicles: it flies what the coordinator applies and ends once its
 vehicles, told to land, have disarmed.
@@ -70,6 +72,8 @@ class Coordinator:
         self.flown: set[int] = set()
         #: a land or disarm was applied and no takeoff since: vehicles leave the law as told
         self.landing_ordered = False
+        #: vehicles whose FAILSAFE flag has failed a step (until the flag goes)
+        self.faulted: set[int] = set()
 
     # -- watching the flight -----------------------------------------------------------------
 
@@ -85,11 +89,26 @@ class Coordinator:
         self.landing_ordered = False
 
     def watch(self) -> None:
-        """Fail the running step for each vehicle that lost OFFBOARD since the last look."""
+        """Fail the running step for each vehicle that lost OFFBOARD since the last look, or
+        that shows FAILSAFE."""
         ids = self.view.ids
+        for k in range(len(ids)):
+            flags = self.view.flags_of(k) or 0
+            if not flags & StateFlags.FAILSAFE:
+                self.faulted.discard(k)
+            elif k not in self.faulted and not self.stop.is_set():
+                self.faulted.add(k)
+                self.flown.discard(k)  # its landing is this fault, not a second one
+                why = self.fleet.faults.get(k) or (
+                    f"vehicle {ids[k]}: its process landed it for a fault of its own "
+                    "(see that process's output)"
+                )
+                self.executor.fault(why)
         if self.landing_ordered:
             return
         for k in range(len(ids)):
+            if k in self.faulted:
+                continue
             if (self.view.flags_of(k) or 0) & StateFlags.OFFBOARD:
                 self.flown.add(k)
             elif k in self.flown:

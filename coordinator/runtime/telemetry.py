@@ -6,7 +6,8 @@ At ``record_hz`` (20 Hz by default) of the wall clock, :meth:`Telemetry.run`:
   landing), so that the coordinator sees every vehicle armed, airborne or landed; ``StateFlags``
   carry ARMED, LANDED, LEADER and OFFBOARD (= the formation law is flying it);
 - watches each flying vehicle's autopilot mode (:meth:`~coordinator.runtime.vehicles.Fleet.
-  watch_modes`: a failsafe stops its agent);
+  watch_modes`: a failsafe stops its agent) and its estimate's sensors (``watch_sensors``: a
+  sensor fault lands it);
 - on the coordinator, publishes the swarm's :class:`~coordinator.bus.codec.MetricsMsg` at
   ``metrics_hz`` up to :data:`METRICS_FULL_N` vehicles and ``metrics_hz * METRICS_FULL_N / N``
   above (one message carries every vehicle and every edge: ~190 kB and ~7 ms of the loop at
@@ -155,6 +156,7 @@ class Telemetry:
             await asyncio.sleep(period)
             self.seq += 1
             self.fleet.watch_modes()
+            self.fleet.watch_sensors()
             self.publish_idle_states()
             if self.seq % every_metrics == 0 and self.is_coordinator() and self.fleet.agents:
                 with contextlib.suppress(FormupError, ValueError):

@@ -19,6 +19,10 @@ test or a benchmark may replace.
    own (a failsafe: offboard loss, datalink loss, a pilot's switch) is no longer flown by the law:
    its agent stops, its flags lose OFFBOARD, and ``on_left`` says so (the coordinator fails the
    running step: :mod:`coordinator.runtime.roles`).
+   :meth:`Fleet.watch_sensors`: a vehicle in the air whose autopilot reports a sensor of its
+   estimate unhealthy (:mod:`coordinator.link.sensorwatch`) is landed at once, its agent stopped,
+   its flags carry FAILSAFE and ``faults`` says why (the coordinator fails the running step: a
+   vehicle that flies on a dead-reckoned estimate drags the formation after it).
 4. :meth:`Fleet.land_all` (shutdown): every vehicle to a hold (PX4 AUTO.LOITER; ArduPilot a level
    hover, kept alive), then landed; setpoints never stop while a vehicle is in the air in an
    attitude-target mode.
@@ -41,6 +45,7 @@ from coordinator.link.linkconfig import LinkConfig
 from coordinator.link.linkerrors import CommandTimeout
 from coordinator.link.profiles import VehicleUnreachable, connect_vehicle
 from coordinator.link.readiness import NotReady
+from coordinator.link.sensorwatch import SensorWatch, sensor_names
 from coordinator.runtime.agent import Agent, io_from_autopilot
 from coordinator.runtime.batch import AgentGroup
 from coordinator.runtime.clock import Clock
@@ -148,6 +153,11 @@ class Fleet:
         self.left: dict[int, str] = {}
         #: called with (index, why) when a vehicle leaves the law's mode on its own
         self.on_left: Callable[[int, str], None] | None = None
+        #: vehicles landed for a sensor fault of their own (:meth:`watch_sensors`), with why;
+        #: kept until the vehicle arms again
+        self.faults: dict[int, str] = {}
+        self._sensor_watch: dict[int, SensorWatch] = {}
+        self._fault_landings: dict[int, asyncio.Task[None]] = {}
         # on vehicle time the agents step on the clock alone, at their telemetry's instant (no
         # margin): the swarm clock passes it once every vehicle's telemetry of that instant is in,
         # so one batch steps every agent on the states of one instant (deterministic in sim time)
@@ -273,6 +283,7 @@ class Fleet:
         if ap.link.state.armed:
             return
         self.landing.discard(index)
+        self.faults.pop(index, None)
         await ap.prepare_offboard(AttitudeTarget(thrust_norm=0.0))
         await ap.arm()
 
@@ -352,11 +363,48 @@ class Fleet:
             if self.on_left is not None:
                 self.on_left(k, why)
 
+    def watch_sensors(self) -> None:
+        """Land every armed vehicle here whose autopilot reports a sensor of its estimate
+        unhealthy (:class:`~coordinator.link.sensorwatch.SensorWatch`), once per flight: its
+        agent stops, it is told to land, and ``faults`` and an event say why."""
+        now = self.wall.now_s()
+        for k, ap in self.autopilots.items():
+            s = ap.link.state
+            watch = self._sensor_watch.setdefault(k, SensorWatch())
+            if not s.armed:
+                watch.reset()
+                continue
+            bad = watch.update(s.sensors_enabled, s.sensors_health, now)
+            if not bad or k in self.faults or k in self.landing or self.stop.is_set():
+                continue
+            why = (
+                f"vehicle {self.ids[k]}: its autopilot reports {', '.join(sensor_names(bad))} "
+                "unhealthy (SYS_STATUS): landing it"
+            )
+            self.faults[k] = why
+            self.left[k] = why
+            self.event("info", why)
+            self._fault_landings[k] = asyncio.create_task(self._land_faulty(k))
+
+    async def _land_faulty(self, index: int, timeout_s: float = 60.0) -> None:
+        """Land vehicle ``index`` for its fault and say when it has disarmed."""
+        ap = self.autopilots[index]
+        try:
+            await self.land(index)
+        except FormupError as exc:
+            self.event("info", f"vehicle {self.ids[index]}: landing after its fault: {exc}")
+            return
+        t0 = self.wall.now_s()
+        while ap.link.state.armed and self.wall.now_s() - t0 < timeout_s:
+            await asyncio.sleep(0.1)
+        state = "landed" if not ap.link.state.armed else "still armed"
+        self.event("info", f"vehicle {self.ids[index]}: {state} after its fault")
+
     # -- flags -------------------------------------------------------------------------------
 
     def flags(self, index: int) -> int:
         """StateFlags of hosted vehicle ``index``: ARMED, OFFBOARD (= the law flies it),
-        LANDED, LEADER."""
+        LANDED, LEADER, FAILSAFE (landed for a sensor fault: :meth:`watch_sensors`)."""
         s = self.autopilots[index].link.state
         f = 0
         if s.armed:
@@ -367,6 +415,8 @@ class Fleet:
             f |= StateFlags.LANDED
         if index == self.plan.graph.leader:
             f |= StateFlags.LEADER
+        if index in self.faults:
+            f |= StateFlags.FAILSAFE
         return f
 
     # -- shutdown ----------------------------------------------------------------------------

@@ -41,6 +41,7 @@ from pathlib import Path
 
 import pytest
 
+from coordinator import errors
 from tests.integration.e2e_helpers import parse_phase_table
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -189,6 +190,7 @@ class RealTimeFactor(threading.Thread):
 
 
 def write_configs(tmp: Path) -> Path:
+    tmp.mkdir(parents=True, exist_ok=True)
     swarm = (ROOT / "configs/swarms/paper-triangle-px4.toml").read_text()
     (tmp / "swarm.toml").write_text(swarm)
     mission = tmp / "mission.toml"
@@ -196,24 +198,60 @@ def write_configs(tmp: Path) -> Path:
     return mission
 
 
-def test_paper_mission_law_a_then_law_b_on_three_px4_sitl(tmp_path):
-    assert SITL is not None
-    run_dir = tmp_path / "px4"
-    mission = write_configs(tmp_path)
-    rtf = RealTimeFactor()
-    rtf.start()
+#: what PX4 SIH logs when its own simulated sensors stop (the work queue of sensor_mag_sim,
+#: sensor_baro_sim, sensor_gps_sim and battery_simulator stalls; 4 of 833 vehicle flights, always
+#: 0.3-3 s after arming: tests/data/px4_sih_sensor_fault.npz)
+SIH_SENSOR_STALL = ("MAG #0 failed:  TIMEOUT!", "No valid data from Compass 0")
+
+
+def sih_sensor_stall(run_dir: Path) -> list[int]:
+    """The PX4 instances whose log shows SIH's own sensor stall."""
+    out = []
+    for log in sorted(run_dir.glob("instance_*/out.log")):
+        text = log.read_text(errors="replace")
+        if any(s in text for s in SIH_SENSOR_STALL):
+            out.append(int(log.parent.name.split("_")[1]))
+    return out
+
+
+def fly(tmp: Path) -> subprocess.CompletedProcess[str]:
+    """Boot 3 PX4 SITL instances in ``tmp/px4``, fly the mission, stop them."""
+    run_dir = tmp / "px4"
+    mission = write_configs(tmp)
     try:
         sitl_env = {**os.environ, "PX4_SIM_SPEED_FACTOR": f"{SPEED:g}"}
         subprocess.run([str(SITL / "start.sh"), "3", str(run_dir)], check=True, capture_output=True,
                        env=sitl_env)  # fmt: skip
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
-        proc = subprocess.run(
+        return subprocess.run(
             [sys.executable, "-m", "coordinator", "run", "--mission", str(mission), "--law", "A",
-             "--time-base", "vehicle", "--record", str(tmp_path / "record")],
+             "--time-base", "vehicle", "--record", str(tmp / "record")],
             cwd=ROOT, env=env, capture_output=True, text=True, timeout=300,
         )  # fmt: skip
     finally:
         subprocess.run([str(SITL / "stop.sh"), str(run_dir)], capture_output=True)
+
+
+def test_paper_mission_law_a_then_law_b_on_three_px4_sitl(tmp_path):
+    """The flight of the module docstring. When PX4 SIH's own sensors stall on an instance (its
+    log says so), formup must have caught it (sensor watch: the vehicle landed, the mission
+    failed, exit 4, one line naming it); then the flight is flown once more on fresh
+    instances, and that one is judged."""
+    assert SITL is not None
+    rtf = RealTimeFactor()
+    rtf.start()
+    try:
+        proc = fly(tmp_path / "1")
+        stalled = sih_sensor_stall(tmp_path / "1" / "px4")
+        if stalled:
+            print(proc.stdout[-2500:])
+            print(f"PX4 SIH's sensors stalled on instance(s) {stalled}: flying again")
+            assert proc.returncode == errors.EXIT_MISSION, proc.stdout[-2500:]
+            for i in stalled:
+                assert f"vehicle {i + 1}: its autopilot reports" in proc.stdout, proc.stdout[-2500:]
+            rtf.samples.clear()
+            proc = fly(tmp_path / "2")
+    finally:
         rtf.close()
     factors = rtf.factors()
     print(proc.stdout[-2500:])

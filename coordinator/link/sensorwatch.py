@@ -1,0 +1,77 @@
+"""A flying vehicle's own sensor faults, from what its autopilot says (SYS_STATUS).
+
+The law trusts each vehicle's estimate. An autopilot whose estimate loses a sensor while it flies
+goes on reporting a position, dead-reckoned on its IMU, that drifts away by metres within
+seconds, and the law (and, through consensus, every other vehicle) follows it. PX4 SIH did that in
+4 of 833 vehicle flights recorded on ../shared/px4-sitl (docs/sitl-figures.md, "A vehicle's own
+fault"): its simulated compass, barometer, GPS and battery stopped about 1-3 s after arming, PX4
+stayed in OFFBOARD ("Switching to Hold is currently not available") and one vehicle flew off by
+12 m while formup flew the others after it.
+
+What is watched: the estimate's sensors, :data:`ESTIMATE_SENSORS` (MAV_SYS_STATUS_SENSOR bits:
+gyro, accelerometer, compass, barometer, GPS, and the AHRS bit, ArduPilot's EKF health). A bit is
+a fault when the autopilot reports it enabled (``onboard_control_sensors_enabled``) and not
+healthy (``_health``) for :data:`PERSIST_S` after it was seen healthy once: a sensor that never
+was healthy since the watch began is what the vehicle flies with (its readiness checks passed),
+not a new fault; one SYS_STATUS with a bit off (a blip) is not either. Measured: across the 1169
+vehicle logs of the recorded SITL and vehiclesim flights (833 PX4 or vehiclesim, 273 ArduCopter),
+no bit of :data:`ESTIMATE_SENSORS` went unhealthy in flight except in the 4 PX4 SIH faults, where
+compass and barometer went at once, 2.1-3.2 s after the first "MAG #0 failed: TIMEOUT!".
+
+Pure: :class:`SensorWatch` is fed (enabled, health, time) and answers with the fault's words.
+"""
+
+from __future__ import annotations
+
+#: MAV_SYS_STATUS_SENSOR bits of the estimate, and their names in a fault's line
+ESTIMATE_SENSORS: dict[int, str] = {
+    0x1: "gyro",
+    0x2: "accelerometer",
+    0x4: "compass",
+    0x8: "barometer",
+    0x20: "GPS",
+    0x200000: "AHRS",
+}
+ESTIMATE_MASK = sum(ESTIMATE_SENSORS)
+#: a bit must stay unhealthy this long (s) to be a fault: two SYS_STATUS at the 2 Hz formup asks
+PERSIST_S = 1.0
+
+
+def sensor_names(bits: int) -> list[str]:
+    """The names of the :data:`ESTIMATE_SENSORS` in ``bits``, in bit order."""
+    return [name for bit, name in ESTIMATE_SENSORS.items() if bits & bit]
+
+
+class SensorWatch:
+    """One vehicle's estimate sensors (see the module docstring); :meth:`update` per SYS_STATUS
+    fact, :meth:`reset` when the vehicle lands (a fault is news once per flight)."""
+
+    def __init__(self, persist_s: float = PERSIST_S) -> None:
+        self.persist_s = persist_s
+        #: bits seen healthy since the watch began
+        self.seen_healthy = 0
+        #: bit -> the time it was first seen unhealthy (after healthy), while it stays so
+        self.since_s: dict[int, float] = {}
+
+    def reset(self) -> None:
+        self.seen_healthy = 0
+        self.since_s.clear()
+
+    def update(self, enabled: int, health: int, now_s: float) -> int:
+        """Feed one SYS_STATUS (``enabled``, ``health``; negative = not received yet) seen at
+        ``now_s``; returns the faulty bits (0: none): those unhealthy for at least ``persist_s``."""
+        if enabled < 0 or health < 0:
+            return 0
+        watched = enabled & ESTIMATE_MASK
+        self.seen_healthy |= watched & health
+        bad = watched & ~health & self.seen_healthy
+        for bit in list(self.since_s):
+            if not bad & bit:
+                del self.since_s[bit]
+        faulty = 0
+        for bit in ESTIMATE_SENSORS:
+            if bad & bit:
+                t0 = self.since_s.setdefault(bit, now_s)
+                if now_s - t0 >= self.persist_s:
+                    faulty |= bit
+        return faulty
