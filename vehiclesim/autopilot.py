@@ -21,6 +21,9 @@ LOCAL_POSITION_NED until then: ArduPilot's EKF origin; on ArduCopter SITL the or
 ``ARMING_CHECK`` is not 0 (PX4: always), as ArduPilot answers FAILED with a ``PreArm:`` text;
 SITL: the bit at 24-30 s). ``SIM_ENGINE_MUL`` scales the thrust of attitude targets (ArduPilot
 SITL's engine-failure parameter): below the hover thrust's share the vehicle cannot climb.
+``SIM_SENSOR_FAIL`` is a mask of MAV_SYS_STATUS_SENSOR bits that SYS_STATUS reports unhealthy
+(vehiclesim.telemetry.sensor_health), set at any time: the report of a sensor fault such as PX4
+SIH's own (its compass and barometer stop), not its effect (the estimate flies on).
 """
 
 from __future__ import annotations

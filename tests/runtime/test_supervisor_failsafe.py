@@ -7,6 +7,11 @@ pilot, or PX4's offboard-loss failsafe with ``COM_OBL_RC_ACT = 5``, does): formu
 it. The run must say so (one event naming the vehicle and both modes), stop the vehicle's agent,
 fail the hold step with that reason (no later step runs), keep the others holding (the hold
 step's policy), then land every vehicle on ``formup cmd land`` and exit 4 with one line.
+
+The same for a vehicle whose autopilot reports a sensor of its estimate unhealthy while staying in
+OFFBOARD (PX4 SIH's own fault: tests/data/px4_sih_sensor_fault.npz), set as a ground station on
+vehiclesim's ``SIM_SENSOR_FAIL``: formup lands that vehicle by itself and fails the running step
+(the hold: the others hold; the takeoff: every vehicle lands).
 """
 
 from __future__ import annotations

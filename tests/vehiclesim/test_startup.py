@@ -1,6 +1,7 @@
-"""vehiclesim's start-up readiness and its engine fault (``SIM_ORIGIN_DELAY``,
-``SIM_PREARM_DELAY``, ``SIM_ENGINE_MUL``), as ArduPilot SITL boots: no LOCAL_POSITION_NED before
-the EKF origin, the SYS_STATUS pre-arm bit off and arming refused before the pre-arm checks."""
+"""vehiclesim's start-up readiness and its faults (``SIM_ORIGIN_DELAY``, ``SIM_PREARM_DELAY``,
+``SIM_ENGINE_MUL``, ``SIM_SENSOR_FAIL``), as ArduPilot SITL boots: no LOCAL_POSITION_NED before
+the EKF origin, the SYS_STATUS pre-arm bit off and arming refused before the pre-arm checks; a
+sensor fault's bits cleared in SYS_STATUS."""
 
 from __future__ import annotations
 
@@ -111,5 +112,37 @@ def test_no_origin_home_or_local_position_before_the_origin_even_on_request(auto
             assert got[want] >= 1, (want, got)
         gcs.run_for(1.0)
         assert Counter(m.get_type() for m in gcs.recv())["HOME_POSITION"] >= 8
+    finally:
+        gcs.close()
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_sim_sensor_fail_clears_those_sensor_bits_in_sys_status(autopilot: str):
+    """``SIM_SENSOR_FAIL`` (PARAM_SET at any time, as a ground station does) clears exactly its
+    bits of SYS_STATUS ``onboard_control_sensors_health`` (present and enabled stay), and 0 sets
+    them again; the other bits, the pre-arm bit included, are untouched."""
+    gcs = Client(autopilot=autopilot)
+    try:
+        gcs.step(1)
+        assert gcs.command(511, 1, 100_000) == 0  # SYS_STATUS at 10 Hz
+
+        def health_after(value: float | None) -> list[tuple[int, int, int]]:
+            if value is not None:
+                gcs.send(gcs.mav.param_set_encode(1, 1, b"SIM_SENSOR_FAIL", value, 9))
+            gcs.run_for(0.5)
+            gcs.recv()
+            gcs.run_for(0.5)
+            return [(m.onboard_control_sensors_present, m.onboard_control_sensors_enabled,
+                     m.onboard_control_sensors_health)
+                    for m in gcs.recv() if m.get_type() == "SYS_STATUS"]  # fmt: skip
+
+        before = health_after(None)
+        failed = health_after(float(0x4 | 0x8))  # compass, barometer
+        again = health_after(0.0)
+        assert len(before) >= 4 and len(failed) >= 4 and len(again) >= 4
+        present, enabled, health = before[-1]
+        assert health & 0x2F == 0x2F and health & PREARM_BIT and present == enabled
+        assert set(failed) == {(present, enabled, health & ~0xC)}
+        assert again[-1] == before[-1]
     finally:
         gcs.close()
