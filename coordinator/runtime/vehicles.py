@@ -366,7 +366,8 @@ class Fleet:
     def watch_sensors(self) -> None:
         """Land every armed vehicle here whose autopilot reports a sensor of its estimate
         unhealthy (:class:`~coordinator.link.sensorwatch.SensorWatch`), once per flight: its
-        agent stops, it is told to land, and ``faults`` and an event say why."""
+        agent stops, it is told to land, and ``faults`` and an event say why. Timed on the wall
+        clock, as link liveness is (SYS_STATUS's arrival, whatever the vehicles' time base)."""
         now = self.wall.now_s()
         for k, ap in self.autopilots.items():
             s = ap.link.state
@@ -427,6 +428,13 @@ class Fleet:
         async def one(index: int, ap: Autopilot) -> None:
             name = ap.link.name
             try:
+                fault_landing = self._fault_landings.pop(index, None)
+                if fault_landing is not None and not fault_landing.done():
+                    fault_landing.cancel()  # landing for its fault: told to land again here
+                    with contextlib.suppress(asyncio.CancelledError, FormupError):
+                        await fault_landing
+                    with contextlib.suppress(FormupError):
+                        await ap.land()
                 if ap.link.state.armed:
                     await self.stop_agent(index)
                     if index not in self.landing:

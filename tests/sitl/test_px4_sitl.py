@@ -22,6 +22,11 @@ hold from 64-119 cm to 18-31 cm. The bounds below are regression guards around t
 the formation and the centroid within the stated bounds and no pair comes closer than the bound
 after the form phase.
 
+PX4 SIH's own sensors sometimes stall just after arming (its compass, barometer, GPS and battery
+stop; PX4 stays in OFFBOARD and dead-reckons away: 4 of 833 recorded vehicle flights, one of them
+in CI). formup's sensor watch must then land that vehicle and fail the mission (exit 4, one line
+naming it); the test asserts that and flies once more on fresh instances, whose flight is judged.
+
 PX4 runs ``SPEED`` times faster than real time (``PX4_SIM_SPEED_FACTOR``, lockstep) and formup flies
 it on the vehicles' own clock (``--time-base vehicle``). ``SPEED`` stays 1: PX4 does not wait for
 its ground station, so at 3x formup's own latency counts three times in PX4's time; on the busy
