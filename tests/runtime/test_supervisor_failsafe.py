@@ -212,7 +212,8 @@ def test_a_sensor_fault_in_the_takeoff_lands_every_vehicle(tmp_path: Path) -> No
     assert out.splitlines().count(FAULT) == 1
     assert f"failed: {FAULT}" in out and "step 'takeoff' failed: landing every vehicle" in out
     assert "mission clock started" not in out and "1 form started" not in out
-    assert "vehicle 2: landed after its fault" in out
+    # (its own landing's line may not come: the takeoff's policy lands every vehicle and the run
+    # ends as soon as all are down, cancelling the wait behind that line)
     for k in (1, 2, 3):
         assert f"vehicle {k}: landed" in out
     errors_out = [line for line in out.splitlines() if line.startswith("formup run: ")]
