@@ -26,6 +26,9 @@ from coordinator import errors
 from coordinator.link.profiles import PX4_AUTO, PX4_AUTO_LOITER
 from tests.integration.e2e_helpers import (
     PY,
+    Proc,
+    ProcessGroup,
+    SwarmFiles,
     processes,
     run_argv,
     vehiclesim_argv,
@@ -43,6 +46,19 @@ STEPS = (
 )
 LEFT = ("vehicle 2: the autopilot left OFFBOARD for AUTO.LOITER on its own (a failsafe?): "
         "the formation law no longer flies it")  # fmt: skip
+
+
+def _fly(group: ProcessGroup, files: SwarmFiles) -> tuple[int, Proc]:
+    """vehiclesim with PX4 SITL's ground-station links (``--gcs-link``: vehicle i on the
+    returned port base + i, sending to a port nobody reads) and ``formup run`` on the swarm."""
+    gcs_base = free_udp_block(files.n)
+    qgc_port = free_udp_block(1)
+    sim = group.start("sim", [
+        *vehiclesim_argv(files), "--gcs-link", "--gcs-bind-port-base", str(gcs_base),
+        "--gcs-remote", f"127.0.0.1:{qgc_port}",
+    ])  # fmt: skip
+    sim.wait_line("vehiclesim ready", 15.0)
+    return gcs_base, group.start("run", run_argv(files))
 
 
 def _switch_to_loiter(gcs_port: int, target_system: int, timeout_s: float = 20.0) -> bool:
@@ -75,15 +91,8 @@ def test_a_vehicle_switched_out_of_offboard_fails_the_step_and_the_swarm_holds(
 ) -> None:
     files = write_swarm_files(tmp_path, "failsafe", steps=STEPS)
     peer = write_zenoh_config(tmp_path / "peer.json5", "peer", [], [files.endpoint()])
-    gcs_base = free_udp_block(files.n)
-    qgc_port = free_udp_block(1)
     with processes() as group:
-        sim = group.start("sim", [
-            *vehiclesim_argv(files), "--gcs-link", "--gcs-bind-port-base", str(gcs_base),
-            "--gcs-remote", f"127.0.0.1:{qgc_port}",
-        ])  # fmt: skip
-        sim.wait_line("vehiclesim ready", 15.0)
-        co = group.start("run", run_argv(files))
+        gcs_base, co = _fly(group, files)
         co.wait_line(r"step .*: running: 2 hold started", 90.0)
         time.sleep(1.0)
         assert _switch_to_loiter(gcs_base + 1, files.sysid_base + 1), co.text()[-2000:]
@@ -144,15 +153,8 @@ def test_a_vehicle_whose_sensors_fail_is_landed_and_fails_the_step(tmp_path: Pat
     lands them on ``formup cmd land`` and exits 4 with one line."""
     files = write_swarm_files(tmp_path, "sensors", steps=STEPS)
     peer = write_zenoh_config(tmp_path / "peer.json5", "peer", [], [files.endpoint()])
-    gcs_base = free_udp_block(files.n)
-    qgc_port = free_udp_block(1)
     with processes() as group:
-        sim = group.start("sim", [
-            *vehiclesim_argv(files), "--gcs-link", "--gcs-bind-port-base", str(gcs_base),
-            "--gcs-remote", f"127.0.0.1:{qgc_port}",
-        ])  # fmt: skip
-        sim.wait_line("vehiclesim ready", 15.0)
-        co = group.start("run", run_argv(files))
+        gcs_base, co = _fly(group, files)
         co.wait_line(r"step .*: running: 2 hold started", 90.0)
         time.sleep(1.0)
         t_set = time.monotonic()
@@ -193,15 +195,8 @@ def test_a_sensor_fault_in_the_takeoff_lands_every_vehicle(tmp_path: Path) -> No
     same on vehiclesim's vehicle 2 as the takeoff starts fails the takeoff under its policy
     (land): every vehicle lands, no mission step runs, formup exits 4 naming the fault."""
     files = write_swarm_files(tmp_path, "sensors-takeoff", steps=STEPS)
-    gcs_base = free_udp_block(files.n)
-    qgc_port = free_udp_block(1)
     with processes() as group:
-        sim = group.start("sim", [
-            *vehiclesim_argv(files), "--gcs-link", "--gcs-bind-port-base", str(gcs_base),
-            "--gcs-remote", f"127.0.0.1:{qgc_port}",
-        ])  # fmt: skip
-        sim.wait_line("vehiclesim ready", 15.0)
-        co = group.start("run", run_argv(files))
+        gcs_base, co = _fly(group, files)
         co.wait_line(r"step .*: running: takeoff started", 90.0)
         assert _fail_sensors(gcs_base + 1, files.sysid_base + 1, FAILED_SENSORS), co.text()[-2000:]
         rc = co.wait_exit(90.0)
