@@ -4,9 +4,9 @@ The law trusts each vehicle's estimate. An autopilot whose estimate loses a sens
 goes on reporting a position, dead-reckoned on its IMU, that drifts away by metres within
 seconds, and the law (and, through consensus, every other vehicle) follows it. PX4 SIH did that in
 4 of 833 vehicle flights recorded on ../shared/px4-sitl (docs/sitl-figures.md, "A vehicle's own
-fault"): its simulated compass, barometer, GPS and battery stopped about 1-3 s after arming, PX4
-stayed in OFFBOARD ("Switching to Hold is currently not available") and one vehicle flew off by
-12 m while formup flew the others after it.
+fault"): its simulated compass, barometer, GPS and battery stopped just after arming (SYS_STATUS
+said so 0.5-3.6 s after), PX4 stayed in OFFBOARD ("Switching to Hold is currently not
+available") and one vehicle flew off by 12 m while formup flew the others after it.
 
 What is watched: the estimate's sensors, :data:`ESTIMATE_SENSORS` (MAV_SYS_STATUS_SENSOR bits:
 gyro, accelerometer, compass, barometer, GPS, and the AHRS bit, ArduPilot's EKF health). A bit is
@@ -16,9 +16,10 @@ was healthy since the watch began is what the vehicle flies with (its readiness 
 not a new fault; one SYS_STATUS with a bit off (a blip) is not either. Measured: across the 1169
 vehicle logs of the recorded SITL and vehiclesim flights (833 PX4 or vehiclesim, 273 ArduCopter),
 no bit of :data:`ESTIMATE_SENSORS` went unhealthy in flight except in the 4 PX4 SIH faults, where
-compass and barometer went at once, 2.1-3.2 s after the first "MAG #0 failed: TIMEOUT!".
+compass and barometer went at once (in the CI flight 3.2 s after PX4's "MAG #0 failed: TIMEOUT!").
 
-Pure: :class:`SensorWatch` is fed (enabled, health, time) and answers with the fault's words.
+Pure: :class:`SensorWatch` is fed (enabled, health, time) and answers with the faulty bits;
+:func:`sensor_names` names them.
 """
 
 from __future__ import annotations

@@ -205,7 +205,7 @@ def write_configs(tmp: Path) -> Path:
 
 #: what PX4 SIH logs when its own simulated sensors stop (the work queue of sensor_mag_sim,
 #: sensor_baro_sim, sensor_gps_sim and battery_simulator stalls; 4 of 833 vehicle flights, always
-#: 0.3-3 s after arming: tests/data/px4_sih_sensor_fault.npz)
+#: SYS_STATUS said so 0.5-3.6 s after arming: tests/data/px4_sih_sensor_fault.npz)
 SIH_SENSOR_STALL = ("MAG #0 failed:  TIMEOUT!", "No valid data from Compass 0")
 
 
