@@ -11,9 +11,11 @@ available") and one vehicle flew off by 12 m while formup flew the others after 
 What is watched: the estimate's sensors, :data:`ESTIMATE_SENSORS` (MAV_SYS_STATUS_SENSOR bits:
 gyro, accelerometer, compass, barometer, GPS, and the AHRS bit, ArduPilot's EKF health). A bit is
 a fault when the autopilot reports it enabled (``onboard_control_sensors_enabled``) and not
-healthy (``_health``) for :data:`PERSIST_S` after it was seen healthy once: a sensor that never
-was healthy since the watch began is what the vehicle flies with (its readiness checks passed),
-not a new fault; one SYS_STATUS with a bit off (a blip) is not either. Measured: across the 1169
+healthy (``_health``) for :data:`PERSIST_S` in the air (armed) after it was seen healthy once,
+on the ground or in the air, since the vehicle connected: a sensor that never was healthy is what
+the vehicle flies with (its readiness checks passed), not a new fault; one SYS_STATUS with a bit
+off (a blip) is not either; a sensor that failed in one flight and stays failed is a fault again
+1 s into the next. Measured: across the 1169
 vehicle logs of the recorded SITL and vehiclesim flights (833 PX4 or vehiclesim, 273 ArduCopter),
 no bit of :data:`ESTIMATE_SENSORS` went unhealthy in flight except in the 4 PX4 SIH faults, where
 compass and barometer went at once (in the CI flight 3.2 s after PX4's "MAG #0 failed: TIMEOUT!").
@@ -44,8 +46,8 @@ def sensor_names(bits: int) -> list[str]:
 
 
 class SensorWatch:
-    """One vehicle's estimate sensors (see the module docstring); :meth:`update` per SYS_STATUS
-    fact, :meth:`reset` when the vehicle lands (a fault is news once per flight)."""
+    """One vehicle's estimate sensors (see the module docstring); :meth:`update` with each
+    SYS_STATUS fact, armed or not."""
 
     def __init__(self, persist_s: float = PERSIST_S) -> None:
         self.persist_s = persist_s
@@ -54,18 +56,15 @@ class SensorWatch:
         #: bit -> the time it was first seen unhealthy (after healthy), while it stays so
         self.since_s: dict[int, float] = {}
 
-    def reset(self) -> None:
-        self.seen_healthy = 0
-        self.since_s.clear()
-
-    def update(self, enabled: int, health: int, now_s: float) -> int:
+    def update(self, enabled: int, health: int, now_s: float, armed: bool = True) -> int:
         """Feed one SYS_STATUS (``enabled``, ``health``; negative = not received yet) seen at
-        ``now_s``; returns the faulty bits (0: none): those unhealthy for at least ``persist_s``."""
+        ``now_s``; returns the faulty bits (0: none): those unhealthy in the air for at least
+        ``persist_s`` (on the ground, ``armed`` False, it only learns what is healthy)."""
         if enabled < 0 or health < 0:
             return 0
         watched = enabled & ESTIMATE_MASK
         self.seen_healthy |= watched & health
-        bad = watched & ~health & self.seen_healthy
+        bad = watched & ~health & self.seen_healthy if armed else 0
         for bit in list(self.since_s):
             if not bad & bit:
                 del self.since_s[bit]

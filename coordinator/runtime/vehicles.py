@@ -372,10 +372,7 @@ class Fleet:
         for k, ap in self.autopilots.items():
             s = ap.link.state
             watch = self._sensor_watch.setdefault(k, SensorWatch())
-            if not s.armed:
-                watch.reset()
-                continue
-            bad = watch.update(s.sensors_enabled, s.sensors_health, now)
+            bad = watch.update(s.sensors_enabled, s.sensors_health, now, s.armed)
             if not bad or k in self.faults or k in self.landing or self.stop.is_set():
                 continue
             why = (

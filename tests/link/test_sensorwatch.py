@@ -23,10 +23,7 @@ def _first_fault(d: np.lib.npyio.NpzFile, v: int) -> tuple[float, int]:
     watch = SensorWatch()
     t, en, he, armed = (d[f"v{v}_{k}"] for k in ("t_s", "enabled", "health", "armed"))
     for i in range(len(t)):
-        if not armed[i]:
-            watch.reset()
-            continue
-        bad = watch.update(int(en[i]), int(he[i]), float(t[i]))
+        bad = watch.update(int(en[i]), int(he[i]), float(t[i]), bool(armed[i]))
         if bad:
             return float(t[i]), bad
     return float("nan"), 0
@@ -74,11 +71,16 @@ def test_sensors_never_healthy_not_enabled_or_not_watched_are_not_faults() -> No
     assert SensorWatch().update(-1, -1, 0.0) == 0
 
 
-def test_reset_starts_a_new_flight() -> None:
+def test_the_ground_teaches_what_is_healthy_and_is_never_a_fault() -> None:
     w = SensorWatch()
-    w.update(GOOD, GOOD, 0.0)
-    w.update(GOOD, GOOD & ~BARO, 1.0)
-    assert w.update(GOOD, GOOD & ~BARO, 2.0) == BARO
-    w.reset()  # landed, disarmed: the barometer that stayed off is what the next flight has
-    assert w.update(GOOD, GOOD & ~BARO, 3.0) == 0
-    assert w.update(GOOD, GOOD & ~BARO, 9.0) == 0
+    # on the ground: the GPS healthy once (a fix), then lost for 5 s: no fault
+    assert w.update(GOOD, GOOD, 0.0, armed=False) == 0
+    assert w.update(GOOD, GOOD & ~GPS, 1.0, armed=False) == 0
+    assert w.update(GOOD, GOOD & ~GPS, 6.0, armed=False) == 0
+    # armed with it still lost (an autopilot without arming checks): 1 s into the flight, a fault
+    assert w.update(GOOD, GOOD & ~GPS, 7.0) == 0
+    assert w.update(GOOD, GOOD & ~GPS, 7.0 + PERSIST_S) == GPS
+    # landed, disarmed, armed again with the GPS still lost: a fault again 1 s into that flight
+    assert w.update(GOOD, GOOD & ~GPS, 20.0, armed=False) == 0
+    assert w.update(GOOD, GOOD & ~GPS, 30.0) == 0
+    assert w.update(GOOD, GOOD & ~GPS, 30.0 + PERSIST_S) == GPS
