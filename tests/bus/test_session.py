@@ -246,6 +246,13 @@ async def test_malformed_payloads_are_counted_and_delivery_carries_on(
         a.session.put(key, encode(StatusMsg(5, 0, 0.0, "x", False, "px4", 0.0, 0.0)))
         a.publish_state(state(5, 777))
         await until(lambda: bool(got) and got[-1].seq == 777, 2.0)
+        # the bad payloads went out by session.put, the good one by the bus's state publisher (its
+        # own priority, DATA_HIGH): Zenoh may deliver them in either order (fresh-clone hog run
+        # h25: 777 came first, 1 of the 4 errors counted), so the counts are waited for
+        await until(
+            lambda: sub.stats.decode_errors - errors0 >= 4 and b.decode_errors - bus_errors0 >= 4,
+            2.0,
+        )
         assert sub.stats.decode_errors - errors0 == 4
         assert b.decode_errors - bus_errors0 == 4
         assert [m.seq for m in got] == [777]
