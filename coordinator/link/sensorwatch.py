@@ -26,14 +26,16 @@ Pure: :class:`SensorWatch` is fed (enabled, health, time) and answers with the f
 
 from __future__ import annotations
 
+from pymavlink.dialects.v20 import common as mavlink
+
 #: MAV_SYS_STATUS_SENSOR bits of the estimate, and their names in a fault's line
 ESTIMATE_SENSORS: dict[int, str] = {
-    0x1: "gyro",
-    0x2: "accelerometer",
-    0x4: "compass",
-    0x8: "barometer",
-    0x20: "GPS",
-    0x200000: "AHRS",
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO: "gyro",
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL: "accelerometer",
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG: "compass",
+    mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE: "barometer",
+    mavlink.MAV_SYS_STATUS_SENSOR_GPS: "GPS",
+    mavlink.MAV_SYS_STATUS_AHRS: "AHRS",
 }
 ESTIMATE_MASK = sum(ESTIMATE_SENSORS)
 #: a bit must stay unhealthy this long (s) to be a fault: two SYS_STATUS at the 2 Hz formup asks

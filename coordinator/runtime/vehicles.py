@@ -380,7 +380,6 @@ class Fleet:
                 "unhealthy (SYS_STATUS): landing it"
             )
             self.faults[k] = why
-            self.left[k] = why
             self.event("info", why)
             self._fault_landings[k] = asyncio.create_task(self._land_faulty(k))
 

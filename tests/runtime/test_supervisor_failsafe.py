@@ -48,9 +48,10 @@ LEFT = ("vehicle 2: the autopilot left OFFBOARD for AUTO.LOITER on its own (a fa
         "the formation law no longer flies it")  # fmt: skip
 
 
-def _fly(group: ProcessGroup, files: SwarmFiles) -> tuple[int, Proc]:
+def _fly(group: ProcessGroup, files: SwarmFiles, until: str) -> tuple[int, Proc]:
     """vehiclesim with PX4 SITL's ground-station links (``--gcs-link``: vehicle i on the
-    returned port base + i, sending to a port nobody reads) and ``formup run`` on the swarm."""
+    returned port base + i, sending to a port nobody reads) and ``formup run`` on the swarm,
+    once the run has printed a line matching ``until``."""
     gcs_base = free_udp_block(files.n)
     qgc_port = free_udp_block(1)
     sim = group.start("sim", [
@@ -58,7 +59,9 @@ def _fly(group: ProcessGroup, files: SwarmFiles) -> tuple[int, Proc]:
         "--gcs-remote", f"127.0.0.1:{qgc_port}",
     ])  # fmt: skip
     sim.wait_line("vehiclesim ready", 15.0)
-    return gcs_base, group.start("run", run_argv(files))
+    co = group.start("run", run_argv(files))
+    co.wait_line(until, 90.0)
+    return gcs_base, co
 
 
 def _switch_to_loiter(gcs_port: int, target_system: int, timeout_s: float = 20.0) -> bool:
@@ -92,8 +95,7 @@ def test_a_vehicle_switched_out_of_offboard_fails_the_step_and_the_swarm_holds(
     files = write_swarm_files(tmp_path, "failsafe", steps=STEPS)
     peer = write_zenoh_config(tmp_path / "peer.json5", "peer", [], [files.endpoint()])
     with processes() as group:
-        gcs_base, co = _fly(group, files)
-        co.wait_line(r"step .*: running: 2 hold started", 90.0)
+        gcs_base, co = _fly(group, files, until=r"step .*: running: 2 hold started")
         time.sleep(1.0)
         assert _switch_to_loiter(gcs_base + 1, files.sysid_base + 1), co.text()[-2000:]
         t_left = co.wait_line(r"vehicle 2: the autopilot left OFFBOARD", 20.0)
@@ -154,8 +156,7 @@ def test_a_vehicle_whose_sensors_fail_is_landed_and_fails_the_step(tmp_path: Pat
     files = write_swarm_files(tmp_path, "sensors", steps=STEPS)
     peer = write_zenoh_config(tmp_path / "peer.json5", "peer", [], [files.endpoint()])
     with processes() as group:
-        gcs_base, co = _fly(group, files)
-        co.wait_line(r"step .*: running: 2 hold started", 90.0)
+        gcs_base, co = _fly(group, files, until=r"step .*: running: 2 hold started")
         time.sleep(1.0)
         t_set = time.monotonic()
         assert _fail_sensors(gcs_base + 1, files.sysid_base + 1, FAILED_SENSORS), co.text()[-2000:]
@@ -196,8 +197,7 @@ def test_a_sensor_fault_in_the_takeoff_lands_every_vehicle(tmp_path: Path) -> No
     (land): every vehicle lands, no mission step runs, formup exits 4 naming the fault."""
     files = write_swarm_files(tmp_path, "sensors-takeoff", steps=STEPS)
     with processes() as group:
-        gcs_base, co = _fly(group, files)
-        co.wait_line(r"step .*: running: takeoff started", 90.0)
+        gcs_base, co = _fly(group, files, until=r"step .*: running: takeoff started")
         assert _fail_sensors(gcs_base + 1, files.sysid_base + 1, FAILED_SENSORS), co.text()[-2000:]
         rc = co.wait_exit(90.0)
         out = co.text()
